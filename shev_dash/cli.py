@@ -1,0 +1,149 @@
+"""Command line: `shev-dash run | cycles | params | bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from sim_core.errors import InputError
+
+SUMMARY_ROWS = (
+    ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),
+    ("sim_time_s", "s", "{:.1f}"), ("wall_time_s", "s", "{:.2f}"), ("realtime_factor", "x", "{:.1f}"),
+    ("distance_km", "km", "{:.3f}"), ("fuel_g", "g", "{:.1f}"), ("fuel_l_per_100km", "L/100km", "{:.2f}"),
+    ("soc_initial", "", "{:.3f}"), ("soc_final", "", "{:.4f}"), ("soc_min", "", "{:.4f}"), ("soc_max", "", "{:.4f}"),
+    ("speed_error_rms_kmh", "km/h", "{:.3f}"), ("speed_error_max_kmh", "km/h", "{:.3f}"),
+    ("engine_starts", "", "{}"), ("energy_balance_error_pct", "%", "{:.2e}"),
+)
+
+
+def format_summary(s: dict) -> str:
+    lines = []
+    for key, unit, fmt in SUMMARY_ROWS:
+        value = s.get(key)
+        text = "-" if value is None else fmt.format(value)
+        lines.append(f"{key:26s} {text:>14s} {unit}")
+    lines.append("energy (kWh):")
+    for key, value in s["energy_kwh"].items():
+        lines.append(f"  {key:24s} {value:14.4f}")
+    return "\n".join(lines)
+
+
+def _soc(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"initial SOC must be a number, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"initial SOC must be in [0, 1], got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not value > 0 or value != value:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from sim_core.blocks.controller import STRATEGY_NAMES
+    ap = argparse.ArgumentParser(prog="shev-dash", description="Real-time testing of series-hybrid energy-management strategies.")
+    sub = ap.add_subparsers(dest="command")
+
+    run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
+    run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
+    run.add_argument("--strategy", choices=STRATEGY_NAMES, help="energy-management strategy (default from the vehicle file)")
+    run.add_argument("--dt", type=_positive_float, default=0.001, help="plant step in s (default 0.001)")
+    run.add_argument("--repeat", type=_positive_int, default=1, help="drive the cycle N times back to back")
+    run.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
+    run.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
+    run.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override one parameter (repeatable)")
+    run.add_argument("--log", help="write the run log (.csv) and its .json sidecar")
+    run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    sub.add_parser("cycles", help="list the built-in cycles")
+
+    params = sub.add_parser("params", help="list every parameter with unit, range and default")
+    params.add_argument("--json", action="store_true")
+
+    bench = sub.add_parser("bench", help="benchmarks that print figures")
+    bench.add_argument("what", choices=("model",))
+    bench.add_argument("--runs", type=_positive_int, default=5)
+    bench.add_argument("--json", action="store_true")
+    return ap
+
+
+def cmd_run(a) -> int:
+    from .batch import run_batch
+    summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
+                        vehicle=a.vehicle, overrides=a.overrides, log_path=a.log)
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+        if a.log:
+            print(f"log written to {a.log} (+ {a.log}.json)")
+    return 0
+
+
+def cmd_cycles(a) -> int:
+    from sim_core.cycles import builtin_names, load_cycle
+    print(f"{'name':12s} {'duration_s':>10s} {'distance_km':>11s} {'max_kmh':>8s} {'stops':>5s}")
+    for name in builtin_names():
+        s = load_cycle(name).summary()
+        print(f"{name:12s} {s['duration_s']:10.0f} {s['distance_km']:11.3f} {s['max_speed_kmh']:8.2f} {s['stops']:5d}")
+    return 0
+
+
+def cmd_params(a) -> int:
+    from sim_core.paramspec import describe
+    from sim_core.params import SECTIONS
+    table = {name: describe(cls) for name, cls in SECTIONS.items()}
+    if a.json:
+        print(json.dumps(table, indent=1))
+        return 0
+    for section, rows in table.items():
+        print(f"[{section}]")
+        for r in rows:
+            bounds = " ".join(f"{k}{r[k]}" for k in ("gt", "ge", "lt", "le") if k in r).replace("gt", ">").replace("ge", ">=").replace("lt", "<").replace("le", "<=")
+            live = " (live)" if r["live"] else ""
+            print(f"  {r['name']:34s} {str(r['default']):>22s} {r['unit']:10s} {bounds:22s} {r['doc']}{live}")
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from .bench import bench_model
+    return bench_model(runs=a.runs, as_json=a.json)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    handlers = {"run": cmd_run, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+    if a.command is None:
+        parser.print_help()
+        return 0
+    try:
+        return handlers[a.command](a)
+    except InputError as exc:
+        print(f"shev-dash: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shev-dash: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,190 @@
+"""Battery pack, internal-resistance (Rint) model.
+
+Effects modelled: open-circuit voltage and internal resistance as 2-D maps over (SOC,
+temperature), separate resistances for charge and discharge; terminal current from the
+power demand; discharge power limited by the minimum terminal voltage (and the matched-load
+point Voc/2), charge power by the maximum terminal voltage; coulombic efficiency on charge;
+SOC by charge counting. The pack temperature is a parameter (no thermal model).
+
+Source: the Rint model as in ADVISOR's `ess_rint` and Guzzella & Sciarretta, *Vehicle
+Propulsion Systems*, 3rd ed., sec. 4.5: P = Voc I - R I^2 (positive = discharge), so
+I = (Voc - sqrt(Voc^2 - 4 R P)) / (2 R);  dSOC/dt = -I_eff / (3600 Q),
+I_eff = I when discharging and eta_c I when charging.
+
+The default maps come from a parametric model calibrated to a 12 V lead-acid module:
+Voc between its empty and full voltages, a straight line plus a parabolic bow at mid SOC;
+discharge resistance rising exponentially towards empty, charge resistance towards full; both scaled with temperature by an Arrhenius
+factor exp(B (1/T - 1/T_ref)). Measured maps load from a file (`map_file`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..maps import Table1D, Table2D
+from ..paramspec import spec
+
+KELVIN = 273.15
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    module_count: int = spec(25, "-", "modules in series", gt=0, le=1000)
+    capacity_ah: float = spec(25.0, "Ah", "rated capacity", gt=0, le=2000)
+    coulombic_efficiency: float = spec(0.9, "-", "share of the charging current that is stored", gt=0, le=1)
+    ocv_empty_v_per_module: float = spec(11.70, "V", "open-circuit voltage of one module at SOC 0", gt=0, le=1000)
+    ocv_full_v_per_module: float = spec(12.89, "V", "open-circuit voltage of one module at SOC 1", gt=0, le=1000)
+    ocv_bow_v_per_module: float = spec(0.075, "V", "rise of Voc above the straight line at SOC 0.5", ge=0, le=100)
+    r_discharge_ohm_per_module: float = spec(0.0118, "ohm", "discharge resistance per module at high SOC and 25 C", gt=0, le=10)
+    r_discharge_low_soc_ohm_per_module: float = spec(0.030, "ohm", "extra discharge resistance towards SOC 0", ge=0, le=10)
+    r_discharge_low_soc_width: float = spec(0.25, "-", "SOC width of the discharge-resistance rise towards empty", gt=0, le=1)
+    r_charge_ohm_per_module: float = spec(0.026, "ohm", "charge resistance per module at mid SOC and 25 C", gt=0, le=10)
+    r_charge_full_ohm_per_module: float = spec(0.021, "ohm", "extra charge resistance towards SOC 1", ge=0, le=10)
+    r_charge_full_width: float = spec(0.07, "-", "SOC width of the charge-resistance rise towards full", gt=0, le=1)
+    resistance_activation_k: float = spec(1500.0, "K", "Arrhenius constant B of the resistance-temperature law", ge=0, le=20000)
+    voltage_min_v_per_module: float = spec(9.5, "V", "minimum terminal voltage per module", gt=0, le=1000)
+    voltage_max_v_per_module: float = spec(16.5, "V", "maximum terminal voltage per module", gt=0, le=1000)
+    temperature_c: float = spec(25.0, "degC", "pack temperature (tunable live)", ge=-40, le=70, live=True)
+    map_file: str = spec("", "path", "optional measured maps (JSON: soc, temperature_c, ocv_v, r_discharge_ohm, r_charge_ohm per module)")
+
+    def check(self, section: str) -> None:
+        if self.ocv_full_v_per_module <= self.ocv_empty_v_per_module:
+            raise ParameterError(f"{section}.ocv_full_v_per_module", "must exceed ocv_empty_v_per_module")
+        if self.voltage_min_v_per_module >= self.ocv_empty_v_per_module:
+            raise ParameterError(f"{section}.voltage_min_v_per_module", "must be below the open-circuit voltage at SOC 0")
+        if self.voltage_max_v_per_module <= self.ocv_full_v_per_module:
+            raise ParameterError(f"{section}.voltage_max_v_per_module", "must exceed the open-circuit voltage at SOC 1")
+
+
+MAP_SOC = tuple(i / 20 for i in range(21))
+MAP_TEMPERATURES_C = (-20.0, 0.0, 25.0, 45.0)
+
+
+def arrhenius_factor(p: BatteryParams, temperature_c: float) -> float:
+    """exp(B (1/T - 1/T_ref)), T_ref = 25 C: resistance grows as the pack gets colder."""
+    return math.exp(p.resistance_activation_k * (1.0 / (temperature_c + KELVIN) - 1.0 / (25.0 + KELVIN)))
+
+
+def module_maps(p: BatteryParams) -> dict:
+    """Per-module Voc and resistance maps over (SOC, temperature) from the parametric model."""
+    ocv = [[p.ocv_empty_v_per_module + s * (p.ocv_full_v_per_module - p.ocv_empty_v_per_module)
+             + 4.0 * p.ocv_bow_v_per_module * s * (1.0 - s) for _ in MAP_TEMPERATURES_C] for s in MAP_SOC]
+    r_dis = [[(p.r_discharge_ohm_per_module + p.r_discharge_low_soc_ohm_per_module * math.exp(-s / p.r_discharge_low_soc_width))
+              * arrhenius_factor(p, t) for t in MAP_TEMPERATURES_C] for s in MAP_SOC]
+    r_chg = [[(p.r_charge_ohm_per_module + p.r_charge_full_ohm_per_module * math.exp((s - 1.0) / p.r_charge_full_width))
+              * arrhenius_factor(p, t) for t in MAP_TEMPERATURES_C] for s in MAP_SOC]
+    return {"soc": list(MAP_SOC), "temperature_c": list(MAP_TEMPERATURES_C),
+            "ocv_v": ocv, "r_discharge_ohm": r_dis, "r_charge_ohm": r_chg}
+
+
+def rint_current_a(ocv_v: float, resistance_ohm: float, power_w: float) -> float:
+    """Terminal current for a terminal power: root of R I^2 - Voc I + P = 0 nearer zero."""
+    disc = ocv_v * ocv_v - 4.0 * resistance_ohm * power_w
+    if disc < 0.0:
+        raise ValueError(f"battery cannot deliver {power_w:.0f} W (maximum {ocv_v * ocv_v / (4 * resistance_ohm):.0f} W)")
+    return (ocv_v - math.sqrt(disc)) / (2.0 * resistance_ohm)
+
+
+def discharge_power_limit_w(ocv_v: float, r_ohm: float, v_min_v: float) -> float:
+    """P at the terminal voltage floor max(V_min, Voc/2): V (Voc - V) / R."""
+    v = max(v_min_v, 0.5 * ocv_v)
+    return v * (ocv_v - v) / r_ohm
+
+
+def charge_power_limit_w(ocv_v: float, r_ohm: float, v_max_v: float) -> float:
+    """Charging power (>= 0) that brings the terminal voltage to V_max: V_max (V_max - Voc) / R."""
+    return v_max_v * (v_max_v - ocv_v) / r_ohm
+
+
+class Battery:
+    """Inputs: terminal power demand (W, positive = discharge). Outputs: current, voltage, SOC,
+    the power limits (refreshed by `refresh_limits`) and energy accumulators for the ledger."""
+
+    __slots__ = ("p", "maps", "capacity_c", "_ocv", "_r_dis", "_r_chg", "_locate", "r_discharge_ohm",
+                 "r_charge_ohm", "soc", "current_a",
+                 "voltage_v", "power_w", "ocv_v", "discharge_limit_w", "charge_limit_w",
+                 "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j",
+                 "v_min_v", "v_max_v", "charge_throughput_ah")
+
+    def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None):
+        if not (isinstance(soc, (int, float)) and math.isfinite(soc) and 0.0 <= soc <= 1.0):
+            raise ParameterError("soc0", f"initial SOC must be a number in [0, 1], got {soc!r}")
+        self.maps = map_data or module_maps(p)
+        self.soc = float(soc)
+        self.current_a = self.power_w = 0.0
+        self.terminal_j = self.chemical_j = self.ohmic_loss_j = self.coulombic_loss_j = 0.0
+        self.charge_throughput_ah = 0.0
+        self.configure(p)
+
+    def configure(self, p: BatteryParams) -> None:
+        """Apply parameters (also live): slice the 2-D maps at the pack temperature once."""
+        self.p = p
+        n = p.module_count
+        soc_axis = self.maps["soc"]
+        temps = self.maps["temperature_c"]
+        slices = {}
+        for key, scale in (("ocv_v", n), ("r_discharge_ohm", n), ("r_charge_ohm", n)):
+            table = Table2D(soc_axis, temps, self.maps[key], name=f"battery.{key}")
+            slices[key] = Table1D(soc_axis, [scale * table(s, p.temperature_c) for s in soc_axis],
+                                  name=f"battery.{key}")
+        self._ocv, self._r_dis, self._r_chg = slices["ocv_v"], slices["r_discharge_ohm"], slices["r_charge_ohm"]
+        self._locate = self._ocv._locate  # the three slices share the SOC axis
+        self.capacity_c = p.capacity_ah * 3600.0
+        self.v_min_v = p.voltage_min_v_per_module * n
+        self.v_max_v = p.voltage_max_v_per_module * n
+        self._update_limits()
+
+    def _update_limits(self) -> None:
+        self._update_state_maps()
+        self.refresh_limits()
+
+    def _update_state_maps(self) -> None:
+        """Voc and both resistances at the present SOC (one axis lookup serves all three)."""
+        i, f = self._locate(self.soc)
+        y = self._ocv.ys
+        self.ocv_v = y[i] + f * (y[i + 1] - y[i])
+        y = self._r_dis.ys
+        self.r_discharge_ohm = y[i] + f * (y[i + 1] - y[i])
+        y = self._r_chg.ys
+        self.r_charge_ohm = y[i] + f * (y[i + 1] - y[i])
+
+    def refresh_limits(self) -> None:
+        """Publish the discharge and charge power limits, as a BMS does at its own rate."""
+        soc, ocv = self.soc, self.ocv_v
+        self.discharge_limit_w = discharge_power_limit_w(ocv, self.r_discharge_ohm, self.v_min_v) if soc > 0.0 else 0.0
+        self.charge_limit_w = charge_power_limit_w(ocv, self.r_charge_ohm, self.v_max_v) if soc < 1.0 else 0.0
+        if self.current_a == 0.0:
+            self.voltage_v = ocv
+
+    def stored_energy_j(self, soc: float) -> float:
+        """Chemical energy from empty, Q * integral_0^SOC Voc(s) ds (exact for piecewise-linear Voc)."""
+        xs, ys = self._ocv.xs, self._ocv.ys
+        total = 0.0
+        for i in range(len(xs) - 1):
+            a, b = xs[i], min(xs[i + 1], soc)
+            if b <= a:
+                break
+            va, vb = ys[i], self._ocv(b)
+            total += 0.5 * (va + vb) * (b - a)
+        return total * self.capacity_c
+
+    def step(self, power_w: float, dt_s: float) -> None:
+        soc = self.soc
+        ocv = self.ocv_v
+        r = self.r_discharge_ohm if power_w >= 0.0 else self.r_charge_ohm
+        current = rint_current_a(ocv, r, power_w)
+        stored_current = current if current >= 0.0 else current * self.p.coulombic_efficiency
+        soc -= stored_current * dt_s / self.capacity_c
+        self.soc = 0.0 if soc < 0.0 else 1.0 if soc > 1.0 else soc
+        self.current_a = current
+        self.power_w = power_w
+        self.voltage_v = ocv - r * current
+        self.terminal_j += power_w * dt_s
+        self.chemical_j += ocv * stored_current * dt_s
+        self.ohmic_loss_j += r * current * current * dt_s
+        if current < 0.0:
+            self.coulombic_loss_j -= ocv * current * (1.0 - self.p.coulombic_efficiency) * dt_s
+        self.charge_throughput_ah += abs(current) * dt_s / 3600.0
+        self._update_state_maps()

@@ -1,0 +1,113 @@
+"""Vehicle controller (VCU): pedals to torque, braking split, power split, working mode.
+
+Runs every `step_s` (a vehicle control unit's 10 ms) on the plant measurement of the last
+plant step, and writes the command record the plant reads.
+
+- Torque demand: T_a = L_a T_max,mot(w); brake demand F_b = L_b F_b,max at the wheels.
+- Braking split: regenerative share alpha(v) = F_regen / F_brake from a table over vehicle
+  speed (none at a standstill), then limited by the motor's generating torque, the power the
+  battery can take and a high-SOC cut-off; the friction brakes take exactly the rest.
+  A wheel force F needs a motor torque F r eta_g / i when regenerating (gear losses).
+- Power split: the strategy answers the APU power; the best-efficiency line turns it into
+  an engine torque and a shaft speed.
+- Working mode: "braking" while the brake demand is on and the car moves, otherwise
+  "hybrid" while the APU is asked to run, otherwise "electric".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..maps import Table1D
+from ..operating_line import OperatingLine
+from ..paramspec import require_increasing, require_same_length, spec
+from ..signals import ControlCommand, DriverOutput, PlantMeasurement
+from ..strategies.base import Strategy, StrategyInputs
+from .motor import Motor
+from .vehicle import VehicleParams
+
+STRATEGY_NAMES = ("thermostat", "power-follower", "ecms", "fuzzy")
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    step_s: float = spec(0.01, "s", "control period", gt=0, le=1)
+    strategy: str = spec("thermostat", "-", "energy-management strategy", choices=STRATEGY_NAMES)
+    regen_speed_kmh: tuple[float, ...] = spec((0.0, 16.1, 96.6, 300.0), "km/h", "speeds of the regen-share table", ge=0, le=1000, live=True)
+    regen_fraction: tuple[float, ...] = spec((0.0, 0.5, 0.8, 0.8), "-", "regenerative share alpha(v) of the brake demand", ge=0, le=1, live=True)
+    regen_soc_max: float = spec(0.95, "-", "no regeneration above this SOC", gt=0, le=1, live=True)
+    apu_power_max_w: float = spec(38000.0, "W", "electrical APU power limit", gt=0, le=1e6, live=True)
+
+    def check(self, section: str) -> None:
+        require_same_length(f"{section}.regen_fraction", self.regen_fraction, self.regen_speed_kmh, "regen_speed_kmh")
+        require_increasing(f"{section}.regen_speed_kmh", self.regen_speed_kmh)
+        if len(self.regen_speed_kmh) < 2:
+            raise ParameterError(f"{section}.regen_speed_kmh", "needs at least 2 points")
+        if self.regen_speed_kmh[0] != 0.0 or self.regen_fraction[0] != 0.0:
+            raise ParameterError(f"{section}.regen_fraction", "the table must start at 0 km/h with share 0 (no regen at standstill)")
+
+
+class VehicleController:
+    __slots__ = ("p", "vehicle", "motor", "line", "strategy", "regen_share", "cmd", "inputs",
+                 "accessory_power_w", "_to_motor_torque", "_to_wheel_force", "_wheel_torque_per_motor_torque")
+
+    def __init__(self, p: ControllerParams, vehicle: VehicleParams, motor: Motor, line: OperatingLine,
+                 strategy: Strategy, accessory_power_w: float):
+        self.p = p
+        self.vehicle = vehicle
+        self.motor = motor
+        self.line = line
+        self.strategy = strategy
+        self.accessory_power_w = accessory_power_w
+        self.regen_share = Table1D([v / 3.6 for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
+        ratio = vehicle.gear_ratio * vehicle.final_drive_ratio
+        self._to_motor_torque = vehicle.wheel_radius_m * vehicle.gear_efficiency / ratio
+        self._to_wheel_force = ratio / (vehicle.wheel_radius_m * vehicle.gear_efficiency)
+        self._wheel_torque_per_motor_torque = ratio * vehicle.gear_efficiency
+        self.cmd = ControlCommand()
+        self.inputs = StrategyInputs()
+
+    def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
+        p, cmd = self.p, self.cmd
+        speed = m.veh_spd_mps
+        w_mot = m.mot_spd_radps
+        brake_force = pedals.brake_pedal * self.vehicle.brake_force_max_n
+        if brake_force > 0.0:
+            share = self.regen_share(speed) if m.batt_soc < p.regen_soc_max else 0.0
+            regen_req_n = share * brake_force
+            torque = regen_req_n * self._to_motor_torque
+            if torque > -m.mot_trq_min_nm:
+                torque = -m.mot_trq_min_nm
+            absorb_w = m.batt_pwr_chg_max_w - m.gen_pwr_w + self.accessory_power_w
+            if w_mot > 0.0 and torque * w_mot > absorb_w:
+                torque = max(0.0, absorb_w) / w_mot
+            motor_torque = -torque
+            regen_force = torque * self._to_wheel_force
+            cmd.brk_frc_cmd_n = brake_force - regen_force
+            cmd.regen_frc_req_n = regen_req_n
+            cmd.dem_trq_nm = -brake_force * self.vehicle.wheel_radius_m
+        else:
+            motor_torque = pedals.accel_pedal * m.mot_trq_max_nm
+            cmd.brk_frc_cmd_n = 0.0
+            cmd.regen_frc_req_n = 0.0
+            cmd.dem_trq_nm = motor_torque * self._wheel_torque_per_motor_torque
+        cmd.mot_trq_cmd_nm = motor_torque
+        demand = self.motor.electrical_power_at(w_mot, motor_torque) + self.accessory_power_w if (motor_torque or w_mot) else self.accessory_power_w
+        cmd.dem_pwr_w = demand
+
+        u = self.inputs
+        u.time_s, u.dt_s, u.soc, u.demand_power_w, u.speed_mps = time_s, p.step_s, m.batt_soc, demand, speed
+        u.apu_power_max_w = min(p.apu_power_max_w, self.line.power_max_w)
+        u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
+        u.apu_power_w, u.engine_running = m.gen_pwr_w, m.eng_state in ("on", "idle")
+        apu = self.strategy.apu_power_w(u)
+        apu = 0.0 if apu < 0.0 else u.apu_power_max_w if apu > u.apu_power_max_w else apu
+        cmd.apu_pwr_cmd_w = apu
+        cmd.eng_on = apu > 0.0
+        if cmd.eng_on:
+            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = self.line.point(apu)
+        else:
+            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
+        cmd.mode = "braking" if brake_force > 0.0 and speed > 0.0 else "hybrid" if cmd.eng_on else "electric"
+        return cmd

@@ -1,0 +1,209 @@
+"""Spark-ignition engine of the APU.
+
+Effects modelled: steady torque from a 2-D map over (throttle command, speed) between the
+closed-throttle (motoring) curve and the full-load curve; fuel rate from a 2-D map over
+(torque, speed), fuel cut when the engine is off or motored; states off / cranking / idle /
+on. The shaft (engine + generator inertia) is integrated by the generator block, where the
+shaft equation J dw/dt = T_e - T_L - c w lives.
+
+Default maps come from physically based models calibrated to the headline figures of a
+1.0 L, 41 kW SI engine:
+- full-load torque: a parabola through the torque peak and the power peak;
+- friction mean effective pressure, Heywood, *Internal Combustion Engine Fundamentals*
+  (1988), eq. 13.15: fmep [kPa] = 97 + 15 (N/1000) + 5 (N/1000)^2, N in rpm; closed
+  throttle adds a pumping mep; torque = mep V_d / (4 pi) for a four-stroke;
+- fuel by the Willans line (Guzzella & Onder, *Introduction to Modeling and Control of IC
+  Engine Systems*, 2nd ed., sec. 2.2): P_fuel = (T_e + T_fric) w / eta_ind, with
+  eta_ind falling at low speed (heat loss) and full-load enrichment above a torque share.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..maps import Table1D, Table2D
+from ..paramspec import spec
+
+RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
+
+OFF, CRANKING, IDLE, ON = "off", "cranking", "idle", "on"
+STATES = (OFF, CRANKING, IDLE, ON)
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    displacement_l: float = spec(1.0, "L", "swept volume V_d", gt=0, le=20)
+    power_max_w: float = spec(41000.0, "W", "peak power", gt=0, le=1e6)
+    speed_at_power_max_radps: float = spec(596.9, "rad/s", "speed of peak power (also the maximum speed)", gt=0, le=2000)
+    torque_peak_nm: float = spec(81.0, "Nm", "peak full-load torque", gt=0, le=5000)
+    speed_at_torque_peak_radps: float = spec(364.0, "rad/s", "speed of peak torque", gt=0, le=2000)
+    idle_speed_radps: float = spec(104.5, "rad/s", "idle speed; the engine fires above it", gt=0, le=500)
+    inertia_kg_m2: float = spec(0.1, "kg m^2", "crankshaft and flywheel inertia", gt=0, le=50)
+    indicated_efficiency: float = spec(0.448, "-", "Willans slope: indicated efficiency at high speed", gt=0, le=0.7)
+    heat_loss_speed_radps: float = spec(25.0, "rad/s", "speed scale of the low-speed efficiency loss w/(w + w_h)", ge=0, le=1000)
+    enrichment_start_fraction: float = spec(0.85, "-", "share of full-load torque above which the mixture enriches", gt=0, le=1)
+    enrichment_fuel_gain: float = spec(0.25, "-", "extra fuel share at full load from enrichment", ge=0, le=2)
+    friction_mep_kpa: tuple[float, ...] = spec((97.0, 15.0, 5.0), "kPa", "fmep = a + b (N/1000) + c (N/1000)^2, N in rpm", ge=0, le=2000)
+    closed_throttle_pumping_mep_kpa: float = spec(70.0, "kPa", "pumping mep added at closed throttle", ge=0, le=200)
+    fuel_lhv_j_per_g: float = spec(42600.0, "J/g", "fuel lower heating value (gasoline)", gt=0, le=150000)
+    fuel_density_g_per_l: float = spec(749.0, "g/L", "fuel density (gasoline)", gt=0, le=2000)
+    map_file: str = spec("", "path", "optional measured maps (JSON: speed_radps, torque_nm, fuel_g_per_s, max_torque_nm)")
+
+    def check(self, section: str) -> None:
+        if len(self.friction_mep_kpa) != 3:
+            raise ParameterError(f"{section}.friction_mep_kpa", "needs three coefficients [a, b, c]")
+        if self.speed_at_torque_peak_radps >= self.speed_at_power_max_radps:
+            raise ParameterError(f"{section}.speed_at_torque_peak_radps", "must be below speed_at_power_max_radps")
+        if self.idle_speed_radps >= self.speed_at_torque_peak_radps:
+            raise ParameterError(f"{section}.idle_speed_radps", "must be below speed_at_torque_peak_radps")
+        if self.power_max_w / self.speed_at_power_max_radps > self.torque_peak_nm:
+            raise ParameterError(f"{section}.power_max_w", "implies more torque at peak power than torque_peak_nm")
+
+
+def mep_to_torque_nm(mep_kpa: float, displacement_l: float) -> float:
+    """Four-stroke torque from mean effective pressure: T = mep V_d / (4 pi) (Heywood eq. 2.19)."""
+    return mep_kpa * 1e3 * displacement_l * 1e-3 / (4.0 * math.pi)
+
+
+def friction_torque_nm(p: EngineParams, speed_radps: float) -> float:
+    """Friction torque from Heywood's fmep correlation (eq. 13.15)."""
+    krpm = speed_radps * RPM_PER_RADPS / 1000.0
+    a, b, c = p.friction_mep_kpa
+    return mep_to_torque_nm(a + b * krpm + c * krpm * krpm, p.displacement_l)
+
+
+def closed_throttle_torque_nm(p: EngineParams, speed_radps: float) -> float:
+    """Motoring torque (negative): friction plus closed-throttle pumping."""
+    return -(friction_torque_nm(p, speed_radps) + mep_to_torque_nm(p.closed_throttle_pumping_mep_kpa, p.displacement_l))
+
+
+def full_load_torque_nm(p: EngineParams, speed_radps: float) -> float:
+    """Parabola with its vertex at the torque peak, passing through the power peak."""
+    t_at_pmax = p.power_max_w / p.speed_at_power_max_radps
+    k = (p.torque_peak_nm - t_at_pmax) / (p.speed_at_power_max_radps - p.speed_at_torque_peak_radps) ** 2
+    return p.torque_peak_nm - k * (speed_radps - p.speed_at_torque_peak_radps) ** 2
+
+
+def willans_fuel_rate_g_per_s(p: EngineParams, torque_nm: float, speed_radps: float) -> float:
+    """Willans line: fuel power = (T + T_fric) w / eta_ind(w), times the enrichment factor.
+
+    Zero when the engine is motored (T at or below the friction torque): fuel cut.
+    """
+    friction = friction_torque_nm(p, speed_radps)
+    indicated_nm = torque_nm + friction
+    if indicated_nm <= 0.0 or speed_radps <= 0.0:
+        return 0.0
+    eta = p.indicated_efficiency * speed_radps / (speed_radps + p.heat_loss_speed_radps)
+    share = torque_nm / full_load_torque_nm(p, speed_radps)
+    enrich = 1.0
+    if share > p.enrichment_start_fraction:
+        enrich += p.enrichment_fuel_gain * (share - p.enrichment_start_fraction) / (1.0 - p.enrichment_start_fraction)
+    return indicated_nm * speed_radps / eta * enrich / p.fuel_lhv_j_per_g
+
+
+def default_maps(p: EngineParams) -> dict:
+    """Full-load curve and fuel map on a (speed, torque) grid from the parametric models."""
+    speeds = [p.idle_speed_radps + (p.speed_at_power_max_radps - p.idle_speed_radps) * i / 24 for i in range(25)]
+    torques = [p.torque_peak_nm * i / 30 for i in range(31)]
+    fuel = [[willans_fuel_rate_g_per_s(p, t, w) for t in torques] for w in speeds]
+    return {"speed_radps": speeds, "torque_nm": torques, "fuel_g_per_s": fuel,
+            "max_torque_nm": [full_load_torque_nm(p, w) for w in speeds]}
+
+
+class Engine:
+    """Inputs: on/off request, torque command, shaft speed. Outputs: brake torque, fuel rate,
+    state; fuel energy and losses for the ledger."""
+
+    __slots__ = ("p", "maps", "torque_map", "fuel_map", "_min_curve", "_max_curve", "_locate_speed", "state", "_speed_for_display",
+                 "torque_nm", "fuel_rate_g_per_s", "fuel_g", "fuel_j", "brake_work_j", "starts")
+
+    COMMANDS = tuple(i / 10 for i in range(11))
+
+    def __init__(self, p: EngineParams, map_data: dict | None = None):
+        self.p = p
+        self.maps = map_data or default_maps(p)
+        speeds = self.maps["speed_radps"]
+        self.fuel_map = Table2D(speeds, self.maps["torque_nm"], self.maps["fuel_g_per_s"], name="engine.fuel_map")
+        full = self.maps["max_torque_nm"]
+        if len(full) != len(speeds):
+            raise ParameterError("engine.max_torque_nm", f"has {len(full)} values, the speed axis has {len(speeds)}")
+        ct = [closed_throttle_torque_nm(p, w) for w in speeds]
+        self.torque_map = Table2D(speeds, self.COMMANDS,
+                                  [[c + u * (f - c) for u in self.COMMANDS] for c, f in zip(ct, full)],
+                                  name="engine.torque_map")
+        self._min_curve = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle")
+        self._max_curve = Table1D(speeds, [row[-1] for row in self.torque_map.z], name="engine.full_load")
+        self._locate_speed = self._min_curve._locate
+        self.state = OFF
+        self._speed_for_display = 0.0
+        self.torque_nm = self.fuel_rate_g_per_s = 0.0
+        self.fuel_g = self.fuel_j = self.brake_work_j = 0.0
+        self.starts = 0
+
+    def max_torque_nm(self, speed_radps: float) -> float:
+        return self._max_curve(speed_radps)
+
+    @property
+    def throttle(self) -> float:
+        """The command that gives the present torque (for display; the ECU's inverse map)."""
+        return self.throttle_for_torque(self.torque_nm, self._speed_for_display) if self.state in (ON, IDLE) else 0.0
+
+    def throttle_for_torque(self, torque_nm: float, speed_radps: float) -> float:
+        """Invert the torque map at this speed (it rises with the command): the throttle in
+        [0, 1] that gives `torque_nm`, saturating at the ends."""
+        column = self.torque_map.column_at(speed_radps)
+        if torque_nm <= column[0]:
+            return 0.0
+        cmds = self.COMMANDS
+        for k in range(1, len(column)):
+            if torque_nm <= column[k]:
+                t0, t1 = column[k - 1], column[k]
+                return cmds[k - 1] + (cmds[k] - cmds[k - 1]) * (torque_nm - t0) / (t1 - t0)
+        return 1.0
+
+    def update(self, on_request: bool, torque_cmd_nm: float, speed_radps: float) -> float:
+        """Advance the state machine and return the brake torque at this speed."""
+        state = self.state
+        if not on_request:
+            state = OFF
+        elif state == OFF:
+            state = CRANKING
+            self.starts += 1
+        if state == CRANKING and speed_radps >= self.p.idle_speed_radps:
+            state = ON
+        if state in (ON, IDLE):
+            state = IDLE if torque_cmd_nm <= 0.0 else ON
+            if speed_radps < 0.5 * self.p.idle_speed_radps:
+                state = CRANKING  # stalled: the generator has to crank it again
+        self.state = state
+        firing = state in (ON, IDLE)
+        # The ECU inverts the torque map at this speed; the map rises with the command, so
+        # inverting and then reading it back is the command clamped between its end curves.
+        i, f = self._locate_speed(speed_radps)
+        y = self._min_curve.ys
+        low = y[i] + f * (y[i + 1] - y[i])
+        if firing:
+            y = self._max_curve.ys
+            high = y[i] + f * (y[i + 1] - y[i])
+            torque = high if torque_cmd_nm > high else low if torque_cmd_nm < low else torque_cmd_nm
+        else:
+            torque = low
+        self._speed_for_display = speed_radps
+        self.torque_nm = torque
+        # overrun (negative torque) cuts the fuel, as an engine ECU does
+        self.fuel_rate_g_per_s = self.fuel_map(speed_radps, torque) if firing and torque >= 0.0 else 0.0
+        return torque
+
+    def book(self, torque_nm: float, speed_mean_radps: float, dt_s: float) -> None:
+        """Book fuel and shaft work for the step (torque may be the holding torque at rest)."""
+        self.torque_nm = torque_nm
+        fuel = self.fuel_rate_g_per_s * dt_s
+        self.fuel_g += fuel
+        self.fuel_j += fuel * self.p.fuel_lhv_j_per_g
+        self.brake_work_j += torque_nm * speed_mean_radps * dt_s
+
+    def efficiency(self, torque_nm: float, speed_radps: float) -> float:
+        fuel = self.fuel_map(speed_radps, torque_nm)
+        return torque_nm * speed_radps / (fuel * self.p.fuel_lhv_j_per_g) if fuel > 0 else 0.0

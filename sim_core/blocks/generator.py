@@ -1,0 +1,115 @@
+"""Generator on the engine shaft, its speed controller, and the shaft dynamics of the APU.
+
+Effects modelled: the common shaft of engine and generator,
+    J dw/dt = T_e - T_L - c w            (J = J_engine + J_generator)
+generator electrical power from a 2-D efficiency map over (speed, torque), torque and
+current limits, cranking the engine as a starter motor, and a speed controller that
+holds the shaft at the speed the vehicle controller asks for (the engine supplies the
+torque, the generator's load torque sets the speed).
+
+Sources: the shaft equation is Newton's second law for rotation (the reference SHEV model,
+J dw/dt = T_e - T_L - c w); the speed loop is a proportional controller with torque
+feedforward, T_L = T_e,est - c w + J k (w - w_ref), which gives first-order speed dynamics
+with time constant 1/k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..integrate import step_nonnegative
+from ..maps import Table2D
+from ..paramspec import spec
+
+
+@dataclass(frozen=True)
+class GeneratorParams:
+    torque_max_nm: float = spec(102.3, "Nm", "maximum torque (generating and motoring)", gt=0, le=5000)
+    speed_max_radps: float = spec(733.0, "rad/s", "maximum speed", gt=0, le=3000)
+    inertia_kg_m2: float = spec(0.01, "kg m^2", "rotor inertia", ge=0, le=50)
+    viscous_damping_nm_s: float = spec(0.002, "Nm s/rad", "viscous friction coefficient c of the shaft", ge=0, le=1)
+    efficiency: float = spec(0.95, "-", "constant efficiency of the default map (both directions)", gt=0, le=1)
+    current_max_a: float = spec(480.0, "A", "inverter current limit on the DC side", gt=0, le=5000)
+    crank_torque_nm: float = spec(40.0, "Nm", "torque the generator applies to crank the engine", gt=0, le=1000)
+    speed_loop_rate_per_s: float = spec(8.0, "1/s", "speed-loop gain k (1/time constant)", gt=0, le=200)
+    map_file: str = spec("", "path", "optional measured efficiency map (JSON: speed_radps, torque_nm, efficiency)")
+
+
+def default_efficiency_map(p: GeneratorParams) -> dict:
+    speeds = [p.speed_max_radps * i / 10 for i in range(11)]
+    torques = [p.torque_max_nm * i / 10 for i in range(11)]
+    return {"speed_radps": speeds, "torque_nm": torques,
+            "efficiency": [[p.efficiency for _ in torques] for _ in speeds]}
+
+
+def electrical_power_w(mech_power_w: float, efficiency: float) -> float:
+    """Generating (mechanical power in > 0): P_el = eta P_m; motoring: P_el = P_m / eta (< 0)."""
+    return mech_power_w * efficiency if mech_power_w >= 0.0 else mech_power_w / efficiency
+
+
+class GeneratorShaft:
+    """Inputs: engine torque, engine state, speed request, bus power the generator may
+    deliver. Outputs: shaft speed, load torque, electrical power (positive = into the bus)."""
+
+    __slots__ = ("p", "eff_map", "inertia_kg_m2", "speed_radps", "load_torque_nm", "electrical_power_w",
+                 "loss_w", "mechanical_j", "electrical_j", "loss_j", "damping_j", "_eff")
+
+    def __init__(self, p: GeneratorParams, engine_inertia_kg_m2: float, map_data: dict | None = None):
+        data = map_data or default_efficiency_map(p)
+        for i, row in enumerate(data["efficiency"]):
+            for j, e in enumerate(row):
+                if not 0.0 < float(e) <= 1.0:
+                    raise ParameterError(f"generator.map_file: efficiency[{i}][{j}]", f"must be in (0, 1], got {e}")
+        self.eff_map = Table2D(data["speed_radps"], data["torque_nm"], data["efficiency"], name="generator.efficiency")
+        self.p = p
+        self.inertia_kg_m2 = engine_inertia_kg_m2 + p.inertia_kg_m2
+        self.speed_radps = 0.0
+        self.load_torque_nm = self.electrical_power_w = self.loss_w = 0.0
+        self.mechanical_j = self.electrical_j = self.loss_j = self.damping_j = 0.0
+        self._eff = p.efficiency
+
+    def kinetic_energy_j(self) -> float:
+        return 0.5 * self.inertia_kg_m2 * self.speed_radps * self.speed_radps
+
+    def load_torque_for(self, engine_torque_nm: float, engine_firing: bool, cranking: bool,
+                        speed_ref_radps: float, power_out_max_w: float) -> float:
+        """Speed controller: the load torque that pulls the shaft towards the requested speed."""
+        p = self.p
+        w = self.speed_radps
+        if cranking:
+            self._eff = self.eff_map(w, p.crank_torque_nm)
+            return -p.crank_torque_nm
+        if not engine_firing:
+            return 0.0
+        torque = engine_torque_nm - p.viscous_damping_nm_s * w + self.inertia_kg_m2 * p.speed_loop_rate_per_s * (w - speed_ref_radps)
+        if torque < 0.0:
+            torque = 0.0  # never motor a running engine: let it accelerate on its own torque
+        elif torque > p.torque_max_nm:
+            torque = p.torque_max_nm
+        eff = self._eff = self.eff_map(w, torque)
+        if w > 0.0 and torque * w * eff > power_out_max_w:
+            torque = max(0.0, power_out_max_w) / (w * eff)
+        return torque
+
+    def step(self, engine_torque_nm: float, load_torque_nm: float, dt_s: float) -> float:
+        """Integrate the shaft one step at the load torque `load_torque_for` just chose (its
+        efficiency is reused); returns the engine torque actually applied (the engine's
+        friction holds the shaft at rest instead of turning it backwards)."""
+        w0 = self.speed_radps
+        damping = self.p.viscous_damping_nm_s * w0
+        w1, alpha = step_nonnegative(w0, (engine_torque_nm - load_torque_nm - damping) / self.inertia_kg_m2, dt_s)
+        if w1 == 0.0:
+            engine_torque_nm = self.inertia_kg_m2 * alpha + load_torque_nm + damping
+        w_mean = 0.5 * (w0 + w1)
+        mech = load_torque_nm * w_mean
+        power = electrical_power_w(mech, self._eff) if mech else 0.0
+        self.speed_radps = w1
+        self.load_torque_nm = load_torque_nm
+        self.electrical_power_w = power
+        self.loss_w = mech - power
+        self.mechanical_j += mech * dt_s
+        self.electrical_j += power * dt_s
+        self.loss_j += (mech - power) * dt_s
+        self.damping_j += damping * w_mean * dt_s
+        return engine_torque_nm

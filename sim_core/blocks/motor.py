@@ -1,0 +1,164 @@
+"""Traction motor with its inverter: motoring and regenerating.
+
+Effects modelled: torque envelope (constant torque up to base speed, constant power above),
+losses from a 2-D map over (speed, torque) for both signs of torque, the inverter's current
+limit at the present bus voltage, rotor inertia (booked in the vehicle's rotating mass).
+
+Electrical power: P_el = T w + P_loss(w, T) (positive = drawn from the bus).
+The default loss map comes from the loss model of Guzzella & Sciarretta, *Vehicle Propulsion
+Systems*, 3rd ed., sec. 4.3: P_loss = k_cu T^2 + k_fe w + k_w w^3 + P_0 (copper, iron,
+windage, constant); measured efficiency maps load from a file instead (`map_file`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..maps import Table2D
+from ..paramspec import spec
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    torque_max_nm: float = spec(271.0, "Nm", "peak torque up to base speed (both motoring and generating)", gt=0, le=5000)
+    power_max_w: float = spec(75000.0, "W", "peak mechanical power above base speed", gt=0, le=1e6)
+    speed_max_radps: float = spec(1047.2, "rad/s", "maximum rotor speed", gt=0, le=3000)
+    inertia_kg_m2: float = spec(0.05, "kg m^2", "rotor inertia", ge=0, le=10)
+    current_max_a: float = spec(480.0, "A", "inverter current limit on the DC side", gt=0, le=5000)
+    copper_loss_w_per_nm2: float = spec(0.15, "W/Nm^2", "loss model: copper loss coefficient k_cu", ge=0, le=100)
+    iron_loss_w_per_radps: float = spec(4.5, "W/(rad/s)", "loss model: iron loss coefficient k_fe", ge=0, le=100)
+    windage_loss_w_per_radps3: float = spec(1.5e-6, "W/(rad/s)^3", "loss model: windage coefficient k_w", ge=0, le=1)
+    constant_loss_w: float = spec(300.0, "W", "loss model: constant (inverter, excitation) loss P_0", ge=0, le=20000)
+    map_file: str = spec("", "path", "optional measured map (JSON: speed_radps, torque_nm, efficiency); replaces the loss model")
+
+    def check(self, section: str) -> None:
+        if self.power_max_w > self.torque_max_nm * self.speed_max_radps:
+            raise ParameterError(f"{section}.power_max_w",
+                                 "exceeds torque_max_nm x speed_max_radps: the envelope would be torque-limited everywhere")
+
+
+def max_torque_nm(p: MotorParams, speed_radps: float) -> float:
+    """Torque envelope T_max(w) = min(T_peak, P_max / w) (constant torque, then constant power)."""
+    if speed_radps <= 0.0:
+        return p.torque_max_nm
+    limit = p.power_max_w / speed_radps
+    return limit if limit < p.torque_max_nm else p.torque_max_nm
+
+
+def loss_model_w(p: MotorParams, speed_radps: float, torque_nm: float) -> float:
+    """P_loss = k_cu T^2 + k_fe |w| + k_w |w|^3 + P_0 (Guzzella & Sciarretta sec. 4.3)."""
+    w = abs(speed_radps)
+    return (p.copper_loss_w_per_nm2 * torque_nm * torque_nm + p.iron_loss_w_per_radps * w
+            + p.windage_loss_w_per_radps3 * w ** 3 + p.constant_loss_w)
+
+
+def loss_from_efficiency_w(speed_radps: float, torque_nm: float, efficiency: float) -> float:
+    """Loss implied by an efficiency map: |P|(1/eta - 1) motoring, |P|(1 - eta) generating."""
+    mech = abs(speed_radps * torque_nm)
+    return mech * (1.0 / efficiency - 1.0) if torque_nm >= 0.0 else mech * (1.0 - efficiency)
+
+
+def build_loss_map(p: MotorParams, map_data: dict | None = None) -> Table2D:
+    """Loss map over (speed, torque). From a measured efficiency map, the zero-speed row takes
+    the losses of the first positive-speed row (an efficiency says nothing at w = 0)."""
+    if map_data is None:
+        speeds = [p.speed_max_radps * i / 20 for i in range(21)]
+        torques = [p.torque_max_nm * (i - 20) / 20 for i in range(41)]
+        z = [[loss_model_w(p, w, t) for t in torques] for w in speeds]
+        return Table2D(speeds, torques, z, name="motor.loss_map")
+    speeds, torques, eff = map_data["speed_radps"], map_data["torque_nm"], map_data["efficiency"]
+    for i, row in enumerate(eff):
+        for j, e in enumerate(row):
+            if not 0.0 < float(e) <= 1.0:
+                raise ParameterError(f"motor.map_file: efficiency[{i}][{j}]", f"must be in (0, 1], got {e}")
+    rows = []
+    for i, w in enumerate(speeds):
+        src = i if w > 0 else next((k for k, s in enumerate(speeds) if s > 0), i)
+        ws = speeds[src]
+        rows.append([loss_from_efficiency_w(ws, t, eff[src][j]) if t != 0 else 0.0
+                     for j, t in enumerate(torques)])
+    return Table2D(speeds, torques, rows, name="motor.map_file")
+
+
+class Motor:
+    """Inputs: torque command, shaft speed, bus voltage and the bus power available.
+    Outputs: delivered torque and electrical power; energy accumulators for the ledger."""
+
+    __slots__ = ("p", "loss_map", "torque_nm", "speed_radps", "electrical_power_w", "loss_w",
+                 "mechanical_j", "electrical_j", "loss_j", "regen_j", "limited_by", "_checked")
+
+    def __init__(self, p: MotorParams, map_data: dict | None = None):
+        self.p = p
+        self.loss_map = build_loss_map(p, map_data)
+        self.torque_nm = self.speed_radps = self.electrical_power_w = self.loss_w = 0.0
+        self.mechanical_j = self.electrical_j = self.loss_j = self.regen_j = 0.0
+        self.limited_by = ""
+        self._checked = (None, None, 0.0)  # (speed, torque, loss) of the last limit check
+
+    def torque_limits_nm(self, speed_radps: float) -> tuple[float, float]:
+        """(max generating torque <= 0, max motoring torque >= 0) at this speed."""
+        t = max_torque_nm(self.p, speed_radps)
+        return -t, t
+
+    def electrical_power_at(self, speed_radps: float, torque_nm: float) -> float:
+        return torque_nm * speed_radps + self.loss_map(speed_radps, torque_nm)
+
+    def limit_torque_nm(self, torque_cmd_nm: float, speed_radps: float, bus_voltage_v: float,
+                        drive_power_avail_w: float, regen_power_avail_w: float) -> float:
+        """Clamp a torque command to the envelope, the inverter current limit at the present
+        bus voltage and the power the bus can supply (motoring) or absorb (regenerating)."""
+        p = self.p
+        hi = p.power_max_w / speed_radps if speed_radps > 0.0 else p.torque_max_nm
+        if hi > p.torque_max_nm:
+            hi = p.torque_max_nm
+        torque = hi if torque_cmd_nm > hi else -hi if torque_cmd_nm < -hi else torque_cmd_nm
+        self.limited_by = "torque" if torque != torque_cmd_nm else ""
+        current_power_w = bus_voltage_v * p.current_max_a
+        if torque > 0.0:
+            cap = min(current_power_w, drive_power_avail_w)
+            if cap <= 0.0:
+                self.limited_by = "bus"
+                return 0.0
+            for _ in range(3):
+                loss = self.loss_map(speed_radps, torque)
+                self._checked = (speed_radps, torque, loss)
+                power = torque * speed_radps + loss
+                if power <= cap:
+                    break
+                torque *= cap / power
+                self.limited_by = "current" if cap == current_power_w else "bus"
+        elif torque < 0.0 and speed_radps > 0.0:
+            cap = min(current_power_w, regen_power_avail_w)
+            if cap <= 0.0:
+                self.limited_by = "bus"
+                return 0.0
+            for _ in range(3):
+                loss = self.loss_map(speed_radps, torque)
+                self._checked = (speed_radps, torque, loss)
+                power = -(torque * speed_radps + loss)
+                if power <= cap:
+                    break
+                torque *= cap / power
+                self.limited_by = "current" if cap == current_power_w else "bus"
+        elif torque < 0.0:
+            torque = 0.0  # no regenerative torque at standstill
+        return torque
+
+    def deliver(self, torque_nm: float, speed_start_radps: float, speed_mean_radps: float, dt_s: float) -> float:
+        """Book one step at a delivered torque; returns the electrical power drawn from the bus."""
+        w_checked, t_checked, loss = self._checked
+        if w_checked != speed_start_radps or t_checked != torque_nm:
+            loss = self.loss_map(speed_start_radps, torque_nm) if (torque_nm != 0.0 or speed_start_radps > 0.0) else 0.0
+        mech = torque_nm * speed_mean_radps
+        power = mech + loss
+        self.torque_nm = torque_nm
+        self.speed_radps = speed_start_radps
+        self.electrical_power_w = power
+        self.loss_w = loss
+        self.mechanical_j += mech * dt_s
+        self.electrical_j += power * dt_s
+        self.loss_j += loss * dt_s
+        if power < 0.0:
+            self.regen_j -= power * dt_s
+        return power

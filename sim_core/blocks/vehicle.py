@@ -1,0 +1,145 @@
+"""Vehicle body: longitudinal dynamics with grade, rotating masses, wheel and friction brakes.
+
+Effects modelled: rolling resistance, aerodynamic drag, grade, inertia of the car and of
+the rotating parts (wheels, motor rotor through the gear), friction brakes, a single-ratio
+gear with final drive and a constant mesh efficiency. The car never rolls backwards.
+
+Source: the longitudinal equation of motion (Guzzella & Sciarretta, *Vehicle Propulsion
+Systems*, 3rd ed., eq. 2.1-2.15; Ehsani et al., *Modern Electric, Hybrid Electric and Fuel
+Cell Vehicles*, eq. 2.1-2.22):
+
+    F_t = f m g cos(th) + 0.5 rho Cd A v^2 + m g sin(th) + delta m dv/dt
+
+How a step advances the speed: the forces are evaluated at the speed at the start of the
+step, v1 = v0 + a dt (explicit Euler) and the distance advances by the trapezoid
+ds = (v0 + v1)/2 dt. With that pair, 0.5 delta m (v1^2 - v0^2) = (sum of forces) * ds holds
+exactly, so every force's work is booked as F * ds and the energy ledger closes to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..integrate import step_nonnegative
+from ..paramspec import spec
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass_kg: float = spec(1373.0, "kg", "test mass: glider, powertrain, battery, cargo", gt=0, le=60000, live=True)
+    drag_coefficient: float = spec(0.335, "-", "aerodynamic drag coefficient Cd", ge=0, le=3, live=True)
+    frontal_area_m2: float = spec(2.0, "m^2", "frontal area A", gt=0, le=15)
+    rolling_coefficient: float = spec(0.009, "-", "rolling resistance coefficient f", ge=0, le=0.1, live=True)
+    air_density_kg_m3: float = spec(1.2, "kg/m^3", "air density rho", gt=0, le=2)
+    gravity_mps2: float = spec(9.81, "m/s^2", "gravitational acceleration g", gt=0, le=20)
+    wheel_radius_m: float = spec(0.282, "m", "rolling radius of the driven wheels", gt=0.05, le=1.5)
+    wheel_inertia_kg_m2: float = spec(3.26, "kg m^2", "inertia of all wheels together", ge=0, le=200)
+    gear_ratio: float = spec(6.673, "-", "single-speed gear ratio, motor to final drive", gt=0, le=40)
+    final_drive_ratio: float = spec(1.0, "-", "final-drive ratio", gt=0, le=20)
+    gear_efficiency: float = spec(0.97, "-", "mesh efficiency of gear and final drive, both directions", gt=0.5, le=1)
+    brake_force_max_n: float = spec(12000.0, "N", "friction brake force at full brake pedal (all wheels)", gt=0, le=500000)
+    accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True)
+    grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True)
+
+
+class VehicleBody:
+    """Longitudinal dynamics. Inputs each step: motor shaft torque and friction-brake force."""
+
+    __slots__ = ("p", "motor_inertia_kg_m2", "equivalent_mass_kg", "overall_ratio",
+                 "speed_mps", "distance_m", "accel_mps2", "wheel_force_n", "brake_force_n",
+                 "aero_force_n", "rolling_force_n", "grade_force_n",
+                 "wheel_work_j", "aero_j", "rolling_j", "grade_j", "friction_brake_j",
+                 "gear_loss_j", "distance_step_m", "_cos_sin")
+
+    def __init__(self, p: VehicleParams, motor_inertia_kg_m2: float):
+        self.p = p
+        self.motor_inertia_kg_m2 = motor_inertia_kg_m2
+        self.overall_ratio = p.gear_ratio * p.final_drive_ratio
+        self.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
+            p.wheel_inertia_kg_m2, motor_inertia_kg_m2, self.overall_ratio, p.wheel_radius_m)
+        self.speed_mps = 0.0
+        self.distance_m = 0.0
+        self.accel_mps2 = 0.0
+        self.wheel_force_n = self.brake_force_n = 0.0
+        self.aero_force_n = self.rolling_force_n = self.grade_force_n = 0.0
+        self.wheel_work_j = self.aero_j = self.rolling_j = self.grade_j = 0.0
+        self.friction_brake_j = self.gear_loss_j = 0.0
+        self.distance_step_m = 0.0
+        self._cos_sin = (None, 1.0, 0.0)
+
+    @property
+    def rotating_mass_factor(self) -> float:
+        """delta = m_eq / m (Guzzella & Sciarretta eq. 2.14)."""
+        return self.equivalent_mass_kg / self.p.mass_kg
+
+    def motor_speed_radps(self, speed_mps: float) -> float:
+        return speed_mps * self.overall_ratio / self.p.wheel_radius_m
+
+    def kinetic_energy_j(self) -> float:
+        """0.5 delta m v^2: translation plus wheels and rotor."""
+        return 0.5 * self.equivalent_mass_kg * self.speed_mps * self.speed_mps
+
+    def step(self, motor_torque_nm: float, brake_force_cmd_n: float, grade_pct: float, dt_s: float) -> None:
+        p = self.p
+        cached = self._cos_sin
+        if cached[0] != grade_pct:
+            theta = math.atan((grade_pct + p.grade_offset_pct) / 100.0)
+            cached = self._cos_sin = (grade_pct, math.cos(theta), math.sin(theta))
+        _, cos_th, sin_th = cached
+        v0 = self.speed_mps
+        mg = p.mass_kg * p.gravity_mps2
+        shaft_force = motor_torque_nm * self.overall_ratio / p.wheel_radius_m
+        wheel_force = wheel_force_from_shaft_n(shaft_force, p.gear_efficiency)
+        moving = v0 > 0.0
+        rolling = p.rolling_coefficient * mg * cos_th if (moving or wheel_force > 0.0) else 0.0
+        aero = aero_drag_n(v0, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2)
+        grade = mg * sin_th
+        brake = brake_force_cmd_n if brake_force_cmd_n > 0.0 else 0.0
+        net = wheel_force - brake - rolling - aero - grade
+        v1, accel = step_nonnegative(v0, net / self.equivalent_mass_kg, dt_s)
+        if v1 == 0.0:
+            # The car stops within the step and is held: the brakes (or static friction) take
+            # whatever force is needed to end the step at rest instead of rolling back.
+            brake -= self.equivalent_mass_kg * accel - net
+        ds = 0.5 * (v0 + v1) * dt_s
+        self.speed_mps = v1
+        self.accel_mps2 = accel
+        self.distance_m += ds
+        self.distance_step_m = ds
+        self.wheel_force_n = wheel_force
+        self.brake_force_n = brake
+        self.aero_force_n = aero
+        self.rolling_force_n = rolling
+        self.grade_force_n = grade
+        self.wheel_work_j += wheel_force * ds
+        self.gear_loss_j += (shaft_force - wheel_force) * ds
+        self.aero_j += aero * ds
+        self.rolling_j += rolling * ds
+        self.grade_j += grade * ds
+        self.friction_brake_j += brake * ds
+
+
+def rotating_mass_kg(wheel_inertia_kg_m2: float, motor_inertia_kg_m2: float,
+                     overall_ratio: float, wheel_radius_m: float) -> float:
+    """Mass equivalent of the rotating parts, (J_w + J_m i^2) / r^2 (Guzzella & Sciarretta eq. 2.14)."""
+    return (wheel_inertia_kg_m2 + motor_inertia_kg_m2 * overall_ratio ** 2) / wheel_radius_m ** 2
+
+
+def aero_drag_n(speed_mps: float, air_density_kg_m3: float, drag_coefficient: float, frontal_area_m2: float) -> float:
+    """F_a = 0.5 rho Cd A v^2 (Guzzella & Sciarretta eq. 2.5)."""
+    return 0.5 * air_density_kg_m3 * drag_coefficient * frontal_area_m2 * speed_mps * speed_mps
+
+
+def wheel_force_from_shaft_n(shaft_force_n: float, gear_efficiency: float) -> float:
+    """Gear losses always reduce the power that arrives: x eta when driving, / eta when braking."""
+    return shaft_force_n * gear_efficiency if shaft_force_n >= 0.0 else shaft_force_n / gear_efficiency
+
+
+def road_load_power_w(p: VehicleParams, speed_mps: float, grade_pct: float = 0.0) -> float:
+    """Steady road-load power (f m g cos th + 0.5 rho Cd A v^2 + m g sin th) v at constant speed."""
+    theta = math.atan(grade_pct / 100.0)
+    mg = p.mass_kg * p.gravity_mps2
+    force = (p.rolling_coefficient * mg * math.cos(theta) + mg * math.sin(theta)
+             + aero_drag_n(speed_mps, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2))
+    return force * speed_mps

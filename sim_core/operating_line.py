@@ -1,0 +1,69 @@
+"""Best-efficiency operating line of the engine-generator set (APU).
+
+For each electrical output power P_el the line gives the shaft speed and engine torque that
+burn the least fuel: minimise fuel_rate(T_e, w) over w subject to T_e w eta_g(w, T_e) = P_el,
+T_e <= T_max(w), T_e <= T_gen,max. The speed is then made non-decreasing in power so the
+set never slows down when asked for more (ADVISOR's series control locus is built the same
+way: best efficiency per power level).
+"""
+
+from __future__ import annotations
+
+from .blocks.engine import Engine
+from .blocks.generator import GeneratorShaft
+from .maps import Table1D
+
+
+class OperatingLine:
+    """P_el -> (speed, engine torque, fuel rate), tabulated once per set of maps."""
+
+    __slots__ = ("power_max_w", "speed", "torque", "fuel", "powers_w")
+
+    def __init__(self, engine: Engine, generator: GeneratorShaft, points: int = 41, speed_points: int = 120):
+        speeds = engine.fuel_map.xs
+        w_lo, w_hi = speeds[0], min(speeds[-1], generator.p.speed_max_radps)
+        grid = [w_lo + (w_hi - w_lo) * k / (speed_points - 1) for k in range(speed_points)]
+
+        def engine_torque_for(p_el: float, w: float) -> float:
+            torque = p_el / (w * generator.p.efficiency)
+            for _ in range(3):
+                torque = p_el / (w * generator.eff_map(w, torque))
+            return torque
+
+        p_max = 0.0
+        for w in grid:
+            t = min(engine.max_torque_nm(w), generator.p.torque_max_nm)
+            p_max = max(p_max, t * w * generator.eff_map(w, t))
+        self.power_max_w = p_max
+        powers = [p_max * k / (points - 1) for k in range(points)]
+        best_speed, best_torque, best_fuel = [], [], []
+        floor = w_lo
+        for p_el in powers:
+            choice = None
+            for w in grid:
+                if w < floor:
+                    continue
+                t = engine_torque_for(p_el, w) if p_el > 0 else 0.0
+                if t > min(engine.max_torque_nm(w), generator.p.torque_max_nm) * (1 + 1e-9):
+                    continue
+                fuel = engine.fuel_map(w, t)
+                if choice is None or fuel < choice[2]:
+                    choice = (w, t, fuel)
+            if choice is None:  # nothing feasible above the floor: stay on the full-load edge
+                w = grid[-1]
+                choice = (w, engine_torque_for(p_el, w), engine.fuel_map(w, engine_torque_for(p_el, w)))
+            floor = choice[0]
+            best_speed.append(choice[0])
+            best_torque.append(choice[1])
+            best_fuel.append(choice[2])
+        self.powers_w = powers
+        self.speed = Table1D(powers, best_speed, name="operating_line.speed")
+        self.torque = Table1D(powers, best_torque, name="operating_line.torque")
+        self.fuel = Table1D(powers, best_fuel, name="operating_line.fuel")
+
+    def point(self, power_el_w: float) -> tuple[float, float]:
+        """(speed rad/s, engine torque Nm) for an electrical power command."""
+        return self.speed(power_el_w), self.torque(power_el_w)
+
+    def fuel_rate_g_per_s(self, power_el_w: float) -> float:
+        return self.fuel(power_el_w)

@@ -1,0 +1,187 @@
+"""The whole parameter set of a vehicle: one validated record per block.
+
+A vehicle is a TOML file with one table per block (`[vehicle]`, `[engine]`, ...) and keys
+whose names carry their units. Missing keys take the documented defaults; unknown keys,
+wrong types and out-of-range values are rejected with the `section.key` named. Measured
+maps are JSON files named by a block's `map_file` (relative to the vehicle file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .blocks.battery import BatteryParams
+from .blocks.controller import ControllerParams
+from .blocks.driver import DriverParams
+from .blocks.engine import EngineParams
+from .blocks.generator import GeneratorParams
+from .blocks.motor import MotorParams
+from .blocks.vehicle import VehicleParams
+from .errors import ParameterError
+from .paramspec import build_record, coerce_field, record_to_dict
+from .strategies.thermostat import ThermostatParams
+
+DEFAULT_VEHICLE_FILE = Path(__file__).parent / "data" / "shev_default.toml"
+
+SECTIONS: dict[str, type] = {
+    "vehicle": VehicleParams,
+    "driver": DriverParams,
+    "engine": EngineParams,
+    "generator": GeneratorParams,
+    "motor": MotorParams,
+    "battery": BatteryParams,
+    "controller": ControllerParams,
+    "thermostat": ThermostatParams,
+}
+
+MAP_KEYS = {
+    "engine": ("speed_radps", "torque_nm", "fuel_g_per_s", "max_torque_nm"),
+    "generator": ("speed_radps", "torque_nm", "efficiency"),
+    "motor": ("speed_radps", "torque_nm", "efficiency"),
+    "battery": ("soc", "temperature_c", "ocv_v", "r_discharge_ohm", "r_charge_ohm"),
+}
+
+
+@dataclass(frozen=True)
+class Params:
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    driver: DriverParams = field(default_factory=DriverParams)
+    engine: EngineParams = field(default_factory=EngineParams)
+    generator: GeneratorParams = field(default_factory=GeneratorParams)
+    motor: MotorParams = field(default_factory=MotorParams)
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    thermostat: ThermostatParams = field(default_factory=ThermostatParams)
+    base_dir: str = "."
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        return {name: record_to_dict(getattr(self, name)) for name in SECTIONS}
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "Params":
+        """A new validated set with `section.key` values replaced."""
+        changed: dict[str, dict[str, Any]] = {}
+        for dotted, value in overrides.items():
+            section, key = split_key(dotted)
+            changed.setdefault(section, {})[key] = value
+        updates = {}
+        for section, values in changed.items():
+            current = record_to_dict(getattr(self, section))
+            current.update(values)
+            updates[section] = build_record(SECTIONS[section], section, current)
+        return dataclasses.replace(self, **updates)
+
+    def map_data(self, section: str) -> dict | None:
+        """The measured maps named by `section.map_file`, or None for the parametric default."""
+        name = getattr(self, section).map_file
+        if not name:
+            return None
+        path = Path(name) if Path(name).is_absolute() else Path(self.base_dir) / name
+        label = f"{section}.map_file"
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ParameterError(label, f"file not found: {path}") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ParameterError(label, f"cannot read {path}: {exc}") from None
+        if not isinstance(data, dict):
+            raise ParameterError(label, "must hold a JSON object")
+        missing = [k for k in MAP_KEYS[section] if k not in data]
+        if missing:
+            raise ParameterError(f"{label}: {missing[0]}", f"missing from {path.name} (needs {', '.join(MAP_KEYS[section])})")
+        for key in MAP_KEYS[section]:
+            _check_finite(f"{label}: {key}", data[key])
+        return data
+
+
+def _check_finite(name: str, value: Any) -> None:
+    items = value if isinstance(value, list) else [value]
+    for i, v in enumerate(items):
+        if isinstance(v, list):
+            _check_finite(f"{name}[{i}]", v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ParameterError(f"{name}[{i}]", f"must be a finite number, got {v!r}")
+
+
+def split_key(dotted: str) -> tuple[str, str]:
+    section, _, key = dotted.partition(".")
+    if section not in SECTIONS:
+        raise ParameterError(dotted, f"unknown section {section!r} (known: {', '.join(SECTIONS)})")
+    known = {f.name for f in dataclasses.fields(SECTIONS[section])}
+    if key not in known:
+        raise ParameterError(dotted, f"unknown parameter (known in [{section}]: {', '.join(sorted(known))})")
+    return section, key
+
+
+def field_of(dotted: str) -> dataclasses.Field:
+    section, key = split_key(dotted)
+    return next(f for f in dataclasses.fields(SECTIONS[section]) if f.name == key)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`section.key=value` from the command line; the value is read as TOML (number, bool,
+    string, list), falling back to a bare string."""
+    if "=" not in text:
+        raise ParameterError(text, "an override must look like section.key=value")
+    dotted, _, raw = text.partition("=")
+    dotted = dotted.strip()
+    f = field_of(dotted)
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    section = dotted.partition(".")[0]
+    coerce_field(section, f, value)
+    return dotted, value
+
+
+def params_from_dict(data: dict[str, Any], base_dir: str = ".") -> Params:
+    if not isinstance(data, dict):
+        raise ParameterError("vehicle file", "must hold tables of parameters")
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise ParameterError(unknown[0], f"unknown section (known: {', '.join(SECTIONS)})")
+    records = {name: build_record(cls, name, data.get(name, {})) for name, cls in SECTIONS.items()}
+    return Params(**records, base_dir=base_dir)
+
+
+def load_params(path: str | Path | None = None) -> Params:
+    """Read and validate a vehicle file (TOML); None reads the default vehicle."""
+    path = Path(path) if path is not None else DEFAULT_VEHICLE_FILE
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ParameterError("vehicle", f"file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError("vehicle", f"cannot read {path}: {exc}") from None
+    try:
+        data = tomllib.loads(text) if path.suffix.lower() != ".json" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ParameterError(str(path), f"not valid {'JSON' if path.suffix.lower() == '.json' else 'TOML'}: {exc}") from None
+    return params_from_dict(data, base_dir=str(path.parent))
+
+
+def dump_toml(params: Params) -> str:
+    """The parameter set as a TOML vehicle file (round-trips through `load_params`)."""
+    lines = []
+    for section, values in params.to_dict().items():
+        lines.append(f"[{section}]")
+        for key, value in values.items():
+            lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(value)

@@ -1,0 +1,125 @@
+"""Typed, documented, range-checked parameter records.
+
+Every block declares its parameters as a frozen dataclass whose fields carry a unit, a
+one-line description and their bounds through `spec(...)`. `check_record` enforces them
+and names the offending field (`section.key`) in its error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from .errors import ParameterError
+
+
+def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: float | None = None,
+         lt: float | None = None, le: float | None = None, live: bool = False,
+         choices: tuple[str, ...] | None = None):
+    """A dataclass field with unit, description, bounds and whether it may change mid-run."""
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "live": live,
+            "choices": choices}
+    if isinstance(default, (list, tuple)):
+        return dataclasses.field(default_factory=lambda: tuple(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _check_number(name: str, value: Any, meta: dict) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(name, f"must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(name, f"must be finite, got {value}")
+    unit = f" {meta['unit']}" if meta["unit"] and meta["unit"] != "-" else ""
+    for key, ok, word in (("gt", lambda b: value > b, ">"), ("ge", lambda b: value >= b, ">="),
+                          ("lt", lambda b: value < b, "<"), ("le", lambda b: value <= b, "<=")):
+        bound = meta.get(key)
+        if bound is not None and not ok(bound):
+            raise ParameterError(name, f"must be {word} {bound}{unit}, got {value}{unit}")
+    return value
+
+
+def coerce_field(section: str, f: dataclasses.Field, value: Any) -> Any:
+    """Check one value against its field's declared type and bounds; return it normalised."""
+    name = f"{section}.{f.name}"
+    meta = f.metadata
+    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ParameterError(name, f"must be true or false, got {value!r}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ParameterError(name, f"must be a string, got {value!r}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ParameterError(name, f"must be one of {', '.join(meta['choices'])}, got {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ParameterError(name, f"must be a whole number, got {value!r}")
+        _check_number(name, value, meta)
+        return int(value)
+    if kind.startswith("tuple"):
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ParameterError(name, f"must be a non-empty list of numbers, got {value!r}")
+        return tuple(_check_number(f"{name}[{i}]", v, meta) for i, v in enumerate(value))
+    return _check_number(name, value, meta)
+
+
+def check_record(section: str, record: Any) -> None:
+    """Validate every field of a parameter dataclass in place (raises ParameterError)."""
+    for f in dataclasses.fields(record):
+        coerce_field(section, f, getattr(record, f.name))
+    post = getattr(record, "check", None)
+    if post is not None:
+        post(section)
+
+
+def build_record(cls: type, section: str, values: dict[str, Any]):
+    """Make a `cls` from a mapping, rejecting unknown keys and bad values by name."""
+    if not isinstance(values, dict):
+        raise ParameterError(section, f"must be a table of keys, got {values!r}")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ParameterError(f"{section}.{unknown[0]}",
+                             f"unknown parameter (known: {', '.join(sorted(known))})")
+    kwargs = {k: coerce_field(section, known[k], v) for k, v in values.items()}
+    record = cls(**kwargs)
+    check_record(section, record)
+    return record
+
+
+def record_to_dict(record: Any) -> dict[str, Any]:
+    out = {}
+    for f in dataclasses.fields(record):
+        v = getattr(record, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def describe(record_cls: type) -> list[dict[str, Any]]:
+    """Field name, unit, description, bounds and default of every parameter of a section."""
+    rows = []
+    for f in dataclasses.fields(record_cls):
+        default = f.default if f.default is not dataclasses.MISSING else list(f.default_factory())
+        rows.append({"name": f.name, "unit": f.metadata.get("unit"), "doc": f.metadata.get("doc"),
+                     "default": default, "live": f.metadata.get("live", False),
+                     **{k: f.metadata.get(k) for k in ("gt", "ge", "lt", "le", "choices")
+                        if f.metadata.get(k) is not None}})
+    return rows
+
+
+def require_increasing(name: str, values: tuple[float, ...]) -> None:
+    for i in range(1, len(values)):
+        if values[i] <= values[i - 1]:
+            raise ParameterError(f"{name}[{i}]", "values must increase strictly")
+
+
+def require_same_length(name: str, a: tuple, b: tuple, other: str) -> None:
+    if len(a) != len(b):
+        raise ParameterError(name, f"has {len(a)} values but {other} has {len(b)}")

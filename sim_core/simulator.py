@@ -1,0 +1,241 @@
+"""The one place where the blocks are wired together: a fixed-step forward-facing SHEV.
+
+Signal flow of one plant step (dt, default 1 ms), the block diagram read left to right:
+
+    cycle speed -> driver -> pedals -> controller (every controller.step_s) -> command
+    command -> motor torque (limited by envelope, current and bus power) -> vehicle body
+            -> motor electrical power -> APU (engine + generator shaft, derated to what the
+               bus can take) -> DC bus balance -> battery -> measurement
+    measurement -> driver and controller at their next update (a sampled sensor: no
+                   algebraic loop between controller and plant)
+
+The simulator never sleeps or reads a clock; the real-time runner decides when to call
+`step()`. Every power is integrated to an energy in the block that produces it, and
+`energy_ledger()` closes the balance fuel + battery = road work + losses + stored change.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .blocks.battery import Battery
+from .blocks.controller import VehicleController
+from .blocks.driver import PIDriver
+from .blocks.engine import CRANKING, IDLE, ON, Engine
+from .blocks.generator import GeneratorShaft
+from .blocks.motor import Motor
+from .blocks.vehicle import VehicleBody
+from .cycles import Cycle
+from .errors import ParameterError
+from .history import History
+from .operating_line import OperatingLine
+from .params import Params
+from .signals import DriverOutput, PlantMeasurement
+from .strategies import build_strategy
+
+KMH_PER_MPS = 3.6
+J_PER_KWH = 3.6e6
+DRIVER_MODES = ("pi", "manual", "assist")
+
+
+class ModelError(RuntimeError):
+    """The model reached a state it cannot continue from (the message says which)."""
+
+
+@dataclass
+class RunStats:
+    """Running statistics sampled at every controller update."""
+
+    samples: int = 0
+    speed_error_sq_sum: float = 0.0
+    speed_error_max_kmh: float = 0.0
+    soc_min: float = 1.0
+    soc_max: float = 0.0
+
+
+class Simulator:
+    def __init__(self, params: Params, cycle: Cycle | None = None, soc0: float = 0.7, dt_s: float = 0.001,
+                 driver_mode: str = "pi", history: "History | None" = None):
+        if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not (1e-5 <= dt_s <= 0.1) or not math.isfinite(dt_s):
+            raise ParameterError("dt_s", f"plant step must be between 1e-05 and 0.1 s, got {dt_s!r}")
+        if driver_mode not in DRIVER_MODES:
+            raise ParameterError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {driver_mode!r}")
+        if cycle is None and driver_mode != "manual":
+            raise ParameterError("cycle", f"driver mode {driver_mode!r} needs a cycle")
+        ratio = params.controller.step_s / dt_s
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ParameterError("controller.step_s", f"must be a whole multiple of the plant step {dt_s} s")
+        self.params = params
+        self.cycle = cycle
+        self.dt_s = float(dt_s)
+        self.driver_mode = driver_mode
+        self.steps_per_control = int(round(ratio))
+        self.soc0 = soc0
+        self.history = history
+        self._build(soc0)
+
+    def _build(self, soc0: float) -> None:
+        p = self.params
+        self.engine = Engine(p.engine, p.map_data("engine"))
+        self.generator = GeneratorShaft(p.generator, p.engine.inertia_kg_m2, p.map_data("generator"))
+        self.motor = Motor(p.motor, p.map_data("motor"))
+        self.battery = Battery(p.battery, soc0, p.map_data("battery"))
+        self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2)
+        self.line = OperatingLine(self.engine, self.generator)
+        self.strategy = build_strategy(p.controller.strategy, p, p.engine.power_max_w, self.line)
+        self.controller = VehicleController(p.controller, p.vehicle, self.motor, self.line, self.strategy,
+                                            p.vehicle.accessory_power_w)
+        self.driver = PIDriver(p.driver)
+        self.pedals = DriverOutput()
+        self.manual_pedals = DriverOutput()
+        self.meas = PlantMeasurement()
+        self.cmd = self.controller.cmd
+        self.accessory_power_w = p.vehicle.accessory_power_w
+        self.motor_per_wheel_speed = self.vehicle.overall_ratio / p.vehicle.wheel_radius_m
+        self.speed_ref = self.cycle.speed_table_mps() if self.cycle else None
+        self.grade_ref = self.cycle.grade_table_pct() if self.cycle else None
+        self.step_count = 0
+        self.time_s = 0.0
+        self.accessory_j = 0.0
+        self.cycle_speed_mps = 0.0
+        self.grade_pct = 0.0
+        self.stats = RunStats()
+        self.kinetic0_j = 0.0
+        self.stored0_j = self.battery.stored_energy_j(soc0)
+        self._measure()
+
+    @property
+    def finished(self) -> bool:
+        return self.cycle is not None and self.time_s >= self.cycle.duration_s - 1e-9
+
+    def set_pedals(self, accel: float, brake: float) -> None:
+        """Pedals for manual and assist driving (validated by the caller's edge, clamped here)."""
+        self.manual_pedals.accel_pedal = min(max(float(accel), 0.0), 1.0)
+        self.manual_pedals.brake_pedal = min(max(float(brake), 0.0), 1.0)
+
+    def _measure(self) -> None:
+        m, v, mot, bat, gen = self.meas, self.vehicle, self.motor, self.battery, self.generator
+        bat.refresh_limits()
+        m.veh_spd_mps = v.speed_mps
+        w = v.motor_speed_radps(v.speed_mps)
+        m.mot_spd_radps = w
+        m.mot_trq_min_nm, m.mot_trq_max_nm = mot.torque_limits_nm(w)
+        m.batt_soc = bat.soc
+        m.batt_volt_v = bat.voltage_v
+        m.batt_pwr_dis_max_w = bat.discharge_limit_w
+        m.batt_pwr_chg_max_w = bat.charge_limit_w
+        m.eng_state = self.engine.state
+        m.eng_spd_radps = gen.speed_radps
+        m.gen_pwr_w = gen.electrical_power_w
+        m.acc_pwr_w = self.params.vehicle.accessory_power_w
+
+    def _control(self) -> None:
+        self._measure()
+        t = self.time_s
+        v = self.vehicle.speed_mps
+        if self.cycle is not None:
+            self.cycle_speed_mps = self.speed_ref(t)
+            self.grade_pct = self.grade_ref(t)
+        if self.driver_mode == "pi":
+            accel, brake = self.driver.update(self.cycle_speed_mps, v, self.params.controller.step_s)
+            self.pedals.accel_pedal, self.pedals.brake_pedal = accel, brake
+        else:
+            self.pedals.accel_pedal = self.manual_pedals.accel_pedal
+            self.pedals.brake_pedal = self.manual_pedals.brake_pedal
+        self.controller.update(t, self.pedals, self.meas)
+        st = self.stats
+        soc = self.battery.soc
+        st.soc_min = min(st.soc_min, soc)
+        st.soc_max = max(st.soc_max, soc)
+        if self.cycle is not None:
+            err_kmh = (self.cycle_speed_mps - v) * KMH_PER_MPS
+            st.samples += 1
+            st.speed_error_sq_sum += err_kmh * err_kmh
+            if abs(err_kmh) > st.speed_error_max_kmh:
+                st.speed_error_max_kmh = abs(err_kmh)
+
+    def step(self) -> None:
+        """Advance the whole vehicle by one plant step."""
+        control_step = self.step_count % self.steps_per_control == 0
+        if control_step:
+            self._control()
+        dt = self.dt_s
+        cmd, veh, mot, bat, gen, eng = self.cmd, self.vehicle, self.motor, self.battery, self.generator, self.engine
+        acc_w = self.accessory_power_w
+
+        # Motor torque within the envelope and what the bus can supply or absorb now.
+        v0 = veh.speed_mps
+        w0 = v0 * self.motor_per_wheel_speed
+        gen_w = gen.electrical_power_w
+        torque = mot.limit_torque_nm(cmd.mot_trq_cmd_nm, w0, bat.voltage_v,
+                                     bat.discharge_limit_w + gen_w - acc_w,
+                                     bat.charge_limit_w - gen_w + acc_w)
+
+        # Vehicle body, then the motor's electrical power over the same step.
+        veh.step(torque, cmd.brk_frc_cmd_n, self.grade_pct, dt)
+        w_mean = veh.distance_step_m / dt * self.motor_per_wheel_speed
+        motor_w = mot.deliver(torque, w0, w_mean, dt)
+
+        # APU: engine state and torque, generator load from its speed loop, shaft dynamics.
+        w_shaft = gen.speed_radps
+        engine_torque = eng.update(cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
+        firing = eng.state in (ON, IDLE)
+        gen_room_w = bat.charge_limit_w + motor_w + acc_w
+        load = gen.load_torque_for(engine_torque, firing, eng.state == CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
+        engine_torque = gen.step(engine_torque, load, dt)
+        eng.book(engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt)
+
+        # DC bus: the battery supplies whatever the motor and accessories need beyond the APU.
+        battery_w = motor_w + acc_w - gen.electrical_power_w
+        try:
+            bat.step(battery_w, dt)
+        except ValueError as exc:
+            raise ModelError(f"t={self.time_s:.3f} s: {exc}") from None
+        self.accessory_j += acc_w * dt
+
+        self.step_count += 1
+        self.time_s = self.step_count * dt
+        if control_step and self.history is not None:
+            # recorded after the first plant step of a control period: the command and the
+            # plant's answer to it stand in the same row
+            self.history.sample(self)
+
+    def run(self, until_s: float | None = None) -> None:
+        """Step until `until_s` (default: the end of the cycle)."""
+        end = until_s if until_s is not None else (self.cycle.duration_s if self.cycle else 0.0)
+        n = int(round((end - self.time_s) / self.dt_s))
+        step = self.step
+        for _ in range(max(0, n)):
+            step()
+
+    def energy_ledger(self) -> dict[str, float]:
+        """Energies in J since the start. Sources on the left of the balance, sinks on the
+        right; `residual` is what the books fail to explain."""
+        v, mot, gen, eng, bat = self.vehicle, self.motor, self.generator, self.engine, self.battery
+        e = {
+            "fuel": eng.fuel_j,
+            "battery_out": bat.chemical_j,
+            "aero": v.aero_j,
+            "rolling": v.rolling_j,
+            "grade": v.grade_j,
+            "friction_brake": v.friction_brake_j,
+            "accessories": self.accessory_j,
+            "engine_loss": eng.fuel_j - eng.brake_work_j,
+            "generator_loss": gen.loss_j,
+            "shaft_damping": gen.damping_j,
+            "motor_loss": mot.loss_j,
+            "gear_loss": v.gear_loss_j,
+            "battery_loss": bat.ohmic_loss_j + bat.coulombic_loss_j,
+            "vehicle_kinetic_delta": v.kinetic_energy_j() - self.kinetic0_j,
+            "shaft_kinetic_delta": gen.kinetic_energy_j(),
+            "regen": mot.regen_j,
+            "apu_electrical": gen.electrical_j,
+            "traction_wheel_work": v.wheel_work_j,
+        }
+        e["battery_delta"] = -bat.chemical_j
+        sinks = ("aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss", "generator_loss",
+                 "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
+                 "shaft_kinetic_delta")
+        e["residual"] = e["fuel"] + e["battery_out"] - sum(e[k] for k in sinks)
+        return e

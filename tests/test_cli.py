@@ -1,0 +1,67 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from shev_dash.cli import main
+
+REQUIRED = ("cycle", "strategy", "dt_s", "steps", "sim_time_s", "wall_time_s", "realtime_factor", "distance_km",
+            "fuel_g", "fuel_l_per_100km", "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh",
+            "speed_error_max_kmh", "energy_kwh", "energy_balance_error_pct", "params")
+ENERGY = ("fuel", "aero", "rolling", "grade", "friction_brake", "regen", "accessories", "battery_delta",
+          "engine_loss", "generator_loss", "motor_loss", "battery_loss")
+
+
+def test_run_json_has_every_field(capsys, tmp_path):
+    log = tmp_path / "run.csv"
+    assert main(["run", "--cycle", "arterial", "--dt", "0.002", "--soc0", "0.35", "--json", "--log", str(log)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for key in REQUIRED:
+        assert key in s, key
+    for key in ENERGY:
+        assert key in s["energy_kwh"], key
+    assert s["steps"] == 145500 and s["dt_s"] == 0.002
+    assert s["params"]["vehicle"]["mass_kg"] == 1373.0
+    header = log.read_text().splitlines()[0]
+    assert header.startswith("time_s [s],cycle_speed_kmh [km/h]")
+    side = json.loads((tmp_path / "run.csv.json").read_text())
+    assert side["summary"]["fuel_g"] == pytest.approx(s["fuel_g"])
+    assert side["params"]["battery"]["module_count"] == 25
+
+
+def test_run_table_and_overrides(capsys):
+    assert main(["run", "--dt", "0.005", "--set", "vehicle.mass_kg=1600", "--repeat", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "fuel_l_per_100km" in out and "582.0" in out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "--set", "vehicle.mass_kg=-5"], "vehicle.mass_kg: must be > 0"),
+    (["run", "--cycle", "nowhere"], "cycle: no built-in cycle"),
+    (["run", "--set", "motor.bogus=1"], "motor.bogus: unknown parameter"),
+    (["run", "--log", "out.xyz"], "log: unknown log format"),
+])
+def test_bad_input_is_a_clear_error(capsys, args, message):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_bad_soc_and_pedal_like_values_rejected_by_parser():
+    for bad in ("7", "nan", "x"):
+        proc = subprocess.run([sys.executable, "-m", "shev_dash", "run", "--soc0", bad], capture_output=True, text=True)
+        assert proc.returncode == 2 and "--soc0" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cycles_listing(capsys):
+    assert main(["cycles"]) == 0
+    out = capsys.readouterr().out
+    assert "arterial" in out and "291" in out
+
+
+def test_params_listing(capsys):
+    assert main(["params", "--json"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    mass = next(r for r in table["vehicle"] if r["name"] == "mass_kg")
+    assert mass["unit"] == "kg" and mass["default"] == 1373.0

@@ -1,0 +1,166 @@
+"""Engine, generator shaft, motor, driver: hand-checked values and signs."""
+
+import math
+
+import pytest
+
+from sim_core.blocks.driver import DriverParams, PIDriver
+from sim_core.blocks.engine import (CRANKING, IDLE, OFF, ON, Engine, EngineParams, friction_torque_nm,
+                                    full_load_torque_nm, willans_fuel_rate_g_per_s)
+from sim_core.blocks.generator import GeneratorParams, GeneratorShaft, electrical_power_w
+from sim_core.blocks.motor import Motor, MotorParams, loss_from_efficiency_w, loss_model_w, max_torque_nm
+
+
+# Engine ---------------------------------------------------------------------------------
+
+def test_heywood_friction_at_1000_rpm():
+    # fmep = 97 + 15 + 5 = 117 kPa; T = 117e3 Pa * 1e-3 m^3 / (4 pi) = 9.31 Nm
+    assert friction_torque_nm(EngineParams(), 1000 / 60 * 2 * math.pi) == pytest.approx(117e3 * 1e-3 / (4 * math.pi), rel=1e-9)
+
+
+def test_full_load_curve_passes_through_its_peaks():
+    p = EngineParams()
+    assert full_load_torque_nm(p, p.speed_at_torque_peak_radps) == pytest.approx(p.torque_peak_nm)
+    assert full_load_torque_nm(p, p.speed_at_power_max_radps) * p.speed_at_power_max_radps == pytest.approx(p.power_max_w)
+
+
+def test_willans_fuel_rises_with_torque_and_cuts_when_motored():
+    p = EngineParams()
+    w = 300.0
+    rates = [willans_fuel_rate_g_per_s(p, t, w) for t in (0.0, 20.0, 40.0, 60.0)]
+    assert all(b > a for a, b in zip(rates, rates[1:]))
+    assert rates[0] > 0.0  # idling burns fuel
+    assert willans_fuel_rate_g_per_s(p, -friction_torque_nm(p, w) - 1.0, w) == 0.0
+    # slope: d(fuel power)/d(brake power) = 1/eta_ind(w) below enrichment
+    slope = (rates[2] - rates[1]) * p.fuel_lhv_j_per_g / (20.0 * w)
+    assert slope == pytest.approx((w + p.heat_loss_speed_radps) / (w * p.indicated_efficiency), rel=1e-9)
+
+
+def test_engine_states_and_fuel_cut():
+    eng = Engine(EngineParams())
+    assert eng.update(False, 0.0, 0.0) < 0.0 and eng.state == OFF and eng.fuel_rate_g_per_s == 0.0
+    eng.update(True, 50.0, 20.0)
+    assert eng.state == CRANKING and eng.fuel_rate_g_per_s == 0.0 and eng.starts == 1
+    torque = eng.update(True, 50.0, 300.0)
+    assert eng.state == ON and torque == pytest.approx(50.0) and eng.fuel_rate_g_per_s > 0.0
+    eng.update(True, 0.0, 300.0)
+    assert eng.state == IDLE
+    assert eng.update(True, 500.0, 300.0) == pytest.approx(eng.max_torque_nm(300.0))
+    assert 0.99 < eng.throttle <= 1.0
+
+
+def test_engine_throttle_inverts_torque_map():
+    eng = Engine(EngineParams())
+    for w, t in ((200.0, 30.0), (450.0, 60.0)):
+        u = eng.throttle_for_torque(t, w)
+        assert eng.torque_map(w, u) == pytest.approx(t, rel=1e-9)
+
+
+# Generator and shaft ----------------------------------------------------------------------
+
+def test_shaft_equation_with_engine_torque_only():
+    """J dw/dt = T_e - T_L - c w with T_L = 0: w(t) = T_e/c (1 - exp(-c t / J))."""
+    gp = GeneratorParams(viscous_damping_nm_s=0.01)
+    shaft = GeneratorShaft(gp, engine_inertia_kg_m2=0.1)
+    for _ in range(2000):
+        shaft.step(10.0, 0.0, 0.001)
+    j, c = 0.11, 0.01
+    assert shaft.speed_radps == pytest.approx(10.0 / c * (1 - math.exp(-c * 2.0 / j)), rel=1e-3)
+    assert shaft.electrical_power_w == 0.0
+
+
+def test_generator_power_sign_and_efficiency():
+    assert electrical_power_w(10000.0, 0.95) == pytest.approx(9500.0)
+    assert electrical_power_w(-1000.0, 0.95) == pytest.approx(-1000.0 / 0.95)
+    shaft = GeneratorShaft(GeneratorParams(), 0.1)
+    shaft.speed_radps = 300.0
+    load = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
+    shaft.step(50.0, load, 0.001)
+    assert shaft.electrical_power_w == pytest.approx(0.95 * load * 0.5 * (300.0 + shaft.speed_radps), rel=1e-9)
+    assert shaft.electrical_power_w > 0.0
+
+
+def test_speed_loop_settles_at_requested_speed():
+    shaft = GeneratorShaft(GeneratorParams(), 0.1)
+    shaft.speed_radps = 200.0
+    for _ in range(3000):
+        load = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
+        shaft.step(50.0, load, 0.001)
+    assert shaft.speed_radps == pytest.approx(300.0, rel=0.01)
+
+
+def test_generator_derates_to_bus_room():
+    shaft = GeneratorShaft(GeneratorParams(), 0.1)
+    shaft.speed_radps = 300.0
+    load = shaft.load_torque_for(60.0, True, False, 300.0, 5000.0)
+    assert load * 300.0 * 0.95 == pytest.approx(5000.0, rel=1e-9)
+
+
+# Motor --------------------------------------------------------------------------------------
+
+def test_motor_envelope():
+    p = MotorParams()
+    assert max_torque_nm(p, 100.0) == p.torque_max_nm
+    assert max_torque_nm(p, 600.0) == pytest.approx(p.power_max_w / 600.0)
+
+
+def test_motor_loss_model_hand_value():
+    p = MotorParams()
+    expected = p.copper_loss_w_per_nm2 * 100.0 ** 2 + p.iron_loss_w_per_radps * 400.0 + p.windage_loss_w_per_radps3 * 400.0 ** 3 + p.constant_loss_w
+    assert loss_model_w(p, 400.0, 100.0) == pytest.approx(expected)
+    mot = Motor(p)
+    assert mot.loss_map(400.0, 100.0) == pytest.approx(expected, rel=0.01)
+
+
+def test_motoring_draws_more_and_regen_returns_less_than_shaft_power():
+    mot = Motor(MotorParams())
+    w = 400.0
+    assert mot.electrical_power_at(w, 100.0) > 100.0 * w
+    regen = mot.electrical_power_at(w, -100.0)
+    assert -100.0 * w < regen < 0.0
+
+
+def test_no_regenerative_torque_at_standstill():
+    mot = Motor(MotorParams())
+    assert mot.limit_torque_nm(-200.0, 0.0, 300.0, 1e6, 1e6) == 0.0
+
+
+def test_motor_limits_current_and_bus_power():
+    mot = Motor(MotorParams(current_max_a=100.0))
+    w = 300.0
+    torque = mot.limit_torque_nm(271.0, w, 300.0, 1e9, 1e9)
+    assert mot.electrical_power_at(w, torque) <= 300.0 * 100.0 + 1.0
+    assert mot.limited_by == "current"
+    torque = mot.limit_torque_nm(-271.0, w, 300.0, 1e9, 5000.0)
+    assert -mot.electrical_power_at(w, torque) <= 5000.0 + 1.0
+
+
+def test_efficiency_map_loss_conversion():
+    assert loss_from_efficiency_w(100.0, 100.0, 0.8) == pytest.approx(10000.0 * 0.25)
+    assert loss_from_efficiency_w(100.0, -100.0, 0.8) == pytest.approx(10000.0 * 0.2)
+
+
+# Driver ---------------------------------------------------------------------------------------
+
+def test_pi_driver_law_and_pedal_split():
+    d = PIDriver(DriverParams(kp_per_mps=0.5, ki_per_m=0.1))
+    accel, brake = d.update(10.0, 9.0, 0.01)
+    assert accel == pytest.approx(0.5 * 1.0 + 0.1 * 0.01) and brake == 0.0
+    d = PIDriver(DriverParams(kp_per_mps=0.5, ki_per_m=0.1))
+    accel, brake = d.update(9.0, 10.0, 0.01)
+    assert accel == 0.0 and brake == pytest.approx(0.5 + 0.1 * 0.01)
+
+
+def test_pi_driver_anti_windup():
+    d = PIDriver(DriverParams(kp_per_mps=1.0, ki_per_m=1.0))
+    for _ in range(1000):
+        accel, _ = d.update(30.0, 0.0, 0.01)
+    assert accel == 1.0
+    assert d.integral_m == 0.0  # saturated from the first step: nothing accumulated
+    accel, brake = d.update(0.0 + 1.0, 2.0, 0.01)
+    assert brake > 0.0  # responds at once when the error reverses
+
+
+def test_driver_holds_brake_at_rest():
+    d = PIDriver(DriverParams())
+    assert d.update(0.0, 0.0, 0.01) == (0.0, DriverParams().hold_brake_pedal)

@@ -1,0 +1,96 @@
+import math
+
+import pytest
+
+from sim_core.blocks.vehicle import VehicleBody, VehicleParams, aero_drag_n, road_load_power_w, rotating_mass_kg
+
+
+def coast(params: VehicleParams, v0: float, seconds: float, dt: float = 0.001) -> VehicleBody:
+    body = VehicleBody(params, motor_inertia_kg_m2=0.05)
+    body.speed_mps = v0
+    for _ in range(int(round(seconds / dt))):
+        body.step(0.0, 0.0, 0.0, dt)
+    return body
+
+
+def test_coast_down_matches_closed_form():
+    """m_eq dv/dt = -(F_r + k v^2): v(t) = sqrt(F_r/k) tan(atan(v0 sqrt(k/F_r)) - sqrt(F_r k) t / m_eq)."""
+    p = VehicleParams()
+    body = coast(p, 25.0, 20.0)
+    f_r = p.rolling_coefficient * p.mass_kg * p.gravity_mps2
+    k = 0.5 * p.air_density_kg_m3 * p.drag_coefficient * p.frontal_area_m2
+    m_eq = body.equivalent_mass_kg
+    expected = math.sqrt(f_r / k) * math.tan(math.atan(25.0 * math.sqrt(k / f_r)) - math.sqrt(f_r * k) * 20.0 / m_eq)
+    assert body.speed_mps == pytest.approx(expected, rel=2e-4)
+    assert 20.0 < body.speed_mps < 25.0
+
+
+def test_coast_down_without_aero_is_linear():
+    p = VehicleParams(drag_coefficient=0.0)
+    body = coast(p, 10.0, 5.0)
+    decel = p.rolling_coefficient * p.mass_kg * p.gravity_mps2 / body.equivalent_mass_kg
+    assert body.speed_mps == pytest.approx(10.0 - decel * 5.0, rel=1e-9)
+
+
+def test_road_load_power_hand_calculation():
+    # 20 m/s: aero 0.5*1.2*0.335*2.0*20^3 = 3216 W; rolling 0.009*1373*9.81*20 = 2424.4 W
+    assert road_load_power_w(VehicleParams(), 20.0) == pytest.approx(3216.0 + 2424.4434, rel=1e-6)
+
+
+def test_grade_adds_m_g_sin_theta_v():
+    p = VehicleParams()
+    theta = math.atan(0.05)
+    v = 15.0
+    extra = road_load_power_w(p, v, 5.0) - road_load_power_w(p, v, 0.0)
+    rolling_change = p.rolling_coefficient * p.mass_kg * p.gravity_mps2 * (math.cos(theta) - 1.0) * v
+    assert extra == pytest.approx(p.mass_kg * p.gravity_mps2 * math.sin(theta) * v + rolling_change, rel=1e-9)
+    assert extra > 0.04 * p.mass_kg * p.gravity_mps2 * v
+
+
+def test_constant_speed_needs_road_load_torque():
+    """The motor torque that supplies the road load (through the gear) holds the speed."""
+    p = VehicleParams()
+    body = VehicleBody(p, 0.05)
+    v = 20.0
+    body.speed_mps = v
+    force = road_load_power_w(p, v) / v
+    torque = force * p.wheel_radius_m / (p.gear_ratio * p.final_drive_ratio * p.gear_efficiency)
+    for _ in range(1000):
+        body.step(torque, 0.0, 0.0, 0.001)
+    assert body.speed_mps == pytest.approx(v, abs=1e-3)
+    assert body.aero_force_n == pytest.approx(aero_drag_n(v, 1.2, 0.335, 2.0), rel=1e-3)
+
+
+def test_uphill_without_drive_does_not_roll_back():
+    body = VehicleBody(VehicleParams(), 0.05)
+    for _ in range(2000):
+        body.step(0.0, 0.0, 10.0, 0.001)
+    assert body.speed_mps == 0.0
+    assert body.distance_m == 0.0
+
+
+def test_brakes_stop_and_hold_and_book_the_kinetic_energy():
+    p = VehicleParams(drag_coefficient=0.0, rolling_coefficient=0.0)
+    body = VehicleBody(p, 0.05)
+    body.speed_mps = 10.0
+    ke0 = body.kinetic_energy_j()
+    for _ in range(5000):
+        body.step(0.0, 5000.0, 0.0, 0.001)
+    assert body.speed_mps == 0.0
+    assert body.friction_brake_j == pytest.approx(ke0, rel=1e-9)
+
+
+def test_rotating_mass_factor():
+    p = VehicleParams()
+    body = VehicleBody(p, 0.05)
+    expected = 1.0 + (3.26 + 0.05 * 6.673 ** 2) / (1373.0 * 0.282 ** 2)
+    assert body.rotating_mass_factor == pytest.approx(expected, rel=1e-12)
+    assert rotating_mass_kg(0.0, 0.0, 6.0, 0.3) == 0.0
+
+
+def test_driving_torque_accelerates_forward():
+    body = VehicleBody(VehicleParams(), 0.05)
+    for _ in range(1000):
+        body.step(100.0, 0.0, 0.0, 0.001)
+    assert body.speed_mps > 1.0
+    assert body.gear_loss_j > 0.0
