@@ -44,3 +44,14 @@ def run_batch(cycle: str = "arterial", strategy: str | None = None, dt_s: float 
         from .export import write_log
         write_log(log_path, history, summary=summary, events=[])
     return summary
+
+
+def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
+                vehicle: str | Path | None = None, overrides: Iterable[str] = (),
+                strategies: Iterable[str] | None = None) -> list[dict]:
+    """Every strategy on the same cycle with the PI driver: one summary each."""
+    from sim_core.strategies import NAMES
+    base = prepare_params(vehicle, overrides)
+    return [run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0,
+                      params=base.with_overrides({"controller.strategy": name}))
+            for name in (strategies or NAMES)]

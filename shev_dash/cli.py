@@ -14,7 +14,8 @@ SUMMARY_ROWS = (
     ("distance_km", "km", "{:.3f}"), ("fuel_g", "g", "{:.1f}"), ("fuel_l_per_100km", "L/100km", "{:.2f}"),
     ("soc_initial", "", "{:.3f}"), ("soc_final", "", "{:.4f}"), ("soc_min", "", "{:.4f}"), ("soc_max", "", "{:.4f}"),
     ("speed_error_rms_kmh", "km/h", "{:.3f}"), ("speed_error_max_kmh", "km/h", "{:.3f}"),
-    ("engine_starts", "", "{}"), ("energy_balance_error_pct", "%", "{:.2e}"),
+    ("fuel_corrected_g", "g", "{:.1f}"), ("engine_starts", "", "{}"), ("apu_energy_kwh", "kWh", "{:.3f}"),
+    ("regen_energy_kwh", "kWh", "{:.3f}"), ("energy_balance_error_pct", "%", "{:.2e}"),
 )
 
 
@@ -77,6 +78,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--log", help="write the run log (.csv) and its .json sidecar")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
+    compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
+    compare.add_argument("--cycle", default="arterial")
+    compare.add_argument("--repeat", type=_positive_int, default=1)
+    compare.add_argument("--soc0", type=_soc, default=0.7)
+    compare.add_argument("--dt", type=_positive_float, default=0.001)
+    compare.add_argument("--vehicle")
+    compare.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
+
     sub.add_parser("cycles", help="list the built-in cycles")
 
     params = sub.add_parser("params", help="list every parameter with unit, range and default")
@@ -99,6 +109,31 @@ def cmd_run(a) -> int:
         print(format_summary(summary))
         if a.log:
             print(f"log written to {a.log} (+ {a.log}.json)")
+    return 0
+
+
+COMPARE_COLUMNS = (
+    ("strategy", "{:>15s}", "strategy"), ("fuel_g", "{:8.1f}", "fuel g"), ("fuel_l_per_100km", "{:7.2f}", "L/100km"),
+    ("fuel_corrected_g", "{:8.1f}", "fuel* g"), ("fuel_corrected_l_per_100km", "{:8.2f}", "L/100km*"),
+    ("soc_initial", "{:6.3f}", "soc0"), ("soc_final", "{:6.3f}", "soc1"), ("soc_min", "{:6.3f}", "min"),
+    ("soc_max", "{:6.3f}", "max"), ("engine_starts", "{:6d}", "starts"), ("apu_energy_kwh", "{:7.3f}", "APU kWh"),
+    ("regen_energy_kwh", "{:8.3f}", "regen kWh"), ("speed_error_rms_kmh", "{:8.3f}", "err km/h"),
+)
+
+
+def format_compare(rows: list[dict]) -> str:
+    head = " ".join(f"{title:>{len(fmt.format(0 if 'd' in fmt or 'f' in fmt else ''))}s}" for _, fmt, title in COMPARE_COLUMNS)
+    lines = [head]
+    for r in rows:
+        lines.append(" ".join(fmt.format(r[key]) for key, fmt, _ in COMPARE_COLUMNS))
+    lines.append("* corrected to zero change of stored battery energy at the run's own APU efficiency")
+    return "\n".join(lines)
+
+
+def cmd_compare(a) -> int:
+    from .batch import run_compare
+    rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle, overrides=a.overrides)
+    print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 
 
@@ -135,7 +170,7 @@ def cmd_bench(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
-    handlers = {"run": cmd_run, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+    handlers = {"run": cmd_run, "compare": cmd_compare, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     if a.command is None:
         parser.print_help()
         return 0

@@ -25,6 +25,9 @@ from .blocks.motor import MotorParams
 from .blocks.vehicle import VehicleParams
 from .errors import ParameterError
 from .paramspec import build_record, coerce_field, record_to_dict
+from .strategies.ecms import EcmsParams
+from .strategies.fuzzy import FuzzyParams
+from .strategies.power_follower import PowerFollowerParams
 from .strategies.thermostat import ThermostatParams
 
 DEFAULT_VEHICLE_FILE = Path(__file__).parent / "data" / "shev_default.toml"
@@ -37,7 +40,10 @@ SECTIONS: dict[str, type] = {
     "motor": MotorParams,
     "battery": BatteryParams,
     "controller": ControllerParams,
+    "fuzzy": FuzzyParams,
     "thermostat": ThermostatParams,
+    "power_follower": PowerFollowerParams,
+    "ecms": EcmsParams,
 }
 
 MAP_KEYS = {
@@ -57,7 +63,10 @@ class Params:
     motor: MotorParams = field(default_factory=MotorParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
+    fuzzy: FuzzyParams = field(default_factory=FuzzyParams)
     thermostat: ThermostatParams = field(default_factory=ThermostatParams)
+    power_follower: PowerFollowerParams = field(default_factory=PowerFollowerParams)
+    ecms: EcmsParams = field(default_factory=EcmsParams)
     base_dir: str = "."
 
     def to_dict(self) -> dict[str, dict[str, Any]]:

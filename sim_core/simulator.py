@@ -83,7 +83,7 @@ class Simulator:
         self.battery = Battery(p.battery, soc0, p.map_data("battery"))
         self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2)
         self.line = OperatingLine(self.engine, self.generator)
-        self.strategy = build_strategy(p.controller.strategy, p, p.engine.power_max_w, self.line)
+        self.strategy = build_strategy(p.controller.strategy, p, self.line, self.battery)
         self.controller = VehicleController(p.controller, p.vehicle, self.motor, self.line, self.strategy,
                                             p.vehicle.accessory_power_w)
         self.driver = PIDriver(p.driver)

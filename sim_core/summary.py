@@ -14,6 +14,7 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
     fuel_g = sim.engine.fuel_g
     fuel_l = fuel_g / sim.params.engine.fuel_density_g_per_l
     energy_in = e["fuel"] + max(e["battery_out"], 0.0)
+    fuel_corrected_g = soc_corrected_fuel_g(sim)
     out = {
         "cycle": sim.cycle.name if sim.cycle else None,
         "strategy": strategy,
@@ -33,9 +34,29 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
         "soc_max": st.soc_max,
         "speed_error_rms_kmh": math.sqrt(st.speed_error_sq_sum / st.samples) if st.samples else None,
         "speed_error_max_kmh": st.speed_error_max_kmh if st.samples else None,
+        "fuel_corrected_g": fuel_corrected_g,
+        "fuel_corrected_l_per_100km": (fuel_corrected_g / sim.params.engine.fuel_density_g_per_l / distance_km * 100.0
+                                       if distance_km > 0 else None),
         "engine_starts": sim.engine.starts,
+        "apu_energy_kwh": e["apu_electrical"] / J_PER_KWH,
+        "regen_energy_kwh": e["regen"] / J_PER_KWH,
         "energy_kwh": {k: v / J_PER_KWH for k, v in e.items() if k != "residual"},
         "energy_balance_error_pct": 100.0 * abs(e["residual"]) / energy_in if energy_in > 0 else 0.0,
         "params": sim.params.to_dict(),
     }
     return out
+
+
+def soc_corrected_fuel_g(sim: Simulator) -> float:
+    """Fuel corrected to zero change of stored battery energy:
+    fuel - dE_batt / (eta_apu LHV), with eta_apu the run's own APU efficiency (electrical
+    energy out per fuel energy in) or, if the engine never ran, the best efficiency on the
+    operating line. A run that ends with less stored energy is charged the fuel to restore it."""
+    e = sim.energy_ledger()
+    lhv = sim.params.engine.fuel_lhv_j_per_g
+    if e["fuel"] > 0 and e["apu_electrical"] > 0:
+        eta = e["apu_electrical"] / e["fuel"]
+    else:
+        line = sim.line
+        eta = max(pw / (line.fuel_rate_g_per_s(pw) * lhv) for pw in line.powers_w[1:])
+    return sim.engine.fuel_g - e["battery_delta"] / (eta * lhv)

@@ -65,3 +65,16 @@ def test_params_listing(capsys):
     table = json.loads(capsys.readouterr().out)
     mass = next(r for r in table["vehicle"] if r["name"] == "mass_kg")
     assert mass["unit"] == "kg" and mass["default"] == 1373.0
+
+
+def test_compare_prints_every_strategy(capsys):
+    assert main(["compare", "--dt", "0.005", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["strategy"] for r in rows] == ["fuzzy", "thermostat", "power-follower", "ecms"]
+    for r in rows:
+        for key in ("fuel_g", "fuel_l_per_100km", "fuel_corrected_g", "soc_initial", "soc_final", "soc_min", "soc_max",
+                    "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh"):
+            assert r[key] is not None, (r["strategy"], key)
+    assert rows[1]["fuel_g"] == 0.0 and rows[1]["fuel_corrected_g"] > 0.0  # thermostat off from 0.7, corrected for the SOC drop
+    assert main(["compare", "--dt", "0.005"]) == 0
+    assert "L/100km*" in capsys.readouterr().out

@@ -10,8 +10,19 @@ plant step, and writes the command record the plant reads.
   A wheel force F needs a motor torque F r eta_g / i when regenerating (gear losses).
 - Power split: the strategy answers the APU power; the best-efficiency line turns it into
   an engine torque and a shaft speed.
-- Working mode: "braking" while the brake demand is on and the car moves, otherwise
-  "hybrid" while the APU is asked to run, otherwise "electric".
+- Working mode (the one state machine; `engine_reason` says why the engine runs):
+
+  | mode     | APU | entered when                                                        |
+  |----------|-----|---------------------------------------------------------------------|
+  | electric | off | hybrid and the strategy asks < `engine_off_power_w`, after the      |
+  |          |     | engine ran `engine_min_on_s`, and SOC >= `soc_force_on`             |
+  | hybrid   | on  | electric and the strategy asks >= `engine_on_power_w` after the     |
+  |          |     | engine was off `engine_min_off_s`; or at once when SOC < soc_force_on |
+  | braking  | either | the brake demand is on and the car moves (shown over the two above; |
+  |          |     | the engine keeps its on/off state, the strategy sets its power)     |
+
+  The gap between the on and off thresholds and the minimum times are the hysteresis that
+  keeps the engine from chattering on and off.
 """
 
 from __future__ import annotations
@@ -23,21 +34,27 @@ from ..maps import Table1D
 from ..operating_line import OperatingLine
 from ..paramspec import require_increasing, require_same_length, spec
 from ..signals import ControlCommand, DriverOutput, PlantMeasurement
+from ..strategies import NAMES
 from ..strategies.base import Strategy, StrategyInputs
 from .motor import Motor
 from .vehicle import VehicleParams
 
-STRATEGY_NAMES = ("thermostat", "power-follower", "ecms", "fuzzy")
+STRATEGY_NAMES = NAMES
 
 
 @dataclass(frozen=True)
 class ControllerParams:
     step_s: float = spec(0.01, "s", "control period", gt=0, le=1)
-    strategy: str = spec("thermostat", "-", "energy-management strategy", choices=STRATEGY_NAMES)
+    strategy: str = spec("fuzzy", "-", "energy-management strategy", choices=STRATEGY_NAMES)
     regen_speed_kmh: tuple[float, ...] = spec((0.0, 16.1, 96.6, 300.0), "km/h", "speeds of the regen-share table", ge=0, le=1000, live=True)
     regen_fraction: tuple[float, ...] = spec((0.0, 0.5, 0.8, 0.8), "-", "regenerative share alpha(v) of the brake demand", ge=0, le=1, live=True)
     regen_soc_max: float = spec(0.95, "-", "no regeneration above this SOC", gt=0, le=1, live=True)
     apu_power_max_w: float = spec(38000.0, "W", "electrical APU power limit", gt=0, le=1e6, live=True)
+    engine_on_power_w: float = spec(3000.0, "W", "APU request that starts the engine", ge=0, le=1e6, live=True)
+    engine_off_power_w: float = spec(1500.0, "W", "APU request below which the engine may stop", ge=0, le=1e6, live=True)
+    engine_min_on_s: float = spec(10.0, "s", "minimum time the engine runs once started", ge=0, le=3600, live=True)
+    engine_min_off_s: float = spec(5.0, "s", "minimum time the engine stays off once stopped", ge=0, le=3600, live=True)
+    soc_force_on: float = spec(0.3, "-", "below this SOC the engine runs whatever the strategy says", ge=0, lt=1, live=True)
 
     def check(self, section: str) -> None:
         require_same_length(f"{section}.regen_fraction", self.regen_fraction, self.regen_speed_kmh, "regen_speed_kmh")
@@ -46,10 +63,13 @@ class ControllerParams:
             raise ParameterError(f"{section}.regen_speed_kmh", "needs at least 2 points")
         if self.regen_speed_kmh[0] != 0.0 or self.regen_fraction[0] != 0.0:
             raise ParameterError(f"{section}.regen_fraction", "the table must start at 0 km/h with share 0 (no regen at standstill)")
+        if self.engine_off_power_w > self.engine_on_power_w:
+            raise ParameterError(f"{section}.engine_off_power_w", f"must not exceed engine_on_power_w ({self.engine_on_power_w})")
 
 
 class VehicleController:
     __slots__ = ("p", "vehicle", "motor", "line", "strategy", "regen_share", "cmd", "inputs",
+                 "engine_on", "engine_reason", "on_since_s", "off_since_s", "apu_request_w",
                  "accessory_power_w", "_to_motor_torque", "_to_wheel_force", "_wheel_torque_per_motor_torque")
 
     def __init__(self, p: ControllerParams, vehicle: VehicleParams, motor: Motor, line: OperatingLine,
@@ -67,6 +87,10 @@ class VehicleController:
         self._wheel_torque_per_motor_torque = ratio * vehicle.gear_efficiency
         self.cmd = ControlCommand()
         self.inputs = StrategyInputs()
+        self.engine_on = False
+        self.engine_reason = ""
+        self.on_since_s = self.off_since_s = -1e9
+        self.apu_request_w = 0.0
 
     def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
         p, cmd = self.p, self.cmd
@@ -103,11 +127,38 @@ class VehicleController:
         u.apu_power_w, u.engine_running = m.gen_pwr_w, m.eng_state in ("on", "idle")
         apu = self.strategy.apu_power_w(u)
         apu = 0.0 if apu < 0.0 else u.apu_power_max_w if apu > u.apu_power_max_w else apu
-        cmd.apu_pwr_cmd_w = apu
-        cmd.eng_on = apu > 0.0
+        self.apu_request_w = apu
+        self._switch_engine(time_s, apu, m.batt_soc)
+        cmd.eng_on = self.engine_on
+        cmd.apu_pwr_cmd_w = apu if self.engine_on else 0.0
         if cmd.eng_on:
-            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = self.line.point(apu)
+            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = self.line.point(cmd.apu_pwr_cmd_w)
         else:
             cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
         cmd.mode = "braking" if brake_force > 0.0 and speed > 0.0 else "hybrid" if cmd.eng_on else "electric"
         return cmd
+
+    def _switch_engine(self, time_s: float, request_w: float, soc: float) -> None:
+        """The hysteresis of the working-mode table above."""
+        p = self.p
+        if self.engine_on:
+            if soc < p.soc_force_on:
+                self.engine_reason = "low_soc"
+            elif request_w >= p.engine_off_power_w:
+                self.engine_reason = "demand"
+            elif time_s - self.on_since_s < p.engine_min_on_s:
+                self.engine_reason = "min_on_time"
+            else:
+                self.engine_on = False
+                self.engine_reason = ""
+                self.off_since_s = time_s
+        elif soc < p.soc_force_on or (request_w >= p.engine_on_power_w and time_s - self.off_since_s >= p.engine_min_off_s):
+            self.engine_on = True
+            self.engine_reason = "low_soc" if soc < p.soc_force_on else "demand"
+            self.on_since_s = time_s
+
+    def reset(self) -> None:
+        self.engine_on = False
+        self.engine_reason = ""
+        self.on_since_s = self.off_since_s = -1e9
+        self.strategy.reset()

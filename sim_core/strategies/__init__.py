@@ -1,17 +1,28 @@
-"""Energy-management strategies, selectable by name."""
+"""Energy-management strategies, selectable by name (`controller.strategy`)."""
 
 from __future__ import annotations
 
+from ..errors import ParameterError
 from .base import Strategy, StrategyInputs
+from .ecms import Ecms
+from .power_follower import PowerFollower
 from .thermostat import Thermostat
 
+NAMES = ("fuzzy", "thermostat", "power-follower", "ecms")
 
-def build_strategy(name: str, params, engine_power_max_w: float, line) -> Strategy:
+
+def build_strategy(name: str, params, line, battery) -> Strategy:
     """The strategy called `name`, configured from the parameter set."""
-    from ..errors import ParameterError
     if name == "thermostat":
-        return Thermostat(params.thermostat, engine_power_max_w, params.generator.efficiency)
-    raise ParameterError("controller.strategy", f"strategy {name!r} is not available")
+        return Thermostat(params.thermostat, params.engine.power_max_w, params.generator.efficiency)
+    if name == "power-follower":
+        return PowerFollower(params.power_follower, params.engine.power_max_w)
+    if name == "ecms":
+        return Ecms(params.ecms, line, battery, params.engine.fuel_lhv_j_per_g)
+    if name == "fuzzy":
+        from .fuzzy import FuzzyStrategy  # scikit-fuzzy is imported only when used
+        return FuzzyStrategy(params.fuzzy, params.base_dir)
+    raise ParameterError("controller.strategy", f"unknown strategy {name!r} (known: {', '.join(NAMES)})")
 
 
-__all__ = ["Strategy", "StrategyInputs", "build_strategy"]
+__all__ = ["NAMES", "Strategy", "StrategyInputs", "build_strategy"]

@@ -1,0 +1,194 @@
+"""Fuzzy logic control strategy (Mamdani, scikit-fuzzy).
+
+Inputs: battery SOC and the demanded DC-bus power; output: the APU's electrical power.
+Membership functions and rules are data (`sim_core/data/fuzzy_rules.toml` or a user file).
+Mamdani inference (min AND, max aggregation, centroid) is exact in scikit-fuzzy but costs
+about 8 ms a call, so the strategy evaluates a surface precomputed over the whole input
+grid with scikit-fuzzy's array input and interpolates it bilinearly (well under a
+microsecond); the surface is rebuilt whenever the rules, memberships, SOC target or scale
+change, and cached by content.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import ParameterError
+from ..maps import Table2D
+from ..paramspec import spec
+from .base import StrategyInputs
+
+DEFAULT_RULE_FILE = Path(__file__).resolve().parent.parent / "data" / "fuzzy_rules.toml"
+INPUTS = ("soc", "demand_power_kw")
+OUTPUT = "apu_power_kw"
+SHAPES = {"trimf": 3, "trapmf": 4}
+
+
+@dataclass(frozen=True)
+class FuzzyParams:
+    soc_target: float = spec(0.7, "-", "SOC the rule base holds (centre of the middle SOC term)", gt=0.1, lt=0.9, live=True)
+    membership_scale: float = spec(1.0, "-", "widens (> 1) or narrows (< 1) the SOC terms around the target", gt=0.2, le=5, live=True)
+    rule_file: str = spec("", "path", "rule base (TOML); empty = the built-in one")
+
+
+def load_rule_text(params: FuzzyParams, base_dir: str = ".") -> tuple[str, str]:
+    """(text, source name) of the rule file the parameters name."""
+    if not params.rule_file:
+        return DEFAULT_RULE_FILE.read_text(), DEFAULT_RULE_FILE.name
+    path = Path(params.rule_file)
+    path = path if path.is_absolute() else Path(base_dir) / path
+    try:
+        return path.read_text(), path.name
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError("fuzzy.rule_file", f"cannot read {path}: {exc}") from None
+
+
+def parse_rules(text: str, source: str, soc_target: float, membership_scale: float) -> dict:
+    """Validate a rule base and resolve SOC terms to absolute SOC. Errors name the entry."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"fuzzy.rule_file ({source})", f"not valid TOML: {exc}") from None
+    variables = {}
+    for group, names in (("inputs", INPUTS), ("output", (OUTPUT,))):
+        block = data.get(group)
+        if not isinstance(block, dict):
+            raise ParameterError(f"{source}: [{group}]", "missing")
+        for name in names:
+            var = block.get(name)
+            if not isinstance(var, dict):
+                raise ParameterError(f"{source}: [{group}.{name}]", f"missing input or output {name!r}")
+            variables[name] = _variable(f"{source}: {group}.{name}", var, soc_target if name == "soc" else None,
+                                        membership_scale)
+        extra = sorted(set(block) - set(names))
+        if extra:
+            raise ParameterError(f"{source}: {group}.{extra[0]}", f"unknown variable (expected {', '.join(names)})")
+    rules = data.get("rules")
+    if not isinstance(rules, dict) or "columns" not in rules:
+        raise ParameterError(f"{source}: [rules]", "missing, or without `columns`")
+    columns = rules["columns"]
+    demand_terms, soc_terms, out_terms = (set(variables[n]["terms"]) for n in ("demand_power_kw", "soc", OUTPUT))
+    for c in columns:
+        if c not in demand_terms:
+            raise ParameterError(f"{source}: rules.columns", f"unknown term {c!r} of demand_power_kw (terms: {', '.join(sorted(demand_terms))})")
+    table = {}
+    for row, outs in rules.items():
+        if row == "columns":
+            continue
+        if row not in soc_terms:
+            raise ParameterError(f"{source}: rules.{row}", f"unknown term {row!r} of soc (terms: {', '.join(sorted(soc_terms))})")
+        if not isinstance(outs, list) or len(outs) != len(columns):
+            raise ParameterError(f"{source}: rules.{row}", f"needs {len(columns)} output terms, one per column")
+        for c, o in zip(columns, outs):
+            if o not in out_terms:
+                raise ParameterError(f"{source}: rules.{row}", f"unknown term {o!r} of {OUTPUT} (terms: {', '.join(sorted(out_terms))})")
+            table[(row, c)] = o
+    if not table:
+        raise ParameterError(f"{source}: [rules]", "has no rule rows")
+    return {"variables": variables, "rules": table}
+
+
+def _variable(where: str, var: dict, soc_target: float | None, scale: float) -> dict:
+    universe = var.get("universe")
+    if (not isinstance(universe, list) or len(universe) != 3 or not all(isinstance(v, (int, float)) for v in universe)
+            or not universe[0] < universe[1] or int(universe[2]) < 3):
+        raise ParameterError(f"{where}.universe", f"must be [from, to, points] with from < to and >= 3 points, got {universe!r}")
+    lo, hi, points = float(universe[0]), float(universe[1]), int(universe[2])
+    relative = bool(var.get("relative_to_target", False))
+    if relative and soc_target is None:
+        raise ParameterError(f"{where}.relative_to_target", "only the soc input can be relative to the target")
+    terms = var.get("terms")
+    if not isinstance(terms, dict) or not terms:
+        raise ParameterError(f"{where}.terms", "needs at least one term")
+    resolved = {}
+    for name, definition in terms.items():
+        if (not isinstance(definition, list) or len(definition) != 2 or definition[0] not in SHAPES
+                or not isinstance(definition[1], list) or len(definition[1]) != SHAPES.get(definition[0], -1)):
+            raise ParameterError(f"{where}.terms.{name}", 'must be ["trimf", [a, b, c]] or ["trapmf", [a, b, c, d]]')
+        pts = []
+        for v in definition[1]:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"{where}.terms.{name}", f"point {v!r} is not a finite number")
+            pts.append(min(max(soc_target + scale * v, lo), hi) if relative else float(v))
+        if any(b < a for a, b in zip(pts, pts[1:])):
+            raise ParameterError(f"{where}.terms.{name}", f"points must not decrease, got {pts}")
+        if not relative and (pts[0] < lo or pts[-1] > hi):
+            raise ParameterError(f"{where}.terms.{name}", f"membership {pts} lies outside the universe [{lo}, {hi}]")
+        resolved[name] = (definition[0], pts)
+    return {"universe": (lo, hi, points), "terms": resolved}
+
+
+def build_controller(rule_base: dict):
+    """The scikit-fuzzy ControlSystem for a parsed rule base."""
+    import numpy as np
+    import skfuzzy as fuzz
+    from skfuzzy import control as ctrl
+
+    def universe(name):
+        lo, hi, n = rule_base["variables"][name]["universe"]
+        return np.linspace(lo, hi, n)
+
+    variables = {name: ctrl.Antecedent(universe(name), name) for name in INPUTS}
+    variables[OUTPUT] = ctrl.Consequent(universe(OUTPUT), OUTPUT, defuzzify_method="centroid")
+    for name, var in variables.items():
+        for term, (shape, pts) in rule_base["variables"][name]["terms"].items():
+            var[term] = getattr(fuzz, shape)(var.universe, pts)
+    rules = [ctrl.Rule(variables["soc"][s] & variables["demand_power_kw"][d], variables[OUTPUT][o])
+             for (s, d), o in rule_base["rules"].items()]
+    return ctrl.ControlSystem(rules)
+
+
+def evaluate_exact(system, soc, demand_kw):
+    """Exact Mamdani output (kW) through scikit-fuzzy; scalars or arrays."""
+    from skfuzzy import control as ctrl
+    sim = ctrl.ControlSystemSimulation(system, clip_to_bounds=True, cache=False)
+    sim.input["soc"] = soc
+    sim.input["demand_power_kw"] = demand_kw
+    with warnings.catch_warnings():
+        # scikit-fuzzy 0.5.0 calls np.maximum with a positional `out` (deprecated in numpy 2.4)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        sim.compute()
+    return sim.output[OUTPUT]
+
+
+@functools.lru_cache(maxsize=16)
+def _surface_cached(key: str) -> Table2D:
+    import numpy as np
+    rule_base = json.loads(key)
+    rule_base["rules"] = {tuple(k.split("|")): v for k, v in rule_base["rules"].items()}
+    system = build_controller(rule_base)
+    soc_axis = np.linspace(*rule_base["variables"]["soc"]["universe"][:2], 101)
+    lo, hi, _ = rule_base["variables"]["demand_power_kw"]["universe"]
+    demand_axis = np.linspace(lo, hi, int(round(hi - lo)) + 1)
+    s, d = np.meshgrid(soc_axis, demand_axis, indexing="ij")
+    out = np.asarray(evaluate_exact(system, s.ravel(), d.ravel()), dtype=float).reshape(s.shape)
+    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out.tolist(), name="fuzzy.surface")
+
+
+def surface_for(rule_base: dict) -> Table2D:
+    """Precomputed surface (SOC x demand kW -> APU kW), cached by the rule base's content."""
+    key = json.dumps({"variables": rule_base["variables"],
+                      "rules": {f"{s}|{d}": o for (s, d), o in sorted(rule_base["rules"].items())}}, sort_keys=True)
+    return _surface_cached(key)
+
+
+class FuzzyStrategy:
+    name = "fuzzy"
+
+    def __init__(self, p: FuzzyParams, base_dir: str = "."):
+        self.p = p
+        text, source = load_rule_text(p, base_dir)
+        self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale)
+        self.surface = surface_for(self.rule_base)
+
+    def reset(self) -> None:
+        pass
+
+    def apu_power_w(self, u: StrategyInputs) -> float:
+        return 1000.0 * self.surface(u.soc, u.demand_power_w / 1000.0)

@@ -1,0 +1,85 @@
+"""Power follower, ADVISOR's PTC_SERFO.
+
+The APU follows the bus demand plus an SOC correction,
+    P = P_req + P_cs clip(((hi + lo)/2 - SOC) / ((hi - lo)/2), -1, 1),
+clamped to [min_fraction, max_fraction] x the engine's peak power (the maximum may be
+exceeded when SOC is below `soc_lo` or the battery cannot meet the demand), rate-limited
+(+2 kW/s, -3 kW/s by default). The engine switches on below `soc_lo` or when the battery
+cannot meet the demand, off above `soc_hi`, and stays off at least `min_off_s`.
+
+With those rules alone the 15 % minimum power keeps charging on a light urban cycle until
+SOC reaches `soc_hi`, and from there SOC swings across the band like the thermostat. The
+`light_load_off` rule (on by default; off gives ADVISOR's behaviour) also stops the engine
+when SOC is above mid-band and the target is below the minimum power, and starts it again
+when the target exceeds the minimum (after `min_off_s`) or SOC falls below mid-band, so the
+SOC correction holds SOC near mid-band.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import ParameterError
+from ..paramspec import spec
+from .base import StrategyInputs
+
+
+@dataclass(frozen=True)
+class PowerFollowerParams:
+    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True)
+    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True)
+    charge_power_w: float = spec(5000.0, "W", "SOC-correction power cs_charge_pwr", ge=0, le=1e6, live=True)
+    min_fraction: float = spec(0.15, "-", "minimum APU power share of the engine's peak", ge=0, le=1, live=True)
+    max_fraction: float = spec(0.55, "-", "maximum APU power share of the engine's peak", gt=0, le=1, live=True)
+    rate_up_w_per_s: float = spec(2000.0, "W/s", "APU power rise limit", gt=0, le=1e6, live=True)
+    rate_down_w_per_s: float = spec(3000.0, "W/s", "APU power fall limit", gt=0, le=1e6, live=True)
+    min_off_s: float = spec(90.0, "s", "minimum time the engine stays off", ge=0, le=3600, live=True)
+    start_on: bool = spec(True, "-", "engine on at the start of a run")
+    light_load_off: bool = spec(True, "-", "also stop the engine at light load above mid-band (see module doc)", live=True)
+
+    def check(self, section: str) -> None:
+        if self.soc_lo >= self.soc_hi:
+            raise ParameterError(f"{section}.soc_lo", f"must be below soc_hi ({self.soc_hi})")
+        if self.min_fraction > self.max_fraction:
+            raise ParameterError(f"{section}.min_fraction", f"must not exceed max_fraction ({self.max_fraction})")
+
+
+class PowerFollower:
+    name = "power-follower"
+
+    def __init__(self, p: PowerFollowerParams, engine_power_max_w: float):
+        self.p = p
+        self.engine_power_max_w = engine_power_max_w
+        self.reset()
+
+    def reset(self) -> None:
+        self.on = self.p.start_on
+        self.power_w = 0.0
+        self.off_since_s = -1e9
+
+    def apu_power_w(self, u: StrategyInputs) -> float:
+        p = self.p
+        mid, half = 0.5 * (p.soc_hi + p.soc_lo), 0.5 * (p.soc_hi - p.soc_lo)
+        correction = min(max((mid - u.soc) / half, -1.0), 1.0)
+        target = u.demand_power_w + p.charge_power_w * correction
+        lo = p.min_fraction * self.engine_power_max_w
+        hi = p.max_fraction * self.engine_power_max_w
+        shortfall = u.demand_power_w > u.batt_pwr_dis_max_w
+        light = p.light_load_off and u.soc > mid and target < lo
+        rested = u.time_s - self.off_since_s >= p.min_off_s
+        if self.on and (u.soc > p.soc_hi or light) and not shortfall:
+            self.on = False
+            self.off_since_s = u.time_s
+        elif not self.on:
+            wanted = shortfall or (p.light_load_off and (target >= lo or u.soc < mid))
+            if u.soc < p.soc_lo or (wanted and rested):
+                self.on = True
+        if not self.on:
+            self.power_w = 0.0
+            return 0.0
+        if u.soc < p.soc_lo or u.demand_power_w - u.batt_pwr_dis_max_w > hi:
+            hi = u.apu_power_max_w
+        target = min(max(target, lo), hi)
+        step_up, step_down = p.rate_up_w_per_s * u.dt_s, p.rate_down_w_per_s * u.dt_s
+        self.power_w = min(max(target, self.power_w - step_down), self.power_w + step_up)
+        return self.power_w

@@ -1,0 +1,148 @@
+"""Strategies and the working-mode switch: unit checks (the long runs are in test_charge_sustaining)."""
+
+import random
+
+import pytest
+
+from sim_core.errors import ParameterError
+from sim_core.strategies.base import StrategyInputs
+from sim_core.strategies.fuzzy import (DEFAULT_RULE_FILE, FuzzyParams, FuzzyStrategy, build_controller, evaluate_exact,
+                                       parse_rules)
+from sim_core.strategies.power_follower import PowerFollower, PowerFollowerParams
+from sim_core.strategies.thermostat import Thermostat, ThermostatParams
+
+
+def inputs(soc=0.7, demand_w=10000.0, t=0.0, dt=0.01, apu_max=38000.0):
+    u = StrategyInputs()
+    u.soc, u.demand_power_w, u.time_s, u.dt_s, u.apu_power_max_w = soc, demand_w, t, dt, apu_max
+    u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = 60000.0, 40000.0
+    return u
+
+
+@pytest.fixture(scope="module")
+def fuzzy():
+    return FuzzyStrategy(FuzzyParams())
+
+
+def test_fuzzy_surface_matches_compute_at_random_points(fuzzy):
+    system = build_controller(fuzzy.rule_base)
+    rng = random.Random(7)
+    worst = 0.0
+    for _ in range(40):
+        soc, demand = rng.uniform(0.3, 1.0), rng.uniform(-50.0, 70.0)
+        exact = float(evaluate_exact(system, soc, demand))
+        worst = max(worst, abs(fuzzy.surface(soc, demand) - exact))
+    assert worst < 0.02 * 38.0  # within 2 % of the output range
+
+
+def test_fuzzy_holds_target_and_orders_soc_rows(fuzzy):
+    at_target = fuzzy.apu_power_w(inputs(0.7, 16000.0))
+    assert at_target == pytest.approx(15000.0, rel=0.15)  # the target row follows the demand
+    assert fuzzy.apu_power_w(inputs(0.6, 16000.0)) > at_target > fuzzy.apu_power_w(inputs(0.8, 16000.0))
+    assert fuzzy.apu_power_w(inputs(0.7, -20000.0)) < 2000.0  # regenerating at target: APU (nearly) off
+    assert fuzzy.apu_power_w(inputs(0.4, -20000.0)) > 10000.0  # very low SOC: charge even while braking
+
+
+def test_fuzzy_target_is_a_parameter():
+    moved = FuzzyStrategy(FuzzyParams(soc_target=0.6))
+    assert moved.apu_power_w(inputs(0.6, 16000.0)) == pytest.approx(FuzzyStrategy(FuzzyParams()).apu_power_w(inputs(0.7, 16000.0)), rel=0.05)
+
+
+def _rules_with(old: str, new: str) -> str:
+    text = DEFAULT_RULE_FILE.read_text()
+    assert old in text
+    return text.replace(old, new)
+
+
+@pytest.mark.parametrize("old, new, where, why", [
+    ('VL = ["M", "M", "H", "VH", "VH"]', 'VL = ["M", "M", "HUGE", "VH", "VH"]', "rules.VL", "unknown term 'HUGE'"),
+    ('L  = ["L", "L", "M", "H", "VH"]', 'LOW = ["L", "L", "M", "H", "VH"]', "rules.LOW", "unknown term 'LOW' of soc"),
+    ('columns = ["N", "Z", "S", "M", "B"]', 'columns = ["N", "Z", "S", "M", "X"]', "rules.columns", "unknown term 'X'"),
+    ('B = ["trapmf", [16.0, 24.0, 80.0, 80.0]]', 'B = ["trapmf", [16.0, 24.0, 80.0, 95.0]]', "demand_power_kw.terms.B", "outside the universe"),
+    ("[inputs.demand_power_kw", "[inputs.speed_kmh", "inputs.demand_power_kw", "missing input"),
+    ('Z  = ["trimf",  [-8.0, 0.0, 8.0]]', 'Z  = ["gaussmf",  [0.0, 1.0]]', "apu_power_kw.terms.Z", "trimf"),
+])
+def test_bad_rule_file_is_named(old, new, where, why):
+    with pytest.raises(ParameterError) as err:
+        parse_rules(_rules_with(old, new), "rules.toml", 0.7, 1.0)
+    assert where in str(err.value) and why in str(err.value)
+
+
+def test_rule_file_loaded_from_path(tmp_path):
+    (tmp_path / "r.toml").write_text(_rules_with('M  = ["Z", "Z", "L", "M", "H"]', 'M  = ["Z", "Z", "M", "M", "H"]'))
+    s = FuzzyStrategy(FuzzyParams(rule_file="r.toml"), base_dir=str(tmp_path))
+    assert s.apu_power_w(inputs(0.7, 6000.0)) > FuzzyStrategy(FuzzyParams()).apu_power_w(inputs(0.7, 6000.0))
+    with pytest.raises(ParameterError, match="fuzzy.rule_file"):
+        FuzzyStrategy(FuzzyParams(rule_file="absent.toml"), base_dir=str(tmp_path))
+
+
+def test_thermostat_band():
+    t = Thermostat(ThermostatParams(), 41000.0, 0.95)
+    assert t.apu_power_w(inputs(0.6)) == 0.0
+    assert t.apu_power_w(inputs(0.39)) == pytest.approx(0.5 * 41000.0 * 0.95)
+    assert t.apu_power_w(inputs(0.6)) > 0.0  # stays on inside the band
+    assert t.apu_power_w(inputs(0.8)) == 0.0
+
+
+def test_power_follower_follows_with_rate_limits_and_clamps():
+    pf = PowerFollower(PowerFollowerParams(light_load_off=False), 41000.0)  # ADVISOR's rules
+    first = pf.apu_power_w(inputs(0.6, 15000.0))
+    assert first == pytest.approx(2000.0 * 0.01)  # rate limited from 0
+    for k in range(2000):
+        out = pf.apu_power_w(inputs(0.6, 15000.0, t=k * 0.01))
+    assert out == pytest.approx(15000.0, rel=1e-6)  # SOC at mid-band: no correction
+    for k in range(2000):
+        out = pf.apu_power_w(inputs(0.7, 0.0, t=k * 0.01))
+    assert out == pytest.approx(0.15 * 41000.0)  # clamped to the minimum share
+    assert pf.apu_power_w(inputs(0.85, 0.0, t=100.0)) == 0.0
+    assert pf.apu_power_w(inputs(0.5, 20000.0, t=150.0)) == 0.0  # minimum off time of 90 s
+    assert pf.apu_power_w(inputs(0.39, 20000.0, t=150.0)) > 0.0  # below soc_lo: on at once
+
+
+def test_power_follower_light_load_off():
+    pf = PowerFollower(PowerFollowerParams(), 41000.0)
+    assert pf.apu_power_w(inputs(0.7, 0.0, t=0.0)) == 0.0  # above mid-band, target below the minimum
+    assert pf.apu_power_w(inputs(0.7, 20000.0, t=50.0)) == 0.0  # minimum off time
+    assert pf.apu_power_w(inputs(0.7, 20000.0, t=91.0)) > 0.0  # target above the minimum again
+    pf = PowerFollower(PowerFollowerParams(), 41000.0)
+    pf.apu_power_w(inputs(0.7, 0.0, t=0.0))
+    assert pf.apu_power_w(inputs(0.58, 0.0, t=100.0)) > 0.0  # below mid-band
+
+
+def test_power_follower_rejects_inverted_band():
+    from sim_core.params import params_from_dict
+    with pytest.raises(ParameterError, match="power_follower.soc_lo"):
+        params_from_dict({"power_follower": {"soc_lo": 0.9}})
+
+
+def test_ecms_trades_fuel_against_battery(default_params):
+    from sim_core.cycles import load_cycle
+    from sim_core.simulator import Simulator
+    sim = Simulator(default_params.with_overrides({"controller.strategy": "ecms"}), load_cycle("arterial"), soc0=0.7)
+    ecms = sim.strategy
+    low = ecms.apu_power_w(inputs(0.55, 15000.0))
+    high = ecms.apu_power_w(inputs(0.85, 15000.0))
+    assert low > high
+    assert high == 0.0
+    assert ecms.chemical_power_w(10000.0) > 10000.0 > ecms.chemical_power_w(-10000.0) * -1
+
+
+def test_mode_hysteresis(default_params):
+    from sim_core.cycles import load_cycle
+    from sim_core.simulator import Simulator
+    sim = Simulator(default_params, load_cycle("arterial"), soc0=0.7)
+    c = sim.controller
+    c._switch_engine(0.0, 5000.0, 0.7)
+    assert c.engine_on and c.engine_reason == "demand"
+    c._switch_engine(2.0, 0.0, 0.7)
+    assert c.engine_on and c.engine_reason == "min_on_time"
+    c._switch_engine(11.0, 2000.0, 0.7)
+    assert c.engine_on  # between the thresholds it keeps running
+    c._switch_engine(12.0, 1000.0, 0.7)
+    assert not c.engine_on
+    c._switch_engine(14.0, 5000.0, 0.7)
+    assert not c.engine_on  # minimum off time
+    c._switch_engine(17.5, 5000.0, 0.7)
+    assert c.engine_on
+    c._switch_engine(40.0, 0.0, 0.25)
+    assert c.engine_on and c.engine_reason == "low_soc"
