@@ -10,7 +10,7 @@ from sim_core.cycles import load_cycle
 from sim_core.errors import ParameterError
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
-from sim_core.simulator import Simulator
+from sim_core.simulator import ModelError, Simulator
 from sim_core.summary import run_summary
 
 
@@ -37,7 +37,17 @@ def run_batch(cycle: str = "arterial", strategy: str | None = None, dt_s: float 
         check_log_path(log_path)
     sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history)
     start = time.perf_counter()
-    sim.run()
+    try:
+        sim.run()
+    except (KeyboardInterrupt, ModelError) as exc:
+        # nothing lost: the log so far goes to disk before the interruption propagates
+        if log_path:
+            from .export import write_log
+            summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
+            summary["interrupted"] = str(exc) or type(exc).__name__
+            write_log(log_path, history, summary=summary, events=[{"sim_time_s": sim.time_s, "kind": "interrupted",
+                                                                   "reason": summary["interrupted"]}])
+        raise
     wall = time.perf_counter() - start
     summary = run_summary(sim, params.controller.strategy, wall)
     if log_path:

@@ -28,11 +28,11 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial", d
     params = load_params()
     drive = load_cycle(cycle)
     results = {}
-    for strategy in ("thermostat",):
+    for strategy in ("fuzzy", "thermostat"):
         walls = []
         steps = 0
         for _ in range(runs):
-            sim = Simulator(params.with_overrides({"controller.strategy": strategy}), drive, soc0=0.35, dt_s=dt_s)
+            sim = Simulator(params.with_overrides({"controller.strategy": strategy}), drive, soc0=0.5, dt_s=dt_s)
             t = time.perf_counter()
             sim.run()
             walls.append(time.perf_counter() - t)
@@ -52,4 +52,33 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial", d
     for name, r in results.items():
         print(f"{name:16s} {r['steps_per_s']:10.0f} {r['step_cost_us']:8.2f} {r['realtime_factor']:10.1f} "
               f"{r['wall_time_median_s']:8.2f} ({r['wall_time_min_s']:.2f}-{r['wall_time_max_s']:.2f})")
+    return 0
+
+
+def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial") -> int:
+    """Run the cycle paced to the wall clock with the PI driver and print the real-time figures."""
+    from .realtime import RealtimeRunner
+    runner = RealtimeRunner()
+    duration = load_cycle(cycle).duration_s
+    seconds = min(seconds or duration, duration)
+    if not as_json:
+        print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
+    runner.start(cycle=cycle, driver="pi", time_scale=1.0)
+    runner.wait(timeout=seconds)
+    runner.stop("benchmark done")
+    m = runner.metrics.summary()
+    out = {"cycle": cycle, "seconds": seconds, "sim_time_s": runner.sim.time_s, "frame_ms": runner.frame_s * 1000,
+           "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
+           "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
+           "late_wakeups": m["late_wakeups"], "steps": runner.sim.step_count,
+           "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= runner.frame_s * 1000}
+    if as_json:
+        print(json.dumps(out))
+        return 0
+    t = out["turnaround_us"]
+    print(f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
+    print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (last {min(out['steps'], 20000)} steps for p50/p99)")
+    print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}")
+    print(f"max drift {out['drift_max_ms']:.2f} ms (frame {out['frame_ms']:g} ms)   CPU {out['cpu_pct']:.1f} %")
+    print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
     return 0

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from sim_core.errors import InputError
+from sim_core.simulator import ModelError
 
 SUMMARY_ROWS = (
     ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),
@@ -75,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                      help="override one parameter (repeatable)")
-    run.add_argument("--log", help="write the run log (.csv) and its .json sidecar")
+    run.add_argument("--log", help="write the run log (.csv, .parquet or .mf4) and its .json sidecar")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
@@ -92,9 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
     params = sub.add_parser("params", help="list every parameter with unit, range and default")
     params.add_argument("--json", action="store_true")
 
-    bench = sub.add_parser("bench", help="benchmarks that print figures")
-    bench.add_argument("what", choices=("model",))
-    bench.add_argument("--runs", type=_positive_int, default=5)
+    bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
+    bench.add_argument("what", choices=("model", "realtime"))
+    bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
+    bench.add_argument("--seconds", type=_positive_float, default=None, help="realtime: seconds to run (default: the whole cycle)")
+    bench.add_argument("--cycle", default="arterial")
     bench.add_argument("--json", action="store_true")
     return ap
 
@@ -163,8 +167,10 @@ def cmd_params(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_model
-    return bench_model(runs=a.runs, as_json=a.json)
+    from .bench import bench_model, bench_realtime
+    if a.what == "model":
+        return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle)
+    return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,11 +180,20 @@ def main(argv: list[str] | None = None) -> int:
     if a.command is None:
         parser.print_help()
         return 0
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)
     except InputError as exc:
         print(f"shev-dash: error: {exc}", file=sys.stderr)
         return 2
+    except ModelError as exc:
+        print(f"shev-dash: the model stopped: {exc}" + (f" (log so far in {a.log})" if getattr(a, "log", None) else ""), file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        print("shev-dash: interrupted", file=sys.stderr)
+        print("shev-dash: interrupted" + (f"; log so far written to {a.log}" if getattr(a, "log", None) else ""), file=sys.stderr)
         return 130
+
+
+def _terminate(signum, frame):
+    """SIGTERM ends a command the way Ctrl-C does, so logs are written on the way out."""
+    raise KeyboardInterrupt("terminated")

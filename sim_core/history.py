@@ -76,9 +76,13 @@ UNITS = {sig.name: sig.unit for sig in SIGNALS}
 
 
 class History:
-    __slots__ = ("raster_s", "every", "max_samples", "columns", "_readers", "_count", "_stride")
+    """`extra` signals (read off whatever their readers close over, e.g. the real-time runner)
+    are recorded beside the model's own."""
 
-    def __init__(self, control_step_s: float, raster_s: float = 0.01, max_samples: int = 720_000):
+    __slots__ = ("raster_s", "every", "max_samples", "signals", "columns", "_readers", "_count", "_stride")
+
+    def __init__(self, control_step_s: float, raster_s: float = 0.01, max_samples: int = 720_000,
+                 extra: tuple[Signal, ...] = ()):
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
             from .errors import ParameterError
@@ -86,8 +90,9 @@ class History:
         self.raster_s = raster_s
         self.every = int(round(every))
         self.max_samples = max_samples
-        self.columns = {sig.name: array("d") for sig in SIGNALS}
-        self._readers = [(self.columns[sig.name].append, sig.read) for sig in SIGNALS]
+        self.signals = SIGNALS + tuple(extra)
+        self.columns = {sig.name: array("d") for sig in self.signals}
+        self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
         self._count = 0
         self._stride = self.every
 
@@ -104,9 +109,13 @@ class History:
         if len(self.columns["time_s"]) >= self.max_samples:
             for name, col in self.columns.items():
                 self.columns[name] = col[::2]
-            self._readers = [(self.columns[sig.name].append, sig.read) for sig in SIGNALS]
+            self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
             self._stride *= 2
             self.raster_s *= 2
 
     def latest(self) -> dict[str, float]:
         return {name: col[-1] for name, col in self.columns.items() if col}
+
+    def tail(self, name: str, count: int) -> list[float]:
+        """The last `count` samples of one signal (safe to call while another thread records)."""
+        return self.columns[name][-count:].tolist()

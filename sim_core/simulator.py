@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 from .blocks.battery import Battery
 from .blocks.controller import VehicleController
@@ -30,9 +31,9 @@ from .cycles import Cycle
 from .errors import ParameterError
 from .history import History
 from .operating_line import OperatingLine
-from .params import Params
+from .params import Params, field_of
 from .signals import DriverOutput, PlantMeasurement
-from .strategies import build_strategy
+from .strategies import STRATEGY_SECTIONS, build_strategy
 
 KMH_PER_MPS = 3.6
 J_PER_KWH = 3.6e6
@@ -84,8 +85,7 @@ class Simulator:
         self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2)
         self.line = OperatingLine(self.engine, self.generator)
         self.strategy = build_strategy(p.controller.strategy, p, self.line, self.battery)
-        self.controller = VehicleController(p.controller, p.vehicle, self.motor, self.line, self.strategy,
-                                            p.vehicle.accessory_power_w)
+        self.controller = VehicleController(p.controller, p.vehicle, self.motor, self.line, self.strategy)
         self.driver = PIDriver(p.driver)
         self.pedals = DriverOutput()
         self.manual_pedals = DriverOutput()
@@ -208,6 +208,42 @@ class Simulator:
         step = self.step
         for _ in range(max(0, n)):
             step()
+
+    def prepare_params(self, new: Params) -> Callable[[], list[str]]:
+        """Check a changed parameter set for a running simulation and do the slow part of
+        applying it now (a new fuzzy surface takes seconds); returns the quick part, to call
+        between two steps, which applies it and returns the `section.key` names it changed.
+        Only parameters marked live may change (ParameterError names any other)."""
+        old_d, new_d = self.params.to_dict(), new.to_dict()
+        changed = [(sec, key) for sec in new_d for key in new_d[sec] if new_d[sec][key] != old_d[sec][key]]
+        for sec, key in changed:
+            if not field_of(f"{sec}.{key}").metadata.get("live"):
+                raise ParameterError(f"{sec}.{key}", "cannot change during a run (not a live parameter); reset the run to change it")
+        sections = {sec for sec, _ in changed}
+        strategy_section = STRATEGY_SECTIONS[new.controller.strategy]
+        # the fuzzy surface depends on its parameters and is rebuilt; the others keep their
+        # state (a thermostat that is on stays on) and take the new record
+        rebuilt = (build_strategy("fuzzy", new, self.line, self.battery)
+                   if strategy_section in sections and new.controller.strategy == "fuzzy" else None)
+
+        def apply() -> list[str]:
+            self.params = new
+            if "vehicle" in sections:
+                self.vehicle.configure(new.vehicle)
+                self.accessory_power_w = new.vehicle.accessory_power_w
+            if "driver" in sections:
+                self.driver.p = new.driver
+            if "battery" in sections:
+                self.battery.configure(new.battery)
+            if sections & {"vehicle", "controller"}:
+                self.controller.configure(new.controller, new.vehicle)
+            if rebuilt is not None:
+                self.strategy = self.controller.strategy = rebuilt
+            elif strategy_section in sections:
+                self.strategy.p = getattr(new, strategy_section)
+            return [f"{sec}.{key}" for sec, key in changed]
+
+        return apply
 
     def energy_ledger(self) -> dict[str, float]:
         """Energies in J since the start. Sources on the left of the balance, sinks on the

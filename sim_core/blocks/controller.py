@@ -73,14 +73,11 @@ class VehicleController:
                  "accessory_power_w", "_to_motor_torque", "_to_wheel_force", "_wheel_torque_per_motor_torque")
 
     def __init__(self, p: ControllerParams, vehicle: VehicleParams, motor: Motor, line: OperatingLine,
-                 strategy: Strategy, accessory_power_w: float):
-        self.p = p
-        self.vehicle = vehicle
+                 strategy: Strategy):
         self.motor = motor
         self.line = line
         self.strategy = strategy
-        self.accessory_power_w = accessory_power_w
-        self.regen_share = Table1D([v / 3.6 for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
+        self.configure(p, vehicle)
         ratio = vehicle.gear_ratio * vehicle.final_drive_ratio
         self._to_motor_torque = vehicle.wheel_radius_m * vehicle.gear_efficiency / ratio
         self._to_wheel_force = ratio / (vehicle.wheel_radius_m * vehicle.gear_efficiency)
@@ -91,6 +88,13 @@ class VehicleController:
         self.engine_reason = ""
         self.on_since_s = self.off_since_s = -1e9
         self.apu_request_w = 0.0
+
+    def configure(self, p: ControllerParams, vehicle: VehicleParams) -> None:
+        """Apply parameters (also live, between control steps)."""
+        self.p = p
+        self.vehicle = vehicle
+        self.accessory_power_w = vehicle.accessory_power_w
+        self.regen_share = Table1D([v / 3.6 for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
 
     def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
         p, cmd = self.p, self.cmd

@@ -53,11 +53,8 @@ class VehicleBody:
                  "gear_loss_j", "distance_step_m", "_cos_sin")
 
     def __init__(self, p: VehicleParams, motor_inertia_kg_m2: float):
-        self.p = p
         self.motor_inertia_kg_m2 = motor_inertia_kg_m2
-        self.overall_ratio = p.gear_ratio * p.final_drive_ratio
-        self.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
-            p.wheel_inertia_kg_m2, motor_inertia_kg_m2, self.overall_ratio, p.wheel_radius_m)
+        self.configure(p)
         self.speed_mps = 0.0
         self.distance_m = 0.0
         self.accel_mps2 = 0.0
@@ -66,6 +63,13 @@ class VehicleBody:
         self.wheel_work_j = self.aero_j = self.rolling_j = self.grade_j = 0.0
         self.friction_brake_j = self.gear_loss_j = 0.0
         self.distance_step_m = 0.0
+
+    def configure(self, p: VehicleParams) -> None:
+        """Apply parameters (also live, between steps): derived constants are recomputed."""
+        self.p = p
+        self.overall_ratio = p.gear_ratio * p.final_drive_ratio
+        self.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
+            p.wheel_inertia_kg_m2, self.motor_inertia_kg_m2, self.overall_ratio, p.wheel_radius_m)
         self._cos_sin = (None, 1.0, 0.0)
 
     @property

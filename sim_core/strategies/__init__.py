@@ -9,6 +9,7 @@ from .power_follower import PowerFollower
 from .thermostat import Thermostat
 
 NAMES = ("fuzzy", "thermostat", "power-follower", "ecms")
+STRATEGY_SECTIONS = {"fuzzy": "fuzzy", "thermostat": "thermostat", "power-follower": "power_follower", "ecms": "ecms"}
 
 
 def build_strategy(name: str, params, line, battery) -> Strategy:
@@ -25,4 +26,4 @@ def build_strategy(name: str, params, line, battery) -> Strategy:
     raise ParameterError("controller.strategy", f"unknown strategy {name!r} (known: {', '.join(NAMES)})")
 
 
-__all__ = ["NAMES", "Strategy", "StrategyInputs", "build_strategy"]
+__all__ = ["NAMES", "STRATEGY_SECTIONS", "Strategy", "StrategyInputs", "build_strategy"]

@@ -1,0 +1,405 @@
+"""The real-time engine (the DS1103's part): the model stepped in a thread, paced to the wall
+clock in frames, taking pedal and parameter changes while it runs, recording every signal.
+
+Pacing: each frame (default 10 ms) runs the plant steps that bring simulation time up to
+scaled wall time, then sleeps to the next frame. A late wake-up (this kind of host sleeps up
+to a few ms late) is caught up in the next frame; only if the simulation falls further
+behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
+
+Every change from outside (pedals, parameters, time scale, pause) is queued and applied at a
+step boundary by the simulation thread, and recorded as an event with its simulation time.
+An exception inside the model stops the run cleanly with its reason; the log so far is kept
+and, with a run store, written to disk (also every `checkpoint_s` while running).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from array import array
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any
+
+from sim_core.cycles import load_cycle
+from sim_core.errors import InputError, ParameterError
+from sim_core.history import History, Signal
+from sim_core.params import Params, field_of, load_params
+from sim_core.simulator import DRIVER_MODES, Simulator
+from sim_core.strategies import NAMES as STRATEGY_NAMES
+from sim_core.summary import run_summary
+
+from .store import RunStore
+
+TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
+AS_FAST_AS_POSSIBLE = math.inf
+TURNAROUND_WINDOW = 20000
+STATUSES = ("ready", "running", "paused", "stopped", "finished", "error")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    cycle: str | None = "arterial"
+    strategy: str | None = None
+    driver: str = "pi"
+    soc0: float = 0.7
+    time_scale: float = 1.0
+    dt_s: float = 0.001
+
+
+def check_time_scale(value: Any) -> float:
+    if value in ("max", "inf", "fast"):
+        return AS_FAST_AS_POSSIBLE
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        raise InputError("time_scale", f"must be a number in [{TIME_SCALE_MIN}, {TIME_SCALE_MAX}] or 'max', got {value!r}")
+    if value == math.inf:
+        return value
+    if not TIME_SCALE_MIN <= value <= TIME_SCALE_MAX:
+        raise InputError("time_scale", f"must be in [{TIME_SCALE_MIN}, {TIME_SCALE_MAX}] or 'max', got {value}")
+    return float(value)
+
+
+def check_pedal(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(name, f"must be a number in [0, 1], got {value!r}")
+    if not math.isfinite(value) or not 0.0 <= value <= 1.0:
+        raise InputError(name, f"must be in [0, 1], got {value}")
+    return float(value)
+
+
+def check_config(config: RunConfig) -> RunConfig:
+    if config.driver not in DRIVER_MODES:
+        raise InputError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {config.driver!r}")
+    if config.strategy is not None and config.strategy not in STRATEGY_NAMES:
+        raise InputError("strategy", f"must be one of {', '.join(STRATEGY_NAMES)}, got {config.strategy!r}")
+    if config.cycle is None and config.driver != "manual":
+        raise InputError("cycle", f"driver {config.driver!r} needs a cycle (only manual driving runs without one)")
+    if isinstance(config.soc0, bool) or not isinstance(config.soc0, (int, float)) or not (0.0 <= config.soc0 <= 1.0):
+        raise InputError("soc0", f"must be a number in [0, 1], got {config.soc0!r}")
+    check_time_scale(config.time_scale)
+    return config
+
+
+class Metrics:
+    """Real-time figures, written by the simulation thread, read by anyone."""
+
+    __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
+                 "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups")
+
+    def __init__(self) -> None:
+        self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
+        self._next = 0
+        self.turnaround_max_us = self.frame_turnaround_max_us = 0.0
+        self.overruns = self.dropped_steps = self.frames = self.late_wakeups = 0
+        self.drift_ms = self.drift_max_ms = self.cpu_pct = 0.0
+
+    def summary(self) -> dict:
+        filled = self.turnaround_s[:min(self._next, TURNAROUND_WINDOW)]
+        ordered = sorted(filled)
+        pick = (lambda q: ordered[min(len(ordered) - 1, int(q * len(ordered)))] * 1e6) if ordered else (lambda q: 0.0)
+        return {"turnaround_us": {"p50": pick(0.5), "p99": pick(0.99), "max": self.turnaround_max_us},
+                "overruns": self.overruns, "dropped_steps": self.dropped_steps, "drift_ms": self.drift_ms,
+                "drift_max_ms": self.drift_max_ms, "cpu_pct": self.cpu_pct, "frames": self.frames,
+                "late_wakeups": self.late_wakeups}
+
+
+class RealtimeRunner:
+    def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
+                 frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 30.0):
+        self.base_params = params or load_params(vehicle)
+        self.store = store
+        self.frame_s = frame_s
+        self.raster_s = raster_s
+        self.max_lag_s = max_lag_s
+        self.checkpoint_s = checkpoint_s
+        self._lock = threading.RLock()
+        self._commands: deque = deque()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.config = RunConfig()
+        self.status = "ready"
+        self.reason = ""
+        self.run_id: str | None = None
+        self.events: list[dict] = []
+        self._prepare(self.config)
+
+    # ----- set-up (caller's thread, never while the thread runs) -----------------------------
+
+    def _prepare(self, config: RunConfig) -> None:
+        config = check_config(config)
+        params = self.base_params
+        if config.strategy is not None:
+            params = params.with_overrides({"controller.strategy": config.strategy})
+        cycle = load_cycle(config.cycle) if config.cycle else None
+        self.metrics = Metrics()
+        history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals())
+        self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history)
+        self.history = history
+        self.config = config
+        self.time_scale = check_time_scale(config.time_scale)
+        self.events = []
+        self.status, self.reason, self.run_id = "ready", "", None
+        self._paused = False
+        self._publish()
+
+    def _realtime_signals(self) -> tuple[Signal, ...]:
+        m = lambda: self.metrics  # noqa: E731  (read the current Metrics object at sample time)
+        return (
+            Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame", lambda s: m().frame_turnaround_max_us),
+            Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: m().overruns),
+            Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: m().dropped_steps),
+            Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: m().drift_ms),
+            Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: m().cpu_pct),
+        )
+
+    def start(self, config: RunConfig | None = None, **changes) -> str | None:
+        """Start a run (a fresh one unless the present one is ready); returns its run id."""
+        with self._lock:
+            if self.status in ("running", "paused"):
+                raise InputError("run", f"a run is already {self.status}; stop or reset it first")
+            config = replace(config or self.config, **changes)
+            if config != self.config or self.status != "ready":
+                self._prepare(config)
+            if self.store is not None:
+                self.run_id = self.store.new_run(config.cycle, self.sim.params.controller.strategy, config.driver)
+            self._event("start", {"config": config.__dict__, "run_id": self.run_id})
+            self._stop.clear()
+            self.status = "running"
+            self._thread = threading.Thread(target=self._run, name="shev-sim", daemon=True)
+            self._thread.start()
+            return self.run_id
+
+    def pause(self) -> None:
+        self._require_active()
+        self._commands.append(("pause", None))
+
+    def resume(self) -> None:
+        self._require_active()
+        self._commands.append(("resume", None))
+
+    def stop(self, reason: str = "stopped by the user") -> None:
+        with self._lock:
+            thread = self._thread
+            if thread is None or not thread.is_alive():
+                return
+            self.reason = reason
+            self._stop.set()
+        thread.join(timeout=30)
+
+    def reset(self) -> None:
+        """Stop any run and make a fresh one with the same configuration, ready to start."""
+        self.stop("reset")
+        with self._lock:
+            self._prepare(self.config)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout)
+        return thread is None or not thread.is_alive()
+
+    def _require_active(self) -> None:
+        if self.status not in ("running", "paused"):
+            raise InputError("run", f"no run is active (status {self.status})")
+
+    # ----- inputs from any thread -----------------------------------------------------------
+
+    def set_pedals(self, accelerator: Any, brake: Any) -> None:
+        accel = check_pedal("accelerator", accelerator)
+        brk = check_pedal("brake", brake)
+        if self.config.driver == "pi":
+            raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
+        self._submit(("pedals", (accel, brk)))
+
+    def set_time_scale(self, value: Any) -> float:
+        scale = check_time_scale(value)
+        self._submit(("time_scale", scale))
+        return scale
+
+    def set_params(self, changes: dict[str, Any]) -> list[str]:
+        """Validate and apply `section.key` changes (live parameters only); returns the keys.
+        The slow part (a new fuzzy surface) runs here, in the caller's thread."""
+        if not isinstance(changes, dict) or not changes:
+            raise ParameterError("params", "give at least one section.key: value")
+        for key in changes:
+            field_of(key)
+        with self._lock:
+            new = self.sim.params.with_overrides(changes)
+            apply = self.sim.prepare_params(new)
+        self._submit(("params", apply))
+        return sorted(changes)
+
+    def _submit(self, command: tuple) -> None:
+        with self._lock:
+            if self.status in ("running", "paused"):
+                self._commands.append(command)
+            else:
+                self._apply(command)
+
+    def _apply(self, command: tuple) -> None:
+        kind, value = command
+        sim = self.sim
+        if kind == "pedals":
+            sim.set_pedals(*value)
+            self._event("pedals", {"accelerator": value[0], "brake": value[1]})
+        elif kind == "params":
+            changed = value()
+            self.base_params = self.base_params.with_overrides({k: _get(sim.params, k) for k in changed})
+            self._event("params", {k: _get(sim.params, k) for k in changed})
+        elif kind == "time_scale":
+            self.time_scale = value
+            self._anchor()
+            self._event("time_scale", {"time_scale": value if value != math.inf else "max"})
+        elif kind == "pause":
+            if self.status == "running":
+                self.status = "paused"
+                self._event("pause", {})
+        elif kind == "resume":
+            if self.status == "paused":
+                self.status = "running"
+                self._anchor()
+                self._event("resume", {})
+
+    def _event(self, kind: str, detail: dict) -> None:
+        self.events.append({"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail})
+
+    # ----- the simulation thread --------------------------------------------------------------
+
+    def _anchor(self) -> None:
+        self._wall0 = time.perf_counter()
+        self._sim0 = self.sim.time_s
+
+    def _run(self) -> None:
+        sim, metrics, dt, frame = self.sim, self.metrics, self.sim.dt_s, self.frame_s
+        ring, window = metrics.turnaround_s, TURNAROUND_WINDOW
+        clock = time.perf_counter
+        self._anchor()
+        next_frame = clock() + frame
+        last_checkpoint = clock()
+        cpu0, cpu_wall0 = time.thread_time(), clock()
+        final = "stopped"
+        try:
+            while not self._stop.is_set():
+                while self._commands:
+                    self._apply(self._commands.popleft())
+                frame_start = clock()
+                if self.status == "paused":
+                    steps = 0
+                elif self.time_scale == AS_FAST_AS_POSSIBLE:
+                    steps = max(1, int(frame / dt))
+                else:
+                    lag_s = self._sim0 + (frame_start - self._wall0) * self.time_scale - sim.time_s
+                    steps = int(lag_s / dt + 1e-9)
+                    limit = int(self.max_lag_s / dt)
+                    if steps > limit:
+                        metrics.dropped_steps += steps - limit
+                        self._sim0 -= (steps - limit) * dt
+                        steps = limit
+                worst = 0.0
+                for _ in range(steps):
+                    t0 = clock()
+                    sim.step()
+                    took = clock() - t0
+                    ring[metrics._next % window] = took
+                    metrics._next += 1
+                    if took > worst:
+                        worst = took
+                    if sim.finished:
+                        break
+                now = clock()
+                metrics.frames += 1
+                metrics.frame_turnaround_max_us = worst * 1e6
+                if worst * 1e6 > metrics.turnaround_max_us:
+                    metrics.turnaround_max_us = worst * 1e6
+                if now - frame_start > frame:
+                    metrics.overruns += 1
+                if self.status == "running" and self.time_scale != AS_FAST_AS_POSSIBLE:
+                    drift = (sim.time_s - (self._sim0 + (now - self._wall0) * self.time_scale)) * 1000.0
+                    metrics.drift_ms = drift
+                    if abs(drift) > abs(metrics.drift_max_ms):
+                        metrics.drift_max_ms = drift
+                if now - cpu_wall0 >= 0.5:
+                    metrics.cpu_pct = 100.0 * (time.thread_time() - cpu0) / (now - cpu_wall0)
+                    cpu0, cpu_wall0 = time.thread_time(), now
+                self._publish()
+                if sim.finished:
+                    final = "finished"
+                    self.reason = "end of cycle"
+                    break
+                if self.store is not None and now - last_checkpoint >= self.checkpoint_s:
+                    self._save("running")
+                    last_checkpoint = now
+                if self.time_scale == AS_FAST_AS_POSSIBLE:
+                    continue
+                delay = next_frame - clock()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    metrics.late_wakeups += 1
+                next_frame = max(next_frame + frame, clock())
+        except Exception as exc:  # the model failed: stop cleanly, keep state and log
+            final = "error"
+            self.reason = f"{type(exc).__name__}: {exc}"
+            self._event("error", {"reason": self.reason, "traceback": traceback.format_exc(limit=5)})
+        with self._lock:
+            self.status = final
+            self._event(final, {"reason": self.reason})
+            self._publish()
+            self._save(final)
+
+    def _save(self, status: str) -> None:
+        if self.store is None or self.run_id is None:
+            return
+        try:
+            self.store.save(self.run_id, self.history, self.summary(), list(self.events), status, self.reason)
+        except OSError as exc:
+            self.reason += f" (log not saved: {exc})"
+
+    # ----- outputs --------------------------------------------------------------------------
+
+    def summary(self) -> dict:
+        s = run_summary(self.sim, self.sim.params.controller.strategy)
+        s["realtime"] = self.metrics.summary()
+        s["status"] = self.status
+        return s
+
+    def _publish(self) -> None:
+        """The latest signals as one dict (replaced whole: readers never see half an update)."""
+        sim = self.sim
+        v = sim.vehicle
+        distance_km = v.distance_m / 1000.0
+        fuel_l = sim.engine.fuel_g / sim.params.engine.fuel_density_g_per_l
+        m = self.metrics
+        self._snapshot = {
+            "status": self.status, "reason": self.reason, "run_id": self.run_id,
+            "cycle": self.config.cycle, "strategy": sim.params.controller.strategy, "driver": self.config.driver,
+            "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
+            "sim_time_s": sim.time_s, "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
+            "vehicle_speed_kmh": v.speed_mps * 3.6, "cycle_speed_kmh": sim.cycle_speed_mps * 3.6,
+            "accelerator": sim.pedals.accel_pedal, "brake": sim.pedals.brake_pedal,
+            "soc": sim.battery.soc, "mode": sim.cmd.mode, "engine_state": sim.engine.state,
+            "engine_reason": sim.controller.engine_reason,
+            "battery_voltage_v": sim.battery.voltage_v, "battery_current_a": sim.battery.current_a,
+            "battery_power_w": sim.battery.power_w, "apu_power_w": sim.generator.electrical_power_w,
+            "demand_power_w": sim.cmd.dem_pwr_w, "motor_power_w": sim.motor.electrical_power_w,
+            "friction_brake_power_w": v.brake_force_n * v.speed_mps,
+            "engine_speed_rpm": sim.generator.speed_radps * 9.549296585513721, "engine_torque_nm": sim.engine.torque_nm,
+            "fuel_rate_g_per_s": sim.engine.fuel_rate_g_per_s, "fuel_g": sim.engine.fuel_g,
+            "distance_km": distance_km, "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
+            "turnaround_max_us": m.turnaround_max_us, "frame_turnaround_max_us": m.frame_turnaround_max_us,
+            "overruns": m.overruns, "dropped_steps": m.dropped_steps, "drift_ms": m.drift_ms,
+            "drift_max_ms": m.drift_max_ms, "cpu_pct": m.cpu_pct,
+        }
+
+    def snapshot(self) -> dict:
+        return self._snapshot
+
+
+def _get(params: Params, dotted: str):
+    section, _, key = dotted.partition(".")
+    value = getattr(getattr(params, section), key)
+    return list(value) if isinstance(value, tuple) else value
+
+

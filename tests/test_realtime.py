@@ -1,0 +1,171 @@
+"""The real-time engine: pacing, control of a run, live inputs, clean stops, logs on disk."""
+
+import math
+import time
+
+import pytest
+
+from sim_core.errors import InputError, ParameterError
+from sim_core.simulator import ModelError
+from shev_dash.realtime import RealtimeRunner, check_pedal
+from shev_dash.store import RunStore
+
+
+def wait_for(predicate, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def store(tmp_path):
+    return RunStore(tmp_path / "data")
+
+
+def test_paced_run_keeps_to_the_wall_clock(store):
+    r = RealtimeRunner(store=store)
+    r.start(cycle="arterial", driver="pi", time_scale=2.0)
+    t0 = time.perf_counter()
+    assert wait_for(lambda: r.snapshot()["sim_time_s"] >= 3.0)
+    elapsed = time.perf_counter() - t0
+    r.stop()
+    assert 1.0 < elapsed < 3.0  # 3 s of simulation at 2x takes about 1.5 s
+    m = r.metrics.summary()
+    assert m["dropped_steps"] == 0 and m["frames"] > 50 and m["turnaround_us"]["p50"] > 0
+    assert r.status == "stopped"
+
+
+def test_manual_driving_from_another_thread(store):
+    r = RealtimeRunner(store=store)
+    r.start(cycle=None, driver="manual", time_scale=5.0)
+    r.set_pedals(0.6, 0.0)
+    assert wait_for(lambda: r.snapshot()["vehicle_speed_kmh"] > 30.0)
+    r.set_pedals(0.0, 0.8)
+    assert wait_for(lambda: r.snapshot()["vehicle_speed_kmh"] == 0.0)
+    r.stop()
+    kinds = [e["kind"] for e in r.events]
+    assert kinds.count("pedals") == 2 and kinds[0] == "start" and kinds[-1] == "stopped"
+    pedal_events = [e for e in r.events if e["kind"] == "pedals"]
+    assert pedal_events[1]["sim_time_s"] > pedal_events[0]["sim_time_s"]
+
+
+@pytest.mark.parametrize("accel, brake, field", [
+    (7, 0, "accelerator"), (float("nan"), 0, "accelerator"), ("0.5", 0, "accelerator"), (0.2, -0.1, "brake"),
+    (True, 0, "accelerator"), (0.1, None, "brake"),
+])
+def test_bad_pedals_rejected_never_applied(accel, brake, field):
+    r = RealtimeRunner()
+    r.start(cycle=None, driver="manual", time_scale=5.0)
+    with pytest.raises(InputError) as err:
+        r.set_pedals(accel, brake)
+    assert err.value.field == field
+    time.sleep(0.1)
+    r.stop()
+    assert r.sim.pedals.accel_pedal == 0.0 and r.status == "stopped"
+
+
+def test_pi_mode_refuses_pedals():
+    r = RealtimeRunner()
+    with pytest.raises(InputError, match="PI driver"):
+        r.set_pedals(0.5, 0.0)
+
+
+def test_live_parameter_change_is_applied_and_recorded():
+    r = RealtimeRunner()
+    r.start(cycle="arterial", time_scale="max")
+    assert r.set_params({"vehicle.mass_kg": 1600.0, "driver.kp_per_mps": 1.0}) == ["driver.kp_per_mps", "vehicle.mass_kg"]
+    assert wait_for(lambda: any(e["kind"] == "params" for e in r.events))
+    r.stop()
+    assert r.sim.params.vehicle.mass_kg == 1600.0 and r.sim.driver.p.kp_per_mps == 1.0
+    assert r.sim.vehicle.equivalent_mass_kg > 1600.0
+    with pytest.raises(ParameterError, match="motor.inertia_kg_m2: cannot change during a run"):
+        r.set_params({"motor.inertia_kg_m2": 0.06})
+    with pytest.raises(ParameterError, match="vehicle.mass_kg"):
+        r.set_params({"vehicle.mass_kg": -1.0})
+
+
+def test_pause_resume_and_time_scale():
+    r = RealtimeRunner()
+    r.start(cycle="arterial", time_scale=5.0)
+    assert wait_for(lambda: r.snapshot()["sim_time_s"] > 1.0)
+    r.pause()
+    assert wait_for(lambda: r.status == "paused")
+    frozen = r.snapshot()["sim_time_s"]
+    time.sleep(0.3)
+    assert r.snapshot()["sim_time_s"] == frozen
+    r.resume()
+    r.set_time_scale("max")
+    assert wait_for(lambda: r.snapshot()["sim_time_s"] > frozen + 20.0)
+    r.stop()
+    with pytest.raises(InputError, match="time_scale"):
+        r.set_time_scale(50)
+
+
+def test_run_to_the_end_of_the_cycle_saves_the_log(store):
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert r.wait(timeout=60)
+    assert r.status == "finished" and r.reason == "end of cycle"
+    row = store.get(run_id)
+    assert row["status"] == "finished" and row["fuel_g"] is not None
+    for fmt in ("csv", "parquet", "mf4"):
+        assert store.log_file(run_id, fmt).stat().st_size > 1000
+
+
+def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    original = r.sim.step
+    calls = {"n": 0}
+
+    def failing_step():
+        calls["n"] += 1
+        if calls["n"] > 20000:
+            raise ModelError("battery cannot deliver 1e9 W")
+        original()
+
+    monkeypatch.setattr(r.sim, "step", failing_step)
+    assert r.wait(timeout=30)
+    assert r.status == "error" and "battery cannot deliver" in r.reason
+    row = store.get(run_id)
+    assert row["status"] == "error" and row["sim_time_s"] > 5.0
+    assert store.log_file(run_id, "parquet").exists()
+
+
+def test_crashed_run_is_listed_after_restart(store, tmp_path):
+    r = RealtimeRunner(store=store, checkpoint_s=0.2)
+    run_id = r.start(cycle="arterial", time_scale=5.0)
+    assert wait_for(lambda: (store.folder(run_id) / "log.parquet").exists())
+    r._stop.set()  # as if the process died: no final save is waited for
+    r.wait(5)
+    again = RunStore(tmp_path / "data")  # a new process opening the same data directory
+    row = next(x for x in again.list() if x["id"] == run_id)
+    assert row["status"] in ("interrupted", "stopped")
+    assert again.log_file(run_id, "csv").stat().st_size > 0
+
+
+def test_config_errors_name_the_field():
+    r = RealtimeRunner()
+    for changes, field in (({"driver": "robot"}, "driver"), ({"strategy": "magic"}, "strategy"),
+                           ({"cycle": None, "driver": "pi"}, "cycle"), ({"soc0": 2.0}, "soc0"),
+                           ({"time_scale": 0.0}, "time_scale")):
+        with pytest.raises(InputError) as err:
+            r.start(**changes)
+        assert err.value.field == field
+    assert r.status == "ready"
+
+
+def test_check_pedal():
+    assert check_pedal("brake", 1) == 1.0
+    with pytest.raises(InputError):
+        check_pedal("brake", math.inf)
+
+
+def test_store_rejects_bad_ids(store):
+    with pytest.raises(InputError, match="run_id"):
+        store.folder("../../etc")
+    with pytest.raises(KeyError):
+        store.get("20260101-000000-000")
