@@ -68,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="shev-dash", description="Real-time testing of series-hybrid energy-management strategies.")
     sub = ap.add_subparsers(dest="command")
 
+    serve = sub.add_parser("serve", help="start the real-time engine, the live dashboard and the API (the default)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs the printed token to control)")
+    serve.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    serve.add_argument("--api-port", type=int, default=8000, help="API port (default 8000)")
+    serve.add_argument("--data-dir", help="where run logs and the run index live (default ~/.local/share/shev-dash)")
+    serve.add_argument("--vehicle", help="vehicle parameter file (TOML)")
+
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
     run.add_argument("--strategy", choices=STRATEGY_NAMES, help="energy-management strategy (default from the vehicle file)")
@@ -101,6 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--cycle", default="arterial")
     bench.add_argument("--json", action="store_true")
     return ap
+
+
+def cmd_serve(a) -> int:
+    from .serve import serve
+    return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle)
 
 
 def cmd_run(a) -> int:
@@ -176,10 +188,9 @@ def cmd_bench(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
-    handlers = {"run": cmd_run, "compare": cmd_compare, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+    handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     if a.command is None:
-        parser.print_help()
-        return 0
+        a = parser.parse_args(["serve"])
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

@@ -231,6 +231,17 @@ class RealtimeRunner:
         self._submit(("params", apply))
         return sorted(changes)
 
+    def load_params(self, new: Params) -> None:
+        """A whole parameter set (e.g. a saved file): applied at once while no run is active;
+        during a run only its live parameters may differ from the present ones."""
+        with self._lock:
+            if self.status in ("running", "paused"):
+                apply = self.sim.prepare_params(new)
+                self._submit(("params", apply))
+            else:
+                self.base_params = new
+                self._prepare(replace(self.config, strategy=new.controller.strategy))
+
     def _submit(self, command: tuple) -> None:
         with self._lock:
             if self.status in ("running", "paused"):
@@ -348,6 +359,11 @@ class RealtimeRunner:
             self._event(final, {"reason": self.reason})
             self._publish()
             self._save(final)
+
+    def checkpoint(self) -> None:
+        """Write the log so far now (e.g. before a download of the running run)."""
+        if self.status in ("running", "paused"):
+            self._save("running")
 
     def _save(self, status: str) -> None:
         if self.store is None or self.run_id is None:

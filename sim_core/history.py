@@ -116,6 +116,12 @@ class History:
     def latest(self) -> dict[str, float]:
         return {name: col[-1] for name, col in self.columns.items() if col}
 
-    def tail(self, name: str, count: int) -> list[float]:
-        """The last `count` samples of one signal (safe to call while another thread records)."""
-        return self.columns[name][-count:].tolist()
+    def tail(self, name: str, count: int) -> array:
+        """A copy of the last `count` samples of one signal (safe while another thread records:
+        the slice is taken in one step under the interpreter lock)."""
+        return self.columns[name][-count:]
+
+    def tail_array(self, name: str, count: int):
+        """`tail` as a numpy array (a copy, so the recording array stays free to grow)."""
+        import numpy as np
+        return np.frombuffer(self.tail(name, count), dtype=float)

@@ -1,0 +1,349 @@
+"""The live dashboard on viser (ControlDesk's part): pedals, run control, live plots,
+numeric displays, parameter tuning and log downloads.
+
+Design choices forced by viser 1.1.1 (measured, see the project notes):
+- each pedal slider sits in its own panel: inputs in one panel share one throttled sender
+  that drops updates, which lost the accelerator's last value when the brake moved soon after;
+- plots are uplot, oscilloscope style: x fixed at [-window, 0] (plus a preview of the
+  coming cycle trace), fixed y ranges, only the y arrays are updated;
+- callbacks are `async` and only hand values to the runner (they run on viser's loop);
+- widgets a user edits are never written by the refresh thread (one writer per handle);
+- logs download over HTTP from the API, not through the websocket (large files would
+  stall that client's live updates);
+- the share button is off, the host defaults to 127.0.0.1 and the real port is read back.
+
+One browser at a time holds the pedals and the run controls ("Take control"); the others
+watch. Bound to a non-loopback address, taking control needs the token printed at start.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from sim_core.cycles import builtin_names
+from sim_core.errors import InputError
+from sim_core.params import dump_toml, params_from_dict
+from sim_core.strategies import NAMES as STRATEGY_NAMES
+
+from .realtime import RealtimeRunner, RunConfig
+from .security import token_matches
+
+PLOT_POINTS = 300
+TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
+
+# (title, y range, [(signal, label, colour)])
+PLOTS = (
+    ("Powers (kW)", (-40.0, 60.0), [("demand_power_w", "demand", "#1f77b4"), ("apu_power_w", "APU", "#2ca02c"),
+                                    ("battery_power_w", "battery", "#d62728"), ("motor_power_w", "motor", "#9467bd"),
+                                    ("friction_brake_power_w", "friction brake", "#8c564b")]),
+    ("SOC", (0.3, 1.0), [("soc", "SOC", "#17becf")]),
+    ("Engine", (0.0, 6000.0), [("engine_speed_rpm", "speed rpm", "#ff7f0e"), ("engine_torque_nm", "torque Nm x50", "#2ca02c"),
+                               ("fuel_rate_g_per_s", "fuel g/s x2000", "#7f7f7f")]),
+    ("Pedals and mode", (-0.05, 2.1), [("accel_pedal", "accelerator", "#2ca02c"), ("brake_pedal", "brake", "#d62728"),
+                                       ("mode", "mode 0 el / 1 hyb / 2 brk", "#000000")]),
+)
+SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
+         "friction_brake_power_w": 1e-3, "engine_torque_nm": 50.0, "fuel_rate_g_per_s": 2000.0}
+
+# Live tuning: (dotted key, label, min, max, step)
+TUNING = (
+    ("Driver", (("driver.kp_per_mps", "Kp (1/(m/s))", 0.0, 5.0, 0.05), ("driver.ki_per_m", "Ki (1/m)", 0.0, 2.0, 0.02))),
+    ("Strategy", (("fuzzy.soc_target", "fuzzy SOC target", 0.4, 0.85, 0.01),
+                  ("fuzzy.membership_scale", "fuzzy membership scale", 0.5, 3.0, 0.05),
+                  ("thermostat.soc_on", "thermostat SOC on", 0.2, 0.7, 0.01),
+                  ("thermostat.soc_off", "thermostat SOC off", 0.5, 0.95, 0.01),
+                  ("ecms.equivalence_factor", "ECMS factor s0", 1.0, 6.0, 0.05),
+                  ("ecms.soc_gain", "ECMS SOC gain", 0.0, 100.0, 1.0))),
+    ("Vehicle", (("vehicle.mass_kg", "mass (kg)", 800.0, 3000.0, 10.0), ("vehicle.drag_coefficient", "Cd", 0.15, 0.8, 0.005),
+                 ("vehicle.grade_offset_pct", "grade (%)", -10.0, 10.0, 0.5),
+                 ("vehicle.accessory_power_w", "accessories (W)", 0.0, 5000.0, 50.0))),
+    ("Battery and APU", (("battery.temperature_c", "battery temperature (C)", -20.0, 50.0, 1.0),
+                         ("controller.apu_power_max_w", "APU limit (W)", 5000.0, 38000.0, 500.0),
+                         ("controller.regen_soc_max", "no regen above SOC", 0.5, 1.0, 0.01))),
+)
+
+
+DISPLAYS = (
+    ("vehicle_speed_kmh", "Speed", "{:.1f}", "km/h"), ("cycle_speed_kmh", "Cycle speed", "{:.1f}", "km/h"),
+    ("soc", "SOC", "{:.4f}", ""), ("battery_voltage_v", "Battery voltage", "{:.1f}", "V"),
+    ("battery_current_a", "Battery current", "{:.1f}", "A"), ("fuel_g", "Fuel used", "{:.1f}", "g"),
+    ("fuel_l_per_100km", "Fuel so far", "{:.2f}", "L/100 km"), ("distance_km", "Distance", "{:.3f}", "km"),
+    ("mode", "Mode", "{}", ""), ("engine_reason", "Engine on because", "{}", ""),
+    ("frame_turnaround_max_us", "Step turnaround (max in frame)", "{:.0f}", "us"),
+    ("turnaround_max_us", "Step turnaround (max of run)", "{:.0f}", "us"), ("overruns", "Frame overruns", "{}", ""),
+    ("dropped_steps", "Dropped steps", "{}", ""), ("drift_ms", "Drift (sim - wall)", "{:.2f}", "ms"),
+    ("cpu_pct", "Simulation CPU", "{:.1f}", "%"),
+)
+
+
+def _show(value, fmt: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return fmt.format(value) if value != "" else "–"
+
+
+class Dashboard:
+    def __init__(self, runner: RealtimeRunner, host: str = "127.0.0.1", port: int = 8080, api_url: str | None = None,
+                 token: str | None = None, refresh_hz: float = 20.0, window_s: float = 60.0, preview_s: float = 20.0):
+        self.runner = runner
+        self.api_url = api_url
+        self.token = token
+        self.refresh_s = 1.0 / refresh_hz
+        self.window_s = window_s
+        self.preview_s = preview_s
+        self.driver_id: int | None = None
+        self.authorised: set[int] = set()
+        self.pedal_handles: dict[int, tuple] = {}
+        self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
+        self.port = self.server.get_port()
+        self.host = host
+        self.server.gui.configure_theme(show_share_button=False, control_width="large",
+                                        show_logo=False)
+        self._build_global()
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    # ----- layout ---------------------------------------------------------------------------
+
+    def _build_global(self) -> None:
+        gui = self.server.gui
+        cfg = self.runner.config
+        self.driver_text = gui.add_markdown("**Driver:** nobody holds the pedals")
+        with gui.add_folder("Run"):
+            self.mode_in = gui.add_dropdown("Driver mode", ("manual", "pi", "assist"), initial_value=cfg.driver)
+            self.cycle_in = gui.add_dropdown("Cycle", ("(none)",) + tuple(builtin_names()), initial_value=cfg.cycle or "(none)")
+            self.strategy_in = gui.add_dropdown("Strategy", STRATEGY_NAMES, initial_value=self.runner.sim.params.controller.strategy)
+            self.soc_in = gui.add_number("Initial SOC", cfg.soc0, min=0.0, max=1.0, step=0.01)
+            self.scale_in = gui.add_dropdown("Time scale", TIME_SCALES, initial_value="1")
+            for label, action in (("Start", self._start), ("Pause", self.runner.pause), ("Resume", self.runner.resume),
+                                  ("Stop", self.runner.stop), ("Reset", self.runner.reset)):
+                self._control_button(gui, label, action)
+        with gui.add_folder("Displays"):
+            self.status_text = gui.add_markdown("")
+            self.displays = gui.add_markdown("")
+        with gui.add_folder("Tune", expand_by_default=False):
+            self.tuners = {}
+            for group, rows in TUNING:
+                with gui.add_folder(group):
+                    for key, label, lo, hi, step in rows:
+                        handle = gui.add_slider(label, lo, hi, step, self._param_value(key))
+                        self._tuner(handle, key)
+            save = gui.add_button("Download parameter set (TOML)")
+            save.on_click(self._save_params)
+            load = gui.add_upload_button("Load parameter set (TOML)", mime_type=".toml")
+            load.on_upload(self._load_params)
+        with gui.add_folder("Logs"):
+            self.log_links = gui.add_markdown(self._log_markdown())
+
+        panel = gui.add_panel()
+        with panel.add_tab("Plots"):
+            x = np.linspace(-self.window_s, self.preview_s, PLOT_POINTS)
+            nan = np.full(PLOT_POINTS, np.nan)
+            self.speed_plot = gui.add_uplot(
+                data=(x, nan.copy(), nan.copy()),
+                series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
+                        uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0))),
+                title="Speed: vehicle and cycle (ahead: the coming trace)",
+                scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
+                aspect=2.2)
+            xs = np.linspace(-self.window_s, 0.0, PLOT_POINTS)
+            self.plots = []
+            for title, yrange, series in PLOTS:
+                handle = gui.add_uplot(
+                    data=(xs,) + tuple(nan.copy() for _ in series),
+                    series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
+                    title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
+                    aspect=2.6)
+                self.plots.append((handle, [name for name, _, _ in series]))
+        panel.dock_right()
+        panel.set_width(640)
+
+    def _control_button(self, gui, label: str, action) -> None:
+        button = gui.add_button(label)
+
+        async def clicked(event) -> None:
+            if self._allowed(event.client):
+                self._guarded(event.client, action)
+
+        button.on_click(clicked)
+
+    def _tuner(self, handle, key: str) -> None:
+        self.tuners[key] = handle
+
+        async def changed(event) -> None:
+            value = event.target.value
+            if not self._allowed(event.client):
+                return
+            self._guarded(event.client, lambda: self.runner.set_params({key: float(value)}))
+
+        handle.on_update(changed)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        gui = client.gui
+        accel_panel = gui.add_panel()
+        with accel_panel.add_tab("Accelerator"):
+            accel = gui.add_slider("Accelerator", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
+        brake_panel = gui.add_panel()
+        with brake_panel.add_tab("Brake"):
+            brake = gui.add_slider("Brake", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
+        control_panel = gui.add_panel()
+        with control_panel.add_tab("Control"):
+            token = gui.add_text("Token", "", hint="needed when the dashboard is served beyond this machine") if self.token else None
+            take = gui.add_button("Take control")
+            release = gui.add_button("Release all pedals")
+        for p in (control_panel, accel_panel, brake_panel):
+            p.dock_left()
+            p.set_width(230)
+        self.pedal_handles[client.client_id] = (accel, brake)
+
+        async def pedal_moved(event) -> None:
+            if self.driver_id != client.client_id:
+                return
+            self._guarded(client, lambda: self.runner.set_pedals(float(accel.value), float(brake.value)))
+
+        async def take_control(event) -> None:
+            if self.token and not token_matches(self.token, token.value if token else ""):
+                client.add_notification("Not allowed", "enter the token printed when shev-dash started", color="red")
+                return
+            self.authorised.add(client.client_id)
+            self.driver_id = client.client_id
+            self.driver_text.content = f"**Driver:** browser {client.client_id}"
+            client.add_notification("You have control", "pedals, run controls and tuning act on the car", color="green")
+
+        async def release_all(event) -> None:
+            accel.value = 0.0
+            brake.value = 0.0
+            if self.driver_id == client.client_id:
+                self._guarded(client, lambda: self.runner.set_pedals(0.0, 0.0))
+
+        accel.on_update(pedal_moved)
+        brake.on_update(pedal_moved)
+        take.on_click(take_control)
+        release.on_click(release_all)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self.pedal_handles.pop(client.client_id, None)
+        self.authorised.discard(client.client_id)
+        if self.driver_id == client.client_id:
+            self.driver_id = None
+            self.driver_text.content = "**Driver:** nobody holds the pedals"
+            if self.runner.config.driver != "pi" and self.runner.status in ("running", "paused"):
+                self.runner.set_pedals(0.0, 0.0)  # the driver left: let go of the pedals
+
+    # ----- actions ----------------------------------------------------------------------------
+
+    def _allowed(self, client) -> bool:
+        if client is not None and client.client_id == self.driver_id:
+            return True
+        if client is not None:
+            client.add_notification("Take control first", "one browser at a time drives; the others watch", color="yellow")
+        return False
+
+    def _guarded(self, client, action) -> None:
+        try:
+            action()
+        except InputError as exc:
+            if client is not None:
+                client.add_notification("Rejected", str(exc), color="red")
+
+    def _start(self) -> None:
+        cycle = None if self.cycle_in.value == "(none)" else self.cycle_in.value
+        scale = self.scale_in.value
+        self.runner.start(RunConfig(cycle=cycle, strategy=self.strategy_in.value, driver=self.mode_in.value,
+                                    soc0=float(self.soc_in.value), time_scale="max" if scale == "max" else float(scale)))
+        self.log_links.content = self._log_markdown()
+
+    def _param_value(self, key: str) -> float:
+        section, _, name = key.partition(".")
+        return float(getattr(getattr(self.runner.sim.params, section), name))
+
+    async def _save_params(self, event) -> None:
+        if event.client is not None:
+            event.client.send_file_download("shev_params.toml", dump_toml(self.runner.sim.params).encode())
+
+    async def _load_params(self, event) -> None:
+        import tomllib
+        client = event.client
+        if not self._allowed(client):
+            return
+        upload = event.target.value
+        try:
+            new = params_from_dict(tomllib.loads(upload.content.decode()))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            client.add_notification("Rejected", f"not a TOML parameter file: {exc}", color="red")
+            return
+        except InputError as exc:
+            client.add_notification("Rejected", str(exc), color="red")
+            return
+        self._guarded(client, lambda: self.runner.load_params(new))
+        client.add_notification("Parameters loaded", upload.name, color="green")
+
+    def _log_markdown(self) -> str:
+        if not self.api_url:
+            return "Logs: start shev-dash with its API (`shev-dash serve`) to download them."
+        run_id = self.runner.run_id
+        links = " · ".join(f"[{fmt.upper()}]({self.api_url}/api/runs/{run_id}/log?format={fmt})" for fmt in ("csv", "parquet", "mf4"))
+        current = f"Current run `{run_id}`: {links}" if run_id else "No run started yet."
+        return f"{current}\n\nPast runs: [run history]({self.api_url}/)"
+
+    # ----- refresh ------------------------------------------------------------------------------
+
+    def _refresh_loop(self) -> None:
+        while not self._stop.is_set():
+            started = time.perf_counter()
+            try:
+                self._refresh()
+            except Exception as exc:  # a display problem must never touch the car
+                self.status_text.content = f"display error: {exc}"
+            self._stop.wait(max(0.0, self.refresh_s - (time.perf_counter() - started)))
+
+    def _refresh(self) -> None:
+        snap = self.runner.snapshot()
+        rows = "".join(f"| {label} | {_show(snap.get(key), fmt)} | {unit} |\n" for key, label, fmt, unit in DISPLAYS)
+        self.displays.content = "| | | |\n|---|---:|---|\n" + rows
+        self.status_text.content = (f"**{snap['status']}** {snap['reason']} · t = {snap['sim_time_s']:.1f} s · "
+                                    f"mode **{snap['mode']}** · engine {snap['engine_state']} · strategy {snap['strategy']} · "
+                                    f"driver {snap['driver']} · scale {snap['time_scale']}")
+        history = self.runner.history
+        raster = history.raster_s
+        count = int(self.window_s / raster)
+        stride = max(1, count // PLOT_POINTS)
+        xs = np.linspace(-self.window_s, 0.0, PLOT_POINTS)
+
+        def trace(name: str) -> np.ndarray:
+            values = history.tail_array(name, count)[::-1][::stride][:PLOT_POINTS][::-1]
+            out = np.full(PLOT_POINTS, np.nan)
+            if len(values):
+                out[PLOT_POINTS - len(values):] = values * SCALE.get(name, 1.0)
+            return out
+
+        for handle, names in self.plots:
+            handle.data = (xs,) + tuple(trace(n) for n in names)
+        x = np.linspace(-self.window_s, self.preview_s, PLOT_POINTS)
+        past = x <= 0.0
+        vehicle = np.full(PLOT_POINTS, np.nan)
+        vehicle[past] = np.interp(x[past], xs, trace("vehicle_speed_kmh"), left=np.nan)
+        cycle = np.full(PLOT_POINTS, np.nan)
+        sim = self.runner.sim
+        if sim.cycle is not None:
+            t_now = snap["sim_time_s"]
+            cycle = np.array([sim.speed_ref(t_now + dx) * 3.6 if 0.0 <= t_now + dx <= sim.cycle.duration_s else np.nan for dx in x])
+        self.speed_plot.data = (x, vehicle, cycle)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.server.stop()

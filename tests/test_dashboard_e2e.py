@@ -1,0 +1,134 @@
+"""End-to-end in headless Chromium: open the dashboard, take control, start a manual run,
+press the accelerator and see the speed rise, brake and see it fall, download the log.
+
+Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (installed by
+.ci/run); skips and says why where either is missing."""
+
+import re
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory):
+    import uvicorn
+
+    from shev_dash.api import create_app
+    from shev_dash.dashboard import Dashboard
+    from shev_dash.realtime import RealtimeRunner
+    from shev_dash.store import RunStore
+
+    store = RunStore(tmp_path_factory.mktemp("data"))
+    runner = RealtimeRunner(store=store)
+    api_port = free_port()
+    dash = Dashboard(runner, host="127.0.0.1", port=free_port(), api_url=f"http://127.0.0.1:{api_port}")
+    server = uvicorn.Server(uvicorn.Config(create_app(runner, store, dashboard_url=dash.url), host="127.0.0.1",
+                                           port=api_port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    yield runner, dash
+    runner.stop("test over")
+    server.should_exit = True
+    thread.join(5)
+    dash.stop()
+
+
+def displayed_speed(page) -> float:
+    text = page.locator("body").inner_text()
+    match = re.search(r"Speed\s*\|?\s*([0-9.]+)\s*\|?\s*km/h", text) or re.search(r"Speed\s+([0-9.]+)\s+km/h", text)
+    return float(match.group(1)) if match else -1.0
+
+
+def wait_until(predicate, timeout=20.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def close_webgl_notice(page) -> None:
+    """Headless Chromium renders WebGL in software, and viser says so in a notification over
+    the left of the page; close it as a user would."""
+    notice = page.locator(".mantine-Notification-root", has_text="WebGL")
+    try:
+        notice.first.wait_for(timeout=5000)
+    except playwright_api.TimeoutError:
+        return
+    notice.first.locator("button").first.click()
+    notice.first.wait_for(state="detached", timeout=5000)
+
+
+def slider_after(page, label: str):
+    """The slider that follows its label (viser's slider thumbs carry no accessible name)."""
+    return page.locator(f"xpath=(//*[normalize-space(text())='{label}'])[last()]/following::*[@role='slider'][1]")
+
+
+def choose(page, label: str, option: str) -> None:
+    page.get_by_role("textbox", name=label).or_(page.get_by_label(label)).first.click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def test_drive_by_hand_and_download_log(service, tmp_path):
+    runner, dash = service
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(accept_downloads=True, viewport={"width": 1600, "height": 1000}).new_page()
+        page.goto(dash.url)
+        page.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        close_webgl_notice(page)
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: dash.driver_id is not None)
+        choose(page, "Driver mode", "manual")
+        choose(page, "Cycle", "(none)")
+        page.get_by_role("button", name="Start").click()
+        assert wait_until(lambda: runner.status == "running")
+        assert runner.config.driver == "manual" and runner.config.cycle is None
+
+        accelerator = slider_after(page, "Accelerator")
+        brake = slider_after(page, "Brake")
+        accelerator.focus()
+        for _ in range(40):
+            page.keyboard.press("ArrowRight")
+        assert wait_until(lambda: displayed_speed(page) > 20.0), page.locator("body").inner_text()[:2000]
+        assert runner.sim.pedals.accel_pedal == pytest.approx(0.4, abs=0.011)
+
+        accelerator.focus()
+        page.keyboard.press("Home")
+        brake.focus()
+        for _ in range(60):
+            page.keyboard.press("ArrowRight")
+        assert wait_until(lambda: displayed_speed(page) == 0.0), page.locator("body").inner_text()[:2000]
+        assert runner.sim.pedals.brake_pedal == pytest.approx(0.6, abs=0.011)
+        assert runner.sim.pedals.accel_pedal == 0.0
+
+        with page.expect_download(timeout=30000) as download_info:
+            page.get_by_role("link", name="CSV").click()
+        saved = tmp_path / "log.csv"
+        download_info.value.save_as(saved)
+        header = saved.read_text().splitlines()[0]
+        assert header.startswith("time_s [s],cycle_speed_kmh [km/h],vehicle_speed_kmh [km/h]")
+        assert len(saved.read_text().splitlines()) > 100
+        browser.close()
