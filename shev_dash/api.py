@@ -185,7 +185,8 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
 
     @app.put("/api/run/time_scale")
     def time_scale(req: TimeScale) -> dict:
-        return {"time_scale": runner.set_time_scale(req.time_scale)}
+        scale = runner.set_time_scale(req.time_scale)
+        return {"time_scale": "max" if math.isinf(scale) else scale}
 
     @app.put("/api/pedals")
     def pedals(req: Pedals) -> dict:
