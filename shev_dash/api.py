@@ -27,7 +27,6 @@ from sim_core.cycles import builtin_names, load_cycle, parse_cycle
 from sim_core.errors import InputError
 from sim_core.paramspec import describe
 from sim_core.params import SECTIONS
-from sim_core.strategies import NAMES as STRATEGY_NAMES
 
 from . import __version__
 from .export import MEDIA_TYPES

@@ -64,7 +64,7 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     if not as_json:
         print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
     runner.start(cycle=cycle, driver="pi", time_scale=1.0)
-    runner.wait(timeout=seconds)
+    runner.wait(timeout=seconds + 5.0 if seconds >= duration else seconds)  # a whole cycle ends by itself
     runner.stop("benchmark done")
     m = runner.metrics.summary()
     out = {"cycle": cycle, "seconds": seconds, "sim_time_s": runner.sim.time_s, "frame_ms": runner.frame_s * 1000,
@@ -75,10 +75,57 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     if as_json:
         print(json.dumps(out))
         return 0
-    t = out["turnaround_us"]
     print(f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
-    print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (last {min(out['steps'], 20000)} steps for p50/p99)")
+    _print_realtime(out)
+    return 0
+
+
+def _print_realtime(out: dict) -> None:
+    t = out["turnaround_us"]
+    print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (p50/p99 over the last 20000 steps)")
     print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}")
-    print(f"max drift {out['drift_max_ms']:.2f} ms (frame {out['frame_ms']:g} ms)   CPU {out['cpu_pct']:.1f} %")
+    print(f"max drift {out['drift_max_ms']:.2f} ms (frame 10 ms)   simulation-thread CPU {out['cpu_pct']:.1f} %")
     print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
+
+
+def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial") -> int:
+    """The real-time bar with the dashboard open in `browsers` headless Chromium pages
+    (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        print("bench dashboard needs the playwright package (pip install -e '.[test]') and /usr/bin/chromium")
+        return 2
+    from .dashboard import Dashboard
+    from .realtime import RealtimeRunner
+    runner = RealtimeRunner()
+    dash = Dashboard(runner, port=8765, refresh_hz=20.0)
+    args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync"]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
+        pages = []
+        for _ in range(browsers):
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(dash.url)
+            page.get_by_role("button", name="Take control").wait_for(timeout=60000)
+            pages.append(page)
+        time.sleep(2.0)
+        runner.start(cycle=cycle, driver="pi", time_scale=1.0)
+        runner.wait(timeout=seconds)
+        runner.stop("benchmark done")
+        clients = len(dash.server.get_clients())
+        browser.close()
+    dash.stop()
+    m = runner.metrics.summary()
+    out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
+           "sim_time_s": runner.sim.time_s, "turnaround_us": m["turnaround_us"], "overruns": m["overruns"],
+           "dropped_steps": m["dropped_steps"], "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"],
+           "late_wakeups": m["late_wakeups"],
+           "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= runner.frame_s * 1000}
+    if as_json:
+        print(json.dumps(out))
+        return 0
+    print(f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers ({clients} connected), plots at 20 Hz")
+    _print_realtime(out)
     return 0

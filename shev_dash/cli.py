@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     params.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
-    bench.add_argument("what", choices=("model", "realtime"))
+    bench.add_argument("what", choices=("model", "realtime", "dashboard"))
+    bench.add_argument("--browsers", type=_positive_int, default=2, help="dashboard: headless browsers to open")
     bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
     bench.add_argument("--seconds", type=_positive_float, default=None, help="realtime: seconds to run (default: the whole cycle)")
     bench.add_argument("--cycle", default="arterial")
@@ -179,9 +180,11 @@ def cmd_params(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_model, bench_realtime
+    from .bench import bench_dashboard, bench_model, bench_realtime
     if a.what == "model":
         return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle)
+    if a.what == "dashboard":
+        return bench_dashboard(seconds=a.seconds or 60.0, browsers=a.browsers, as_json=a.json, cycle=a.cycle)
     return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle)
 
 

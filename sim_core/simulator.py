@@ -23,7 +23,7 @@ from typing import Callable
 from .blocks.battery import Battery
 from .blocks.controller import VehicleController
 from .blocks.driver import PIDriver
-from .blocks.engine import CRANKING, IDLE, ON, Engine
+from .blocks.engine import CRANKING, IDLE, OFF, ON, Engine
 from .blocks.generator import GeneratorShaft
 from .blocks.motor import Motor
 from .blocks.vehicle import VehicleBody
@@ -178,13 +178,15 @@ class Simulator:
         motor_w = mot.deliver(torque, w0, w_mean, dt)
 
         # APU: engine state and torque, generator load from its speed loop, shaft dynamics.
+        # Off and at rest it does nothing at all (every torque, power and energy is zero).
         w_shaft = gen.speed_radps
-        engine_torque = eng.update(cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
-        firing = eng.state in (ON, IDLE)
-        gen_room_w = bat.charge_limit_w + motor_w + acc_w
-        load = gen.load_torque_for(engine_torque, firing, eng.state == CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
-        engine_torque = gen.step(engine_torque, load, dt)
-        eng.book(engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt)
+        if cmd.eng_on or w_shaft > 0.0 or eng.state != OFF:
+            engine_torque = eng.update(cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
+            firing = eng.state in (ON, IDLE)
+            gen_room_w = bat.charge_limit_w + motor_w + acc_w
+            load = gen.load_torque_for(engine_torque, firing, eng.state == CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
+            engine_torque = gen.step(engine_torque, load, dt)
+            eng.book(engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt)
 
         # DC bus: the battery supplies whatever the motor and accessories need beyond the APU.
         battery_w = motor_w + acc_w - gen.electrical_power_w

@@ -1,10 +1,9 @@
 """The REST API through FastAPI's test client: every endpoint, bad inputs included."""
 
-import io
 import json
-import time
 
 import pytest
+from helpers import wait_until
 from fastapi.testclient import TestClient
 
 from shev_dash.api import create_app
@@ -20,14 +19,6 @@ def service(tmp_path):
     yield client, runner, store
     runner.stop("test over")
 
-
-def wait_for(predicate, timeout=30.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def field_of(response) -> list:
@@ -48,7 +39,7 @@ def test_run_followed_on_state_and_log_downloaded_in_three_formats(service):
     r = client.post("/api/run", json={"cycle": "arterial", "strategy": "fuzzy", "driver": "pi", "soc0": 0.7, "time_scale": 10})
     assert r.status_code == 200
     run_id = r.json()["run_id"]
-    assert wait_for(lambda: client.get("/api/state").json()["vehicle_speed_kmh"] > 20.0)
+    assert wait_until(lambda: client.get("/api/state").json()["vehicle_speed_kmh"] > 20.0)
     state = client.get("/api/state").json()
     assert state["status"] == "running" and state["run_id"] == run_id and state["cycle_speed_kmh"] > 0
     live = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"})  # while running: the log so far
@@ -72,9 +63,9 @@ def test_manual_run_pedals_pause_resume(service):
     client, runner, _ = service
     assert client.post("/api/run", json={"cycle": None, "driver": "manual", "time_scale": 5}).status_code == 200
     assert client.put("/api/pedals", json={"accelerator": 0.5, "brake": 0.0}).status_code == 200
-    assert wait_for(lambda: client.get("/api/state").json()["vehicle_speed_kmh"] > 10.0)
+    assert wait_until(lambda: client.get("/api/state").json()["vehicle_speed_kmh"] > 10.0)
     assert client.post("/api/run/pause").json()["status"] in ("running", "paused")
-    assert wait_for(lambda: runner.status == "paused")
+    assert wait_until(lambda: runner.status == "paused")
     assert client.post("/api/run/resume").status_code == 200
     assert client.put("/api/run/time_scale", json={"time_scale": "max"}).json() == {"time_scale": "max"}
     assert client.put("/api/run/time_scale", json={"time_scale": 2}).json() == {"time_scale": 2.0}
@@ -196,3 +187,14 @@ def test_token_required_off_loopback(tmp_path):
     assert ok.status_code == 200
     runner.stop()
     assert "access-control-allow-origin" not in {k.lower() for k in client.get("/api/state", headers={"Origin": "http://evil.example"}).headers}
+
+
+def test_token_only_off_loopback():
+    from shev_dash.security import control_token, is_loopback, token_matches
+    for host in ("127.0.0.1", "localhost", "::1"):
+        assert is_loopback(host) and control_token(host) is None
+    for host in ("0.0.0.0", "", "192.168.1.20", "::"):
+        assert not is_loopback(host)
+        token = control_token(host)
+        assert token and len(token) >= 20 and token_matches(token, token) and not token_matches(token, token[:-1])
+    assert not token_matches("abc", None)

@@ -5,13 +5,13 @@ Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (inst
 .ci/run); skips and says why where either is missing."""
 
 import re
-import shutil
 import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
@@ -58,15 +58,6 @@ def displayed_speed(page) -> float:
     text = page.locator("body").inner_text()
     match = re.search(r"Speed\s*\|?\s*([0-9.]+)\s*\|?\s*km/h", text) or re.search(r"Speed\s+([0-9.]+)\s+km/h", text)
     return float(match.group(1)) if match else -1.0
-
-
-def wait_until(predicate, timeout=20.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.2)
-    return False
 
 
 def close_webgl_notice(page) -> None:

@@ -4,20 +4,13 @@ import math
 import time
 
 import pytest
+from helpers import wait_until
 
 from sim_core.errors import InputError, ParameterError
 from sim_core.simulator import ModelError
 from shev_dash.realtime import RealtimeRunner, check_pedal
 from shev_dash.store import RunStore
 
-
-def wait_for(predicate, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 @pytest.fixture
@@ -29,7 +22,7 @@ def test_paced_run_keeps_to_the_wall_clock(store):
     r = RealtimeRunner(store=store)
     r.start(cycle="arterial", driver="pi", time_scale=2.0)
     t0 = time.perf_counter()
-    assert wait_for(lambda: r.snapshot()["sim_time_s"] >= 3.0)
+    assert wait_until(lambda: r.snapshot()["sim_time_s"] >= 3.0)
     elapsed = time.perf_counter() - t0
     r.stop()
     assert 1.0 < elapsed < 3.0  # 3 s of simulation at 2x takes about 1.5 s
@@ -42,9 +35,9 @@ def test_manual_driving_from_another_thread(store):
     r = RealtimeRunner(store=store)
     r.start(cycle=None, driver="manual", time_scale=5.0)
     r.set_pedals(0.6, 0.0)
-    assert wait_for(lambda: r.snapshot()["vehicle_speed_kmh"] > 30.0)
+    assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] > 30.0)
     r.set_pedals(0.0, 0.8)
-    assert wait_for(lambda: r.snapshot()["vehicle_speed_kmh"] == 0.0)
+    assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] == 0.0)
     r.stop()
     kinds = [e["kind"] for e in r.events]
     assert kinds.count("pedals") == 2 and kinds[0] == "start" and kinds[-1] == "stopped"
@@ -77,7 +70,7 @@ def test_live_parameter_change_is_applied_and_recorded():
     r = RealtimeRunner()
     r.start(cycle="arterial", time_scale="max")
     assert r.set_params({"vehicle.mass_kg": 1600.0, "driver.kp_per_mps": 1.0}) == ["driver.kp_per_mps", "vehicle.mass_kg"]
-    assert wait_for(lambda: any(e["kind"] == "params" for e in r.events))
+    assert wait_until(lambda: any(e["kind"] == "params" for e in r.events))
     r.stop()
     assert r.sim.params.vehicle.mass_kg == 1600.0 and r.sim.driver.p.kp_per_mps == 1.0
     assert r.sim.vehicle.equivalent_mass_kg > 1600.0
@@ -90,15 +83,15 @@ def test_live_parameter_change_is_applied_and_recorded():
 def test_pause_resume_and_time_scale():
     r = RealtimeRunner()
     r.start(cycle="arterial", time_scale=5.0)
-    assert wait_for(lambda: r.snapshot()["sim_time_s"] > 1.0)
+    assert wait_until(lambda: r.snapshot()["sim_time_s"] > 1.0)
     r.pause()
-    assert wait_for(lambda: r.status == "paused")
+    assert wait_until(lambda: r.status == "paused")
     frozen = r.snapshot()["sim_time_s"]
     time.sleep(0.3)
     assert r.snapshot()["sim_time_s"] == frozen
     r.resume()
     r.set_time_scale("max")
-    assert wait_for(lambda: r.snapshot()["sim_time_s"] > frozen + 20.0)
+    assert wait_until(lambda: r.snapshot()["sim_time_s"] > frozen + 20.0)
     r.stop()
     with pytest.raises(InputError, match="time_scale"):
         r.set_time_scale(50)
@@ -138,7 +131,7 @@ def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
 def test_crashed_run_is_listed_after_restart(store, tmp_path):
     r = RealtimeRunner(store=store, checkpoint_s=0.2)
     run_id = r.start(cycle="arterial", time_scale=5.0)
-    assert wait_for(lambda: (store.folder(run_id) / "log.parquet").exists())
+    assert wait_until(lambda: (store.folder(run_id) / "log.parquet").exists())
     r._stop.set()  # as if the process died: no final save is waited for
     r.wait(5)
     again = RunStore(tmp_path / "data")  # a new process opening the same data directory

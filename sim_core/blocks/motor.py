@@ -115,34 +115,23 @@ class Motor:
         torque = hi if torque_cmd_nm > hi else -hi if torque_cmd_nm < -hi else torque_cmd_nm
         self.limited_by = "torque" if torque != torque_cmd_nm else ""
         current_power_w = bus_voltage_v * p.current_max_a
-        if torque > 0.0:
-            cap = min(current_power_w, drive_power_avail_w)
+        if torque < 0.0 and speed_radps <= 0.0:
+            return 0.0  # no regenerative torque at standstill
+        if torque != 0.0:
+            # motoring draws electrical power, regenerating returns it: cap its magnitude
+            sign = 1.0 if torque > 0.0 else -1.0
+            cap = min(current_power_w, drive_power_avail_w if sign > 0.0 else regen_power_avail_w)
             if cap <= 0.0:
                 self.limited_by = "bus"
                 return 0.0
             for _ in range(3):
                 loss = self.loss_map(speed_radps, torque)
                 self._checked = (speed_radps, torque, loss)
-                power = torque * speed_radps + loss
+                power = sign * (torque * speed_radps + loss)
                 if power <= cap:
                     break
                 torque *= cap / power
                 self.limited_by = "current" if cap == current_power_w else "bus"
-        elif torque < 0.0 and speed_radps > 0.0:
-            cap = min(current_power_w, regen_power_avail_w)
-            if cap <= 0.0:
-                self.limited_by = "bus"
-                return 0.0
-            for _ in range(3):
-                loss = self.loss_map(speed_radps, torque)
-                self._checked = (speed_radps, torque, loss)
-                power = -(torque * speed_radps + loss)
-                if power <= cap:
-                    break
-                torque *= cap / power
-                self.limited_by = "current" if cap == current_power_w else "bus"
-        elif torque < 0.0:
-            torque = 0.0  # no regenerative torque at standstill
         return torque
 
     def deliver(self, torque_nm: float, speed_start_radps: float, speed_mean_radps: float, dt_s: float) -> float:
