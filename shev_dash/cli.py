@@ -85,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                      help="override one parameter (repeatable)")
     run.add_argument("--log", help="write the run log (.csv, .parquet or .mf4) and its .json sidecar")
+    run.add_argument("--raster", type=_positive_float, default=0.01, help="log raster in s (a multiple of the 10 ms control step)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
     compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
@@ -119,7 +120,7 @@ def cmd_serve(a) -> int:
 def cmd_run(a) -> int:
     from .batch import run_batch
     summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
-                        vehicle=a.vehicle, overrides=a.overrides, log_path=a.log)
+                        vehicle=a.vehicle, overrides=a.overrides, log_path=a.log, raster_s=a.raster)
     if a.json:
         print(json.dumps(summary))
     else:

@@ -63,6 +63,9 @@ TUNING = (
     ("Vehicle", (("vehicle.mass_kg", "mass (kg)", 800.0, 3000.0, 10.0), ("vehicle.drag_coefficient", "Cd", 0.15, 0.8, 0.005),
                  ("vehicle.grade_offset_pct", "grade (%)", -10.0, 10.0, 0.5),
                  ("vehicle.accessory_power_w", "accessories (W)", 0.0, 5000.0, 50.0))),
+    ("Regen share alpha(v)", (("controller.regen_fraction[1]", "at 16 km/h", 0.0, 1.0, 0.05),
+                              ("controller.regen_fraction[2]", "at 97 km/h", 0.0, 1.0, 0.05),
+                              ("controller.regen_fraction[3]", "above", 0.0, 1.0, 0.05))),
     ("Battery and APU", (("battery.temperature_c", "battery temperature (C)", -20.0, 50.0, 1.0),
                          ("controller.apu_power_max_w", "APU limit (W)", 5000.0, 38000.0, 500.0),
                          ("controller.regen_soc_max", "no regen above SOC", 0.5, 1.0, 0.01))),
@@ -109,6 +112,7 @@ class Dashboard:
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self._stop = threading.Event()
+        self._last_plot_time = -1.0
         self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
         self._thread.start()
 
@@ -132,7 +136,6 @@ class Dashboard:
                                   ("Stop", self.runner.stop), ("Reset", self.runner.reset)):
                 self._control_button(gui, label, action)
         with gui.add_folder("Displays"):
-            self.status_text = gui.add_markdown("")
             self.displays = gui.add_markdown("")
         with gui.add_folder("Tune", expand_by_default=False):
             self.tuners = {}
@@ -184,10 +187,10 @@ class Dashboard:
         self.tuners[key] = handle
 
         async def changed(event) -> None:
-            value = event.target.value
-            if not self._allowed(event.client):
+            value = float(event.target.value)
+            if value == self._param_value(key) or not self._allowed(event.client):
                 return
-            self._guarded(event.client, lambda: self.runner.set_params({key: float(value)}))
+            self._guarded(event.client, lambda: self.runner.set_params(self._change(key, value)))
 
         handle.on_update(changed)
 
@@ -267,8 +270,20 @@ class Dashboard:
         self.log_links.content = self._log_markdown()
 
     def _param_value(self, key: str) -> float:
+        """A parameter's present value; `section.key[i]` is one entry of a table."""
         section, _, name = key.partition(".")
-        return float(getattr(getattr(self.runner.sim.params, section), name))
+        name, _, index = name.partition("[")
+        value = getattr(getattr(self.runner.sim.params, section), name)
+        return float(value[int(index[:-1])] if index else value)
+
+    def _change(self, key: str, value: float) -> dict:
+        dotted, _, index = key.partition("[")
+        if not index:
+            return {dotted: value}
+        section, _, name = dotted.partition(".")
+        table = list(getattr(getattr(self.runner.sim.params, section), name))
+        table[int(index[:-1])] = value
+        return {dotted: table}
 
     async def _save_params(self, event) -> None:
         if event.client is not None:
@@ -289,6 +304,8 @@ class Dashboard:
             client.add_notification("Rejected", str(exc), color="red")
             return
         self._guarded(client, lambda: self.runner.load_params(new))
+        for key, handle in self.tuners.items():  # show the loaded values (the callbacks see no change)
+            handle.value = self._param_value(key)
         client.add_notification("Parameters loaded", upload.name, color="green")
 
     def _log_markdown(self) -> str:
@@ -305,18 +322,24 @@ class Dashboard:
         while not self._stop.is_set():
             started = time.perf_counter()
             try:
-                self._refresh()
+                with self.server.atomic():  # one batch of messages per refresh
+                    self._refresh()
             except Exception as exc:  # a display problem must never touch the car
-                self.status_text.content = f"display error: {exc}"
+                self.displays.content = f"display error: {exc}"
             self._stop.wait(max(0.0, self.refresh_s - (time.perf_counter() - started)))
 
     def _refresh(self) -> None:
         snap = self.runner.snapshot()
         rows = "".join(f"| {label} | {_show(snap.get(key), fmt)} | {unit} |\n" for key, label, fmt, unit in DISPLAYS)
-        self.displays.content = "| | | |\n|---|---:|---|\n" + rows
-        self.status_text.content = (f"**{snap['status']}** {snap['reason']} · t = {snap['sim_time_s']:.1f} s · "
-                                    f"mode **{snap['mode']}** · engine {snap['engine_state']} · strategy {snap['strategy']} · "
-                                    f"driver {snap['driver']} · scale {snap['time_scale']}")
+        status = (f"**{snap['status']}** {snap['reason']} · t = {snap['sim_time_s']:.1f} s · mode **{snap['mode']}** · "
+                  f"engine {snap['engine_state']} · strategy {snap['strategy']} · driver {snap['driver']} · "
+                  f"scale {snap['time_scale']}\n\n")
+        text = status + "| | | |\n|---|---:|---|\n" + rows
+        if text != self.displays.content:  # every update costs a message per browser: send changes only
+            self.displays.content = text
+        if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
+            return
+        self._last_plot_time = snap["sim_time_s"]
         history = self.runner.history
         raster = history.raster_s
         count = int(self.window_s / raster)

@@ -14,7 +14,9 @@ and, with a run store, written to disk (also every `checkpoint_s` while running)
 
 from __future__ import annotations
 
+import gc
 import math
+import sys
 import threading
 import time
 import traceback
@@ -283,6 +285,24 @@ class RealtimeRunner:
         self._sim0 = self.sim.time_s
 
     def _run(self) -> None:
+        # CPython hands the interpreter lock to a waiting thread only every 5 ms by default;
+        # at 0.5 ms the simulation thread gets it back within a twentieth of its frame when
+        # the dashboard or the API is busy in Python.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, 0.0005))
+        # A full garbage collection walks every object of the process (viser, numpy, FastAPI:
+        # about 110 000) and was measured at 33 ms, stalling one step by 16 ms with the
+        # dashboard open. Collect once now and freeze the survivors, so later collections
+        # only walk what the run itself allocates.
+        gc.collect()
+        gc.freeze()
+        try:
+            self._paced_loop()
+        finally:
+            gc.unfreeze()
+            sys.setswitchinterval(switch_interval)
+
+    def _paced_loop(self) -> None:
         sim, metrics, dt, frame = self.sim, self.metrics, self.sim.dt_s, self.frame_s
         ring, window = metrics.turnaround_s, TURNAROUND_WINDOW
         clock = time.perf_counter
