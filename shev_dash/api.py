@@ -153,7 +153,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
     @app.get("/api/state")
     def state() -> dict:
         snap = dict(runner.snapshot())
-        snap["realtime"] = runner.metrics.summary()
+        snap["realtime"] = runner.realtime_figures()
         return _finite(snap)
 
     @app.get("/api/stream")
@@ -194,7 +194,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
 
     @app.get("/api/params")
     def get_params() -> dict:
-        return {"params": runner.sim.params.to_dict(),
+        return {"params": runner.params.to_dict(),
                 "schema": {name: describe(cls) for name, cls in SECTIONS.items()}}
 
     @app.patch("/api/params")

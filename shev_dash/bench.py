@@ -66,18 +66,25 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     runner.start(cycle=cycle, driver="pi", time_scale=1.0)
     runner.wait(timeout=seconds + 5.0 if seconds >= duration else seconds)  # a whole cycle ends by itself
     runner.stop("benchmark done")
-    m = runner.metrics.summary()
-    out = {"cycle": cycle, "seconds": seconds, "sim_time_s": runner.sim.time_s, "frame_ms": runner.frame_s * 1000,
-           "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
-           "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
-           "late_wakeups": m["late_wakeups"], "steps": runner.sim.step_count,
-           "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= runner.frame_s * 1000}
+    out = {"cycle": cycle, "seconds": seconds, **_realtime_figures(runner)}
     if as_json:
         print(json.dumps(out))
         return 0
     print(f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
     _print_realtime(out)
     return 0
+
+
+def _realtime_figures(runner) -> dict:
+    """The real-time bar's figures of a finished paced run."""
+    m = runner.realtime_figures()
+    snap = runner.snapshot()
+    frame_ms = snap["frame_ms"]
+    return {"sim_time_s": snap["sim_time_s"], "steps": snap["steps"], "frame_ms": frame_ms,
+            "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
+            "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
+            "late_wakeups": m["late_wakeups"],
+            "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms}
 
 
 def _print_realtime(out: dict) -> None:
@@ -112,17 +119,14 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
             pages.append(page)
         time.sleep(2.0)
         runner.start(cycle=cycle, driver="pi", time_scale=1.0)
-        runner.wait(timeout=seconds)
+        duration = load_cycle(cycle).duration_s
+        runner.wait(timeout=seconds + 5.0 if seconds >= duration else seconds)  # a whole cycle ends by itself
         runner.stop("benchmark done")
         clients = len(dash.server.get_clients())
         browser.close()
     dash.stop()
-    m = runner.metrics.summary()
     out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
-           "sim_time_s": runner.sim.time_s, "turnaround_us": m["turnaround_us"], "overruns": m["overruns"],
-           "dropped_steps": m["dropped_steps"], "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"],
-           "late_wakeups": m["late_wakeups"],
-           "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= runner.frame_s * 1000}
+           **_realtime_figures(runner)}
     if as_json:
         print(json.dumps(out))
         return 0

@@ -12,7 +12,8 @@ Design choices forced by viser 1.1.1 (measured, see the project notes):
   stall that client's live updates);
 - the share button is off, the host defaults to 127.0.0.1 and the real port is read back.
 
-One browser at a time holds the pedals and the run controls ("Take control"); the others
+It reads the runner only through its public methods (snapshot, params, plot_traces,
+cycle_preview, realtime figures) and commands. One browser at a time holds the pedals and the run controls ("Take control"); the others
 watch. Bound to a non-loopback address, taking control needs the token printed at start.
 """
 
@@ -48,6 +49,14 @@ PLOTS = (
     ("Pedals and mode", (-0.05, 2.1), [("accel_pedal", "accelerator", "#2ca02c"), ("brake_pedal", "brake", "#d62728"),
                                        ("mode", "mode 0 el / 1 hyb / 2 brk", "#000000")]),
 )
+PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + ("vehicle_speed_kmh",)
+
+
+def preview_offsets(window_s: float = 60.0, preview_s: float = 20.0) -> list[float]:
+    """The x grid of the speed plot, from `window_s` ago to `preview_s` ahead."""
+    return np.linspace(-window_s, preview_s, PLOT_POINTS).tolist()
+
+
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
          "friction_brake_power_w": 1e-3, "engine_torque_nm": 50.0, "fuel_rate_g_per_s": 2000.0}
 
@@ -129,7 +138,7 @@ class Dashboard:
         with gui.add_folder("Run"):
             self.mode_in = gui.add_dropdown("Driver mode", ("manual", "pi", "assist"), initial_value=cfg.driver)
             self.cycle_in = gui.add_dropdown("Cycle", ("(none)",) + tuple(builtin_names()), initial_value=cfg.cycle or "(none)")
-            self.strategy_in = gui.add_dropdown("Strategy", STRATEGY_NAMES, initial_value=self.runner.sim.params.controller.strategy)
+            self.strategy_in = gui.add_dropdown("Strategy", STRATEGY_NAMES, initial_value=self.runner.params.controller.strategy)
             self.soc_in = gui.add_number("Initial SOC", cfg.soc0, min=0.0, max=1.0, step=0.01)
             self.scale_in = gui.add_dropdown("Time scale", TIME_SCALES, initial_value="1")
             for label, action in (("Start", self._start), ("Pause", self.runner.pause), ("Resume", self.runner.resume),
@@ -273,7 +282,7 @@ class Dashboard:
         """A parameter's present value; `section.key[i]` is one entry of a table."""
         section, _, name = key.partition(".")
         name, _, index = name.partition("[")
-        value = getattr(getattr(self.runner.sim.params, section), name)
+        value = getattr(getattr(self.runner.params, section), name)
         return float(value[int(index[:-1])] if index else value)
 
     def _change(self, key: str, value: float) -> dict:
@@ -281,13 +290,13 @@ class Dashboard:
         if not index:
             return {dotted: value}
         section, _, name = dotted.partition(".")
-        table = list(getattr(getattr(self.runner.sim.params, section), name))
+        table = list(getattr(getattr(self.runner.params, section), name))
         table[int(index[:-1])] = value
         return {dotted: table}
 
     async def _save_params(self, event) -> None:
         if event.client is not None:
-            event.client.send_file_download("shev_params.toml", dump_toml(self.runner.sim.params).encode())
+            event.client.send_file_download("shev_params.toml", dump_toml(self.runner.params).encode())
 
     async def _load_params(self, event) -> None:
         import tomllib
@@ -340,31 +349,15 @@ class Dashboard:
         if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
             return
         self._last_plot_time = snap["sim_time_s"]
-        history = self.runner.history
-        raster = history.raster_s
-        count = int(self.window_s / raster)
-        stride = max(1, count // PLOT_POINTS)
+        traces = self.runner.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
         xs = np.linspace(-self.window_s, 0.0, PLOT_POINTS)
-
-        def trace(name: str) -> np.ndarray:
-            values = history.tail_array(name, count)[::-1][::stride][:PLOT_POINTS][::-1]
-            out = np.full(PLOT_POINTS, np.nan)
-            if len(values):
-                out[PLOT_POINTS - len(values):] = values * SCALE.get(name, 1.0)
-            return out
-
-        for handle, names in self.plots:
-            handle.data = (xs,) + tuple(trace(n) for n in names)
+        for handle, series in self.plots:
+            handle.data = (xs,) + tuple(np.asarray(traces[n]) * SCALE.get(n, 1.0) for n in series)
         x = np.linspace(-self.window_s, self.preview_s, PLOT_POINTS)
         past = x <= 0.0
         vehicle = np.full(PLOT_POINTS, np.nan)
-        vehicle[past] = np.interp(x[past], xs, trace("vehicle_speed_kmh"), left=np.nan)
-        cycle = np.full(PLOT_POINTS, np.nan)
-        sim = self.runner.sim
-        if sim.cycle is not None:
-            t_now = snap["sim_time_s"]
-            cycle = np.array([sim.speed_ref(t_now + dx) * 3.6 if 0.0 <= t_now + dx <= sim.cycle.duration_s else np.nan for dx in x])
-        self.speed_plot.data = (x, vehicle, cycle)
+        vehicle[past] = np.interp(x[past], xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
+        self.speed_plot.data = (x, vehicle, np.asarray(self.runner.cycle_preview(preview_offsets(self.window_s, self.preview_s)), dtype=float))
 
     def stop(self) -> None:
         self._stop.set()

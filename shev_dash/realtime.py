@@ -412,7 +412,8 @@ class RealtimeRunner:
             "status": self.status, "reason": self.reason, "run_id": self.run_id,
             "cycle": self.config.cycle, "strategy": sim.params.controller.strategy, "driver": self.config.driver,
             "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
-            "sim_time_s": sim.time_s, "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
+            "sim_time_s": sim.time_s, "steps": sim.step_count, "frame_ms": self.frame_s * 1000.0,
+            "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
             "vehicle_speed_kmh": v.speed_mps * 3.6, "cycle_speed_kmh": sim.cycle_speed_mps * 3.6,
             "accelerator": sim.pedals.accel_pedal, "brake": sim.pedals.brake_pedal,
             "soc": sim.battery.soc, "mode": sim.cmd.mode, "engine_state": sim.engine.state,
@@ -431,6 +432,38 @@ class RealtimeRunner:
 
     def snapshot(self) -> dict:
         return self._snapshot
+
+    @property
+    def params(self) -> Params:
+        """The parameter set of the present run (live edits included)."""
+        return self.sim.params
+
+    def realtime_figures(self) -> dict:
+        return self.metrics.summary()
+
+    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:
+        """The last `window_s` of each signal, thinned to at most `points` samples each and
+        right-aligned in a NaN-padded array of `points` (oscilloscope style)."""
+        import numpy as np
+        history = self.history
+        count = int(window_s / history.raster_s)
+        stride = max(1, count // points)
+        out = {}
+        for name in names:
+            values = history.tail_array(name, count)[::-1][::stride][:points][::-1]
+            padded = np.full(points, np.nan)
+            if len(values):
+                padded[points - len(values):] = values
+            out[name] = padded
+        return out
+
+    def cycle_preview(self, offsets_s) -> list[float]:
+        """The cycle speed (km/h) at the present time plus each offset (NaN outside the cycle)."""
+        sim = self.sim
+        if sim.cycle is None:
+            return [math.nan] * len(offsets_s)
+        now, end = sim.time_s, sim.cycle.duration_s
+        return [sim.speed_ref(now + dx) * 3.6 if 0.0 <= now + dx <= end else math.nan for dx in offsets_s]
 
 
 def _get(params: Params, dotted: str):

@@ -78,3 +78,12 @@ def test_compare_prints_every_strategy(capsys):
     assert rows[1]["fuel_g"] == 0.0 and rows[1]["fuel_corrected_g"] > 0.0  # thermostat off from 0.7, corrected for the SOC drop
     assert main(["compare", "--dt", "0.005"]) == 0
     assert "L/100km*" in capsys.readouterr().out
+
+
+def test_bench_realtime_prints_its_figures(capsys):
+    """A smoke run of the benchmark command (its figures are reported, never asserted as timings)."""
+    assert main(["bench", "realtime", "--seconds", "1.5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["steps"] > 500 and set(out["turnaround_us"]) == {"p50", "p99", "max"}
+    for key in ("overruns", "dropped_steps", "drift_max_ms", "cpu_pct", "meets_bar"):
+        assert key in out
