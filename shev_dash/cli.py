@@ -191,10 +191,11 @@ def cmd_bench(a) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
     a = parser.parse_args(argv)
     handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
-    if a.command is None:
-        a = parser.parse_args(["serve"])
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

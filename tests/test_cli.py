@@ -87,3 +87,13 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert out["steps"] > 500 and set(out["turnaround_us"]) == {"p50", "p99", "max"}
     for key in ("overruns", "dropped_steps", "drift_max_ms", "cpu_pct", "meets_bar"):
         assert key in out
+
+
+def test_options_alone_mean_serve(monkeypatch):
+    import shev_dash.serve as serve_module
+    seen = {}
+    monkeypatch.setattr(serve_module, "serve", lambda **kw: seen.update(kw) or 0)
+    assert main(["--port", "9001", "--api-port", "9002", "--data-dir", "/tmp/x"]) == 0
+    assert seen["port"] == 9001 and seen["api_port"] == 9002 and seen["data_dir"] == "/tmp/x" and seen["host"] == "127.0.0.1"
+    seen.clear()
+    assert main([]) == 0 and seen["port"] == 8080
