@@ -63,9 +63,7 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     seconds = min(seconds or duration, duration)
     if not as_json:
         print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
-    runner.start(cycle=cycle, driver="pi", time_scale=1.0)
-    runner.wait(timeout=seconds + 5.0 if seconds >= duration else seconds)  # a whole cycle ends by itself
-    runner.stop("benchmark done")
+    _paced_pi_run(runner, cycle, seconds)
     out = {"cycle": cycle, "seconds": seconds, **_realtime_figures(runner)}
     if as_json:
         print(json.dumps(out))
@@ -73,6 +71,15 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     print(f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
     _print_realtime(out)
     return 0
+
+
+def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
+    """Drive `cycle` with the PI driver at 1x for `seconds` of wall time (a whole cycle ends
+    by itself, so it gets a few seconds' grace), then stop."""
+    runner.start(cycle=cycle, driver="pi", time_scale=1.0)
+    whole = seconds >= load_cycle(cycle).duration_s
+    runner.wait(timeout=seconds + 5.0 if whole else seconds)
+    runner.stop("benchmark done")
 
 
 def _realtime_figures(runner) -> dict:
@@ -118,10 +125,7 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
             page.get_by_role("button", name="Take control").wait_for(timeout=60000)
             pages.append(page)
         time.sleep(2.0)
-        runner.start(cycle=cycle, driver="pi", time_scale=1.0)
-        duration = load_cycle(cycle).duration_s
-        runner.wait(timeout=seconds + 5.0 if seconds >= duration else seconds)  # a whole cycle ends by itself
-        runner.stop("benchmark done")
+        _paced_pi_run(runner, cycle, seconds)
         clients = len(dash.server.get_clients())
         browser.close()
     dash.stop()

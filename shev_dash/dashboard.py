@@ -52,11 +52,6 @@ PLOTS = (
 PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + ("vehicle_speed_kmh",)
 
 
-def preview_offsets(window_s: float = 60.0, preview_s: float = 20.0) -> list[float]:
-    """The x grid of the speed plot, from `window_s` ago to `preview_s` ahead."""
-    return np.linspace(-window_s, preview_s, PLOT_POINTS).tolist()
-
-
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
          "friction_brake_power_w": 1e-3, "engine_torque_nm": 50.0, "fuel_rate_g_per_s": 2000.0}
 
@@ -109,6 +104,11 @@ class Dashboard:
         self.refresh_s = 1.0 / refresh_hz
         self.window_s = window_s
         self.preview_s = preview_s
+        # the oscilloscope grids never change: the past window, and the speed plot with its preview
+        self._xs = np.linspace(-window_s, 0.0, PLOT_POINTS)
+        self._x = np.linspace(-window_s, preview_s, PLOT_POINTS)
+        self._past = self._x <= 0.0
+        self._offsets = self._x.tolist()
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
@@ -162,20 +162,18 @@ class Dashboard:
 
         panel = gui.add_panel()
         with panel.add_tab("Plots"):
-            x = np.linspace(-self.window_s, self.preview_s, PLOT_POINTS)
             nan = np.full(PLOT_POINTS, np.nan)
             self.speed_plot = gui.add_uplot(
-                data=(x, nan.copy(), nan.copy()),
+                data=(self._x, nan.copy(), nan.copy()),
                 series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
                         uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0))),
                 title="Speed: vehicle and cycle (ahead: the coming trace)",
                 scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
                 aspect=2.2)
-            xs = np.linspace(-self.window_s, 0.0, PLOT_POINTS)
             self.plots = []
             for title, yrange, series in PLOTS:
                 handle = gui.add_uplot(
-                    data=(xs,) + tuple(nan.copy() for _ in series),
+                    data=(self._xs,) + tuple(nan.copy() for _ in series),
                     series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
                     title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
                     aspect=2.6)
@@ -350,14 +348,11 @@ class Dashboard:
             return
         self._last_plot_time = snap["sim_time_s"]
         traces = self.runner.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
-        xs = np.linspace(-self.window_s, 0.0, PLOT_POINTS)
         for handle, series in self.plots:
-            handle.data = (xs,) + tuple(np.asarray(traces[n]) * SCALE.get(n, 1.0) for n in series)
-        x = np.linspace(-self.window_s, self.preview_s, PLOT_POINTS)
-        past = x <= 0.0
+            handle.data = (self._xs,) + tuple(np.asarray(traces[n]) * SCALE.get(n, 1.0) for n in series)
         vehicle = np.full(PLOT_POINTS, np.nan)
-        vehicle[past] = np.interp(x[past], xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
-        self.speed_plot.data = (x, vehicle, np.asarray(self.runner.cycle_preview(preview_offsets(self.window_s, self.preview_s)), dtype=float))
+        vehicle[self._past] = np.interp(self._x[self._past], self._xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
+        self.speed_plot.data = (self._x, vehicle, np.asarray(self.runner.cycle_preview(self._offsets), dtype=float))
 
     def stop(self) -> None:
         self._stop.set()

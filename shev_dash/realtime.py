@@ -25,6 +25,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
+from sim_core.blocks.engine import RPM_PER_RADPS
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.history import History, Signal
@@ -38,7 +39,6 @@ from .store import RunStore
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
-STATUSES = ("ready", "running", "paused", "stopped", "finished", "error")
 
 
 @dataclass(frozen=True)
@@ -258,9 +258,9 @@ class RealtimeRunner:
             sim.set_pedals(*value)
             self._event("pedals", {"accelerator": value[0], "brake": value[1]})
         elif kind == "params":
-            changed = value()
-            self.base_params = self.base_params.with_overrides({k: _get(sim.params, k) for k in changed})
-            self._event("params", {k: _get(sim.params, k) for k in changed})
+            values = {k: _get(sim.params, k) for k in value()}
+            self.base_params = self.base_params.with_overrides(values)
+            self._event("params", values)
         elif kind == "time_scale":
             self.time_scale = value
             self._anchor()
@@ -422,7 +422,7 @@ class RealtimeRunner:
             "battery_power_w": sim.battery.power_w, "apu_power_w": sim.generator.electrical_power_w,
             "demand_power_w": sim.cmd.dem_pwr_w, "motor_power_w": sim.motor.electrical_power_w,
             "friction_brake_power_w": v.brake_force_n * v.speed_mps,
-            "engine_speed_rpm": sim.generator.speed_radps * 9.549296585513721, "engine_torque_nm": sim.engine.torque_nm,
+            "engine_speed_rpm": sim.generator.speed_radps * RPM_PER_RADPS, "engine_torque_nm": sim.engine.torque_nm,
             "fuel_rate_g_per_s": sim.engine.fuel_rate_g_per_s, "fuel_g": sim.engine.fuel_g,
             "distance_km": distance_km, "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
             "turnaround_max_us": m.turnaround_max_us, "frame_turnaround_max_us": m.frame_turnaround_max_us,

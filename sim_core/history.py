@@ -12,11 +12,12 @@ from __future__ import annotations
 from array import array
 from typing import Callable, NamedTuple
 
+from .blocks.engine import RPM_PER_RADPS
+
 MODES = ("electric", "hybrid", "braking")
 ENGINE_STATES = ("off", "cranking", "idle", "on")
 MODE_CODE = {m: i for i, m in enumerate(MODES)}
 ENGINE_CODE = {s: i for i, s in enumerate(ENGINE_STATES)}
-RPM_PER_RADPS = 60.0 / (2.0 * 3.141592653589793)
 
 
 class Signal(NamedTuple):
@@ -71,8 +72,6 @@ SIGNALS: tuple[Signal, ...] = (
     Signal("fuel_rate_g_per_s", "g/s", "fuel rate", lambda s: s.engine.fuel_rate_g_per_s),
     Signal("fuel_g", "g", "fuel used", lambda s: s.engine.fuel_g),
 )
-SIGNAL_NAMES = tuple(sig.name for sig in SIGNALS)
-UNITS = {sig.name: sig.unit for sig in SIGNALS}
 
 
 class History:
@@ -113,15 +112,9 @@ class History:
             self._stride *= 2
             self.raster_s *= 2
 
-    def latest(self) -> dict[str, float]:
-        return {name: col[-1] for name, col in self.columns.items() if col}
-
-    def tail(self, name: str, count: int) -> array:
-        """A copy of the last `count` samples of one signal (safe while another thread records:
-        the slice is taken in one step under the interpreter lock)."""
-        return self.columns[name][-count:]
-
     def tail_array(self, name: str, count: int):
-        """`tail` as a numpy array (a copy, so the recording array stays free to grow)."""
+        """The last `count` samples of one signal as a numpy array. The slice is a copy taken in
+        one step under the interpreter lock, so it is safe while another thread records and the
+        recording array stays free to grow."""
         import numpy as np
-        return np.frombuffer(self.tail(name, count), dtype=float)
+        return np.frombuffer(self.columns[name][-count:], dtype=float)

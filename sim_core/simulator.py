@@ -27,7 +27,7 @@ from .blocks.engine import CRANKING, IDLE, OFF, ON, Engine
 from .blocks.generator import GeneratorShaft
 from .blocks.motor import Motor
 from .blocks.vehicle import VehicleBody
-from .cycles import Cycle
+from .cycles import KMH_PER_MPS, Cycle
 from .errors import ParameterError
 from .history import History
 from .operating_line import OperatingLine
@@ -35,7 +35,6 @@ from .params import Params, field_of
 from .signals import DriverOutput, PlantMeasurement
 from .strategies import STRATEGY_SECTIONS, build_strategy
 
-KMH_PER_MPS = 3.6
 J_PER_KWH = 3.6e6
 DRIVER_MODES = ("pi", "manual", "assist")
 

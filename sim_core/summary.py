@@ -14,7 +14,7 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
     fuel_g = sim.engine.fuel_g
     fuel_l = fuel_g / sim.params.engine.fuel_density_g_per_l
     energy_in = e["fuel"] + max(e["battery_out"], 0.0)
-    fuel_corrected_g = soc_corrected_fuel_g(sim)
+    fuel_corrected_g = soc_corrected_fuel_g(sim, e)
     out = {
         "cycle": sim.cycle.name if sim.cycle else None,
         "strategy": strategy,
@@ -47,12 +47,11 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
     return out
 
 
-def soc_corrected_fuel_g(sim: Simulator) -> float:
+def soc_corrected_fuel_g(sim: Simulator, e: dict[str, float]) -> float:
     """Fuel corrected to zero change of stored battery energy:
     fuel - dE_batt / (eta_apu LHV), with eta_apu the run's own APU efficiency (electrical
     energy out per fuel energy in) or, if the engine never ran, the best efficiency on the
     operating line. A run that ends with less stored energy is charged the fuel to restore it."""
-    e = sim.energy_ledger()
     lhv = sim.params.engine.fuel_lhv_j_per_g
     if e["fuel"] > 0 and e["apu_electrical"] > 0:
         eta = e["apu_electrical"] / e["fuel"]

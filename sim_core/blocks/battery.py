@@ -106,7 +106,7 @@ class Battery:
                  "r_charge_ohm", "soc", "current_a",
                  "voltage_v", "power_w", "ocv_v", "discharge_limit_w", "charge_limit_w",
                  "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j",
-                 "v_min_v", "v_max_v", "charge_throughput_ah")
+                 "v_min_v", "v_max_v")
 
     def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None):
         if not (isinstance(soc, (int, float)) and math.isfinite(soc) and 0.0 <= soc <= 1.0):
@@ -115,7 +115,6 @@ class Battery:
         self.soc = float(soc)
         self.current_a = self.power_w = 0.0
         self.terminal_j = self.chemical_j = self.ohmic_loss_j = self.coulombic_loss_j = 0.0
-        self.charge_throughput_ah = 0.0
         self.configure(p)
 
     def configure(self, p: BatteryParams) -> None:
@@ -186,5 +185,4 @@ class Battery:
         self.ohmic_loss_j += r * current * current * dt_s
         if current < 0.0:
             self.coulombic_loss_j -= ocv * current * (1.0 - self.p.coulombic_efficiency) * dt_s
-        self.charge_throughput_ah += abs(current) * dt_s / 3600.0
         self._update_state_maps()

@@ -29,7 +29,6 @@ from ..paramspec import spec
 RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
 
 OFF, CRANKING, IDLE, ON = "off", "cranking", "idle", "on"
-STATES = (OFF, CRANKING, IDLE, ON)
 
 
 @dataclass(frozen=True)
