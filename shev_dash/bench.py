@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import tempfile
 import time
 
 from sim_core.cycles import load_cycle
@@ -55,15 +56,25 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial", d
     return 0
 
 
-def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial") -> int:
-    """Run the cycle paced to the wall clock with the PI driver and print the real-time figures."""
+def _served_runner(data_dir: str, rt_priority: int):
+    """A runner set up as `shev-dash serve` sets it up: with a run store (so the periodic log
+    checkpoints are part of what is measured)."""
     from .realtime import RealtimeRunner
-    runner = RealtimeRunner()
+    from .store import RunStore
+    return RealtimeRunner(store=RunStore(data_dir), rt_priority=rt_priority)
+
+
+def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial",
+                   rt_priority: int | None = None) -> int:
+    """Run the cycle paced to the wall clock with the PI driver and print the real-time figures."""
+    from .realtime import DEFAULT_RT_PRIORITY
     duration = load_cycle(cycle).duration_s
     seconds = min(seconds or duration, duration)
-    if not as_json:
-        print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
-    _paced_pi_run(runner, cycle, seconds)
+    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
+        runner = _served_runner(data_dir, DEFAULT_RT_PRIORITY if rt_priority is None else rt_priority)
+        if not as_json:
+            print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
+        _paced_pi_run(runner, cycle, seconds)
     out = {"cycle": cycle, "seconds": seconds, **_realtime_figures(runner)}
     if as_json:
         print(json.dumps(out))
@@ -90,19 +101,24 @@ def _realtime_figures(runner) -> dict:
     return {"sim_time_s": snap["sim_time_s"], "steps": snap["steps"], "frame_ms": frame_ms,
             "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
             "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
-            "late_wakeups": m["late_wakeups"],
+            "late_wakeups": m["late_wakeups"], "wake_late_max_ms": m["wake_late_max_ms"], "scheduling": m["scheduling"],
+            "log_writes": runner.log_writes,
             "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms}
 
 
 def _print_realtime(out: dict) -> None:
     t = out["turnaround_us"]
     print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (p50/p99 over the last 20000 steps)")
-    print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}")
-    print(f"max drift {out['drift_max_ms']:.2f} ms (frame 10 ms)   simulation-thread CPU {out['cpu_pct']:.1f} %")
+    print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}   "
+          f"latest frame start {out['wake_late_max_ms']:.2f} ms late")
+    print(f"max drift {out['drift_max_ms']:.2f} ms (frame 10 ms)   simulation-thread CPU {out['cpu_pct']:.1f} %   "
+          f"scheduling {out['scheduling']}")
+    print(f"run log written {out['log_writes']} times (checkpoints every 30 s and the final save, in the writer thread)")
     print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
 
 
-def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial") -> int:
+def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
+                    rt_priority: int | None = None) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
     try:
@@ -111,8 +127,9 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
         print("bench dashboard needs the playwright package (pip install -e '.[test]') and /usr/bin/chromium")
         return 2
     from .dashboard import Dashboard
-    from .realtime import RealtimeRunner
-    runner = RealtimeRunner()
+    from .realtime import DEFAULT_RT_PRIORITY
+    data_dir = tempfile.TemporaryDirectory(prefix="shev-bench-")
+    runner = _served_runner(data_dir.name, DEFAULT_RT_PRIORITY if rt_priority is None else rt_priority)
     dash = Dashboard(runner, port=8765, refresh_hz=20.0)
     args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
             "--disable-component-update", "--disable-sync"]
@@ -129,6 +146,7 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
         clients = len(dash.server.get_clients())
         browser.close()
     dash.stop()
+    data_dir.cleanup()
     out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
            **_realtime_figures(runner)}
     if as_json:

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 
 from sim_core.errors import InputError
 from sim_core.simulator import ModelError
+
+from .realtime import DEFAULT_RT_PRIORITY
 
 SUMMARY_ROWS = (
     ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),
@@ -33,34 +36,27 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def _soc(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"initial SOC must be a number, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"initial SOC must be in [0, 1], got {value}")
-    return value
+def _in_range(convert: type, low: float, high: float = math.inf, above_low: bool = False):
+    """An argparse type: the text as `convert` (int or float), checked to lie in the range."""
+    kind = "a whole number" if convert is int else "a number"
+    wanted = f"> {low:g}" if above_low else f">= {low:g}" if high == math.inf else f"in [{low:g}, {high:g}]"
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {kind}, got {text!r}") from None
+        if not ((value > low if above_low else value >= low) and value <= high):  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text}")
+        return value
+
+    return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-    if not value > 0 or value != value:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
+_soc = _in_range(float, 0.0, 1.0)
+_positive_float = _in_range(float, 0.0, above_low=True)
+_positive_int = _in_range(int, 1)
+_rt_priority = _in_range(int, 0, 99)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--api-port", type=int, default=8000, help="API port (default 8000)")
     serve.add_argument("--data-dir", help="where run logs and the run index live (default ~/.local/share/shev-dash)")
     serve.add_argument("--vehicle", help="vehicle parameter file (TOML)")
+    serve.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
+                       help=f"SCHED_FIFO priority of the simulation thread while paced (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
 
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
@@ -108,13 +106,16 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
     bench.add_argument("--seconds", type=_positive_float, default=None, help="realtime: seconds to run (default: the whole cycle)")
     bench.add_argument("--cycle", default="arterial")
+    bench.add_argument("--rt-priority", type=_rt_priority, default=None,
+                       help=f"realtime, dashboard: SCHED_FIFO priority of the simulation thread (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
     bench.add_argument("--json", action="store_true")
     return ap
 
 
 def cmd_serve(a) -> int:
     from .serve import serve
-    return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle)
+    return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
+                 rt_priority=a.rt_priority)
 
 
 def cmd_run(a) -> int:
@@ -185,8 +186,9 @@ def cmd_bench(a) -> int:
     if a.what == "model":
         return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle)
     if a.what == "dashboard":
-        return bench_dashboard(seconds=a.seconds or 60.0, browsers=a.browsers, as_json=a.json, cycle=a.cycle)
-    return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle)
+        return bench_dashboard(seconds=a.seconds or 60.0, browsers=a.browsers, as_json=a.json, cycle=a.cycle,
+                               rt_priority=a.rt_priority)
+    return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)
 
 
 def main(argv: list[str] | None = None) -> int:

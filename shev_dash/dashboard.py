@@ -32,7 +32,7 @@ from sim_core.errors import InputError
 from sim_core.params import dump_toml, params_from_dict
 from sim_core.strategies import NAMES as STRATEGY_NAMES
 
-from .realtime import RealtimeRunner, RunConfig
+from .realtime import RealtimeRunner, RunConfig, helper_priority, use_fifo_scheduling
 from .security import token_matches
 
 PLOT_POINTS = 300
@@ -85,7 +85,8 @@ DISPLAYS = (
     ("frame_turnaround_max_us", "Step turnaround (max in frame)", "{:.0f}", "us"),
     ("turnaround_max_us", "Step turnaround (max of run)", "{:.0f}", "us"), ("overruns", "Frame overruns", "{}", ""),
     ("dropped_steps", "Dropped steps", "{}", ""), ("drift_ms", "Drift (sim - wall)", "{:.2f}", "ms"),
-    ("cpu_pct", "Simulation CPU", "{:.1f}", "%"),
+    ("wake_late_max_ms", "Latest frame start", "{:.2f}", "ms late"),
+    ("cpu_pct", "Simulation CPU", "{:.1f}", "%"), ("scheduling", "Scheduling", "{}", ""),
 )
 
 
@@ -120,6 +121,12 @@ class Dashboard:
         self._build_global()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
+        # viser's event loop and the refresh thread hold the interpreter lock in short bursts:
+        # in SCHED_FIFO just below the simulation thread they never wait for a core while
+        # holding it (see the real-time engine's notes)
+        self._feed_priority = helper_priority(runner.rt_priority)
+        if self._feed_priority:
+            self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self._feed_priority)
         self._stop = threading.Event()
         self._last_plot_time = -1.0
         self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
@@ -326,6 +333,8 @@ class Dashboard:
     # ----- refresh ------------------------------------------------------------------------------
 
     def _refresh_loop(self) -> None:
+        if self._feed_priority:
+            use_fifo_scheduling(self._feed_priority)
         while not self._stop.is_set():
             started = time.perf_counter()
             try:

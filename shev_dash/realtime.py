@@ -9,13 +9,26 @@ behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
 Every change from outside (pedals, parameters, time scale, pause) is queued and applied at a
 step boundary by the simulation thread, and recorded as an event with its simulation time.
 An exception inside the model stops the run cleanly with its reason; the log so far is kept
-and, with a run store, written to disk (also every `checkpoint_s` while running).
+and, with a run store, written to disk (also every `checkpoint_s` while running). The writing
+happens in a writer thread: a Parquet checkpoint of a long run takes 50-150 ms, ten frames.
+
+Scheduling: on a host shared with browsers, a normal thread that wakes for its frame can wait
+10-20 ms for a core (measured through /proc/thread-self/schedstat with two Chromium pages
+open). Where allowed (Linux as root, CAP_SYS_NICE or an rtprio limit) the simulation thread
+therefore runs in the SCHED_FIFO class while it is paced, as control tasks on a Linux
+real-time target do; it sleeps most of each frame, and it falls back to normal scheduling
+when it runs flat out (time scale "max", or frames that keep overrunning). The threads that
+share its interpreter lock in short bursts (the log writer here, the dashboard's feed) run
+one priority below it (`helper_priority`): left in normal scheduling, they were measured
+waiting up to 25 ms for a core while holding that lock, and the simulation thread with them.
 """
 
 from __future__ import annotations
 
 import gc
 import math
+import os
+import queue
 import sys
 import threading
 import time
@@ -39,6 +52,8 @@ from .store import RunStore
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
+DEFAULT_RT_PRIORITY = 10
+BUSY_S_BEFORE_DEMOTION = 1.0  # frames without a sleep for this long: give the core back
 
 
 @dataclass(frozen=True)
@@ -88,14 +103,16 @@ class Metrics:
     """Real-time figures, written by the simulation thread, read by anyone."""
 
     __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
-                 "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups")
+                 "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups", "wake_late_max_ms",
+                 "scheduling")
 
     def __init__(self) -> None:
         self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
         self._next = 0
         self.turnaround_max_us = self.frame_turnaround_max_us = 0.0
         self.overruns = self.dropped_steps = self.frames = self.late_wakeups = 0
-        self.drift_ms = self.drift_max_ms = self.cpu_pct = 0.0
+        self.drift_ms = self.drift_max_ms = self.cpu_pct = self.wake_late_max_ms = 0.0
+        self.scheduling = "normal"
 
     def summary(self) -> dict:
         filled = self.turnaround_s[:min(self._next, TURNAROUND_WINDOW)]
@@ -104,14 +121,60 @@ class Metrics:
         return {"turnaround_us": {"p50": pick(0.5), "p99": pick(0.99), "max": self.turnaround_max_us},
                 "overruns": self.overruns, "dropped_steps": self.dropped_steps, "drift_ms": self.drift_ms,
                 "drift_max_ms": self.drift_max_ms, "cpu_pct": self.cpu_pct, "frames": self.frames,
-                "late_wakeups": self.late_wakeups}
+                "late_wakeups": self.late_wakeups, "wake_late_max_ms": self.wake_late_max_ms,
+                "scheduling": self.scheduling}
+
+
+def use_fifo_scheduling(priority: int) -> str:
+    """Move the calling thread into SCHED_FIFO at `priority` (Linux scheduling is per
+    thread); returns what it got, in words, for the figures."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except AttributeError:
+        return "normal (this system has no SCHED_FIFO)"
+    except OSError as exc:
+        return f"normal (SCHED_FIFO refused: {exc.strerror}; run as root or grant CAP_SYS_NICE)"
+    return f"SCHED_FIFO {priority}"
+
+
+def probe_fifo_scheduling(priority: int) -> str:
+    """What a paced run's thread will get, tried in a throwaway thread (for the start-up lines)."""
+    if not priority:
+        return "normal (real-time priority off)"
+    got: list[str] = []
+    probe = threading.Thread(target=lambda: got.append(use_fifo_scheduling(priority)), name="shev-fifo-probe")
+    probe.start()
+    probe.join()
+    return got[0]
+
+
+def helper_priority(rt_priority: int) -> int:
+    """The SCHED_FIFO priority for threads that hold the interpreter lock in short bursts:
+    just below the simulation thread, so it still preempts them (0: normal scheduling)."""
+    return max(1, rt_priority - 1) if rt_priority else 0
+
+
+def use_normal_scheduling() -> None:
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
-                 frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 30.0):
+                 frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 30.0,
+                 rt_priority: int = DEFAULT_RT_PRIORITY):
+        """`rt_priority`: the SCHED_FIFO priority of the paced simulation thread (1-99), 0 for
+        normal scheduling."""
+        if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
+            raise InputError("rt_priority", f"must be a whole number in [0, 99], got {rt_priority!r}")
         self.base_params = params or load_params(vehicle)
         self.store = store
+        self.rt_priority = rt_priority
+        self._writes: queue.Queue = queue.Queue()
+        self._writer: threading.Thread | None = None
+        self.log_writes = 0
+        self._checkpoint_done = threading.Event()
+        self._checkpoint_done.set()
         self.frame_s = frame_s
         self.raster_s = raster_s
         self.max_lag_s = max_lag_s
@@ -153,6 +216,7 @@ class RealtimeRunner:
             Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: m().overruns),
             Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: m().dropped_steps),
             Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: m().drift_ms),
+            Signal("rt_wake_late_max_ms", "ms", "latest frame start so far, after its due time", lambda s: m().wake_late_max_ms),
             Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: m().cpu_pct),
         )
 
@@ -168,6 +232,7 @@ class RealtimeRunner:
                 self.run_id = self.store.new_run(config.cycle, self.sim.params.controller.strategy, config.driver)
             self._event("start", {"config": config.__dict__, "run_id": self.run_id})
             self._stop.clear()
+            self._commands.clear()  # nothing meant for an earlier run reaches this one
             self.status = "running"
             self._thread = threading.Thread(target=self._run, name="shev-sim", daemon=True)
             self._thread.start()
@@ -269,6 +334,8 @@ class RealtimeRunner:
             if self.status == "running":
                 self.status = "paused"
                 self._event("pause", {})
+        elif kind == "checkpoint":
+            value.put(self._save("running"))
         elif kind == "resume":
             if self.status == "paused":
                 self.status = "running"
@@ -307,15 +374,32 @@ class RealtimeRunner:
         ring, window = metrics.turnaround_s, TURNAROUND_WINDOW
         clock = time.perf_counter
         self._anchor()
-        next_frame = clock() + frame
+        due = clock()  # when the present frame should start
+        next_frame = due + frame
         last_checkpoint = clock()
         cpu0, cpu_wall0 = time.thread_time(), clock()
         final = "stopped"
+        fifo = refused = False  # in SCHED_FIFO now; the system said no
+        if not self.rt_priority:
+            metrics.scheduling = "normal (real-time priority off)"
+        busy_since = None  # when the frames stopped leaving time to sleep
+        scale_seen, demoted = self.time_scale, False  # demoted: too slow for this time scale
         try:
             while not self._stop.is_set():
                 while self._commands:
                     self._apply(self._commands.popleft())
+                if self.time_scale != scale_seen:
+                    scale_seen, demoted = self.time_scale, False
+                demoted = demoted or (busy_since is not None and clock() - busy_since >= BUSY_S_BEFORE_DEMOTION)
+                wanted = bool(self.rt_priority) and not refused and not demoted and self.time_scale != AS_FAST_AS_POSSIBLE
+                if wanted != fifo:
+                    why_not = "time scale max" if self.time_scale == AS_FAST_AS_POSSIBLE else \
+                        f"frames overran for {BUSY_S_BEFORE_DEMOTION:g} s"
+                    fifo = self._schedule(wanted, why_not)
+                    refused = wanted and not fifo
                 frame_start = clock()
+                if frame_start - due > metrics.wake_late_max_ms * 1e-3 and self.status == "running":
+                    metrics.wake_late_max_ms = (frame_start - due) * 1000.0
                 if self.status == "paused":
                     steps = 0
                 elif self.time_scale == AS_FAST_AS_POSSIBLE:
@@ -359,39 +443,87 @@ class RealtimeRunner:
                     final = "finished"
                     self.reason = "end of cycle"
                     break
-                if self.store is not None and now - last_checkpoint >= self.checkpoint_s:
-                    self._save("running")
+                if now - last_checkpoint >= self.checkpoint_s and self._checkpoint_done.is_set():
+                    self._checkpoint_done = self._save("running")
                     last_checkpoint = now
                 if self.time_scale == AS_FAST_AS_POSSIBLE:
+                    due = clock()
+                    next_frame = due + frame
                     continue
                 delay = next_frame - clock()
                 if delay > 0:
                     time.sleep(delay)
+                    busy_since = None
                 else:
                     metrics.late_wakeups += 1
-                next_frame = max(next_frame + frame, clock())
+                    busy_since = busy_since or now
+                due, next_frame = next_frame, max(next_frame + frame, clock())
         except Exception as exc:  # the model failed: stop cleanly, keep state and log
             final = "error"
             self.reason = f"{type(exc).__name__}: {exc}"
             self._event("error", {"reason": self.reason, "traceback": traceback.format_exc(limit=5)})
+        if fifo:
+            use_normal_scheduling()
         with self._lock:
             self.status = final
             self._event(final, {"reason": self.reason})
             self._publish()
-            self._save(final)
+            self._save(final).wait(timeout=60.0)
 
-    def checkpoint(self) -> None:
-        """Write the log so far now (e.g. before a download of the running run)."""
-        if self.status in ("running", "paused"):
-            self._save("running")
+    def _schedule(self, fifo: bool, why_not: str) -> bool:
+        """Move this thread into SCHED_FIFO or back to normal scheduling, and record it;
+        returns whether it is in SCHED_FIFO now."""
+        if fifo:
+            self.metrics.scheduling = use_fifo_scheduling(self.rt_priority)
+        else:
+            use_normal_scheduling()
+            self.metrics.scheduling = f"normal ({why_not})"
+        self._event("scheduling", {"scheduling": self.metrics.scheduling})
+        return self.metrics.scheduling.startswith("SCHED_FIFO")
 
-    def _save(self, status: str) -> None:
-        if self.store is None or self.run_id is None:
+    def checkpoint(self, timeout_s: float = 30.0) -> None:
+        """Write the log so far now (e.g. before a download of the running run) and wait for it.
+        The simulation thread takes the summary at its next frame; the writer does the rest."""
+        if self.status not in ("running", "paused"):
             return
-        try:
-            self.store.save(self.run_id, self.history, self.summary(), list(self.events), status, self.reason)
-        except OSError as exc:
-            self.reason += f" (log not saved: {exc})"
+        handed: queue.Queue = queue.Queue()
+        self._commands.append(("checkpoint", handed))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                handed.get(timeout=0.05).wait(max(0.0, deadline - time.monotonic()))
+                return
+            except queue.Empty:
+                if self.status not in ("running", "paused"):  # the run ended: its final save writes the log
+                    self.wait(max(0.0, deadline - time.monotonic()))
+                    return
+
+    def _save(self, status: str) -> threading.Event:
+        """Hand the log so far to the writer thread; returns an event set once it is written.
+        The summary and the events are taken here, between steps; copying the records and
+        writing the files (the slow part) happen in the writer, in the order handed over."""
+        done = threading.Event()
+        if self.store is None or self.run_id is None:
+            done.set()
+            return done
+        if self._writer is None:
+            self._writer = threading.Thread(target=self._write_logs, name="shev-log-writer", daemon=True)
+            self._writer.start()
+        self._writes.put((self.run_id, self.history, self.summary(), list(self.events), status, self.reason, done))
+        return done
+
+    def _write_logs(self) -> None:
+        if self.rt_priority:
+            use_fifo_scheduling(helper_priority(self.rt_priority))
+        while True:
+            run_id, history, summary, events, status, reason, done = self._writes.get()
+            try:
+                self.store.save(run_id, history.frozen(), summary, events, status, reason)
+                self.log_writes += 1
+            except Exception as exc:  # a failed write must neither kill the writer nor the run
+                self.reason += f" (log not saved: {type(exc).__name__}: {exc})"
+            finally:
+                done.set()
 
     # ----- outputs --------------------------------------------------------------------------
 
@@ -427,7 +559,8 @@ class RealtimeRunner:
             "distance_km": distance_km, "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
             "turnaround_max_us": m.turnaround_max_us, "frame_turnaround_max_us": m.frame_turnaround_max_us,
             "overruns": m.overruns, "dropped_steps": m.dropped_steps, "drift_ms": m.drift_ms,
-            "drift_max_ms": m.drift_max_ms, "cpu_pct": m.cpu_pct,
+            "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
+            "scheduling": m.scheduling,
         }
 
     def snapshot(self) -> dict:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from sim_core.errors import InputError
 
+from .realtime import DEFAULT_RT_PRIORITY
 from .security import control_token
 
 
@@ -27,18 +28,18 @@ def _port_free(host: str, port: int) -> bool:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
-          vehicle: str | None = None) -> int:
+          vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
     import uvicorn
 
     from .api import create_app
     from .dashboard import Dashboard
-    from .realtime import RealtimeRunner
+    from .realtime import RealtimeRunner, probe_fifo_scheduling
     from .store import RunStore
 
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
     store = RunStore(data_dir or default_data_dir())
-    runner = RealtimeRunner(vehicle=vehicle, store=store)
+    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority)
     token = control_token(host)
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     api_url = f"http://{shown_host}:{api_port}"
@@ -49,6 +50,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     print(f"shev-dash dashboard  http://{shown_host}:{dashboard.port}", flush=True)
     print(f"shev-dash API        {api_url}   (run history {api_url}/ , docs {api_url}/docs)", flush=True)
     print(f"data directory       {store.root}", flush=True)
+    print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
     if token:
         print(f"bound to {host}: control needs the token  {token}", flush=True)
         print("  (API: header 'Authorization: Bearer <token>'; dashboard: type it before 'Take control')", flush=True)

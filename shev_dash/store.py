@@ -18,7 +18,7 @@ from pathlib import Path
 from sim_core.errors import InputError
 from sim_core.history import Signal
 
-from .export import WRITERS, sidecar, write_atomic
+from .export import WRITERS, load_writer_libraries, sidecar, write_atomic
 
 RUN_ID = re.compile(r"^[0-9]{8}-[0-9]{6}-[0-9]{3}$")
 COLUMNS = ("id", "started_at", "ended_at", "status", "reason", "cycle", "strategy", "driver", "sim_time_s",
@@ -45,6 +45,7 @@ class RunStore:
     def __init__(self, data_dir: str | Path):
         self.root = Path(data_dir)
         (self.root / "runs").mkdir(parents=True, exist_ok=True)
+        load_writer_libraries()
         self._lock = threading.Lock()
         self._db = sqlite3.connect(self.root / "runs.sqlite", check_same_thread=False)
         with self._lock, self._db:

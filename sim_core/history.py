@@ -78,7 +78,7 @@ class History:
     """`extra` signals (read off whatever their readers close over, e.g. the real-time runner)
     are recorded beside the model's own."""
 
-    __slots__ = ("raster_s", "every", "max_samples", "signals", "columns", "_readers", "_count", "_stride")
+    __slots__ = ("raster_s", "every", "max_samples", "signals", "columns", "_readers", "_count", "_stride", "_halvings")
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, max_samples: int = 720_000,
                  extra: tuple[Signal, ...] = ()):
@@ -94,6 +94,7 @@ class History:
         self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
         self._count = 0
         self._stride = self.every
+        self._halvings = 0  # odd while halving: a sequence count for readers in other threads
 
     def __len__(self) -> int:
         return len(self.columns["time_s"])
@@ -106,11 +107,24 @@ class History:
         for append, read in self._readers:
             append(read(sim))
         if len(self.columns["time_s"]) >= self.max_samples:
-            for name, col in self.columns.items():
-                self.columns[name] = col[::2]
+            self._halvings += 1
+            self.columns = {name: col[::2] for name, col in self.columns.items()}
             self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
             self._stride *= 2
             self.raster_s *= 2
+            self._halvings += 1
+
+    def frozen(self) -> "FrozenHistory":
+        """A consistent copy of everything recorded so far, safe to take from another thread
+        while this one records (e.g. to write a checkpoint away from the simulation thread):
+        the copy is retried if a halving ran meanwhile."""
+        while True:
+            before = self._halvings
+            columns, raster_s = self.columns, self.raster_s
+            n = min(len(col) for col in columns.values())
+            copied = {name: col[:n] for name, col in columns.items()}
+            if before % 2 == 0 and self._halvings == before:
+                return FrozenHistory(self.signals, copied, raster_s)
 
     def tail_array(self, name: str, count: int):
         """The last `count` samples of one signal as a numpy array. The slice is a copy taken in
@@ -118,3 +132,13 @@ class History:
         recording array stays free to grow."""
         import numpy as np
         return np.frombuffer(self.columns[name][-count:], dtype=float)
+
+
+class FrozenHistory(NamedTuple):
+    """A finished copy of a History's records, shaped like one for the exporters."""
+    signals: tuple[Signal, ...]
+    columns: dict[str, array]
+    raster_s: float
+
+    def __len__(self) -> int:
+        return len(self.columns["time_s"])

@@ -85,8 +85,14 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert main(["bench", "realtime", "--seconds", "1.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["steps"] > 500 and set(out["turnaround_us"]) == {"p50", "p99", "max"}
-    for key in ("overruns", "dropped_steps", "drift_max_ms", "cpu_pct", "meets_bar"):
+    for key in ("overruns", "dropped_steps", "drift_max_ms", "wake_late_max_ms", "cpu_pct", "meets_bar"):
         assert key in out
+    assert out["log_writes"] == 1  # the run's final save (it is served with a run store)
+    assert out["scheduling"].startswith(("SCHED_FIFO", "normal"))
+    assert main(["bench", "realtime", "--seconds", "0.5", "--json", "--rt-priority", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["scheduling"] == "normal (real-time priority off)"
+    with pytest.raises(SystemExit):
+        main(["bench", "realtime", "--rt-priority", "100"])
 
 
 def test_options_alone_mean_serve(monkeypatch):
@@ -95,5 +101,6 @@ def test_options_alone_mean_serve(monkeypatch):
     monkeypatch.setattr(serve_module, "serve", lambda **kw: seen.update(kw) or 0)
     assert main(["--port", "9001", "--api-port", "9002", "--data-dir", "/tmp/x"]) == 0
     assert seen["port"] == 9001 and seen["api_port"] == 9002 and seen["data_dir"] == "/tmp/x" and seen["host"] == "127.0.0.1"
+    assert seen["rt_priority"] == 10
     seen.clear()
     assert main([]) == 0 and seen["port"] == 8080

@@ -1,6 +1,7 @@
 """The dashboard without a browser: its tuning keys, refresh and who may drive."""
 
 import socket
+import threading
 
 import pytest
 
@@ -61,3 +62,21 @@ def test_only_the_driver_may_act(dash):
     dash.driver_id = 2
     assert dash._allowed(driver) and not dash._allowed(watcher)
     assert watcher.notes == ["Take control first"]
+
+
+def test_feed_threads_run_just_below_the_simulation_thread(dash):
+    """viser's loop and the refresh thread hold the interpreter lock in bursts: they must not
+    wait for a core behind other programs while the simulation thread waits for that lock."""
+    import os
+    from helpers import wait_until
+    if not dash._feed_priority or not hasattr(os, "sched_getscheduler"):
+        pytest.skip("no real-time priority asked for")
+    loop_thread = []
+    dash.server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.get_native_id()))
+    assert wait_until(lambda: loop_thread)
+    wait_until(lambda: os.sched_getscheduler(dash._thread.native_id) == os.SCHED_FIFO, timeout=2.0)
+    policies = {os.sched_getscheduler(tid) for tid in (loop_thread[0], dash._thread.native_id)}
+    if policies == {os.SCHED_OTHER}:
+        pytest.skip("this machine does not allow SCHED_FIFO")
+    assert policies == {os.SCHED_FIFO}
+    assert os.sched_getparam(dash._thread.native_id).sched_priority == dash.runner.rt_priority - 1

@@ -41,6 +41,42 @@ def test_history_is_bounded(default_params):
     assert {s.name for s in SIGNALS} <= set(h.columns)
 
 
+def test_frozen_copy_is_consistent_while_another_thread_records_and_halves(default_params):
+    """Every copy taken during recording (halvings included) has equal columns, each sample
+    row from one instant, and the raster its time column shows."""
+    import sys
+    import threading
+    from sim_core.cycles import load_cycle
+    from sim_core.history import Signal
+    from sim_core.simulator import Simulator
+    twin = Signal("time_twin_s", "s", "simulation time again", lambda s: s.time_s)
+    h = History(default_params.controller.step_s, 0.01, max_samples=200, extra=(twin,))
+    sim = Simulator(default_params, load_cycle("arterial"), history=h)
+    recorder = threading.Thread(target=sim.run, args=(60.0,))
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible, to meet the races
+    try:
+        recorder.start()
+        copies = []
+        while recorder.is_alive():
+            copies.append(h.frozen())
+        recorder.join()
+    finally:
+        sys.setswitchinterval(interval)
+    copies.append(h.frozen())
+    assert h.raster_s > 0.01  # it did halve while the copies were taken
+    for copy in copies[1:]:
+        n = len(copy)
+        assert all(len(col) == n for col in copy.columns.values())
+        assert list(copy.columns["time_twin_s"]) == list(copy.columns["time_s"])
+        if n > 2:
+            steps = {round(b - a, 9) for a, b in zip(copy.columns["time_s"][1:], copy.columns["time_s"][2:])}
+            assert steps == {round(copy.raster_s, 9)}
+    before = len(copies[-1])
+    h.sample(sim)
+    assert len(copies[-1]) == before  # a copy, not a view
+
+
 def test_interrupted_batch_writes_partial_log(tmp_path, monkeypatch):
     from sim_core.simulator import Simulator
     original = Simulator.step

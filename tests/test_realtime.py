@@ -140,6 +140,107 @@ def test_crashed_run_is_listed_after_restart(store, tmp_path):
     assert again.log_file(run_id, "csv").stat().st_size > 0
 
 
+def test_checkpoints_are_written_by_the_writer_thread_and_the_final_save_comes_last(store, monkeypatch):
+    """A Parquet checkpoint takes 50-150 ms (ten frames): the simulation thread only hands it over."""
+    import threading
+    writers = []
+    original = store.save
+
+    def slow_save(run_id, history, summary, events, status, reason=""):
+        writers.append((threading.current_thread().name, status))
+        time.sleep(0.3)  # slower than the checkpoint period: checkpoints must not pile up
+        original(run_id, history, summary, events, status, reason)
+
+    monkeypatch.setattr(store, "save", slow_save)
+    r = RealtimeRunner(store=store, checkpoint_s=0.05)
+    started = time.perf_counter()
+    run_id = r.start(cycle="arterial", time_scale=2.0)
+    assert wait_until(lambda: len(writers) >= 2)
+    assert r.metrics.overruns == 0 and r.metrics.wake_late_max_ms < 100.0
+    asked_at_s = r.snapshot()["sim_time_s"]
+    r.checkpoint()  # waits until the log on disk holds at least the state it was asked at
+    assert store.get(run_id)["sim_time_s"] >= asked_at_s
+    r.stop()
+    elapsed = time.perf_counter() - started
+    assert {name for name, _ in writers} == {"shev-log-writer"}
+    assert writers[-1][1] == "stopped" and store.get(run_id)["status"] == "stopped"
+    # one checkpoint at a time (each 0.3 s), plus the one asked for and the final save
+    assert r.log_writes == len(writers) <= elapsed / 0.3 + 3
+
+
+def test_checkpoint_of_an_idle_runner_returns_at_once():
+    r = RealtimeRunner()
+    t0 = time.perf_counter()
+    r.checkpoint()
+    assert time.perf_counter() - t0 < 0.1
+
+
+def _policy_of(runner):
+    import os
+    return os.sched_getscheduler(runner._thread.native_id)
+
+
+def test_paced_thread_runs_in_the_fifo_class_where_allowed():
+    import os
+    r = RealtimeRunner(rt_priority=12)
+    r.start(cycle="arterial", time_scale=1.0)
+    assert wait_until(lambda: r.metrics.scheduling != "normal")
+    scheduling = r.metrics.scheduling
+    policy = _policy_of(r)
+    r.set_time_scale("max")  # flat out: no real-time class, the core goes back to the others
+    assert wait_until(lambda: r.metrics.scheduling == "normal (time scale max)")
+    fast_policy = _policy_of(r)
+    r.stop()
+    if scheduling.startswith("normal (SCHED_FIFO refused"):
+        pytest.skip(f"this machine does not allow SCHED_FIFO: {scheduling}")
+    assert scheduling == "SCHED_FIFO 12" and policy == os.SCHED_FIFO
+    assert fast_policy == os.SCHED_OTHER
+    assert r.summary()["realtime"]["scheduling"] == "normal (time scale max)"
+    assert [e for e in r.events if e["kind"] == "scheduling"]
+
+
+def test_probe_tells_what_a_run_will_get_without_changing_the_caller():
+    import os
+    from shev_dash.realtime import probe_fifo_scheduling
+    got = probe_fifo_scheduling(7)
+    assert got == "SCHED_FIFO 7" or got.startswith("normal (SCHED_FIFO refused")
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert probe_fifo_scheduling(0) == "normal (real-time priority off)"
+
+
+def test_real_time_priority_off_and_bad_values():
+    import os
+    r = RealtimeRunner(rt_priority=0)
+    r.start(cycle="arterial", time_scale=1.0)
+    assert wait_until(lambda: r.snapshot()["scheduling"] == "normal (real-time priority off)")
+    assert _policy_of(r) == os.SCHED_OTHER
+    r.stop()
+    for bad in (-1, 100, 2.5, True, "10"):
+        with pytest.raises(InputError) as err:
+            RealtimeRunner(rt_priority=bad)
+        assert err.value.field == "rt_priority"
+
+
+def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch):
+    """A model too slow for its time scale must not hold a core in the FIFO class."""
+    r = RealtimeRunner(frame_s=0.001, rt_priority=10)
+    r.start(cycle="arterial", time_scale=1.0)
+    original = r.sim.step
+
+    def slow_step():
+        time.sleep(0.0015)  # 1.5 ms of work per 1 ms step
+        original()
+
+    monkeypatch.setattr(r.sim, "step", slow_step)
+    assert wait_until(lambda: r.metrics.scheduling != "normal")
+    if r.metrics.scheduling.startswith("normal (SCHED_FIFO refused"):
+        r.stop()
+        pytest.skip(f"this machine does not allow SCHED_FIFO: {r.metrics.scheduling}")
+    assert wait_until(lambda: r.metrics.scheduling == "normal (frames overran for 1 s)", timeout=30)
+    r.stop()
+    assert r.metrics.late_wakeups > 0 and r.metrics.dropped_steps > 0
+
+
 def test_config_errors_name_the_field():
     r = RealtimeRunner()
     for changes, field in (({"driver": "robot"}, "driver"), ({"strategy": "magic"}, "strategy"),
