@@ -32,7 +32,7 @@ from . import __version__
 from .export import MEDIA_TYPES
 from .realtime import RealtimeRunner, RunConfig
 from .security import token_matches
-from .store import LoadedLog, RunStore
+from .store import RunStore, load_log
 
 CYCLE_NAME = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 MAX_CYCLE_BYTES = 1_000_000
@@ -254,7 +254,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
         path = store.folder(run_id) / "log.parquet"
         if not path.exists():
             raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log yet"}])
-        log = LoadedLog(path)
+        log = load_log(path)
         names = [s for s in signals.split(",") if s]
         unknown = [s for s in names if s not in log.columns]
         if unknown:

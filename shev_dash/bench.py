@@ -11,6 +11,8 @@ from sim_core.cycles import load_cycle
 from sim_core.params import load_params
 from sim_core.simulator import Simulator
 
+from .realtime import DEFAULT_RT_PRIORITY
+
 
 def _python_loop_us() -> float:
     """A fixed pure-Python float loop, to compare machines: median us per 100 iterations."""
@@ -65,23 +67,17 @@ def _served_runner(data_dir: str, rt_priority: int):
 
 
 def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial",
-                   rt_priority: int | None = None) -> int:
+                   rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
     """Run the cycle paced to the wall clock with the PI driver and print the real-time figures."""
-    from .realtime import DEFAULT_RT_PRIORITY
     duration = load_cycle(cycle).duration_s
     seconds = min(seconds or duration, duration)
     with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
-        runner = _served_runner(data_dir, DEFAULT_RT_PRIORITY if rt_priority is None else rt_priority)
+        runner = _served_runner(data_dir, rt_priority)
         if not as_json:
             print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
         _paced_pi_run(runner, cycle, seconds)
     out = {"cycle": cycle, "seconds": seconds, **_realtime_figures(runner)}
-    if as_json:
-        print(json.dumps(out))
-        return 0
-    print(f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
-    _print_realtime(out)
-    return 0
+    return _report_realtime(out, as_json, f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
 
 
 def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
@@ -106,7 +102,12 @@ def _realtime_figures(runner) -> dict:
             "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms}
 
 
-def _print_realtime(out: dict) -> None:
+def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
+    """Print a paced run's figures: one JSON object, or `heading` and the figures in words."""
+    if as_json:
+        print(json.dumps(out))
+        return 0
+    print(heading)
     t = out["turnaround_us"]
     print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (p50/p99 over the last 20000 steps)")
     print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}   "
@@ -115,10 +116,11 @@ def _print_realtime(out: dict) -> None:
           f"scheduling {out['scheduling']}")
     print(f"run log written {out['log_writes']} times (checkpoints every 30 s and the final save, in the writer thread)")
     print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
+    return 0
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
-                    rt_priority: int | None = None) -> int:
+                    rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
     try:
@@ -127,13 +129,11 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
         print("bench dashboard needs the playwright package (pip install -e '.[test]') and /usr/bin/chromium")
         return 2
     from .dashboard import Dashboard
-    from .realtime import DEFAULT_RT_PRIORITY
-    data_dir = tempfile.TemporaryDirectory(prefix="shev-bench-")
-    runner = _served_runner(data_dir.name, DEFAULT_RT_PRIORITY if rt_priority is None else rt_priority)
-    dash = Dashboard(runner, port=8765, refresh_hz=20.0)
     args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
             "--disable-component-update", "--disable-sync"]
-    with sync_playwright() as p:
+    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, sync_playwright() as p:
+        runner = _served_runner(data_dir, rt_priority)
+        dash = Dashboard(runner, port=8765, refresh_hz=20.0)
         browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
         pages = []
         for _ in range(browsers):
@@ -145,13 +145,8 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
         _paced_pi_run(runner, cycle, seconds)
         clients = len(dash.server.get_clients())
         browser.close()
-    dash.stop()
-    data_dir.cleanup()
+        dash.stop()
     out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
            **_realtime_figures(runner)}
-    if as_json:
-        print(json.dumps(out))
-        return 0
-    print(f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers ({clients} connected), plots at 20 Hz")
-    _print_realtime(out)
-    return 0
+    return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
+                                          f"({clients} connected), plots at 20 Hz")

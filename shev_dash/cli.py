@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
     bench.add_argument("--seconds", type=_positive_float, default=None, help="realtime: seconds to run (default: the whole cycle)")
     bench.add_argument("--cycle", default="arterial")
-    bench.add_argument("--rt-priority", type=_rt_priority, default=None,
+    bench.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"realtime, dashboard: SCHED_FIFO priority of the simulation thread (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
     bench.add_argument("--json", action="store_true")
     return ap

@@ -53,6 +53,7 @@ TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
 DEFAULT_RT_PRIORITY = 10
+SCHEDULING_OFF = "normal (real-time priority off)"
 BUSY_S_BEFORE_DEMOTION = 1.0  # frames without a sleep for this long: give the core back
 
 
@@ -140,7 +141,7 @@ def use_fifo_scheduling(priority: int) -> str:
 def probe_fifo_scheduling(priority: int) -> str:
     """What a paced run's thread will get, tried in a throwaway thread (for the start-up lines)."""
     if not priority:
-        return "normal (real-time priority off)"
+        return SCHEDULING_OFF
     got: list[str] = []
     probe = threading.Thread(target=lambda: got.append(use_fifo_scheduling(priority)), name="shev-fifo-probe")
     probe.start()
@@ -381,7 +382,7 @@ class RealtimeRunner:
         final = "stopped"
         fifo = refused = False  # in SCHED_FIFO now; the system said no
         if not self.rt_priority:
-            metrics.scheduling = "normal (real-time priority off)"
+            metrics.scheduling = SCHEDULING_OFF
         busy_since = None  # when the frames stopped leaving time to sleep
         scale_seen, demoted = self.time_scale, False  # demoted: too slow for this time scale
         try:

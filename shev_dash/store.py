@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from sim_core.errors import InputError
-from sim_core.history import Signal
+from sim_core.history import FrozenHistory, Signal
 
 from .export import WRITERS, load_writer_libraries, sidecar, write_atomic
 
@@ -25,20 +25,15 @@ COLUMNS = ("id", "started_at", "ended_at", "status", "reason", "cycle", "strateg
            "fuel_g", "fuel_l_per_100km", "distance_km", "soc_initial", "soc_final", "soc_min", "soc_max")
 
 
-class LoadedLog:
-    """A log read back from Parquet, shaped like a History for the exporters."""
-
-    def __init__(self, path: Path):
-        import pyarrow.parquet as pq
-        table = pq.read_table(path)
-        self.signals = tuple(Signal(f.name, (f.metadata or {}).get(b"unit", b"").decode(),
-                                    (f.metadata or {}).get(b"description", b"").decode(), None) for f in table.schema)
-        self.columns = {name: table.column(name).to_pylist() for name in table.column_names}
-        meta = json.loads((table.schema.metadata or {}).get(b"shev_dash", b"{}"))
-        self.raster_s = meta.get("raster_s")
-
-    def __len__(self) -> int:
-        return len(self.columns.get("time_s", ()))
+def load_log(path: Path) -> FrozenHistory:
+    """A log read back from Parquet, in the shape the exporters take (as a History's copy)."""
+    import pyarrow.parquet as pq
+    table = pq.read_table(path)
+    signals = tuple(Signal(f.name, (f.metadata or {}).get(b"unit", b"").decode(),
+                           (f.metadata or {}).get(b"description", b"").decode(), None) for f in table.schema)
+    columns = {name: table.column(name).to_pylist() for name in table.column_names}
+    meta = json.loads((table.schema.metadata or {}).get(b"shev_dash", b"{}"))
+    return FrozenHistory(signals, columns, meta.get("raster_s"))
 
 
 class RunStore:
@@ -113,7 +108,7 @@ class RunStore:
             raise KeyError(run_id)
         target = folder / f"log.{fmt}"
         if fmt != "parquet" and (not target.exists() or target.stat().st_mtime < source.stat().st_mtime):
-            write_atomic(fmt, target, LoadedLog(source), {})
+            write_atomic(fmt, target, load_log(source), {})
         return target
 
     def delete(self, run_id: str) -> None:

@@ -10,7 +10,7 @@ start of the run is never lost.
 from __future__ import annotations
 
 from array import array
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Sequence
 
 from .blocks.engine import RPM_PER_RADPS
 
@@ -135,9 +135,10 @@ class History:
 
 
 class FrozenHistory(NamedTuple):
-    """A finished copy of a History's records, shaped like one for the exporters."""
+    """A finished copy of a History's records (or a log read back), shaped like one for the
+    exporters."""
     signals: tuple[Signal, ...]
-    columns: dict[str, array]
+    columns: dict[str, Sequence[float]]
     raster_s: float
 
     def __len__(self) -> int:
