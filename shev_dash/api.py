@@ -1,42 +1,78 @@
-"""REST API: the dashboard's control for scripts, plus run history and batch runs.
+"""REST API: the dashboard's control for scripts, plus run history and batch jobs.
 
-OpenAPI at /openapi.json, docs at /docs. Every bad request gets a 4xx whose detail names
-the field. Bound beyond loopback, every request that can change a run needs the token
-printed at start (`Authorization: Bearer <token>`); reads stay open. No CORS headers are
-sent, so other sites' pages cannot script it from a browser.
+OpenAPI at /openapi.json, docs at /docs. The schema states the ranges and names the server
+enforces; every bad request gets a 4xx whose detail names the field. Access follows
+`security.AccessPolicy`: foreign Hosts and Origins are refused, and every request that can
+change anything (POST, PUT, PATCH, DELETE) needs the session token (`Authorization: Bearer
+<token>`, or the cookie the dashboard URL sets). No CORS headers are sent.
+
+Reads cannot disturb the clock: the live state is encoded once per frame and shared by every
+poller; traces and log exports of past runs are built in a reader process (encoding or
+converting hundreds of thousands of samples holds the interpreter lock) and cached; a
+download is streamed from a file opened once, so a newer export renamed into place meanwhile
+cannot cut it short. Pedals are handled on the event loop, never queued behind reads.
 """
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
+import dataclasses
 import json
 import math
+import multiprocessing
+import os
 import re
+import threading
+from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import FastAPI, HTTPException, Query, Request
+from fastapi import Body, FastAPI, HTTPException, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
+from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema, create_model
 
-from sim_core.cycles import builtin_names, load_cycle, parse_cycle
 from sim_core.errors import InputError
+from sim_core.params import SECTIONS, refuse_paths
 from sim_core.paramspec import describe
-from sim_core.params import SECTIONS
+from sim_core.simulator import DRIVER_MODES
+from sim_core.strategies import NAMES as STRATEGY_NAMES
 
 from . import __version__
-from .export import MEDIA_TYPES
-from .realtime import RealtimeRunner, RunConfig
-from .security import token_matches
-from .store import RunStore, load_log
+from .export import MEDIA_TYPES, export_journal, trace_json
+from .jobs import BatchJobs, QueueFull
+from .library import CycleLibrary
+from .realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
+from .security import AccessPolicy
+from .store import RunStore, check_run_id
 
-CYCLE_NAME = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 MAX_CYCLE_BYTES = 1_000_000
 MAX_BATCH_SIM_S = 6 * 3600
+DT_CHOICES = (0.0002, 0.00025, 0.0005, 0.001, 0.002, 0.0025, 0.005, 0.01)  # plant steps that divide the 10 ms control step
+CYCLE_PATTERN = r"^[A-Za-z0-9_-]{1,40}$"
+JOB_PATTERN = r"^b[0-9]{5}$"
+TRACE_CACHE = 32
+READ_TIMEOUT_S = 300.0
+
+CycleName = Annotated[str, Field(pattern=CYCLE_PATTERN, description="a built-in or uploaded cycle (GET /api/cycles)")]
+StrategyName = Literal[STRATEGY_NAMES]  # type: ignore[valid-type]
+DriverMode = Literal[DRIVER_MODES]  # type: ignore[valid-type]
+UNION_TAG = re.compile(r"^(constrained-\w+|literal\[.*\]|function-\w+.*|float|int|bool|str|list\[.*\]|none)$")
+
+
+def _time_scale(value):
+    if value == "max":
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not TIME_SCALE_MIN <= value <= TIME_SCALE_MAX:
+        raise ValueError(f"must be a number in [{TIME_SCALE_MIN}, {TIME_SCALE_MAX}] or 'max'")
+    return float(value)
+
+
+TimeScaleValue = Annotated[Any, PlainValidator(_time_scale), WithJsonSchema(
+    {"anyOf": [{"type": "number", "minimum": TIME_SCALE_MIN, "maximum": TIME_SCALE_MAX}, {"const": "max"}]})]
 
 
 def web_dir() -> Path:
@@ -50,15 +86,15 @@ def web_dir() -> Path:
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class RunRequest(Strict):
-    cycle: str | None = Field("arterial", description="built-in or uploaded cycle name; null for manual driving")
-    strategy: Literal["fuzzy", "thermostat", "power-follower", "ecms"] | None = None
-    driver: Literal["pi", "manual", "assist"] = "pi"
-    soc0: float = Field(0.7, ge=0.0, le=1.0)
-    time_scale: float | Literal["max"] = Field(1.0, description="0.1 to 10, or 'max' for as fast as possible")
+    cycle: CycleName | None = Field("arterial", description="null for manual driving without a cycle")
+    strategy: StrategyName | None = None
+    driver: DriverMode = "pi"
+    soc0: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.7
+    time_scale: TimeScaleValue = Field(1.0, description=f"{TIME_SCALE_MIN} to {TIME_SCALE_MAX}, or 'max' for as fast as possible")
 
 
 class Pedals(Strict):
@@ -67,78 +103,126 @@ class Pedals(Strict):
 
 
 class TimeScale(Strict):
-    time_scale: float | Literal["max"]
+    time_scale: TimeScaleValue
 
 
 class BatchRequest(Strict):
-    cycle: str = "arterial"
-    strategy: Literal["fuzzy", "thermostat", "power-follower", "ecms"] | None = None
-    soc0: float = Field(0.7, ge=0.0, le=1.0)
-    dt_s: float = Field(0.001, ge=0.0002, le=0.01)
+    cycle: CycleName = "arterial"
+    strategy: StrategyName | None = None
+    soc0: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.7
+    dt_s: Literal[DT_CHOICES] = 0.001  # type: ignore[valid-type]
     repeat: int = Field(1, ge=1, le=50)
-    overrides: dict[str, float | int | bool | str | list[float]] = Field(default_factory=dict)
+    overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$")], float | bool | list[float] | StrategyName] = Field(
+        default_factory=dict, description="section.key: value, as `shev-dash run --set` (no file paths)")
 
 
-def _batch_job(cycle_path: str, strategy, soc0, dt_s, repeat, overrides):
-    from sim_core.errors import InputError as _InputError
-    from shev_dash.batch import run_batch
-    try:
-        return run_batch(cycle_path, strategy=strategy, dt_s=dt_s, repeat=repeat, soc0=soc0,
-                         overrides=[f"{k}={json.dumps(v)}" for k, v in overrides.items()])
-    except _InputError as exc:
-        return {"__error__": [exc.field, str(exc)]}
+def live_params_model() -> type[BaseModel]:
+    """The body of PATCH /api/params: every live parameter by its `section.key`, with the
+    range its spec declares, so the schema says what the server takes."""
+    fields = {}
+    for section, cls in SECTIONS.items():
+        for f in dataclasses.fields(cls):
+            if not f.metadata.get("live"):
+                continue
+            bounds = {k: f.metadata[k] for k in ("gt", "ge", "lt", "le") if f.metadata.get(k) is not None}
+            kind = f.type if isinstance(f.type, str) else f.type.__name__
+            if kind == "bool":
+                annotation = bool
+            elif kind.startswith("tuple"):
+                annotation = list[Annotated[float, Field(allow_inf_nan=False, **bounds)]]
+            else:
+                annotation = Annotated[float, Field(allow_inf_nan=False, **bounds)]
+            key = f"{section}.{f.name}"
+            fields[f"{section}__{f.name}"] = (annotation | None, Field(None, alias=key, description=f"{f.metadata['doc']} [{f.metadata['unit']}]"))
+    return create_model("LiveParameters", __config__=ConfigDict(extra="forbid", strict=True, populate_by_name=False), **fields)
 
 
-def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None,
-               dashboard_url: str | None = None) -> FastAPI:
-    batch_pool: dict[str, ProcessPoolExecutor] = {}
+LiveParameters = live_params_model()
+
+
+class ReaderPool:
+    """One worker process for reads that would hold the interpreter lock for long (traces,
+    log conversions); rebuilt if it dies."""
+
+    def __init__(self):
+        self._pool: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def call(self, fn, *args):
+        for attempt in (1, 2):
+            with self._lock:
+                if self._pool is None:
+                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                pool = self._pool
+            try:
+                return pool.submit(fn, *args).result(READ_TIMEOUT_S)
+            except BrokenProcessPool:
+                with self._lock:
+                    if self._pool is pool:
+                        self._pool = None
+                if attempt == 2:
+                    raise
+
+    def shutdown(self) -> None:
+        with self._lock:
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+
+
+def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary | None = None,
+               dashboard_url: str | None = None, jobs: BatchJobs | None = None) -> FastAPI:
+    library = library or CycleLibrary(store.root / "cycles")
+    readers = ReaderPool()
+    jobs = jobs or BatchJobs(store, library.path)
+    traces: OrderedDict[tuple, bytes] = OrderedDict()
+    traces_lock = threading.Lock()
+    state_cache: dict[str, Any] = {"snapshot": None, "body": b""}
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         yield
-        for pool in batch_pool.values():
-            pool.shutdown(wait=False, cancel_futures=True)
+        jobs.shutdown()
+        readers.shutdown()
 
     app = FastAPI(title="shev-dash", version=__version__, lifespan=lifespan,
-                  description="Real-time series-hybrid simulation: run control, live state, run history, batch runs.")
-    cycles_dir = store.root / "cycles"
-    cycles_dir.mkdir(exist_ok=True)
+                  description="Real-time series-hybrid simulation: run control, live state, run history, batch jobs. "
+                              "Every request that changes something needs the session token printed by `shev-dash serve` "
+                              "(header `Authorization: Bearer <token>`).")
 
     def field_error(status: int, field: str, message: str) -> JSONResponse:
         return JSONResponse(status_code=status, content={"detail": [{"loc": [field], "msg": message}]})
 
     @app.exception_handler(InputError)
     async def input_error(request: Request, exc: InputError):
-        return field_error(422 if exc.field != "run" else 409, exc.field, str(exc))
+        return field_error(409 if exc.field == "run" else 422, exc.field, str(exc))
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
-        details = [{"loc": [str(x) for x in e.get("loc", ())], "msg": e.get("msg", ""), "type": e.get("type", "")}
-                   for e in exc.errors()]
+        # a union's error carries the member it tried (e.g. "constrained-float") after the
+        # field: the detail names the field itself
+        details = [{"loc": [str(x) for x in e.get("loc", ()) if not UNION_TAG.match(str(x))], "msg": e.get("msg", ""),
+                    "type": e.get("type", "")} for e in exc.errors()]
         return JSONResponse(status_code=422, content={"detail": details})
 
     @app.middleware("http")
-    async def require_token(request: Request, call_next):
-        if token and request.method in ("POST", "PUT", "PATCH", "DELETE"):
-            given = request.headers.get("authorization", "")
-            if not token_matches(f"Bearer {token}", given):
-                return field_error(401, "authorization", "this server is bound beyond localhost: send 'Authorization: Bearer <token>' (printed at start)")
-        return await call_next(request)
-
-    def resolve_cycle(name: str) -> str:
-        if not isinstance(name, str) or not CYCLE_NAME.match(name):
-            raise InputError("cycle", f"a cycle name is 1-40 letters, digits, '-' or '_', got {name!r}")
-        uploaded = cycles_dir / f"{name}.csv"
-        if uploaded.exists():
-            return str(uploaded)
-        if name in builtin_names():
-            return name
-        raise InputError("cycle", f"unknown cycle {name!r} (known: {', '.join(all_cycle_names())})")
-
-    def all_cycle_names() -> list[str]:
-        return sorted(set(builtin_names()) | {p.stem for p in cycles_dir.glob("*.csv")})
+    async def access(request: Request, call_next):
+        host = request.headers.get("host")
+        if not policy.host_ok(host):
+            return field_error(403, "host", f"unknown Host {host!r}: this server answers to its loopback names only")
+        if not policy.origin_ok(request.headers.get("origin"), host):
+            return field_error(403, "origin", "requests from pages of another origin are refused")
+        given = policy.given_token(request.headers, request.url.query)
+        if request.method not in ("GET", "HEAD", "OPTIONS") and not policy.token_ok(given):
+            return field_error(401, "authorization", "send the session token printed by shev-dash serve "
+                                                     "('Authorization: Bearer <token>', or open the dashboard URL it printed)")
+        response = await call_next(request)
+        if request.method == "GET" and "token" in request.query_params and policy.token_ok(given):
+            response.headers["set-cookie"] = policy.set_cookie_header()
+        return response
 
     def run_or_404(run_id: str) -> dict:
+        check_run_id(run_id)
         try:
             return store.get(run_id)
         except KeyError:
@@ -147,23 +231,30 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
     # ----- health, state, stream -------------------------------------------------------------
 
     @app.get("/api/health")
-    def health() -> dict:
-        return {"status": "ok", "version": __version__, "dashboard": dashboard_url, "control_needs_token": bool(token)}
+    async def health() -> dict:
+        return {"status": "ok", "version": __version__, "dashboard": dashboard_url, "control_needs_token": True}
+
+    def encoded_state() -> bytes:
+        snap = runner.snapshot()
+        if snap is not state_cache["snapshot"]:  # replaced whole every frame: encode once per frame
+            state_cache["body"] = json.dumps(_finite({**snap, "realtime": runner.realtime_figures()})).encode()
+            state_cache["snapshot"] = snap
+        return state_cache["body"]
 
     @app.get("/api/state")
-    def state() -> dict:
-        snap = dict(runner.snapshot())
-        snap["realtime"] = runner.realtime_figures()
-        return _finite(snap)
+    async def state() -> Response:
+        return Response(encoded_state(), media_type="application/json")
 
     @app.get("/api/stream")
     async def stream(rate_hz: float = Query(10.0, gt=0.0, le=100.0), seconds: float | None = Query(None, gt=0.0, le=86400.0)):
         """Server-sent events: one `data:` line of JSON state per tick."""
+        import asyncio
+
         async def events():
             loop = asyncio.get_running_loop()
             end = None if seconds is None else loop.time() + seconds
             while end is None or loop.time() < end:
-                yield f"data: {json.dumps(_finite(runner.snapshot()))}\n\n"
+                yield b"data: " + encoded_state() + b"\n\n"
                 await asyncio.sleep(1.0 / rate_hz)
         return StreamingResponse(events(), media_type="text/event-stream")
 
@@ -172,8 +263,9 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
     @app.post("/api/run")
     def start_run(req: RunRequest | None = None) -> dict:
         req = req or RunRequest()
-        cycle = resolve_cycle(req.cycle) if req.cycle is not None else None
-        run_id = runner.start(RunConfig(cycle=cycle, strategy=req.strategy, driver=req.driver, soc0=req.soc0,
+        if req.cycle is not None:
+            library.path(req.cycle)
+        run_id = runner.start(RunConfig(cycle=req.cycle, strategy=req.strategy, driver=req.driver, soc0=req.soc0,
                                         time_scale=req.time_scale))
         return {"run_id": run_id, "status": runner.status}
 
@@ -188,7 +280,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
         return {"time_scale": "max" if math.isinf(scale) else scale}
 
     @app.put("/api/pedals")
-    def pedals(req: Pedals) -> dict:
+    async def pedals(req: Pedals) -> dict:
         runner.set_pedals(req.accelerator, req.brake)
         return {"accelerator": req.accelerator, "brake": req.brake}
 
@@ -198,21 +290,21 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
                 "schema": {name: describe(cls) for name, cls in SECTIONS.items()}}
 
     @app.patch("/api/params")
-    def patch_params(changes: dict[str, Any]) -> dict:
-        return {"applied": runner.set_params(changes)}
+    def patch_params(changes: LiveParameters = Body(...)) -> dict:  # type: ignore[valid-type]
+        values = changes.model_dump(by_alias=True, exclude_none=True)
+        if not values:
+            raise InputError("params", "give at least one section.key: value")
+        return {"applied": runner.set_params(values)}
 
     # ----- cycles --------------------------------------------------------------------------------
 
     @app.get("/api/cycles")
     def cycles() -> list[dict]:
-        return [load_cycle(resolve_cycle(n)).summary() | {"name": n} for n in all_cycle_names()]
+        return [library.load(n).summary() | {"name": n} for n in library.names()]
 
     @app.post("/api/cycles", status_code=201)
-    async def upload_cycle(request: Request, name: str = Query(..., description="name to store the cycle under")) -> dict:
-        if not CYCLE_NAME.match(name):
-            raise InputError("name", "1-40 letters, digits, '-' or '_'")
-        if name in builtin_names():
-            raise InputError("name", f"{name!r} is a built-in cycle")
+    async def upload_cycle(request: Request, name: str = Query(..., pattern=CYCLE_PATTERN,
+                                                               description="name to store the cycle under")) -> dict:
         body = b""
         async for chunk in request.stream():
             body += chunk
@@ -222,9 +314,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
             text = body.decode("utf-8")
         except UnicodeDecodeError:
             raise InputError("body", "a cycle file must be UTF-8 text (CSV)") from None
-        cycle = parse_cycle(text, name, source="body")
-        (cycles_dir / f"{name}.csv").write_text(text)
-        return cycle.summary() | {"name": name}
+        return library.add(name, text).summary() | {"name": name}
 
     # ----- run history -----------------------------------------------------------------------------
 
@@ -238,32 +328,48 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
 
     @app.get("/api/runs/{run_id}/log")
     def run_log(run_id: str, format: Literal["csv", "parquet", "mf4"] = "csv"):
+        """The run's log (a running run's: as far as its journal goes, a second behind)."""
         run_or_404(run_id)
-        if run_id == runner.run_id and runner.status in ("running", "paused"):
-            runner.checkpoint()
         try:
-            path = store.log_file(run_id, format)
-        except KeyError:
-            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log yet"}]) from None
-        return FileResponse(path, media_type=MEDIA_TYPES[format], filename=f"shev-{run_id}.{format}")
+            path = store.export_file(run_id, format, lambda journal, fmt, target: readers.call(export_journal, journal, fmt, target))
+            handle = open(path, "rb")
+        except (KeyError, FileNotFoundError):
+            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+        size = os.fstat(handle.fileno()).st_size
+
+        def chunks():
+            with handle:
+                while block := handle.read(1 << 20):
+                    yield block
+
+        return StreamingResponse(chunks(), media_type=MEDIA_TYPES[format], headers={
+            "Content-Length": str(size), "Content-Disposition": f'attachment; filename="shev-{run_id}.{format}"'})
 
     @app.get("/api/runs/{run_id}/trace")
-    def run_trace(run_id: str, signals: str = "vehicle_speed_kmh,cycle_speed_kmh,soc,battery_power_w,apu_power_w",
-                  points: int = Query(1000, ge=10, le=20000)) -> dict:
+    def run_trace(run_id: str, signals: str = Query("vehicle_speed_kmh,cycle_speed_kmh,soc,battery_power_w,apu_power_w",
+                                                    pattern=r"^[a-z0-9_]+(,[a-z0-9_]+){0,39}$"),
+                  points: int = Query(1000, ge=10, le=20000)) -> Response:
         run_or_404(run_id)
-        path = store.folder(run_id) / "log.parquet"
-        if not path.exists():
-            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log yet"}])
-        log = load_log(path)
-        names = [s for s in signals.split(",") if s]
-        unknown = [s for s in names if s not in log.columns]
-        if unknown:
-            raise InputError("signals", f"unknown signal {unknown[0]!r}")
-        n = len(log)
-        stride = max(1, n // points)
-        out = {"time_s": log.columns["time_s"][::stride]}
-        out.update({s: log.columns[s][::stride] for s in names})
-        return _finite({"run_id": run_id, "signals": out, "units": {s.name: s.unit for s in log.signals}})
+        journal = store.journal(run_id)
+        try:
+            size = journal.stat().st_size
+        except FileNotFoundError:
+            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+        key = (run_id, size, signals, points)
+        with traces_lock:
+            body = traces.get(key)
+        if body is None:
+            try:
+                body = readers.call(trace_json, journal, signals.split(","), points, run_id)
+            except FileNotFoundError:
+                raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+            if isinstance(body, tuple):
+                raise InputError(*body)
+            with traces_lock:
+                traces[key] = body
+                while len(traces) > TRACE_CACHE:
+                    traces.popitem(last=False)
+        return Response(body, media_type="application/json")
 
     @app.delete("/api/runs/{run_id}")
     def delete_run(run_id: str) -> dict:
@@ -271,22 +377,43 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
         store.delete(run_id)
         return {"deleted": run_id}
 
-    # ----- batch -------------------------------------------------------------------------------------
+    # ----- batch jobs ----------------------------------------------------------------------------------
 
-    @app.post("/api/batch")
-    async def batch(req: BatchRequest) -> dict:
-        cycle = resolve_cycle(req.cycle)
-        duration = load_cycle(cycle).duration_s * req.repeat
+    @app.post("/api/batch", status_code=202)
+    def batch(req: BatchRequest) -> dict:
+        """Queue a batch run (PI driver, as fast as possible); follow it at GET /api/batch/{id}."""
+        duration = library.load(req.cycle).duration_s * req.repeat
         if duration > MAX_BATCH_SIM_S:
             raise InputError("repeat", f"the batch would simulate {duration:.0f} s; the limit is {MAX_BATCH_SIM_S} s")
-        pool = batch_pool.setdefault("pool", ProcessPoolExecutor(max_workers=1))
-        # a separate process: the batch cannot take the interpreter lock from the real-time thread
-        result = await asyncio.get_running_loop().run_in_executor(
-            pool, _batch_job, cycle, req.strategy, req.soc0, req.dt_s, req.repeat, req.overrides)
-        if "__error__" in result:
-            field, message = result["__error__"]
-            return field_error(422, field, message)
-        return _finite(result)
+        overrides = dict(req.overrides)
+        refuse_paths(overrides)
+        base = runner.base_params
+        if req.strategy is not None:
+            overrides["controller.strategy"] = req.strategy
+        base.with_overrides(overrides)  # every name and value checked now, not in the worker
+        try:
+            return jobs.submit({"cycle": req.cycle, "strategy": req.strategy, "soc0": req.soc0, "dt_s": req.dt_s,
+                                "repeat": req.repeat, "overrides": [f"{k}={json.dumps(v)}" for k, v in req.overrides.items()]})
+        except QueueFull as exc:
+            return field_error(429, "batch", str(exc))
+
+    @app.get("/api/batch")
+    def batch_jobs() -> list[dict]:
+        return [_finite(j) for j in jobs.list()]
+
+    @app.get("/api/batch/{job_id}")
+    def batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
+        try:
+            return _finite(jobs.get(job_id))
+        except KeyError:
+            raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
+
+    @app.delete("/api/batch/{job_id}")
+    def cancel_batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
+        try:
+            return _finite(jobs.cancel(job_id))
+        except KeyError:
+            raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
 
     # ----- pages -------------------------------------------------------------------------------------
 
@@ -299,6 +426,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, token: str | None = None
         return {"url": dashboard_url}
 
     app.mount("/web", StaticFiles(directory=web_dir()), name="web")
+    app.state.jobs = jobs
     return app
 
 

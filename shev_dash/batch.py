@@ -1,17 +1,33 @@
-"""Batch runs: a cycle driven by the PI driver as fast as the machine allows."""
+"""Batch runs: a cycle driven by the PI driver as fast as the machine allows.
+
+The log streams to a journal while the run records (memory stays flat on runs of any length)
+and is exported when the run ends. An interruption (Ctrl-C, SIGTERM) or a model error still
+writes the log so far; a second signal during that write is deferred, not fatal.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
-from sim_core.cycles import load_cycle
+from sim_core.cycles import Cycle, load_cycle
 from sim_core.errors import ParameterError
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
 from sim_core.simulator import ModelError, Simulator
 from sim_core.summary import run_summary
+
+from .interrupts import signals_deferred
+
+CHUNK_S = 1.0  # simulated seconds between progress reports and cancellation checks
+BATCH_BLOCK_ROWS = 1000
+
+
+class Cancelled(Exception):
+    """The batch was asked to stop; its log so far was written."""
 
 
 def prepare_params(vehicle: str | Path | None = None, overrides: Iterable[str] = (),
@@ -23,37 +39,76 @@ def prepare_params(vehicle: str | Path | None = None, overrides: Iterable[str] =
     return params.with_overrides(changes) if changes else params
 
 
-def run_batch(cycle: str = "arterial", strategy: str | None = None, dt_s: float = 0.001, repeat: int = 1,
+def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s: float = 0.001, repeat: int = 1,
               soc0: float = 0.7, vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-              log_path: str | Path | None = None, raster_s: float = 0.01, params: Params | None = None) -> dict:
-    """Run and return the summary; with `log_path`, also write the log (format from its suffix)."""
+              log_path: str | Path | None = None, raster_s: float = 0.01, params: Params | None = None,
+              journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
+              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None) -> dict:
+    """Run and return the summary. With `log_path`, also write the log (format from its
+    suffix) and its sidecar; with `journal_path`, keep the journal there instead (the run
+    store's folder). `progress(fraction)` is called every simulated second; `should_stop()`
+    true ends the run early with its log written (raises Cancelled). When the run ends early,
+    its summary so far is put in `summary_out["summary"]`."""
+    from .export import Journal, check_log_path
     params = params or prepare_params(vehicle, overrides, strategy)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
         raise ParameterError("repeat", f"must be a whole number >= 1, got {repeat!r}")
-    drive = load_cycle(cycle).repeated(repeat)
-    history = History(params.controller.step_s, raster_s) if log_path else None
+    drive = (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat)
     if log_path:
-        from .export import check_log_path
         check_log_path(log_path)
+    journal = None
+    if log_path or journal_path:
+        target = Path(journal_path) if journal_path else _journal_beside(Path(log_path))
+        history = History(params.controller.step_s, raster_s, block_rows=BATCH_BLOCK_ROWS, window_rows=1)
+        journal = Journal(target, history.signals, history.raster_s)
+        history.sink = journal.append
+    else:
+        history = None
     sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history)
     start = time.perf_counter()
     try:
-        sim.run()
-    except (KeyboardInterrupt, ModelError) as exc:
+        while not sim.finished:
+            sim.run(min(sim.time_s + CHUNK_S, drive.duration_s))
+            if progress is not None:
+                progress(sim.time_s / drive.duration_s)
+            if should_stop is not None and should_stop():
+                raise Cancelled(f"cancelled at t = {sim.time_s:.1f} s")
+    except (KeyboardInterrupt, ModelError, Cancelled) as exc:
         # nothing lost: the log so far goes to disk before the interruption propagates
-        if log_path:
-            from .export import write_log
-            summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
-            summary["interrupted"] = str(exc) or type(exc).__name__
-            write_log(log_path, history, summary=summary, events=[{"sim_time_s": sim.time_s, "kind": "interrupted",
-                                                                   "reason": summary["interrupted"]}])
+        if journal is not None:
+            with signals_deferred():
+                summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
+                summary["interrupted"] = str(exc) or type(exc).__name__
+                if summary_out is not None:
+                    summary_out["summary"] = summary
+                _finish_log(history, journal, log_path, summary,
+                            [{"sim_time_s": sim.time_s, "kind": "interrupted", "reason": summary["interrupted"]}])
         raise
-    wall = time.perf_counter() - start
-    summary = run_summary(sim, params.controller.strategy, wall)
-    if log_path:
-        from .export import write_log
-        write_log(log_path, history, summary=summary, events=[])
+    except BaseException:
+        if journal is not None:
+            journal.close()
+        raise
+    with signals_deferred() if journal is not None else contextlib.nullcontext():
+        summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
+        if journal is not None:
+            _finish_log(history, journal, log_path, summary, [])
     return summary
+
+
+def _journal_beside(log_path: Path) -> Path:
+    return log_path.with_name(f".{log_path.name}.{os.getpid()}.arrows")
+
+
+def _finish_log(history: History, journal, log_path, summary: dict, events: list) -> None:
+    from .export import write_log
+    history.flush()
+    journal.close()
+    if log_path:
+        try:
+            write_log(log_path, journal.path, summary=summary, events=events)
+        finally:
+            with contextlib.suppress(OSError):
+                journal.path.unlink()
 
 
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,

@@ -98,7 +98,8 @@ def _realtime_figures(runner) -> dict:
             "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
             "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
             "late_wakeups": m["late_wakeups"], "wake_late_max_ms": m["wake_late_max_ms"], "scheduling": m["scheduling"],
-            "log_writes": runner.log_writes,
+            "log_writes": runner.log.writes if runner.log is not None else 0,
+            "log_bytes": runner.log.bytes if runner.log is not None else 0,
             "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms}
 
 
@@ -114,7 +115,7 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
           f"latest frame start {out['wake_late_max_ms']:.2f} ms late")
     print(f"max drift {out['drift_max_ms']:.2f} ms (frame 10 ms)   simulation-thread CPU {out['cpu_pct']:.1f} %   "
           f"scheduling {out['scheduling']}")
-    print(f"run log written {out['log_writes']} times (checkpoints every 30 s and the final save, in the writer thread)")
+    print(f"run log: {out['log_writes']} blocks streamed to disk ({out['log_bytes'] / 1e6:.1f} MB) by the writer thread")
     print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
     return 0
 
@@ -129,16 +130,17 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
         print("bench dashboard needs the playwright package (pip install -e '.[test]') and /usr/bin/chromium")
         return 2
     from .dashboard import Dashboard
+    from .security import AccessPolicy, new_token
     args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
             "--disable-component-update", "--disable-sync"]
     with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, sync_playwright() as p:
         runner = _served_runner(data_dir, rt_priority)
-        dash = Dashboard(runner, port=8765, refresh_hz=20.0)
+        dash = Dashboard(runner, AccessPolicy(new_token()), port=8765, refresh_hz=20.0)
         browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
         pages = []
         for _ in range(browsers):
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(dash.url)
+            page.goto(dash.token_url)
             page.get_by_role("button", name="Take control").wait_for(timeout=60000)
             pages.append(page)
         time.sleep(2.0)

@@ -65,11 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command")
 
     serve = sub.add_parser("serve", help="start the real-time engine, the live dashboard and the API (the default)")
-    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; any other needs the printed token to control)")
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     serve.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
     serve.add_argument("--api-port", type=int, default=8000, help="API port (default 8000)")
     serve.add_argument("--data-dir", help="where run logs and the run index live (default ~/.local/share/shev-dash)")
     serve.add_argument("--vehicle", help="vehicle parameter file (TOML)")
+    serve.add_argument("--token", help="session token every control needs (default: $SHEV_DASH_TOKEN, else a new one, printed)")
     serve.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"SCHED_FIFO priority of the simulation thread while paced (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
 
@@ -115,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_serve(a) -> int:
     from .serve import serve
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
-                 rt_priority=a.rt_priority)
+                 rt_priority=a.rt_priority, token=a.token)
 
 
 def cmd_run(a) -> int:
@@ -192,7 +193,9 @@ def cmd_bench(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The program (`argv` None: the command line) or a call with the given arguments."""
     parser = build_parser()
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
@@ -205,11 +208,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shev-dash: error: {exc}", file=sys.stderr)
         return 2
     except ModelError as exc:
-        print(f"shev-dash: the model stopped: {exc}" + (f" (log so far in {a.log})" if getattr(a, "log", None) else ""), file=sys.stderr)
+        print(f"shev-dash: the model stopped: {exc}" + _log_note(a, "log so far in"), file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("shev-dash: interrupted" + (f"; log so far written to {a.log}" if getattr(a, "log", None) else ""), file=sys.stderr)
+        if as_program:  # on the way out, the log written: a further Ctrl-C or SIGTERM changes nothing
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        print("shev-dash: interrupted" + _log_note(a, "log so far written to"), file=sys.stderr)
         return 130
+
+
+def _log_note(a, words: str) -> str:
+    """What became of the log after an interruption: only a file that exists is called written."""
+    log = getattr(a, "log", None)
+    if not log:
+        return ""
+    from pathlib import Path
+    return f"; {words} {log}" if Path(log).exists() else f"; no log was written to {log}"
 
 
 def _terminate(signum, frame):

@@ -13,30 +13,40 @@ Design choices forced by viser 1.1.1 (measured, see the project notes):
 - the share button is off, the host defaults to 127.0.0.1 and the real port is read back.
 
 It reads the runner only through its public methods (snapshot, params, plot_traces,
-cycle_preview, realtime figures) and commands. One browser at a time holds the pedals and the run controls ("Take control"); the others
-watch. Bound to a non-loopback address, taking control needs the token printed at start.
+cycle_preview, realtime figures) and commands.
+
+Access (`security.AccessPolicy`): the websocket handshake and the page are refused for a
+foreign Origin or an unknown Host. A browser that opened the URL with the session token
+(which sets a cookie) may drive; the first such browser to arrive drives at once when nobody
+else does, another takes over with "Take control". Every other browser watches: a change it
+makes to a shared widget (run settings, tuning) is put back and changes nothing. Names
+(cycles, strategies, driver modes, time scales) are checked against their lists.
 """
 
 from __future__ import annotations
 
+import http
 import math
 import threading
 import time
+import weakref
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
-from sim_core.cycles import builtin_names
 from sim_core.errors import InputError
-from sim_core.params import dump_toml, params_from_dict
+from sim_core.params import dump_toml, params_from_dict, refuse_paths
+from sim_core.simulator import DRIVER_MODES
 from sim_core.strategies import NAMES as STRATEGY_NAMES
 
+from .library import CycleLibrary
 from .realtime import RealtimeRunner, RunConfig, helper_priority, use_fifo_scheduling
-from .security import token_matches
+from .security import AccessPolicy, gated_websocket_server
 
 PLOT_POINTS = 300
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
+NO_CYCLE = "(none)"
 
 # (title, y range, [(signal, label, colour)])
 PLOTS = (
@@ -90,6 +100,10 @@ DISPLAYS = (
 )
 
 
+def _is_soc(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0.0 <= value <= 1.0
+
+
 def _show(value, fmt: str) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "–"
@@ -97,11 +111,13 @@ def _show(value, fmt: str) -> str:
 
 
 class Dashboard:
-    def __init__(self, runner: RealtimeRunner, host: str = "127.0.0.1", port: int = 8080, api_url: str | None = None,
-                 token: str | None = None, refresh_hz: float = 20.0, window_s: float = 60.0, preview_s: float = 20.0):
+    def __init__(self, runner: RealtimeRunner, policy: AccessPolicy, host: str = "127.0.0.1", port: int = 8080,
+                 api_url: str | None = None, library: CycleLibrary | None = None, refresh_hz: float = 20.0,
+                 window_s: float = 60.0, preview_s: float = 20.0):
         self.runner = runner
         self.api_url = api_url
-        self.token = token
+        self.policy = policy
+        self.library = library
         self.refresh_s = 1.0 / refresh_hz
         self.window_s = window_s
         self.preview_s = preview_s
@@ -113,7 +129,9 @@ class Dashboard:
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
-        self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
+        self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
+        with gated_websocket_server(self._gate):
+            self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
         self.port = self.server.get_port()
         self.host = host
         self.server.gui.configure_theme(show_share_button=False, control_width="large",
@@ -136,6 +154,51 @@ class Dashboard:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
+    @property
+    def token_url(self) -> str:
+        """The URL to open: with the token, so this browser may drive (printed by serve)."""
+        return f"{self.url}/?token={self.policy.token}"
+
+    # ----- access -------------------------------------------------------------------------------
+
+    def _gate(self, viser_hook):
+        """Every HTTP request and websocket handshake of viser's server passes here first."""
+        policy = self.policy
+
+        def process_request(connection, request):
+            hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
+            if len(hosts) != 1 or len(origins) > 1:
+                return connection.respond(http.HTTPStatus.BAD_REQUEST, "one Host and at most one Origin header, please\n")
+            host = hosts[0]
+            if not policy.host_ok(host):
+                return connection.respond(http.HTTPStatus.FORBIDDEN, "unknown Host: this server answers to its loopback names only\n")
+            if not policy.origin_ok(origins[0] if origins else None, host):
+                return connection.respond(http.HTTPStatus.FORBIDDEN, "connections from pages of another origin are refused\n")
+            query = request.path.partition("?")[2]
+            with_token = policy.token_ok(policy.given_token(request.headers, query))
+            if request.headers.get("Upgrade", "").lower() == "websocket":
+                if with_token:
+                    self._token_connections.add(connection)
+                return None
+            response = viser_hook(connection, request) if viser_hook is not None else None
+            if response is not None and with_token and "token=" in query:
+                response.headers["Set-Cookie"] = policy.set_cookie_header()
+            return response
+
+        return process_request
+
+    def _arrived_with_token(self, client) -> bool:
+        """Whether this client's websocket handshake carried the token. viser gives no public
+        way from a client to its connection; its server's table of live connections is read,
+        and anything unexpected there means no control (fail closed)."""
+        connections = getattr(getattr(self.server, "_websock_server", None), "_live_connections", None)
+        connection = connections.get(client.client_id) if isinstance(connections, dict) else None
+        return connection is not None and connection in self._token_connections
+
+    def _cycle_names(self) -> tuple[str, ...]:
+        from sim_core.cycles import builtin_names
+        return tuple(self.library.names() if self.library is not None else builtin_names())
+
     # ----- layout ---------------------------------------------------------------------------
 
     def _build_global(self) -> None:
@@ -144,10 +207,20 @@ class Dashboard:
         self.driver_text = gui.add_markdown("**Driver:** nobody holds the pedals")
         with gui.add_folder("Run"):
             self.mode_in = gui.add_dropdown("Driver mode", ("manual", "pi", "assist"), initial_value=cfg.driver)
-            self.cycle_in = gui.add_dropdown("Cycle", ("(none)",) + tuple(builtin_names()), initial_value=cfg.cycle or "(none)")
+            self.cycle_in = gui.add_dropdown("Cycle", (NO_CYCLE,) + self._cycle_names(), initial_value=cfg.cycle or NO_CYCLE)
             self.strategy_in = gui.add_dropdown("Strategy", STRATEGY_NAMES, initial_value=self.runner.params.controller.strategy)
             self.soc_in = gui.add_number("Initial SOC", cfg.soc0, min=0.0, max=1.0, step=0.01)
             self.scale_in = gui.add_dropdown("Time scale", TIME_SCALES, initial_value="1")
+            # what the next Start uses: only the driver changes it, each value checked against its list
+            # handle -> [accepted value, check]; handles are not hashable, so keyed by label
+            self.run_settings = {h.label: [h, value, valid] for h, value, valid in (
+                (self.mode_in, cfg.driver, lambda v: v in DRIVER_MODES),
+                (self.cycle_in, cfg.cycle or NO_CYCLE, lambda v: v == NO_CYCLE or v in self._cycle_names()),
+                (self.strategy_in, self.runner.params.controller.strategy, lambda v: v in STRATEGY_NAMES),
+                (self.soc_in, cfg.soc0, _is_soc),
+                (self.scale_in, "1", lambda v: v in TIME_SCALES))}
+            for setting in self.run_settings.values():
+                self._run_setting(setting)
             for label, action in (("Start", self._start), ("Pause", self.runner.pause), ("Resume", self.runner.resume),
                                   ("Stop", self.runner.stop), ("Reset", self.runner.reset)):
                 self._control_button(gui, label, action)
@@ -188,6 +261,25 @@ class Dashboard:
         panel.dock_right()
         panel.set_width(640)
 
+    def _run_setting(self, setting: list) -> None:
+        handle = setting[0]
+
+        async def changed(event) -> None:
+            _, accepted, valid = setting
+            value = handle.value
+            if value == accepted:
+                return
+            if event.client is not None and self._allowed(event.client) and valid(value):
+                setting[1] = value
+            else:
+                handle.value = accepted  # a watcher's change (or an unknown name) is put back
+
+        handle.on_update(changed)
+
+    def _setting(self, handle):
+        """What the next Start uses for this run setting (the last accepted value)."""
+        return self.run_settings[handle.label][1]
+
     def _control_button(self, gui, label: str, action) -> None:
         button = gui.add_button(label)
 
@@ -201,8 +293,12 @@ class Dashboard:
         self.tuners[key] = handle
 
         async def changed(event) -> None:
-            value = float(event.target.value)
-            if value == self._param_value(key) or not self._allowed(event.client):
+            value = float(handle.value)
+            current = self._param_value(key)
+            if value == current:
+                return
+            if not self._allowed(event.client):
+                handle.value = current  # a watcher changes nothing shared
                 return
             self._guarded(event.client, lambda: self.runner.set_params(self._change(key, value)))
 
@@ -218,7 +314,7 @@ class Dashboard:
             brake = gui.add_slider("Brake", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
         control_panel = gui.add_panel()
         with control_panel.add_tab("Control"):
-            token = gui.add_text("Token", "", hint="needed when the dashboard is served beyond this machine") if self.token else None
+            token = gui.add_text("Token", "", hint="printed by shev-dash serve (or open the URL it printed)")
             take = gui.add_button("Take control")
             release = gui.add_button("Release all pedals")
         for p in (control_panel, accel_panel, brake_panel):
@@ -232,13 +328,11 @@ class Dashboard:
             self._guarded(client, lambda: self.runner.set_pedals(float(accel.value), float(brake.value)))
 
         async def take_control(event) -> None:
-            if self.token and not token_matches(self.token, token.value if token else ""):
-                client.add_notification("Not allowed", "enter the token printed when shev-dash started", color="red")
+            if client.client_id not in self.authorised and not self.policy.token_ok(token.value):
+                client.add_notification("Not allowed", "enter the token printed when shev-dash started, "
+                                                       "or open the URL it printed", color="red")
                 return
-            self.authorised.add(client.client_id)
-            self.driver_id = client.client_id
-            self.driver_text.content = f"**Driver:** browser {client.client_id}"
-            client.add_notification("You have control", "pedals, run controls and tuning act on the car", color="green")
+            self._give_control(client)
 
         async def release_all(event) -> None:
             accel.value = 0.0
@@ -250,6 +344,17 @@ class Dashboard:
         brake.on_update(pedal_moved)
         take.on_click(take_control)
         release.on_click(release_all)
+        self.cycle_in.options = (NO_CYCLE,) + self._cycle_names()  # uploads made since
+        if self._arrived_with_token(client):
+            self.authorised.add(client.client_id)
+            if self.driver_id is None:
+                self._give_control(client)
+
+    def _give_control(self, client) -> None:
+        self.authorised.add(client.client_id)
+        self.driver_id = client.client_id
+        self.driver_text.content = f"**Driver:** browser {client.client_id}"
+        client.add_notification("You have control", "pedals, run controls and tuning act on the car", color="green")
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.pedal_handles.pop(client.client_id, None)
@@ -277,10 +382,11 @@ class Dashboard:
                 client.add_notification("Rejected", str(exc), color="red")
 
     def _start(self) -> None:
-        cycle = None if self.cycle_in.value == "(none)" else self.cycle_in.value
-        scale = self.scale_in.value
-        self.runner.start(RunConfig(cycle=cycle, strategy=self.strategy_in.value, driver=self.mode_in.value,
-                                    soc0=float(self.soc_in.value), time_scale="max" if scale == "max" else float(scale)))
+        cycle = self._setting(self.cycle_in)
+        scale = self._setting(self.scale_in)
+        self.runner.start(RunConfig(cycle=None if cycle == NO_CYCLE else cycle, strategy=self._setting(self.strategy_in),
+                                    driver=self._setting(self.mode_in), soc0=float(self._setting(self.soc_in)),
+                                    time_scale="max" if scale == "max" else float(scale)))
         self.log_links.content = self._log_markdown()
 
     def _param_value(self, key: str) -> float:
@@ -311,6 +417,7 @@ class Dashboard:
         upload = event.target.value
         try:
             new = params_from_dict(tomllib.loads(upload.content.decode()))
+            refuse_paths(new, self.runner.params)  # a file path never comes from the network
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             client.add_notification("Rejected", f"not a TOML parameter file: {exc}", color="red")
             return

@@ -1,24 +1,47 @@
-"""Run-log export: CSV (units in the header), Parquet and ASAM MDF4 (`.mf4`, the format
-ControlDesk records), each with a JSON sidecar holding parameters, events, software version
-and summary. One exporter serves `shev-dash run --log`, the dashboard and the API.
+"""Run logs on disk: an append-only journal while a run records, and the exports built from it.
 
-pyarrow writes Parquet and asammdf writes MF4: both are well-kept libraries that other tools
-(pandas, polars, asammdf's GUI, CANape, ControlDesk) read without converters.
+The journal is an Arrow IPC stream (`log.arrows`): each block of rows the recorder hands
+over (a second at the 10 ms raster) is appended as one record batch and flushed, so a crash
+(kill -9 included) loses at most the block being recorded. A journal cut short in the middle
+of a batch is read up to its last whole batch. Exports are built from the journal by
+streaming it batch by batch: CSV (units in the header), Parquet and ASAM MDF4 (`.mf4`, the
+format ControlDesk records), each with a JSON sidecar holding parameters, events, software
+version and summary.
+
+Every file is written to a temporary name of its own beside its target and renamed into
+place once complete (`write_atomic`): a reader never sees half a file, and writers never
+share a temporary. pyarrow writes the journal, CSV and Parquet and asammdf writes MF4: both
+are well-kept libraries that other tools (pandas, polars, asammdf's GUI, CANape,
+ControlDesk) read without converters.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import math
+import os
+import tempfile
 from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
 
 from sim_core.errors import InputError
-from sim_core.history import History
 
 from . import __version__
 
 FORMATS = {".csv": "csv", ".parquet": "parquet", ".mf4": "mf4"}
 MEDIA_TYPES = {"csv": "text/csv", "parquet": "application/vnd.apache.parquet", "mf4": "application/octet-stream"}
+PARQUET_ROW_GROUP = 100_000
+
+
+def _process_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+FILE_MODE = 0o666 & ~_process_umask()  # what open() would give: mkstemp makes files private
 
 
 def check_log_path(path: str | Path) -> str:
@@ -31,83 +54,203 @@ def check_log_path(path: str | Path) -> str:
     return FORMATS[suffix]
 
 
-def _number(v: float) -> str:
-    return repr(v) if math.isfinite(v) else ""
-
-
-def write_csv(path: Path, history: History, meta: dict) -> None:
-    sigs = history.signals
-    cols = [history.columns[sig.name] for sig in sigs]
-    n = min(len(c) for c in cols)
-    with open(path, "w", newline="") as f:
-        f.write(",".join(f"{sig.name} [{sig.unit}]" for sig in sigs) + "\n")
-        for k in range(n):
-            f.write(",".join(_number(c[k]) for c in cols) + "\n")
-
-
-def write_parquet(path: Path, history: History, meta: dict) -> None:
-    import numpy as np
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    sigs = history.signals
-    n = min(len(history.columns[s.name]) for s in sigs)
-    fields = [pa.field(s.name, pa.float64(), metadata={"unit": s.unit, "description": s.description}) for s in sigs]
-    # through numpy: pyarrow copies a float buffer at once instead of converting item by item
-    table = pa.table({s.name: pa.array(np.asarray(history.columns[s.name][:n], dtype=float)) for s in sigs},
-                     schema=pa.schema(fields, metadata={"shev_dash": json.dumps(meta, default=str)}))
-    pq.write_table(table, path)
-
-
-def write_mf4(path: Path, history: History, meta: dict) -> None:
-    import numpy as np
-    from asammdf import MDF, Signal
-    sigs = history.signals
-    n = min(len(history.columns[s.name]) for s in sigs)
-    time = np.array(history.columns["time_s"][:n], dtype=float)
-    mdf = MDF(version="4.10")
-    mdf.append([Signal(np.array(history.columns[s.name][:n], dtype=float), time, name=s.name,
-                       unit=s.unit, comment=s.description) for s in sigs if s.name != "time_s"],
-               comment=f"shev-dash {__version__} run log")
-    mdf.save(path, overwrite=True)
-    mdf.close()
-
-
-WRITERS = {"csv": write_csv, "parquet": write_parquet, "mf4": write_mf4}
-
-
 def load_writer_libraries() -> None:
     """Import pyarrow and asammdf now, before any run. Loading their compiled libraries holds
     the interpreter lock (measured here: pyarrow.parquet 85 ms, asammdf 500 ms); the first
     checkpoint of a run, importing them on the way, stalled the simulation thread by 40 ms."""
     import asammdf  # noqa: F401
+    import pyarrow.ipc  # noqa: F401
     import pyarrow.parquet  # noqa: F401
 
 
-def sidecar(history: History, summary: dict | None, events: list) -> dict:
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A fresh temporary path beside `path`; renamed onto `path` when the block succeeds,
+    removed when it fails. (The temporary keeps the real suffix: asammdf appends `.mf4` to
+    any other.)"""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".part{path.suffix}")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    """Run `write(tmp)` on a temporary of its own, then rename it onto `path`."""
+    with atomic_path(path) as tmp:
+        write(tmp)
+
+
+# ----- the journal ------------------------------------------------------------------------------
+
+
+def log_schema(signals, raster_s: float):
+    import pyarrow as pa
+    fields = [pa.field(s.name, pa.float64(), metadata={"unit": s.unit, "description": s.description}) for s in signals]
+    meta = {"software": {"name": "shev-dash", "version": __version__}, "raster_s": raster_s}
+    return pa.schema(fields, metadata={"shev_dash": json.dumps(meta)})
+
+
+class Journal:
+    """The append-only log of one run (Arrow IPC stream), written by one thread."""
+
+    def __init__(self, path: Path, signals, raster_s: float):
+        import pyarrow as pa
+        self.path = Path(path)
+        self.schema = log_schema(signals, raster_s)
+        self.rows = 0
+        self.bytes = 0
+        self._file = open(self.path, "wb")
+        try:
+            self._writer = pa.ipc.new_stream(self._file, self.schema)
+            self._file.flush()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def append(self, block: np.ndarray) -> None:
+        """One block of rows (rows x signals) as one record batch, flushed to the file."""
+        import pyarrow as pa
+        batch = pa.record_batch([pa.array(block[:, k]) for k in range(block.shape[1])], schema=self.schema)
+        self._writer.write_batch(batch)
+        self._file.flush()
+        self.rows += len(block)
+        self.bytes = self._file.tell()
+
+    def sync(self) -> None:
+        """Push the file to the disk itself (a crash of the machine, not only of the program)."""
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if not self._file.closed:
+            try:
+                self._writer.close()
+            finally:
+                self._file.close()
+
+
+def read_journal(path: Path):
+    """The journal's rows as a pyarrow Table: every whole batch, ending at the first one cut
+    short (a crash mid-write). Raises FileNotFoundError if there is none."""
+    import pyarrow as pa
+    source = pa.memory_map(str(path))
+    try:
+        reader = pa.ipc.open_stream(source)
+    except pa.ArrowInvalid:  # cut short before the schema was whole: nothing recorded
+        raise FileNotFoundError(path) from None
+    batches = []
+    while True:
+        try:
+            batches.append(reader.read_next_batch())
+        except StopIteration:
+            break
+        except (pa.ArrowInvalid, OSError):
+            break
+    return pa.Table.from_batches(batches, schema=reader.schema)
+
+
+def table_meta(table) -> dict:
+    return json.loads((table.schema.metadata or {}).get(b"shev_dash", b"{}"))
+
+
+def table_signals(table) -> list[dict]:
+    return [{"name": f.name, "unit": (f.metadata or {}).get(b"unit", b"").decode(),
+             "description": (f.metadata or {}).get(b"description", b"").decode()} for f in table.schema]
+
+
+# ----- exports ----------------------------------------------------------------------------------
+
+
+def _write_csv(path: Path, table, meta: dict) -> None:
+    import pyarrow.csv as pacsv
+    with open(path, "wb") as f:
+        f.write((",".join(f"{s['name']} [{s['unit']}]" for s in table_signals(table)) + "\n").encode())
+        pacsv.write_csv(table, f, write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
+
+
+def _write_parquet(path: Path, table, meta: dict) -> None:
+    import pyarrow.parquet as pq
+    schema = table.schema.with_metadata({**(table.schema.metadata or {}), b"shev_dash": json.dumps(meta, default=str).encode()})
+    with pq.ParquetWriter(path, schema) as writer:
+        for start in range(0, max(table.num_rows, 1), PARQUET_ROW_GROUP):
+            writer.write_table(table.slice(start, PARQUET_ROW_GROUP).cast(schema))
+
+
+def _write_mf4(path: Path, table, meta: dict) -> None:
+    from asammdf import MDF, Signal
+    time_s = table.column("time_s").to_numpy()
+    mdf = MDF(version="4.10")
+    mdf.append([Signal(table.column(s["name"]).to_numpy(), time_s, name=s["name"], unit=s["unit"],
+                       comment=s["description"]) for s in table_signals(table) if s["name"] != "time_s"],
+               comment=f"shev-dash {__version__} run log")
+    mdf.save(path, overwrite=True)
+    mdf.close()
+
+
+WRITERS = {"csv": _write_csv, "parquet": _write_parquet, "mf4": _write_mf4}
+
+
+def export_table(table, fmt: str, path: Path, meta: dict | None = None) -> Path:
+    """Write `table` (a journal read back) in `fmt` to `path`, atomically."""
+    write_atomic(Path(path), lambda tmp: WRITERS[fmt](tmp, table, meta or {}))
+    return Path(path)
+
+
+def export_journal(journal: Path, fmt: str, path: Path) -> int:
+    """Build `path` in `fmt` from a journal; returns the rows written."""
+    table = read_journal(journal)
+    export_table(table, fmt, path, table_meta(table))
+    return table.num_rows
+
+
+def sidecar(signals: list[dict], raster_s: float, rows: int, summary: dict | None, events: list) -> dict:
     return {
         "software": {"name": "shev-dash", "version": __version__},
-        "raster_s": history.raster_s,
-        "samples": len(history),
-        "signals": [{"name": s.name, "unit": s.unit, "description": s.description} for s in history.signals],
+        "raster_s": raster_s,
+        "samples": rows,
+        "signals": signals,
         "events": events,
         "summary": {k: v for k, v in (summary or {}).items() if k != "params"},
         "params": (summary or {}).get("params"),
     }
 
 
-def write_atomic(fmt: str, path: Path, history, meta: dict) -> None:
-    """Write to a temporary beside `path`, then rename: a reader never sees half a file.
-    (The temporary keeps the real suffix: asammdf appends `.mf4` to any other.)"""
-    tmp = path.with_name(f"{path.stem}.part{path.suffix}")
-    WRITERS[fmt](tmp, history, meta)
-    tmp.replace(path)
-
-
-def write_log(path: str | Path, history: History, summary: dict | None = None, events: list | None = None) -> Path:
-    """Write the log in the format its suffix names, and `<path>.json` beside it."""
+def write_log(path: str | Path, journal: Path, summary: dict | None = None, events: list | None = None) -> Path:
+    """Write the log in the format its suffix names from a journal, then `<path>.json` beside
+    it (each atomically: a file that exists is whole)."""
     path = Path(path)
     fmt = check_log_path(path)
-    meta = sidecar(history, summary, events or [])
-    write_atomic(fmt, path, history, {k: meta[k] for k in ("software", "raster_s", "samples")})
-    path.with_name(path.name + ".json").write_text(json.dumps(meta, indent=1, default=str))
+    table = read_journal(journal)
+    meta = sidecar(table_signals(table), table_meta(table).get("raster_s"), table.num_rows, summary, events or [])
+    export_table(table, fmt, path, {k: meta[k] for k in ("software", "raster_s", "samples")})
+    write_text_atomic(path.with_name(path.name + ".json"), json.dumps(meta, indent=1, default=str))
     return path
+
+
+def trace_json(journal: Path, names: list[str], points: int, run_id: str) -> bytes | tuple[str, str]:
+    """Every `stride`-th sample of some signals of a journal, as the JSON the trace endpoint
+    answers (NaN as null); or ("field", "message") for an unknown signal. Run in a reader
+    process: encoding tens of thousands of numbers holds the interpreter lock throughout."""
+    table = read_journal(journal)
+    unknown = [n for n in names if n not in table.column_names]
+    if unknown:
+        return ("signals", f"unknown signal {unknown[0]!r}")
+    stride = max(1, table.num_rows // points)
+
+    def column(name):
+        values = table.column(name).to_numpy()[::stride]
+        return [v if v == v and abs(v) != float("inf") else None for v in values.tolist()]
+
+    units = {s["name"]: s["unit"] for s in table_signals(table)}
+    out = {"time_s": column("time_s"), **{n: column(n) for n in names}}
+    return json.dumps({"run_id": run_id, "signals": out, "units": units, "stride": stride}).encode()

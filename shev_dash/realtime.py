@@ -8,9 +8,11 @@ behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
 
 Every change from outside (pedals, parameters, time scale, pause) is queued and applied at a
 step boundary by the simulation thread, and recorded as an event with its simulation time.
-An exception inside the model stops the run cleanly with its reason; the log so far is kept
-and, with a run store, written to disk (also every `checkpoint_s` while running). The writing
-happens in a writer thread: a Parquet checkpoint of a long run takes 50-150 ms, ten frames.
+An exception inside the model stops the run cleanly with its reason. With a run store, the
+log streams to disk as the run records (`LogWriter`: a block of rows every second, events as
+they happen, the summary every `checkpoint_s`), written by a thread of its own; the
+simulation thread only hands blocks over. A log that cannot be written stops the run as
+"failed", with what was written kept.
 
 Scheduling: on a host shared with browsers, a normal thread that wakes for its frame can wait
 10-20 ms for a core (measured through /proc/thread-self/schedstat with two Chromium pages
@@ -28,7 +30,7 @@ from __future__ import annotations
 import gc
 import math
 import os
-import queue
+import resource
 import sys
 import threading
 import time
@@ -47,6 +49,7 @@ from sim_core.simulator import DRIVER_MODES, Simulator
 from sim_core.strategies import NAMES as STRATEGY_NAMES
 from sim_core.summary import run_summary
 
+from .logwriter import LogWriter
 from .store import RunStore
 
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
@@ -55,6 +58,8 @@ TURNAROUND_WINDOW = 20000
 DEFAULT_RT_PRIORITY = 10
 SCHEDULING_OFF = "normal (real-time priority off)"
 BUSY_S_BEFORE_DEMOTION = 1.0  # frames without a sleep for this long: give the core back
+RECENT_EVENTS = 200  # kept in memory for the API and the dashboard; all of them go to the log
+COMMAND_WAIT_S = 2.0  # how long a caller waits for the simulation thread to apply its command
 
 
 @dataclass(frozen=True)
@@ -105,7 +110,7 @@ class Metrics:
 
     __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
                  "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups", "wake_late_max_ms",
-                 "scheduling")
+                 "scheduling", "_percentiles")
 
     def __init__(self) -> None:
         self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
@@ -114,12 +119,23 @@ class Metrics:
         self.overruns = self.dropped_steps = self.frames = self.late_wakeups = 0
         self.drift_ms = self.drift_max_ms = self.cpu_pct = self.wake_late_max_ms = 0.0
         self.scheduling = "normal"
+        self._percentiles = (-1.0, 0.0, 0.0)  # (when, p50, p99)
+
+    def _turnaround_percentiles(self) -> tuple[float, float]:
+        """p50 and p99 of the last steps' turnarounds (us), sorted at most twice a second: a
+        poller of the state must not cost a sort of 20 000 samples per request."""
+        when, p50, p99 = self._percentiles
+        now = time.monotonic()
+        if now - when >= 0.5:
+            ordered = sorted(self.turnaround_s[:min(self._next, TURNAROUND_WINDOW)])
+            pick = (lambda q: ordered[min(len(ordered) - 1, int(q * len(ordered)))] * 1e6) if ordered else (lambda q: 0.0)
+            p50, p99 = pick(0.5), pick(0.99)
+            self._percentiles = (now, p50, p99)
+        return p50, p99
 
     def summary(self) -> dict:
-        filled = self.turnaround_s[:min(self._next, TURNAROUND_WINDOW)]
-        ordered = sorted(filled)
-        pick = (lambda q: ordered[min(len(ordered) - 1, int(q * len(ordered)))] * 1e6) if ordered else (lambda q: 0.0)
-        return {"turnaround_us": {"p50": pick(0.5), "p99": pick(0.99), "max": self.turnaround_max_us},
+        p50, p99 = self._turnaround_percentiles()
+        return {"turnaround_us": {"p50": p50, "p99": p99, "max": self.turnaround_max_us},
                 "overruns": self.overruns, "dropped_steps": self.dropped_steps, "drift_ms": self.drift_ms,
                 "drift_max_ms": self.drift_max_ms, "cpu_pct": self.cpu_pct, "frames": self.frames,
                 "late_wakeups": self.late_wakeups, "wake_late_max_ms": self.wake_late_max_ms,
@@ -162,20 +178,17 @@ def use_normal_scheduling() -> None:
 
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
-                 frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 30.0,
-                 rt_priority: int = DEFAULT_RT_PRIORITY):
+                 frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
+                 rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None):
         """`rt_priority`: the SCHED_FIFO priority of the paced simulation thread (1-99), 0 for
         normal scheduling."""
         if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
             raise InputError("rt_priority", f"must be a whole number in [0, 99], got {rt_priority!r}")
         self.base_params = params or load_params(vehicle)
         self.store = store
+        self.cycles = cycles  # resolves the names a run is started with (None: load_cycle)
         self.rt_priority = rt_priority
-        self._writes: queue.Queue = queue.Queue()
-        self._writer: threading.Thread | None = None
-        self.log_writes = 0
-        self._checkpoint_done = threading.Event()
-        self._checkpoint_done.set()
+        self.log: LogWriter | None = None
         self.frame_s = frame_s
         self.raster_s = raster_s
         self.max_lag_s = max_lag_s
@@ -188,7 +201,8 @@ class RealtimeRunner:
         self.status = "ready"
         self.reason = ""
         self.run_id: str | None = None
-        self.events: list[dict] = []
+        self.events: deque = deque(maxlen=RECENT_EVENTS)
+        self._unlogged: list[dict] = []
         self._prepare(self.config)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
@@ -198,14 +212,16 @@ class RealtimeRunner:
         params = self.base_params
         if config.strategy is not None:
             params = params.with_overrides({"controller.strategy": config.strategy})
-        cycle = load_cycle(config.cycle) if config.cycle else None
+        cycle = (self.cycles.load(config.cycle) if self.cycles is not None else load_cycle(config.cycle)) if config.cycle else None
         self.metrics = Metrics()
-        history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals())
+        # without a run store nothing is logged: only the live window is kept
+        history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard)
         self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history)
         self.history = history
         self.config = config
         self.time_scale = check_time_scale(config.time_scale)
-        self.events = []
+        self.events.clear()
+        self._unlogged = []
         self.status, self.reason, self.run_id = "ready", "", None
         self._paused = False
         self._publish()
@@ -231,6 +247,13 @@ class RealtimeRunner:
                 self._prepare(config)
             if self.store is not None:
                 self.run_id = self.store.new_run(config.cycle, self.sim.params.controller.strategy, config.driver)
+                feed = helper_priority(self.rt_priority)
+                self.log = LogWriter(self.store, self.run_id, self.history.signals, self.history.raster_s,
+                                     on_failure=self._log_failed,
+                                     scheduling=(lambda: use_fifo_scheduling(feed)) if feed else None)
+                self.history.sink = self.log.block
+            else:
+                self.log = None
             self._event("start", {"config": config.__dict__, "run_id": self.run_id})
             self._stop.clear()
             self._commands.clear()  # nothing meant for an earlier run reaches this one
@@ -240,12 +263,23 @@ class RealtimeRunner:
             return self.run_id
 
     def pause(self) -> None:
+        """Pause the active run; returns once the simulation thread has paused it."""
         self._require_active()
-        self._commands.append(("pause", None))
+        self._command_and_wait("pause")
 
     def resume(self) -> None:
         self._require_active()
-        self._commands.append(("resume", None))
+        self._command_and_wait("resume")
+
+    def _command_and_wait(self, kind: str) -> None:
+        applied = threading.Event()
+        self._commands.append((kind, applied))
+        applied.wait(COMMAND_WAIT_S)
+
+    def _log_failed(self, reason: str) -> None:
+        """The log writer could not write: stop the run (the final status says "failed")."""
+        self.reason = reason
+        self._stop.set()
 
     def stop(self, reason: str = "stopped by the user") -> None:
         with self._lock:
@@ -335,16 +369,23 @@ class RealtimeRunner:
             if self.status == "running":
                 self.status = "paused"
                 self._event("pause", {})
-        elif kind == "checkpoint":
-            value.put(self._save("running"))
+            value.set()
         elif kind == "resume":
             if self.status == "paused":
                 self.status = "running"
                 self._anchor()
                 self._event("resume", {})
+            value.set()
 
     def _event(self, kind: str, detail: dict) -> None:
-        self.events.append({"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail})
+        event = {"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail}
+        self.events.append(event)
+        self._unlogged.append(event)
+
+    def _log_events(self) -> None:
+        if self.log is not None and self._unlogged:
+            events, self._unlogged = self._unlogged, []
+            self.log.events(events)
 
     # ----- the simulation thread --------------------------------------------------------------
 
@@ -378,6 +419,8 @@ class RealtimeRunner:
         due = clock()  # when the present frame should start
         next_frame = due + frame
         last_checkpoint = clock()
+        checkpoint_done = threading.Event()
+        checkpoint_done.set()
         cpu0, cpu_wall0 = time.thread_time(), clock()
         final = "stopped"
         fifo = refused = False  # in SCHED_FIFO now; the system said no
@@ -444,8 +487,9 @@ class RealtimeRunner:
                     final = "finished"
                     self.reason = "end of cycle"
                     break
-                if now - last_checkpoint >= self.checkpoint_s and self._checkpoint_done.is_set():
-                    self._checkpoint_done = self._save("running")
+                self._log_events()
+                if self.log is not None and now - last_checkpoint >= self.checkpoint_s and checkpoint_done.is_set():
+                    checkpoint_done = self.log.checkpoint(self.summary(), "running", "")
                     last_checkpoint = now
                 if self.time_scale == AS_FAST_AS_POSSIBLE:
                     due = clock()
@@ -466,10 +510,19 @@ class RealtimeRunner:
         if fifo:
             use_normal_scheduling()
         with self._lock:
+            if self.log is not None and self.log.failure is not None:
+                final = "failed"
             self.status = final
             self._event(final, {"reason": self.reason})
             self._publish()
-            self._save(final).wait(timeout=60.0)
+            if self.log is not None:
+                self.history.flush()
+                self._log_events()
+                self.log.finish(self.summary(), final, self.reason)
+                if self.log.failure is not None and final != "failed":
+                    self.status = "failed"
+                    self.reason = f"{self.reason}; {self.log.failure}" if self.reason else self.log.failure
+                    self._publish()
 
     def _schedule(self, fifo: bool, why_not: str) -> bool:
         """Move this thread into SCHED_FIFO or back to normal scheduling, and record it;
@@ -481,50 +534,6 @@ class RealtimeRunner:
             self.metrics.scheduling = f"normal ({why_not})"
         self._event("scheduling", {"scheduling": self.metrics.scheduling})
         return self.metrics.scheduling.startswith("SCHED_FIFO")
-
-    def checkpoint(self, timeout_s: float = 30.0) -> None:
-        """Write the log so far now (e.g. before a download of the running run) and wait for it.
-        The simulation thread takes the summary at its next frame; the writer does the rest."""
-        if self.status not in ("running", "paused"):
-            return
-        handed: queue.Queue = queue.Queue()
-        self._commands.append(("checkpoint", handed))
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                handed.get(timeout=0.05).wait(max(0.0, deadline - time.monotonic()))
-                return
-            except queue.Empty:
-                if self.status not in ("running", "paused"):  # the run ended: its final save writes the log
-                    self.wait(max(0.0, deadline - time.monotonic()))
-                    return
-
-    def _save(self, status: str) -> threading.Event:
-        """Hand the log so far to the writer thread; returns an event set once it is written.
-        The summary and the events are taken here, between steps; copying the records and
-        writing the files (the slow part) happen in the writer, in the order handed over."""
-        done = threading.Event()
-        if self.store is None or self.run_id is None:
-            done.set()
-            return done
-        if self._writer is None:
-            self._writer = threading.Thread(target=self._write_logs, name="shev-log-writer", daemon=True)
-            self._writer.start()
-        self._writes.put((self.run_id, self.history, self.summary(), list(self.events), status, self.reason, done))
-        return done
-
-    def _write_logs(self) -> None:
-        if self.rt_priority:
-            use_fifo_scheduling(helper_priority(self.rt_priority))
-        while True:
-            run_id, history, summary, events, status, reason, done = self._writes.get()
-            try:
-                self.store.save(run_id, history.frozen(), summary, events, status, reason)
-                self.log_writes += 1
-            except Exception as exc:  # a failed write must neither kill the writer nor the run
-                self.reason += f" (log not saved: {type(exc).__name__}: {exc})"
-            finally:
-                done.set()
 
     # ----- outputs --------------------------------------------------------------------------
 
@@ -573,7 +582,12 @@ class RealtimeRunner:
         return self.sim.params
 
     def realtime_figures(self) -> dict:
-        return self.metrics.summary()
+        figures = self.metrics.summary()
+        log = self.log
+        figures["log"] = {"rows": log.rows, "bytes": log.bytes, "write_rate_bps": log.write_rate_bps,
+                          "failure": log.failure} if log is not None else None
+        figures["rss_mb"] = rss_mb()
+        return figures
 
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:
         """The last `window_s` of each signal, thinned to at most `points` samples each and
@@ -598,6 +612,19 @@ class RealtimeRunner:
             return [math.nan] * len(offsets_s)
         now, end = sim.time_s, sim.cycle.duration_s
         return [sim.speed_ref(now + dx) * 3.6 if 0.0 <= now + dx <= end else math.nan for dx in offsets_s]
+
+
+def _discard(block) -> None:
+    pass
+
+
+def rss_mb() -> float:
+    """Resident memory of this process now (Linux /proc; peak RSS elsewhere), in MB."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
 
 
 def _get(params: Params, dotted: str):

@@ -1,8 +1,10 @@
 """`shev-dash serve`: the real-time engine, the viser dashboard and the REST API in one
-process. Ctrl-C (or SIGTERM) stops the run with its log saved, then the servers."""
+process. Ctrl-C (or SIGTERM) stops the run with its log saved, cancels batch jobs (their logs
+saved too), then stops the servers."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 from pathlib import Path
@@ -10,7 +12,6 @@ from pathlib import Path
 from sim_core.errors import InputError
 
 from .realtime import DEFAULT_RT_PRIORITY
-from .security import control_token
 
 
 def default_data_dir() -> Path:
@@ -28,36 +29,45 @@ def _port_free(host: str, port: int) -> bool:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
-          vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
+          vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None) -> int:
     import uvicorn
 
     from .api import create_app
     from .dashboard import Dashboard
+    from .jobs import BatchJobs
+    from .library import CycleLibrary
     from .realtime import RealtimeRunner, probe_fifo_scheduling
+    from .security import AccessPolicy, resolve_token, write_token_file
     from .store import RunStore
 
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
     store = RunStore(data_dir or default_data_dir())
-    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority)
-    token = control_token(host)
-    shown_host = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    policy = AccessPolicy(resolve_token(token), bind_host=host, cookie_scope=api_port)
+    token_file = write_token_file(store.root, policy.token)
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library)
+    shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
-    dashboard = Dashboard(runner, host=host, port=port, api_url=api_url, token=token)
-    app = create_app(runner, store, token=token, dashboard_url=f"http://{shown_host}:{dashboard.port}")
+    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library)
+    shown_dashboard = f"http://{shown_host}:{dashboard.port}"
+    jobs = BatchJobs(store, library.path)
+    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs)
     if dashboard.port != port:
         print(f"port {port} was busy: the dashboard moved to {dashboard.port}")
-    print(f"shev-dash dashboard  http://{shown_host}:{dashboard.port}", flush=True)
-    print(f"shev-dash API        {api_url}   (run history {api_url}/ , docs {api_url}/docs)", flush=True)
+    print(f"shev-dash dashboard  {shown_dashboard}/?token={policy.token}", flush=True)
+    print(f"shev-dash API        {api_url}   (run history {api_url}/?token={policy.token} , docs {api_url}/docs)", flush=True)
+    print(f"token  {policy.token}", flush=True)
+    print(f"  (also in {token_file}; scripts send 'Authorization: Bearer <token>')", flush=True)
     print(f"data directory       {store.root}", flush=True)
     print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
-    if token:
-        print(f"bound to {host}: control needs the token  {token}", flush=True)
-        print("  (API: header 'Authorization: Bearer <token>'; dashboard: type it before 'Take control')", flush=True)
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")
     finally:
+        jobs.shutdown()
         runner.stop("server shut down")
         dashboard.stop()
-        print(f"stopped; last run's log is in {store.root / 'runs'}", flush=True)
+        with contextlib.suppress(OSError):
+            token_file.unlink()
+        print(f"stopped; the runs' logs are in {store.root / 'runs'}", flush=True)
     return 0

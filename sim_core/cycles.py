@@ -72,7 +72,11 @@ class Cycle:
 def parse_cycle(text: str, name: str, source: str | None = None) -> Cycle:
     """Parse cycle CSV text; errors name `source:row N, column C`."""
     where = source or name
-    rows = list(csv.reader(io.StringIO(text)))
+    reader = csv.reader(io.StringIO(text))
+    try:
+        rows = list(reader)
+    except csv.Error as exc:  # e.g. a bare carriage return inside a line
+        raise CycleError(f"{where}: row {reader.line_num}", f"not valid CSV: {exc}") from None
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
         raise CycleError(where, "the file is empty (expected a header time_s,speed_kmh[,grade_pct])")

@@ -2,17 +2,18 @@
 
 The catalogue below is the single list of logged signals (name, unit, description, how to
 read it off the simulator). A `History` samples them at the controller rate or a multiple
-of it into typed arrays. When it reaches `max_samples` it halves its resolution (keeps every
-other sample, doubles the raster) so memory stays bounded on runs of any length and the
-start of the run is never lost.
+of it, in blocks of rows that a sink streams away (the run log on disk), keeping only a
+bounded window in memory.
 """
 
 from __future__ import annotations
 
-from array import array
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, NamedTuple
+
+import numpy as np
 
 from .blocks.engine import RPM_PER_RADPS
+from .errors import ParameterError
 
 MODES = ("electric", "hybrid", "braking")
 ENGINE_STATES = ("off", "cranking", "idle", "on")
@@ -75,71 +76,80 @@ SIGNALS: tuple[Signal, ...] = (
 
 
 class History:
-    """`extra` signals (read off whatever their readers close over, e.g. the real-time runner)
-    are recorded beside the model's own."""
+    """Records every signal (plus `extra` ones, read off whatever their readers close over,
+    e.g. the real-time runner) once every `raster_s`, at full resolution for as long as the
+    run lasts, in bounded memory.
 
-    __slots__ = ("raster_s", "every", "max_samples", "signals", "columns", "_readers", "_count", "_stride", "_halvings")
+    Rows are collected in blocks of `block_rows`. A full block goes to `sink` (the log
+    writer: it streams blocks to disk), or, without a sink, stays in memory (a short batch
+    run). The last `window_rows` rows are also kept in a ring for live plots. Nothing is ever
+    thinned: the log of a long run has every sample from its start.
+    """
 
-    def __init__(self, control_step_s: float, raster_s: float = 0.01, max_samples: int = 720_000,
-                 extra: tuple[Signal, ...] = ()):
+    __slots__ = ("raster_s", "every", "signals", "index", "block_rows", "window_rows", "sink", "blocks",
+                 "rows", "_block", "_fill", "_ring", "_readers", "_count")
+
+    def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
+                 block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None):
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
-            from .errors import ParameterError
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
         self.raster_s = raster_s
         self.every = int(round(every))
-        self.max_samples = max_samples
         self.signals = SIGNALS + tuple(extra)
-        self.columns = {sig.name: array("d") for sig in self.signals}
-        self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
+        self.index = {sig.name: k for k, sig in enumerate(self.signals)}
+        self.block_rows = block_rows
+        self.window_rows = window_rows
+        self.sink = sink
+        self.blocks: list[np.ndarray] = []  # full blocks, kept only without a sink
+        self.rows = 0  # rows recorded so far
+        self._block = np.empty((block_rows, len(self.signals)))
+        self._fill = 0
+        self._ring = np.full((window_rows, len(self.signals)), np.nan)
+        self._readers = tuple(sig.read for sig in self.signals)
         self._count = 0
-        self._stride = self.every
-        self._halvings = 0  # odd while halving: a sequence count for readers in other threads
 
     def __len__(self) -> int:
-        return len(self.columns["time_s"])
+        return self.rows
 
     def sample(self, sim) -> None:
         """Called at every control update; records every `every`-th one."""
         self._count += 1
-        if (self._count - 1) % self._stride:
+        if (self._count - 1) % self.every:
             return
-        for append, read in self._readers:
-            append(read(sim))
-        if len(self.columns["time_s"]) >= self.max_samples:
-            self._halvings += 1
-            self.columns = {name: col[::2] for name, col in self.columns.items()}
-            self._readers = [(self.columns[sig.name].append, sig.read) for sig in self.signals]
-            self._stride *= 2
-            self.raster_s *= 2
-            self._halvings += 1
+        row = [read(sim) for read in self._readers]
+        self._block[self._fill] = row
+        self._ring[self.rows % self.window_rows] = row  # one assignment: a reader never sees half a row
+        self._fill += 1
+        self.rows += 1
+        if self._fill == self.block_rows:
+            self._hand_over(self._block)
+            self._block = np.empty_like(self._block)
+            self._fill = 0
 
-    def frozen(self) -> "FrozenHistory":
-        """A consistent copy of everything recorded so far, safe to take from another thread
-        while this one records (e.g. to write a checkpoint away from the simulation thread):
-        the copy is retried if a halving ran meanwhile."""
-        while True:
-            before = self._halvings
-            columns, raster_s = self.columns, self.raster_s
-            n = min(len(col) for col in columns.values())
-            copied = {name: col[:n] for name, col in columns.items()}
-            if before % 2 == 0 and self._halvings == before:
-                return FrozenHistory(self.signals, copied, raster_s)
+    def flush(self) -> None:
+        """Hand over the partly filled block (at the end of a run, or before a checkpoint)."""
+        if self._fill:
+            self._hand_over(self._block[:self._fill].copy())
+            self._fill = 0
 
-    def tail_array(self, name: str, count: int):
-        """The last `count` samples of one signal as a numpy array. The slice is a copy taken in
-        one step under the interpreter lock, so it is safe while another thread records and the
-        recording array stays free to grow."""
-        import numpy as np
-        return np.frombuffer(self.columns[name][-count:], dtype=float)
+    def _hand_over(self, block: np.ndarray) -> None:
+        if self.sink is None:
+            self.blocks.append(block)
+        else:
+            self.sink(block)
 
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every kept row by signal (a sinkless history: its whole run; with a sink: only the
+        rows not yet handed over)."""
+        parts = self.blocks + ([self._block[:self._fill]] if self._fill else [])
+        table = np.concatenate(parts) if parts else np.empty((0, len(self.signals)))
+        return {sig.name: table[:, k] for k, sig in enumerate(self.signals)}
 
-class FrozenHistory(NamedTuple):
-    """A finished copy of a History's records (or a log read back), shaped like one for the
-    exporters."""
-    signals: tuple[Signal, ...]
-    columns: dict[str, Sequence[float]]
-    raster_s: float
-
-    def __len__(self) -> int:
-        return len(self.columns["time_s"])
+    def tail_array(self, name: str, count: int) -> np.ndarray:
+        """The last `count` (at most `window_rows`) samples of one signal, oldest first. One
+        `take` copies them in a single step, safe while the simulation thread records."""
+        rows = self.rows
+        count = min(count, rows, self.window_rows)
+        picks = np.arange(rows - count, rows) % self.window_rows
+        return np.take(self._ring[:, self.index[name]], picks)

@@ -117,6 +117,27 @@ def _check_finite(name: str, value: Any) -> None:
             raise ParameterError(f"{name}[{i}]", f"must be a finite number, got {v!r}")
 
 
+def path_keys() -> set[str]:
+    """The `section.key` names of parameters that hold a file path."""
+    return {f"{name}.{f.name}" for name, cls in SECTIONS.items() for f in dataclasses.fields(cls)
+            if f.metadata.get("unit") == "path"}
+
+
+def refuse_paths(changes, current: "Params | None" = None) -> None:
+    """Parameters from the network never name a file: a change of any path parameter (or, for
+    a whole set, a path that differs from `current`'s) is refused by name."""
+    for dotted in path_keys():
+        section, key = dotted.split(".")
+        if isinstance(changes, Params):
+            if current is not None and getattr(getattr(changes, section), key) == getattr(getattr(current, section), key):
+                continue
+            if current is None and not getattr(getattr(changes, section), key):
+                continue
+        elif dotted not in changes:
+            continue
+        raise ParameterError(dotted, "a file path cannot be set over the network (set it in the vehicle file)")
+
+
 def split_key(dotted: str) -> tuple[str, str]:
     section, _, key = dotted.partition(".")
     if section not in SECTIONS:

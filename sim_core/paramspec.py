@@ -27,8 +27,11 @@ def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: floa
 
 def _check_number(name: str, value: Any, meta: dict) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(name, f"must be a number, got {value!r}")
-    value = float(value)
+        raise ParameterError(name, f"must be a number, got {value!r:.60}")
+    try:
+        value = float(value)
+    except OverflowError:
+        raise ParameterError(name, f"must be a finite number, got an integer of {len(str(abs(value)))} digits") from None
     if not math.isfinite(value):
         raise ParameterError(name, f"must be finite, got {value}")
     unit = f" {meta['unit']}" if meta["unit"] and meta["unit"] != "-" else ""

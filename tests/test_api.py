@@ -7,17 +7,29 @@ from helpers import wait_until
 from fastapi.testclient import TestClient
 
 from shev_dash.api import create_app
+from shev_dash.library import CycleLibrary
 from shev_dash.realtime import RealtimeRunner
+from shev_dash.security import AccessPolicy
 from shev_dash.store import RunStore
+
+TOKEN = "test-token-0123456789"
+BASE = "http://127.0.0.1:8000"
+
+
+def make_service(root, token=TOKEN):
+    store = RunStore(root)
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    app = create_app(runner, store, AccessPolicy(token), library=library, dashboard_url="http://127.0.0.1:8080")
+    return store, runner, app
 
 
 @pytest.fixture
 def service(tmp_path):
-    store = RunStore(tmp_path / "data")
-    runner = RealtimeRunner(store=store)
-    client = TestClient(create_app(runner, store, dashboard_url="http://127.0.0.1:8080"))
-    yield client, runner, store
-    runner.stop("test over")
+    store, runner, app = make_service(tmp_path / "data")
+    with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+        yield client, runner, store
+        runner.stop("test over")
 
 
 
@@ -140,17 +152,37 @@ def test_cycles_list_and_upload(service):
     assert huge.status_code == 413
 
 
-def test_batch_matches_the_cli_summary(service):
+def wait_for_job(client, job_id, timeout=120.0) -> dict:
+    assert wait_until(lambda: client.get(f"/api/batch/{job_id}").json()["status"] not in ("queued", "running"), timeout=timeout)
+    return client.get(f"/api/batch/{job_id}").json()
+
+
+def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
+    from shev_dash.batch import run_batch
     client, _, _ = service
     r = client.post("/api/batch", json={"cycle": "arterial", "strategy": "thermostat", "dt_s": 0.005, "soc0": 0.5})
-    assert r.status_code == 200
-    s = r.json()
-    for key in ("fuel_g", "fuel_l_per_100km", "soc_final", "energy_kwh", "energy_balance_error_pct", "params"):
-        assert key in s
-    assert s["strategy"] == "thermostat" and s["dt_s"] == 0.005
-    bad = client.post("/api/batch", json={"overrides": {"vehicle.mass_kg": -1}, "dt_s": 0.005})
-    assert bad.status_code == 422 and field_of(bad) == ["vehicle.mass_kg"]
-    assert client.post("/api/batch", json={"repeat": 500}).status_code == 422
+    assert r.status_code == 202 and r.json()["status"] == "queued"
+    job = wait_for_job(client, r.json()["id"])
+    assert job["status"] == "done" and job["progress"] == 1.0, job
+    cli = run_batch("arterial", strategy="thermostat", dt_s=0.005, soc0=0.5)
+    for key in ("fuel_g", "soc_final", "distance_km", "fuel_corrected_g"):
+        assert job["summary"][key] == pytest.approx(cli[key], rel=1e-12), key
+    listed = {row["id"]: row for row in client.get("/api/runs").json()}
+    row = listed[job["run_id"]]
+    assert row["kind"] == "batch" and row["status"] == "finished" and row["fuel_g"] == pytest.approx(cli["fuel_g"])
+    log = client.get(f"/api/runs/{job['run_id']}/log", params={"format": "csv"})
+    assert log.status_code == 200 and len(log.text.splitlines()) == pytest.approx(291 / 0.01, abs=2)
+
+
+def test_bad_batch_requests_are_refused_at_once(service):
+    client, _, _ = service
+    for body, field in (({"overrides": {"vehicle.mass_kg": -1}, "dt_s": 0.005}, "vehicle.mass_kg"),
+                        ({"repeat": 500}, "repeat"), ({"dt_s": 0.003}, "dt_s"),
+                        ({"overrides": {"engine.map_file": "/dev/zero"}}, "engine.map_file"),
+                        ({"overrides": {"fuzzy.rule_file": "/etc/shadow"}}, "fuzzy.rule_file"),
+                        ({"cycle": "/etc/passwd"}, "cycle")):
+        bad = client.post("/api/batch", json=body)
+        assert bad.status_code == 422 and field in field_of(bad), (body, bad.json())
 
 
 def test_stream_sends_state_events(service):
@@ -175,26 +207,67 @@ def test_pages_served(service):
     assert client.get("/api/dashboard").json()["url"] == "http://127.0.0.1:8080"
 
 
-def test_token_required_off_loopback(tmp_path):
-    store = RunStore(tmp_path / "d")
-    runner = RealtimeRunner(store=store)
-    client = TestClient(create_app(runner, store, token="s3cret"))
-    assert client.get("/api/state").status_code == 200  # reads stay open
-    r = client.post("/api/run", json={"time_scale": 1})
-    assert r.status_code == 401 and field_of(r) == ["authorization"]
-    assert client.put("/api/pedals", json={"accelerator": 0, "brake": 0}, headers={"Authorization": "Bearer wrong"}).status_code == 401
-    ok = client.post("/api/run", json={"time_scale": 1}, headers={"Authorization": "Bearer s3cret"})
-    assert ok.status_code == 200
+def test_control_needs_the_token_on_loopback_too(tmp_path):
+    store, runner, app = make_service(tmp_path / "d")
+    with TestClient(app, base_url=BASE) as client:
+        assert client.get("/api/state").status_code == 200  # reads stay open on loopback
+        for method, url, body in (("post", "/api/run", {"time_scale": 1}), ("post", "/api/run/stop", None),
+                                  ("put", "/api/pedals", {"accelerator": 0, "brake": 0}),
+                                  ("patch", "/api/params", {"vehicle.mass_kg": 1400}), ("post", "/api/batch", {}),
+                                  ("delete", "/api/runs/20990101-000000-000", None)):
+            r = client.request(method, url, json=body)
+            assert r.status_code == 401 and field_of(r) == ["authorization"], (method, url)
+        wrong = client.put("/api/pedals", json={"accelerator": 0, "brake": 0}, headers={"Authorization": "Bearer wrong"})
+        assert wrong.status_code == 401
+        upload = client.post("/api/cycles", params={"name": "x"}, content="time_s,speed_kmh\n0,0\n1,1\n",
+                             headers={"Content-Type": "text/plain"})
+        assert upload.status_code == 401
+        ok = client.post("/api/run", json={"time_scale": 1}, headers={"Authorization": f"Bearer {TOKEN}"})
+        assert ok.status_code == 200
+        # the dashboard URL's token sets a cookie that later requests carry
+        page = client.get("/api/health", params={"token": TOKEN})
+        assert "HttpOnly" in page.headers["set-cookie"] and "SameSite=Strict" in page.headers["set-cookie"]
+        assert client.post("/api/run/stop").status_code == 200
+        assert "access-control-allow-origin" not in {k.lower() for k in client.get("/api/state").headers}
     runner.stop()
-    assert "access-control-allow-origin" not in {k.lower() for k in client.get("/api/state", headers={"Origin": "http://evil.example"}).headers}
 
 
-def test_token_only_off_loopback():
-    from shev_dash.security import control_token, is_loopback, token_matches
-    for host in ("127.0.0.1", "localhost", "::1"):
-        assert is_loopback(host) and control_token(host) is None
+def test_foreign_origins_and_unknown_hosts_are_refused(tmp_path):
+    """A page on another site (or another port here) cannot script the API, even with the
+    cookie; DNS rebinding (a foreign name resolving to 127.0.0.1) gets nothing."""
+    store, runner, app = make_service(tmp_path / "d")
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    with TestClient(app, base_url=BASE) as client:
+        for origin in ("http://evil.example", "http://127.0.0.1:9999", "null"):
+            r = client.post("/api/run", json={"time_scale": 1}, headers={**auth, "Origin": origin})
+            assert r.status_code == 403 and field_of(r) == ["origin"], origin
+            simple = client.post("/api/run/stop", headers={**auth, "Origin": origin, "Content-Type": "text/plain"})
+            assert simple.status_code == 403
+        assert client.post("/api/run/stop", headers={**auth, "Origin": BASE}).status_code == 200
+        for host in ("evil.example:8000", "attacker.test"):
+            r = client.get("/api/state", headers={"Host": host})
+            assert r.status_code == 403 and field_of(r) == ["host"], host
+        assert client.get("/api/state", headers={"Host": "localhost:8000"}).status_code == 200
+    runner.stop()
+
+
+def test_policy_and_token_helpers(tmp_path):
+    import os
+    import stat
+    from shev_dash.security import is_loopback, new_token, resolve_token, token_matches, write_token_file
+    for host in ("127.0.0.1", "localhost", "::1", "[::1]"):
+        assert is_loopback(host)
     for host in ("0.0.0.0", "", "192.168.1.20", "::"):
         assert not is_loopback(host)
-        token = control_token(host)
-        assert token and len(token) >= 20 and token_matches(token, token) and not token_matches(token, token[:-1])
+    token = new_token()
+    assert len(token) >= 20 and token_matches(token, token) and not token_matches(token, token[:-1])
     assert not token_matches("abc", None)
+    remote = AccessPolicy(token, bind_host="0.0.0.0")
+    assert remote.host_ok("192.168.1.20:8000") and not AccessPolicy(token).host_ok("192.168.1.20:8000")
+    os.environ["SHEV_DASH_TOKEN"] = "from-the-environment"
+    try:
+        assert resolve_token(None) == "from-the-environment" and resolve_token("given-token") == "given-token"
+    finally:
+        del os.environ["SHEV_DASH_TOKEN"]
+    path = write_token_file(tmp_path, token)
+    assert path.read_text().strip() == token and stat.S_IMODE(path.stat().st_mode) == 0o600

@@ -1,7 +1,8 @@
 """Property-based pass over the OpenAPI schema (schemathesis): no request gets a 5xx.
 
-The endpoints that run for long by design (the event stream, batch simulations) are tested
-in test_api.py instead."""
+The requests carry the session token, so the fuzzer reaches past the access check. Batch jobs
+are accepted but never started here (no workers): the API's answers are what is under test,
+and test_api.py runs real jobs. The event stream runs for as long as asked, by design."""
 
 import pytest
 
@@ -9,23 +10,30 @@ schemathesis = pytest.importorskip("schemathesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 from shev_dash.api import create_app  # noqa: E402
+from shev_dash.jobs import BatchJobs  # noqa: E402
+from shev_dash.library import CycleLibrary  # noqa: E402
 from shev_dash.realtime import RealtimeRunner  # noqa: E402
+from shev_dash.security import AccessPolicy  # noqa: E402
 from shev_dash.store import RunStore  # noqa: E402
+
+TOKEN = "schema-test-token"
 
 
 def make_app(tmp_dir):
     store = RunStore(tmp_dir)
-    return create_app(RealtimeRunner(store=store), store)
+    library = CycleLibrary(store.root / "cycles")
+    return create_app(RealtimeRunner(store=store, cycles=library), store, AccessPolicy(TOKEN), library=library,
+                      jobs=BatchJobs(store, library.path, workers=0))
 
 
 import tempfile  # noqa: E402
 
 APP = make_app(tempfile.mkdtemp(prefix="shev-schema-"))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP).exclude(path_regex="^/api/(stream|batch)$")
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "127.0.0.1"}).exclude(path_regex="^/api/stream$")
 
 
 @schema.parametrize()
 @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_errors(case):
-    response = case.call()
+    response = case.call(headers={"Authorization": f"Bearer {TOKEN}", "Host": "127.0.0.1"})
     assert response.status_code < 500, (case.method, case.path, case.body, response.text[:500])

@@ -39,7 +39,7 @@ def test_fuzzy_holds_soc_near_target_over_ten_arterials(fuzzy_ten):
 
 def test_fuzzy_apu_follows_demand(fuzzy_ten):
     sim, _ = fuzzy_ten
-    h = sim.history.columns
+    h = sim.history.columns()
     rows = list(zip(h["demand_power_w"], h["apu_power_w"], h["battery_power_w"], h["engine_state"]))
     running = [r for r in rows if r[3] >= 2]
     assert statistics.correlation([r[0] for r in running], [r[1] for r in running]) > 0.8

@@ -87,7 +87,8 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert out["steps"] > 500 and set(out["turnaround_us"]) == {"p50", "p99", "max"}
     for key in ("overruns", "dropped_steps", "drift_max_ms", "wake_late_max_ms", "cpu_pct", "meets_bar"):
         assert key in out
-    assert out["log_writes"] == 1  # the run's final save (it is served with a run store)
+    # served with a run store, the log streams: one block per second of rows (plus the last one)
+    assert out["log_writes"] == pytest.approx(out["sim_time_s"], abs=1.01) and out["log_bytes"] > 0
     assert out["scheduling"].startswith(("SCHED_FIFO", "normal"))
     assert main(["bench", "realtime", "--seconds", "0.5", "--json", "--rt-priority", "0"]) == 0
     assert json.loads(capsys.readouterr().out)["scheduling"] == "normal (real-time priority off)"

@@ -7,6 +7,9 @@ import pytest
 
 from shev_dash.dashboard import TUNING, Dashboard
 from shev_dash.realtime import RealtimeRunner
+from shev_dash.security import AccessPolicy
+
+TOKEN = "dashboard-test-token"
 
 
 def free_port() -> int:
@@ -18,7 +21,7 @@ def free_port() -> int:
 @pytest.fixture
 def dash():
     runner = RealtimeRunner()
-    d = Dashboard(runner, port=free_port(), api_url="http://127.0.0.1:9")
+    d = Dashboard(runner, AccessPolicy(TOKEN), port=free_port(), api_url="http://127.0.0.1:9")
     yield d
     runner.stop()
     d.stop()
@@ -49,19 +52,57 @@ def test_refresh_shows_the_figures(dash):
     assert "/api/runs/" in dash.log_links.content or "No run" in dash.log_links.content
 
 
+class Client:
+    def __init__(self, cid):
+        self.client_id = cid
+        self.notes = []
+
+    def add_notification(self, title, body, color=None):
+        self.notes.append(title)
+
+
+class Event:
+    def __init__(self, client):
+        self.client = client
+
+
 def test_only_the_driver_may_act(dash):
-    class Client:
-        def __init__(self, cid):
-            self.client_id = cid
-            self.notes = []
-
-        def add_notification(self, title, body, color=None):
-            self.notes.append(title)
-
     watcher, driver = Client(1), Client(2)
     dash.driver_id = 2
     assert dash._allowed(driver) and not dash._allowed(watcher)
     assert watcher.notes == ["Take control first"]
+
+
+def _callbacks(handle):
+    return [cb for cb in handle._impl.update_cb]
+
+
+def test_a_watcher_changes_no_shared_setting_and_names_are_checked(dash):
+    """Driver mode, cycle, SOC and time scale are shared: a watcher's change is put back; the
+    driver's is taken only when the name is on its list (a client can send any string)."""
+    import asyncio
+    watcher, driver = Client(1), Client(2)
+    dash.driver_id = 2
+
+    def change(handle, value, client):
+        handle._impl.value = value  # what viser does with a client's message, before the callbacks
+        for cb in _callbacks(handle):
+            asyncio.run(cb(Event(client)))
+
+    for handle, value in ((dash.cycle_in, "/etc/shadow"), (dash.mode_in, "manual"), (dash.soc_in, 0.2),
+                          (dash.scale_in, "max")):
+        before = dash._setting(handle)
+        change(handle, value, watcher)
+        assert handle.value == before and dash._setting(handle) == before, handle.label
+    change(dash.cycle_in, "/etc/shadow", driver)
+    assert dash._setting(dash.cycle_in) == "arterial" and dash.cycle_in.value == "arterial"
+    change(dash.cycle_in, "cbd", driver)
+    change(dash.mode_in, "manual", driver)
+    assert dash._setting(dash.cycle_in) == "cbd" and dash._setting(dash.mode_in) == "manual"
+    mass = dash._param_value("vehicle.mass_kg")
+    tuner = dash.tuners["vehicle.mass_kg"]
+    change(tuner, 2500.0, watcher)
+    assert tuner.value == mass and dash.runner.params.vehicle.mass_kg == mass
 
 
 def test_feed_threads_run_just_below_the_simulation_thread(dash):
@@ -80,3 +121,35 @@ def test_feed_threads_run_just_below_the_simulation_thread(dash):
         pytest.skip("this machine does not allow SCHED_FIFO")
     assert policies == {os.SCHED_FIFO}
     assert os.sched_getparam(dash._thread.native_id).sched_priority == dash.runner.rt_priority - 1
+
+
+def test_the_websocket_refuses_foreign_origins_and_hosts_and_marks_token_handshakes(dash):
+    """Any web page the user visits could open a websocket to the dashboard: a foreign Origin
+    (another site, or another port here) or an unknown Host (DNS rebinding) is refused at the
+    handshake; the page URL with the token sets the cookie that marks a driver's handshake."""
+    import urllib.request
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+    url = f"ws://127.0.0.1:{dash.port}"
+    protocol = [f"viser-v{__import__('viser').__version__}"]
+    for headers in ({"Origin": "http://evil.example"}, {"Origin": "http://127.0.0.1:9"}):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(url, additional_headers=headers, subprotocols=protocol, open_timeout=5).close()
+        assert refused.value.response.status_code == 403, headers
+    rebound = socket.create_connection(("127.0.0.1", dash.port))  # a foreign name that resolved to us
+    with pytest.raises(InvalidStatus) as refused:
+        connect(f"ws://evil.example:{dash.port}", sock=rebound, subprotocols=protocol, open_timeout=5,
+                additional_headers={"Origin": f"http://evil.example:{dash.port}"}).close()
+    assert refused.value.response.status_code == 403
+    own = {"Origin": f"http://127.0.0.1:{dash.port}"}
+    connect(url, additional_headers=own, subprotocols=protocol, open_timeout=5).close()
+    assert len(dash._token_connections) == 0
+    page = urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/?token={TOKEN}")
+    cookie = page.headers["Set-Cookie"]
+    assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+    with connect(url, additional_headers={**own, "Cookie": cookie.split(";")[0]}, subprotocols=protocol, open_timeout=5):
+        assert len(dash._token_connections) == 1
+    bad = urllib.request.Request(f"http://127.0.0.1:{dash.port}/", headers={"Host": "rebound.example"})
+    with pytest.raises(urllib.error.HTTPError) as page_refused:
+        urllib.request.urlopen(bad)
+    assert page_refused.value.code == 403

@@ -1,5 +1,6 @@
-"""End-to-end in headless Chromium: open the dashboard, take control, start a manual run,
-press the accelerator and see the speed rise, brake and see it fall, download the log.
+"""End-to-end in headless Chromium: open the dashboard URL with its token (the browser then
+drives at once), start a manual run, press the accelerator and see the speed rise, brake and
+see it fall, download the log; a second browser without the token only watches.
 
 Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (installed by
 .ci/run); skips and says why where either is missing."""
@@ -34,15 +35,20 @@ def service(tmp_path_factory):
 
     from shev_dash.api import create_app
     from shev_dash.dashboard import Dashboard
+    from shev_dash.library import CycleLibrary
     from shev_dash.realtime import RealtimeRunner
+    from shev_dash.security import AccessPolicy, new_token
     from shev_dash.store import RunStore
 
     store = RunStore(tmp_path_factory.mktemp("data"))
-    runner = RealtimeRunner(store=store)
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
     api_port = free_port()
-    dash = Dashboard(runner, host="127.0.0.1", port=free_port(), api_url=f"http://127.0.0.1:{api_port}")
-    server = uvicorn.Server(uvicorn.Config(create_app(runner, store, dashboard_url=dash.url), host="127.0.0.1",
-                                           port=api_port, log_level="warning"))
+    policy = AccessPolicy(new_token(), cookie_scope=api_port)
+    dash = Dashboard(runner, policy, host="127.0.0.1", port=free_port(), api_url=f"http://127.0.0.1:{api_port}",
+                     library=library)
+    server = uvicorn.Server(uvicorn.Config(create_app(runner, store, policy, library=library, dashboard_url=dash.url),
+                                           host="127.0.0.1", port=api_port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     while not server.started:
@@ -86,12 +92,17 @@ def test_drive_by_hand_and_download_log(service, tmp_path):
     runner, dash = service
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        watcher = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
+        watcher.goto(dash.url)  # no token: this browser only watches
+        watcher.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        assert wait_until(lambda: len(dash.server.get_clients()) == 1)
+        assert dash.driver_id is None
         page = browser.new_context(accept_downloads=True, viewport={"width": 1600, "height": 1000}).new_page()
-        page.goto(dash.url)
+        page.goto(dash.token_url)
         page.get_by_role("button", name="Take control").wait_for(timeout=30000)
         close_webgl_notice(page)
-        page.get_by_role("button", name="Take control").click()
-        assert wait_until(lambda: dash.driver_id is not None)
+        assert wait_until(lambda: dash.driver_id is not None)  # arrived with the token: drives at once
+        assert dash.driver_id != min(dash.server.get_clients())
         choose(page, "Driver mode", "manual")
         choose(page, "Cycle", "(none)")
         page.get_by_role("button", name="Start").click()

@@ -28,53 +28,47 @@ def test_batch_log_formats_with_units_and_sidecar(tmp_path, suffix):
         assert sig.unit == "A" and len(sig.samples) == n and "discharge" in sig.comment
 
 
-def test_history_is_bounded(default_params):
+def test_history_keeps_every_sample_in_blocks_and_a_bounded_window(default_params):
     from sim_core.cycles import load_cycle
     from sim_core.simulator import Simulator
-    h = History(default_params.controller.step_s, 0.01, max_samples=1000)
+    handed = []
+    h = History(default_params.controller.step_s, 0.01, block_rows=100, window_rows=500, sink=handed.append)
     sim = Simulator(default_params, load_cycle("arterial"), history=h)
-    sim.run(40.0)  # 4000 samples at the 10 ms raster
-    assert 500 <= len(h) < 1000
-    # halved at 10 s, 20 s and 40 s of simulation: 10 ms -> 80 ms
-    assert h.columns["time_s"][0] == pytest.approx(0.001) and h.raster_s == pytest.approx(0.08)
-    assert all(len(col) == len(h) for col in h.columns.values())
-    assert {s.name for s in SIGNALS} <= set(h.columns)
+    sim.run(40.05)  # 4005 samples at the 10 ms raster
+    h.flush()
+    assert len(h) == 4005 and [len(b) for b in handed] == [100] * 40 + [5]
+    times = [row[0] for block in handed for row in block]
+    assert times[0] == pytest.approx(0.001) and all(b - a == pytest.approx(0.01) for a, b in zip(times, times[1:]))
+    assert h._ring.shape[0] == 500  # the in-memory part is bounded whatever the run's length
+    tail = h.tail_array("time_s", 300)
+    assert list(tail) == pytest.approx(times[-300:])
+    assert {s.name for s in SIGNALS} <= set(h.index)
 
 
-def test_frozen_copy_is_consistent_while_another_thread_records_and_halves(default_params):
-    """Every copy taken during recording (halvings included) has equal columns, each sample
-    row from one instant, and the raster its time column shows."""
+def test_window_reads_are_consistent_while_another_thread_records(default_params):
+    """Every tail read during recording is a run of consecutive samples, oldest first."""
     import sys
     import threading
     from sim_core.cycles import load_cycle
-    from sim_core.history import Signal
     from sim_core.simulator import Simulator
-    twin = Signal("time_twin_s", "s", "simulation time again", lambda s: s.time_s)
-    h = History(default_params.controller.step_s, 0.01, max_samples=200, extra=(twin,))
+    h = History(default_params.controller.step_s, 0.01, window_rows=150, sink=lambda block: None)
     sim = Simulator(default_params, load_cycle("arterial"), history=h)
-    recorder = threading.Thread(target=sim.run, args=(60.0,))
+    recorder = threading.Thread(target=sim.run, args=(3.0,))  # 300 samples: the window wraps twice
     interval = sys.getswitchinterval()
-    sys.setswitchinterval(1e-6)  # switch threads as often as possible, to meet the races
+    sys.setswitchinterval(2e-5)  # switch threads often, to meet the races
+    reads = []
     try:
         recorder.start()
-        copies = []
         while recorder.is_alive():
-            copies.append(h.frozen())
+            reads.append(h.tail_array("time_s", 120))
         recorder.join()
     finally:
         sys.setswitchinterval(interval)
-    copies.append(h.frozen())
-    assert h.raster_s > 0.01  # it did halve while the copies were taken
-    for copy in copies[1:]:
-        n = len(copy)
-        assert all(len(col) == n for col in copy.columns.values())
-        assert list(copy.columns["time_twin_s"]) == list(copy.columns["time_s"])
-        if n > 2:
-            steps = {round(b - a, 9) for a, b in zip(copy.columns["time_s"][1:], copy.columns["time_s"][2:])}
-            assert steps == {round(copy.raster_s, 9)}
-    before = len(copies[-1])
-    h.sample(sim)
-    assert len(copies[-1]) == before  # a copy, not a view
+    assert len(reads) > 10
+    for tail in reads:
+        if len(tail) > 1:
+            steps = {round(b - a, 9) for a, b in zip(tail, tail[1:])}
+            assert steps == {0.01}
 
 
 def test_interrupted_batch_writes_partial_log(tmp_path, monkeypatch):

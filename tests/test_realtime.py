@@ -97,6 +97,11 @@ def test_pause_resume_and_time_scale():
         r.set_time_scale(50)
 
 
+def exported(store, run_id, fmt):
+    from shev_dash.export import export_journal
+    return store.export_file(run_id, fmt, export_journal)
+
+
 def test_run_to_the_end_of_the_cycle_saves_the_log(store):
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
@@ -105,10 +110,14 @@ def test_run_to_the_end_of_the_cycle_saves_the_log(store):
     row = store.get(run_id)
     assert row["status"] == "finished" and row["fuel_g"] is not None
     for fmt in ("csv", "parquet", "mf4"):
-        assert store.log_file(run_id, fmt).stat().st_size > 1000
+        assert exported(store, run_id, fmt).stat().st_size > 1000
+    lines = exported(store, run_id, "csv").read_text().splitlines()
+    assert len(lines) - 1 == pytest.approx(291 / 0.01, abs=2)  # every 10 ms sample, from the start
+    assert lines[1].startswith("0.001,")
 
 
 def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
+    from shev_dash.export import read_journal
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
     original = r.sim.step
@@ -125,54 +134,31 @@ def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
     assert r.status == "error" and "battery cannot deliver" in r.reason
     row = store.get(run_id)
     assert row["status"] == "error" and row["sim_time_s"] > 5.0
-    assert store.log_file(run_id, "parquet").exists()
+    assert read_journal(store.journal(run_id)).num_rows == pytest.approx(2000, abs=2)
 
 
-def test_crashed_run_is_listed_after_restart(store, tmp_path):
-    r = RealtimeRunner(store=store, checkpoint_s=0.2)
-    run_id = r.start(cycle="arterial", time_scale=5.0)
-    assert wait_until(lambda: (store.folder(run_id) / "log.parquet").exists())
-    r._stop.set()  # as if the process died: no final save is waited for
-    r.wait(5)
-    again = RunStore(tmp_path / "data")  # a new process opening the same data directory
-    row = next(x for x in again.list() if x["id"] == run_id)
-    assert row["status"] in ("interrupted", "stopped")
-    assert again.log_file(run_id, "csv").stat().st_size > 0
-
-
-def test_checkpoints_are_written_by_the_writer_thread_and_the_final_save_comes_last(store, monkeypatch):
-    """A Parquet checkpoint takes 50-150 ms (ten frames): the simulation thread only hands it over."""
+def test_the_log_streams_through_the_writer_thread_and_memory_holds_a_window_only(store, monkeypatch):
+    """The simulation thread only hands blocks over; a slow disk costs it nothing."""
     import threading
+    from shev_dash import export
     writers = []
-    original = store.save
+    original = export.Journal.append
 
-    def slow_save(run_id, history, summary, events, status, reason=""):
-        writers.append((threading.current_thread().name, status))
-        time.sleep(0.3)  # slower than the checkpoint period: checkpoints must not pile up
-        original(run_id, history, summary, events, status, reason)
+    def slow_append(self, block):
+        writers.append(threading.current_thread().name)
+        time.sleep(0.05)
+        original(self, block)
 
-    monkeypatch.setattr(store, "save", slow_save)
-    r = RealtimeRunner(store=store, checkpoint_s=0.05)
-    started = time.perf_counter()
-    run_id = r.start(cycle="arterial", time_scale=2.0)
-    assert wait_until(lambda: len(writers) >= 2)
-    assert r.metrics.overruns == 0 and r.metrics.wake_late_max_ms < 100.0
-    asked_at_s = r.snapshot()["sim_time_s"]
-    r.checkpoint()  # waits until the log on disk holds at least the state it was asked at
-    assert store.get(run_id)["sim_time_s"] >= asked_at_s
+    monkeypatch.setattr(export.Journal, "append", slow_append)
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale=5.0)
+    assert wait_until(lambda: len(writers) >= 8)
     r.stop()
-    elapsed = time.perf_counter() - started
-    assert {name for name, _ in writers} == {"shev-log-writer"}
-    assert writers[-1][1] == "stopped" and store.get(run_id)["status"] == "stopped"
-    # one checkpoint at a time (each 0.3 s), plus the one asked for and the final save
-    assert r.log_writes == len(writers) <= elapsed / 0.3 + 3
-
-
-def test_checkpoint_of_an_idle_runner_returns_at_once():
-    r = RealtimeRunner()
-    t0 = time.perf_counter()
-    r.checkpoint()
-    assert time.perf_counter() - t0 < 0.1
+    assert set(writers) == {"shev-log-writer"}
+    assert r.metrics.overruns == 0 and r.metrics.dropped_steps == 0
+    assert r.history.blocks == [] and r.history._ring.shape[0] == r.history.window_rows  # nothing kept beyond the window
+    rows = export.read_journal(store.journal(run_id)).num_rows
+    assert rows == len(r.history) and store.get(run_id)["status"] == "stopped"
 
 
 def _policy_of(runner):

@@ -28,7 +28,7 @@ def test_pi_driver_follows_arterial(arterial_run):
 
 
 def test_braking_split_sums_to_demand(arterial_run):
-    h = arterial_run.history.columns
+    h = arterial_run.history.columns()
     checked = 0
     for k in range(1, len(h["time_s"])):
         if h["brake_pedal"][k] > 0 and h["vehicle_speed_kmh"][k] > 5:

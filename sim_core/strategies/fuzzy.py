@@ -185,7 +185,13 @@ class FuzzyStrategy:
         self.p = p
         text, source = load_rule_text(p, base_dir)
         self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale)
-        self.surface = surface_for(self.rule_base)
+        from skfuzzy.defuzzify.exceptions import DefuzzifyError
+        try:
+            self.surface = surface_for(self.rule_base)
+        except DefuzzifyError as exc:  # scikit-fuzzy: an input that no rule covers has no centroid
+            raise ParameterError("fuzzy.membership_scale",
+                                 f"with these SOC terms some inputs fire no rule ({exc}); widen the terms "
+                                 f"(a larger membership_scale) or cover them in {source}") from None
 
     def reset(self) -> None:
         pass

@@ -1,0 +1,246 @@
+"""Trust at the edges: logs that survive signals, crashes, full disks and concurrent
+downloads; a data directory that cannot be used; names and paths from the network."""
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from helpers import wait_until
+
+from shev_dash.export import read_journal
+from shev_dash.realtime import RealtimeRunner
+from shev_dash.store import DataDirError, RunStore
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def store(tmp_path):
+    return RunStore(tmp_path / "data")
+
+
+def test_kill_9_loses_at_most_the_block_being_recorded(tmp_path):
+    """A run killed outright keeps its journal up to the last whole block: the simulated time
+    the program had reached when it died minus the journal's last sample is the loss."""
+    data = tmp_path / "data"
+    child = subprocess.Popen([sys.executable, "-c", f"""
+import sys, time
+sys.path.insert(0, {str(ROOT)!r})
+from shev_dash.realtime import RealtimeRunner
+from shev_dash.store import RunStore
+r = RealtimeRunner(store=RunStore({str(data)!r}))
+print(r.start(cycle="arterial", time_scale=5.0), flush=True)
+while True:
+    print(r.snapshot()["sim_time_s"], flush=True)
+    time.sleep(0.02)
+"""], stdout=subprocess.PIPE, text=True)
+    run_id = child.stdout.readline().strip()
+    reached = 0.0
+    while reached < 20.0:
+        reached = float(child.stdout.readline())
+    child.send_signal(signal.SIGKILL)
+    reached = max([reached] + [float(x) for x in child.stdout.read().split()])
+    child.stdout.close()
+    child.wait()
+    again = RunStore(data)  # a new process opening the same data directory
+    row = next(x for x in again.list() if x["id"] == run_id)
+    assert row["status"] == "interrupted"
+    table = read_journal(again.journal(run_id))
+    last = table.column("time_s")[-1].as_py()
+    assert 0.0 <= reached - last <= 5.0, (reached, last)  # the bar: at most 5 s at risk
+    assert reached - last <= 1.5  # what the one-second blocks give
+    from shev_dash.export import export_journal
+    assert again.export_file(run_id, "csv", export_journal).stat().st_size > 0
+
+
+def test_a_full_disk_ends_the_run_as_failed_with_what_was_written_kept(store, monkeypatch):
+    from shev_dash import export
+    original = export.Journal.append
+    blocks = {"n": 0}
+
+    def filling(self, block):
+        blocks["n"] += 1
+        if blocks["n"] > 5:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        original(self, block)
+
+    monkeypatch.setattr(export.Journal, "append", filling)
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert r.wait(timeout=30)
+    assert r.status == "failed" and "No space left on device" in r.reason
+    row = store.get(run_id)
+    assert row["status"] == "failed" and "No space left on device" in row["reason"]
+    assert read_journal(store.journal(run_id)).num_rows == 500  # the five blocks written before
+    store.delete(run_id)  # a failed run can be deleted
+    assert run_id not in {x["id"] for x in store.list()}
+
+
+def test_a_disk_that_cannot_keep_up_stops_the_run_cleanly(store, monkeypatch):
+    from shev_dash import export, logwriter
+    monkeypatch.setattr(logwriter, "QUEUE_BLOCKS", 3)
+    release = threading.Event()
+    original = export.Journal.append
+    monkeypatch.setattr(export.Journal, "append", lambda self, block: (release.wait(), original(self, block)))
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert wait_until(lambda: r.status != "running", timeout=20)
+    release.set()
+    assert r.wait(timeout=30)
+    assert r.status == "failed" and "could not keep up" in r.reason
+    assert store.get(run_id)["status"] == "failed"
+
+
+def test_a_recording_run_cannot_be_deleted_but_a_finished_one_can(store):
+    from sim_core.errors import InputError
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale=1.0)
+    with pytest.raises(InputError, match="still recording"):
+        store.delete(run_id)
+    r.stop()
+    store.delete(run_id)
+
+
+def test_unusable_data_directory_gets_a_clear_message(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(DataDirError, match="cannot write to .*--data-dir"):
+        RunStore(blocker / "data")
+    from shev_dash.cli import main
+    assert main(["serve", "--data-dir", "/proc/shev-dash", "--api-port", "18731", "--port", "18732"]) == 2
+    err = capsys.readouterr().err
+    assert "data-dir" in err and "Traceback" not in err
+
+
+def test_concurrent_first_downloads_share_one_export(store):
+    """Eight first downloads at once: one conversion, every one served a whole file."""
+    from shev_dash.export import export_journal
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert r.wait(timeout=60)
+    conversions, results, errors = [], [], []
+
+    def convert(journal, fmt, target):
+        conversions.append(fmt)
+        time.sleep(0.2)  # long enough for every request to arrive meanwhile
+        export_journal(journal, fmt, target)
+
+    def download(fmt):
+        try:
+            results.append((fmt, store.export_file(run_id, fmt, convert).read_bytes()))
+        except Exception as exc:  # noqa: BLE001 (any failure is the finding)
+            errors.append(exc)
+
+    threads = [threading.Thread(target=download, args=(fmt,)) for fmt in ["csv"] * 8 + ["mf4"] * 4]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and sorted(conversions) == ["csv", "mf4"]
+    assert len({body for fmt, body in results if fmt == "csv"}) == 1
+    assert not list(store.folder(run_id).rglob("*.part*"))  # no temporary left behind
+
+
+def test_delete_waits_for_a_conversion_under_way(store):
+    from shev_dash.export import export_journal
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert r.wait(timeout=60)
+    started = threading.Event()
+    served = []
+
+    def slow(journal, fmt, target):
+        started.set()
+        time.sleep(0.3)
+        export_journal(journal, fmt, target)
+
+    downloader = threading.Thread(target=lambda: served.append(store.export_file(run_id, "csv", slow).open("rb")))
+    downloader.start()
+    started.wait(5)
+    store.delete(run_id)  # waits for the conversion, then removes the run
+    downloader.join()
+    with served[0] as opened:  # the download opened before the deletion is still whole
+        assert opened.read().count(b"\n") > 29000
+    with pytest.raises(KeyError):
+        store.get(run_id)
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".mf4"])
+def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
+    """A user pressing Ctrl-C twice, 0.1 s apart: the second signal lands during the final
+    write and is deferred; the log and its sidecar exist and agree, and the CLI says so."""
+    log = tmp_path / f"run{suffix}"
+    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", "--strategy", "thermostat",
+                              "--log", str(log)], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
+                      next(tmp_path.glob(".*.arrows")).stat().st_size > 3_000_000, timeout=60)
+    child.send_signal(signal.SIGINT)
+    time.sleep(0.1)
+    child.send_signal(signal.SIGINT)
+    _, err = child.communicate(timeout=60)
+    assert child.returncode == 130, err
+    assert f"log so far written to {log}" in err
+    side = json.loads(Path(f"{log}.json").read_text())
+    assert side["summary"]["interrupted"] and side["samples"] > 5000
+    if suffix == ".csv":
+        assert len(log.read_text().splitlines()) == side["samples"] + 1
+    else:
+        from asammdf import MDF
+        assert len(MDF(str(log)).get("soc").samples) == side["samples"]
+    assert not list(tmp_path.glob(".*")), list(tmp_path.glob(".*"))  # journal and temporaries gone
+
+
+def test_sigterm_twice_is_the_same(tmp_path):
+    log = tmp_path / "run.parquet"
+    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", "--log", str(log)],
+                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
+                      next(tmp_path.glob(".*.arrows")).stat().st_size > 2_000_000, timeout=60)
+    child.send_signal(signal.SIGTERM)
+    time.sleep(0.1)
+    child.send_signal(signal.SIGTERM)
+    _, err = child.communicate(timeout=60)
+    assert child.returncode == 130 and "written to" in err, err
+    import pyarrow.parquet as pq
+    assert pq.read_table(log).num_rows == json.loads(Path(f"{log}.json").read_text())["samples"]
+
+
+def test_the_cli_never_calls_a_missing_log_written(capsys):
+    from shev_dash.cli import _log_note
+
+    class Args:
+        log = "/nonexistent/run.csv"
+    assert "no log was written" in _log_note(Args(), "log so far written to")
+
+
+def test_bad_csv_bytes_are_named_errors():
+    from sim_core.cycles import parse_cycle
+    from sim_core.errors import CycleError
+    with pytest.raises(CycleError, match="row 2"):
+        parse_cycle("time_s,speed_kmh\n0,0\r1,2\n2,3\n", "x", source="body")
+
+
+def test_huge_integers_are_named_errors(default_params):
+    from sim_core.errors import ParameterError
+    with pytest.raises(ParameterError, match="vehicle.mass_kg.*digits"):
+        default_params.with_overrides({"vehicle.mass_kg": 10 ** 400})
+
+
+def test_file_paths_are_refused_from_the_network(default_params):
+    from sim_core.errors import ParameterError
+    from sim_core.params import refuse_paths
+    with pytest.raises(ParameterError, match="engine.map_file"):
+        refuse_paths({"engine.map_file": "/dev/zero"})
+    import dataclasses
+    changed = dataclasses.replace(default_params, fuzzy=dataclasses.replace(default_params.fuzzy, rule_file="/etc/shadow"))
+    with pytest.raises(ParameterError, match="fuzzy.rule_file"):
+        refuse_paths(changed, default_params)
+    refuse_paths(default_params, default_params)  # a set whose paths are the present ones is fine
+    refuse_paths({"vehicle.mass_kg": 1400})
