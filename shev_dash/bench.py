@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import statistics
 import tempfile
 import time
@@ -68,16 +70,48 @@ def _served_runner(data_dir: str, rt_priority: int):
 
 def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial",
                    rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
-    """Run the cycle paced to the wall clock with the PI driver and print the real-time figures."""
+    """Drive the cycle (repeated as often as `seconds` needs) paced to the wall clock with the PI
+    driver and print the real-time figures, per 10-minute window on a long run."""
     duration = load_cycle(cycle).duration_s
-    seconds = min(seconds or duration, duration)
+    seconds = seconds or duration
+    repeat = max(1, math.ceil(seconds / duration))
     with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
         runner = _served_runner(data_dir, rt_priority)
         if not as_json:
-            print(f"real-time benchmark: {cycle}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, {seconds:g} s of wall time ...", flush=True)
-        _paced_pi_run(runner, cycle, seconds)
-    out = {"cycle": cycle, "seconds": seconds, **_realtime_figures(runner)}
+            print(f"real-time benchmark: {cycle} x{repeat}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, "
+                  f"{seconds:g} s of wall time ...", flush=True)
+        runner.start(cycle=cycle, driver="pi", time_scale=1.0, repeat=repeat)
+        windows = _watch(runner, seconds + (5.0 if seconds >= repeat * duration else 0.0), as_json)
+        runner.stop("benchmark done")
+    out = {"cycle": cycle, "repeat": repeat, "seconds": seconds, **_realtime_figures(runner), "windows": windows}
     return _report_realtime(out, as_json, f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
+
+
+def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, as_json: bool = False,
+               rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
+    """A long manual run at constant accelerator 0.25 (cruise at about 118 km/h), paced at
+    `time_scale`, with `browsers` dashboard pages open: the real-time figures, RSS, log size
+    and write rate per 10 simulated minutes."""
+    from .realtime import check_time_scale
+    check_time_scale(time_scale)
+    wall_s = hours * 3600.0 / time_scale
+    with tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir:
+        runner = _served_runner(data_dir, rt_priority)
+        with _browsers(runner, browsers):
+            if not as_json:
+                print(f"soak: {hours:g} simulated hours at time scale {time_scale:g} ({wall_s / 60:.1f} min of wall time), "
+                      f"manual cruise at accelerator 0.25, {browsers} browsers", flush=True)
+            runner.start(cycle=None, driver="manual", time_scale=time_scale)
+            runner.set_pedals(0.25, 0.0)
+            windows = _watch(runner, wall_s, as_json)
+            runner.stop("soak done")
+        out = {"hours": hours, "time_scale": time_scale, "browsers": browsers, **_realtime_figures(runner),
+               "windows": windows}
+    return _report_realtime(out, as_json, f"steps {out['steps']}, sim time {out['sim_time_s'] / 3600:.2f} h, "
+                                          f"frames {out['frames']}")
+
+
+WINDOW_SIM_S = 600.0
 
 
 def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
@@ -87,6 +121,34 @@ def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
     whole = seconds >= load_cycle(cycle).duration_s
     runner.wait(timeout=seconds + 5.0 if whole else seconds)
     runner.stop("benchmark done")
+
+
+def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
+    """Follow a paced run for `wall_s` (or until it ends): one row of figures per 10 simulated
+    minutes (worst drift and latest frame start within the window, RSS, log size, write rate)."""
+    from .realtime import rss_mb
+    rows = []
+    end = time.monotonic() + wall_s
+    boundary = WINDOW_SIM_S
+    runner.metrics.take_window()
+    while time.monotonic() < end and runner.status in ("running", "paused"):
+        time.sleep(0.25)
+        sim_s = runner.snapshot()["sim_time_s"]
+        if sim_s >= boundary or runner.status not in ("running", "paused") or time.monotonic() >= end:
+            window = runner.metrics.take_window()
+            log = runner.log
+            frames = window["drift_max_ms"] / (runner.frame_s * 1000.0 * _scale(runner))
+            row = {"sim_min": round(sim_s / 60.0, 1), "drift_max_ms": round(window["drift_max_ms"], 2),
+                   "drift_max_frames": round(frames, 2),
+                   "wake_late_max_ms": round(window["wake_late_max_ms"], 2), "overruns": runner.metrics.overruns,
+                   "dropped_steps": runner.metrics.dropped_steps, "rss_mb": round(rss_mb(), 1),
+                   "log_mb": round(log.bytes / 1e6, 1) if log else 0.0,
+                   "write_kb_per_s": round(log.write_rate_bps / 1e3, 1) if log else 0.0}
+            rows.append(row)
+            if not quiet:
+                print("  " + "  ".join(f"{k} {v}" for k, v in row.items()), flush=True)
+            boundary = (sim_s // WINDOW_SIM_S + 1) * WINDOW_SIM_S
+    return rows
 
 
 def _realtime_figures(runner) -> dict:
@@ -100,7 +162,14 @@ def _realtime_figures(runner) -> dict:
             "late_wakeups": m["late_wakeups"], "wake_late_max_ms": m["wake_late_max_ms"], "scheduling": m["scheduling"],
             "log_writes": runner.log.writes if runner.log is not None else 0,
             "log_bytes": runner.log.bytes if runner.log is not None else 0,
-            "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms}
+            # one frame of wall time carries frame x time scale of simulated time
+            "drift_max_frames": abs(m["drift_max_ms"]) / (frame_ms * _scale(runner)),
+            "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms * _scale(runner)}
+
+
+def _scale(runner) -> float:
+    scale = runner.config.time_scale
+    return 1.0 if scale in ("max", float("inf")) else float(scale)
 
 
 def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
@@ -113,41 +182,53 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
     print(f"turnaround  p50 {t['p50']:.1f} us   p99 {t['p99']:.1f} us   max {t['max']:.1f} us (p50/p99 over the last 20000 steps)")
     print(f"overruns {out['overruns']}   dropped steps {out['dropped_steps']}   late wake-ups {out['late_wakeups']}   "
           f"latest frame start {out['wake_late_max_ms']:.2f} ms late")
-    print(f"max drift {out['drift_max_ms']:.2f} ms (frame 10 ms)   simulation-thread CPU {out['cpu_pct']:.1f} %   "
+    print(f"max drift {out['drift_max_ms']:.2f} ms of simulated time = {out['drift_max_frames']:.2f} frames   "
+          f"simulation-thread CPU {out['cpu_pct']:.1f} %   "
           f"scheduling {out['scheduling']}")
     print(f"run log: {out['log_writes']} blocks streamed to disk ({out['log_bytes'] / 1e6:.1f} MB) by the writer thread")
-    print("bar (zero dropped steps, drift within one frame): " + ("met" if out["meets_bar"] else "NOT met"))
+    print("bar (zero dropped steps, drift within one frame of 10 ms x time scale): " + ("met" if out["meets_bar"] else "NOT met"))
     return 0
+
+
+@contextlib.contextmanager
+def _browsers(runner, count: int, refresh_hz: float = 20.0):
+    """`count` headless Chromium pages on the runner's dashboard (plots at `refresh_hz`), each
+    arriving with the token as a user would; yields the dashboard (None for no browsers)."""
+    if not count:
+        yield None
+        return
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise SystemExit("browsers need the playwright package (pip install -e '.[test]') and /usr/bin/chromium") from None
+    from .dashboard import Dashboard
+    from .security import AccessPolicy, new_token
+    args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync"]
+    with sync_playwright() as p:
+        dash = Dashboard(runner, AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz)
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
+        try:
+            for _ in range(count):
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page.goto(dash.token_url)
+                page.get_by_role("button", name="Take control").wait_for(timeout=60000)
+            time.sleep(2.0)
+            yield dash
+        finally:
+            browser.close()
+            dash.stop()
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
                     rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        print("bench dashboard needs the playwright package (pip install -e '.[test]') and /usr/bin/chromium")
-        return 2
-    from .dashboard import Dashboard
-    from .security import AccessPolicy, new_token
-    args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync"]
-    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, sync_playwright() as p:
+    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
         runner = _served_runner(data_dir, rt_priority)
-        dash = Dashboard(runner, AccessPolicy(new_token()), port=8765, refresh_hz=20.0)
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
-        pages = []
-        for _ in range(browsers):
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(dash.token_url)
-            page.get_by_role("button", name="Take control").wait_for(timeout=60000)
-            pages.append(page)
-        time.sleep(2.0)
-        _paced_pi_run(runner, cycle, seconds)
-        clients = len(dash.server.get_clients())
-        browser.close()
-        dash.stop()
+        with _browsers(runner, browsers) as dash:
+            _paced_pi_run(runner, cycle, seconds)
+            clients = len(dash.server.get_clients())
     out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
            **_realtime_figures(runner)}
     return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "

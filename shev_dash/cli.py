@@ -102,10 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     params.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
-    bench.add_argument("what", choices=("model", "realtime", "dashboard"))
-    bench.add_argument("--browsers", type=_positive_int, default=2, help="dashboard: headless browsers to open")
+    bench.add_argument("what", choices=("model", "realtime", "dashboard", "soak"))
+    bench.add_argument("--browsers", type=_in_range(int, 0), default=None,
+                       help="dashboard: headless browsers to open (default 2); soak: (default 0)")
     bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
-    bench.add_argument("--seconds", type=_positive_float, default=None, help="realtime: seconds to run (default: the whole cycle)")
+    bench.add_argument("--seconds", type=_positive_float, default=None,
+                       help="realtime: seconds to run, repeating the cycle as needed (default: the cycle once)")
+    bench.add_argument("--hours", type=_positive_float, default=8.0, help="soak: simulated hours (default 8)")
+    bench.add_argument("--time-scale", type=_in_range(float, 0.1, 10.0), default=10.0, help="soak: time scale (default 10)")
     bench.add_argument("--cycle", default="arterial")
     bench.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"realtime, dashboard: SCHED_FIFO priority of the simulation thread (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
@@ -183,12 +187,15 @@ def cmd_params(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_dashboard, bench_model, bench_realtime
+    from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak
     if a.what == "model":
         return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle)
     if a.what == "dashboard":
-        return bench_dashboard(seconds=a.seconds or 60.0, browsers=a.browsers, as_json=a.json, cycle=a.cycle,
-                               rt_priority=a.rt_priority)
+        return bench_dashboard(seconds=a.seconds or 60.0, browsers=max(1, a.browsers if a.browsers is not None else 2),
+                               as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)
+    if a.what == "soak":
+        return bench_soak(hours=a.hours, time_scale=a.time_scale, browsers=a.browsers or 0, as_json=a.json,
+                          rt_priority=a.rt_priority)
     return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)
 
 

@@ -70,6 +70,7 @@ class RunConfig:
     soc0: float = 0.7
     time_scale: float = 1.0
     dt_s: float = 0.001
+    repeat: int = 1  # the cycle driven this many times back to back
 
 
 def check_time_scale(value: Any) -> float:
@@ -102,6 +103,8 @@ def check_config(config: RunConfig) -> RunConfig:
     if isinstance(config.soc0, bool) or not isinstance(config.soc0, (int, float)) or not (0.0 <= config.soc0 <= 1.0):
         raise InputError("soc0", f"must be a number in [0, 1], got {config.soc0!r}")
     check_time_scale(config.time_scale)
+    if isinstance(config.repeat, bool) or not isinstance(config.repeat, int) or not 1 <= config.repeat <= 10_000:
+        raise InputError("repeat", f"must be a whole number in [1, 10000], got {config.repeat!r}")
     return config
 
 
@@ -110,7 +113,7 @@ class Metrics:
 
     __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
                  "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups", "wake_late_max_ms",
-                 "scheduling", "_percentiles")
+                 "scheduling", "_percentiles", "window_drift_max_ms", "window_wake_late_max_ms")
 
     def __init__(self) -> None:
         self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
@@ -120,6 +123,14 @@ class Metrics:
         self.drift_ms = self.drift_max_ms = self.cpu_pct = self.wake_late_max_ms = 0.0
         self.scheduling = "normal"
         self._percentiles = (-1.0, 0.0, 0.0)  # (when, p50, p99)
+        self.window_drift_max_ms = self.window_wake_late_max_ms = 0.0  # since the last take_window()
+
+    def take_window(self) -> dict:
+        """The worst drift and latest frame start since the last call (for figures per window
+        of a long run), and start a new window."""
+        out = {"drift_max_ms": self.window_drift_max_ms, "wake_late_max_ms": self.window_wake_late_max_ms}
+        self.window_drift_max_ms = self.window_wake_late_max_ms = 0.0
+        return out
 
     def _turnaround_percentiles(self) -> tuple[float, float]:
         """p50 and p99 of the last steps' turnarounds (us), sorted at most twice a second: a
@@ -213,6 +224,8 @@ class RealtimeRunner:
         if config.strategy is not None:
             params = params.with_overrides({"controller.strategy": config.strategy})
         cycle = (self.cycles.load(config.cycle) if self.cycles is not None else load_cycle(config.cycle)) if config.cycle else None
+        if cycle is not None:
+            cycle = cycle.repeated(config.repeat)
         self.metrics = Metrics()
         # without a run store nothing is logged: only the live window is kept
         history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard)
@@ -442,8 +455,12 @@ class RealtimeRunner:
                     fifo = self._schedule(wanted, why_not)
                     refused = wanted and not fifo
                 frame_start = clock()
-                if frame_start - due > metrics.wake_late_max_ms * 1e-3 and self.status == "running":
-                    metrics.wake_late_max_ms = (frame_start - due) * 1000.0
+                if self.status == "running":
+                    late_ms = (frame_start - due) * 1000.0
+                    if late_ms > metrics.wake_late_max_ms:
+                        metrics.wake_late_max_ms = late_ms
+                    if late_ms > metrics.window_wake_late_max_ms:
+                        metrics.window_wake_late_max_ms = late_ms
                 if self.status == "paused":
                     steps = 0
                 elif self.time_scale == AS_FAST_AS_POSSIBLE:
@@ -479,6 +496,8 @@ class RealtimeRunner:
                     metrics.drift_ms = drift
                     if abs(drift) > abs(metrics.drift_max_ms):
                         metrics.drift_max_ms = drift
+                    if abs(drift) > metrics.window_drift_max_ms:
+                        metrics.window_drift_max_ms = abs(drift)
                 if now - cpu_wall0 >= 0.5:
                     metrics.cpu_pct = 100.0 * (time.thread_time() - cpu0) / (now - cpu_wall0)
                     cpu0, cpu_wall0 = time.thread_time(), now

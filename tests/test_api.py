@@ -76,8 +76,7 @@ def test_manual_run_pedals_pause_resume(service):
     assert client.post("/api/run", json={"cycle": None, "driver": "manual", "time_scale": 5}).status_code == 200
     assert client.put("/api/pedals", json={"accelerator": 0.5, "brake": 0.0}).status_code == 200
     assert wait_until(lambda: client.get("/api/state").json()["vehicle_speed_kmh"] > 10.0)
-    assert client.post("/api/run/pause").json()["status"] in ("running", "paused")
-    assert wait_until(lambda: runner.status == "paused")
+    assert client.post("/api/run/pause").json()["status"] == "paused"
     assert client.post("/api/run/resume").status_code == 200
     assert client.put("/api/run/time_scale", json={"time_scale": "max"}).json() == {"time_scale": "max"}
     assert client.put("/api/run/time_scale", json={"time_scale": 2}).json() == {"time_scale": 2.0}
@@ -271,3 +270,139 @@ def test_policy_and_token_helpers(tmp_path):
         del os.environ["SHEV_DASH_TOKEN"]
     path = write_token_file(tmp_path, token)
     assert path.read_text().strip() == token and stat.S_IMODE(path.stat().st_mode) == 0o600
+
+
+@pytest.mark.parametrize("method, url, body, field", [
+    ("put", "/api/pedals", {"accelerator": "0.5", "brake": 0}, "accelerator"),
+    ("put", "/api/pedals", {"accelerator": True, "brake": 0}, "accelerator"),
+    ("post", "/api/run", {"soc0": "0.7"}, "soc0"),
+    ("post", "/api/run", {"cycle": "arterial\n"}, "cycle"),
+    ("post", "/api/run", {"time_scale": "fast"}, "time_scale"),
+    ("post", "/api/run", {"time_scale": True}, "time_scale"),
+    ("put", "/api/run/time_scale", {"time_scale": 10 ** 400}, "time_scale"),
+    ("patch", "/api/params", {"vehicle.mass_kg": 10 ** 400}, "vehicle.mass_kg"),
+    ("patch", "/api/params", {"vehicle.mass_kg": "heavy"}, "vehicle.mass_kg"),
+    ("patch", "/api/params", {"engine.map_file": "/etc/shadow"}, "engine.map_file"),
+    ("post", "/api/batch", {"repeat": 10 ** 400}, "repeat"),
+    ("post", "/api/batch", {"repeat": "2"}, "repeat"),
+    ("post", "/api/batch", {"overrides": {"vehicle.mass_kg": 10 ** 400}}, "vehicle.mass_kg"),
+])
+def test_validation_names_the_field(service, method, url, body, field):
+    client, _, _ = service
+    r = client.request(method, url, json=body)
+    assert r.status_code == 422 and field in field_of(r), r.json()
+
+
+def test_cycle_names_and_bytes_are_checked(service):
+    client, _, _ = service
+    csv = "time_s,speed_kmh\n0,0\n10,30\n20,0\n"
+    assert client.post("/api/cycles", params={"name": "trip\n"}, content=csv).status_code == 422
+    bare_cr = client.post("/api/cycles", params={"name": "trip"}, content="time_s,speed_kmh\n0,0\r10,3\n20,0\n")
+    assert bare_cr.status_code == 422 and "row 2" in bare_cr.json()["detail"][0]["msg"]
+    assert client.post("/api/cycles", params={"name": "trip"}, content=csv).status_code == 201
+    assert client.post("/api/run", json={"cycle": "trip", "time_scale": "max"}).status_code == 200
+
+
+def test_schema_states_what_the_server_enforces(service):
+    client, _, _ = service
+    schemas = client.get("/openapi.json").json()["components"]["schemas"]
+    pedals = schemas["Pedals"]["properties"]["accelerator"]
+    assert (pedals["minimum"], pedals["maximum"]) == (0.0, 1.0)
+    run = schemas["RunRequest"]["properties"]
+    assert run["strategy"]["anyOf"][0]["enum"] == ["fuzzy", "thermostat", "power-follower", "ecms"]
+    assert {"minimum": 0.1, "maximum": 10.0}.items() <= run["time_scale"]["anyOf"][0].items()
+    assert run["soc0"]["maximum"] == 1.0 and run["cycle"]["anyOf"][0]["pattern"].endswith("$")
+    batch = schemas["BatchRequest"]["properties"]
+    assert batch["repeat"]["maximum"] == 50 and 0.001 in batch["dt_s"]["enum"] and 0.003 not in batch["dt_s"]["enum"]
+    live = schemas["LiveParameters"]["properties"]
+    assert live["vehicle.mass_kg"]["anyOf"][0]["maximum"] == 60000 and "motor.inertia_kg_m2" not in live
+    assert schemas["LiveParameters"]["additionalProperties"] is False
+
+
+def test_batch_jobs_cancel_queue_full_and_a_dead_worker(tmp_path):
+    import os
+    import signal
+    from shev_dash.jobs import BatchJobs
+    store = RunStore(tmp_path / "d")
+    library = CycleLibrary(store.root / "cycles")
+    jobs = BatchJobs(store, library.path, workers=1, max_queued=2)
+    runner = RealtimeRunner(store=store, cycles=library)
+    app = create_app(runner, store, AccessPolicy(TOKEN), library=library, jobs=jobs)
+    with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+        long = {"cycle": "arterial", "repeat": 20, "strategy": "thermostat"}
+        first = client.post("/api/batch", json=long).json()["id"]
+        assert wait_until(lambda: client.get(f"/api/batch/{first}").json()["progress"] > 0.0, timeout=60)
+        queued = [client.post("/api/batch", json=long).json()["id"] for _ in range(2)]
+        full = client.post("/api/batch", json=long)
+        assert full.status_code == 429 and field_of(full) == ["batch"]
+        assert client.delete(f"/api/batch/{queued[0]}").json()["status"] == "cancelled"
+        # the running job's worker dies: only its job fails; the next job gets a fresh worker
+        os.kill(jobs._jobs[first]._process.pid, signal.SIGKILL)
+        dead = wait_for_job(client, first)
+        assert dead["status"] == "failed" and "worker stopped" in dead["error"]
+        assert client.get("/api/runs/" + dead["run_id"]).json()["status"] == "failed"
+        assert wait_until(lambda: client.get(f"/api/batch/{queued[1]}").json()["progress"] > 0.0, timeout=60)
+        cancelled = client.delete(f"/api/batch/{queued[1]}")
+        assert cancelled.status_code == 200
+        job = wait_for_job(client, queued[1])
+        assert job["status"] == "cancelled"
+        run = client.get("/api/runs/" + job["run_id"]).json()
+        assert run["status"] == "cancelled" and run["sim_time_s"] > 0  # its log so far is kept
+        assert client.get(f"/api/runs/{job['run_id']}/log").status_code == 200
+        assert client.get("/api/batch/b99999").status_code == 404
+        assert client.get("/api/batch/../x").status_code in (404, 422)
+    runner.stop()
+
+
+def test_sigterm_with_batch_jobs_queued_exits_in_seconds_with_logs_saved(tmp_path):
+    """serve with a running and a queued job: SIGTERM cancels both and the process ends
+    within a few seconds; the running job's run is kept, cancelled, with its log."""
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    import httpx2
+
+    def free_port():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    api_port, port = free_port(), free_port()
+    root = Path(__file__).resolve().parents[1]
+    server = subprocess.Popen([sys.executable, "-m", "shev_dash", "serve", "--data-dir", str(tmp_path / "d"),
+                               "--port", str(port), "--api-port", str(api_port), "--token", TOKEN, "--rt-priority", "0"],
+                              cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    base = f"http://127.0.0.1:{api_port}"
+    client = httpx2.Client(base_url=base, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
+    try:
+        assert wait_until(lambda: _healthy(client), timeout=60)
+        ids = [client.post("/api/batch", json={"repeat": 20, "strategy": "thermostat"}).json()["id"] for _ in range(2)]
+        assert wait_until(lambda: client.get(f"/api/batch/{ids[0]}").json()["progress"] > 0.0, timeout=60)
+        started = time.monotonic()
+        server.send_signal(signal.SIGTERM)
+        server.wait(timeout=30)
+        assert time.monotonic() - started < 10.0
+    finally:
+        client.close()
+        if server.poll() is None:
+            server.kill()
+        output = server.stdout.read()
+        server.stdout.close()
+    store = RunStore(tmp_path / "d")
+    batch_runs = [r for r in store.list() if r["kind"] == "batch"]
+    assert len(batch_runs) == 1 and batch_runs[0]["status"] == "cancelled", (batch_runs, output)
+    from shev_dash.export import read_journal
+    assert read_journal(store.journal(batch_runs[0]["id"])).num_rows > 100
+    assert "token  " + TOKEN in output and f"?token={TOKEN}" in output
+    assert not (tmp_path / "d" / "token").exists()  # removed on the way out
+
+
+def _healthy(client) -> bool:
+    import httpx2
+    try:
+        return client.get("/api/health").status_code == 200
+    except httpx2.TransportError:
+        return False
