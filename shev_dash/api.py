@@ -31,6 +31,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import Body, FastAPI, HTTPException, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema, create_model
@@ -173,6 +174,8 @@ class ReaderPool:
 def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary | None = None,
                dashboard_url: str | None = None, jobs: BatchJobs | None = None) -> FastAPI:
     library = library or CycleLibrary(store.root / "cycles")
+    if runner.cycles is None:
+        runner.cycles = library  # the names a client starts a run with are this library's
     readers = ReaderPool()
     jobs = jobs or BatchJobs(store, library.path)
     traces: OrderedDict[tuple, bytes] = OrderedDict()
@@ -185,7 +188,8 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         jobs.shutdown()
         readers.shutdown()
 
-    app = FastAPI(title="shev-dash", version=__version__, lifespan=lifespan,
+    # FastAPI's /docs loads Swagger UI from a CDN (a blank page offline); ours is vendored
+    app = FastAPI(title="shev-dash", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Real-time series-hybrid simulation: run control, live state, run history, batch jobs. "
                               "Every request that changes something needs the session token printed by `shev-dash serve` "
                               "(header `Authorization: Bearer <token>`).")
@@ -392,8 +396,10 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             overrides["controller.strategy"] = req.strategy
         base.with_overrides(overrides)  # every name and value checked now, not in the worker
         try:
-            return jobs.submit({"cycle": req.cycle, "strategy": req.strategy, "soc0": req.soc0, "dt_s": req.dt_s,
-                                "repeat": req.repeat, "overrides": [f"{k}={json.dumps(v)}" for k, v in req.overrides.items()]})
+            return jobs.submit({"cycle": req.cycle, "strategy": overrides.get("controller.strategy", base.controller.strategy),
+                                "soc0": req.soc0, "dt_s": req.dt_s, "repeat": req.repeat,
+                                "overrides": [f"{k}={json.dumps(v)}" for k, v in overrides.items()],
+                                "vehicle": {"params": base.to_dict(), "base_dir": base.base_dir}})
         except QueueFull as exc:
             return field_error(429, "batch", str(exc))
 
@@ -401,25 +407,33 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
     def batch_jobs() -> list[dict]:
         return [_finite(j) for j in jobs.list()]
 
-    @app.get("/api/batch/{job_id}")
-    def batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
+    def job_or_404(action, job_id: str) -> dict:
         try:
-            return _finite(jobs.get(job_id))
+            return _finite(action(job_id))
         except KeyError:
             raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
 
+    @app.get("/api/batch/{job_id}")
+    def batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
+        return job_or_404(jobs.get, job_id)
+
     @app.delete("/api/batch/{job_id}")
     def cancel_batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
-        try:
-            return _finite(jobs.cancel(job_id))
-        except KeyError:
-            raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
+        return job_or_404(jobs.cancel, job_id)
 
     # ----- pages -------------------------------------------------------------------------------------
 
     @app.get("/", include_in_schema=False)
     def index():
         return RedirectResponse("/web/index.html")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs():
+        """The API docs from files shipped with the package (web/vendor/swagger-ui)."""
+        vendor = "/web/vendor/swagger-ui"
+        return get_swagger_ui_html(openapi_url=app.openapi_url, title="shev-dash API",
+                                   swagger_js_url=f"{vendor}/swagger-ui-bundle.js", swagger_css_url=f"{vendor}/swagger-ui.css",
+                                   swagger_favicon_url=f"{vendor}/favicon-32x32.png")
 
     @app.get("/api/dashboard", include_in_schema=False)
     def dashboard() -> dict:

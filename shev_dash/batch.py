@@ -113,10 +113,15 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
 
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
                 vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-                strategies: Iterable[str] | None = None) -> list[dict]:
-    """Every strategy on the same cycle with the PI driver: one summary each."""
+                strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
+    """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
+    the share of the whole comparison done."""
     from sim_core.strategies import NAMES
     base = prepare_params(vehicle, overrides)
-    return [run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0,
-                      params=base.with_overrides({"controller.strategy": name}))
-            for name in (strategies or NAMES)]
+    names = tuple(strategies or NAMES)
+    rows = []
+    for k, name in enumerate(names):
+        share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))
+        rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share,
+                              params=base.with_overrides({"controller.strategy": name})))
+    return rows

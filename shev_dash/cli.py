@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import signal
 import sys
+import time
 
 from sim_core.errors import InputError
 from sim_core.simulator import ModelError
@@ -123,10 +125,37 @@ def cmd_serve(a) -> int:
                  rt_priority=a.rt_priority, token=a.token)
 
 
+@contextlib.contextmanager
+def progress_bar(total_sim_s: float, label: str, stream=None, force: bool = False):
+    """A progress bar on a terminal (simulated time, real-time factor, time left); yields a
+    function taking the share done (0..1), or None when `stream` is not a terminal."""
+    stream = stream or sys.stderr
+    if not (force or stream.isatty()):
+        yield None
+        return
+    from tqdm import tqdm
+    started = time.perf_counter()
+    fmt = "{desc} {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s simulated [{elapsed}<{remaining}{postfix}]"
+    with tqdm(total=total_sim_s, desc=label, file=stream, bar_format=fmt, dynamic_ncols=True, leave=False) as bar:
+        def update(fraction: float) -> None:
+            bar.n = min(total_sim_s, fraction * total_sim_s)
+            wall = time.perf_counter() - started
+            bar.set_postfix_str(f"{bar.n / wall:.0f}x real time" if wall > 0 else "", refresh=False)
+            bar.refresh()
+        yield update
+
+
+def _drive_seconds(a) -> float:
+    from sim_core.cycles import load_cycle
+    return load_cycle(a.cycle).duration_s * a.repeat
+
+
 def cmd_run(a) -> int:
     from .batch import run_batch
-    summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
-                        vehicle=a.vehicle, overrides=a.overrides, log_path=a.log, raster_s=a.raster)
+    with progress_bar(_drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
+        summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
+                            vehicle=a.vehicle, overrides=a.overrides, log_path=a.log, raster_s=a.raster,
+                            progress=progress)
     if a.json:
         print(json.dumps(summary))
     else:
@@ -155,8 +184,12 @@ def format_compare(rows: list[dict]) -> str:
 
 
 def cmd_compare(a) -> int:
+    from sim_core.strategies import NAMES
     from .batch import run_compare
-    rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle, overrides=a.overrides)
+    with progress_bar(_drive_seconds(a) * len(NAMES), f"{a.cycle}, {len(NAMES)} strategies") if not a.json \
+            else contextlib.nullcontext() as progress:
+        rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,
+                           overrides=a.overrides, strategies=NAMES, progress=progress)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 

@@ -51,10 +51,14 @@ def _worker(conn, spec: dict) -> None:
                 cancelled[0] = True
         return cancelled[0]
 
+    box: dict = {}
     try:
-        summary = run_batch(spec["cycle_path"], strategy=spec["strategy"], dt_s=spec["dt_s"], repeat=spec["repeat"],
-                            soc0=spec["soc0"], overrides=spec["overrides"], journal_path=spec["journal"],
-                            progress=progress, should_stop=should_stop, summary_out=(box := {}))
+        from sim_core.params import params_from_dict, parse_override
+        vehicle = params_from_dict(spec["vehicle"]["params"], base_dir=spec["vehicle"]["base_dir"])
+        params = vehicle.with_overrides(dict(parse_override(text) for text in spec["overrides"]))
+        summary = run_batch(spec["cycle_path"], params=params, dt_s=spec["dt_s"], repeat=spec["repeat"],
+                            soc0=spec["soc0"], journal_path=spec["journal"], progress=progress,
+                            should_stop=should_stop, summary_out=box)
         conn.send(("done", summary))
     except Cancelled as exc:
         conn.send(("cancelled", box.get("summary"), str(exc)))
@@ -79,8 +83,9 @@ class Job:
         self._cancel = False
 
     def view(self) -> dict:
+        request = {k: v for k, v in self.request.items() if k != "vehicle"}  # the whole parameter set: see the run
         return {"id": self.id, "status": self.status, "progress": round(self.progress, 4), "run_id": self.run_id,
-                "error": self.error, "request": self.request, "summary": self.summary}
+                "error": self.error, "request": request, "summary": self.summary}
 
 
 class BatchJobs:
@@ -187,7 +192,7 @@ class BatchJobs:
     def _launch(self, job: Job) -> None:
         req = job.request
         try:
-            job.run_id = self.store.new_run(req["cycle"], req["strategy"] or "(vehicle file)", "pi", kind="batch")
+            job.run_id = self.store.new_run(req["cycle"], req["strategy"], "pi", kind="batch")
             parent, child = self._context.Pipe()
             spec = dict(req, cycle_path=str(self.cycle_path(req["cycle"])), journal=str(self.store.journal(job.run_id)))
             job._process = self._context.Process(target=_worker, args=(child, spec), name=f"shev-batch-{job.id}", daemon=True)
@@ -236,4 +241,5 @@ class BatchJobs:
             if job in self._running:
                 self._running.remove(job)
             job._conn.close()
+        job._process.join(5.0)  # it exits once it has answered: reap it
         self._wake.set()

@@ -40,7 +40,6 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
-from sim_core.blocks.engine import RPM_PER_RADPS
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.history import History, Signal
@@ -48,6 +47,7 @@ from sim_core.params import Params, field_of, load_params
 from sim_core.simulator import DRIVER_MODES, Simulator
 from sim_core.strategies import NAMES as STRATEGY_NAMES
 from sim_core.summary import run_summary
+from sim_core.units import KMH_PER_MPS, RPM_PER_RADPS
 
 from .logwriter import LogWriter
 from .store import RunStore
@@ -575,7 +575,7 @@ class RealtimeRunner:
             "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
             "sim_time_s": sim.time_s, "steps": sim.step_count, "frame_ms": self.frame_s * 1000.0,
             "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
-            "vehicle_speed_kmh": v.speed_mps * 3.6, "cycle_speed_kmh": sim.cycle_speed_mps * 3.6,
+            "vehicle_speed_kmh": v.speed_mps * KMH_PER_MPS, "cycle_speed_kmh": sim.cycle_speed_mps * KMH_PER_MPS,
             "accelerator": sim.pedals.accel_pedal, "brake": sim.pedals.brake_pedal,
             "soc": sim.battery.soc, "mode": sim.cmd.mode, "engine_state": sim.engine.state,
             "engine_reason": sim.controller.engine_reason,
@@ -630,7 +630,7 @@ class RealtimeRunner:
         if sim.cycle is None:
             return [math.nan] * len(offsets_s)
         now, end = sim.time_s, sim.cycle.duration_s
-        return [sim.speed_ref(now + dx) * 3.6 if 0.0 <= now + dx <= end else math.nan for dx in offsets_s]
+        return [sim.speed_ref(now + dx) * KMH_PER_MPS if 0.0 <= now + dx <= end else math.nan for dx in offsets_s]
 
 
 def _discard(block) -> None:

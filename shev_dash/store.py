@@ -17,6 +17,7 @@ import shutil
 import sqlite3
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from sim_core.errors import InputError
@@ -32,6 +33,7 @@ COLUMNS = ("id", "started_at", "ended_at", "status", "reason", "kind", "cycle", 
            "fuel_g", "fuel_l_per_100km", "fuel_corrected_l_per_100km", "distance_km", "soc_initial", "soc_final",
            "soc_min", "soc_max")
 ACTIVE = ("queued", "running", "paused")
+RECENT_EVENTS = 1000
 
 
 class DataDirError(InputError):
@@ -151,16 +153,23 @@ class RunStore:
         with contextlib.suppress(FileNotFoundError, json.JSONDecodeError):
             data = json.loads((folder / SIDECAR).read_text())
             out.update(summary=data.get("summary"), params=data.get("params"))
-        out["events"] = self.events(run_id)
+        out["events"], out["event_count"] = self.events(run_id)
         return out
 
-    def events(self, run_id: str) -> list[dict]:
+    def events(self, run_id: str, last: int = RECENT_EVENTS) -> tuple[list[dict], int]:
+        """The last `last` events of a run and how many it has (a day of manual driving logs
+        a hundred pedal events a second)."""
+        kept: deque = deque(maxlen=last)
+        count = 0
+        with contextlib.suppress(FileNotFoundError), open(self.folder(run_id) / EVENTS) as f:
+            for line in f:
+                count += 1
+                kept.append(line)
         events = []
-        with contextlib.suppress(FileNotFoundError):
-            for line in (self.folder(run_id) / EVENTS).read_text().splitlines():
-                with contextlib.suppress(json.JSONDecodeError):  # a line cut short by a crash
-                    events.append(json.loads(line))
-        return events
+        for line in kept:
+            with contextlib.suppress(json.JSONDecodeError):  # a line cut short by a crash
+                events.append(json.loads(line))
+        return events, count
 
     def export_file(self, run_id: str, fmt: str, convert) -> Path:
         """The run's log in `fmt`, built by `convert(journal, fmt, target)` from the journal as

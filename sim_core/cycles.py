@@ -16,8 +16,8 @@ from pathlib import Path
 
 from .errors import CycleError
 from .maps import Table1D
+from .units import KMH_PER_MPS
 
-KMH_PER_MPS = 3.6
 REQUIRED_COLUMNS = ("time_s", "speed_kmh")
 OPTIONAL_COLUMNS = ("grade_pct",)
 MAX_SPEED_KMH = 400.0

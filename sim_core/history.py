@@ -12,8 +12,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from .blocks.engine import RPM_PER_RADPS
 from .errors import ParameterError
+from .units import KMH_PER_MPS, RPM_PER_RADPS
 
 MODES = ("electric", "hybrid", "braking")
 ENGINE_STATES = ("off", "cranking", "idle", "on")
@@ -35,8 +35,8 @@ def _regen_force_n(s) -> float:
 
 SIGNALS: tuple[Signal, ...] = (
     Signal("time_s", "s", "simulation time", lambda s: s.time_s),
-    Signal("cycle_speed_kmh", "km/h", "requested (cycle) speed", lambda s: s.cycle_speed_mps * 3.6),
-    Signal("vehicle_speed_kmh", "km/h", "vehicle speed", lambda s: s.vehicle.speed_mps * 3.6),
+    Signal("cycle_speed_kmh", "km/h", "requested (cycle) speed", lambda s: s.cycle_speed_mps * KMH_PER_MPS),
+    Signal("vehicle_speed_kmh", "km/h", "vehicle speed", lambda s: s.vehicle.speed_mps * KMH_PER_MPS),
     Signal("acceleration_mps2", "m/s^2", "vehicle acceleration", lambda s: s.vehicle.accel_mps2),
     Signal("distance_km", "km", "distance driven", lambda s: s.vehicle.distance_m / 1000.0),
     Signal("grade_pct", "%", "road grade (cycle plus offset)", lambda s: s.grade_pct + s.vehicle.p.grade_offset_pct),

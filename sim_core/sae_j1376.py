@@ -21,9 +21,8 @@ import math
 from typing import Callable
 
 from .cycles import Cycle
+from .units import KMH_PER_MPH, MPS_PER_MPH
 
-MPH_TO_MPS = 0.44704
-KMH_PER_MPH = 1.609344
 ACCEL_START_MPHPS = 2.4
 ACCEL_END_MPHPS = 0.64
 BRAKE_MPHPS = 4.45   # about 2.0 m/s^2
@@ -53,9 +52,9 @@ def cruise_for_distance_s(v_cruise_mph: float, v_ref_mph: float, distance_m: flo
     a0, a1 = ACCEL_START_MPHPS, ACCEL_END_MPHPS
     c = (a0 - a1) / v_ref_mph
     t_acc = math.log(a0 / (a0 - c * v_cruise_mph)) / c
-    acc_m = (a0 / c) * (t_acc - (1.0 - math.exp(-c * t_acc)) / c) * MPH_TO_MPS
-    brake_m = 0.5 * v_cruise_mph * MPH_TO_MPS * v_cruise_mph / BRAKE_MPHPS
-    return (distance_m - acc_m - brake_m) / (v_cruise_mph * MPH_TO_MPS)
+    acc_m = (a0 / c) * (t_acc - (1.0 - math.exp(-c * t_acc)) / c) * MPS_PER_MPH
+    brake_m = 0.5 * v_cruise_mph * MPS_PER_MPH * v_cruise_mph / BRAKE_MPHPS
+    return (distance_m - acc_m - brake_m) / (v_cruise_mph * MPS_PER_MPH)
 
 
 def build_phase(name: str, lead_s: float, trips: int, period_s: float, v_cruise_mph: float,

@@ -27,15 +27,15 @@ from .blocks.engine import CRANKING, IDLE, OFF, ON, Engine
 from .blocks.generator import GeneratorShaft
 from .blocks.motor import Motor
 from .blocks.vehicle import VehicleBody
-from .cycles import KMH_PER_MPS, Cycle
+from .cycles import Cycle
 from .errors import ParameterError
 from .history import History
 from .operating_line import OperatingLine
 from .params import Params, field_of
 from .signals import DriverOutput, PlantMeasurement
+from .units import KMH_PER_MPS
 from .strategies import STRATEGY_SECTIONS, build_strategy
 
-J_PER_KWH = 3.6e6
 DRIVER_MODES = ("pi", "manual", "assist")
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 
-from .simulator import J_PER_KWH, Simulator
+from .simulator import Simulator
+from .units import J_PER_KWH
 
 
 def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None) -> dict:

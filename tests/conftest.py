@@ -1,3 +1,4 @@
+import os
 from pathlib import Path
 
 import pytest
@@ -8,6 +9,8 @@ REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
     if not REFERENCE.is_dir():
+        if os.environ.get("CI"):  # CI has ../shared beside the clone: a missing reference is a fault there
+            pytest.fail(f"reference data not found at {REFERENCE}; CI must compare against it")
         pytest.skip(f"reference data not present at {REFERENCE} (only on the development machines)")
     return REFERENCE
 

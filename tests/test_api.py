@@ -406,3 +406,63 @@ def _healthy(client) -> bool:
         return client.get("/api/health").status_code == 200
     except httpx2.TransportError:
         return False
+
+
+def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
+    """While a run records, four clients download its log again and again in every format:
+    each answer is a whole file of the length it declares, readable as what it says."""
+    import io
+    import threading
+    import time
+    import pyarrow.parquet as pq
+    client, runner, _ = service
+    run_id = client.post("/api/run", json={"cycle": "arterial", "time_scale": 10}).json()["run_id"]
+    assert wait_until(lambda: client.get("/api/state").json()["sim_time_s"] > 5.0)
+    problems, answers = [], []
+    deadline = time.monotonic() + 4.0
+
+    def downloader(fmt):
+        while time.monotonic() < deadline:
+            r = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
+            if r.status_code != 200 or int(r.headers["content-length"]) != len(r.content):
+                problems.append((fmt, r.status_code))
+                continue
+            if fmt == "parquet":
+                rows = pq.read_table(io.BytesIO(r.content)).num_rows
+            elif fmt == "csv":
+                rows = r.content.count(b"\n") - 1
+            else:
+                rows = None
+                if not r.content.startswith(b"MDF     "):
+                    problems.append((fmt, "not MDF"))
+            answers.append((fmt, rows))
+
+    threads = [threading.Thread(target=downloader, args=(fmt,)) for fmt in ("csv", "parquet", "mf4", "csv")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not problems and len(answers) >= 8, problems
+    assert all(rows % 100 == 0 for fmt, rows in answers if rows is not None)  # whole one-second blocks
+    # run.json is replaced whole every 5 s: never read half-written
+    assert wait_until(lambda: client.get(f"/api/runs/{run_id}").json().get("summary") is not None, timeout=10)
+    summary = client.get(f"/api/runs/{run_id}").json()
+    assert summary["status"] == "running" and summary["summary"]["sim_time_s"] > 0
+
+
+def test_batch_jobs_drive_the_served_vehicle(tmp_path):
+    """`serve --vehicle my_car.toml`: a batch job runs that car, not the default one."""
+    from sim_core.params import load_params
+    store = RunStore(tmp_path / "d")
+    library = CycleLibrary(store.root / "cycles")
+    heavy = load_params().with_overrides({"vehicle.mass_kg": 1800.0})
+    runner = RealtimeRunner(params=heavy, store=store, cycles=library)
+    app = create_app(runner, store, AccessPolicy(TOKEN), library=library)
+    with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+        r = client.post("/api/batch", json={"dt_s": 0.005, "strategy": "thermostat", "overrides": {"vehicle.drag_coefficient": 0.3}})
+        job = wait_for_job(client, r.json()["id"])
+        assert job["status"] == "done", job
+        assert job["summary"]["params"]["vehicle"]["mass_kg"] == 1800.0
+        assert job["summary"]["params"]["vehicle"]["drag_coefficient"] == 0.3
+        assert job["request"]["strategy"] == "thermostat" and "vehicle" not in job["request"]
+    runner.stop()

@@ -70,9 +70,21 @@ def test_ocv_rises_with_soc_and_resistance_with_cold():
     assert cold.discharge_limit_w < warm.discharge_limit_w
 
 
-def test_charge_and_discharge_resistance_differ():
+def test_charge_and_discharge_resistance_by_hand_and_used_by_direction():
+    """At SOC 0.7 and 25 C, from the documented per-module values (vehicle file), by hand:
+    R_dis = 25 (0.0118 + 0.030 e^(-0.7/0.25)) = 25 x 0.013624 = 0.3406 ohm,
+    R_chg = 25 (0.026 + 0.021 e^(-0.3/0.07)) = 25 x 0.026289 = 0.6572 ohm: charging a
+    lead-acid pack meets about twice the resistance. A step in each direction must use its
+    own: V = Voc - R I, so the charging voltage rise is R_chg |I|, the discharging sag R_dis I."""
     bat = Battery(BatteryParams(), 0.7)
-    assert bat.r_charge_ohm != bat.r_discharge_ohm
+    assert bat.r_discharge_ohm == pytest.approx(0.3406, abs=2e-4)
+    assert bat.r_charge_ohm == pytest.approx(0.6572, abs=2e-4)
+    ocv = bat.ocv_v
+    bat.step(10000.0, 1e-6)
+    assert ocv - bat.voltage_v == pytest.approx(0.3406 * bat.current_a, rel=1e-3) and bat.current_a > 0
+    bat = Battery(BatteryParams(), 0.7)
+    bat.step(-10000.0, 1e-6)
+    assert bat.voltage_v - ocv == pytest.approx(0.6572 * -bat.current_a, rel=1e-3) and bat.current_a < 0
 
 
 @pytest.mark.parametrize("soc", [-0.1, 1.5, float("nan"), "0.5"])

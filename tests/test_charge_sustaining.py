@@ -34,7 +34,7 @@ def test_fuzzy_holds_soc_near_target_over_ten_arterials(fuzzy_ten):
     sim, ends = fuzzy_ten
     assert 0.65 <= sim.stats.soc_min and sim.stats.soc_max <= 0.75
     assert abs(ends[-1] - 0.7) <= 0.02
-    assert sim.engine.fuel_g > 0 and sim.energy_ledger()["residual"] < 1e-6 * sim.engine.fuel_j
+    assert sim.engine.fuel_g > 0 and abs(sim.energy_ledger()["residual"]) < 1e-11 * sim.engine.fuel_j
 
 
 def test_fuzzy_apu_follows_demand(fuzzy_ten):

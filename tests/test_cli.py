@@ -105,3 +105,21 @@ def test_options_alone_mean_serve(monkeypatch):
     assert seen["rt_priority"] == 10
     seen.clear()
     assert main([]) == 0 and seen["port"] == 8080
+
+
+def test_progress_only_on_a_terminal():
+    """A bar with simulated time, real-time factor and time left on a terminal; nothing at all
+    when the output is not one (pipes, --json, the tests' captured streams)."""
+    import io
+    from shev_dash.cli import progress_bar
+    quiet = io.StringIO()
+    with progress_bar(291.0, "arterial", stream=quiet) as update:
+        assert update is None
+    assert quiet.getvalue() == ""
+    shown = io.StringIO()
+    with progress_bar(291.0, "arterial", stream=shown, force=True) as update:
+        import time
+        time.sleep(0.05)
+        update(0.5)
+    text = shown.getvalue()
+    assert "arterial" in text and "146/291 s simulated" in text and "x real time" in text and "<" in text

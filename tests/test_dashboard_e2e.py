@@ -53,7 +53,7 @@ def service(tmp_path_factory):
     thread.start()
     while not server.started:
         time.sleep(0.05)
-    yield runner, dash
+    yield runner, dash, f"http://127.0.0.1:{api_port}"
     runner.stop("test over")
     server.should_exit = True
     thread.join(5)
@@ -89,7 +89,7 @@ def choose(page, label: str, option: str) -> None:
 
 
 def test_drive_by_hand_and_download_log(service, tmp_path):
-    runner, dash = service
+    runner, dash, _ = service
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         watcher = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
@@ -133,4 +133,33 @@ def test_drive_by_hand_and_download_log(service, tmp_path):
         header = saved.read_text().splitlines()[0]
         assert header.startswith("time_s [s],cycle_speed_kmh [km/h],vehicle_speed_kmh [km/h]")
         assert len(saved.read_text().splitlines()) > 100
+        browser.close()
+
+
+def test_api_docs_render_with_the_outside_network_blocked(service):
+    """Lab machines are often offline: /docs must load nothing from outside (FastAPI's default
+    page takes Swagger UI from a CDN and stays blank there)."""
+    from urllib.parse import urlsplit
+    _, _, api_url = service
+    outside = []
+
+    def only_loopback(route):
+        host = urlsplit(route.request.url).hostname
+        if host in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        context = browser.new_context()
+        context.route("**/*", only_loopback)
+        page = context.new_page()
+        page.goto(f"{api_url}/docs")
+        title = page.locator(".swagger-ui .info .title")
+        title.wait_for(timeout=30000)
+        assert "shev-dash" in title.inner_text()
+        page.get_by_text("/api/pedals").first.wait_for(timeout=10000)  # the operations are listed
+        assert outside == []
         browser.close()

@@ -12,7 +12,7 @@ def test_energy_balance_on_arterial(arterial_run):
     assert e["fuel"] > 1e6  # the engine ran
     assert e["regen"] > 0 and e["friction_brake"] > 0 and e["aero"] > 0 and e["rolling"] > 0
     summary = run_summary(arterial_run, "thermostat")
-    assert summary["energy_balance_error_pct"] < 0.5
+    assert summary["energy_balance_error_pct"] < 1e-9  # the README's figure: the books close to rounding
     # every loss is a loss, and the battery's books agree with its state of charge
     for key in ("engine_loss", "generator_loss", "motor_loss", "gear_loss", "battery_loss", "shaft_damping"):
         assert e[key] > 0, key

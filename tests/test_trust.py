@@ -172,21 +172,29 @@ def test_delete_waits_for_a_conversion_under_way(store):
         store.get(run_id)
 
 
-@pytest.mark.parametrize("suffix", [".csv", ".mf4"])
-def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
-    """A user pressing Ctrl-C twice, 0.1 s apart: the second signal lands during the final
-    write and is deferred; the log and its sidecar exist and agree, and the CLI says so."""
-    log = tmp_path / f"run{suffix}"
-    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", "--strategy", "thermostat",
-                              "--log", str(log)], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+def interrupted_twice(tmp_path, log: Path, signum: int, extra: list[str] = ()) -> str:
+    """Run `shev-dash run --repeat 3 --log LOG`, and once its journal holds a few seconds of
+    rows send `signum` twice, 0.1 s apart (a user pressing Ctrl-C twice); returns stderr."""
+    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", *extra, "--log", str(log)],
+                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
     assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
                       next(tmp_path.glob(".*.arrows")).stat().st_size > 3_000_000, timeout=60)
-    child.send_signal(signal.SIGINT)
+    child.send_signal(signum)
     time.sleep(0.1)
-    child.send_signal(signal.SIGINT)
+    child.send_signal(signum)
     _, err = child.communicate(timeout=60)
     assert child.returncode == 130, err
     assert f"log so far written to {log}" in err
+    assert not list(tmp_path.glob(".*")), list(tmp_path.glob(".*"))  # journal and temporaries gone
+    return err
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".mf4"])
+def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
+    """The second signal lands during the final write and is deferred (or after it, and is
+    ignored): the log and its sidecar exist and agree, and the CLI says so."""
+    log = tmp_path / f"run{suffix}"
+    interrupted_twice(tmp_path, log, signal.SIGINT, ["--strategy", "thermostat"])
     side = json.loads(Path(f"{log}.json").read_text())
     assert side["summary"]["interrupted"] and side["samples"] > 5000
     if suffix == ".csv":
@@ -194,20 +202,11 @@ def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
     else:
         from asammdf import MDF
         assert len(MDF(str(log)).get("soc").samples) == side["samples"]
-    assert not list(tmp_path.glob(".*")), list(tmp_path.glob(".*"))  # journal and temporaries gone
 
 
 def test_sigterm_twice_is_the_same(tmp_path):
     log = tmp_path / "run.parquet"
-    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", "--log", str(log)],
-                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
-                      next(tmp_path.glob(".*.arrows")).stat().st_size > 2_000_000, timeout=60)
-    child.send_signal(signal.SIGTERM)
-    time.sleep(0.1)
-    child.send_signal(signal.SIGTERM)
-    _, err = child.communicate(timeout=60)
-    assert child.returncode == 130 and "written to" in err, err
+    interrupted_twice(tmp_path, log, signal.SIGTERM)
     import pyarrow.parquet as pq
     assert pq.read_table(log).num_rows == json.loads(Path(f"{log}.json").read_text())["samples"]
 

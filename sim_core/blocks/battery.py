@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from ..errors import ParameterError
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
+from ..units import KELVIN_AT_0C
 
-KELVIN = 273.15
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ MAP_TEMPERATURES_C = (-20.0, 0.0, 25.0, 45.0)
 
 def arrhenius_factor(p: BatteryParams, temperature_c: float) -> float:
     """exp(B (1/T - 1/T_ref)), T_ref = 25 C: resistance grows as the pack gets colder."""
-    return math.exp(p.resistance_activation_k * (1.0 / (temperature_c + KELVIN) - 1.0 / (25.0 + KELVIN)))
+    return math.exp(p.resistance_activation_k * (1.0 / (temperature_c + KELVIN_AT_0C) - 1.0 / (25.0 + KELVIN_AT_0C)))
 
 
 def module_maps(p: BatteryParams) -> dict:

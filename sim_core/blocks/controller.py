@@ -34,6 +34,7 @@ from ..maps import Table1D
 from ..operating_line import OperatingLine
 from ..paramspec import require_increasing, require_same_length, spec
 from ..signals import ControlCommand, DriverOutput, PlantMeasurement
+from ..units import KMH_PER_MPS
 from ..strategies import NAMES
 from ..strategies.base import Strategy, StrategyInputs
 from .motor import Motor
@@ -94,7 +95,7 @@ class VehicleController:
         self.p = p
         self.vehicle = vehicle
         self.accessory_power_w = vehicle.accessory_power_w
-        self.regen_share = Table1D([v / 3.6 for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
+        self.regen_share = Table1D([v / KMH_PER_MPS for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
 
     def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
         p, cmd = self.p, self.cmd

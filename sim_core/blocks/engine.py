@@ -25,8 +25,7 @@ from dataclasses import dataclass
 from ..errors import ParameterError
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
-
-RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
+from ..units import RPM_PER_RADPS
 
 OFF, CRANKING, IDLE, ON = "off", "cranking", "idle", "on"
 
