@@ -190,14 +190,15 @@ def use_normal_scheduling() -> None:
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
-                 rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None):
+                 rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep):
         """`rt_priority`: the SCHED_FIFO priority of the paced simulation thread (1-99), 0 for
-        normal scheduling."""
+        normal scheduling. `clock` and `sleep` pace the run (the wall clock; a test gives its own)."""
         if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
             raise InputError("rt_priority", f"must be a whole number in [0, 99], got {rt_priority!r}")
         self.base_params = params or load_params(vehicle)
         self.store = store
         self.cycles = cycles  # resolves the names a run is started with (None: load_cycle)
+        self._clock, self._sleep = clock, sleep
         self.rt_priority = rt_priority
         self.log: LogWriter | None = None
         self.frame_s = frame_s
@@ -403,7 +404,7 @@ class RealtimeRunner:
     # ----- the simulation thread --------------------------------------------------------------
 
     def _anchor(self) -> None:
-        self._wall0 = time.perf_counter()
+        self._wall0 = self._clock()
         self._sim0 = self.sim.time_s
 
     def _run(self) -> None:
@@ -427,7 +428,7 @@ class RealtimeRunner:
     def _paced_loop(self) -> None:
         sim, metrics, dt, frame = self.sim, self.metrics, self.sim.dt_s, self.frame_s
         ring, window = metrics.turnaround_s, TURNAROUND_WINDOW
-        clock = time.perf_counter
+        clock = self._clock
         self._anchor()
         due = clock()  # when the present frame should start
         next_frame = due + frame
@@ -516,7 +517,7 @@ class RealtimeRunner:
                     continue
                 delay = next_frame - clock()
                 if delay > 0:
-                    time.sleep(delay)
+                    self._sleep(delay)
                     busy_since = None
                 else:
                     metrics.late_wakeups += 1

@@ -18,17 +18,61 @@ def store(tmp_path):
     return RunStore(tmp_path / "data")
 
 
-def test_paced_run_keeps_to_the_wall_clock(store):
-    r = RealtimeRunner(store=store)
-    r.start(cycle="arterial", driver="pi", time_scale=2.0)
-    t0 = time.perf_counter()
-    assert wait_until(lambda: r.snapshot()["sim_time_s"] >= 3.0)
-    elapsed = time.perf_counter() - t0
+class FakeClock:
+    """Wall time that passes only when the paced thread sleeps: the pacing is judged on it,
+    whatever this machine's speed."""
+
+    def __init__(self):
+        self.now = 1000.0
+        self.slept = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+        self.slept += seconds
+        time.sleep(0.0002)  # let the test's thread run
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0, 5.0])
+def test_paced_run_keeps_to_the_clock(store, scale):
+    clock = FakeClock()
+    r = RealtimeRunner(store=store, clock=clock, sleep=clock.sleep, rt_priority=0)
+    r.start(cycle="arterial", driver="pi", time_scale=scale)
+    assert wait_until(lambda: clock.slept >= 3.0)
     r.stop()
-    assert 1.0 < elapsed < 3.0  # 3 s of simulation at 2x takes about 1.5 s
+    sim_s, wall_s = r.sim.time_s, clock.now - 1000.0
+    # simulated time = time scale x wall time, behind by at most the frame the thread slept
+    # through before it saw the stop, plus the part of a plant step a frame leaves (steps are whole)
+    assert 0.0 <= scale * wall_s - sim_s <= scale * r.frame_s + r.sim.dt_s + 1e-6
     m = r.metrics.summary()
-    assert m["dropped_steps"] == 0 and m["frames"] > 50 and m["turnaround_us"]["p50"] > 0
+    assert m["dropped_steps"] == 0 and m["overruns"] == 0 and m["frames"] >= 300
+    assert abs(m["drift_max_ms"]) <= scale * r.frame_s * 1000.0
     assert r.status == "stopped"
+
+
+def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
+    """A wake-up 50 ms late is caught up in the next frame; one later than the 250 ms lag
+    limit drops the steps beyond it, and says how many."""
+    clock = FakeClock()
+    stalls = iter([0.05, 0.6])
+
+    def sleep(seconds):
+        if clock.slept > 1.0 and clock.slept < 1.2:
+            clock.now += next(stalls, 0.0)
+        elif clock.slept > 2.0 and clock.slept < 2.2:
+            clock.now += next(stalls, 0.0)
+        clock.sleep(seconds)
+
+    r = RealtimeRunner(store=store, clock=clock, sleep=sleep, rt_priority=0)
+    r.start(cycle="arterial", driver="pi", time_scale=1.0)
+    assert wait_until(lambda: clock.slept >= 3.0)
+    r.stop()
+    m = r.metrics.summary()
+    assert m["dropped_steps"] == pytest.approx(350, abs=10)  # 0.6 s late, 0.25 s caught up: 0.35 s of 1 ms steps
+    behind = (clock.now - 1000.0) - m["dropped_steps"] * 0.001 - r.sim.time_s
+    assert 0.0 <= behind <= r.frame_s + r.sim.dt_s + 1e-6  # everything else was caught up
 
 
 def test_manual_driving_from_another_thread(store):
