@@ -2,7 +2,9 @@
 clock in frames, taking pedal and parameter changes while it runs, recording every signal.
 
 Pacing: each frame (default 10 ms) runs the plant steps that bring simulation time up to
-scaled wall time, then sleeps to the next frame. A late wake-up (this kind of host sleeps up
+scaled wall time at the moment those steps will be done (the frame's expected work, a running
+average, is added: at time scale 10 a frame's 2-8 ms of work would otherwise leave the
+simulation 20-80 ms behind each time), then sleeps to the next frame. A late wake-up (this kind of host sleeps up
 to a few ms late) is caught up in the next frame; only if the simulation falls further
 behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
 
@@ -442,6 +444,7 @@ class RealtimeRunner:
             metrics.scheduling = SCHEDULING_OFF
         busy_since = None  # when the frames stopped leaving time to sleep
         scale_seen, demoted = self.time_scale, False  # demoted: too slow for this time scale
+        work_s = 0.0  # running average of a frame's work (wall time), the steps' own lead
         try:
             while not self._stop.is_set():
                 while self._commands:
@@ -467,7 +470,7 @@ class RealtimeRunner:
                 elif self.time_scale == AS_FAST_AS_POSSIBLE:
                     steps = max(1, int(frame / dt))
                 else:
-                    lag_s = self._sim0 + (frame_start - self._wall0) * self.time_scale - sim.time_s
+                    lag_s = self._sim0 + (frame_start + work_s - self._wall0) * self.time_scale - sim.time_s
                     steps = int(lag_s / dt + 1e-9)
                     limit = int(self.max_lag_s / dt)
                     if steps > limit:
@@ -486,6 +489,8 @@ class RealtimeRunner:
                     if sim.finished:
                         break
                 now = clock()
+                if steps:
+                    work_s += 0.1 * ((now - frame_start) - work_s)
                 metrics.frames += 1
                 metrics.frame_turnaround_max_us = worst * 1e6
                 if worst * 1e6 > metrics.turnaround_max_us:

@@ -52,6 +52,29 @@ def test_paced_run_keeps_to_the_clock(store, scale):
     assert r.status == "stopped"
 
 
+def test_the_frames_own_work_is_aimed_for(store):
+    """At time scale 10 a frame's work (here 40 us of clock per step: about 8 ms a frame) is
+    ten times as much simulated time: the steps aim at where the clock will be once they are
+    done, so the drift after a frame stays small instead of -work x scale."""
+
+    class WorkingClock(FakeClock):
+        def __call__(self):
+            self.now += 20e-6  # each reading costs time, as the steps between readings do
+            return self.now
+
+    clock = WorkingClock()
+    r = RealtimeRunner(store=store, clock=clock, sleep=clock.sleep, rt_priority=0)
+    r.start(cycle="arterial", driver="pi", time_scale=10.0)
+    assert wait_until(lambda: clock.now - 1000.0 >= 1.0)
+    r.metrics.take_window()  # past the first frames, while the average learns the work
+    assert wait_until(lambda: clock.now - 1000.0 >= 3.0)
+    window = r.metrics.take_window()
+    r.stop()
+    frame_sim_ms = r.frame_s * 1000.0 * 10.0
+    assert r.metrics.overruns == 0 and r.metrics.dropped_steps == 0
+    assert window["drift_max_ms"] < 0.25 * frame_sim_ms, window  # without the aim: 40.8 ms (0.41 frames)
+
+
 def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
     """A wake-up 50 ms late is caught up in the next frame; one later than the 250 ms lag
     limit drops the steps beyond it, and says how many."""
