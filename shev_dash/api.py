@@ -225,6 +225,9 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             response.headers["set-cookie"] = policy.set_cookie_header()
         return response
 
+    def no_log(run_id: str) -> HTTPException:
+        return HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}])
+
     def run_or_404(run_id: str) -> dict:
         check_run_id(run_id)
         try:
@@ -338,7 +341,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             path = store.export_file(run_id, format, lambda journal, fmt, target: readers.call(export_journal, journal, fmt, target))
             handle = open(path, "rb")
         except (KeyError, FileNotFoundError):
-            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+            raise no_log(run_id) from None
         size = os.fstat(handle.fileno()).st_size
 
         def chunks():
@@ -358,7 +361,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         try:
             size = journal.stat().st_size
         except FileNotFoundError:
-            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+            raise no_log(run_id) from None
         key = (run_id, size, signals, points)
         with traces_lock:
             body = traces.get(key)
@@ -366,7 +369,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             try:
                 body = readers.call(trace_json, journal, signals.split(","), points, run_id)
             except FileNotFoundError:
-                raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}]) from None
+                raise no_log(run_id) from None
             if isinstance(body, tuple):
                 raise InputError(*body)
             with traces_lock:

@@ -22,7 +22,6 @@ from sim_core.errors import InputError
 
 from .store import RunStore
 
-STATUSES = ("queued", "running", "done", "failed", "cancelled")
 WORKER_MEMORY_BYTES = 4 << 30
 KEEP_FINISHED = 200
 PROGRESS_EVERY_S = 0.2
@@ -71,14 +70,13 @@ def _worker(conn, spec: dict) -> None:
 
 
 class Job:
-    __slots__ = ("id", "status", "progress", "run_id", "summary", "error", "request", "submitted_at", "_process",
+    __slots__ = ("id", "status", "progress", "run_id", "summary", "error", "request", "_process",
                  "_conn", "_cancel")
 
     def __init__(self, job_id: str, request: dict):
         self.id, self.request = job_id, request
         self.status, self.progress = "queued", 0.0
         self.run_id = self.summary = self.error = None
-        self.submitted_at = time.time()
         self._process = self._conn = None
         self._cancel = False
 

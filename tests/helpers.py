@@ -1,5 +1,6 @@
 """Small helpers shared by the tests that watch a running simulation."""
 
+import socket
 import time
 
 
@@ -11,3 +12,10 @@ def wait_until(predicate, timeout: float = 20.0, poll_s: float = 0.05) -> bool:
             return True
         time.sleep(poll_s)
     return False
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

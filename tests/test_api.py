@@ -358,17 +358,12 @@ def test_sigterm_with_batch_jobs_queued_exits_in_seconds_with_logs_saved(tmp_pat
     """serve with a running and a queued job: SIGTERM cancels both and the process ends
     within a few seconds; the running job's run is kept, cancelled, with its log."""
     import signal
-    import socket
     import subprocess
     import sys
     import time
     from pathlib import Path
     import httpx2
-
-    def free_port():
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
+    from helpers import free_port
 
     api_port, port = free_port(), free_port()
     root = Path(__file__).resolve().parents[1]

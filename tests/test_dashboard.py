@@ -4,18 +4,13 @@ import socket
 import threading
 
 import pytest
+from helpers import free_port
 
 from shev_dash.dashboard import TUNING, Dashboard
 from shev_dash.realtime import RealtimeRunner
 from shev_dash.security import AccessPolicy
 
 TOKEN = "dashboard-test-token"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

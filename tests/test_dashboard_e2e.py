@@ -6,13 +6,12 @@ Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (inst
 .ci/run); skips and says why where either is missing."""
 
 import re
-import socket
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from helpers import wait_until
+from helpers import free_port, wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
@@ -21,12 +20,6 @@ if not Path(CHROMIUM).exists():
 
 LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
                "--disable-component-update", "--disable-sync"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ downloads; a data directory that cannot be used; names and paths from the networ
 
 import errno
 import json
-import os
 import signal
 import subprocess
 import sys
