@@ -40,7 +40,7 @@ from sim_core.errors import InputError
 from sim_core.params import SECTIONS, refuse_paths
 from sim_core.paramspec import describe
 from sim_core.simulator import DRIVER_MODES
-from sim_core.strategies import NAMES as STRATEGY_NAMES
+from sim_core.strategies import names as strategy_names, registry, strategies
 
 from . import __version__
 from .export import MEDIA_TYPES, export_journal, trace_json
@@ -59,7 +59,23 @@ TRACE_CACHE = 32
 READ_TIMEOUT_S = 300.0
 
 CycleName = Annotated[str, Field(pattern=CYCLE_PATTERN, description="a built-in or uploaded cycle (GET /api/cycles)")]
-StrategyName = Literal[STRATEGY_NAMES]  # type: ignore[valid-type]
+
+
+def _strategy_name(value):
+    if not isinstance(value, str) or value not in strategy_names():
+        raise ValueError(f"must be one of {', '.join(strategy_names())} (GET /api/strategies)")
+    return value
+
+
+class _RegisteredStrategies:
+    """The schema lists the strategies registered when it is generated."""
+
+    def __get_pydantic_json_schema__(self, core_schema, handler):
+        return {"type": "string", "enum": list(strategy_names()), "description": "a registered strategy (GET /api/strategies)"}
+
+
+# checked against the strategy registry when a request arrives (a strategy can be added later)
+StrategyName = Annotated[str, PlainValidator(_strategy_name), _RegisteredStrategies()]
 DriverMode = Literal[DRIVER_MODES]  # type: ignore[valid-type]
 UNION_TAG = re.compile(r"^(constrained-\w+|literal\[.*\]|function-\w+.*|float|int|bool|str|list\[.*\]|none)$")
 
@@ -137,8 +153,6 @@ def live_params_model() -> type[BaseModel]:
             fields[f"{section}__{f.name}"] = (annotation | None, Field(None, alias=key, description=f"{f.metadata['doc']} [{f.metadata['unit']}]"))
     return create_model("LiveParameters", __config__=ConfigDict(extra="forbid", strict=True, populate_by_name=False), **fields)
 
-
-LiveParameters = live_params_model()
 
 
 class ReaderPool:
@@ -296,12 +310,21 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         return {"params": runner.params.to_dict(),
                 "schema": {name: describe(cls) for name, cls in SECTIONS.items()}}
 
-    @app.patch("/api/params")
-    def patch_params(changes: LiveParameters = Body(...)) -> dict:  # type: ignore[valid-type]
+    def patch_params(changes=Body(...)) -> dict:
         values = changes.model_dump(by_alias=True, exclude_none=True)
         if not values:
             raise InputError("params", "give at least one section.key: value")
         return {"applied": runner.set_params(values)}
+
+    # the body's model covers the strategies registered when the app is made
+    patch_params.__annotations__["changes"] = live_params_model()
+    app.patch("/api/params")(patch_params)
+
+    @app.get("/api/strategies")
+    def list_strategies() -> list[dict]:
+        # a strategy from a file is shown by its file's name: no local path leaves the machine
+        return [{"name": info.name, "section": info.section or None, "origin": Path(info.origin).name if ".py:" in info.origin else info.origin,
+                 "live": [t.key for t in info.tuning]} for info in strategies()]
 
     # ----- cycles --------------------------------------------------------------------------------
 
@@ -402,7 +425,8 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             return jobs.submit({"cycle": req.cycle, "strategy": overrides.get("controller.strategy", base.controller.strategy),
                                 "soc0": req.soc0, "dt_s": req.dt_s, "repeat": req.repeat,
                                 "overrides": [f"{k}={json.dumps(v)}" for k, v in overrides.items()],
-                                "vehicle": {"params": base.to_dict(), "base_dir": base.base_dir}})
+                                "vehicle": {"params": base.to_dict(), "base_dir": base.base_dir},
+                                "strategy_files": registry.file_refs()})
         except QueueFull as exc:
             return field_error(429, "batch", str(exc))
 

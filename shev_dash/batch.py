@@ -116,9 +116,9 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
                 strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
     """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
     the share of the whole comparison done."""
-    from sim_core.strategies import NAMES
+    from sim_core.strategies import names as registered
     base = prepare_params(vehicle, overrides)
-    names = tuple(strategies or NAMES)
+    names = tuple(strategies or registered())
     rows = []
     for k, name in enumerate(names):
         share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))

@@ -61,8 +61,18 @@ _positive_int = _in_range(int, 1)
 _rt_priority = _in_range(int, 0, 99)
 
 
+def _strategy(text: str) -> str:
+    """An argparse type: a registered strategy's name, or `file.py:ClassName` (loaded and
+    registered now; its name is returned)."""
+    from sim_core.errors import ParameterError
+    from sim_core.strategies import get, registry
+    try:
+        return registry.load_file(text).name if ".py:" in text else get(text).name
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from sim_core.blocks.controller import STRATEGY_NAMES
     ap = argparse.ArgumentParser(prog="shev-dash", description="Real-time testing of series-hybrid energy-management strategies.")
     sub = ap.add_subparsers(dest="command")
 
@@ -78,7 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
-    run.add_argument("--strategy", choices=STRATEGY_NAMES, help="energy-management strategy (default from the vehicle file)")
+    run.add_argument("--strategy", type=_strategy, metavar="NAME|FILE.py:CLASS",
+                     help="energy-management strategy: a registered name (see `shev-dash params`) or a class in a "
+                          "Python file (default from the vehicle file)")
     run.add_argument("--dt", type=_positive_float, default=0.001, help="plant step in s (default 0.001)")
     run.add_argument("--repeat", type=_positive_int, default=1, help="drive the cycle N times back to back")
     run.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
@@ -96,11 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--dt", type=_positive_float, default=0.001)
     compare.add_argument("--vehicle")
     compare.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    compare.add_argument("--strategy", dest="strategies", type=_strategy, action="append", metavar="NAME|FILE.py:CLASS",
+                         help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
 
     sub.add_parser("cycles", help="list the built-in cycles")
 
     params = sub.add_parser("params", help="list every parameter with unit, range and default")
+    params.add_argument("--strategy", type=_strategy, action="append", metavar="FILE.py:CLASS",
+                        help="also load a strategy from a file, to list its parameters")
     params.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
@@ -184,12 +200,13 @@ def format_compare(rows: list[dict]) -> str:
 
 
 def cmd_compare(a) -> int:
-    from sim_core.strategies import NAMES
+    from sim_core.strategies import names
     from .batch import run_compare
-    with progress_bar(_drive_seconds(a) * len(NAMES), f"{a.cycle}, {len(NAMES)} strategies") if not a.json \
+    chosen = tuple(a.strategies or names())
+    with progress_bar(_drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
         rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,
-                           overrides=a.overrides, strategies=NAMES, progress=progress)
+                           overrides=a.overrides, strategies=chosen, progress=progress)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 

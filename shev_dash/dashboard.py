@@ -38,7 +38,8 @@ import viser.uplot as uplot
 from sim_core.errors import InputError
 from sim_core.params import dump_toml, params_from_dict, refuse_paths
 from sim_core.simulator import DRIVER_MODES
-from sim_core.strategies import NAMES as STRATEGY_NAMES
+from sim_core.catalogue import UNITS
+from sim_core.strategies import names as strategy_names, strategies
 
 from .library import CycleLibrary
 from .realtime import RealtimeRunner, RunConfig, helper_priority, use_fifo_scheduling
@@ -65,15 +66,9 @@ PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + 
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
          "friction_brake_power_w": 1e-3, "engine_torque_nm": 50.0, "fuel_rate_g_per_s": 2000.0}
 
-# Live tuning: (dotted key, label, min, max, step)
+# Live tuning: (dotted key, label, min, max, step); each strategy brings its own (the registry)
 TUNING = (
     ("Driver", (("driver.kp_per_mps", "Kp (1/(m/s))", 0.0, 5.0, 0.05), ("driver.ki_per_m", "Ki (1/m)", 0.0, 2.0, 0.02))),
-    ("Strategy", (("fuzzy.soc_target", "fuzzy SOC target", 0.4, 0.85, 0.01),
-                  ("fuzzy.membership_scale", "fuzzy membership scale", 0.5, 3.0, 0.05),
-                  ("thermostat.soc_on", "thermostat SOC on", 0.2, 0.7, 0.01),
-                  ("thermostat.soc_off", "thermostat SOC off", 0.5, 0.95, 0.01),
-                  ("ecms.equivalence_factor", "ECMS factor s0", 1.0, 6.0, 0.05),
-                  ("ecms.soc_gain", "ECMS SOC gain", 0.0, 100.0, 1.0))),
     ("Vehicle", (("vehicle.mass_kg", "mass (kg)", 800.0, 3000.0, 10.0), ("vehicle.drag_coefficient", "Cd", 0.15, 0.8, 0.005),
                  ("vehicle.grade_offset_pct", "grade (%)", -10.0, 10.0, 0.5),
                  ("vehicle.accessory_power_w", "accessories (W)", 0.0, 5000.0, 50.0))),
@@ -86,18 +81,30 @@ TUNING = (
 )
 
 
+def tuning_groups() -> tuple:
+    """The sliders: the fixed groups, and one "Strategy" group from every registered strategy."""
+    strategy_rows = tuple((t.key, t.label, t.low, t.high, t.step) for info in strategies() for t in info.tuning)
+    return TUNING[:1] + (("Strategy", strategy_rows),) + TUNING[1:]
+
+
+# (snapshot key, label, format); units from the signal catalogue, else the last field
 DISPLAYS = (
-    ("vehicle_speed_kmh", "Speed", "{:.1f}", "km/h"), ("cycle_speed_kmh", "Cycle speed", "{:.1f}", "km/h"),
-    ("soc", "SOC", "{:.4f}", ""), ("battery_voltage_v", "Battery voltage", "{:.1f}", "V"),
-    ("battery_current_a", "Battery current", "{:.1f}", "A"), ("fuel_g", "Fuel used", "{:.1f}", "g"),
-    ("fuel_l_per_100km", "Fuel so far", "{:.2f}", "L/100 km"), ("distance_km", "Distance", "{:.3f}", "km"),
-    ("mode", "Mode", "{}", ""), ("engine_reason", "Engine on because", "{}", ""),
+    ("vehicle_speed_kmh", "Speed", "{:.1f}"), ("cycle_speed_kmh", "Cycle speed", "{:.1f}"),
+    ("soc", "SOC", "{:.4f}"), ("battery_voltage_v", "Battery voltage", "{:.1f}"),
+    ("battery_current_a", "Battery current", "{:.1f}"), ("fuel_g", "Fuel used", "{:.1f}"),
+    ("fuel_l_per_100km", "Fuel so far", "{:.2f}", "L/100 km"), ("distance_km", "Distance", "{:.3f}"),
+    ("mode", "Mode", "{}"), ("engine_reason", "Engine on because", "{}"),
     ("frame_turnaround_max_us", "Step turnaround (max in frame)", "{:.0f}", "us"),
     ("turnaround_max_us", "Step turnaround (max of run)", "{:.0f}", "us"), ("overruns", "Frame overruns", "{}", ""),
     ("dropped_steps", "Dropped steps", "{}", ""), ("drift_ms", "Drift (sim - wall)", "{:.2f}", "ms"),
     ("wake_late_max_ms", "Latest frame start", "{:.2f}", "ms late"),
     ("cpu_pct", "Simulation CPU", "{:.1f}", "%"), ("scheduling", "Scheduling", "{}", ""),
 )
+
+
+def display_unit(row: tuple) -> str:
+    unit = row[3] if len(row) > 3 else UNITS.get(row[0], "")
+    return "" if unit == "-" else unit
 
 
 def _is_soc(value) -> bool:
@@ -208,7 +215,7 @@ class Dashboard:
         with gui.add_folder("Run"):
             self.mode_in = gui.add_dropdown("Driver mode", ("manual", "pi", "assist"), initial_value=cfg.driver)
             self.cycle_in = gui.add_dropdown("Cycle", (NO_CYCLE,) + self._cycle_names(), initial_value=cfg.cycle or NO_CYCLE)
-            self.strategy_in = gui.add_dropdown("Strategy", STRATEGY_NAMES, initial_value=self.runner.params.controller.strategy)
+            self.strategy_in = gui.add_dropdown("Strategy", strategy_names(), initial_value=self.runner.params.controller.strategy)
             self.soc_in = gui.add_number("Initial SOC", cfg.soc0, min=0.0, max=1.0, step=0.01)
             self.scale_in = gui.add_dropdown("Time scale", TIME_SCALES, initial_value="1")
             # what the next Start uses: only the driver changes it, each value checked against its list
@@ -216,7 +223,7 @@ class Dashboard:
             self.run_settings = {h.label: [h, value, valid] for h, value, valid in (
                 (self.mode_in, cfg.driver, lambda v: v in DRIVER_MODES),
                 (self.cycle_in, cfg.cycle or NO_CYCLE, lambda v: v == NO_CYCLE or v in self._cycle_names()),
-                (self.strategy_in, self.runner.params.controller.strategy, lambda v: v in STRATEGY_NAMES),
+                (self.strategy_in, self.runner.params.controller.strategy, lambda v: v in strategy_names()),
                 (self.soc_in, cfg.soc0, _is_soc),
                 (self.scale_in, "1", lambda v: v in TIME_SCALES))}
             for setting in self.run_settings.values():
@@ -228,7 +235,7 @@ class Dashboard:
             self.displays = gui.add_markdown("")
         with gui.add_folder("Tune", expand_by_default=False):
             self.tuners = {}
-            for group, rows in TUNING:
+            for group, rows in tuning_groups():
                 with gui.add_folder(group):
                     for key, label, lo, hi, step in rows:
                         handle = gui.add_slider(label, lo, hi, step, self._param_value(key))
@@ -453,7 +460,7 @@ class Dashboard:
 
     def _refresh(self) -> None:
         snap = self.runner.snapshot()
-        rows = "".join(f"| {label} | {_show(snap.get(key), fmt)} | {unit} |\n" for key, label, fmt, unit in DISPLAYS)
+        rows = "".join(f"| {row[1]} | {_show(snap.get(row[0]), row[2])} | {display_unit(row)} |\n" for row in DISPLAYS)
         status = (f"**{snap['status']}** {snap['reason']} · t = {snap['sim_time_s']:.1f} s · mode **{snap['mode']}** · "
                   f"engine {snap['engine_state']} · strategy {snap['strategy']} · driver {snap['driver']} · "
                   f"scale {snap['time_scale']}\n\n")

@@ -53,6 +53,9 @@ def _worker(conn, spec: dict) -> None:
     box: dict = {}
     try:
         from sim_core.params import params_from_dict, parse_override
+        from sim_core.strategies import registry
+        for ref in spec.get("strategy_files", ()):  # the server's strategies from files, in this process too
+            registry.load_file(ref)
         vehicle = params_from_dict(spec["vehicle"]["params"], base_dir=spec["vehicle"]["base_dir"])
         params = vehicle.with_overrides(dict(parse_override(text) for text in spec["overrides"]))
         summary = run_batch(spec["cycle_path"], params=params, dt_s=spec["dt_s"], repeat=spec["repeat"],
@@ -81,7 +84,8 @@ class Job:
         self._cancel = False
 
     def view(self) -> dict:
-        request = {k: v for k, v in self.request.items() if k != "vehicle"}  # the whole parameter set: see the run
+        # the whole parameter set is in the run; local file paths stay on this machine
+        request = {k: v for k, v in self.request.items() if k not in ("vehicle", "strategy_files")}
         return {"id": self.id, "status": self.status, "progress": round(self.progress, 4), "run_id": self.run_id,
                 "error": self.error, "request": request, "summary": self.summary}
 

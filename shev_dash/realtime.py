@@ -44,12 +44,13 @@ from typing import Any
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
-from sim_core.history import History, Signal
+from sim_core.catalogue import Signal, live_values
+from sim_core.history import History
 from sim_core.params import Params, field_of, load_params
 from sim_core.simulator import DRIVER_MODES, Simulator
-from sim_core.strategies import NAMES as STRATEGY_NAMES
+from sim_core.strategies import names as strategy_names
 from sim_core.summary import run_summary
-from sim_core.units import KMH_PER_MPS, RPM_PER_RADPS
+from sim_core.units import KMH_PER_MPS
 
 from .logwriter import LogWriter
 from .store import RunStore
@@ -98,8 +99,8 @@ def check_pedal(name: str, value: Any) -> float:
 def check_config(config: RunConfig) -> RunConfig:
     if config.driver not in DRIVER_MODES:
         raise InputError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {config.driver!r}")
-    if config.strategy is not None and config.strategy not in STRATEGY_NAMES:
-        raise InputError("strategy", f"must be one of {', '.join(STRATEGY_NAMES)}, got {config.strategy!r}")
+    if config.strategy is not None and config.strategy not in strategy_names():
+        raise InputError("strategy", f"must be one of {', '.join(strategy_names())}, got {config.strategy!r}")
     if config.cycle is None and config.driver != "manual":
         raise InputError("cycle", f"driver {config.driver!r} needs a cycle (only manual driving runs without one)")
     if isinstance(config.soc0, bool) or not isinstance(config.soc0, (int, float)) or not (0.0 <= config.soc0 <= 1.0):
@@ -569,34 +570,26 @@ class RealtimeRunner:
         return s
 
     def _publish(self) -> None:
-        """The latest signals as one dict (replaced whole: readers never see half an update)."""
+        """The latest signals (every one of the catalogue) and the run's state as one dict,
+        replaced whole: readers never see half an update."""
         sim = self.sim
-        v = sim.vehicle
-        distance_km = v.distance_m / 1000.0
+        distance_km = sim.vehicle.distance_m / 1000.0
         fuel_l = sim.engine.fuel_g / sim.params.engine.fuel_density_g_per_l
         m = self.metrics
-        self._snapshot = {
+        snapshot = live_values(sim)
+        snapshot.update({
             "status": self.status, "reason": self.reason, "run_id": self.run_id,
             "cycle": self.config.cycle, "strategy": sim.params.controller.strategy, "driver": self.config.driver,
             "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
             "sim_time_s": sim.time_s, "steps": sim.step_count, "frame_ms": self.frame_s * 1000.0,
             "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
-            "vehicle_speed_kmh": v.speed_mps * KMH_PER_MPS, "cycle_speed_kmh": sim.cycle_speed_mps * KMH_PER_MPS,
-            "accelerator": sim.pedals.accel_pedal, "brake": sim.pedals.brake_pedal,
-            "soc": sim.battery.soc, "mode": sim.cmd.mode, "engine_state": sim.engine.state,
-            "engine_reason": sim.controller.engine_reason,
-            "battery_voltage_v": sim.battery.voltage_v, "battery_current_a": sim.battery.current_a,
-            "battery_power_w": sim.battery.power_w, "apu_power_w": sim.generator.electrical_power_w,
-            "demand_power_w": sim.cmd.dem_pwr_w, "motor_power_w": sim.motor.electrical_power_w,
-            "friction_brake_power_w": v.brake_force_n * v.speed_mps,
-            "engine_speed_rpm": sim.generator.speed_radps * RPM_PER_RADPS, "engine_torque_nm": sim.engine.torque_nm,
-            "fuel_rate_g_per_s": sim.engine.fuel_rate_g_per_s, "fuel_g": sim.engine.fuel_g,
-            "distance_km": distance_km, "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
+            "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
             "turnaround_max_us": m.turnaround_max_us, "frame_turnaround_max_us": m.frame_turnaround_max_us,
             "overruns": m.overruns, "dropped_steps": m.dropped_steps, "drift_ms": m.drift_ms,
             "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
             "scheduling": m.scheduling,
-        }
+        })
+        self._snapshot = snapshot
 
     def snapshot(self) -> dict:
         return self._snapshot

@@ -10,6 +10,7 @@ import socket
 from pathlib import Path
 
 from sim_core.errors import InputError
+from sim_core.strategies import names as strategy_names, registry
 
 from .realtime import DEFAULT_RT_PRIORITY
 
@@ -46,6 +47,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     policy = AccessPolicy(resolve_token(token), bind_host=host, cookie_scope=api_port)
     token_file = write_token_file(store.root, policy.token)
     library = CycleLibrary(store.root / "cycles")
+    own_strategies, broken = registry.load_directory(store.root / "strategies")
     runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library)
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
@@ -60,6 +62,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     print(f"token  {policy.token}", flush=True)
     print(f"  (also in {token_file}; scripts send 'Authorization: Bearer <token>')", flush=True)
     print(f"data directory       {store.root}", flush=True)
+    print(f"strategies           {', '.join(strategy_names())}"
+          + (f"  ({', '.join(i.name for i in own_strategies)} from {store.root / 'strategies'})" if own_strategies else ""),
+          flush=True)
+    for error in broken:
+        print(f"  not loaded: {error}", flush=True)
     print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")

@@ -1,4 +1,5 @@
-"""Errors raised for bad input. Each one names the field (or file row/column) at fault."""
+"""Errors raised for bad input (each one names the field, or file row/column, at fault) and
+for a model that cannot go on."""
 
 
 class InputError(ValueError):
@@ -15,3 +16,7 @@ class ParameterError(InputError):
 
 class CycleError(InputError):
     """A driving-cycle file is malformed (field is `file:row N, column C`)."""
+
+
+class ModelError(RuntimeError):
+    """The model reached a state it cannot continue from (the message says which)."""

@@ -61,6 +61,12 @@ class OperatingLine:
         self.torque = Table1D(powers, best_torque, name="operating_line.torque")
         self.fuel = Table1D(powers, best_fuel, name="operating_line.fuel")
 
+    @classmethod
+    def from_params(cls, params) -> "OperatingLine":
+        """The line of a vehicle's engine and generator, built from its parameter set."""
+        return cls(Engine(params.engine, params.map_data("engine")),
+                   GeneratorShaft(params.generator, params.engine.inertia_kg_m2, params.map_data("generator")))
+
     def point(self, power_el_w: float) -> tuple[float, float]:
         """(speed rad/s, engine torque Nm) for an electrical power command."""
         return self.speed(power_el_w), self.torque(power_el_w)

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,14 +26,11 @@ from .blocks.motor import MotorParams
 from .blocks.vehicle import VehicleParams
 from .errors import ParameterError
 from .paramspec import build_record, coerce_field, record_to_dict
-from .strategies.ecms import EcmsParams
-from .strategies.fuzzy import FuzzyParams
-from .strategies.power_follower import PowerFollowerParams
-from .strategies.thermostat import ThermostatParams
+from .strategies import strategies
 
 DEFAULT_VEHICLE_FILE = Path(__file__).parent / "data" / "shev_default.toml"
 
-SECTIONS: dict[str, type] = {
+BLOCK_SECTIONS: dict[str, type] = {
     "vehicle": VehicleParams,
     "driver": DriverParams,
     "engine": EngineParams,
@@ -40,11 +38,30 @@ SECTIONS: dict[str, type] = {
     "motor": MotorParams,
     "battery": BatteryParams,
     "controller": ControllerParams,
-    "fuzzy": FuzzyParams,
-    "thermostat": ThermostatParams,
-    "power_follower": PowerFollowerParams,
-    "ecms": EcmsParams,
 }
+
+
+class _Sections(Mapping):
+    """Every parameter section, by name: the blocks', then one per registered strategy that
+    has parameters (read from the strategy registry each time, so a strategy loaded later
+    brings its section)."""
+
+    def _table(self) -> dict[str, type]:
+        table = dict(BLOCK_SECTIONS)
+        table.update((info.section, info.params_type) for info in strategies() if info.section)
+        return table
+
+    def __getitem__(self, name: str) -> type:
+        return self._table()[name]
+
+    def __iter__(self):
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+
+SECTIONS: Mapping[str, type] = _Sections()
 
 MAP_KEYS = {
     "engine": ("speed_radps", "torque_nm", "fuel_g_per_s", "max_torque_nm"),
@@ -56,6 +73,10 @@ MAP_KEYS = {
 
 @dataclass(frozen=True)
 class Params:
+    """A vehicle: one record per block, and one per registered strategy (`params.fuzzy`,
+    `params.ecms`, ... read from `strategy_sections`; a strategy registered after this set
+    was made reads as its defaults)."""
+
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     driver: DriverParams = field(default_factory=DriverParams)
     engine: EngineParams = field(default_factory=EngineParams)
@@ -63,11 +84,19 @@ class Params:
     motor: MotorParams = field(default_factory=MotorParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
-    fuzzy: FuzzyParams = field(default_factory=FuzzyParams)
-    thermostat: ThermostatParams = field(default_factory=ThermostatParams)
-    power_follower: PowerFollowerParams = field(default_factory=PowerFollowerParams)
-    ecms: EcmsParams = field(default_factory=EcmsParams)
+    strategy_sections: Mapping[str, Any] = field(default_factory=dict)
     base_dir: str = "."
+
+    def __getattr__(self, name: str):
+        if name.startswith("__") or name == "strategy_sections":
+            raise AttributeError(name)
+        record = self.strategy_sections.get(name)
+        if record is not None:
+            return record
+        cls = SECTIONS.get(name) if name not in BLOCK_SECTIONS else None
+        if cls is None:
+            raise AttributeError(f"no parameter section {name!r}")
+        return cls()
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return {name: record_to_dict(getattr(self, name)) for name in SECTIONS}
@@ -78,12 +107,16 @@ class Params:
         for dotted, value in overrides.items():
             section, key = split_key(dotted)
             changed.setdefault(section, {})[key] = value
-        updates = {}
+        blocks, strategy_sections = {}, dict(self.strategy_sections)
         for section, values in changed.items():
             current = record_to_dict(getattr(self, section))
             current.update(values)
-            updates[section] = build_record(SECTIONS[section], section, current)
-        return dataclasses.replace(self, **updates)
+            record = build_record(SECTIONS[section], section, current)
+            if section in BLOCK_SECTIONS:
+                blocks[section] = record
+            else:
+                strategy_sections[section] = record
+        return dataclasses.replace(self, **blocks, strategy_sections=strategy_sections)
 
     def map_data(self, section: str) -> dict | None:
         """The measured maps named by `section.map_file`, or None for the parametric default."""
@@ -177,7 +210,8 @@ def params_from_dict(data: dict[str, Any], base_dir: str = ".") -> Params:
     if unknown:
         raise ParameterError(unknown[0], f"unknown section (known: {', '.join(SECTIONS)})")
     records = {name: build_record(cls, name, data.get(name, {})) for name, cls in SECTIONS.items()}
-    return Params(**records, base_dir=base_dir)
+    blocks = {name: records.pop(name) for name in BLOCK_SECTIONS}
+    return Params(**blocks, strategy_sections=records, base_dir=base_dir)
 
 
 def load_params(path: str | Path | None = None) -> Params:

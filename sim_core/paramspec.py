@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Callable
 
 from .errors import ParameterError
 
 
 def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: float | None = None,
          lt: float | None = None, le: float | None = None, live: bool = False,
-         choices: tuple[str, ...] | None = None):
+         choices: "tuple[str, ...] | Callable[[], tuple[str, ...]] | None" = None):
     """A dataclass field with unit, description, bounds and whether it may change mid-run."""
     meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "live": live,
             "choices": choices}
@@ -55,8 +55,9 @@ def coerce_field(section: str, f: dataclasses.Field, value: Any) -> Any:
     if kind == "str":
         if not isinstance(value, str):
             raise ParameterError(name, f"must be a string, got {value!r}")
-        if meta.get("choices") and value not in meta["choices"]:
-            raise ParameterError(name, f"must be one of {', '.join(meta['choices'])}, got {value!r}")
+        choices = choices_of(meta)
+        if choices and value not in choices:
+            raise ParameterError(name, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
@@ -112,9 +113,15 @@ def describe(record_cls: type) -> list[dict[str, Any]]:
         default = f.default if f.default is not dataclasses.MISSING else list(f.default_factory())
         rows.append({"name": f.name, "unit": f.metadata.get("unit"), "doc": f.metadata.get("doc"),
                      "default": default, "live": f.metadata.get("live", False),
-                     **{k: f.metadata.get(k) for k in ("gt", "ge", "lt", "le", "choices")
-                        if f.metadata.get(k) is not None}})
+                     **{k: f.metadata.get(k) for k in ("gt", "ge", "lt", "le") if f.metadata.get(k) is not None},
+                     **({"choices": list(choices_of(f.metadata))} if f.metadata.get("choices") else {})})
     return rows
+
+
+def choices_of(meta) -> tuple[str, ...] | None:
+    """A field's allowed values: a tuple, or a function giving the present ones (a registry)."""
+    choices = meta.get("choices")
+    return choices() if callable(choices) else choices
 
 
 def require_increasing(name: str, values: tuple[float, ...]) -> None:

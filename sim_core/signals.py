@@ -1,10 +1,46 @@
 """The signal bus: the only things the driver, the controller and the plant exchange.
 
-Names start with the block that produces them (as in Modelica VehicleInterfaces). Each
-record has one writer and is updated in place (slots, no per-step allocation).
+As on a vehicle's CAN bus, a signal's name starts with the component it is about: a
+measurement with the sensor it comes from (`batt_soc`), a command with the actuator it goes
+to (`mot_trq_cmd_nm`). Each record has one writer (Modelica VehicleInterfaces' bus idea:
+controller and plant meet only here) and is updated in place (slots, no per-step
+allocation). Modes and states are small integers on the bus (`IntEnum`), named only at the
+edges (`Mode(code).label`).
 """
 
 from __future__ import annotations
+
+from enum import IntEnum
+from typing import Protocol
+
+
+class _Named(IntEnum):
+    @property
+    def label(self) -> str:
+        """The lower-case name shown to users and written in logs' legends."""
+        return self.name.lower().replace("_", " ")
+
+
+class Mode(_Named):
+    """Working mode of the vehicle controller (the reference paper's electric/hybrid/braking)."""
+    ELECTRIC = 0
+    HYBRID = 1
+    BRAKING = 2
+
+
+class EngineState(_Named):
+    OFF = 0
+    CRANKING = 1
+    IDLE = 2
+    ON = 3
+
+
+class EngineReason(_Named):
+    """Why the controller keeps the engine running (NONE while it is off)."""
+    NONE = 0
+    DEMAND = 1
+    MIN_ON_TIME = 2
+    LOW_SOC = 3
 
 
 class DriverOutput:
@@ -18,10 +54,10 @@ class DriverOutput:
 
 
 class ControlCommand:
-    """Controller -> plant."""
+    """Controller -> plant: what the actuators are told to do, nothing else."""
 
     __slots__ = ("eng_on", "eng_trq_cmd_nm", "gen_spd_cmd_radps", "mot_trq_cmd_nm", "brk_frc_cmd_n",
-                 "apu_pwr_cmd_w", "dem_pwr_w", "dem_trq_nm", "regen_frc_req_n", "mode")
+                 "apu_pwr_cmd_w")
 
     def __init__(self) -> None:
         self.eng_on = False
@@ -30,10 +66,20 @@ class ControlCommand:
         self.mot_trq_cmd_nm = 0.0
         self.brk_frc_cmd_n = 0.0
         self.apu_pwr_cmd_w = 0.0
+
+
+class ControlDiagnostics:
+    """Controller -> recorder and displays: what it decided and why (the plant never reads it)."""
+
+    __slots__ = ("dem_pwr_w", "dem_trq_nm", "regen_frc_req_n", "apu_pwr_req_w", "mode", "engine_reason")
+
+    def __init__(self) -> None:
         self.dem_pwr_w = 0.0
         self.dem_trq_nm = 0.0
         self.regen_frc_req_n = 0.0
-        self.mode = "electric"
+        self.apu_pwr_req_w = 0.0
+        self.mode = Mode.ELECTRIC
+        self.engine_reason = EngineReason.NONE
 
 
 class PlantMeasurement:
@@ -46,4 +92,19 @@ class PlantMeasurement:
     def __init__(self) -> None:
         for name in self.__slots__:
             setattr(self, name, 0.0)
-        self.eng_state = "off"
+        self.eng_state = EngineState.OFF
+
+
+class Controller(Protocol):
+    """Anything that can drive the plant: the built-in `VehicleController`, an external ECU
+    behind a bus, a user's own. It sees only the driver's pedals and the plant's
+    measurement, and answers a command; its diagnostics record may be read after each call."""
+
+    step_s: float
+    diagnostics: ControlDiagnostics
+
+    def update(self, time_s: float, driver: DriverOutput, measurement: PlantMeasurement) -> ControlCommand:
+        ...
+
+    def reset(self) -> None:
+        ...

@@ -28,19 +28,14 @@ from .blocks.generator import GeneratorShaft
 from .blocks.motor import Motor
 from .blocks.vehicle import VehicleBody
 from .cycles import Cycle
-from .errors import ParameterError
+from .errors import ModelError, ParameterError
 from .history import History
-from .operating_line import OperatingLine
 from .params import Params, field_of
-from .signals import DriverOutput, PlantMeasurement
+from .signals import ControlCommand, Controller, DriverOutput, PlantMeasurement
 from .units import KMH_PER_MPS
-from .strategies import STRATEGY_SECTIONS, build_strategy
 
 DRIVER_MODES = ("pi", "manual", "assist")
-
-
-class ModelError(RuntimeError):
-    """The model reached a state it cannot continue from (the message says which)."""
+PLANT_SECTIONS = {"vehicle", "driver", "battery"}  # parameter sections the plant and driver read
 
 
 @dataclass
@@ -56,14 +51,17 @@ class RunStats:
 
 class Simulator:
     def __init__(self, params: Params, cycle: Cycle | None = None, soc0: float = 0.7, dt_s: float = 0.001,
-                 driver_mode: str = "pi", history: "History | None" = None):
+                 driver_mode: str = "pi", history: "History | None" = None, controller: Controller | None = None):
+        """`controller`: any `signals.Controller` (default: the built-in `VehicleController`
+        built from `params`); it is called every `controller.step_s`."""
         if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not (1e-5 <= dt_s <= 0.1) or not math.isfinite(dt_s):
             raise ParameterError("dt_s", f"plant step must be between 1e-05 and 0.1 s, got {dt_s!r}")
         if driver_mode not in DRIVER_MODES:
             raise ParameterError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {driver_mode!r}")
         if cycle is None and driver_mode != "manual":
             raise ParameterError("cycle", f"driver mode {driver_mode!r} needs a cycle")
-        ratio = params.controller.step_s / dt_s
+        self.controller = controller if controller is not None else VehicleController(params)
+        ratio = self.controller.step_s / dt_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ParameterError("controller.step_s", f"must be a whole multiple of the plant step {dt_s} s")
         self.params = params
@@ -82,14 +80,12 @@ class Simulator:
         self.motor = Motor(p.motor, p.map_data("motor"))
         self.battery = Battery(p.battery, soc0, p.map_data("battery"))
         self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2)
-        self.line = OperatingLine(self.engine, self.generator)
-        self.strategy = build_strategy(p.controller.strategy, p, self.line, self.battery)
-        self.controller = VehicleController(p.controller, p.vehicle, self.motor, self.line, self.strategy)
+        self.diagnostics = self.controller.diagnostics
         self.driver = PIDriver(p.driver)
         self.pedals = DriverOutput()
         self.manual_pedals = DriverOutput()
         self.meas = PlantMeasurement()
-        self.cmd = self.controller.cmd
+        self.cmd = ControlCommand()  # all actuators idle until the first control step
         self.accessory_power_w = p.vehicle.accessory_power_w
         self.motor_per_wheel_speed = self.vehicle.overall_ratio / p.vehicle.wheel_radius_m
         self.speed_ref = self.cycle.speed_table_mps() if self.cycle else None
@@ -142,7 +138,7 @@ class Simulator:
         else:
             self.pedals.accel_pedal = self.manual_pedals.accel_pedal
             self.pedals.brake_pedal = self.manual_pedals.brake_pedal
-        self.controller.update(t, self.pedals, self.meas)
+        self.cmd = self.controller.update(t, self.pedals, self.meas)
         st = self.stats
         soc = self.battery.soc
         st.soc_min = min(st.soc_min, soc)
@@ -221,11 +217,11 @@ class Simulator:
             if not field_of(f"{sec}.{key}").metadata.get("live"):
                 raise ParameterError(f"{sec}.{key}", "cannot change during a run (not a live parameter); reset the run to change it")
         sections = {sec for sec, _ in changed}
-        strategy_section = STRATEGY_SECTIONS[new.controller.strategy]
-        # the fuzzy surface depends on its parameters and is rebuilt; the others keep their
-        # state (a thermostat that is on stays on) and take the new record
-        rebuilt = (build_strategy("fuzzy", new, self.line, self.battery)
-                   if strategy_section in sections and new.controller.strategy == "fuzzy" else None)
+        retune_controller = getattr(self.controller, "prepare_params", None)
+        controller_keys = [f"{sec}.{key}" for sec, key in changed if sec not in PLANT_SECTIONS]
+        if retune_controller is None and controller_keys:
+            raise ParameterError(controller_keys[0], "the controller in use takes no live parameter changes")
+        apply_controller = retune_controller(new, sections) if retune_controller and sections - {"driver"} else None
 
         def apply() -> list[str]:
             self.params = new
@@ -236,12 +232,8 @@ class Simulator:
                 self.driver.p = new.driver
             if "battery" in sections:
                 self.battery.configure(new.battery)
-            if sections & {"vehicle", "controller"}:
-                self.controller.configure(new.controller, new.vehicle)
-            if rebuilt is not None:
-                self.strategy = self.controller.strategy = rebuilt
-            elif strategy_section in sections:
-                self.strategy.p = getattr(new, strategy_section)
+            if apply_controller is not None:
+                apply_controller()
             return [f"{sec}.{key}" for sec, key in changed]
 
         return apply

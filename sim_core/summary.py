@@ -57,6 +57,7 @@ def soc_corrected_fuel_g(sim: Simulator, e: dict[str, float]) -> float:
     if e["fuel"] > 0 and e["apu_electrical"] > 0:
         eta = e["apu_electrical"] / e["fuel"]
     else:
-        line = sim.line
+        from .operating_line import OperatingLine
+        line = OperatingLine.from_params(sim.params)
         eta = max(pw / (line.fuel_rate_g_per_s(pw) * lhv) for pw in line.powers_w[1:])
     return sim.engine.fuel_g - e["battery_delta"] / (eta * lhv)

@@ -41,8 +41,12 @@ def test_health_and_state(service):
     client, runner, _ = service
     assert client.get("/api/health").json()["status"] == "ok"
     state = client.get("/api/state").json()
-    for key in ("status", "sim_time_s", "vehicle_speed_kmh", "cycle_speed_kmh", "accelerator", "brake", "soc", "mode"):
+    from sim_core.catalogue import SIGNALS
+    from sim_core.signals import EngineState, Mode
+    assert {sig.name for sig in SIGNALS} <= state.keys()  # the live state is the catalogue, plus the run's state
+    for key in ("status", "sim_time_s", "strategy", "driver"):
         assert key in state
+    assert state["mode"] == Mode.ELECTRIC.label and state["engine_state"] == EngineState.OFF.label  # named at the edge
     assert state["realtime"]["turnaround_us"].keys() == {"p50", "p99", "max"}
 
 
@@ -461,3 +465,40 @@ def test_batch_jobs_drive_the_served_vehicle(tmp_path):
         assert job["summary"]["params"]["vehicle"]["drag_coefficient"] == 0.3
         assert job["request"]["strategy"] == "thermostat" and "vehicle" not in job["request"]
     runner.stop()
+
+
+def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tmp_path):
+    """A strategy file in <data-dir>/strategies is offered by name (no path crosses the
+    network), runs live and in a batch job's own process, and a broken file beside it is
+    reported without stopping the others."""
+    import shutil
+    from pathlib import Path
+    from sim_core.strategies import registry
+    saved = dict(registry._REGISTRY)
+    store = RunStore(tmp_path / "d")
+    (store.root / "strategies").mkdir()
+    shutil.copy(Path(__file__).resolve().parents[1] / "examples" / "strategies" / "soc_hold.py", store.root / "strategies")
+    (store.root / "strategies" / "broken.py").write_text("def oops(:\n")
+    try:
+        loaded, errors = registry.load_directory(store.root / "strategies")
+        assert [i.name for i in loaded] == ["soc-hold"] and "broken.py:1" in str(errors[0])
+        library = CycleLibrary(store.root / "cycles")
+        runner = RealtimeRunner(store=store, cycles=library)
+        app = create_app(runner, store, AccessPolicy(TOKEN), library=library)
+        with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+            listed = {s["name"]: s for s in client.get("/api/strategies").json()}
+            assert listed["soc-hold"]["origin"] == "soc_hold.py:SocHold" and listed["soc-hold"]["section"] == "soc_hold"
+            r = client.post("/api/batch", json={"dt_s": 0.01, "strategy": "soc-hold", "overrides": {"soc_hold.soc_target": 0.68}})
+            job = wait_for_job(client, r.json()["id"])
+            assert job["status"] == "done", job
+            assert job["summary"]["strategy"] == "soc-hold" and job["summary"]["params"]["soc_hold"]["soc_target"] == 0.68
+            assert "strategy_files" not in job["request"]
+            assert client.post("/api/run", json={"strategy": "soc-hold", "time_scale": "max"}).status_code == 200
+            assert client.patch("/api/params", json={"soc_hold.gain_w": 150000.0}).status_code == 200
+            assert runner.params.soc_hold.gain_w == 150000.0
+            refused = client.post("/api/run", json={"strategy": "/tmp/x.py:Evil"})
+            assert refused.status_code == 422
+        runner.stop()
+    finally:
+        registry._REGISTRY.clear()
+        registry._REGISTRY.update(saved)

@@ -15,9 +15,12 @@ def test_rint_current_solves_power_equation():
     assert rint_current_a(300.0, 0.3, 20000.0) > 0.0 > rint_current_a(300.0, 0.3, -20000.0)
 
 
-def test_rint_beyond_matched_load_is_an_error():
+def test_rint_beyond_matched_load_has_no_current_and_the_battery_refuses_it():
+    assert math.isnan(rint_current_a(300.0, 0.3, 300.0 ** 2 / (4 * 0.3) * 1.01))
+    assert rint_current_a(300.0, 0.3, 300.0 ** 2 / (4 * 0.3)) == pytest.approx(500.0)  # matched load: I = Voc / 2R
+    bat = Battery(BatteryParams(), 0.7)
     with pytest.raises(ValueError, match="cannot deliver"):
-        rint_current_a(300.0, 0.3, 300.0 ** 2 / (4 * 0.3) * 1.01)
+        bat.step(bat.ocv_v ** 2 / (4 * bat.r_discharge_ohm) * 1.01, 0.001)
 
 
 def test_power_limits_at_voltage_bounds():

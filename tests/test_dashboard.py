@@ -6,7 +6,7 @@ import threading
 import pytest
 from helpers import free_port
 
-from shev_dash.dashboard import TUNING, Dashboard
+from shev_dash.dashboard import Dashboard, tuning_groups
 from shev_dash.realtime import RealtimeRunner
 from shev_dash.security import AccessPolicy
 
@@ -23,7 +23,7 @@ def dash():
 
 
 def test_every_tuning_key_is_a_live_parameter(dash):
-    for _, rows in TUNING:
+    for _, rows in tuning_groups():
         for key, _, lo, hi, _ in rows:
             value = dash._param_value(key)
             assert lo <= value <= hi, key
@@ -131,16 +131,16 @@ def test_the_websocket_refuses_foreign_origins_and_hosts_and_marks_token_handsha
         with pytest.raises(InvalidStatus) as refused:
             connect(url, additional_headers=headers, subprotocols=protocol, open_timeout=5).close()
         assert refused.value.response.status_code == 403, headers
-    rebound = socket.create_connection(("127.0.0.1", dash.port))  # a foreign name that resolved to us
-    with pytest.raises(InvalidStatus) as refused:
-        connect(f"ws://evil.example:{dash.port}", sock=rebound, subprotocols=protocol, open_timeout=5,
-                additional_headers={"Origin": f"http://evil.example:{dash.port}"}).close()
+    with socket.create_connection(("127.0.0.1", dash.port)) as rebound:  # a foreign name that resolved to us
+        with pytest.raises(InvalidStatus) as refused:
+            connect(f"ws://evil.example:{dash.port}", sock=rebound, subprotocols=protocol, open_timeout=5,
+                    additional_headers={"Origin": f"http://evil.example:{dash.port}"}).close()
     assert refused.value.response.status_code == 403
     own = {"Origin": f"http://127.0.0.1:{dash.port}"}
     connect(url, additional_headers=own, subprotocols=protocol, open_timeout=5).close()
     assert len(dash._token_connections) == 0
-    page = urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/?token={TOKEN}")
-    cookie = page.headers["Set-Cookie"]
+    with urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/?token={TOKEN}") as page:
+        cookie = page.headers["Set-Cookie"]
     assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
     with connect(url, additional_headers={**own, "Cookie": cookie.split(";")[0]}, subprotocols=protocol, open_timeout=5):
         assert len(dash._token_connections) == 1
@@ -148,3 +148,4 @@ def test_the_websocket_refuses_foreign_origins_and_hosts_and_marks_token_handsha
     with pytest.raises(urllib.error.HTTPError) as page_refused:
         urllib.request.urlopen(bad)
     assert page_refused.value.code == 403
+    page_refused.value.close()

@@ -116,10 +116,8 @@ def test_power_follower_rejects_inverted_band():
 
 
 def test_ecms_trades_fuel_against_battery(default_params):
-    from sim_core.cycles import load_cycle
-    from sim_core.simulator import Simulator
-    sim = Simulator(default_params.with_overrides({"controller.strategy": "ecms"}), load_cycle("arterial"), soc0=0.7)
-    ecms = sim.strategy
+    from sim_core.blocks.controller import VehicleController
+    ecms = VehicleController(default_params.with_overrides({"controller.strategy": "ecms"})).strategy
     low = ecms.apu_power_w(inputs(0.55, 15000.0))
     high = ecms.apu_power_w(inputs(0.85, 15000.0))
     assert low > high
@@ -128,14 +126,13 @@ def test_ecms_trades_fuel_against_battery(default_params):
 
 
 def test_mode_hysteresis(default_params):
-    from sim_core.cycles import load_cycle
-    from sim_core.simulator import Simulator
-    sim = Simulator(default_params, load_cycle("arterial"), soc0=0.7)
-    c = sim.controller
+    from sim_core.blocks.controller import VehicleController
+    from sim_core.signals import EngineReason
+    c = VehicleController(default_params)
     c._switch_engine(0.0, 5000.0, 0.7)
-    assert c.engine_on and c.engine_reason == "demand"
+    assert c.engine_on and c.diagnostics.engine_reason == EngineReason.DEMAND
     c._switch_engine(2.0, 0.0, 0.7)
-    assert c.engine_on and c.engine_reason == "min_on_time"
+    assert c.engine_on and c.diagnostics.engine_reason == EngineReason.MIN_ON_TIME
     c._switch_engine(11.0, 2000.0, 0.7)
     assert c.engine_on  # between the thresholds it keeps running
     c._switch_engine(12.0, 1000.0, 0.7)
@@ -145,4 +142,4 @@ def test_mode_hysteresis(default_params):
     c._switch_engine(17.5, 5000.0, 0.7)
     assert c.engine_on
     c._switch_engine(40.0, 0.0, 0.25)
-    assert c.engine_on and c.engine_reason == "low_soc"
+    assert c.engine_on and c.diagnostics.engine_reason == EngineReason.LOW_SOC

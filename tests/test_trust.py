@@ -237,7 +237,7 @@ def test_file_paths_are_refused_from_the_network(default_params):
     with pytest.raises(ParameterError, match="engine.map_file"):
         refuse_paths({"engine.map_file": "/dev/zero"})
     import dataclasses
-    changed = dataclasses.replace(default_params, fuzzy=dataclasses.replace(default_params.fuzzy, rule_file="/etc/shadow"))
+    changed = default_params.with_overrides({"fuzzy.rule_file": "/etc/shadow"})
     with pytest.raises(ParameterError, match="fuzzy.rule_file"):
         refuse_paths(changed, default_params)
     refuse_paths(default_params, default_params)  # a set whose paths are the present ones is fine

@@ -80,11 +80,17 @@ def module_maps(p: BatteryParams) -> dict:
 
 
 def rint_current_a(ocv_v: float, resistance_ohm: float, power_w: float) -> float:
-    """Terminal current for a terminal power: root of R I^2 - Voc I + P = 0 nearer zero."""
+    """Terminal current for a terminal power: root of R I^2 - Voc I + P = 0 nearer zero;
+    NaN beyond the matched-load maximum Voc^2 / (4 R), where no current delivers P."""
     disc = ocv_v * ocv_v - 4.0 * resistance_ohm * power_w
     if disc < 0.0:
-        raise ValueError(f"battery cannot deliver {power_w:.0f} W (maximum {ocv_v * ocv_v / (4 * resistance_ohm):.0f} W)")
+        return math.nan
     return (ocv_v - math.sqrt(disc)) / (2.0 * resistance_ohm)
+
+
+def chemical_power_w(ocv_v: float, current_a: float, coulombic_efficiency: float) -> float:
+    """Power drawn from (> 0) or stored in (< 0) the chemistry: Voc I, times eta_c on charge."""
+    return ocv_v * current_a * (1.0 if current_a >= 0.0 else coulombic_efficiency)
 
 
 def discharge_power_limit_w(ocv_v: float, r_ohm: float, v_min_v: float) -> float:
@@ -139,6 +145,11 @@ class Battery:
         self._update_state_maps()
         self.refresh_limits()
 
+    def set_soc(self, soc: float) -> None:
+        """Place the model at a SOC (a controller's own copy follows the measured SOC)."""
+        self.soc = soc
+        self._update_state_maps()
+
     def _update_state_maps(self) -> None:
         """Voc and both resistances at the present SOC (one axis lookup serves all three)."""
         i, f = self._locate(self.soc)
@@ -174,6 +185,8 @@ class Battery:
         ocv = self.ocv_v
         r = self.r_discharge_ohm if power_w >= 0.0 else self.r_charge_ohm
         current = rint_current_a(ocv, r, power_w)
+        if current != current:
+            raise ValueError(f"battery cannot deliver {power_w:.0f} W (maximum {ocv * ocv / (4 * r):.0f} W)")
         stored_current = current if current >= 0.0 else current * self.p.coulombic_efficiency
         soc -= stored_current * dt_s / self.capacity_c
         self.soc = 0.0 if soc < 0.0 else 1.0 if soc > 1.0 else soc
@@ -181,7 +194,7 @@ class Battery:
         self.power_w = power_w
         self.voltage_v = ocv - r * current
         self.terminal_j += power_w * dt_s
-        self.chemical_j += ocv * stored_current * dt_s
+        self.chemical_j += chemical_power_w(ocv, current, self.p.coulombic_efficiency) * dt_s
         self.ohmic_loss_j += r * current * current * dt_s
         if current < 0.0:
             self.coulombic_loss_j -= ocv * current * (1.0 - self.p.coulombic_efficiency) * dt_s

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 from ..errors import ParameterError
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
+from ..signals import EngineState
 from ..units import RPM_PER_RADPS
 
-OFF, CRANKING, IDLE, ON = "off", "cranking", "idle", "on"
+OFF, CRANKING, IDLE, ON = EngineState.OFF, EngineState.CRANKING, EngineState.IDLE, EngineState.ON
 
 
 @dataclass(frozen=True)

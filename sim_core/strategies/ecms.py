@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..blocks.battery import chemical_power_w, rint_current_a
 from ..paramspec import spec
 from .base import StrategyInputs
 
@@ -31,6 +32,8 @@ class Ecms:
     name = "ecms"
 
     def __init__(self, p: EcmsParams, line, battery, fuel_lhv_j_per_g: float):
+        """`line` and `battery` are the controller's own models (the battery is placed at the
+        measured SOC before each decision)."""
         self.p = p
         self.line = line
         self.battery = battery
@@ -41,24 +44,28 @@ class Ecms:
         self.fuel_power_w = [0.0] + [line.fuel_rate_g_per_s(c) * fuel_lhv_j_per_g for c in self.candidates[1:]]
         self.equivalence = p.equivalence_factor
 
+    def retune(self, p) -> None:
+        """Take changed parameters mid-run, keeping the present state."""
+        self.p = p
+
     def reset(self) -> None:
         self.equivalence = self.p.equivalence_factor
 
     def chemical_power_w(self, terminal_w: float) -> float:
-        """Battery internal power for a terminal power (Rint): Voc I, times eta_c when charging."""
+        """Battery internal power for a terminal power at the model's present SOC (Rint, the
+        battery block's own relations); infinite where the battery cannot deliver it."""
         bat = self.battery
-        ocv = bat.ocv_v
         r = bat.r_discharge_ohm if terminal_w >= 0 else bat.r_charge_ohm
-        disc = ocv * ocv - 4.0 * r * terminal_w
-        if disc < 0.0:
+        current = rint_current_a(bat.ocv_v, r, terminal_w)
+        if current != current:
             return math.inf
-        current = (ocv - math.sqrt(disc)) / (2.0 * r)
-        return ocv * current * (1.0 if current >= 0.0 else bat.p.coulombic_efficiency)
+        return chemical_power_w(bat.ocv_v, current, bat.p.coulombic_efficiency)
 
     def apu_power_w(self, u: StrategyInputs) -> float:
         p = self.p
         s = p.equivalence_factor + p.soc_gain * (p.soc_target - u.soc)
         self.equivalence = s
+        self.battery.set_soc(u.soc)
         best, best_cost = 0.0, math.inf
         for apu, fuel in zip(self.candidates, self.fuel_power_w):
             if apu > u.apu_power_max_w:

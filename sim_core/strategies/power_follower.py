@@ -52,6 +52,10 @@ class PowerFollower:
         self.engine_power_max_w = engine_power_max_w
         self.reset()
 
+    def retune(self, p) -> None:
+        """Take changed parameters mid-run, keeping the present state."""
+        self.p = p
+
     def reset(self) -> None:
         self.on = self.p.start_on
         self.power_w = 0.0

@@ -34,6 +34,10 @@ class Thermostat:
         self.generator_efficiency = generator_efficiency
         self.on = False
 
+    def retune(self, p) -> None:
+        """Take changed parameters mid-run, keeping the present state."""
+        self.p = p
+
     def reset(self) -> None:
         self.on = False
 
