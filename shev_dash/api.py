@@ -77,6 +77,7 @@ class _RegisteredStrategies:
 # checked against the strategy registry when a request arrives (a strategy can be added later)
 StrategyName = Annotated[str, PlainValidator(_strategy_name), _RegisteredStrategies()]
 DriverMode = Literal[DRIVER_MODES]  # type: ignore[valid-type]
+SocValue = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False, description="state of charge (battery.check_soc)")]
 UNION_TAG = re.compile(r"^(constrained-\w+|literal\[.*\]|function-\w+.*|float|int|bool|str|list\[.*\]|none)$")
 
 
@@ -110,7 +111,7 @@ class RunRequest(Strict):
     cycle: CycleName | None = Field("arterial", description="null for manual driving without a cycle")
     strategy: StrategyName | None = None
     driver: DriverMode = "pi"
-    soc0: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.7
+    soc0: SocValue = 0.7
     time_scale: TimeScaleValue = Field(1.0, description=f"{TIME_SCALE_MIN} to {TIME_SCALE_MAX}, or 'max' for as fast as possible")
 
 
@@ -126,7 +127,7 @@ class TimeScale(Strict):
 class BatchRequest(Strict):
     cycle: CycleName = "arterial"
     strategy: StrategyName | None = None
-    soc0: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.7
+    soc0: SocValue = 0.7
     dt_s: Literal[DT_CHOICES] = 0.001  # type: ignore[valid-type]
     repeat: int = Field(1, ge=1, le=50)
     overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$")], float | bool | list[float] | StrategyName] = Field(

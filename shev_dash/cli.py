@@ -55,7 +55,26 @@ def _in_range(convert: type, low: float, high: float = math.inf, above_low: bool
     return parse
 
 
-_soc = _in_range(float, 0.0, 1.0)
+def _checked(rule):
+    """An argparse type from one of the model's own rules (so the CLI refuses what the model would)."""
+    def parse(text: str):
+        try:
+            return rule(float(text))
+        except ValueError as exc:  # a number that is not one, or the rule's ParameterError
+            raise argparse.ArgumentTypeError(str(exc) if isinstance(exc, InputError) else f"must be a number, got {text!r}") from None
+    return parse
+
+
+def _soc(text: str) -> float:
+    from sim_core.blocks.battery import check_soc
+    return _checked(check_soc)(text)
+
+
+def _plant_step(text: str) -> float:
+    from sim_core.simulator import check_plant_step
+    return _checked(check_plant_step)(text)
+
+
 _positive_float = _in_range(float, 0.0, above_low=True)
 _positive_int = _in_range(int, 1)
 _rt_priority = _in_range(int, 0, 99)
@@ -91,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--strategy", type=_strategy, metavar="NAME|FILE.py:CLASS",
                      help="energy-management strategy: a registered name (see `shev-dash params`) or a class in a "
                           "Python file (default from the vehicle file)")
-    run.add_argument("--dt", type=_positive_float, default=0.001, help="plant step in s (default 0.001)")
+    run.add_argument("--dt", type=_plant_step, default=0.001, help="plant step in s (default 0.001)")
     run.add_argument("--repeat", type=_positive_int, default=1, help="drive the cycle N times back to back")
     run.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
     run.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
@@ -105,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--cycle", default="arterial")
     compare.add_argument("--repeat", type=_positive_int, default=1)
     compare.add_argument("--soc0", type=_soc, default=0.7)
-    compare.add_argument("--dt", type=_positive_float, default=0.001)
+    compare.add_argument("--dt", type=_plant_step, default=0.001)
     compare.add_argument("--vehicle")
     compare.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     compare.add_argument("--strategy", dest="strategies", type=_strategy, action="append", metavar="NAME|FILE.py:CLASS",

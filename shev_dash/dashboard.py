@@ -38,6 +38,7 @@ import viser.uplot as uplot
 from sim_core.errors import InputError
 from sim_core.params import dump_toml, params_from_dict, refuse_paths
 from sim_core.simulator import DRIVER_MODES
+from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
@@ -108,7 +109,11 @@ def display_unit(row: tuple) -> str:
 
 
 def _is_soc(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0.0 <= value <= 1.0
+    try:
+        check_soc(value)
+    except InputError:
+        return False
+    return True
 
 
 def _show(value, fmt: str) -> str:

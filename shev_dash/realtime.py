@@ -44,6 +44,7 @@ from typing import Any
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
+from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import Signal, live_values
 from sim_core.history import History
 from sim_core.params import Params, field_of, load_params
@@ -103,8 +104,7 @@ def check_config(config: RunConfig) -> RunConfig:
         raise InputError("strategy", f"must be one of {', '.join(strategy_names())}, got {config.strategy!r}")
     if config.cycle is None and config.driver != "manual":
         raise InputError("cycle", f"driver {config.driver!r} needs a cycle (only manual driving runs without one)")
-    if isinstance(config.soc0, bool) or not isinstance(config.soc0, (int, float)) or not (0.0 <= config.soc0 <= 1.0):
-        raise InputError("soc0", f"must be a number in [0, 1], got {config.soc0!r}")
+    check_soc(config.soc0)
     check_time_scale(config.time_scale)
     if isinstance(config.repeat, bool) or not isinstance(config.repeat, int) or not 1 <= config.repeat <= 10_000:
         raise InputError("repeat", f"must be a whole number in [1, 10000], got {config.repeat!r}")

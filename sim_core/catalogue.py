@@ -23,12 +23,6 @@ class Signal(NamedTuple):
     labels: type | None = None
 
 
-def _regen_force_n(s) -> float:
-    """Wheel force of a regenerating motor: F = -T i / (r eta_g) (the gear's losses reduce it)."""
-    t = s.motor.torque_nm
-    return -t * s.vehicle.overall_ratio / (s.vehicle.p.wheel_radius_m * s.vehicle.p.gear_efficiency) if t < 0 else 0.0
-
-
 SIGNALS: tuple[Signal, ...] = (
     Signal("time_s", "s", "simulation time", lambda s: s.time_s),
     Signal("cycle_speed_kmh", "km/h", "requested (cycle) speed", lambda s: s.cycle_speed_mps * KMH_PER_MPS),
@@ -53,7 +47,8 @@ SIGNALS: tuple[Signal, ...] = (
     Signal("accessory_power_w", "W", "accessory electrical load", lambda s: s.accessory_power_w),
     Signal("friction_brake_power_w", "W", "friction brake power", lambda s: s.vehicle.brake_force_n * s.vehicle.speed_mps),
     Signal("friction_brake_force_n", "N", "friction brake force at the wheels", lambda s: s.vehicle.brake_force_n),
-    Signal("regen_brake_force_n", "N", "regenerative brake force at the wheels", _regen_force_n),
+    Signal("regen_brake_force_n", "N", "regenerative brake force at the wheels",
+           lambda s: -s.vehicle.wheel_force_n if s.vehicle.wheel_force_n < 0.0 else 0.0),
     Signal("motor_torque_nm", "Nm", "motor torque delivered", lambda s: s.motor.torque_nm),
     Signal("motor_torque_cmd_nm", "Nm", "motor torque commanded", lambda s: s.cmd.mot_trq_cmd_nm),
     Signal("motor_speed_rpm", "rpm", "motor speed", lambda s: s.motor.speed_radps * RPM_PER_RADPS),

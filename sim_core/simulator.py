@@ -35,7 +35,16 @@ from .signals import ControlCommand, Controller, DriverOutput, PlantMeasurement
 from .units import KMH_PER_MPS
 
 DRIVER_MODES = ("pi", "manual", "assist")
-PLANT_SECTIONS = {"vehicle", "driver", "battery"}  # parameter sections the plant and driver read
+PLANT_SECTIONS = {"vehicle", "driver", "battery"}
+PLANT_STEP_MIN_S, PLANT_STEP_MAX_S = 1e-5, 0.1  # parameter sections the plant and driver read
+
+
+def check_plant_step(dt_s, name: str = "dt_s") -> float:
+    """The one rule for a plant step: a finite number of seconds in [PLANT_STEP_MIN_S, PLANT_STEP_MAX_S]."""
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not (math.isfinite(dt_s)
+                                                                           and PLANT_STEP_MIN_S <= dt_s <= PLANT_STEP_MAX_S):
+        raise ParameterError(name, f"plant step must be between {PLANT_STEP_MIN_S} and {PLANT_STEP_MAX_S} s, got {dt_s!r}")
+    return float(dt_s)
 
 
 @dataclass
@@ -54,8 +63,7 @@ class Simulator:
                  driver_mode: str = "pi", history: "History | None" = None, controller: Controller | None = None):
         """`controller`: any `signals.Controller` (default: the built-in `VehicleController`
         built from `params`); it is called every `controller.step_s`."""
-        if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not (1e-5 <= dt_s <= 0.1) or not math.isfinite(dt_s):
-            raise ParameterError("dt_s", f"plant step must be between 1e-05 and 0.1 s, got {dt_s!r}")
+        check_plant_step(dt_s)
         if driver_mode not in DRIVER_MODES:
             raise ParameterError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {driver_mode!r}")
         if cycle is None and driver_mode != "manual":
@@ -163,14 +171,14 @@ class Simulator:
         v0 = veh.speed_mps
         w0 = v0 * self.motor_per_wheel_speed
         gen_w = gen.electrical_power_w
-        torque = mot.limit_torque_nm(cmd.mot_trq_cmd_nm, w0, bat.voltage_v,
-                                     bat.discharge_limit_w + gen_w - acc_w,
-                                     bat.charge_limit_w - gen_w + acc_w)
+        torque, motor_loss_w = mot.limit_torque_nm(cmd.mot_trq_cmd_nm, w0, bat.voltage_v,
+                                                   bat.discharge_limit_w + gen_w - acc_w,
+                                                   bat.charge_limit_w - gen_w + acc_w)
 
         # Vehicle body, then the motor's electrical power over the same step.
         veh.step(torque, cmd.brk_frc_cmd_n, self.grade_pct, dt)
         w_mean = veh.distance_step_m / dt * self.motor_per_wheel_speed
-        motor_w = mot.deliver(torque, w0, w_mean, dt)
+        motor_w = mot.deliver(torque, motor_loss_w, w0, w_mean, dt)
 
         # APU: engine state and torque, generator load from its speed loop, shaft dynamics.
         # Off and at rest it does nothing at all (every torque, power and energy is zero).
@@ -179,8 +187,8 @@ class Simulator:
             engine_torque = eng.update(cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
             firing = eng.state in (ON, IDLE)
             gen_room_w = bat.charge_limit_w + motor_w + acc_w
-            load = gen.load_torque_for(engine_torque, firing, eng.state == CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
-            engine_torque = gen.step(engine_torque, load, dt)
+            load, gen_eff = gen.load_torque_for(engine_torque, firing, eng.state == CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
+            engine_torque = gen.step(engine_torque, load, gen_eff, dt)
             eng.book(engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt)
 
         # DC bus: the battery supplies whatever the motor and accessories need beyond the APU.

@@ -65,7 +65,8 @@ def test_ocv_rises_with_soc_and_resistance_with_cold():
     p = BatteryParams()
     low, high = Battery(p, 0.2), Battery(p, 0.9)
     assert low.ocv_v < high.ocv_v
-    assert low.ocv_v == pytest.approx(25 * (11.70 + 0.2 * (12.89 - 11.70) + 4 * 0.075 * 0.2 * 0.8), rel=1e-9)
+    # by hand at SOC 0.2: 11.70 + 0.2 x 1.19 + 4 x 0.075 x 0.2 x 0.8 = 11.986 V a module, 25 modules
+    assert low.ocv_v == pytest.approx(299.65, rel=1e-9)
     assert arrhenius_factor(p, 0.0) > 1.0 > arrhenius_factor(p, 40.0)
     cold = Battery(BatteryParams(temperature_c=0.0), 0.5)
     warm = Battery(BatteryParams(temperature_c=25.0), 0.5)

@@ -63,7 +63,7 @@ def test_shaft_equation_with_engine_torque_only():
     gp = GeneratorParams(viscous_damping_nm_s=0.01)
     shaft = GeneratorShaft(gp, engine_inertia_kg_m2=0.1)
     for _ in range(2000):
-        shaft.step(10.0, 0.0, 0.001)
+        shaft.step(10.0, 0.0, 1.0, 0.001)
     j, c = 0.11, 0.01
     assert shaft.speed_radps == pytest.approx(10.0 / c * (1 - math.exp(-c * 2.0 / j)), rel=1e-3)
     assert shaft.electrical_power_w == 0.0
@@ -73,27 +73,28 @@ def test_generator_power_sign_and_efficiency():
     assert electrical_power_w(10000.0, 0.95) == pytest.approx(9500.0)
     assert electrical_power_w(-1000.0, 0.95) == pytest.approx(-1000.0 / 0.95)
     shaft = GeneratorShaft(GeneratorParams(), 0.1)
-    shaft.speed_radps = 300.0
-    load = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
-    shaft.step(50.0, load, 0.001)
-    assert shaft.electrical_power_w == pytest.approx(0.95 * load * 0.5 * (300.0 + shaft.speed_radps), rel=1e-9)
-    assert shaft.electrical_power_w > 0.0
+    shaft.speed_radps = 300.0  # at the requested speed the loop takes the engine torque less damping
+    load, eff = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
+    assert (load, eff) == (pytest.approx(49.4), 0.95)  # 50 Nm - 0.002 Nm s/rad x 300 rad/s
+    shaft.step(50.0, load, eff, 0.001)
+    assert shaft.speed_radps == pytest.approx(300.0, abs=1e-9)  # balanced: the speed holds
+    assert shaft.electrical_power_w == pytest.approx(14079.0, rel=1e-9)  # 0.95 x 49.4 Nm x 300 rad/s, by hand
 
 
 def test_speed_loop_settles_at_requested_speed():
     shaft = GeneratorShaft(GeneratorParams(), 0.1)
     shaft.speed_radps = 200.0
     for _ in range(3000):
-        load = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
-        shaft.step(50.0, load, 0.001)
+        load, eff = shaft.load_torque_for(50.0, True, False, 300.0, 1e9)
+        shaft.step(50.0, load, eff, 0.001)
     assert shaft.speed_radps == pytest.approx(300.0, rel=0.01)
 
 
 def test_generator_derates_to_bus_room():
     shaft = GeneratorShaft(GeneratorParams(), 0.1)
     shaft.speed_radps = 300.0
-    load = shaft.load_torque_for(60.0, True, False, 300.0, 5000.0)
-    assert load * 300.0 * 0.95 == pytest.approx(5000.0, rel=1e-9)
+    load, _ = shaft.load_torque_for(60.0, True, False, 300.0, 5000.0)
+    assert load == pytest.approx(17.5438596, rel=1e-7)  # 5000 W / (300 rad/s x 0.95), by hand
 
 
 # Motor --------------------------------------------------------------------------------------
@@ -106,10 +107,12 @@ def test_motor_envelope():
 
 def test_motor_loss_model_hand_value():
     p = MotorParams()
-    expected = p.copper_loss_w_per_nm2 * 100.0 ** 2 + p.iron_loss_w_per_radps * 400.0 + p.windage_loss_w_per_radps3 * 400.0 ** 3 + p.constant_loss_w
-    assert loss_model_w(p, 400.0, 100.0) == pytest.approx(expected)
+    # by hand at 400 rad/s, 100 Nm: copper 0.15 x 100^2 = 1500, iron 4.5 x 400 = 1800,
+    # windage 1.5e-6 x 400^3 = 96, constant 300: 3696 W
+    assert loss_model_w(p, 400.0, 100.0) == pytest.approx(3696.0, rel=1e-12)
+    assert loss_model_w(p, -400.0, -100.0) == pytest.approx(3696.0, rel=1e-12)  # losses never change sign
     mot = Motor(p)
-    assert mot.loss_map(400.0, 100.0) == pytest.approx(expected, rel=0.01)
+    assert mot.loss_map(400.0, 100.0) == pytest.approx(3696.0, rel=0.01)
 
 
 def test_motoring_draws_more_and_regen_returns_less_than_shaft_power():
@@ -122,17 +125,18 @@ def test_motoring_draws_more_and_regen_returns_less_than_shaft_power():
 
 def test_no_regenerative_torque_at_standstill():
     mot = Motor(MotorParams())
-    assert mot.limit_torque_nm(-200.0, 0.0, 300.0, 1e6, 1e6) == 0.0
+    assert mot.limit_torque_nm(-200.0, 0.0, 300.0, 1e6, 1e6) == (0.0, 0.0)
 
 
 def test_motor_limits_current_and_bus_power():
     mot = Motor(MotorParams(current_max_a=100.0))
     w = 300.0
-    torque = mot.limit_torque_nm(271.0, w, 300.0, 1e9, 1e9)
-    assert mot.electrical_power_at(w, torque) <= 300.0 * 100.0 + 1.0
+    torque, loss = mot.limit_torque_nm(271.0, w, 300.0, 1e9, 1e9)
+    assert loss == mot.loss_map(w, torque)  # the loss returned is the delivered torque's
+    assert 0.999 * 30000.0 <= torque * w + loss <= 30000.0  # 300 V x 100 A: at the limit, never over
     assert mot.limited_by == "current"
-    torque = mot.limit_torque_nm(-271.0, w, 300.0, 1e9, 5000.0)
-    assert -mot.electrical_power_at(w, torque) <= 5000.0 + 1.0
+    torque, loss = mot.limit_torque_nm(-271.0, w, 300.0, 1e9, 5000.0)
+    assert 0.999 * 5000.0 <= -(torque * w + loss) <= 5000.0 and mot.limited_by == "bus"  # all the room, no more
 
 
 def test_efficiency_map_loss_conversion():

@@ -38,13 +38,12 @@ def test_road_load_power_hand_calculation():
 
 
 def test_grade_adds_m_g_sin_theta_v():
-    p = VehicleParams()
-    theta = math.atan(0.05)
-    v = 15.0
-    extra = road_load_power_w(p, v, 5.0) - road_load_power_w(p, v, 0.0)
-    rolling_change = p.rolling_coefficient * p.mass_kg * p.gravity_mps2 * (math.cos(theta) - 1.0) * v
-    assert extra == pytest.approx(p.mass_kg * p.gravity_mps2 * math.sin(theta) * v + rolling_change, rel=1e-9)
-    assert extra > 0.04 * p.mass_kg * p.gravity_mps2 * v
+    # by hand, 5 % at 15 m/s: m g = 1373 x 9.81 = 13469.13 N; sin(atan 0.05) = 0.0499376, so
+    # m g sin(theta) v = 10089.24 W; the rolling force shrinks by f m g (1 - cos theta) v = 2.27 W
+    extra = road_load_power_w(VehicleParams(), 15.0, 5.0) - road_load_power_w(VehicleParams(), 15.0, 0.0)
+    assert extra == pytest.approx(10089.24 - 2.27, rel=1e-5)
+    downhill = road_load_power_w(VehicleParams(), 15.0, -5.0) - road_load_power_w(VehicleParams(), 15.0, 0.0)
+    assert downhill == pytest.approx(-10089.24 - 2.27, rel=1e-5)  # the sign follows the grade, the rolling term not
 
 
 def test_constant_speed_needs_road_load_torque():
@@ -53,8 +52,9 @@ def test_constant_speed_needs_road_load_torque():
     body = VehicleBody(p, 0.05)
     v = 20.0
     body.speed_mps = v
-    force = road_load_power_w(p, v) / v
-    torque = force * p.wheel_radius_m / (p.gear_ratio * p.final_drive_ratio * p.gear_efficiency)
+    # by hand: road load 5640.44 W / 20 m/s = 282.02 N at the wheels; through r = 0.282 m,
+    # i = 6.673 and eta = 0.97 the motor gives 282.02 x 0.282 / (6.673 x 0.97) = 12.287 Nm
+    torque = 12.2868
     for _ in range(1000):
         body.step(torque, 0.0, 0.0, 0.001)
     assert body.speed_mps == pytest.approx(v, abs=1e-3)

@@ -104,6 +104,13 @@ def charge_power_limit_w(ocv_v: float, r_ohm: float, v_max_v: float) -> float:
     return v_max_v * (v_max_v - ocv_v) / r_ohm
 
 
+def check_soc(value, name: str = "soc0") -> float:
+    """The one rule for a state of charge given from outside: a finite number in [0, 1]."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ParameterError(name, f"must be a state of charge in [0, 1], got {value!r}")
+    return float(value)
+
+
 class Battery:
     """Inputs: terminal power demand (W, positive = discharge). Outputs: current, voltage, SOC,
     the power limits (refreshed by `refresh_limits`) and energy accumulators for the ledger."""
@@ -115,10 +122,8 @@ class Battery:
                  "v_min_v", "v_max_v")
 
     def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None):
-        if not (isinstance(soc, (int, float)) and math.isfinite(soc) and 0.0 <= soc <= 1.0):
-            raise ParameterError("soc0", f"initial SOC must be a number in [0, 1], got {soc!r}")
         self.maps = map_data or module_maps(p)
-        self.soc = float(soc)
+        self.soc = check_soc(soc)
         self.current_a = self.power_w = 0.0
         self.terminal_j = self.chemical_j = self.ohmic_loss_j = self.coulombic_loss_j = 0.0
         self.configure(p)

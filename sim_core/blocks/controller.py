@@ -10,7 +10,8 @@ copies, built from the same vehicle file.
 - Braking split: regenerative share alpha(v) = F_regen / F_brake from a table over vehicle
   speed (none at a standstill), then limited by the motor's generating torque, the power the
   battery can take and a high-SOC cut-off; the friction brakes take exactly the rest.
-  A wheel force F needs a motor torque F r eta_g / i when regenerating (gear losses).
+  A wheel force F needs a motor torque F r eta_g / i when regenerating (gear losses;
+  `vehicle.motor_torque_for_wheel_force_nm`).
 - Power split: the strategy answers the APU power; the best-efficiency line turns it into
   an engine torque and a shaft speed.
 - Working mode (the one state machine; the diagnostics' `engine_reason` says why the engine runs):
@@ -41,6 +42,7 @@ from ..signals import (ControlCommand, ControlDiagnostics, DriverOutput, EngineR
                        PlantMeasurement)
 from ..strategies import StrategyContext, StrategyInputs, build_strategy, names as strategy_names
 from ..units import KMH_PER_MPS
+from .vehicle import motor_torque_for_wheel_force_nm, wheel_force_n
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,7 @@ class VehicleController:
 
     __slots__ = ("params", "p", "vehicle", "motor_model", "line", "battery_model", "strategy", "regen_share",
                  "cmd", "diagnostics", "inputs", "engine_on", "on_since_s", "off_since_s", "accessory_power_w",
-                 "step_s", "_to_motor_torque", "_to_wheel_force", "_wheel_torque_per_motor_torque")
+                 "step_s", "gearing")
 
     def __init__(self, params):
         from ..operating_line import OperatingLine
@@ -85,11 +87,6 @@ class VehicleController:
         self.battery_model = Battery(params.battery, 0.5, params.map_data("battery"))
         self.strategy = self._build_strategy(params)
         self.configure(params)
-        vehicle = params.vehicle
-        ratio = vehicle.gear_ratio * vehicle.final_drive_ratio
-        self._to_motor_torque = vehicle.wheel_radius_m * vehicle.gear_efficiency / ratio
-        self._to_wheel_force = ratio / (vehicle.wheel_radius_m * vehicle.gear_efficiency)
-        self._wheel_torque_per_motor_torque = ratio * vehicle.gear_efficiency
         self.cmd = ControlCommand()
         self.diagnostics = ControlDiagnostics()
         self.inputs = StrategyInputs()
@@ -105,7 +102,8 @@ class VehicleController:
         self.params = params
         self.p = p
         self.step_s = p.step_s
-        self.vehicle = params.vehicle
+        self.vehicle = v = params.vehicle
+        self.gearing = (v.gear_ratio * v.final_drive_ratio, v.wheel_radius_m, v.gear_efficiency)
         self.accessory_power_w = params.vehicle.accessory_power_w
         self.regen_share = Table1D([v / KMH_PER_MPS for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
 
@@ -137,14 +135,14 @@ class VehicleController:
         if brake_force > 0.0:
             share = self.regen_share(speed) if m.batt_soc < p.regen_soc_max else 0.0
             regen_req_n = share * brake_force
-            torque = regen_req_n * self._to_motor_torque
+            torque = -motor_torque_for_wheel_force_nm(-regen_req_n, *self.gearing)  # generating, as a magnitude
             if torque > -m.mot_trq_min_nm:
                 torque = -m.mot_trq_min_nm
             absorb_w = m.batt_pwr_chg_max_w - m.gen_pwr_w + self.accessory_power_w
             if w_mot > 0.0 and torque * w_mot > absorb_w:
                 torque = max(0.0, absorb_w) / w_mot
             motor_torque = -torque
-            regen_force = torque * self._to_wheel_force
+            regen_force = -wheel_force_n(-torque, *self.gearing)
             cmd.brk_frc_cmd_n = brake_force - regen_force
             diag.regen_frc_req_n = regen_req_n
             diag.dem_trq_nm = -brake_force * self.vehicle.wheel_radius_m
@@ -152,7 +150,7 @@ class VehicleController:
             motor_torque = pedals.accel_pedal * m.mot_trq_max_nm
             cmd.brk_frc_cmd_n = 0.0
             diag.regen_frc_req_n = 0.0
-            diag.dem_trq_nm = motor_torque * self._wheel_torque_per_motor_torque
+            diag.dem_trq_nm = wheel_force_n(motor_torque, *self.gearing) * self.vehicle.wheel_radius_m
         cmd.mot_trq_cmd_nm = motor_torque
         demand = (self.motor_model.electrical_power_at(w_mot, motor_torque) + self.accessory_power_w
                   if (motor_torque or w_mot) else self.accessory_power_w)

@@ -53,7 +53,7 @@ class GeneratorShaft:
     deliver. Outputs: shaft speed, load torque, electrical power (positive = into the bus)."""
 
     __slots__ = ("p", "eff_map", "inertia_kg_m2", "speed_radps", "load_torque_nm", "electrical_power_w",
-                 "loss_w", "mechanical_j", "electrical_j", "loss_j", "damping_j", "_eff")
+                 "loss_w", "mechanical_j", "electrical_j", "loss_j", "damping_j")
 
     def __init__(self, p: GeneratorParams, engine_inertia_kg_m2: float, map_data: dict | None = None):
         data = map_data or default_efficiency_map(p)
@@ -67,35 +67,34 @@ class GeneratorShaft:
         self.speed_radps = 0.0
         self.load_torque_nm = self.electrical_power_w = self.loss_w = 0.0
         self.mechanical_j = self.electrical_j = self.loss_j = self.damping_j = 0.0
-        self._eff = p.efficiency
 
     def kinetic_energy_j(self) -> float:
         return 0.5 * self.inertia_kg_m2 * self.speed_radps * self.speed_radps
 
     def load_torque_for(self, engine_torque_nm: float, engine_firing: bool, cranking: bool,
-                        speed_ref_radps: float, power_out_max_w: float) -> float:
-        """Speed controller: the load torque that pulls the shaft towards the requested speed."""
+                        speed_ref_radps: float, power_out_max_w: float) -> tuple[float, float]:
+        """Speed controller: the load torque that pulls the shaft towards the requested speed,
+        and the generator's efficiency there: (torque, efficiency)."""
         p = self.p
         w = self.speed_radps
         if cranking:
-            self._eff = self.eff_map(w, p.crank_torque_nm)
-            return -p.crank_torque_nm
+            return -p.crank_torque_nm, self.eff_map(w, p.crank_torque_nm)
         if not engine_firing:
-            return 0.0
+            return 0.0, p.efficiency  # no load: no power, whatever the efficiency
         torque = engine_torque_nm - p.viscous_damping_nm_s * w + self.inertia_kg_m2 * p.speed_loop_rate_per_s * (w - speed_ref_radps)
         if torque < 0.0:
             torque = 0.0  # never motor a running engine: let it accelerate on its own torque
         elif torque > p.torque_max_nm:
             torque = p.torque_max_nm
-        eff = self._eff = self.eff_map(w, torque)
+        eff = self.eff_map(w, torque)
         if w > 0.0 and torque * w * eff > power_out_max_w:
             torque = max(0.0, power_out_max_w) / (w * eff)
-        return torque
+        return torque, eff
 
-    def step(self, engine_torque_nm: float, load_torque_nm: float, dt_s: float) -> float:
-        """Integrate the shaft one step at the load torque `load_torque_for` just chose (its
-        efficiency is reused); returns the engine torque actually applied (the engine's
-        friction holds the shaft at rest instead of turning it backwards)."""
+    def step(self, engine_torque_nm: float, load_torque_nm: float, efficiency: float, dt_s: float) -> float:
+        """Integrate the shaft one step, J dw/dt = T_e - T_L - c w, at the load torque and
+        efficiency `load_torque_for` chose; returns the engine torque actually applied (the
+        engine's friction holds the shaft at rest instead of turning it backwards)."""
         w0 = self.speed_radps
         damping = self.p.viscous_damping_nm_s * w0
         w1, alpha = step_nonnegative(w0, (engine_torque_nm - load_torque_nm - damping) / self.inertia_kg_m2, dt_s)
@@ -103,7 +102,7 @@ class GeneratorShaft:
             engine_torque_nm = self.inertia_kg_m2 * alpha + load_torque_nm + damping
         w_mean = 0.5 * (w0 + w1)
         mech = load_torque_nm * w_mean
-        power = electrical_power_w(mech, self._eff) if mech else 0.0
+        power = electrical_power_w(mech, efficiency) if mech else 0.0
         self.speed_radps = w1
         self.load_torque_nm = load_torque_nm
         self.electrical_power_w = power

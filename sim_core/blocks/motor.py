@@ -86,7 +86,7 @@ class Motor:
     Outputs: delivered torque and electrical power; energy accumulators for the ledger."""
 
     __slots__ = ("p", "loss_map", "torque_nm", "speed_radps", "electrical_power_w", "loss_w",
-                 "mechanical_j", "electrical_j", "loss_j", "regen_j", "limited_by", "_checked")
+                 "mechanical_j", "electrical_j", "loss_j", "regen_j", "limited_by")
 
     def __init__(self, p: MotorParams, map_data: dict | None = None):
         self.p = p
@@ -94,7 +94,6 @@ class Motor:
         self.torque_nm = self.speed_radps = self.electrical_power_w = self.loss_w = 0.0
         self.mechanical_j = self.electrical_j = self.loss_j = self.regen_j = 0.0
         self.limited_by = ""
-        self._checked = (None, None, 0.0)  # (speed, torque, loss) of the last limit check
 
     def torque_limits_nm(self, speed_radps: float) -> tuple[float, float]:
         """(max generating torque <= 0, max motoring torque >= 0) at this speed."""
@@ -102,52 +101,63 @@ class Motor:
         return -t, t
 
     def electrical_power_at(self, speed_radps: float, torque_nm: float) -> float:
+        """P_el = T w + P_loss(w, T) at a steady operating point (what a controller expects)."""
         return torque_nm * speed_radps + self.loss_map(speed_radps, torque_nm)
 
     def limit_torque_nm(self, torque_cmd_nm: float, speed_radps: float, bus_voltage_v: float,
-                        drive_power_avail_w: float, regen_power_avail_w: float) -> float:
+                        drive_power_avail_w: float, regen_power_avail_w: float) -> tuple[float, float]:
         """Clamp a torque command to the envelope, the inverter current limit at the present
-        bus voltage and the power the bus can supply (motoring) or absorb (regenerating)."""
+        bus voltage and the power the bus can supply (motoring) or absorb (regenerating).
+        Returns (torque, its loss in W) at this speed: the loss is found on the way."""
         p = self.p
-        hi = p.power_max_w / speed_radps if speed_radps > 0.0 else p.torque_max_nm
-        if hi > p.torque_max_nm:
-            hi = p.torque_max_nm
+        hi = max_torque_nm(p, speed_radps)
         torque = hi if torque_cmd_nm > hi else -hi if torque_cmd_nm < -hi else torque_cmd_nm
         self.limited_by = "torque" if torque != torque_cmd_nm else ""
-        current_power_w = bus_voltage_v * p.current_max_a
         if torque < 0.0 and speed_radps <= 0.0:
-            return 0.0  # no regenerative torque at standstill
-        if torque != 0.0:
-            # motoring draws electrical power, regenerating returns it: cap its magnitude
-            sign = 1.0 if torque > 0.0 else -1.0
-            cap = min(current_power_w, drive_power_avail_w if sign > 0.0 else regen_power_avail_w)
-            if cap <= 0.0:
-                self.limited_by = "bus"
-                return 0.0
-            for _ in range(3):
-                loss = self.loss_map(speed_radps, torque)
-                self._checked = (speed_radps, torque, loss)
-                power = sign * (torque * speed_radps + loss)
-                if power <= cap:
-                    break
-                torque *= cap / power
-                self.limited_by = "current" if cap == current_power_w else "bus"
-        return torque
+            torque = 0.0  # no regenerative torque at standstill
+        if torque == 0.0:
+            return 0.0, self.loss_map(speed_radps, 0.0) if speed_radps > 0.0 else 0.0
+        # motoring draws electrical power, regenerating returns it: cap its magnitude
+        sign = 1.0 if torque > 0.0 else -1.0
+        current_power_w = bus_voltage_v * p.current_max_a
+        cap = min(current_power_w, drive_power_avail_w if sign > 0.0 else regen_power_avail_w)
+        if cap <= 0.0:
+            self.limited_by = "bus"
+            return 0.0, self.loss_map(speed_radps, 0.0) if speed_radps > 0.0 else 0.0
+        loss = self.loss_map(speed_radps, torque)
+        if sign * (torque * speed_radps + loss) <= cap:
+            return torque, loss
+        self.limited_by = "current" if cap == current_power_w else "bus"
+        # the torque at which |T w + P_loss(T)| = cap: T = (+-cap - P_loss) / w, iterated on the
+        # loss (a contraction: P_loss changes by far less than T w per newton-metre); at
+        # standstill, where T w = 0, the torque is scaled instead
+        for _ in range(8):
+            if speed_radps > 0.0:
+                torque = (sign * cap - loss) / speed_radps
+                torque = 0.0 if torque * sign < 0.0 else torque
+            else:
+                torque *= cap / (sign * (torque * speed_radps + loss))
+            loss = self.loss_map(speed_radps, torque)
+            if abs(sign * (torque * speed_radps + loss) - cap) <= 1e-6 * cap:
+                break
+        if sign * (torque * speed_radps + loss) > cap:  # not settled: stay inside the limit
+            torque *= cap / (sign * (torque * speed_radps + loss))
+            loss = self.loss_map(speed_radps, torque)
+        return torque, loss
 
-    def deliver(self, torque_nm: float, speed_start_radps: float, speed_mean_radps: float, dt_s: float) -> float:
-        """Book one step at a delivered torque; returns the electrical power drawn from the bus."""
-        w_checked, t_checked, loss = self._checked
-        if w_checked != speed_start_radps or t_checked != torque_nm:
-            loss = self.loss_map(speed_start_radps, torque_nm) if (torque_nm != 0.0 or speed_start_radps > 0.0) else 0.0
+    def deliver(self, torque_nm: float, loss_w: float, speed_start_radps: float, speed_mean_radps: float,
+                dt_s: float) -> float:
+        """Book one step at a delivered torque and its loss (from `limit_torque_nm`); returns
+        the electrical power drawn from the bus, P_el = T w + P_loss."""
         mech = torque_nm * speed_mean_radps
-        power = mech + loss
+        power = mech + loss_w
         self.torque_nm = torque_nm
         self.speed_radps = speed_start_radps
         self.electrical_power_w = power
-        self.loss_w = loss
+        self.loss_w = loss_w
         self.mechanical_j += mech * dt_s
         self.electrical_j += power * dt_s
-        self.loss_j += loss * dt_s
+        self.loss_j += loss_w * dt_s
         if power < 0.0:
             self.regen_j -= power * dt_s
         return power

@@ -94,7 +94,7 @@ class VehicleBody:
         v0 = self.speed_mps
         mg = p.mass_kg * p.gravity_mps2
         shaft_force = motor_torque_nm * self.overall_ratio / p.wheel_radius_m
-        wheel_force = wheel_force_from_shaft_n(shaft_force, p.gear_efficiency)
+        wheel_force = wheel_force_from_shaft_n(shaft_force, p.gear_efficiency)  # = wheel_force_n(T, ...)
         moving = v0 > 0.0
         rolling = p.rolling_coefficient * mg * cos_th if (moving or wheel_force > 0.0) else 0.0
         aero = aero_drag_n(v0, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2)
@@ -138,6 +138,18 @@ def aero_drag_n(speed_mps: float, air_density_kg_m3: float, drag_coefficient: fl
 def wheel_force_from_shaft_n(shaft_force_n: float, gear_efficiency: float) -> float:
     """Gear losses always reduce the power that arrives: x eta when driving, / eta when braking."""
     return shaft_force_n * gear_efficiency if shaft_force_n >= 0.0 else shaft_force_n / gear_efficiency
+
+
+def wheel_force_n(motor_torque_nm: float, overall_ratio: float, wheel_radius_m: float, gear_efficiency: float) -> float:
+    """Force at the wheels from the motor's torque through the gears: F = eta^(+-1) T i / r."""
+    return wheel_force_from_shaft_n(motor_torque_nm * overall_ratio / wheel_radius_m, gear_efficiency)
+
+
+def motor_torque_for_wheel_force_nm(force_n: float, overall_ratio: float, wheel_radius_m: float,
+                                    gear_efficiency: float) -> float:
+    """The inverse of `wheel_force_n`: T = F r / (i eta) driving, F r eta / i braking."""
+    shaft_force = force_n / gear_efficiency if force_n >= 0.0 else force_n * gear_efficiency
+    return shaft_force * wheel_radius_m / overall_ratio
 
 
 def road_load_power_w(p: VehicleParams, speed_mps: float, grade_pct: float = 0.0) -> float:
