@@ -13,7 +13,7 @@ from sim_core.cycles import load_cycle
 from sim_core.params import load_params
 from sim_core.simulator import Simulator
 
-from .realtime import DEFAULT_RT_PRIORITY
+from .scheduling import DEFAULT_RT_PRIORITY
 
 
 def _python_loop_us() -> float:

@@ -13,7 +13,7 @@ import time
 from sim_core.errors import InputError
 from sim_core.simulator import ModelError
 
-from .realtime import DEFAULT_RT_PRIORITY
+from .scheduling import DEFAULT_RT_PRIORITY
 
 SUMMARY_ROWS = (
     ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),

@@ -43,7 +43,8 @@ from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
 from .library import CycleLibrary
-from .realtime import RealtimeRunner, RunConfig, helper_priority, use_fifo_scheduling
+from .realtime import RealtimeRunner, RunConfig
+from .scheduling import helper_priority, use_fifo_scheduling
 from .security import AccessPolicy, gated_websocket_server
 
 PLOT_POINTS = 300

@@ -1,12 +1,9 @@
 """The real-time engine (the DS1103's part): the model stepped in a thread, paced to the wall
 clock in frames, taking pedal and parameter changes while it runs, recording every signal.
 
-Pacing: each frame (default 10 ms) runs the plant steps that bring simulation time up to
-scaled wall time at the moment those steps will be done (the frame's expected work, a running
-average, is added: at time scale 10 a frame's 2-8 ms of work would otherwise leave the
-simulation 20-80 ms behind each time), then sleeps to the next frame. A late wake-up (this kind of host sleeps up
-to a few ms late) is caught up in the next frame; only if the simulation falls further
-behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
+Its parts: `pacing.Pacer` keeps time frame by frame, `scheduling.SchedulingPolicy` chooses
+the thread's scheduling class, `logwriter.LogWriter` streams the log; this module is the run
+session that joins them to the model.
 
 Every change from outside (pedals, parameters, time scale, pause) is queued and applied at a
 step boundary by the simulation thread, and recorded as an event with its simulation time.
@@ -15,16 +12,6 @@ log streams to disk as the run records (`LogWriter`: a block of rows every secon
 they happen, the summary every `checkpoint_s`), written by a thread of its own; the
 simulation thread only hands blocks over. A log that cannot be written stops the run as
 "failed", with what was written kept.
-
-Scheduling: on a host shared with browsers, a normal thread that wakes for its frame can wait
-10-20 ms for a core (measured through /proc/thread-self/schedstat with two Chromium pages
-open). Where allowed (Linux as root, CAP_SYS_NICE or an rtprio limit) the simulation thread
-therefore runs in the SCHED_FIFO class while it is paced, as control tasks on a Linux
-real-time target do; it sleeps most of each frame, and it falls back to normal scheduling
-when it runs flat out (time scale "max", or frames that keep overrunning). The threads that
-share its interpreter lock in short bursts (the log writer here, the dashboard's feed) run
-one priority below it (`helper_priority`): left in normal scheduling, they were measured
-waiting up to 25 ms for a core while holding that lock, and the simulation thread with them.
 """
 
 from __future__ import annotations
@@ -37,7 +24,6 @@ import sys
 import threading
 import time
 import traceback
-from array import array
 from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
@@ -54,14 +40,11 @@ from sim_core.summary import run_summary
 from sim_core.units import KMH_PER_MPS
 
 from .logwriter import LogWriter
+from .pacing import AS_FAST_AS_POSSIBLE, Metrics, Pacer
+from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_fifo_scheduling
 from .store import RunStore
 
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
-AS_FAST_AS_POSSIBLE = math.inf
-TURNAROUND_WINDOW = 20000
-DEFAULT_RT_PRIORITY = 10
-SCHEDULING_OFF = "normal (real-time priority off)"
-BUSY_S_BEFORE_DEMOTION = 1.0  # frames without a sleep for this long: give the core back
 RECENT_EVENTS = 200  # kept in memory for the API and the dashboard; all of them go to the log
 COMMAND_WAIT_S = 2.0  # how long a caller waits for the simulation thread to apply its command
 
@@ -111,85 +94,6 @@ def check_config(config: RunConfig) -> RunConfig:
     return config
 
 
-class Metrics:
-    """Real-time figures, written by the simulation thread, read by anyone."""
-
-    __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
-                 "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups", "wake_late_max_ms",
-                 "scheduling", "_percentiles", "window_drift_max_ms", "window_wake_late_max_ms")
-
-    def __init__(self) -> None:
-        self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
-        self._next = 0
-        self.turnaround_max_us = self.frame_turnaround_max_us = 0.0
-        self.overruns = self.dropped_steps = self.frames = self.late_wakeups = 0
-        self.drift_ms = self.drift_max_ms = self.cpu_pct = self.wake_late_max_ms = 0.0
-        self.scheduling = "normal"
-        self._percentiles = (-1.0, 0.0, 0.0)  # (when, p50, p99)
-        self.window_drift_max_ms = self.window_wake_late_max_ms = 0.0  # since the last take_window()
-
-    def take_window(self) -> dict:
-        """The worst drift and latest frame start since the last call (for figures per window
-        of a long run), and start a new window."""
-        out = {"drift_max_ms": self.window_drift_max_ms, "wake_late_max_ms": self.window_wake_late_max_ms}
-        self.window_drift_max_ms = self.window_wake_late_max_ms = 0.0
-        return out
-
-    def _turnaround_percentiles(self) -> tuple[float, float]:
-        """p50 and p99 of the last steps' turnarounds (us), sorted at most twice a second: a
-        poller of the state must not cost a sort of 20 000 samples per request."""
-        when, p50, p99 = self._percentiles
-        now = time.monotonic()
-        if now - when >= 0.5:
-            ordered = sorted(self.turnaround_s[:min(self._next, TURNAROUND_WINDOW)])
-            pick = (lambda q: ordered[min(len(ordered) - 1, int(q * len(ordered)))] * 1e6) if ordered else (lambda q: 0.0)
-            p50, p99 = pick(0.5), pick(0.99)
-            self._percentiles = (now, p50, p99)
-        return p50, p99
-
-    def summary(self) -> dict:
-        p50, p99 = self._turnaround_percentiles()
-        return {"turnaround_us": {"p50": p50, "p99": p99, "max": self.turnaround_max_us},
-                "overruns": self.overruns, "dropped_steps": self.dropped_steps, "drift_ms": self.drift_ms,
-                "drift_max_ms": self.drift_max_ms, "cpu_pct": self.cpu_pct, "frames": self.frames,
-                "late_wakeups": self.late_wakeups, "wake_late_max_ms": self.wake_late_max_ms,
-                "scheduling": self.scheduling}
-
-
-def use_fifo_scheduling(priority: int) -> str:
-    """Move the calling thread into SCHED_FIFO at `priority` (Linux scheduling is per
-    thread); returns what it got, in words, for the figures."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except AttributeError:
-        return "normal (this system has no SCHED_FIFO)"
-    except OSError as exc:
-        return f"normal (SCHED_FIFO refused: {exc.strerror}; run as root or grant CAP_SYS_NICE)"
-    return f"SCHED_FIFO {priority}"
-
-
-def probe_fifo_scheduling(priority: int) -> str:
-    """What a paced run's thread will get, tried in a throwaway thread (for the start-up lines)."""
-    if not priority:
-        return SCHEDULING_OFF
-    got: list[str] = []
-    probe = threading.Thread(target=lambda: got.append(use_fifo_scheduling(priority)), name="shev-fifo-probe")
-    probe.start()
-    probe.join()
-    return got[0]
-
-
-def helper_priority(rt_priority: int) -> int:
-    """The SCHED_FIFO priority for threads that hold the interpreter lock in short bursts:
-    just below the simulation thread, so it still preempts them (0: normal scheduling)."""
-    return max(1, rt_priority - 1) if rt_priority else 0
-
-
-def use_normal_scheduling() -> None:
-    if hasattr(os, "sched_setscheduler"):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
@@ -231,6 +135,7 @@ class RealtimeRunner:
         if cycle is not None:
             cycle = cycle.repeated(config.repeat)
         self.metrics = Metrics()
+        self.pacer = Pacer(self.metrics, self.frame_s, self.max_lag_s, self._clock, self._sleep)
         # without a run store nothing is logged: only the live window is kept
         history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard)
         self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history)
@@ -380,7 +285,7 @@ class RealtimeRunner:
             self._event("params", values)
         elif kind == "time_scale":
             self.time_scale = value
-            self._anchor()
+            self.pacer.anchor(self.sim.time_s)
             self._event("time_scale", {"time_scale": value if value != math.inf else "max"})
         elif kind == "pause":
             if self.status == "running":
@@ -390,7 +295,7 @@ class RealtimeRunner:
         elif kind == "resume":
             if self.status == "paused":
                 self.status = "running"
-                self._anchor()
+                self.pacer.anchor(self.sim.time_s)
                 self._event("resume", {})
             value.set()
 
@@ -405,10 +310,6 @@ class RealtimeRunner:
             self.log.events(events)
 
     # ----- the simulation thread --------------------------------------------------------------
-
-    def _anchor(self) -> None:
-        self._wall0 = self._clock()
-        self._sim0 = self.sim.time_s
 
     def _run(self) -> None:
         # CPython hands the interpreter lock to a waiting thread only every 5 ms by default;
@@ -429,85 +330,23 @@ class RealtimeRunner:
             sys.setswitchinterval(switch_interval)
 
     def _paced_loop(self) -> None:
-        sim, metrics, dt, frame = self.sim, self.metrics, self.sim.dt_s, self.frame_s
-        ring, window = metrics.turnaround_s, TURNAROUND_WINDOW
-        clock = self._clock
-        self._anchor()
-        due = clock()  # when the present frame should start
-        next_frame = due + frame
-        last_checkpoint = clock()
+        sim, metrics, pacer = self.sim, self.metrics, self.pacer
+        policy = SchedulingPolicy(self.rt_priority, metrics, lambda text: self._event("scheduling", {"scheduling": text}))
+        pacer.start(sim.time_s)
+        last_checkpoint = self._clock()
         checkpoint_done = threading.Event()
         checkpoint_done.set()
-        cpu0, cpu_wall0 = time.thread_time(), clock()
         final = "stopped"
-        fifo = refused = False  # in SCHED_FIFO now; the system said no
-        if not self.rt_priority:
-            metrics.scheduling = SCHEDULING_OFF
-        busy_since = None  # when the frames stopped leaving time to sleep
-        scale_seen, demoted = self.time_scale, False  # demoted: too slow for this time scale
-        work_s = 0.0  # running average of a frame's work (wall time), the steps' own lead
         try:
             while not self._stop.is_set():
                 while self._commands:
                     self._apply(self._commands.popleft())
-                if self.time_scale != scale_seen:
-                    scale_seen, demoted = self.time_scale, False
-                demoted = demoted or (busy_since is not None and clock() - busy_since >= BUSY_S_BEFORE_DEMOTION)
-                wanted = bool(self.rt_priority) and not refused and not demoted and self.time_scale != AS_FAST_AS_POSSIBLE
-                if wanted != fifo:
-                    why_not = "time scale max" if self.time_scale == AS_FAST_AS_POSSIBLE else \
-                        f"frames overran for {BUSY_S_BEFORE_DEMOTION:g} s"
-                    fifo = self._schedule(wanted, why_not)
-                    refused = wanted and not fifo
-                frame_start = clock()
-                if self.status == "running":
-                    late_ms = (frame_start - due) * 1000.0
-                    if late_ms > metrics.wake_late_max_ms:
-                        metrics.wake_late_max_ms = late_ms
-                    if late_ms > metrics.window_wake_late_max_ms:
-                        metrics.window_wake_late_max_ms = late_ms
-                if self.status == "paused":
-                    steps = 0
-                elif self.time_scale == AS_FAST_AS_POSSIBLE:
-                    steps = max(1, int(frame / dt))
-                else:
-                    lag_s = self._sim0 + (frame_start + work_s - self._wall0) * self.time_scale - sim.time_s
-                    steps = int(lag_s / dt + 1e-9)
-                    limit = int(self.max_lag_s / dt)
-                    if steps > limit:
-                        metrics.dropped_steps += steps - limit
-                        self._sim0 -= (steps - limit) * dt
-                        steps = limit
-                worst = 0.0
-                for _ in range(steps):
-                    t0 = clock()
-                    sim.step()
-                    took = clock() - t0
-                    ring[metrics._next % window] = took
-                    metrics._next += 1
-                    if took > worst:
-                        worst = took
-                    if sim.finished:
-                        break
-                now = clock()
-                if steps:
-                    work_s += 0.1 * ((now - frame_start) - work_s)
-                metrics.frames += 1
-                metrics.frame_turnaround_max_us = worst * 1e6
-                if worst * 1e6 > metrics.turnaround_max_us:
-                    metrics.turnaround_max_us = worst * 1e6
-                if now - frame_start > frame:
-                    metrics.overruns += 1
-                if self.status == "running" and self.time_scale != AS_FAST_AS_POSSIBLE:
-                    drift = (sim.time_s - (self._sim0 + (now - self._wall0) * self.time_scale)) * 1000.0
-                    metrics.drift_ms = drift
-                    if abs(drift) > abs(metrics.drift_max_ms):
-                        metrics.drift_max_ms = drift
-                    if abs(drift) > metrics.window_drift_max_ms:
-                        metrics.window_drift_max_ms = abs(drift)
-                if now - cpu_wall0 >= 0.5:
-                    metrics.cpu_pct = 100.0 * (time.thread_time() - cpu0) / (now - cpu_wall0)
-                    cpu0, cpu_wall0 = time.thread_time(), now
+                policy.update(self.time_scale, pacer.busy_since, self._clock())
+                running = self.status == "running"
+                pacer.begin_frame(running)
+                steps = pacer.steps_owed(sim.time_s, sim.dt_s, self.time_scale, paused=self.status == "paused")
+                now = pacer.run_steps(sim, steps)
+                pacer.measure(sim.time_s, self.time_scale, running, now)
                 self._publish()
                 if sim.finished:
                     final = "finished"
@@ -517,24 +356,16 @@ class RealtimeRunner:
                 if self.log is not None and now - last_checkpoint >= self.checkpoint_s and checkpoint_done.is_set():
                     checkpoint_done = self.log.checkpoint(self.summary(), "running", "")
                     last_checkpoint = now
-                if self.time_scale == AS_FAST_AS_POSSIBLE:
-                    due = clock()
-                    next_frame = due + frame
-                    continue
-                delay = next_frame - clock()
-                if delay > 0:
-                    self._sleep(delay)
-                    busy_since = None
-                else:
-                    metrics.late_wakeups += 1
-                    busy_since = busy_since or now
-                due, next_frame = next_frame, max(next_frame + frame, clock())
+                pacer.wait_for_next_frame(self.time_scale, now)
         except Exception as exc:  # the model failed: stop cleanly, keep state and log
             final = "error"
             self.reason = f"{type(exc).__name__}: {exc}"
             self._event("error", {"reason": self.reason, "traceback": traceback.format_exc(limit=5)})
-        if fifo:
-            use_normal_scheduling()
+        policy.release()
+        self._finish(final)
+
+    def _finish(self, final: str) -> None:
+        """The run's last word: its status, the events and summary written, the log closed."""
         with self._lock:
             if self.log is not None and self.log.failure is not None:
                 final = "failed"
@@ -549,17 +380,6 @@ class RealtimeRunner:
                     self.status = "failed"
                     self.reason = f"{self.reason}; {self.log.failure}" if self.reason else self.log.failure
                     self._publish()
-
-    def _schedule(self, fifo: bool, why_not: str) -> bool:
-        """Move this thread into SCHED_FIFO or back to normal scheduling, and record it;
-        returns whether it is in SCHED_FIFO now."""
-        if fifo:
-            self.metrics.scheduling = use_fifo_scheduling(self.rt_priority)
-        else:
-            use_normal_scheduling()
-            self.metrics.scheduling = f"normal ({why_not})"
-        self._event("scheduling", {"scheduling": self.metrics.scheduling})
-        return self.metrics.scheduling.startswith("SCHED_FIFO")
 
     # ----- outputs --------------------------------------------------------------------------
 

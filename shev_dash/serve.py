@@ -12,7 +12,7 @@ from pathlib import Path
 from sim_core.errors import InputError
 from sim_core.strategies import names as strategy_names, registry
 
-from .realtime import DEFAULT_RT_PRIORITY
+from .scheduling import DEFAULT_RT_PRIORITY
 
 
 def default_data_dir() -> Path:
@@ -37,7 +37,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from .dashboard import Dashboard
     from .jobs import BatchJobs
     from .library import CycleLibrary
-    from .realtime import RealtimeRunner, probe_fifo_scheduling
+    from .realtime import RealtimeRunner
+    from .scheduling import probe_fifo_scheduling
     from .security import AccessPolicy, resolve_token, write_token_file
     from .store import RunStore
 

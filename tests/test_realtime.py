@@ -254,7 +254,7 @@ def test_paced_thread_runs_in_the_fifo_class_where_allowed():
 
 def test_probe_tells_what_a_run_will_get_without_changing_the_caller():
     import os
-    from shev_dash.realtime import probe_fifo_scheduling
+    from shev_dash.scheduling import probe_fifo_scheduling
     got = probe_fifo_scheduling(7)
     assert got == "SCHED_FIFO 7" or got.startswith("normal (SCHED_FIFO refused")
     assert os.sched_getscheduler(0) == os.SCHED_OTHER

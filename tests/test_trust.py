@@ -236,7 +236,6 @@ def test_file_paths_are_refused_from_the_network(default_params):
     from sim_core.params import refuse_paths
     with pytest.raises(ParameterError, match="engine.map_file"):
         refuse_paths({"engine.map_file": "/dev/zero"})
-    import dataclasses
     changed = default_params.with_overrides({"fuzzy.rule_file": "/etc/shadow"})
     with pytest.raises(ParameterError, match="fuzzy.rule_file"):
         refuse_paths(changed, default_params)
