@@ -29,12 +29,12 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Body, FastAPI, HTTPException, Path as PathParam, Query, Request
+from fastapi import Body, FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema, create_model
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, create_model
 
 from sim_core.errors import InputError
 from sim_core.params import SECTIONS, refuse_paths
@@ -46,6 +46,7 @@ from . import __version__
 from .export import MEDIA_TYPES, export_journal, trace_json
 from .jobs import BatchJobs, QueueFull
 from .library import CycleLibrary
+from .report import ReportError, run_report_html
 from .realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
 from .security import AccessPolicy
 from .store import RunStore, check_run_id
@@ -55,6 +56,7 @@ MAX_BATCH_SIM_S = 6 * 3600
 DT_CHOICES = (0.0002, 0.00025, 0.0005, 0.001, 0.002, 0.0025, 0.005, 0.01)  # plant steps that divide the 10 ms control step
 CYCLE_PATTERN = r"^[A-Za-z0-9_-]{1,40}$"
 JOB_PATTERN = r"^b[0-9]{5}$"
+RUN_LIST_PATTERN = r"^[0-9-]{19,24}(,[0-9-]{19,24}){0,7}$"
 TRACE_CACHE = 32
 READ_TIMEOUT_S = 300.0
 
@@ -306,6 +308,32 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         runner.set_pedals(req.accelerator, req.brake)
         return {"accelerator": req.accelerator, "brake": req.brake}
 
+    @app.websocket("/api/pedals/ws")
+    async def pedals_stream(ws: WebSocket):
+        """Pedals at 50-100 Hz from the /drive page: one JSON object {"accelerator", "brake"} per
+        message. The HTTP checks do not run for websockets, so they are made here: Host,
+        Origin and the token (the page's cookie), else the handshake is refused. A bad message
+        is answered with the field at fault; the pedals keep their last good values."""
+        host = ws.headers.get("host")
+        if not (policy.host_ok(host) and policy.origin_ok(ws.headers.get("origin"), host)
+                and policy.token_ok(policy.given_token(ws.headers, ws.url.query))):
+            await ws.close(code=1008)
+            return
+        await ws.accept()
+        try:
+            while True:
+                text = await ws.receive_text()
+                try:
+                    req = Pedals.model_validate_json(text)
+                    runner.set_pedals(req.accelerator, req.brake, source="drive page")
+                except ValidationError as exc:
+                    first = exc.errors()[0]
+                    await ws.send_json({"error": f"{'.'.join(str(x) for x in first['loc']) or 'message'}: {first['msg']}"})
+                except InputError as exc:
+                    await ws.send_json({"error": str(exc)})
+        except WebSocketDisconnect:
+            return
+
     @app.get("/api/params")
     def get_params() -> dict:
         return {"params": runner.params.to_dict(),
@@ -375,6 +403,20 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
 
         return StreamingResponse(chunks(), media_type=MEDIA_TYPES[format], headers={
             "Content-Length": str(size), "Content-Disposition": f'attachment; filename="shev-{run_id}.{format}"'})
+
+    @app.get("/api/report")
+    def report(runs: str = Query(..., pattern=RUN_LIST_PATTERN, description="run ids, comma-separated (up to 8)")) -> Response:
+        """A report page (HTML with vector figures) of one run, or a comparison of several."""
+        ids = runs.split(",")
+        for run_id in ids:
+            run_or_404(run_id)
+            if not store.journal(run_id).exists():
+                raise no_log(run_id)
+        try:
+            page = readers.call(run_report_html, str(store.root), ids)
+        except ReportError as exc:
+            raise InputError("runs", str(exc)) from None
+        return Response(page, media_type="text/html; charset=utf-8")
 
     @app.get("/api/runs/{run_id}/trace")
     def run_trace(run_id: str, signals: str = Query("vehicle_speed_kmh,cycle_speed_kmh,soc,battery_power_w,apu_power_w",
@@ -454,6 +496,11 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
     @app.get("/", include_in_schema=False)
     def index():
         return RedirectResponse("/web/index.html")
+
+    @app.get("/drive", include_in_schema=False)
+    def drive(request: Request):
+        """The pedals page (USB pedals, wheels, gamepads); `?token=` sets the cookie on the way."""
+        return RedirectResponse("/web/drive.html")
 
     @app.get("/docs", include_in_schema=False)
     def docs():

@@ -9,6 +9,7 @@ import math
 import signal
 import sys
 import time
+from pathlib import Path
 
 from sim_core.errors import InputError
 from sim_core.simulator import ModelError
@@ -131,6 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
 
+    report = sub.add_parser("report", help="a report (HTML or PDF) of a run or a log file, or a comparison of several")
+    report.add_argument("sources", nargs="+", metavar="RUN|LOG",
+                        help="a run id from the data directory, or a log file (.csv, .parquet, .mf4 with its .json sidecar)")
+    report.add_argument("--out", default="report.html", help="report.html or report.pdf (default report.html)")
+    report.add_argument("--data-dir", help="where the runs are (default ~/.local/share/shev-dash)")
+
     sub.add_parser("cycles", help="list the built-in cycles")
 
     params = sub.add_parser("params", help="list every parameter with unit, range and default")
@@ -230,6 +237,30 @@ def cmd_compare(a) -> int:
     return 0
 
 
+def cmd_report(a) -> int:
+    from .report import ReportError, from_log, from_store, write_report
+    from .store import RUN_ID, RunStore
+    store = None
+    runs = []
+    try:
+        for source in a.sources:
+            if RUN_ID.fullmatch(source) and not Path(source).exists():
+                if store is None:
+                    from .serve import default_data_dir
+                    store = RunStore(a.data_dir or default_data_dir())
+                try:
+                    runs.append(from_store(store, source))
+                except (KeyError, FileNotFoundError):
+                    raise InputError("run", f"no run {source} with a log in {store.root}") from None
+            else:
+                runs.append(from_log(source))
+        out = write_report(runs, a.out)
+    except ReportError as exc:
+        raise InputError("report", str(exc)) from None
+    print(f"report written to {out}")
+    return 0
+
+
 def cmd_cycles(a) -> int:
     from sim_core.cycles import builtin_names, load_cycle
     print(f"{'name':12s} {'duration_s':>10s} {'distance_km':>11s} {'max_kmh':>8s} {'stops':>5s}")
@@ -276,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
     a = parser.parse_args(argv)
-    handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+    handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)
@@ -299,7 +330,6 @@ def _log_note(a, words: str) -> str:
     log = getattr(a, "log", None)
     if not log:
         return ""
-    from pathlib import Path
     return f"; {words} {log}" if Path(log).exists() else f"; no log was written to {log}"
 
 

@@ -48,6 +48,8 @@ from .scheduling import helper_priority, use_fifo_scheduling
 from .security import AccessPolicy, gated_websocket_server
 
 PLOT_POINTS = 300
+DASHBOARD_PEDALS = "dashboard sliders"
+EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
 
@@ -336,9 +338,9 @@ class Dashboard:
         self.pedal_handles[client.client_id] = (accel, brake)
 
         async def pedal_moved(event) -> None:
-            if self.driver_id != client.client_id:
+            if self.driver_id != client.client_id or accel.disabled:  # read-only: showing what drives
                 return
-            self._guarded(client, lambda: self.runner.set_pedals(float(accel.value), float(brake.value)))
+            self._guarded(client, lambda: self.runner.set_pedals(float(accel.value), float(brake.value), source=DASHBOARD_PEDALS))
 
         async def take_control(event) -> None:
             if client.client_id not in self.authorised and not self.policy.token_ok(token.value):
@@ -351,7 +353,7 @@ class Dashboard:
             accel.value = 0.0
             brake.value = 0.0
             if self.driver_id == client.client_id:
-                self._guarded(client, lambda: self.runner.set_pedals(0.0, 0.0))
+                self._guarded(client, lambda: self.runner.set_pedals(0.0, 0.0, source=DASHBOARD_PEDALS))
 
         accel.on_update(pedal_moved)
         brake.on_update(pedal_moved)
@@ -473,6 +475,7 @@ class Dashboard:
         text = status + "| | | |\n|---|---:|---|\n" + rows
         if text != self.displays.content:  # every update costs a message per browser: send changes only
             self.displays.content = text
+        self._show_pedals(snap)
         if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
             return
         self._last_plot_time = snap["sim_time_s"]
@@ -482,6 +485,23 @@ class Dashboard:
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
         self.speed_plot.data = (self._x, vehicle, np.asarray(self.runner.cycle_preview(self._offsets), dtype=float))
+
+    def _show_pedals(self, snap: dict) -> None:
+        """Pedal sliders show what drives the car: read-only with the PI driver's (or another
+        input's) positions; the driving browser's own sliders are never overwritten."""
+        source, when = self.runner.pedal_source
+        external = snap["driver"] == "pi" or (source not in ("", DASHBOARD_PEDALS)
+                                              and time.monotonic() - when < EXTERNAL_PEDALS_HOLD_S)
+        shown = (round(float(snap["accel_pedal"]), 2), round(float(snap["brake_pedal"]), 2))
+        for client_id, handles in list(self.pedal_handles.items()):
+            own = client_id == self.driver_id and not external
+            for handle, value in zip(handles, shown):
+                if handle.disabled == own:  # viser sends every change: only real changes
+                    handle.disabled = not own
+                # the driver's own sliders follow only what another input left behind (a script's
+                # one-off setting); while the driver moves them, they are theirs
+                if (not own or source not in ("", DASHBOARD_PEDALS)) and handle.value != value:
+                    handle.value = value
 
     def stop(self) -> None:
         self._stop.set()

@@ -121,6 +121,7 @@ class RealtimeRunner:
         self.reason = ""
         self.run_id: str | None = None
         self.events: deque = deque(maxlen=RECENT_EVENTS)
+        self.pedal_source: tuple[str, float] = ("", 0.0)  # who last moved the pedals, and when (monotonic)
         self._unlogged: list[dict] = []
         self._prepare(self.config)
 
@@ -230,11 +231,14 @@ class RealtimeRunner:
 
     # ----- inputs from any thread -----------------------------------------------------------
 
-    def set_pedals(self, accelerator: Any, brake: Any) -> None:
+    def set_pedals(self, accelerator: Any, brake: Any, source: str = "api") -> None:
+        """Manual pedals; `source` says who moved them (the dashboard's sliders, the /drive
+        page, a script), so every display can show what drives the car."""
         accel = check_pedal("accelerator", accelerator)
         brk = check_pedal("brake", brake)
         if self.config.driver == "pi":
             raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
+        self.pedal_source = (source, time.monotonic())
         self._submit(("pedals", (accel, brk)))
 
     def set_time_scale(self, value: Any) -> float:
@@ -277,8 +281,10 @@ class RealtimeRunner:
         kind, value = command
         sim = self.sim
         if kind == "pedals":
-            sim.set_pedals(*value)
-            self._event("pedals", {"accelerator": value[0], "brake": value[1]})
+            held = sim.manual_pedals
+            if (held.accel_pedal, held.brake_pedal) != value:  # a pedal device repeats itself at 50 Hz: log changes
+                sim.set_pedals(*value)
+                self._event("pedals", {"accelerator": value[0], "brake": value[1]})
         elif kind == "params":
             values = {k: _get(sim.params, k) for k in value()}
             self.base_params = self.base_params.with_overrides(values)
@@ -408,6 +414,7 @@ class RealtimeRunner:
             "overruns": m.overruns, "dropped_steps": m.dropped_steps, "drift_ms": m.drift_ms,
             "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
             "scheduling": m.scheduling,
+            "pedal_source": "PI driver" if self.config.driver == "pi" else self.pedal_source[0] or None,
         })
         self._snapshot = snapshot
 

@@ -36,7 +36,11 @@ from .units import KMH_PER_MPS
 
 DRIVER_MODES = ("pi", "manual", "assist")
 PLANT_SECTIONS = {"vehicle", "driver", "battery"}
-PLANT_STEP_MIN_S, PLANT_STEP_MAX_S = 1e-5, 0.1  # parameter sections the plant and driver read
+PLANT_STEP_MIN_S, PLANT_STEP_MAX_S = 1e-5, 0.1
+# where the energy from fuel and battery goes (`energy_ledger`): road loads, losses, stored change
+LEDGER_SINKS = ("aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss", "generator_loss",
+                "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
+                "shaft_kinetic_delta")  # parameter sections the plant and driver read
 
 
 def check_plant_step(dt_s, name: str = "dt_s") -> float:
@@ -271,8 +275,5 @@ class Simulator:
             "traction_wheel_work": v.wheel_work_j,
         }
         e["battery_delta"] = -bat.chemical_j
-        sinks = ("aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss", "generator_loss",
-                 "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
-                 "shaft_kinetic_delta")
-        e["residual"] = e["fuel"] + e["battery_out"] - sum(e[k] for k in sinks)
+        e["residual"] = e["fuel"] + e["battery_out"] - sum(e[k] for k in LEDGER_SINKS)
         return e

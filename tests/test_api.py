@@ -71,6 +71,11 @@ def test_run_followed_on_state_and_log_downloaded_in_three_formats(service):
     assert listed[0]["id"] == run_id
     trace = client.get(f"/api/runs/{run_id}/trace", params={"signals": "soc,vehicle_speed_kmh", "points": 50}).json()
     assert len(trace["signals"]["soc"]) >= 50 and trace["units"]["soc"] == "-"
+    report = client.get("/api/report", params={"runs": run_id})  # a stopped run: its log so far
+    assert report.status_code == 200 and report.headers["content-type"].startswith("text/html")
+    assert report.text.count("<svg") == 6 and run_id in report.text
+    assert client.get("/api/report", params={"runs": "20990101-000000-000"}).status_code == 404
+    assert client.get("/api/report", params={"runs": "../../etc/passwd"}).status_code == 422
     assert client.delete(f"/api/runs/{run_id}").json() == {"deleted": run_id}
     assert client.get(f"/api/runs/{run_id}").status_code == 404
 
@@ -502,3 +507,28 @@ def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tm
     finally:
         registry._REGISTRY.clear()
         registry._REGISTRY.update(saved)
+
+
+def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
+    from starlette.websockets import WebSocketDisconnect
+    client, runner, _ = service
+    LOOPBACK = {"Host": "127.0.0.1:8000"}  # the test client's websockets say "testserver", which is refused
+    runner.start(cycle=None, driver="manual", time_scale=1.0)
+    with pytest.raises(WebSocketDisconnect) as refused:  # no token: the handshake is refused
+        with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Authorization": "Bearer wrong-token-000"}):
+            pass
+    assert refused.value.code == 1008
+    with pytest.raises(WebSocketDisconnect):  # a page of another site, even with the token
+        with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Origin": "http://evil.example",
+                                                                  "Authorization": f"Bearer {TOKEN}"}):
+            pass
+    with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Authorization": f"Bearer {TOKEN}"}) as ws:
+        ws.send_text('{"accelerator": 7, "brake": 0}')
+        assert "accelerator" in ws.receive_json()["error"]
+        ws.send_text("not json")
+        assert "error" in ws.receive_json()
+        for _ in range(50):
+            ws.send_text('{"accelerator": 0.5, "brake": 0.0}')
+        assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.5)
+    assert sum(e["kind"] == "pedals" for e in runner.events) == 1  # 50 repeats, one change
+    assert runner.snapshot()["pedal_source"] == "drive page"

@@ -156,3 +156,46 @@ def test_api_docs_render_with_the_outside_network_blocked(service):
         page.get_by_text("/api/pedals").first.wait_for(timeout=10000)  # the operations are listed
         assert outside == []
         browser.close()
+
+
+GAMEPAD = """
+window.__pad = {id: "Test pedals (STANDARD GAMEPAD)", index: 0, mapping: "standard", connected: true,
+                axes: [0, 0, 0, 0], buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0}))};
+navigator.getGamepads = () => [window.__pad, null, null, null];
+"""
+
+
+def test_real_pedals_page_drives_and_the_dashboard_shows_what_drives(service):
+    """/drive reads a (scripted) standard gamepad: the right trigger is the accelerator, the
+    left the brake, sent at 50 Hz over a websocket that needs the token; while it drives,
+    the dashboard's pedal sliders show its positions, read-only."""
+    runner, dash, api_url = service
+    if runner.status in ("running", "paused"):
+        runner.stop("next test")
+    runner.start(cycle=None, driver="manual", time_scale=1.0)
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        watcher = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        watcher.goto(dash.url)
+        watcher.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        pedals = browser.new_context().new_page()
+        pedals.add_init_script(GAMEPAD)
+        pedals.goto(f"{api_url}/drive?token={dash.policy.token}")
+        pedals.locator("#link", has_text="driving").wait_for(timeout=15000)
+        pedals.evaluate("window.__pad.buttons[7].value = 0.6")
+        assert wait_until(lambda: abs(runner.sim.manual_pedals.accel_pedal - (0.6 - 0.02) / 0.98) < 1e-3)
+        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 5.0)
+        shown = list(dash.pedal_handles.values())
+        assert shown and wait_until(lambda: all(h[0].disabled and abs(h[0].value - 0.59) < 0.011 for h in shown))
+        pedals.evaluate("window.__pad.buttons[7].value = 0.0; window.__pad.buttons[6].value = 1.0")
+        assert wait_until(lambda: runner.sim.manual_pedals.brake_pedal == 1.0 and runner.sim.manual_pedals.accel_pedal == 0.0)
+        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] == 0.0)
+        rate = pedals.locator("#rate").inner_text()
+        assert int(rate.split()[0]) >= 40, rate
+        assert runner.snapshot()["pedal_source"] == "drive page"
+        stranger = browser.new_context().new_page()  # no token: the websocket is refused
+        stranger.add_init_script(GAMEPAD)
+        stranger.goto(f"{api_url}/web/drive.html")
+        stranger.locator("#link", has_text="no control").wait_for(timeout=15000)
+        browser.close()
+    runner.stop("test over")

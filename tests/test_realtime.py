@@ -103,7 +103,8 @@ def test_manual_driving_from_another_thread(store):
     r.start(cycle=None, driver="manual", time_scale=5.0)
     r.set_pedals(0.6, 0.0)
     assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] > 30.0)
-    r.set_pedals(0.0, 0.8)
+    for _ in range(10):  # a pedal device repeats its values: only changes are events
+        r.set_pedals(0.0, 0.8)
     assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] == 0.0)
     r.stop()
     kinds = [e["kind"] for e in r.events]

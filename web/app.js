@@ -19,7 +19,8 @@ async function showHistory() {
   if (!runs.length) body.innerHTML = '<tr><td colspan="11">no runs yet: start one from the dashboard or POST /api/run</td></tr>';
   for (const r of runs) {
     const tr = document.createElement("tr");
-    const logs = ["csv", "parquet", "mf4"].map(f => `<a href="/api/runs/${r.id}/log?format=${f}">${f}</a>`).join(" ");
+    const logs = ["csv", "parquet", "mf4"].map(f => `<a href="/api/runs/${r.id}/log?format=${f}">${f}</a>`).join(" ")
+      + ` <a href="/api/report?runs=${r.id}">report</a>`;
     tr.innerHTML = `<td><input type="checkbox" value="${r.id}"></td><td>${r.started_at}</td>
       <td class="status-${r.status}" title="${r.reason || ""}">${r.status}</td><td>${r.cycle || "(manual)"}</td>
       <td>${r.strategy}</td><td>${r.driver}</td><td>${fmt(r.sim_time_s, 1)}</td><td>${fmt(r.fuel_g, 1)}</td>
@@ -27,13 +28,14 @@ async function showHistory() {
     body.appendChild(tr);
   }
   const button = document.getElementById("compare");
+  const report = document.getElementById("report");
+  const ticked = () => [...body.querySelectorAll("input:checked")].map(x => x.value);
   body.addEventListener("change", () => {
-    button.disabled = body.querySelectorAll("input:checked").length < 2;
+    button.disabled = ticked().length < 2;
+    report.disabled = ticked().length < 1;
   });
-  button.addEventListener("click", () => {
-    const ids = [...body.querySelectorAll("input:checked")].map(x => x.value);
-    location.href = "compare.html?runs=" + ids.join(",");
-  });
+  button.addEventListener("click", () => { location.href = "compare.html?runs=" + ticked().join(","); });
+  report.addEventListener("click", () => { location.href = "/api/report?runs=" + ticked().join(","); });
 }
 
 function drawLines(svg, traces, scale) {
