@@ -9,9 +9,19 @@ way: best efficiency per power level).
 
 from __future__ import annotations
 
-from .blocks.engine import Engine
-from .blocks.generator import GeneratorShaft
+import functools
+
+from .blocks.engine import Engine, EngineParams
+from .blocks.generator import GeneratorParams, GeneratorShaft
 from .maps import Table1D
+
+
+@functools.lru_cache(maxsize=8)
+def _line_for(engine: EngineParams, generator: GeneratorParams, base_dir: str) -> "OperatingLine":
+    from .params import Params
+    params = Params(engine=engine, generator=generator, base_dir=base_dir)  # for its map files
+    return OperatingLine(Engine(engine, params.map_data("engine")),
+                         GeneratorShaft(generator, engine.inertia_kg_m2, params.map_data("generator")))
 
 
 class OperatingLine:
@@ -63,9 +73,15 @@ class OperatingLine:
 
     @classmethod
     def from_params(cls, params) -> "OperatingLine":
-        """The line of a vehicle's engine and generator, built from its parameter set."""
-        return cls(Engine(params.engine, params.map_data("engine")),
-                   GeneratorShaft(params.generator, params.engine.inertia_kg_m2, params.map_data("generator")))
+        """The line of a vehicle's engine and generator, built from its parameter set. A line
+        is a fixed table, so one is shared by everyone who asks for the same engine and
+        generator (building it takes about 20 ms: a run's summary must not pay that in the
+        simulation thread)."""
+        return _line_for(params.engine, params.generator, params.base_dir)
+
+    def best_efficiency(self, fuel_lhv_j_per_g: float) -> float:
+        """The highest electrical output per fuel energy anywhere on the line."""
+        return max(p / (self.fuel_rate_g_per_s(p) * fuel_lhv_j_per_g) for p in self.powers_w[1:])
 
     def point(self, power_el_w: float) -> tuple[float, float]:
         """(speed rad/s, engine torque Nm) for an electrical power command."""

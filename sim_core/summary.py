@@ -58,6 +58,5 @@ def soc_corrected_fuel_g(sim: Simulator, e: dict[str, float]) -> float:
         eta = e["apu_electrical"] / e["fuel"]
     else:
         from .operating_line import OperatingLine
-        line = OperatingLine.from_params(sim.params)
-        eta = max(pw / (line.fuel_rate_g_per_s(pw) * lhv) for pw in line.powers_w[1:])
+        eta = OperatingLine.from_params(sim.params).best_efficiency(lhv)
     return sim.engine.fuel_g - e["battery_delta"] / (eta * lhv)
