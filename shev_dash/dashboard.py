@@ -49,6 +49,7 @@ from .security import AccessPolicy, gated_websocket_server
 
 PLOT_POINTS = 300
 DASHBOARD_PEDALS = "dashboard sliders"
+PEDAL_DISPLAY_S = 0.1  # the sliders follow what drives at 10 Hz (each change is a message to every browser)
 EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
@@ -144,6 +145,7 @@ class Dashboard:
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
+        self._pedals_shown_at = 0.0
         self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
         with gated_websocket_server(self._gate):
             self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
@@ -489,9 +491,13 @@ class Dashboard:
     def _show_pedals(self, snap: dict) -> None:
         """Pedal sliders show what drives the car: read-only with the PI driver's (or another
         input's) positions; the driving browser's own sliders are never overwritten."""
+        now = time.monotonic()
+        if now - self._pedals_shown_at < PEDAL_DISPLAY_S:
+            return
+        self._pedals_shown_at = now
         source, when = self.runner.pedal_source
         external = snap["driver"] == "pi" or (source not in ("", DASHBOARD_PEDALS)
-                                              and time.monotonic() - when < EXTERNAL_PEDALS_HOLD_S)
+                                              and now - when < EXTERNAL_PEDALS_HOLD_S)
         shown = (round(float(snap["accel_pedal"]), 2), round(float(snap["brake_pedal"]), 2))
         for client_id, handles in list(self.pedal_handles.items()):
             own = client_id == self.driver_id and not external

@@ -71,7 +71,15 @@ SIGNALS: tuple[Signal, ...] = (
 UNITS = {sig.name: sig.unit for sig in SIGNALS}
 
 
-def live_values(sim, signals: tuple[Signal, ...] = SIGNALS) -> dict:
-    """Every signal's present value, modes and states by name (the live snapshot's part)."""
-    return {sig.name: sig.labels(sig.read(sim)).label if sig.labels else sig.read(sim) for sig in signals}
+_PLAIN = tuple((sig.name, sig.read) for sig in SIGNALS if sig.labels is None)
+_NAMED = tuple((sig.name, sig.read, {int(v): v.label for v in sig.labels}) for sig in SIGNALS if sig.labels is not None)
+
+
+def live_values(sim) -> dict:
+    """Every signal's present value, modes and states by name (the live snapshot's part; read
+    at every frame, so the readers are prepared once)."""
+    values = {name: read(sim) for name, read in _PLAIN}
+    for name, read, labels in _NAMED:
+        values[name] = labels[read(sim)]
+    return values
 
