@@ -266,6 +266,7 @@ def fig_sankey(run: RunData):
     Sankey(ax=ax, scale=1.0 / total, unit=" kWh", format="%.3f", gap=0.5, margin=0.6).add(
         flows=flows, labels=labels, orientations=orientations, pathlengths=lengths, facecolor="#9ecae1",
         trunklength=1.6).finish()
+    ax.set_adjustable("box")  # Sankey fixes the limits and the aspect: let the box give (no warning at draw)
     for text in ax.texts:
         text.set_fontsize(8)
     ax.set_title("Energy flow (kWh)")
