@@ -40,8 +40,11 @@ from ..maps import Table1D
 from ..paramspec import require_increasing, require_same_length, spec
 from ..signals import (ControlCommand, ControlDiagnostics, DriverOutput, EngineReason, EngineState, Mode,
                        PlantMeasurement)
-from ..strategies import StrategyContext, StrategyInputs, build_strategy, names as strategy_names
+from ..operating_line import OperatingLine
+from ..strategies import StrategyContext, StrategyInputs, build_strategy, get as get_strategy, names as strategy_names
 from ..units import KMH_PER_MPS
+from .battery import Battery
+from .motor import Motor
 from .vehicle import motor_torque_for_wheel_force_nm, wheel_force_n
 
 
@@ -78,9 +81,6 @@ class VehicleController:
                  "step_s", "gearing")
 
     def __init__(self, params):
-        from ..operating_line import OperatingLine
-        from .battery import Battery
-        from .motor import Motor
         self.params = params
         self.motor_model = Motor(params.motor, params.map_data("motor"))
         self.line = OperatingLine.from_params(params)
@@ -110,8 +110,7 @@ class VehicleController:
     def prepare_params(self, new, sections: set[str]) -> Callable[[], None]:
         """The slow part of a live parameter change now (a strategy that cannot retune, such
         as the fuzzy surface, is rebuilt here); returns the quick part, to call between steps."""
-        from ..strategies import get
-        section = get(new.controller.strategy).section
+        section = get_strategy(new.controller.strategy).section
         strategy_changed = bool(section) and section in sections
         retune = getattr(self.strategy, "retune", None)
         rebuilt = self._build_strategy(new) if strategy_changed and retune is None else None
