@@ -190,6 +190,7 @@ def test_real_pedals_page_drives_and_the_dashboard_shows_what_drives(service):
         pedals.evaluate("window.__pad.buttons[7].value = 0.0; window.__pad.buttons[6].value = 1.0")
         assert wait_until(lambda: runner.sim.manual_pedals.brake_pedal == 1.0 and runner.sim.manual_pedals.accel_pedal == 0.0)
         assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] == 0.0)
+        pedals.locator("#rate", has_text="samples/s").wait_for(timeout=10000)  # shown after its first second
         rate = pedals.locator("#rate").inner_text()
         # it streams (every 20 ms, not only on change); the exact rate is the browser's timer on a
         # loaded machine (39-50/s seen here), so only a rate far below the 50/s aim fails
