@@ -112,6 +112,7 @@ def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, 
 
 
 WINDOW_SIM_S = 600.0
+LATE_FRAMES_SHOWN = 5
 
 
 def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
@@ -125,12 +126,15 @@ def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
 
 def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
     """Follow a paced run for `wall_s` (or until it ends): one row of figures per 10 simulated
-    minutes (worst drift and latest frame start within the window, RSS, log size, write rate)."""
+    minutes (worst drift and latest frame start within the window, RSS, log size, write rate),
+    with the frames that ran more than half a frame late and what else was going on then."""
     from .realtime import rss_mb
+    from .stalls import describe
     rows = []
     end = time.monotonic() + wall_s
     boundary = WINDOW_SIM_S
     runner.metrics.take_window()
+    window_start = time.monotonic()
     while time.monotonic() < end and runner.status in ("running", "paused"):
         time.sleep(0.25)
         sim_s = runner.snapshot()["sim_time_s"]
@@ -144,9 +148,16 @@ def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
                    "dropped_steps": runner.metrics.dropped_steps, "rss_mb": round(rss_mb(), 1),
                    "log_mb": round(log.bytes / 1e6, 1) if log else 0.0,
                    "write_kb_per_s": round(log.write_rate_bps / 1e3, 1) if log else 0.0}
+            stall_log = runner.metrics.stall_log
+            row["late_frames"] = [describe(stall, stall_log.explain(stall)) for stall in stall_log.since(window_start)]
+            window_start = time.monotonic()
             rows.append(row)
             if not quiet:
-                print("  " + "  ".join(f"{k} {v}" for k, v in row.items()), flush=True)
+                print("  " + "  ".join(f"{k} {v}" for k, v in row.items() if k != "late_frames"), flush=True)
+                for line in row["late_frames"][:LATE_FRAMES_SHOWN]:
+                    print("    late frame: " + line, flush=True)
+                if len(row["late_frames"]) > LATE_FRAMES_SHOWN:
+                    print(f"    ... and {len(row['late_frames']) - LATE_FRAMES_SHOWN} more late frames", flush=True)
             boundary = (sim_s // WINDOW_SIM_S + 1) * WINDOW_SIM_S
     return rows
 

@@ -16,6 +16,7 @@ import time
 from typing import Callable
 
 from .export import Journal
+from .stalls import SLOW_WRITE_S
 from .store import RunStore
 
 QUEUE_BLOCKS = 600  # a minute of one-second blocks, with events and checkpoints between them
@@ -24,7 +25,8 @@ SYNC_EVERY_S = 5.0
 
 class LogWriter:
     def __init__(self, store: RunStore, run_id: str, signals, raster_s: float, on_failure: Callable[[str], None],
-                 scheduling: Callable[[], None] | None = None):
+                 scheduling: Callable[[], None] | None = None,
+                 record_slow: Callable[[float, float, str], None] | None = None):
         self.store = store
         self.run_id = run_id
         self.failure: str | None = None
@@ -39,6 +41,7 @@ class LogWriter:
         self._recorded = signals
         self._raster_s = raster_s
         self._scheduling = scheduling
+        self._record_slow = record_slow  # (start, ms, what) of a write slower than SLOW_WRITE_S
         self._protect = store.protected(run_id)
         self._protect.__enter__()
         self._thread = threading.Thread(target=self._run, name="shev-log-writer", daemon=True)
@@ -94,6 +97,7 @@ class LogWriter:
                 return
             if self.failure is not None and kind != "summary":
                 continue  # keep draining, so the simulation thread never waits
+            began = time.monotonic()
             try:
                 if kind == "block":
                     self._journal.append(value)
@@ -116,6 +120,9 @@ class LogWriter:
                         done.set()
             except Exception as exc:  # whatever goes wrong here, the run is told and stops
                 self._fail(f"log not written: {_why(exc)}")
+            took = time.monotonic() - began
+            if took >= SLOW_WRITE_S and self._record_slow is not None:
+                self._record_slow(began, took * 1000.0, f"log writer: {kind}")
 
     def _final(self, summary: dict, status: str, reason: str) -> None:
         try:

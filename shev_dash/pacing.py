@@ -15,6 +15,8 @@ import math
 import time
 from array import array
 
+from .stalls import Stall, StallLog, thread_usage
+
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
 
@@ -24,7 +26,7 @@ class Metrics:
 
     __slots__ = ("turnaround_s", "_next", "turnaround_max_us", "frame_turnaround_max_us", "overruns",
                  "dropped_steps", "drift_ms", "drift_max_ms", "cpu_pct", "frames", "late_wakeups", "wake_late_max_ms",
-                 "scheduling", "_percentiles", "window_drift_max_ms", "window_wake_late_max_ms")
+                 "scheduling", "_percentiles", "window_drift_max_ms", "window_wake_late_max_ms", "stall_log")
 
     def __init__(self) -> None:
         self.turnaround_s = array("d", [0.0]) * TURNAROUND_WINDOW
@@ -35,6 +37,7 @@ class Metrics:
         self.scheduling = "normal"
         self._percentiles = (-1.0, 0.0, 0.0)  # (when, p50, p99)
         self.window_drift_max_ms = self.window_wake_late_max_ms = 0.0  # since the last take_window()
+        self.stall_log = StallLog()
 
     def take_window(self) -> dict:
         """The worst drift and latest frame start since the last call (for figures per window
@@ -70,7 +73,7 @@ class Pacer:
     frame. It never reads the model, only its simulation time."""
 
     __slots__ = ("metrics", "frame_s", "max_lag_s", "clock", "sleep", "wall0", "sim0", "due", "next_frame",
-                 "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0")
+                 "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage")
 
     def __init__(self, metrics: Metrics, frame_s: float, max_lag_s: float, clock, sleep):
         self.metrics = metrics
@@ -82,6 +85,8 @@ class Pacer:
         self.wall0 = self.sim0 = 0.0
         self.due = self.next_frame = self.frame_start = 0.0
         self._cpu0 = self._cpu_wall0 = 0.0
+        self._late_ms = self._frame_cpu = 0.0
+        self._frame_usage = (0, 0)
 
     def anchor(self, sim_time_s: float) -> None:
         """Simulation time `sim_time_s` stands for wall time now (at a start, a resume or a new time scale)."""
@@ -97,8 +102,10 @@ class Pacer:
     def begin_frame(self, running: bool) -> None:
         m = self.metrics
         self.frame_start = self.clock()
+        self._frame_cpu, self._frame_usage = time.thread_time(), thread_usage()
+        self._late_ms = 0.0
         if running:
-            late_ms = (self.frame_start - self.due) * 1000.0
+            late_ms = self._late_ms = (self.frame_start - self.due) * 1000.0
             if late_ms > m.wake_late_max_ms:
                 m.wake_late_max_ms = late_ms
             if late_ms > m.window_wake_late_max_ms:
@@ -144,7 +151,15 @@ class Pacer:
             m.turnaround_max_us = worst * 1e6
         if now - self.frame_start > self.frame_s:
             m.overruns += 1
+        if now - self.frame_start > 0.5 * self.frame_s or self._late_ms > 500.0 * self.frame_s:
+            self._keep_stall(now, worst, steps)
         return now
+
+    def _keep_stall(self, now: float, worst_step_s: float, steps: int) -> None:
+        preempted, faults = thread_usage()
+        self.metrics.stall_log.stalls.append(Stall(
+            self.frame_start, (now - self.frame_start) * 1000.0, (time.thread_time() - self._frame_cpu) * 1000.0,
+            worst_step_s * 1000.0, self._late_ms, steps, preempted - self._frame_usage[0], faults - self._frame_usage[1]))
 
     def measure(self, sim_time_s: float, time_scale: float, running: bool, now: float) -> None:
         """Drift (simulation minus scaled wall time) after the frame, and the thread's CPU use."""

@@ -173,7 +173,8 @@ class RealtimeRunner:
                 feed = helper_priority(self.rt_priority)
                 self.log = LogWriter(self.store, self.run_id, self.history.signals, self.history.raster_s,
                                      on_failure=self._log_failed,
-                                     scheduling=(lambda: use_fifo_scheduling(feed)) if feed else None)
+                                     scheduling=(lambda: use_fifo_scheduling(feed)) if feed else None,
+                                     record_slow=self.metrics.stall_log.moment)
                 self.history.sink = self.log.block
             else:
                 self.log = None
@@ -329,9 +330,12 @@ class RealtimeRunner:
         # only walk what the run itself allocates.
         gc.collect()
         gc.freeze()
+        stall_log = self.metrics.stall_log
+        stall_log.watch_collector()
         try:
             self._paced_loop()
         finally:
+            stall_log.unwatch_collector()
             gc.unfreeze()
             sys.setswitchinterval(switch_interval)
 

@@ -1,5 +1,6 @@
 """The real-time engine: pacing, control of a run, live inputs, clean stops, logs on disk."""
 
+import gc
 import math
 import time
 
@@ -96,6 +97,31 @@ def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
     assert m["dropped_steps"] == pytest.approx(350, abs=10)  # 0.6 s late, 0.25 s caught up: 0.35 s of 1 ms steps
     behind = (clock.now - 1000.0) - m["dropped_steps"] * 0.001 - r.sim.time_s
     assert 0.0 <= behind <= r.frame_s + r.sim.dt_s + 1e-6  # everything else was caught up
+    # both late wake-ups are kept as stalls, with how late they started; on-time frames are not
+    lates = sorted(round(s.wake_late_ms) for s in r.metrics.stall_log.stalls)
+    assert lates == [50, 600], lates
+
+
+def test_a_slow_collection_is_recorded_with_its_thread_and_explains_a_stall():
+    from shev_dash.stalls import Stall, StallLog, describe
+    log = StallLog()
+    log.watch_collector()
+    try:
+        garbage = [[i] for i in range(300_000)]  # enough objects that a full collection takes over a millisecond
+        gc_start = time.monotonic()
+        gc.collect()
+        del garbage
+    finally:
+        log.unwatch_collector()
+    # the allocation may trigger collections of its own; the explicit one starts after gc_start
+    slow = [m for m in log.moments if m.what.startswith("gc gen 2 in MainThread") and m.at_s >= gc_start]
+    assert slow and slow[0].ms >= 1.0
+    stall = Stall(at_s=slow[0].at_s + 0.001, work_ms=12.0, cpu_ms=2.0, worst_step_ms=10.0, wake_late_ms=0.0,
+                  steps=100, preempted=0, faults=0)
+    assert slow[0] in log.explain(stall)
+    assert "10.0 ms waiting" in describe(stall, slow[:1]) and "gc gen 2" in describe(stall, slow[:1])
+    far = stall._replace(at_s=stall.at_s + 10.0)
+    assert log.explain(far) == []
 
 
 def test_manual_driving_from_another_thread(store):
