@@ -1,7 +1,10 @@
 """The one integration rule every mechanical state of the model uses."""
 
+from .kernel import kernel_function
 
-def step_nonnegative(x0: float, rate: float, dt_s: float) -> tuple[float, float]:
+
+@kernel_function
+def step_nonnegative(x0, rate, dt_s):
     """Explicit Euler step x1 = x0 + rate*dt for a quantity that cannot go below zero.
 
     A speed that would cross zero stops at zero (brakes or friction hold it): the rate

@@ -13,6 +13,8 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import Protocol
 
+from .kernel import RecordSpec
+
 
 class _Named(IntEnum):
     @property
@@ -66,6 +68,10 @@ class ControlCommand:
         self.mot_trq_cmd_nm = 0.0
         self.brk_frc_cmd_n = 0.0
         self.apu_pwr_cmd_w = 0.0
+
+
+# the command as a kernel record (`sim_core.kernel`): what the compiled plant is handed
+COMMAND = RecordSpec("CommandRecord", ControlCommand.__slots__)
 
 
 class ControlDiagnostics:

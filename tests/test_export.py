@@ -73,16 +73,16 @@ def test_window_reads_are_consistent_while_another_thread_records(default_params
 
 def test_interrupted_batch_writes_partial_log(tmp_path, monkeypatch):
     from sim_core.simulator import Simulator
-    original = Simulator.step
+    original = Simulator._control
     count = {"n": 0}
 
-    def interrupting(self):
+    def interrupting(self):  # Ctrl-C 30 s into the run (3000 control periods of 10 ms)
         count["n"] += 1
-        if count["n"] == 30000:
+        if count["n"] == 3000:
             raise KeyboardInterrupt
         original(self)
 
-    monkeypatch.setattr(Simulator, "step", interrupting)
+    monkeypatch.setattr(Simulator, "_control", interrupting)
     log = tmp_path / "cut.csv"
     assert main(["run", "--log", str(log)]) == 130
     side = json.loads((tmp_path / "cut.csv.json").read_text())

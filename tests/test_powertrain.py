@@ -134,9 +134,8 @@ def test_motor_limits_current_and_bus_power():
     torque, loss = mot.limit_torque_nm(271.0, w, 300.0, 1e9, 1e9)
     assert loss == mot.loss_map(w, torque)  # the loss returned is the delivered torque's
     assert 0.999 * 30000.0 <= torque * w + loss <= 30000.0  # 300 V x 100 A: at the limit, never over
-    assert mot.limited_by == "current"
     torque, loss = mot.limit_torque_nm(-271.0, w, 300.0, 1e9, 5000.0)
-    assert 0.999 * 5000.0 <= -(torque * w + loss) <= 5000.0 and mot.limited_by == "bus"  # all the room, no more
+    assert 0.999 * 5000.0 <= -(torque * w + loss) <= 5000.0  # the bus's room (below the 30 kW of current), no more
 
 
 def test_efficiency_map_loss_conversion():

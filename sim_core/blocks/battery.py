@@ -23,8 +23,10 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, kernel_function, locate1, value_at1
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
+from .block import Block
 from ..units import KELVIN_AT_0C
 
 
@@ -79,6 +81,7 @@ def module_maps(p: BatteryParams) -> dict:
             "ocv_v": ocv, "r_discharge_ohm": r_dis, "r_charge_ohm": r_chg}
 
 
+@kernel_function
 def rint_current_a(ocv_v: float, resistance_ohm: float, power_w: float) -> float:
     """Terminal current for a terminal power: root of R I^2 - Voc I + P = 0 nearer zero;
     NaN beyond the matched-load maximum Voc^2 / (4 R), where no current delivers P."""
@@ -88,17 +91,20 @@ def rint_current_a(ocv_v: float, resistance_ohm: float, power_w: float) -> float
     return (ocv_v - math.sqrt(disc)) / (2.0 * resistance_ohm)
 
 
+@kernel_function
 def chemical_power_w(ocv_v: float, current_a: float, coulombic_efficiency: float) -> float:
     """Power drawn from (> 0) or stored in (< 0) the chemistry: Voc I, times eta_c on charge."""
     return ocv_v * current_a * (1.0 if current_a >= 0.0 else coulombic_efficiency)
 
 
+@kernel_function
 def discharge_power_limit_w(ocv_v: float, r_ohm: float, v_min_v: float) -> float:
     """P at the terminal voltage floor max(V_min, Voc/2): V (Voc - V) / R."""
     v = max(v_min_v, 0.5 * ocv_v)
     return v * (ocv_v - v) / r_ohm
 
 
+@kernel_function
 def charge_power_limit_w(ocv_v: float, r_ohm: float, v_max_v: float) -> float:
     """Charging power (>= 0) that brings the terminal voltage to V_max: V_max (V_max - Voc) / R."""
     return v_max_v * (v_max_v - ocv_v) / r_ohm
@@ -111,21 +117,69 @@ def check_soc(value, name: str = "soc0") -> float:
     return float(value)
 
 
-class Battery:
+BATTERY_STATE = RecordSpec("BatteryState", (
+    "soc", "current_a", "voltage_v", "power_w", "ocv_v", "r_discharge_ohm", "r_charge_ohm",
+    "discharge_limit_w", "charge_limit_w", "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j"))
+# ocv, r_discharge and r_charge: offsets of the pack's curves over SOC at its temperature (one axis)
+BATTERY_CONSTANTS = RecordSpec("BatteryConstants", ("capacity_c", "v_min_v", "v_max_v", "coulombic_efficiency",
+                                                    "ocv", "r_discharge", "r_charge"))
+
+
+@kernel_function
+def battery_state_maps(s, k, tables):
+    """Voc and both resistances at the present SOC (one axis lookup serves all three)."""
+    i, f = locate1(tables, int(k.ocv), s.soc)
+    s.ocv_v = value_at1(tables, int(k.ocv), i, f)
+    s.r_discharge_ohm = value_at1(tables, int(k.r_discharge), i, f)
+    s.r_charge_ohm = value_at1(tables, int(k.r_charge), i, f)
+
+
+@kernel_function
+def battery_refresh_limits(s, k):
+    """Publish the discharge and charge power limits, as a BMS does at its own rate."""
+    s.discharge_limit_w = discharge_power_limit_w(s.ocv_v, s.r_discharge_ohm, k.v_min_v) if s.soc > 0.0 else 0.0
+    s.charge_limit_w = charge_power_limit_w(s.ocv_v, s.r_charge_ohm, k.v_max_v) if s.soc < 1.0 else 0.0
+    if s.current_a == 0.0:
+        s.voltage_v = s.ocv_v
+
+
+@kernel_function
+def battery_step(s, k, tables, power_w, dt_s):
+    """One step at a terminal power (> 0 discharge): Rint current, charge counting, books.
+    Returns False (and changes nothing) when no current delivers the power."""
+    ocv = s.ocv_v
+    r = s.r_discharge_ohm if power_w >= 0.0 else s.r_charge_ohm
+    current = rint_current_a(ocv, r, power_w)
+    if current != current:
+        return False
+    eta = k.coulombic_efficiency
+    stored_current = current if current >= 0.0 else current * eta
+    soc = s.soc - stored_current * dt_s / k.capacity_c
+    s.soc = 0.0 if soc < 0.0 else 1.0 if soc > 1.0 else soc
+    s.current_a = current
+    s.power_w = power_w
+    s.voltage_v = ocv - r * current
+    s.terminal_j += power_w * dt_s
+    s.chemical_j += chemical_power_w(ocv, current, eta) * dt_s
+    s.ohmic_loss_j += r * current * current * dt_s
+    if current < 0.0:
+        s.coulombic_loss_j -= ocv * current * (1.0 - eta) * dt_s
+    battery_state_maps(s, k, tables)
+    return True
+
+
+class Battery(Block):
     """Inputs: terminal power demand (W, positive = discharge). Outputs: current, voltage, SOC,
     the power limits (refreshed by `refresh_limits`) and energy accumulators for the ledger."""
 
-    __slots__ = ("p", "maps", "capacity_c", "_ocv", "_r_dis", "_r_chg", "_locate", "r_discharge_ohm",
-                 "r_charge_ohm", "soc", "current_a",
-                 "voltage_v", "power_w", "ocv_v", "discharge_limit_w", "charge_limit_w",
-                 "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j",
-                 "v_min_v", "v_max_v")
+    state_spec, constants_spec = BATTERY_STATE, BATTERY_CONSTANTS
 
-    def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None):
+    def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None, compiled: bool = False,
+                 bank=None):
+        super().__init__(compiled, bank)
         self.maps = map_data or module_maps(p)
-        self.soc = check_soc(soc)
-        self.current_a = self.power_w = 0.0
-        self.terminal_j = self.chemical_j = self.ohmic_loss_j = self.coulombic_loss_j = 0.0
+        self.s.soc = check_soc(soc)
+        self._ocv = None
         self.configure(p)
 
     def configure(self, p: BatteryParams) -> None:
@@ -134,44 +188,34 @@ class Battery:
         n = p.module_count
         soc_axis = self.maps["soc"]
         temps = self.maps["temperature_c"]
-        slices = {}
-        for key, scale in (("ocv_v", n), ("r_discharge_ohm", n), ("r_charge_ohm", n)):
+        k, first = self.k, self._ocv is None
+        for key, field in (("ocv_v", "ocv"), ("r_discharge_ohm", "r_discharge"), ("r_charge_ohm", "r_charge")):
             table = Table2D(soc_axis, temps, self.maps[key], name=f"battery.{key}")
-            slices[key] = Table1D(soc_axis, [scale * table(s, p.temperature_c) for s in soc_axis],
-                                  name=f"battery.{key}")
-        self._ocv, self._r_dis, self._r_chg = slices["ocv_v"], slices["r_discharge_ohm"], slices["r_charge_ohm"]
-        self._locate = self._ocv._locate  # the three slices share the SOC axis
-        self.capacity_c = p.capacity_ah * 3600.0
-        self.v_min_v = p.voltage_min_v_per_module * n
-        self.v_max_v = p.voltage_max_v_per_module * n
-        self._update_limits()
+            curve = Table1D(soc_axis, [n * table(s, p.temperature_c) for s in soc_axis], name=f"battery.{key}")
+            if first:
+                setattr(k, field, curve.add_to(self.bank))
+            else:
+                self.bank.put1(int(getattr(k, field)), curve.ys)
+            if key == "ocv_v":
+                self._ocv = curve
+        k.capacity_c = p.capacity_ah * 3600.0
+        k.v_min_v = p.voltage_min_v_per_module * n
+        k.v_max_v = p.voltage_max_v_per_module * n
+        k.coulombic_efficiency = p.coulombic_efficiency
+        battery_state_maps(self.s, k, self.tables)
+        battery_refresh_limits(self.s, k)
 
-    def _update_limits(self) -> None:
-        self._update_state_maps()
-        self.refresh_limits()
+    @property
+    def capacity_c(self) -> float:
+        return float(self.k.capacity_c)
 
     def set_soc(self, soc: float) -> None:
         """Place the model at a SOC (a controller's own copy follows the measured SOC)."""
-        self.soc = soc
-        self._update_state_maps()
-
-    def _update_state_maps(self) -> None:
-        """Voc and both resistances at the present SOC (one axis lookup serves all three)."""
-        i, f = self._locate(self.soc)
-        y = self._ocv.ys
-        self.ocv_v = y[i] + f * (y[i + 1] - y[i])
-        y = self._r_dis.ys
-        self.r_discharge_ohm = y[i] + f * (y[i + 1] - y[i])
-        y = self._r_chg.ys
-        self.r_charge_ohm = y[i] + f * (y[i + 1] - y[i])
+        self.s.soc = soc
+        battery_state_maps(self.s, self.k, self.tables)
 
     def refresh_limits(self) -> None:
-        """Publish the discharge and charge power limits, as a BMS does at its own rate."""
-        soc, ocv = self.soc, self.ocv_v
-        self.discharge_limit_w = discharge_power_limit_w(ocv, self.r_discharge_ohm, self.v_min_v) if soc > 0.0 else 0.0
-        self.charge_limit_w = charge_power_limit_w(ocv, self.r_charge_ohm, self.v_max_v) if soc < 1.0 else 0.0
-        if self.current_a == 0.0:
-            self.voltage_v = ocv
+        battery_refresh_limits(self.s, self.k)
 
     def stored_energy_j(self, soc: float) -> float:
         """Chemical energy from empty, Q * integral_0^SOC Voc(s) ds (exact for piecewise-linear Voc)."""
@@ -186,21 +230,10 @@ class Battery:
         return total * self.capacity_c
 
     def step(self, power_w: float, dt_s: float) -> None:
-        soc = self.soc
-        ocv = self.ocv_v
-        r = self.r_discharge_ohm if power_w >= 0.0 else self.r_charge_ohm
-        current = rint_current_a(ocv, r, power_w)
-        if current != current:
-            raise ValueError(f"battery cannot deliver {power_w:.0f} W (maximum {ocv * ocv / (4 * r):.0f} W)")
-        stored_current = current if current >= 0.0 else current * self.p.coulombic_efficiency
-        soc -= stored_current * dt_s / self.capacity_c
-        self.soc = 0.0 if soc < 0.0 else 1.0 if soc > 1.0 else soc
-        self.current_a = current
-        self.power_w = power_w
-        self.voltage_v = ocv - r * current
-        self.terminal_j += power_w * dt_s
-        self.chemical_j += chemical_power_w(ocv, current, self.p.coulombic_efficiency) * dt_s
-        self.ohmic_loss_j += r * current * current * dt_s
-        if current < 0.0:
-            self.coulombic_loss_j -= ocv * current * (1.0 - self.p.coulombic_efficiency) * dt_s
-        self._update_state_maps()
+        if not battery_step(self.s, self.k, self.tables, power_w, dt_s):
+            raise ValueError(infeasible_power_text(self.s, power_w))
+
+
+def infeasible_power_text(s, power_w: float) -> str:
+    r = s.r_discharge_ohm if power_w >= 0.0 else s.r_charge_ohm
+    return f"battery cannot deliver {power_w:.0f} W (maximum {s.ocv_v * s.ocv_v / (4 * r):.0f} W)"

@@ -23,8 +23,10 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, kernel_function, locate1, lookup2, value_at1
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
+from .block import Block
 from ..signals import EngineState
 from ..units import RPM_PER_RADPS
 
@@ -111,16 +113,67 @@ def default_maps(p: EngineParams) -> dict:
             "max_torque_nm": [full_load_torque_nm(p, w) for w in speeds]}
 
 
-class Engine:
+ENGINE_STATE = RecordSpec("EngineRecord", ("state", "torque_nm", "fuel_rate_g_per_s", "fuel_g", "fuel_j",
+                                           "brake_work_j", "starts", "speed_seen_radps"))
+# closed_throttle, full_load: offsets of the end curves over speed (one axis); fuel_map: of the fuel map
+ENGINE_CONSTANTS = RecordSpec("EngineConstants", ("idle_speed_radps", "fuel_lhv_j_per_g", "closed_throttle",
+                                                  "full_load", "fuel_map"))
+_OFF, _CRANKING, _IDLE, _ON = int(OFF), int(CRANKING), int(IDLE), int(ON)  # plain ints: constants when compiled
+
+
+@kernel_function
+def engine_update(s, k, tables, on_request, torque_cmd_nm, speed_radps):
+    """Advance the state machine (off / cranking / idle / on) and return the brake torque at
+    this speed; sets the fuel rate (cut when off or motored)."""
+    state = int(s.state)
+    if not on_request:
+        state = _OFF
+    elif state == _OFF:
+        state = _CRANKING
+        s.starts += 1.0
+    if state == _CRANKING and speed_radps >= k.idle_speed_radps:
+        state = _ON
+    if state == _ON or state == _IDLE:
+        state = _IDLE if torque_cmd_nm <= 0.0 else _ON
+        if speed_radps < 0.5 * k.idle_speed_radps:
+            state = _CRANKING  # stalled: the generator has to crank it again
+    s.state = state
+    firing = state == _ON or state == _IDLE
+    # The ECU inverts the torque map at this speed; the map rises with the command, so
+    # inverting and then reading it back is the command clamped between its end curves.
+    i, f = locate1(tables, int(k.closed_throttle), speed_radps)
+    low = value_at1(tables, int(k.closed_throttle), i, f)
+    if firing:
+        high = value_at1(tables, int(k.full_load), i, f)
+        torque = high if torque_cmd_nm > high else low if torque_cmd_nm < low else torque_cmd_nm
+    else:
+        torque = low
+    s.speed_seen_radps = speed_radps
+    s.torque_nm = torque
+    # overrun (negative torque) cuts the fuel, as an engine ECU does
+    s.fuel_rate_g_per_s = lookup2(tables, int(k.fuel_map), speed_radps, torque) if firing and torque >= 0.0 else 0.0
+    return torque
+
+
+@kernel_function
+def engine_book(s, k, torque_nm, speed_mean_radps, dt_s):
+    """Book fuel and shaft work for the step (torque may be the holding torque at rest)."""
+    s.torque_nm = torque_nm
+    fuel = s.fuel_rate_g_per_s * dt_s
+    s.fuel_g += fuel
+    s.fuel_j += fuel * k.fuel_lhv_j_per_g
+    s.brake_work_j += torque_nm * speed_mean_radps * dt_s
+
+
+class Engine(Block):
     """Inputs: on/off request, torque command, shaft speed. Outputs: brake torque, fuel rate,
     state; fuel energy and losses for the ledger."""
 
-    __slots__ = ("p", "maps", "torque_map", "fuel_map", "_min_curve", "_max_curve", "_locate_speed", "state", "_speed_for_display",
-                 "torque_nm", "fuel_rate_g_per_s", "fuel_g", "fuel_j", "brake_work_j", "starts")
-
+    state_spec, constants_spec = ENGINE_STATE, ENGINE_CONSTANTS
     COMMANDS = tuple(i / 10 for i in range(11))
 
-    def __init__(self, p: EngineParams, map_data: dict | None = None):
+    def __init__(self, p: EngineParams, map_data: dict | None = None, compiled: bool = False, bank=None):
+        super().__init__(compiled, bank)
         self.p = p
         self.maps = map_data or default_maps(p)
         speeds = self.maps["speed_radps"]
@@ -132,14 +185,20 @@ class Engine:
         self.torque_map = Table2D(speeds, self.COMMANDS,
                                   [[c + u * (f - c) for u in self.COMMANDS] for c, f in zip(ct, full)],
                                   name="engine.torque_map")
-        self._min_curve = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle")
         self._max_curve = Table1D(speeds, [row[-1] for row in self.torque_map.z], name="engine.full_load")
-        self._locate_speed = self._min_curve._locate
-        self.state = OFF
-        self._speed_for_display = 0.0
-        self.torque_nm = self.fuel_rate_g_per_s = 0.0
-        self.fuel_g = self.fuel_j = self.brake_work_j = 0.0
-        self.starts = 0
+        k = self.k
+        k.idle_speed_radps, k.fuel_lhv_j_per_g = p.idle_speed_radps, p.fuel_lhv_j_per_g
+        k.closed_throttle = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle").add_to(self.bank)
+        k.full_load = self._max_curve.add_to(self.bank)
+        k.fuel_map = self.fuel_map.add_to(self.bank)
+
+    @property
+    def state(self) -> EngineState:
+        return EngineState(int(self.s.state))
+
+    @property
+    def starts(self) -> int:
+        return int(self.s.starts)
 
     def max_torque_nm(self, speed_radps: float) -> float:
         return self._max_curve(speed_radps)
@@ -147,7 +206,7 @@ class Engine:
     @property
     def throttle(self) -> float:
         """The command that gives the present torque (for display; the ECU's inverse map)."""
-        return self.throttle_for_torque(self.torque_nm, self._speed_for_display) if self.state in (ON, IDLE) else 0.0
+        return self.throttle_for_torque(self.torque_nm, self.speed_seen_radps) if self.state in (ON, IDLE) else 0.0
 
     def throttle_for_torque(self, torque_nm: float, speed_radps: float) -> float:
         """Invert the torque map at this speed (it rises with the command): the throttle in
@@ -163,45 +222,10 @@ class Engine:
         return 1.0
 
     def update(self, on_request: bool, torque_cmd_nm: float, speed_radps: float) -> float:
-        """Advance the state machine and return the brake torque at this speed."""
-        state = self.state
-        if not on_request:
-            state = OFF
-        elif state == OFF:
-            state = CRANKING
-            self.starts += 1
-        if state == CRANKING and speed_radps >= self.p.idle_speed_radps:
-            state = ON
-        if state in (ON, IDLE):
-            state = IDLE if torque_cmd_nm <= 0.0 else ON
-            if speed_radps < 0.5 * self.p.idle_speed_radps:
-                state = CRANKING  # stalled: the generator has to crank it again
-        self.state = state
-        firing = state in (ON, IDLE)
-        # The ECU inverts the torque map at this speed; the map rises with the command, so
-        # inverting and then reading it back is the command clamped between its end curves.
-        i, f = self._locate_speed(speed_radps)
-        y = self._min_curve.ys
-        low = y[i] + f * (y[i + 1] - y[i])
-        if firing:
-            y = self._max_curve.ys
-            high = y[i] + f * (y[i + 1] - y[i])
-            torque = high if torque_cmd_nm > high else low if torque_cmd_nm < low else torque_cmd_nm
-        else:
-            torque = low
-        self._speed_for_display = speed_radps
-        self.torque_nm = torque
-        # overrun (negative torque) cuts the fuel, as an engine ECU does
-        self.fuel_rate_g_per_s = self.fuel_map(speed_radps, torque) if firing and torque >= 0.0 else 0.0
-        return torque
+        return engine_update(self.s, self.k, self.tables, on_request, torque_cmd_nm, speed_radps)
 
     def book(self, torque_nm: float, speed_mean_radps: float, dt_s: float) -> None:
-        """Book fuel and shaft work for the step (torque may be the holding torque at rest)."""
-        self.torque_nm = torque_nm
-        fuel = self.fuel_rate_g_per_s * dt_s
-        self.fuel_g += fuel
-        self.fuel_j += fuel * self.p.fuel_lhv_j_per_g
-        self.brake_work_j += torque_nm * speed_mean_radps * dt_s
+        engine_book(self.s, self.k, torque_nm, speed_mean_radps, dt_s)
 
     def efficiency(self, torque_nm: float, speed_radps: float) -> float:
         fuel = self.fuel_map(speed_radps, torque_nm)

@@ -19,8 +19,10 @@ from dataclasses import dataclass
 
 from ..errors import ParameterError
 from ..integrate import step_nonnegative
+from ..kernel import RecordSpec, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
+from .block import Block
 
 
 @dataclass(frozen=True)
@@ -43,19 +45,71 @@ def default_efficiency_map(p: GeneratorParams) -> dict:
             "efficiency": [[p.efficiency for _ in torques] for _ in speeds]}
 
 
+@kernel_function
 def electrical_power_w(mech_power_w: float, efficiency: float) -> float:
     """Generating (mechanical power in > 0): P_el = eta P_m; motoring: P_el = P_m / eta (< 0)."""
     return mech_power_w * efficiency if mech_power_w >= 0.0 else mech_power_w / efficiency
 
 
-class GeneratorShaft:
+SHAFT_STATE = RecordSpec("ShaftState", ("speed_radps", "load_torque_nm", "electrical_power_w", "loss_w",
+                                        "mechanical_j", "electrical_j", "loss_j", "damping_j"))
+SHAFT_CONSTANTS = RecordSpec("ShaftConstants", ("inertia_kg_m2", "viscous_damping_nm_s", "torque_max_nm",
+                                                "crank_torque_nm", "efficiency", "speed_loop_rate_per_s", "eff_map"))
+
+
+@kernel_function
+def generator_load_torque(s, k, tables, engine_torque_nm, engine_firing, cranking, speed_ref_radps, power_out_max_w):
+    """Speed controller: the load torque that pulls the shaft towards the requested speed,
+    and the generator's efficiency there: (torque, efficiency)."""
+    w = s.speed_radps
+    if cranking:
+        return -k.crank_torque_nm, lookup2(tables, int(k.eff_map), w, k.crank_torque_nm)
+    if not engine_firing:
+        return 0.0, k.efficiency  # no load: no power, whatever the efficiency
+    torque = engine_torque_nm - k.viscous_damping_nm_s * w + k.inertia_kg_m2 * k.speed_loop_rate_per_s * (w - speed_ref_radps)
+    if torque < 0.0:
+        torque = 0.0  # never motor a running engine: let it accelerate on its own torque
+    elif torque > k.torque_max_nm:
+        torque = k.torque_max_nm
+    eff = lookup2(tables, int(k.eff_map), w, torque)
+    if w > 0.0 and torque * w * eff > power_out_max_w:
+        torque = (power_out_max_w if power_out_max_w > 0.0 else 0.0) / (w * eff)
+    return torque, eff
+
+
+@kernel_function
+def shaft_step(s, k, engine_torque_nm, load_torque_nm, efficiency, dt_s):
+    """Integrate the shaft one step, J dw/dt = T_e - T_L - c w, at the load torque and
+    efficiency `generator_load_torque` chose; returns the engine torque actually applied (the
+    engine's friction holds the shaft at rest instead of turning it backwards)."""
+    w0 = s.speed_radps
+    damping = k.viscous_damping_nm_s * w0
+    w1, alpha = step_nonnegative(w0, (engine_torque_nm - load_torque_nm - damping) / k.inertia_kg_m2, dt_s)
+    if w1 == 0.0:
+        engine_torque_nm = k.inertia_kg_m2 * alpha + load_torque_nm + damping
+    w_mean = 0.5 * (w0 + w1)
+    mech = load_torque_nm * w_mean
+    power = electrical_power_w(mech, efficiency) if mech else 0.0
+    s.speed_radps = w1
+    s.load_torque_nm = load_torque_nm
+    s.electrical_power_w = power
+    s.loss_w = mech - power
+    s.mechanical_j += mech * dt_s
+    s.electrical_j += power * dt_s
+    s.loss_j += (mech - power) * dt_s
+    s.damping_j += damping * w_mean * dt_s
+    return engine_torque_nm
+
+
+class GeneratorShaft(Block):
     """Inputs: engine torque, engine state, speed request, bus power the generator may
     deliver. Outputs: shaft speed, load torque, electrical power (positive = into the bus)."""
 
-    __slots__ = ("p", "eff_map", "inertia_kg_m2", "speed_radps", "load_torque_nm", "electrical_power_w",
-                 "loss_w", "mechanical_j", "electrical_j", "loss_j", "damping_j")
+    state_spec, constants_spec = SHAFT_STATE, SHAFT_CONSTANTS
 
-    def __init__(self, p: GeneratorParams, engine_inertia_kg_m2: float, map_data: dict | None = None):
+    def __init__(self, p: GeneratorParams, engine_inertia_kg_m2: float, map_data: dict | None = None,
+                 compiled: bool = False, bank=None):
+        super().__init__(compiled, bank)
         data = map_data or default_efficiency_map(p)
         for i, row in enumerate(data["efficiency"]):
             for j, e in enumerate(row):
@@ -63,52 +117,23 @@ class GeneratorShaft:
                     raise ParameterError(f"generator.map_file: efficiency[{i}][{j}]", f"must be in (0, 1], got {e}")
         self.eff_map = Table2D(data["speed_radps"], data["torque_nm"], data["efficiency"], name="generator.efficiency")
         self.p = p
-        self.inertia_kg_m2 = engine_inertia_kg_m2 + p.inertia_kg_m2
-        self.speed_radps = 0.0
-        self.load_torque_nm = self.electrical_power_w = self.loss_w = 0.0
-        self.mechanical_j = self.electrical_j = self.loss_j = self.damping_j = 0.0
+        k = self.k
+        k.inertia_kg_m2 = engine_inertia_kg_m2 + p.inertia_kg_m2
+        for name in ("viscous_damping_nm_s", "torque_max_nm", "crank_torque_nm", "efficiency", "speed_loop_rate_per_s"):
+            setattr(k, name, getattr(p, name))
+        k.eff_map = self.eff_map.add_to(self.bank)
+
+    @property
+    def inertia_kg_m2(self) -> float:
+        return float(self.k.inertia_kg_m2)
 
     def kinetic_energy_j(self) -> float:
         return 0.5 * self.inertia_kg_m2 * self.speed_radps * self.speed_radps
 
     def load_torque_for(self, engine_torque_nm: float, engine_firing: bool, cranking: bool,
                         speed_ref_radps: float, power_out_max_w: float) -> tuple[float, float]:
-        """Speed controller: the load torque that pulls the shaft towards the requested speed,
-        and the generator's efficiency there: (torque, efficiency)."""
-        p = self.p
-        w = self.speed_radps
-        if cranking:
-            return -p.crank_torque_nm, self.eff_map(w, p.crank_torque_nm)
-        if not engine_firing:
-            return 0.0, p.efficiency  # no load: no power, whatever the efficiency
-        torque = engine_torque_nm - p.viscous_damping_nm_s * w + self.inertia_kg_m2 * p.speed_loop_rate_per_s * (w - speed_ref_radps)
-        if torque < 0.0:
-            torque = 0.0  # never motor a running engine: let it accelerate on its own torque
-        elif torque > p.torque_max_nm:
-            torque = p.torque_max_nm
-        eff = self.eff_map(w, torque)
-        if w > 0.0 and torque * w * eff > power_out_max_w:
-            torque = max(0.0, power_out_max_w) / (w * eff)
-        return torque, eff
+        return generator_load_torque(self.s, self.k, self.tables, engine_torque_nm, engine_firing, cranking,
+                                     speed_ref_radps, power_out_max_w)
 
     def step(self, engine_torque_nm: float, load_torque_nm: float, efficiency: float, dt_s: float) -> float:
-        """Integrate the shaft one step, J dw/dt = T_e - T_L - c w, at the load torque and
-        efficiency `load_torque_for` chose; returns the engine torque actually applied (the
-        engine's friction holds the shaft at rest instead of turning it backwards)."""
-        w0 = self.speed_radps
-        damping = self.p.viscous_damping_nm_s * w0
-        w1, alpha = step_nonnegative(w0, (engine_torque_nm - load_torque_nm - damping) / self.inertia_kg_m2, dt_s)
-        if w1 == 0.0:
-            engine_torque_nm = self.inertia_kg_m2 * alpha + load_torque_nm + damping
-        w_mean = 0.5 * (w0 + w1)
-        mech = load_torque_nm * w_mean
-        power = electrical_power_w(mech, efficiency) if mech else 0.0
-        self.speed_radps = w1
-        self.load_torque_nm = load_torque_nm
-        self.electrical_power_w = power
-        self.loss_w = mech - power
-        self.mechanical_j += mech * dt_s
-        self.electrical_j += power * dt_s
-        self.loss_j += (mech - power) * dt_s
-        self.damping_j += damping * w_mean * dt_s
-        return engine_torque_nm
+        return shaft_step(self.s, self.k, engine_torque_nm, load_torque_nm, efficiency, dt_s)

@@ -15,8 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
+from .block import Block
 
 
 @dataclass(frozen=True)
@@ -38,8 +40,10 @@ class MotorParams:
                                  "exceeds torque_max_nm x speed_max_radps: the envelope would be torque-limited everywhere")
 
 
-def max_torque_nm(p: MotorParams, speed_radps: float) -> float:
-    """Torque envelope T_max(w) = min(T_peak, P_max / w) (constant torque, then constant power)."""
+@kernel_function
+def max_torque_nm(p, speed_radps):
+    """Torque envelope T_max(w) = min(T_peak, P_max / w) (constant torque, then constant power).
+    `p`: anything with torque_max_nm and power_max_w (the parameters or the constants record)."""
     if speed_radps <= 0.0:
         return p.torque_max_nm
     limit = p.power_max_w / speed_radps
@@ -81,19 +85,98 @@ def build_loss_map(p: MotorParams, map_data: dict | None = None) -> Table2D:
     return Table2D(speeds, torques, rows, name="motor.map_file")
 
 
-class Motor:
+MOTOR_STATE = RecordSpec("MotorState", ("torque_nm", "speed_radps", "electrical_power_w", "loss_w",
+                                         "mechanical_j", "electrical_j", "loss_j", "regen_j"))
+MOTOR_CONSTANTS = RecordSpec("MotorConstants", ("torque_max_nm", "power_max_w", "current_max_a", "loss_map"))
+
+
+@kernel_function
+def motor_loss_w(k, tables, speed_radps, torque_nm):
+    return lookup2(tables, int(k.loss_map), speed_radps, torque_nm)
+
+
+@kernel_function
+def motor_idle_loss_w(k, tables, speed_radps):
+    """Loss at zero torque: iron, windage and constant losses while turning, none at rest."""
+    return motor_loss_w(k, tables, speed_radps, 0.0) if speed_radps > 0.0 else 0.0
+
+
+@kernel_function
+def motor_electrical_power_w(k, tables, speed_radps, torque_nm):
+    """P_el = T w + P_loss(w, T) at a steady operating point (what a controller expects)."""
+    return torque_nm * speed_radps + motor_loss_w(k, tables, speed_radps, torque_nm)
+
+
+@kernel_function
+def motor_limit_torque(k, tables, torque_cmd_nm, speed_radps, bus_voltage_v, drive_power_avail_w, regen_power_avail_w):
+    """Clamp a torque command to the envelope, the inverter current limit at the present
+    bus voltage and the power the bus can supply (motoring) or absorb (regenerating).
+    Returns (torque, its loss in W) at this speed: the loss is found on the way."""
+    hi = max_torque_nm(k, speed_radps)
+    torque = hi if torque_cmd_nm > hi else -hi if torque_cmd_nm < -hi else torque_cmd_nm
+    if torque < 0.0 and speed_radps <= 0.0:
+        torque = 0.0  # no regenerative torque at standstill
+    if torque == 0.0:
+        return 0.0, motor_idle_loss_w(k, tables, speed_radps)
+    # motoring draws electrical power, regenerating returns it: cap its magnitude
+    sign = 1.0 if torque > 0.0 else -1.0
+    current_power_w = bus_voltage_v * k.current_max_a
+    avail = drive_power_avail_w if sign > 0.0 else regen_power_avail_w
+    cap = current_power_w if current_power_w < avail else avail
+    if cap <= 0.0:
+        return 0.0, motor_idle_loss_w(k, tables, speed_radps)
+    loss = motor_loss_w(k, tables, speed_radps, torque)
+    if sign * (torque * speed_radps + loss) <= cap:
+        return torque, loss
+    # the torque at which |T w + P_loss(T)| = cap: T = (+-cap - P_loss) / w, iterated on the
+    # loss (a contraction: P_loss changes by far less than T w per newton-metre); at
+    # standstill, where T w = 0, the torque is scaled instead
+    for _ in range(8):
+        if speed_radps > 0.0:
+            torque = (sign * cap - loss) / speed_radps
+            torque = 0.0 if torque * sign < 0.0 else torque
+        else:
+            torque *= cap / (sign * (torque * speed_radps + loss))
+        loss = motor_loss_w(k, tables, speed_radps, torque)
+        if abs(sign * (torque * speed_radps + loss) - cap) <= 1e-6 * cap:
+            break
+    if sign * (torque * speed_radps + loss) > cap:  # not settled: stay inside the limit
+        torque *= cap / (sign * (torque * speed_radps + loss))
+        loss = motor_loss_w(k, tables, speed_radps, torque)
+    return torque, loss
+
+
+@kernel_function
+def motor_deliver(s, torque_nm, loss_w, speed_start_radps, speed_mean_radps, dt_s):
+    """Book one step at a delivered torque and its loss (from `motor_limit_torque`); returns
+    the electrical power drawn from the bus, P_el = T w + P_loss."""
+    mech = torque_nm * speed_mean_radps
+    power = mech + loss_w
+    s.torque_nm = torque_nm
+    s.speed_radps = speed_start_radps
+    s.electrical_power_w = power
+    s.loss_w = loss_w
+    s.mechanical_j += mech * dt_s
+    s.electrical_j += power * dt_s
+    s.loss_j += loss_w * dt_s
+    if power < 0.0:
+        s.regen_j -= power * dt_s
+    return power
+
+
+class Motor(Block):
     """Inputs: torque command, shaft speed, bus voltage and the bus power available.
     Outputs: delivered torque and electrical power; energy accumulators for the ledger."""
 
-    __slots__ = ("p", "loss_map", "torque_nm", "speed_radps", "electrical_power_w", "loss_w",
-                 "mechanical_j", "electrical_j", "loss_j", "regen_j", "limited_by")
+    state_spec, constants_spec = MOTOR_STATE, MOTOR_CONSTANTS
 
-    def __init__(self, p: MotorParams, map_data: dict | None = None):
+    def __init__(self, p: MotorParams, map_data: dict | None = None, compiled: bool = False, bank=None):
+        super().__init__(compiled, bank)
         self.p = p
         self.loss_map = build_loss_map(p, map_data)
-        self.torque_nm = self.speed_radps = self.electrical_power_w = self.loss_w = 0.0
-        self.mechanical_j = self.electrical_j = self.loss_j = self.regen_j = 0.0
-        self.limited_by = ""
+        k = self.k
+        k.torque_max_nm, k.power_max_w, k.current_max_a = p.torque_max_nm, p.power_max_w, p.current_max_a
+        k.loss_map = self.loss_map.add_to(self.bank)
 
     def torque_limits_nm(self, speed_radps: float) -> tuple[float, float]:
         """(max generating torque <= 0, max motoring torque >= 0) at this speed."""
@@ -101,63 +184,13 @@ class Motor:
         return -t, t
 
     def electrical_power_at(self, speed_radps: float, torque_nm: float) -> float:
-        """P_el = T w + P_loss(w, T) at a steady operating point (what a controller expects)."""
-        return torque_nm * speed_radps + self.loss_map(speed_radps, torque_nm)
+        return motor_electrical_power_w(self.k, self.tables, speed_radps, torque_nm)
 
     def limit_torque_nm(self, torque_cmd_nm: float, speed_radps: float, bus_voltage_v: float,
                         drive_power_avail_w: float, regen_power_avail_w: float) -> tuple[float, float]:
-        """Clamp a torque command to the envelope, the inverter current limit at the present
-        bus voltage and the power the bus can supply (motoring) or absorb (regenerating).
-        Returns (torque, its loss in W) at this speed: the loss is found on the way."""
-        p = self.p
-        hi = max_torque_nm(p, speed_radps)
-        torque = hi if torque_cmd_nm > hi else -hi if torque_cmd_nm < -hi else torque_cmd_nm
-        self.limited_by = "torque" if torque != torque_cmd_nm else ""
-        if torque < 0.0 and speed_radps <= 0.0:
-            torque = 0.0  # no regenerative torque at standstill
-        if torque == 0.0:
-            return 0.0, self.loss_map(speed_radps, 0.0) if speed_radps > 0.0 else 0.0
-        # motoring draws electrical power, regenerating returns it: cap its magnitude
-        sign = 1.0 if torque > 0.0 else -1.0
-        current_power_w = bus_voltage_v * p.current_max_a
-        cap = min(current_power_w, drive_power_avail_w if sign > 0.0 else regen_power_avail_w)
-        if cap <= 0.0:
-            self.limited_by = "bus"
-            return 0.0, self.loss_map(speed_radps, 0.0) if speed_radps > 0.0 else 0.0
-        loss = self.loss_map(speed_radps, torque)
-        if sign * (torque * speed_radps + loss) <= cap:
-            return torque, loss
-        self.limited_by = "current" if cap == current_power_w else "bus"
-        # the torque at which |T w + P_loss(T)| = cap: T = (+-cap - P_loss) / w, iterated on the
-        # loss (a contraction: P_loss changes by far less than T w per newton-metre); at
-        # standstill, where T w = 0, the torque is scaled instead
-        for _ in range(8):
-            if speed_radps > 0.0:
-                torque = (sign * cap - loss) / speed_radps
-                torque = 0.0 if torque * sign < 0.0 else torque
-            else:
-                torque *= cap / (sign * (torque * speed_radps + loss))
-            loss = self.loss_map(speed_radps, torque)
-            if abs(sign * (torque * speed_radps + loss) - cap) <= 1e-6 * cap:
-                break
-        if sign * (torque * speed_radps + loss) > cap:  # not settled: stay inside the limit
-            torque *= cap / (sign * (torque * speed_radps + loss))
-            loss = self.loss_map(speed_radps, torque)
-        return torque, loss
+        return motor_limit_torque(self.k, self.tables, torque_cmd_nm, speed_radps, bus_voltage_v,
+                                  drive_power_avail_w, regen_power_avail_w)
 
     def deliver(self, torque_nm: float, loss_w: float, speed_start_radps: float, speed_mean_radps: float,
                 dt_s: float) -> float:
-        """Book one step at a delivered torque and its loss (from `limit_torque_nm`); returns
-        the electrical power drawn from the bus, P_el = T w + P_loss."""
-        mech = torque_nm * speed_mean_radps
-        power = mech + loss_w
-        self.torque_nm = torque_nm
-        self.speed_radps = speed_start_radps
-        self.electrical_power_w = power
-        self.loss_w = loss_w
-        self.mechanical_j += mech * dt_s
-        self.electrical_j += power * dt_s
-        self.loss_j += loss_w * dt_s
-        if power < 0.0:
-            self.regen_j -= power * dt_s
-        return power
+        return motor_deliver(self.s, torque_nm, loss_w, speed_start_radps, speed_mean_radps, dt_s)

@@ -22,7 +22,9 @@ import math
 from dataclasses import dataclass
 
 from ..integrate import step_nonnegative
+from ..kernel import RecordSpec, kernel_function
 from ..paramspec import spec
+from .block import Block
 
 
 @dataclass(frozen=True)
@@ -43,34 +45,86 @@ class VehicleParams:
     grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True)
 
 
-class VehicleBody:
-    """Longitudinal dynamics. Inputs each step: motor shaft torque and friction-brake force."""
+VEHICLE_STATE = RecordSpec("VehicleState", (
+    "speed_mps", "distance_m", "accel_mps2", "wheel_force_n", "brake_force_n", "aero_force_n", "rolling_force_n",
+    "grade_force_n", "wheel_work_j", "aero_j", "rolling_j", "grade_j", "friction_brake_j", "gear_loss_j",
+    "distance_step_m",
+    "grade_seen_pct", "cos_grade", "sin_grade"))  # the last grade's angle, kept while the grade holds
+VEHICLE_CONSTANTS = RecordSpec("VehicleConstants", (
+    "mass_kg", "equivalent_mass_kg", "overall_ratio", "wheel_radius_m", "gear_efficiency", "rolling_coefficient",
+    "air_density_kg_m3", "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct"))
 
-    __slots__ = ("p", "motor_inertia_kg_m2", "equivalent_mass_kg", "overall_ratio",
-                 "speed_mps", "distance_m", "accel_mps2", "wheel_force_n", "brake_force_n",
-                 "aero_force_n", "rolling_force_n", "grade_force_n",
-                 "wheel_work_j", "aero_j", "rolling_j", "grade_j", "friction_brake_j",
-                 "gear_loss_j", "distance_step_m", "_cos_sin")
 
-    def __init__(self, p: VehicleParams, motor_inertia_kg_m2: float):
+@kernel_function
+def vehicle_step(s, k, motor_torque_nm, brake_force_cmd_n, grade_pct, dt_s):
+    """One step of the longitudinal equation of motion (module docstring) at a motor shaft
+    torque and a friction-brake force command; books every force's work over the step."""
+    if s.grade_seen_pct != grade_pct:  # NaN after a change of parameters: never equal
+        theta = math.atan((grade_pct + k.grade_offset_pct) / 100.0)
+        s.grade_seen_pct, s.cos_grade, s.sin_grade = grade_pct, math.cos(theta), math.sin(theta)
+    v0 = s.speed_mps
+    mg = k.mass_kg * k.gravity_mps2
+    shaft_force = motor_torque_nm * k.overall_ratio / k.wheel_radius_m
+    wheel_force = wheel_force_from_shaft_n(shaft_force, k.gear_efficiency)  # = wheel_force_n(T, ...)
+    moving = v0 > 0.0
+    rolling = k.rolling_coefficient * mg * s.cos_grade if (moving or wheel_force > 0.0) else 0.0
+    aero = aero_drag_n(v0, k.air_density_kg_m3, k.drag_coefficient, k.frontal_area_m2)
+    grade = mg * s.sin_grade
+    brake = brake_force_cmd_n if brake_force_cmd_n > 0.0 else 0.0
+    net = wheel_force - brake - rolling - aero - grade
+    v1, accel = step_nonnegative(v0, net / k.equivalent_mass_kg, dt_s)
+    if v1 == 0.0:
+        # The car stops within the step and is held: the brakes (or static friction) take
+        # whatever force is needed to end the step at rest instead of rolling back.
+        brake -= k.equivalent_mass_kg * accel - net
+    ds = 0.5 * (v0 + v1) * dt_s
+    s.speed_mps = v1
+    s.accel_mps2 = accel
+    s.distance_m += ds
+    s.distance_step_m = ds
+    s.wheel_force_n = wheel_force
+    s.brake_force_n = brake
+    s.aero_force_n = aero
+    s.rolling_force_n = rolling
+    s.grade_force_n = grade
+    s.wheel_work_j += wheel_force * ds
+    s.gear_loss_j += (shaft_force - wheel_force) * ds
+    s.aero_j += aero * ds
+    s.rolling_j += rolling * ds
+    s.grade_j += grade * ds
+    s.friction_brake_j += brake * ds
+
+
+class VehicleBody(Block):
+    """Longitudinal dynamics. Inputs each step: motor shaft torque and friction-brake force.
+    State in `s` (VEHICLE_STATE), constants in `k` (VEHICLE_CONSTANTS)."""
+
+    state_spec, constants_spec = VEHICLE_STATE, VEHICLE_CONSTANTS
+
+    def __init__(self, p: VehicleParams, motor_inertia_kg_m2: float, compiled: bool = False, bank=None):
+        super().__init__(compiled, bank)
         self.motor_inertia_kg_m2 = motor_inertia_kg_m2
         self.configure(p)
-        self.speed_mps = 0.0
-        self.distance_m = 0.0
-        self.accel_mps2 = 0.0
-        self.wheel_force_n = self.brake_force_n = 0.0
-        self.aero_force_n = self.rolling_force_n = self.grade_force_n = 0.0
-        self.wheel_work_j = self.aero_j = self.rolling_j = self.grade_j = 0.0
-        self.friction_brake_j = self.gear_loss_j = 0.0
-        self.distance_step_m = 0.0
 
     def configure(self, p: VehicleParams) -> None:
         """Apply parameters (also live, between steps): derived constants are recomputed."""
         self.p = p
-        self.overall_ratio = p.gear_ratio * p.final_drive_ratio
-        self.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
-            p.wheel_inertia_kg_m2, self.motor_inertia_kg_m2, self.overall_ratio, p.wheel_radius_m)
-        self._cos_sin = (None, 1.0, 0.0)
+        k = self.k
+        for name in ("mass_kg", "wheel_radius_m", "gear_efficiency", "rolling_coefficient", "air_density_kg_m3",
+                     "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct"):
+            setattr(k, name, getattr(p, name))
+        k.overall_ratio = p.gear_ratio * p.final_drive_ratio
+        k.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
+            p.wheel_inertia_kg_m2, self.motor_inertia_kg_m2, k.overall_ratio, p.wheel_radius_m)
+        self.s.grade_seen_pct = math.nan
+
+    @property
+    def overall_ratio(self) -> float:
+        return float(self.k.overall_ratio)
+
+    @property
+    def equivalent_mass_kg(self) -> float:
+        return float(self.k.equivalent_mass_kg)
 
     @property
     def rotating_mass_factor(self) -> float:
@@ -85,66 +139,35 @@ class VehicleBody:
         return 0.5 * self.equivalent_mass_kg * self.speed_mps * self.speed_mps
 
     def step(self, motor_torque_nm: float, brake_force_cmd_n: float, grade_pct: float, dt_s: float) -> None:
-        p = self.p
-        cached = self._cos_sin
-        if cached[0] != grade_pct:
-            theta = math.atan((grade_pct + p.grade_offset_pct) / 100.0)
-            cached = self._cos_sin = (grade_pct, math.cos(theta), math.sin(theta))
-        _, cos_th, sin_th = cached
-        v0 = self.speed_mps
-        mg = p.mass_kg * p.gravity_mps2
-        shaft_force = motor_torque_nm * self.overall_ratio / p.wheel_radius_m
-        wheel_force = wheel_force_from_shaft_n(shaft_force, p.gear_efficiency)  # = wheel_force_n(T, ...)
-        moving = v0 > 0.0
-        rolling = p.rolling_coefficient * mg * cos_th if (moving or wheel_force > 0.0) else 0.0
-        aero = aero_drag_n(v0, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2)
-        grade = mg * sin_th
-        brake = brake_force_cmd_n if brake_force_cmd_n > 0.0 else 0.0
-        net = wheel_force - brake - rolling - aero - grade
-        v1, accel = step_nonnegative(v0, net / self.equivalent_mass_kg, dt_s)
-        if v1 == 0.0:
-            # The car stops within the step and is held: the brakes (or static friction) take
-            # whatever force is needed to end the step at rest instead of rolling back.
-            brake -= self.equivalent_mass_kg * accel - net
-        ds = 0.5 * (v0 + v1) * dt_s
-        self.speed_mps = v1
-        self.accel_mps2 = accel
-        self.distance_m += ds
-        self.distance_step_m = ds
-        self.wheel_force_n = wheel_force
-        self.brake_force_n = brake
-        self.aero_force_n = aero
-        self.rolling_force_n = rolling
-        self.grade_force_n = grade
-        self.wheel_work_j += wheel_force * ds
-        self.gear_loss_j += (shaft_force - wheel_force) * ds
-        self.aero_j += aero * ds
-        self.rolling_j += rolling * ds
-        self.grade_j += grade * ds
-        self.friction_brake_j += brake * ds
+        vehicle_step(self.s, self.k, motor_torque_nm, brake_force_cmd_n, grade_pct, dt_s)
 
 
+@kernel_function
 def rotating_mass_kg(wheel_inertia_kg_m2: float, motor_inertia_kg_m2: float,
                      overall_ratio: float, wheel_radius_m: float) -> float:
     """Mass equivalent of the rotating parts, (J_w + J_m i^2) / r^2 (Guzzella & Sciarretta eq. 2.14)."""
     return (wheel_inertia_kg_m2 + motor_inertia_kg_m2 * overall_ratio ** 2) / wheel_radius_m ** 2
 
 
+@kernel_function
 def aero_drag_n(speed_mps: float, air_density_kg_m3: float, drag_coefficient: float, frontal_area_m2: float) -> float:
     """F_a = 0.5 rho Cd A v^2 (Guzzella & Sciarretta eq. 2.5)."""
     return 0.5 * air_density_kg_m3 * drag_coefficient * frontal_area_m2 * speed_mps * speed_mps
 
 
+@kernel_function
 def wheel_force_from_shaft_n(shaft_force_n: float, gear_efficiency: float) -> float:
     """Gear losses always reduce the power that arrives: x eta when driving, / eta when braking."""
     return shaft_force_n * gear_efficiency if shaft_force_n >= 0.0 else shaft_force_n / gear_efficiency
 
 
+@kernel_function
 def wheel_force_n(motor_torque_nm: float, overall_ratio: float, wheel_radius_m: float, gear_efficiency: float) -> float:
     """Force at the wheels from the motor's torque through the gears: F = eta^(+-1) T i / r."""
     return wheel_force_from_shaft_n(motor_torque_nm * overall_ratio / wheel_radius_m, gear_efficiency)
 
 
+@kernel_function
 def motor_torque_for_wheel_force_nm(force_n: float, overall_ratio: float, wheel_radius_m: float,
                                     gear_efficiency: float) -> float:
     """The inverse of `wheel_force_n`: T = F r / (i eta) driving, F r eta / i braking."""

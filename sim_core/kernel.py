@@ -1,0 +1,198 @@
+"""The model's compute kernel: how each block's physics is written once and run two ways.
+
+Every equation of the plant lives in a small function marked `@kernel_function` in its
+block's module. Such a function is plain Python (the interpreted kernel calls it as it is,
+on plain floats: a debugger steps through it) and numba compiles it into the compiled kernel
+(`sim_core.compiled`) when a compiled function calls it (numba's `register_jitable`). There
+is no second copy of the model.
+
+The data those functions work on is explicit:
+- a **record** per block for its state and one for its constants, declared once as a list of
+  field names (`RecordSpec`): a slots object for the interpreted kernel, a one-element
+  numpy structured array for the compiled one (numba reads and writes its fields in place,
+  and passing one costs a fraction of a microsecond, against microseconds for a tuple);
+- a **table bank**: every lookup table of a vehicle in one flat list of floats (an array
+  for the compiled kernel), each table a header and its axes and values at an offset that
+  the block's constants record names. `lookup1` and `lookup2` interpolate in it.
+
+Integer codes (engine state, working mode) are floats in the records, as they are in logs.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+try:  # numba compiles the kernel; without it the same functions run interpreted
+    from numba.extending import register_jitable as kernel_function
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps sim_core importable without it
+    def kernel_function(fn):
+        return fn
+
+
+class RecordSpec:
+    """The fields of one record (a block's state or constants), all float64."""
+
+    def __init__(self, name: str, fields: Sequence[str]):
+        self.name = name
+        self.fields = tuple(fields)
+        self.dtype = np.dtype([(f, np.float64) for f in self.fields])
+        self.python_type = type(name, (), {"__slots__": self.fields, "__init__": _zero_fields,
+                                           "__repr__": _record_repr})
+        array_members = {f: _array_field(i) for i, f in enumerate(self.fields)}
+        self.array_type = type(name + "Array", (), {"__slots__": ("array", "_flat"), "__init__": _wrap_array,
+                                                    "__repr__": _record_repr, "fields": self.fields, **array_members})
+
+    def new(self, compiled: bool = False, **values):
+        """A record with every field 0.0 (or `values`): a slots object for the interpreted
+        kernel; for the compiled one, a view of a one-element structured array (`.array`, what
+        a compiled function is passed) whose fields read and write as plain floats."""
+        record = self.array_type(np.zeros(1, self.dtype)) if compiled else self.python_type()
+        for key, value in values.items():
+            setattr(record, key, value)
+        return record
+
+    def copy_into(self, source, target) -> None:
+        for f in self.fields:
+            setattr(target, f, float(getattr(source, f)))
+
+
+def _zero_fields(self) -> None:
+    for f in self.__slots__:
+        setattr(self, f, 0.0)
+
+
+def _wrap_array(self, array: np.ndarray) -> None:
+    self.array = array
+    self._flat = array.view(np.float64)  # the same memory, read by position
+
+
+def _array_field(index: int) -> property:
+    def get(self):
+        return self._flat.item(index)
+
+    def put(self, value):
+        self._flat[index] = value
+
+    return property(get, put)
+
+
+def _record_repr(self) -> str:
+    names = getattr(self, "fields", None) or self.__slots__
+    return f"{type(self).__name__}(" + ", ".join(f"{f}={getattr(self, f)!r}" for f in names) + ")"
+
+
+def as_array(record) -> np.ndarray:
+    """The one-element structured array behind a compiled record (what a compiled function takes)."""
+    return record.array
+
+
+# ----- the table bank ----------------------------------------------------------------------
+# A table at offset `at`: [n_x, inv_step_x, ...x axis..., y values] (1-D) or
+# [n_x, n_y, inv_step_x, inv_step_y, ...x axis..., ...y axis..., z row by row] (2-D).
+# inv_step is 1/spacing for an evenly spaced axis (located arithmetically), 0 otherwise
+# (located by bisection).
+
+
+def uniform_inverse_step(axis: Sequence[float]) -> float:
+    """1/spacing of an evenly spaced axis, or 0.0 when it is not evenly spaced."""
+    n = len(axis)
+    step = (axis[-1] - axis[0]) / (n - 1)
+    tol = 1e-9 * (axis[-1] - axis[0])
+    if all(abs(axis[0] + i * step - v) <= tol for i, v in enumerate(axis)):
+        return 1.0 / step
+    return 0.0
+
+
+class TableBank:
+    """Collects the tables of one model into one flat list; `add1`/`add2` return offsets."""
+
+    def __init__(self) -> None:
+        self.values: list[float] = []
+
+    def add1(self, xs: Sequence[float], ys: Sequence[float]) -> int:
+        at = len(self.values)
+        self.values += [float(len(xs)), uniform_inverse_step(xs), *map(float, xs), *map(float, ys)]
+        return at
+
+    def add2(self, xs: Sequence[float], ys: Sequence[float], z: Sequence[Sequence[float]]) -> int:
+        at = len(self.values)
+        self.values += [float(len(xs)), float(len(ys)), uniform_inverse_step(xs), uniform_inverse_step(ys),
+                        *map(float, xs), *map(float, ys)]
+        for row in z:
+            self.values += map(float, row)
+        return at
+
+    def put1(self, at: int, ys: Sequence[float]) -> None:
+        """New values for the 1-D table at `at` (same axis): a live parameter change."""
+        n = int(self.values[at])
+        if len(ys) != n:
+            raise ValueError(f"table at {at} has {n} values, got {len(ys)}")
+        self.values[at + 2 + n:at + 2 + 2 * n] = map(float, ys)
+
+    def array(self) -> np.ndarray:
+        return np.array(self.values, dtype=np.float64)
+
+
+@kernel_function
+def locate(bank, axis_at, n, inv_step, x):
+    """Cell index i and fraction f of x on the axis of n points stored from `axis_at`,
+    clamped to the ends (f = 0 below the first point, 1 above the last)."""
+    first = bank[axis_at]
+    last_cell = n - 2
+    if x <= first:
+        return 0, 0.0
+    if x >= bank[axis_at + n - 1]:
+        return last_cell, 1.0
+    if inv_step > 0.0:
+        f = (x - first) * inv_step
+        i = int(f)
+        if i > last_cell:
+            i = last_cell
+        return i, f - i
+    lo, hi = 0, n - 1  # bisection: bank[axis_at + lo] <= x < bank[axis_at + hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if bank[axis_at + mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    x0 = bank[axis_at + lo]
+    return lo, (x - x0) / (bank[axis_at + lo + 1] - x0)
+
+
+@kernel_function
+def lookup1(bank, at, x):
+    """y(x) by linear interpolation, clamped at the axis ends."""
+    i, f = locate1(bank, at, x)
+    return value_at1(bank, at, i, f)
+
+
+@kernel_function
+def locate1(bank, at, x):
+    """`locate` on the axis of the 1-D table at `at`."""
+    return locate(bank, at + 2, int(bank[at]), bank[at + 1], x)
+
+
+@kernel_function
+def value_at1(bank, at, i, f):
+    """The 1-D table at `at` at a located cell: tables on one axis share one `locate1`."""
+    y0 = bank[at + 2 + int(bank[at]) + i]
+    return y0 + f * (bank[at + 3 + int(bank[at]) + i] - y0)
+
+
+@kernel_function
+def lookup2(bank, at, x, y):
+    """z(x, y) by bilinear interpolation on the grid, clamped at the edges."""
+    nx = int(bank[at])
+    ny = int(bank[at + 1])
+    x_axis = at + 4
+    y_axis = x_axis + nx
+    i, fx = locate(bank, x_axis, nx, bank[at + 2], x)
+    j, fy = locate(bank, y_axis, ny, bank[at + 3], y)
+    r0 = y_axis + ny + i * ny + j
+    r1 = r0 + ny
+    a = bank[r0] + fy * (bank[r0 + 1] - bank[r0])
+    b = bank[r1] + fy * (bank[r1 + 1] - bank[r1])
+    return a + fx * (b - a)
