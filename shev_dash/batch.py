@@ -17,7 +17,7 @@ from sim_core.cycles import Cycle, load_cycle
 from sim_core.errors import ParameterError
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
-from sim_core.simulator import ModelError, Simulator
+from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
 from sim_core.summary import run_summary
 
 from .interrupts import signals_deferred
@@ -43,7 +43,8 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
               soc0: float = 0.7, vehicle: str | Path | None = None, overrides: Iterable[str] = (),
               log_path: str | Path | None = None, raster_s: float = 0.01, params: Params | None = None,
               journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
-              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None) -> dict:
+              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None,
+              kernel: str = DEFAULT_KERNEL) -> dict:
     """Run and return the summary. With `log_path`, also write the log (format from its
     suffix) and its sidecar; with `journal_path`, keep the journal there instead (the run
     store's folder). `progress(fraction)` is called every simulated second; `should_stop()`
@@ -64,7 +65,7 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         history.sink = journal.append
     else:
         history = None
-    sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history)
+    sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel)
     start = time.perf_counter()
     try:
         while not sim.finished:
@@ -113,7 +114,8 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
 
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
                 vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-                strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
+                strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None,
+                kernel: str = DEFAULT_KERNEL) -> list[dict]:
     """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
     the share of the whole comparison done."""
     from sim_core.strategies import names as registered
@@ -122,6 +124,6 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
     rows = []
     for k, name in enumerate(names):
         share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))
-        rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share,
+        rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share, kernel=kernel,
                               params=base.with_overrides({"controller.strategy": name})))
     return rows

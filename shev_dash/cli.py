@@ -12,9 +12,12 @@ import time
 from pathlib import Path
 
 from sim_core.errors import InputError
-from sim_core.simulator import ModelError
+from sim_core.simulator import DEFAULT_KERNEL, KERNELS, ModelError
 
 from .scheduling import DEFAULT_RT_PRIORITY
+
+KERNEL_HELP = ("compiled (numba, the default) or python (the same model functions interpreted, for a debugger; "
+               "NUMBA_DISABLE_JIT=1 interprets the compiled loop itself)")
 
 SUMMARY_ROWS = (
     ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),
@@ -120,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--log", help="write the run log (.csv, .parquet or .mf4) and its .json sidecar")
     run.add_argument("--raster", type=_positive_float, default=0.01, help="log raster in s (a multiple of the 10 ms control step)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    run.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
 
     compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
     compare.add_argument("--cycle", default="arterial")
@@ -131,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--strategy", dest="strategies", type=_strategy, action="append", metavar="NAME|FILE.py:CLASS",
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
+    compare.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
 
     report = sub.add_parser("report", help="a report (HTML or PDF) of a run or a log file, or a comparison of several")
     report.add_argument("sources", nargs="+", metavar="RUN|LOG",
@@ -158,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"realtime, dashboard: SCHED_FIFO priority of the simulation thread (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
     bench.add_argument("--json", action="store_true")
+    bench.add_argument("--kernel", choices=KERNELS + ("both",), default="both",
+                       help="model: the kernels to measure (default both)")
     return ap
 
 
@@ -197,7 +204,7 @@ def cmd_run(a) -> int:
     with progress_bar(_drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
         summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
                             vehicle=a.vehicle, overrides=a.overrides, log_path=a.log, raster_s=a.raster,
-                            progress=progress)
+                            progress=progress, kernel=a.kernel)
     if a.json:
         print(json.dumps(summary))
     else:
@@ -232,7 +239,7 @@ def cmd_compare(a) -> int:
     with progress_bar(_drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
         rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,
-                           overrides=a.overrides, strategies=chosen, progress=progress)
+                           overrides=a.overrides, strategies=chosen, progress=progress, kernel=a.kernel)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 
@@ -289,7 +296,8 @@ def cmd_params(a) -> int:
 def cmd_bench(a) -> int:
     from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak
     if a.what == "model":
-        return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle)
+        return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle,
+                           kernels=KERNELS if a.kernel == "both" else (a.kernel,))
     if a.what == "dashboard":
         return bench_dashboard(seconds=a.seconds or 60.0, browsers=max(1, a.browsers if a.browsers is not None else 2),
                                as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)

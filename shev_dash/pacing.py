@@ -128,19 +128,26 @@ class Pacer:
         return steps
 
     def run_steps(self, sim, steps: int) -> float:
-        """Step the model, timing every step; returns the clock after the frame's work."""
+        """Step the model one control period at a time (the kernel runs a period's plant steps
+        in one call), timing each: a step's turnaround is its period's time per plant step.
+        Returns the clock after the frame's work."""
         m, clock = self.metrics, self.clock
         ring, window = m.turnaround_s, TURNAROUND_WINDOW
+        per = sim.steps_per_control
         worst = 0.0
-        for _ in range(steps):
+        left = steps
+        while left > 0:
+            chunk = min(left, per - sim.step_count % per)
             t0 = clock()
-            sim.step()
-            took = clock() - t0
-            ring[m._next % window] = took
-            m._next += 1
+            ran = sim.advance(chunk)
+            took = (clock() - t0) / ran if ran else 0.0
+            for _ in range(ran):
+                ring[m._next % window] = took
+                m._next += 1
             if took > worst:
                 worst = took
-            if sim.finished:
+            left -= chunk
+            if sim.finished or ran < chunk:
                 break
         now = clock()
         if steps:

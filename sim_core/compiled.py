@@ -1,29 +1,36 @@
-"""The compiled kernel: numba compiles the plant's kernel functions into one loop.
+"""The compiled kernel: numba compiles the model's kernel functions into two loops.
 
-Nothing here is physics: `run_plant` takes the records of `Simulator` (one-element
-structured arrays) and calls `simulator.plant_step`, whose blocks' functions numba compiles
-with it (`@njit(cache=True)`, no fastmath, so every operation is the interpreted one's). The
-machine code is cached on disk (`NUMBA_CACHE_DIR` or next to the sources), so only the first
-run on a machine pays the compilation.
+Nothing here is physics or control: `drive` and `run_plant` take the records of a
+`Simulator` (one-element structured arrays, and the table banks) and call
+`simulator.drive` and `simulator.plant_steps`, which numba compiles together with every
+block's functions (`@njit(cache=True, error_model="numpy")`, no fastmath: every operation is the interpreted
+kernel's). The machine code is cached on disk (next to the sources, or in
+`NUMBA_CACHE_DIR`), so only the first run on a machine pays the compilation.
 
-`NUMBA_DISABLE_JIT=1` runs this same loop interpreted, for a debugger.
+`NUMBA_DISABLE_JIT=1` runs these same loops interpreted, for a debugger.
 """
 
 from __future__ import annotations
 
 from numba import njit
 
-from .simulator import plant_step
+from . import simulator
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, meas, pedals, manual,
+          driver_s, driver_k, c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
+          fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k, diag, u, steps, stop_to_sample):
+    """`simulator.drive` on the records' arrays (see there)."""
+    return simulator.drive(clock[0], ck[0], stats[0], veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0],
+                           eng[0], ke[0], tables, bus[0], cmd[0], meas[0], pedals[0], manual[0], driver_s[0],
+                           driver_k[0], c[0], ck_controller[0], motor_model_k[0], battery_model_s[0],
+                           battery_model_k[0], controller_tables, fuzzy_k[0], thermostat_s[0], thermostat_k[0],
+                           follower_s[0], follower_k[0], ecms_s[0], ecms_k[0], diag[0], u[0], steps, stop_to_sample)
+
+
+@njit(cache=True, error_model="numpy")
 def run_plant(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s, steps):
-    """Up to `steps` plant steps at one command; returns how many were done (fewer only when
-    the battery could not deliver: the step that failed changed nothing of the battery)."""
-    v, m, b, g, e = veh[0], mot[0], bat[0], gen[0], eng[0]
-    k_v, k_m, k_b, k_g, k_e = kv[0], km[0], kb[0], kg[0], ke[0]
-    bus_record, command = bus[0], cmd[0]
-    for n in range(steps):
-        if not plant_step(v, k_v, m, k_m, b, k_b, g, k_g, e, k_e, tables, bus_record, command, grade_pct, dt_s):
-            return n
-    return steps
+    """`simulator.plant_steps` on the records' arrays (see there)."""
+    return simulator.plant_steps(veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0], eng[0], ke[0], tables,
+                                 bus[0], cmd[0], grade_pct, dt_s, steps)

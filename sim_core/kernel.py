@@ -25,7 +25,8 @@ from typing import Sequence
 import numpy as np
 
 try:  # numba compiles the kernel; without it the same functions run interpreted
-    from numba.extending import register_jitable as kernel_function
+    from numba.extending import register_jitable
+    kernel_function = register_jitable(error_model="numpy")
 except ImportError:  # pragma: no cover - numba is a dependency; this keeps sim_core importable without it
     def kernel_function(fn):
         return fn
@@ -140,18 +141,23 @@ def locate(bank, axis_at, n, inv_step, x):
     """Cell index i and fraction f of x on the axis of n points stored from `axis_at`,
     clamped to the ends (f = 0 below the first point, 1 above the last)."""
     first = bank[axis_at]
-    last_cell = n - 2
     if x <= first:
         return 0, 0.0
-    if x >= bank[axis_at + n - 1]:
-        return last_cell, 1.0
-    if inv_step > 0.0:
+    if inv_step > 0.0:  # evenly spaced: located arithmetically
         f = (x - first) * inv_step
         i = int(f)
-        if i > last_cell:
-            i = last_cell
+        if i > n - 2:
+            return n - 2, 1.0
         return i, f - i
-    lo, hi = 0, n - 1  # bisection: bank[axis_at + lo] <= x < bank[axis_at + hi]
+    return locate_by_bisection(bank, axis_at, n, x)
+
+
+@kernel_function
+def locate_by_bisection(bank, axis_at, n, x):
+    """`locate` on an unevenly spaced axis (x above its first point)."""
+    if x >= bank[axis_at + n - 1]:
+        return n - 2, 1.0
+    lo, hi = 0, n - 1  # bank[axis_at + lo] <= x < bank[axis_at + hi]
     while hi - lo > 1:
         mid = (lo + hi) // 2
         if bank[axis_at + mid] <= x:
@@ -160,13 +166,6 @@ def locate(bank, axis_at, n, inv_step, x):
             hi = mid
     x0 = bank[axis_at + lo]
     return lo, (x - x0) / (bank[axis_at + lo + 1] - x0)
-
-
-@kernel_function
-def lookup1(bank, at, x):
-    """y(x) by linear interpolation, clamped at the axis ends."""
-    i, f = locate1(bank, at, x)
-    return value_at1(bank, at, i, f)
 
 
 @kernel_function
@@ -180,6 +179,13 @@ def value_at1(bank, at, i, f):
     """The 1-D table at `at` at a located cell: tables on one axis share one `locate1`."""
     y0 = bank[at + 2 + int(bank[at]) + i]
     return y0 + f * (bank[at + 3 + int(bank[at]) + i] - y0)
+
+
+@kernel_function
+def lookup1(bank, at, x):
+    """y(x) by linear interpolation, clamped at the axis ends."""
+    i, f = locate1(bank, at, x)
+    return value_at1(bank, at, i, f)
 
 
 @kernel_function

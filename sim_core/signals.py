@@ -70,10 +70,6 @@ class ControlCommand:
         self.apu_pwr_cmd_w = 0.0
 
 
-# the command as a kernel record (`sim_core.kernel`): what the compiled plant is handed
-COMMAND = RecordSpec("CommandRecord", ControlCommand.__slots__)
-
-
 class ControlDiagnostics:
     """Controller -> recorder and displays: what it decided and why (the plant never reads it)."""
 
@@ -99,6 +95,14 @@ class PlantMeasurement:
         for name in self.__slots__:
             setattr(self, name, 0.0)
         self.eng_state = EngineState.OFF
+
+
+# The same records for the kernel (`sim_core.kernel`): the classes above are what Python code
+# hands around; a compiled run keeps these (booleans and codes are floats in them).
+DRIVER_OUTPUT = RecordSpec("DriverOutputRecord", DriverOutput.__slots__)
+COMMAND = RecordSpec("CommandRecord", ControlCommand.__slots__)
+DIAGNOSTICS = RecordSpec("DiagnosticsRecord", ControlDiagnostics.__slots__)
+MEASUREMENT = RecordSpec("MeasurementRecord", PlantMeasurement.__slots__)
 
 
 class Controller(Protocol):

@@ -17,22 +17,23 @@ The simulator never sleeps or reads a clock; the real-time runner decides when t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Callable
 
-from .blocks.battery import Battery, battery_step, infeasible_power_text
-from .blocks.controller import VehicleController
-from .blocks.driver import PIDriver
+import numpy as np
+
+from .blocks.battery import Battery, battery_refresh_limits, battery_step, infeasible_power_text
+from .blocks.controller import VehicleController, controller_update
+from .blocks.driver import PIDriver, pi_driver_update
 from .blocks.engine import _CRANKING, _IDLE, _OFF, _ON, Engine, engine_book, engine_update
 from .blocks.generator import GeneratorShaft, generator_load_torque, shaft_step
-from .blocks.motor import Motor, motor_deliver, motor_limit_torque
+from .blocks.motor import Motor, max_torque_nm, motor_deliver, motor_limit_torque
 from .blocks.vehicle import VehicleBody, vehicle_step
 from .cycles import Cycle
 from .errors import ModelError, ParameterError
 from .history import History
-from .kernel import RecordSpec, TableBank, as_array, kernel_function
+from .kernel import RecordSpec, TableBank, as_array, kernel_function, lookup1
 from .params import Params, field_of
-from .signals import COMMAND, ControlCommand, Controller, DriverOutput, PlantMeasurement
+from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 from .units import KMH_PER_MPS
 
 DRIVER_MODES = ("pi", "manual", "assist")
@@ -97,15 +98,97 @@ def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, gr
     return True
 
 
-@dataclass
-class RunStats:
-    """Running statistics sampled at every controller update."""
+@kernel_function
+def plant_steps(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s, steps):
+    """Up to `steps` plant steps at one command; returns how many were done (fewer only when
+    the battery could not deliver: the step that failed changed nothing of the battery)."""
+    for n in range(steps):
+        if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s):
+            return n
+    return steps
 
-    samples: int = 0
-    speed_error_sq_sum: float = 0.0
-    speed_error_max_kmh: float = 0.0
-    soc_min: float = 1.0
-    soc_max: float = 0.0
+
+# The simulation's own records: where it is in time, the cycle's tables, what it counts.
+CLOCK = RecordSpec("Clock", ("step_count", "time_s", "cycle_speed_mps", "grade_pct"))
+CLOCK_CONSTANTS = RecordSpec("ClockConstants", ("dt_s", "control_step_s", "steps_per_control", "end_step",
+                                                "speed_table", "grade_table", "pi_driver"))  # end_step < 0: no cycle
+RUN_STATS = RecordSpec("RunStats", ("samples", "speed_error_sq_sum", "speed_error_max_kmh", "soc_min", "soc_max"))
+# why `drive` returned
+DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED = 0, 1, 2, 3
+
+
+@kernel_function
+def measure(m, veh, mot_k, bat, bat_k, eng, gen, bus):
+    """The plant's sensors at the end of the last plant step (the BMS refreshes its limits)."""
+    battery_refresh_limits(bat, bat_k)
+    m.veh_spd_mps = veh.speed_mps
+    w = veh.speed_mps * bus.motor_per_wheel_speed
+    m.mot_spd_radps = w
+    t_max = max_torque_nm(mot_k, w)
+    m.mot_trq_min_nm, m.mot_trq_max_nm = -t_max, t_max
+    m.batt_soc = bat.soc
+    m.batt_volt_v = bat.voltage_v
+    m.batt_pwr_dis_max_w = bat.discharge_limit_w
+    m.batt_pwr_chg_max_w = bat.charge_limit_w
+    m.eng_state = eng.state
+    m.eng_spd_radps = gen.speed_radps
+    m.gen_pwr_w = gen.electrical_power_w
+    m.acc_pwr_w = bus.accessory_power_w
+
+
+@kernel_function
+def sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual):
+    """The cycle's speed and grade now, and the pedals: the PI driver's, or the manual ones."""
+    if ck.end_step >= 0.0:
+        clock.cycle_speed_mps = lookup1(tables, int(ck.speed_table), clock.time_s)
+        clock.grade_pct = lookup1(tables, int(ck.grade_table), clock.time_s)
+    if ck.pi_driver:
+        pedals.accel_pedal, pedals.brake_pedal = pi_driver_update(driver_s, driver_k, clock.cycle_speed_mps,
+                                                                  veh.speed_mps, ck.control_step_s)
+    else:
+        pedals.accel_pedal, pedals.brake_pedal = manual.accel_pedal, manual.brake_pedal
+
+
+@kernel_function
+def count_stats(stats, clock, ck, soc, speed_mps):
+    """SOC extremes, and the speed error against the cycle (RMS and maximum, in km/h)."""
+    stats.soc_min = min(stats.soc_min, soc)
+    stats.soc_max = max(stats.soc_max, soc)
+    if ck.end_step >= 0.0:
+        err_kmh = (clock.cycle_speed_mps - speed_mps) * KMH_PER_MPS
+        stats.samples += 1.0
+        stats.speed_error_sq_sum += err_kmh * err_kmh
+        if abs(err_kmh) > stats.speed_error_max_kmh:
+            stats.speed_error_max_kmh = abs(err_kmh)
+
+
+@kernel_function
+def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, meas, pedals, manual,
+          driver_s, driver_k, c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
+          fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k, diag, u, steps, stop_to_sample):
+    """The whole vehicle with the built-in controller for up to `steps` plant steps: at each
+    control period the sensors, the driver, the controller and the statistics, then the
+    plant. Returns (steps done, why it returned: DONE, SAMPLE after the first plant step of a
+    control period when `stop_to_sample`, END_OF_CYCLE or BATTERY_FAILED)."""
+    per = int(ck.steps_per_control)
+    for n in range(steps):
+        if ck.end_step >= 0.0 and clock.step_count >= ck.end_step:
+            return n, END_OF_CYCLE
+        control = int(clock.step_count) % per == 0
+        if control:
+            measure(meas, veh, km, bat, kb, eng, gen, bus)
+            sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual)
+            controller_update(c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
+                              fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k,
+                              pedals, meas, cmd, diag, u, clock.time_s)
+            count_stats(stats, clock, ck, bat.soc, veh.speed_mps)
+        if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, clock.grade_pct, ck.dt_s):
+            return n, BATTERY_FAILED
+        clock.step_count += 1.0
+        clock.time_s = clock.step_count * ck.dt_s
+        if control and stop_to_sample:
+            return n + 1, SAMPLE
+    return steps, DONE
 
 
 class Simulator:
@@ -114,16 +197,18 @@ class Simulator:
                  kernel: str = DEFAULT_KERNEL):
         """`controller`: any `signals.Controller` (default: the built-in `VehicleController`
         built from `params`); it is called every `controller.step_s`. `kernel`: "compiled"
-        (numba) or "python" (the same functions interpreted, for debugging)."""
+        (numba) or "python" (the same functions interpreted, for debugging). The built-in
+        controller with a built-in strategy runs inside the kernel; any other controller is
+        called from Python between the kernel's plant steps."""
         check_plant_step(dt_s)
         if kernel not in KERNELS:
             raise ParameterError("kernel", f"must be one of {', '.join(KERNELS)}, got {kernel!r}")
-        self.kernel = kernel
         if driver_mode not in DRIVER_MODES:
             raise ParameterError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {driver_mode!r}")
         if cycle is None and driver_mode != "manual":
             raise ParameterError("cycle", f"driver mode {driver_mode!r} needs a cycle")
-        self.controller = controller if controller is not None else VehicleController(params)
+        self.kernel = kernel
+        self.controller = controller if controller is not None else VehicleController(params, kernel == "compiled")
         ratio = self.controller.step_s / dt_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ParameterError("controller.step_s", f"must be a whole multiple of the plant step {dt_s} s")
@@ -139,43 +224,87 @@ class Simulator:
     def _build(self, soc0: float) -> None:
         p = self.params
         compiled = self.kernel == "compiled"
-        bank = TableBank()  # every table of the plant, in one bank
+        bank = TableBank()  # every table of the plant and the cycle, in one bank
         self.engine = Engine(p.engine, p.map_data("engine"), compiled, bank)
         self.generator = GeneratorShaft(p.generator, p.engine.inertia_kg_m2, p.map_data("generator"), compiled, bank)
         self.motor = Motor(p.motor, p.map_data("motor"), compiled, bank)
         self.battery = Battery(p.battery, soc0, p.map_data("battery"), compiled, bank)
         self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2, compiled, bank)
+        self.driver = PIDriver(p.driver, compiled)
         self.bank = bank
         self.bus = BUS.new(compiled, accessory_power_w=p.vehicle.accessory_power_w,
                            motor_per_wheel_speed=self.vehicle.overall_ratio / p.vehicle.wheel_radius_m)
-        blocks = (self.vehicle, self.motor, self.battery, self.generator, self.engine)
-        if compiled:
-            from . import compiled as compiled_kernel  # numba and its compilation only when asked for
-            self._compiled = compiled_kernel
-            self._cmd_record = COMMAND.new(True)
-            self._tables = bank.array()
-            records = [as_array(r) for b in blocks for r in (b.s, b.k)]
-            self._plant_arrays = (*records, self._tables, as_array(self.bus), as_array(self._cmd_record))
-            self._plant = self._plant_compiled
-        else:
-            self._plant_args = (*[r for b in blocks for r in (b.s, b.k)], bank.values, self.bus)
-            self._plant = self._plant_python
+        self.clock = CLOCK.new(compiled)
+        self.clock_k = CLOCK_CONSTANTS.new(compiled, dt_s=self.dt_s, control_step_s=self.controller.step_s,
+                                           steps_per_control=self.steps_per_control,
+                                           pi_driver=float(self.driver_mode == "pi"), end_step=-1.0)
+        self.speed_ref = self.cycle.speed_table_mps() if self.cycle is not None else None  # for previews
+        if self.cycle is not None:
+            self.clock_k.end_step = int(round(self.cycle.duration_s / self.dt_s))
+            self.clock_k.speed_table = self.speed_ref.add_to(bank)
+            self.clock_k.grade_table = self.cycle.grade_table_pct().add_to(bank)
+        self.stats = RUN_STATS.new(compiled, soc_min=1.0, soc_max=0.0)
+        self.pedals = DRIVER_OUTPUT.new(compiled)
+        self.manual_pedals = DRIVER_OUTPUT.new(compiled)
+        self.meas = MEASUREMENT.new(compiled)
+        inside = isinstance(self.controller, VehicleController) and self.controller.builtin_strategy
+        # the command the plant reads: the built-in controller's own, or a copy of any other's
+        self.cmd = self.controller.cmd if inside else COMMAND.new(compiled)
         self.diagnostics = self.controller.diagnostics
-        self.driver = PIDriver(p.driver)
-        self.pedals = DriverOutput()
-        self.manual_pedals = DriverOutput()
-        self.meas = PlantMeasurement()
-        self.cmd = ControlCommand()  # all actuators idle until the first control step
-        self.speed_ref = self.cycle.speed_table_mps() if self.cycle else None
-        self.grade_ref = self.cycle.grade_table_pct() if self.cycle else None
-        self.step_count = 0
-        self.time_s = 0.0
-        self.cycle_speed_mps = 0.0
-        self.grade_pct = 0.0
-        self.stats = RunStats()
+        self._controller_inside = inside
+        self._bind_kernel()
         self.kinetic0_j = 0.0
         self.stored0_j = self.battery.stored_energy_j(soc0)
-        self._measure()
+        measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
+                self.generator.s, self.bus)
+
+    def _bind_kernel(self) -> None:
+        """The records the kernel is handed (again after a parameter change: a rebuilt
+        strategy brings new records, a new table grows a bank)."""
+        blocks = (self.vehicle, self.motor, self.battery, self.generator, self.engine)
+        plant = [r for b in blocks for r in (b.s, b.k)]
+        compiled = self.kernel == "compiled"
+        tables = self.bank.array() if compiled else self.bank.values
+        if self._controller_inside:
+            ctl = self.controller
+            records = [self.clock, self.clock_k, self.stats, *plant, tables, self.bus, self.cmd, self.meas,
+                       self.pedals, self.manual_pedals, self.driver.s, self.driver.k, ctl.c, ctl.k,
+                       ctl.motor_model.k, ctl.battery_model.s, ctl.battery_model.k,
+                       ctl.bank.array() if compiled else ctl.bank.values, *ctl.strategy_records,
+                       ctl.diagnostics, ctl.inputs]
+        else:
+            records = [*plant, tables, self.bus, self.cmd]
+        if compiled:
+            from . import compiled as compiled_kernel  # numba and its compilation only when asked for
+            self._kernel_args = tuple(r if isinstance(r, np.ndarray) and r.dtype == np.float64 and r.ndim == 1
+                                      and r.dtype.names is None else as_array(r) for r in records)
+            self._drive, self._plant_steps = compiled_kernel.drive, compiled_kernel.run_plant
+            # compile (or load from the disk cache) now, in the caller's thread, not in the first step
+            if self._controller_inside:
+                self._drive(*self._kernel_args, 0, False)
+            else:
+                self._plant_steps(*self._kernel_args, 0.0, self.dt_s, 0)
+        else:
+            self._kernel_args = tuple(records)
+            self._drive, self._plant_steps = drive, plant_steps
+
+    # ----- time, as the clock record keeps it -----------------------------------------------
+
+    @property
+    def step_count(self) -> int:
+        return int(self.clock.step_count)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.clock.time_s)
+
+    @property
+    def cycle_speed_mps(self) -> float:
+        return float(self.clock.cycle_speed_mps)
+
+    @property
+    def grade_pct(self) -> float:
+        return float(self.clock.grade_pct)
 
     @property
     def accessory_power_w(self) -> float:
@@ -190,46 +319,7 @@ class Simulator:
         self.manual_pedals.accel_pedal = min(max(float(accel), 0.0), 1.0)
         self.manual_pedals.brake_pedal = min(max(float(brake), 0.0), 1.0)
 
-    def _measure(self) -> None:
-        m, v, mot, bat, gen = self.meas, self.vehicle, self.motor, self.battery, self.generator
-        bat.refresh_limits()
-        m.veh_spd_mps = v.speed_mps
-        w = v.motor_speed_radps(v.speed_mps)
-        m.mot_spd_radps = w
-        m.mot_trq_min_nm, m.mot_trq_max_nm = mot.torque_limits_nm(w)
-        m.batt_soc = bat.soc
-        m.batt_volt_v = bat.voltage_v
-        m.batt_pwr_dis_max_w = bat.discharge_limit_w
-        m.batt_pwr_chg_max_w = bat.charge_limit_w
-        m.eng_state = self.engine.state
-        m.eng_spd_radps = gen.speed_radps
-        m.gen_pwr_w = gen.electrical_power_w
-        m.acc_pwr_w = self.params.vehicle.accessory_power_w
-
-    def _control(self) -> None:
-        self._measure()
-        t = self.time_s
-        v = self.vehicle.speed_mps
-        if self.cycle is not None:
-            self.cycle_speed_mps = self.speed_ref(t)
-            self.grade_pct = self.grade_ref(t)
-        if self.driver_mode == "pi":
-            accel, brake = self.driver.update(self.cycle_speed_mps, v, self.params.controller.step_s)
-            self.pedals.accel_pedal, self.pedals.brake_pedal = accel, brake
-        else:
-            self.pedals.accel_pedal = self.manual_pedals.accel_pedal
-            self.pedals.brake_pedal = self.manual_pedals.brake_pedal
-        self.cmd = self.controller.update(t, self.pedals, self.meas)
-        st = self.stats
-        soc = self.battery.soc
-        st.soc_min = min(st.soc_min, soc)
-        st.soc_max = max(st.soc_max, soc)
-        if self.cycle is not None:
-            err_kmh = (self.cycle_speed_mps - v) * KMH_PER_MPS
-            st.samples += 1
-            st.speed_error_sq_sum += err_kmh * err_kmh
-            if abs(err_kmh) > st.speed_error_max_kmh:
-                st.speed_error_max_kmh = abs(err_kmh)
+    # ----- stepping ---------------------------------------------------------------------------
 
     def step(self) -> None:
         """Advance the whole vehicle by one plant step."""
@@ -237,45 +327,48 @@ class Simulator:
 
     def advance(self, steps: int) -> int:
         """Advance by `steps` plant steps (fewer at the end of the cycle); returns the steps
-        done. The controller runs at every control-period boundary; the plant steps between
-        are the kernel's, interpreted or compiled."""
+        done. A history is sampled after the first plant step of each control period: the
+        command and the plant's answer to it stand in the same row."""
+        advance = self._advance_inside if self._controller_inside else self._advance_outside
         done = 0
-        dt, per = self.dt_s, self.steps_per_control
-        end_step = int(round(self.cycle.duration_s / dt)) if self.cycle is not None else None
         while done < steps:
-            if end_step is not None and self.step_count >= end_step:
-                break
-            phase = self.step_count % per
-            if phase == 0:
-                self._control()
-                # recorded after the first plant step of a control period: the command and
-                # the plant's answer to it stand in the same row
-                chunk = 1 if self.history is not None else min(per, steps - done)
-            else:
-                chunk = min(per - phase, steps - done)
-            if end_step is not None:
-                chunk = min(chunk, end_step - self.step_count)
-            ran = self._plant(chunk)
-            self.step_count += ran
-            self.time_s = self.step_count * dt
+            ran, why = advance(steps - done)
             done += ran
-            if ran < chunk:
+            if why == BATTERY_FAILED:
                 raise ModelError(f"t={self.time_s:.3f} s: {infeasible_power_text(self.battery.s, self.bus.battery_power_w)}")
-            if phase == 0 and self.history is not None:
+            if why == SAMPLE:
                 self.history.sample(self)
+            elif why == END_OF_CYCLE:
+                break
         return done
 
-    def _plant_python(self, steps: int) -> int:
-        args = self._plant_args
-        cmd, grade, dt = self.cmd, self.grade_pct, self.dt_s
-        for n in range(steps):
-            if not plant_step(*args, cmd, grade, dt):
-                return n
-        return steps
+    def _advance_inside(self, steps: int) -> tuple[int, int]:
+        return self._drive(*self._kernel_args, steps, self.history is not None)
 
-    def _plant_compiled(self, steps: int) -> int:
-        COMMAND.copy_into(self.cmd, self._cmd_record)
-        return self._compiled.run_plant(*self._plant_arrays, self.grade_pct, self.dt_s, steps)
+    def _advance_outside(self, steps: int) -> tuple[int, int]:
+        """Another controller: called here in Python at each control period, the plant steps
+        between it are the kernel's."""
+        ck, per = self.clock_k, self.steps_per_control
+        end = int(ck.end_step)
+        if end >= 0 and self.step_count >= end:
+            return 0, END_OF_CYCLE
+        phase = self.step_count % per
+        if phase == 0:
+            measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
+                    self.generator.s, self.bus)
+            sense_and_drive(self.clock, ck, self.bank.values, self.vehicle.s, self.driver.s, self.driver.k,
+                            self.pedals, self.manual_pedals)
+            COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
+            count_stats(self.stats, self.clock, ck, self.battery.soc, self.vehicle.speed_mps)
+        chunk = 1 if phase == 0 and self.history is not None else min(per - phase, steps)
+        if end >= 0:
+            chunk = min(chunk, end - self.step_count)
+        ran = self._plant_steps(*self._kernel_args, self.clock.grade_pct, self.dt_s, chunk)
+        self.clock.step_count += ran
+        self.clock.time_s = self.step_count * self.dt_s
+        if ran < chunk:
+            return ran, BATTERY_FAILED
+        return ran, SAMPLE if phase == 0 and self.history is not None else DONE
 
     def run(self, until_s: float | None = None) -> None:
         """Step until `until_s` (default: the end of the cycle)."""
@@ -305,13 +398,12 @@ class Simulator:
                 self.vehicle.configure(new.vehicle)
                 self.bus.accessory_power_w = new.vehicle.accessory_power_w
             if "driver" in sections:
-                self.driver.p = new.driver
+                self.driver.configure(new.driver)
             if "battery" in sections:
                 self.battery.configure(new.battery)
-                if self.kernel == "compiled":
-                    self._tables[:] = self.bank.values
             if apply_controller is not None:
                 apply_controller()
+            self._bind_kernel()
             return [f"{sec}.{key}" for sec, key in changed]
 
         return apply

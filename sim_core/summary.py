@@ -21,6 +21,7 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
         "strategy": strategy,
         "driver": sim.driver_mode,
         "dt_s": sim.dt_s,
+        "kernel": sim.kernel,
         "controller_step_s": sim.params.controller.step_s,
         "steps": sim.step_count,
         "sim_time_s": round(sim.time_s, 6),

@@ -72,17 +72,17 @@ def test_window_reads_are_consistent_while_another_thread_records(default_params
 
 
 def test_interrupted_batch_writes_partial_log(tmp_path, monkeypatch):
-    from sim_core.simulator import Simulator
-    original = Simulator._control
+    from sim_core.history import History
+    original = History.sample
     count = {"n": 0}
 
-    def interrupting(self):  # Ctrl-C 30 s into the run (3000 control periods of 10 ms)
+    def interrupting(self, sim):  # Ctrl-C 30 s into the run (3000 samples of 10 ms)
         count["n"] += 1
         if count["n"] == 3000:
             raise KeyboardInterrupt
-        original(self)
+        original(self, sim)
 
-    monkeypatch.setattr(Simulator, "_control", interrupting)
+    monkeypatch.setattr(History, "sample", interrupting)
     log = tmp_path / "cut.csv"
     assert main(["run", "--log", str(log)]) == 130
     side = json.loads((tmp_path / "cut.csv.json").read_text())

@@ -214,16 +214,14 @@ def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
     from shev_dash.export import read_journal
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
-    original = r.sim.step
-    calls = {"n": 0}
+    original = r.sim.advance
 
-    def failing_step():
-        calls["n"] += 1
-        if calls["n"] > 20000:
+    def failing_advance(steps):  # the model fails 20 s into the run
+        if r.sim.step_count >= 20000:
             raise ModelError("battery cannot deliver 1e9 W")
-        original()
+        return original(steps)
 
-    monkeypatch.setattr(r.sim, "step", failing_step)
+    monkeypatch.setattr(r.sim, "advance", failing_advance)
     assert r.wait(timeout=30)
     assert r.status == "error" and "battery cannot deliver" in r.reason
     row = store.get(run_id)
@@ -305,13 +303,13 @@ def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch)
     """A model too slow for its time scale must not hold a core in the FIFO class."""
     r = RealtimeRunner(frame_s=0.001, rt_priority=10)
     r.start(cycle="arterial", time_scale=1.0)
-    original = r.sim.step
+    original = r.sim.advance
 
-    def slow_step():
-        time.sleep(0.0015)  # 1.5 ms of work per 1 ms step
-        original()
+    def slow_advance(steps):
+        time.sleep(0.0015 * steps)  # 1.5 ms of work per 1 ms step
+        return original(steps)
 
-    monkeypatch.setattr(r.sim, "step", slow_step)
+    monkeypatch.setattr(r.sim, "advance", slow_advance)
     assert wait_until(lambda: r.metrics.scheduling != "normal")
     if r.metrics.scheduling.startswith("normal (SCHED_FIFO refused"):
         r.stop()

@@ -14,7 +14,7 @@ from sim_core.blocks.controller import VehicleController
 from sim_core.cycles import load_cycle
 from sim_core.errors import ModelError, ParameterError
 from sim_core.params import SECTIONS, params_from_dict
-from sim_core.signals import ControlCommand, ControlDiagnostics, Mode
+from sim_core.signals import COMMAND, ControlCommand, ControlDiagnostics, Mode
 from sim_core.simulator import Simulator
 from sim_core.strategies import names, registry
 
@@ -161,5 +161,5 @@ def test_the_built_in_controller_uses_its_own_models_never_the_plants(default_pa
     assert c.strategy.battery is c.battery_model
     sim.run(60.0)
     assert c.battery_model.soc == pytest.approx(sim.battery.soc, abs=1e-3)  # placed at the measured SOC
-    assert sim.diagnostics.mode in tuple(Mode) and isinstance(sim.cmd, ControlCommand)
+    assert sim.diagnostics.mode in tuple(Mode) and type(sim.cmd) in (COMMAND.python_type, COMMAND.array_type)
     assert not hasattr(sim.cmd, "mode") and math.isfinite(sim.diagnostics.dem_pwr_w)

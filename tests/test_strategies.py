@@ -126,20 +126,20 @@ def test_ecms_trades_fuel_against_battery(default_params):
 
 
 def test_mode_hysteresis(default_params):
-    from sim_core.blocks.controller import VehicleController
+    from sim_core.blocks.controller import VehicleController, switch_engine
     from sim_core.signals import EngineReason
     c = VehicleController(default_params)
-    c._switch_engine(0.0, 5000.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 0.0, 5000.0, 0.7)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.DEMAND
-    c._switch_engine(2.0, 0.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 2.0, 0.0, 0.7)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.MIN_ON_TIME
-    c._switch_engine(11.0, 2000.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 11.0, 2000.0, 0.7)
     assert c.engine_on  # between the thresholds it keeps running
-    c._switch_engine(12.0, 1000.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 12.0, 1000.0, 0.7)
     assert not c.engine_on
-    c._switch_engine(14.0, 5000.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 14.0, 5000.0, 0.7)
     assert not c.engine_on  # minimum off time
-    c._switch_engine(17.5, 5000.0, 0.7)
+    switch_engine(c.c, c.k, c.diagnostics, 17.5, 5000.0, 0.7)
     assert c.engine_on
-    c._switch_engine(40.0, 0.0, 0.25)
+    switch_engine(c.c, c.k, c.diagnostics, 40.0, 0.0, 0.25)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.LOW_SOC

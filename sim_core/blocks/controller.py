@@ -36,15 +36,18 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, TableBank, kernel_function, locate1, lookup1, value_at1
 from ..maps import Table1D
-from ..paramspec import require_increasing, require_same_length, spec
-from ..signals import (ControlCommand, ControlDiagnostics, DriverOutput, EngineReason, EngineState, Mode,
-                       PlantMeasurement)
 from ..operating_line import OperatingLine
+from ..paramspec import require_increasing, require_same_length, spec
+from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, ControlDiagnostics, DriverOutput, EngineReason,
+                       EngineState, Mode, PlantMeasurement)
 from ..strategies import StrategyContext, StrategyInputs, build_strategy, get as get_strategy, names as strategy_names
+from ..strategies.base import STRATEGY_INPUTS
+from ..strategies.kernels import builtin_apu_power_w, strategy_records
 from ..units import KMH_PER_MPS
 from .battery import Battery
-from .motor import Motor
+from .motor import Motor, motor_electrical_power_w
 from .vehicle import motor_torque_for_wheel_force_nm, wheel_force_n
 
 
@@ -73,39 +76,176 @@ class ControllerParams:
             raise ParameterError(f"{section}.engine_off_power_w", f"must not exceed engine_on_power_w ({self.engine_on_power_w})")
 
 
+CONTROLLER_STATE = RecordSpec("ControllerState", ("engine_on", "on_since_s", "off_since_s"))
+# regen_share: offset of alpha(v) over m/s; line_speed, line_torque: the operating line over APU power
+CONTROLLER_CONSTANTS = RecordSpec("ControllerConstants", (
+    "step_s", "regen_soc_max", "apu_power_max_w", "engine_on_power_w", "engine_off_power_w", "engine_min_on_s",
+    "engine_min_off_s", "soc_force_on", "brake_force_max_n", "wheel_radius_m", "overall_ratio", "gear_efficiency",
+    "accessory_power_w", "regen_share", "line_speed", "line_torque", "strategy_code"))
+_ELECTRIC, _HYBRID, _BRAKING = int(Mode.ELECTRIC), int(Mode.HYBRID), int(Mode.BRAKING)
+_NO_REASON, _DEMAND, _MIN_ON_TIME, _LOW_SOC = (int(EngineReason.NONE), int(EngineReason.DEMAND),
+                                               int(EngineReason.MIN_ON_TIME), int(EngineReason.LOW_SOC))
+_ON, _IDLE = int(EngineState.ON), int(EngineState.IDLE)
+PYTHON_STRATEGY = -1.0  # strategy_code of a strategy the compiled controller cannot call
+
+
+@kernel_function
+def controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
+    """Pedals to motor torque and friction brake (the braking split), the DC-bus power
+    demand, and the strategy's inputs `u`."""
+    speed = m.veh_spd_mps
+    w_mot = m.mot_spd_radps
+    brake_force = pedals.brake_pedal * k.brake_force_max_n
+    if brake_force > 0.0:
+        share = lookup1(tables, int(k.regen_share), speed) if m.batt_soc < k.regen_soc_max else 0.0
+        regen_req_n = share * brake_force
+        # generating, as a magnitude
+        torque = -motor_torque_for_wheel_force_nm(-regen_req_n, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency)
+        if torque > -m.mot_trq_min_nm:
+            torque = -m.mot_trq_min_nm
+        absorb_w = m.batt_pwr_chg_max_w - m.gen_pwr_w + k.accessory_power_w
+        if w_mot > 0.0 and torque * w_mot > absorb_w:
+            torque = (absorb_w if absorb_w > 0.0 else 0.0) / w_mot
+        motor_torque = -torque
+        regen_force = -wheel_force_n(-torque, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency)
+        cmd.brk_frc_cmd_n = brake_force - regen_force
+        diag.regen_frc_req_n = regen_req_n
+        diag.dem_trq_nm = -brake_force * k.wheel_radius_m
+    else:
+        motor_torque = pedals.accel_pedal * m.mot_trq_max_nm
+        cmd.brk_frc_cmd_n = 0.0
+        diag.regen_frc_req_n = 0.0
+        diag.dem_trq_nm = wheel_force_n(motor_torque, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency) * k.wheel_radius_m
+    cmd.mot_trq_cmd_nm = motor_torque
+    if motor_torque or w_mot:
+        demand = motor_electrical_power_w(motor_k, tables, w_mot, motor_torque) + k.accessory_power_w
+    else:
+        demand = k.accessory_power_w
+    diag.dem_pwr_w = demand
+    u.time_s, u.dt_s, u.soc, u.demand_power_w, u.speed_mps = time_s, k.step_s, m.batt_soc, demand, speed
+    u.apu_power_max_w = k.apu_power_max_w
+    u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
+    state = int(m.eng_state)
+    u.apu_power_w, u.engine_running = m.gen_pwr_w, state == _ON or state == _IDLE
+
+
+@kernel_function
+def switch_engine(c, k, diag, time_s, request_w, soc):
+    """The hysteresis of the working-mode table (module docstring)."""
+    if c.engine_on:
+        if soc < k.soc_force_on:
+            diag.engine_reason = _LOW_SOC
+        elif request_w >= k.engine_off_power_w:
+            diag.engine_reason = _DEMAND
+        elif time_s - c.on_since_s < k.engine_min_on_s:
+            diag.engine_reason = _MIN_ON_TIME
+        else:
+            c.engine_on = 0.0
+            diag.engine_reason = _NO_REASON
+            c.off_since_s = time_s
+    elif soc < k.soc_force_on or (request_w >= k.engine_on_power_w and time_s - c.off_since_s >= k.engine_min_off_s):
+        c.engine_on = 1.0
+        diag.engine_reason = _LOW_SOC if soc < k.soc_force_on else _DEMAND
+        c.on_since_s = time_s
+
+
+@kernel_function
+def controller_decide(c, k, tables, pedals, m, cmd, diag, apu_request_w, time_s):
+    """The strategy's APU request clamped to the APU's limit, the engine switched on or off,
+    its operating point on the best-efficiency line, and the working mode."""
+    top = k.apu_power_max_w
+    apu = 0.0 if apu_request_w < 0.0 else top if apu_request_w > top else apu_request_w
+    diag.apu_pwr_req_w = apu
+    switch_engine(c, k, diag, time_s, apu, m.batt_soc)
+    cmd.eng_on = c.engine_on
+    if c.engine_on:
+        cmd.apu_pwr_cmd_w = apu
+        i, f = locate1(tables, int(k.line_speed), apu)
+        cmd.gen_spd_cmd_radps = value_at1(tables, int(k.line_speed), i, f)
+        cmd.eng_trq_cmd_nm = value_at1(tables, int(k.line_torque), i, f)
+    else:
+        cmd.apu_pwr_cmd_w = 0.0
+        cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
+    braking = pedals.brake_pedal * k.brake_force_max_n > 0.0 and m.veh_spd_mps > 0.0
+    diag.mode = _BRAKING if braking else _HYBRID if c.engine_on else _ELECTRIC
+
+
+@kernel_function
+def controller_update(c, k, motor_k, battery_s, battery_k, tables, fuzzy_k, thermostat_s, thermostat_k, follower_s,
+                      follower_k, ecms_s, ecms_k, pedals, m, cmd, diag, u, time_s):
+    """One control step with a built-in strategy: demand, the strategy's answer, decision."""
+    controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s)
+    apu = builtin_apu_power_w(int(k.strategy_code), fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k,
+                              ecms_s, ecms_k, battery_s, battery_k, tables, u)
+    controller_decide(c, k, tables, pedals, m, cmd, diag, apu, time_s)
+
+
 class VehicleController:
-    """The built-in controller (a `signals.Controller`), built from a whole parameter set."""
+    """The built-in controller (a `signals.Controller`), built from a whole parameter set.
+    Its state, constants and tables are kernel records (`sim_core.kernel`); `compiled` makes
+    them for the compiled kernel."""
 
-    __slots__ = ("params", "p", "vehicle", "motor_model", "line", "battery_model", "strategy", "regen_share",
-                 "cmd", "diagnostics", "inputs", "engine_on", "on_since_s", "off_since_s", "accessory_power_w",
-                 "step_s", "gearing")
-
-    def __init__(self, params):
-        self.params = params
-        self.motor_model = Motor(params.motor, params.map_data("motor"))
+    def __init__(self, params, compiled: bool = False):
+        self.compiled = compiled
+        self.bank = TableBank()  # the controller's own tables (never the plant's)
+        self.motor_model = Motor(params.motor, params.map_data("motor"), compiled, self.bank)
         self.line = OperatingLine.from_params(params)
-        self.battery_model = Battery(params.battery, 0.5, params.map_data("battery"))
-        self.strategy = self._build_strategy(params)
+        self.battery_model = Battery(params.battery, 0.5, params.map_data("battery"), compiled, self.bank)
+        self.c = CONTROLLER_STATE.new(compiled, on_since_s=-1e9, off_since_s=-1e9)
+        self.k = CONTROLLER_CONSTANTS.new(compiled)
+        self.k.line_speed = self.line.speed.add_to(self.bank)
+        self.k.line_torque = self.line.torque.add_to(self.bank)
+        self.cmd = COMMAND.new(compiled) if compiled else ControlCommand()
+        self.diagnostics = DIAGNOSTICS.new(compiled) if compiled else ControlDiagnostics()
+        self.inputs = STRATEGY_INPUTS.new(compiled) if compiled else StrategyInputs()
+        self._regen_table = None
         self.configure(params)
-        self.cmd = ControlCommand()
-        self.diagnostics = ControlDiagnostics()
-        self.inputs = StrategyInputs()
-        self.engine_on = False
-        self.on_since_s = self.off_since_s = -1e9
+        self._use_strategy(self._build_strategy(params))
 
     def _build_strategy(self, params):
-        return build_strategy(params.controller.strategy, StrategyContext(params, self.line, self.battery_model))
+        return build_strategy(params.controller.strategy,
+                              StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
+
+    def _use_strategy(self, strategy) -> None:
+        self.strategy = strategy
+        code = getattr(strategy, "kernel_code", None)
+        self.k.strategy_code = PYTHON_STRATEGY if code is None else code
+        self.strategy_records = strategy_records(strategy, self.compiled)
+
+    @property
+    def builtin_strategy(self) -> bool:
+        """Whether the compiled controller can run the strategy (else it is called in Python)."""
+        return self.k.strategy_code != PYTHON_STRATEGY
+
+    @property
+    def step_s(self) -> float:
+        return float(self.k.step_s)
+
+    @property
+    def engine_on(self) -> bool:
+        return bool(self.c.engine_on)
+
+    @property
+    def tables(self):
+        return self.bank.values
 
     def configure(self, params) -> None:
         """Apply parameters (also live, between control steps)."""
-        p = params.controller
+        p, v, k = params.controller, params.vehicle, self.k
         self.params = params
         self.p = p
-        self.step_s = p.step_s
-        self.vehicle = v = params.vehicle
-        self.gearing = (v.gear_ratio * v.final_drive_ratio, v.wheel_radius_m, v.gear_efficiency)
-        self.accessory_power_w = params.vehicle.accessory_power_w
-        self.regen_share = Table1D([v / KMH_PER_MPS for v in p.regen_speed_kmh], p.regen_fraction, name="controller.regen")
+        for name in ("step_s", "regen_soc_max", "engine_on_power_w", "engine_off_power_w", "engine_min_on_s",
+                     "engine_min_off_s", "soc_force_on"):
+            setattr(k, name, getattr(p, name))
+        k.apu_power_max_w = min(p.apu_power_max_w, self.line.power_max_w)
+        k.brake_force_max_n, k.wheel_radius_m, k.gear_efficiency = v.brake_force_max_n, v.wheel_radius_m, v.gear_efficiency
+        k.overall_ratio = v.gear_ratio * v.final_drive_ratio
+        k.accessory_power_w = v.accessory_power_w
+        regen = (tuple(p.regen_speed_kmh), tuple(p.regen_fraction))
+        if regen != self._regen_table:  # a new table joins the bank (its length may differ)
+            self._regen_table = regen
+            k.regen_share = Table1D([s / KMH_PER_MPS for s in p.regen_speed_kmh], p.regen_fraction,
+                                    name="controller.regen").add_to(self.bank)
 
     def prepare_params(self, new, sections: set[str]) -> Callable[[], None]:
         """The slow part of a live parameter change now (a strategy that cannot retune, such
@@ -120,80 +260,21 @@ class VehicleController:
                 self.battery_model.configure(new.battery)
             self.configure(new)
             if rebuilt is not None:
-                self.strategy = rebuilt
+                self._use_strategy(rebuilt)
             elif strategy_changed:
                 retune(getattr(new, section))
 
         return apply
 
     def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
-        p, cmd, diag = self.p, self.cmd, self.diagnostics
-        speed = m.veh_spd_mps
-        w_mot = m.mot_spd_radps
-        brake_force = pedals.brake_pedal * self.vehicle.brake_force_max_n
-        if brake_force > 0.0:
-            share = self.regen_share(speed) if m.batt_soc < p.regen_soc_max else 0.0
-            regen_req_n = share * brake_force
-            torque = -motor_torque_for_wheel_force_nm(-regen_req_n, *self.gearing)  # generating, as a magnitude
-            if torque > -m.mot_trq_min_nm:
-                torque = -m.mot_trq_min_nm
-            absorb_w = m.batt_pwr_chg_max_w - m.gen_pwr_w + self.accessory_power_w
-            if w_mot > 0.0 and torque * w_mot > absorb_w:
-                torque = max(0.0, absorb_w) / w_mot
-            motor_torque = -torque
-            regen_force = -wheel_force_n(-torque, *self.gearing)
-            cmd.brk_frc_cmd_n = brake_force - regen_force
-            diag.regen_frc_req_n = regen_req_n
-            diag.dem_trq_nm = -brake_force * self.vehicle.wheel_radius_m
-        else:
-            motor_torque = pedals.accel_pedal * m.mot_trq_max_nm
-            cmd.brk_frc_cmd_n = 0.0
-            diag.regen_frc_req_n = 0.0
-            diag.dem_trq_nm = wheel_force_n(motor_torque, *self.gearing) * self.vehicle.wheel_radius_m
-        cmd.mot_trq_cmd_nm = motor_torque
-        demand = (self.motor_model.electrical_power_at(w_mot, motor_torque) + self.accessory_power_w
-                  if (motor_torque or w_mot) else self.accessory_power_w)
-        diag.dem_pwr_w = demand
-
         u = self.inputs
-        u.time_s, u.dt_s, u.soc, u.demand_power_w, u.speed_mps = time_s, p.step_s, m.batt_soc, demand, speed
-        u.apu_power_max_w = min(p.apu_power_max_w, self.line.power_max_w)
-        u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
-        u.apu_power_w, u.engine_running = m.gen_pwr_w, m.eng_state in (EngineState.ON, EngineState.IDLE)
+        controller_demand(self.c, self.k, self.motor_model.k, self.tables, pedals, m, self.cmd, self.diagnostics, u, time_s)
         apu = self.strategy.apu_power_w(u)
-        apu = 0.0 if apu < 0.0 else u.apu_power_max_w if apu > u.apu_power_max_w else apu
-        diag.apu_pwr_req_w = apu
-        self._switch_engine(time_s, apu, m.batt_soc)
-        cmd.eng_on = self.engine_on
-        cmd.apu_pwr_cmd_w = apu if self.engine_on else 0.0
-        if cmd.eng_on:
-            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = self.line.point(cmd.apu_pwr_cmd_w)
-        else:
-            cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
-        diag.mode = Mode.BRAKING if brake_force > 0.0 and speed > 0.0 else Mode.HYBRID if cmd.eng_on else Mode.ELECTRIC
-        return cmd
-
-    def _switch_engine(self, time_s: float, request_w: float, soc: float) -> None:
-        """The hysteresis of the working-mode table above."""
-        p, diag = self.p, self.diagnostics
-        if self.engine_on:
-            if soc < p.soc_force_on:
-                diag.engine_reason = EngineReason.LOW_SOC
-            elif request_w >= p.engine_off_power_w:
-                diag.engine_reason = EngineReason.DEMAND
-            elif time_s - self.on_since_s < p.engine_min_on_s:
-                diag.engine_reason = EngineReason.MIN_ON_TIME
-            else:
-                self.engine_on = False
-                diag.engine_reason = EngineReason.NONE
-                self.off_since_s = time_s
-        elif soc < p.soc_force_on or (request_w >= p.engine_on_power_w and time_s - self.off_since_s >= p.engine_min_off_s):
-            self.engine_on = True
-            diag.engine_reason = EngineReason.LOW_SOC if soc < p.soc_force_on else EngineReason.DEMAND
-            self.on_since_s = time_s
+        controller_decide(self.c, self.k, self.tables, pedals, m, self.cmd, self.diagnostics, apu, time_s)
+        return self.cmd
 
     def reset(self) -> None:
-        self.engine_on = False
-        self.diagnostics.engine_reason = EngineReason.NONE
-        self.on_since_s = self.off_since_s = -1e9
+        self.c.engine_on = 0.0
+        self.diagnostics.engine_reason = _NO_REASON
+        self.c.on_since_s = self.c.off_since_s = -1e9
         self.strategy.reset()

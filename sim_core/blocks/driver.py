@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..kernel import RecordSpec, kernel_function
 from ..paramspec import spec
 
 
@@ -22,31 +23,60 @@ class DriverParams:
     hold_brake_pedal: float = spec(0.3, "-", "brake pedal held at a standstill when the cycle is at rest", ge=0, le=1, live=True)
 
 
+DRIVER_STATE = RecordSpec("DriverState", ("integral_m", "p_term", "i_term", "output"))
+DRIVER_CONSTANTS = RecordSpec("DriverConstants", ("kp_per_mps", "ki_per_m", "hold_brake_pedal"))
+
+
+@kernel_function
+def pi_driver_update(s, k, speed_ref_mps, speed_mps, dt_s):
+    """The PI law of the module docstring; returns (accelerator, brake), each 0..1."""
+    if speed_ref_mps <= 0.0 and speed_mps < 0.5:
+        s.integral_m = 0.0
+        s.p_term = s.i_term = 0.0
+        s.output = -k.hold_brake_pedal
+        return 0.0, k.hold_brake_pedal
+    error = speed_ref_mps - speed_mps
+    p_term = k.kp_per_mps * error
+    trial = p_term + k.ki_per_m * (s.integral_m + error * dt_s)
+    if -1.0 < trial < 1.0 or (trial >= 1.0 and error < 0.0) or (trial <= -1.0 and error > 0.0):
+        s.integral_m += error * dt_s
+    i_term = k.ki_per_m * s.integral_m
+    u = p_term + i_term
+    u = 1.0 if u > 1.0 else -1.0 if u < -1.0 else u
+    s.p_term, s.i_term, s.output = p_term, i_term, u
+    if u >= 0.0:
+        return u, 0.0
+    return 0.0, -u
+
+
 class PIDriver:
     """Inputs: requested and actual speed. Outputs: accelerator and brake pedal (0..1).
     The P and I terms are exposed for plotting."""
 
-    __slots__ = ("p", "integral_m", "p_term", "i_term", "output")
+    def __init__(self, p: DriverParams, compiled: bool = False):
+        self.s = DRIVER_STATE.new(compiled)
+        self.k = DRIVER_CONSTANTS.new(compiled)
+        self.configure(p)
 
-    def __init__(self, p: DriverParams):
+    def configure(self, p: DriverParams) -> None:
         self.p = p
-        self.integral_m = 0.0
-        self.p_term = self.i_term = self.output = 0.0
+        self.k.kp_per_mps, self.k.ki_per_m, self.k.hold_brake_pedal = p.kp_per_mps, p.ki_per_m, p.hold_brake_pedal
+
+    @property
+    def p_term(self) -> float:
+        return float(self.s.p_term)
+
+    @property
+    def i_term(self) -> float:
+        return float(self.s.i_term)
+
+    @property
+    def integral_m(self) -> float:
+        return float(self.s.integral_m)
+
+    @property
+    def output(self) -> float:
+        return float(self.s.output)
 
     def update(self, speed_ref_mps: float, speed_mps: float, dt_s: float) -> tuple[float, float]:
-        p = self.p
-        if speed_ref_mps <= 0.0 and speed_mps < 0.5:
-            self.integral_m = 0.0
-            self.p_term = self.i_term = 0.0
-            self.output = -p.hold_brake_pedal
-            return 0.0, p.hold_brake_pedal
-        error = speed_ref_mps - speed_mps
-        p_term = p.kp_per_mps * error
-        trial = p_term + p.ki_per_m * (self.integral_m + error * dt_s)
-        if -1.0 < trial < 1.0 or (trial >= 1.0 and error < 0.0) or (trial <= -1.0 and error > 0.0):
-            self.integral_m += error * dt_s
-        i_term = p.ki_per_m * self.integral_m
-        u = p_term + i_term
-        u = 1.0 if u > 1.0 else -1.0 if u < -1.0 else u
-        self.p_term, self.i_term, self.output = p_term, i_term, u
-        return (u, 0.0) if u >= 0.0 else (0.0, -u)
+        return pi_driver_update(self.s, self.k, speed_ref_mps, speed_mps, dt_s)

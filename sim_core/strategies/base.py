@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from ..kernel import RecordSpec
+
 
 class StrategyInputs:
     """Signals a strategy may use, refreshed by the controller every control step."""
@@ -20,6 +22,13 @@ class StrategyInputs:
         for name in self.__slots__:
             setattr(self, name, 0.0)
         self.engine_running = False
+
+
+STRATEGY_INPUTS = RecordSpec("StrategyInputsRecord", StrategyInputs.__slots__)
+
+# The built-in strategies' codes: the compiled controller calls the one whose code it is given
+# (`strategies.kernels.builtin_apu_power_w`); a strategy without a code runs in Python.
+FUZZY, THERMOSTAT, POWER_FOLLOWER, ECMS = 0, 1, 2, 3
 
 
 class Strategy(Protocol):

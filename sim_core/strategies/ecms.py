@@ -14,9 +14,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..blocks.battery import chemical_power_w, rint_current_a
+from ..blocks.battery import battery_state_maps, chemical_power_w, rint_current_a
+from ..kernel import RecordSpec, kernel_function
 from ..paramspec import spec
-from .base import StrategyInputs
+from .base import ECMS, StrategyInputs
 
 
 @dataclass(frozen=True)
@@ -28,54 +29,85 @@ class EcmsParams:
     engine_on_cost_w: float = spec(300.0, "W", "cost added to running candidates (discourages chatter)", ge=0, le=1e5, live=True)
 
 
+ECMS_STATE = RecordSpec("EcmsState", ("equivalence",))
+# candidates: offset of the 1-D table candidate APU power -> fuel power (its axis is the grid)
+ECMS_CONSTANTS = RecordSpec("EcmsConstants", ("soc_target", "equivalence_factor", "soc_gain", "engine_on_cost_w",
+                                              "candidates"))
+
+
+@kernel_function
+def battery_chemical_power_w(bs, bk, terminal_w):
+    """Battery internal power for a terminal power at the battery model's present SOC (Rint,
+    the battery block's own relations); infinite where the battery cannot deliver it."""
+    r = bs.r_discharge_ohm if terminal_w >= 0 else bs.r_charge_ohm
+    current = rint_current_a(bs.ocv_v, r, terminal_w)
+    if current != current:
+        return math.inf
+    return chemical_power_w(bs.ocv_v, current, bk.coulombic_efficiency)
+
+
+@kernel_function
+def ecms_apu_power_w(s, k, bs, bk, tables, u):
+    """The candidate that minimises fuel power + s P_chem (+ the running cost), with s
+    adapted to the SOC error; `bs`, `bk`: the controller's battery model, placed at u.soc."""
+    equivalence = k.equivalence_factor + k.soc_gain * (k.soc_target - u.soc)
+    s.equivalence = equivalence
+    bs.soc = u.soc
+    battery_state_maps(bs, bk, tables)
+    at = int(k.candidates)
+    n = int(tables[at])
+    best, best_cost = 0.0, math.inf
+    for c in range(n):
+        apu = tables[at + 2 + c]
+        if apu > u.apu_power_max_w:
+            break
+        battery = u.demand_power_w - apu
+        if battery > u.batt_pwr_dis_max_w or battery < -u.batt_pwr_chg_max_w:
+            continue
+        cost = tables[at + 2 + n + c] + equivalence * battery_chemical_power_w(bs, bk, battery)
+        if apu > 0.0:
+            cost += k.engine_on_cost_w
+        if cost < best_cost:
+            best, best_cost = apu, cost
+    if best_cost == math.inf:  # nothing meets the battery limits: run the APU flat out
+        top = tables[at + 1 + n]
+        best = top if top < u.apu_power_max_w else u.apu_power_max_w
+    return best
+
+
 class Ecms:
     name = "ecms"
+    kernel_code = ECMS
 
-    def __init__(self, p: EcmsParams, line, battery, fuel_lhv_j_per_g: float):
+    def __init__(self, p: EcmsParams, line, battery, fuel_lhv_j_per_g: float, compiled: bool = False):
         """`line` and `battery` are the controller's own models (the battery is placed at the
-        measured SOC before each decision)."""
-        self.p = p
-        self.line = line
+        measured SOC before each decision; its tables are in the bank the candidates join)."""
+        self.s = ECMS_STATE.new(compiled)
+        self.k = ECMS_CONSTANTS.new(compiled)
         self.battery = battery
-        self.lhv = fuel_lhv_j_per_g
         top = line.power_max_w
         low = top / p.grid_points
-        self.candidates = [0.0] + [low + (top - low) * k / (p.grid_points - 1) for k in range(p.grid_points)]
-        self.fuel_power_w = [0.0] + [line.fuel_rate_g_per_s(c) * fuel_lhv_j_per_g for c in self.candidates[1:]]
-        self.equivalence = p.equivalence_factor
+        candidates = [0.0] + [low + (top - low) * k / (p.grid_points - 1) for k in range(p.grid_points)]
+        fuel_power_w = [0.0] + [line.fuel_rate_g_per_s(c) * fuel_lhv_j_per_g for c in candidates[1:]]
+        self.k.candidates = battery.bank.add1(candidates, fuel_power_w)
+        self.retune(p)
+        self.reset()
+
+    @property
+    def equivalence(self) -> float:
+        return float(self.s.equivalence)
 
     def retune(self, p) -> None:
         """Take changed parameters mid-run, keeping the present state."""
         self.p = p
+        for name in ("soc_target", "equivalence_factor", "soc_gain", "engine_on_cost_w"):
+            setattr(self.k, name, getattr(p, name))
 
     def reset(self) -> None:
-        self.equivalence = self.p.equivalence_factor
+        self.s.equivalence = self.p.equivalence_factor
 
     def chemical_power_w(self, terminal_w: float) -> float:
-        """Battery internal power for a terminal power at the model's present SOC (Rint, the
-        battery block's own relations); infinite where the battery cannot deliver it."""
-        bat = self.battery
-        r = bat.r_discharge_ohm if terminal_w >= 0 else bat.r_charge_ohm
-        current = rint_current_a(bat.ocv_v, r, terminal_w)
-        if current != current:
-            return math.inf
-        return chemical_power_w(bat.ocv_v, current, bat.p.coulombic_efficiency)
+        return battery_chemical_power_w(self.battery.s, self.battery.k, terminal_w)
 
     def apu_power_w(self, u: StrategyInputs) -> float:
-        p = self.p
-        s = p.equivalence_factor + p.soc_gain * (p.soc_target - u.soc)
-        self.equivalence = s
-        self.battery.set_soc(u.soc)
-        best, best_cost = 0.0, math.inf
-        for apu, fuel in zip(self.candidates, self.fuel_power_w):
-            if apu > u.apu_power_max_w:
-                break
-            battery = u.demand_power_w - apu
-            if battery > u.batt_pwr_dis_max_w or battery < -u.batt_pwr_chg_max_w:
-                continue
-            cost = fuel + s * self.chemical_power_w(battery) + (p.engine_on_cost_w if apu > 0.0 else 0.0)
-            if cost < best_cost:
-                best, best_cost = apu, cost
-        if best_cost == math.inf:  # nothing meets the battery limits: run the APU flat out
-            best = min(self.candidates[-1], u.apu_power_max_w)
-        return best
+        return ecms_apu_power_w(self.s, self.k, self.battery.s, self.battery.k, self.battery.tables, u)

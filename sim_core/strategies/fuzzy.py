@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, TableBank, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
-from .base import StrategyInputs
+from .base import FUZZY, StrategyInputs
 
 DEFAULT_RULE_FILE = Path(__file__).resolve().parent.parent / "data" / "fuzzy_rules.toml"
 INPUTS = ("soc", "demand_power_kw")
@@ -178,10 +179,20 @@ def surface_for(rule_base: dict) -> Table2D:
     return _surface_cached(key)
 
 
+FUZZY_CONSTANTS = RecordSpec("FuzzyConstants", ("surface",))  # offset of the surface SOC x demand kW -> APU kW
+
+
+@kernel_function
+def fuzzy_apu_power_w(k, tables, u):
+    """The Mamdani surface at (SOC, demand): what scikit-fuzzy's inference gives there."""
+    return 1000.0 * lookup2(tables, int(k.surface), u.soc, u.demand_power_w / 1000.0)
+
+
 class FuzzyStrategy:
     name = "fuzzy"
+    kernel_code = FUZZY
 
-    def __init__(self, p: FuzzyParams, base_dir: str = "."):
+    def __init__(self, p: FuzzyParams, base_dir: str = ".", bank: TableBank | None = None, compiled: bool = False):
         self.p = p
         text, source = load_rule_text(p, base_dir)
         self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale)
@@ -192,9 +203,12 @@ class FuzzyStrategy:
             raise ParameterError("fuzzy.membership_scale",
                                  f"with these SOC terms some inputs fire no rule ({exc}); widen the terms "
                                  f"(a larger membership_scale) or cover them in {source}") from None
+        self.bank = bank if bank is not None else TableBank()
+        self.k = FUZZY_CONSTANTS.new(compiled)
+        self.k.surface = self.surface.add_to(self.bank)
 
     def reset(self) -> None:
         pass
 
     def apu_power_w(self, u: StrategyInputs) -> float:
-        return 1000.0 * self.surface(u.soc, u.demand_power_w / 1000.0)
+        return fuzzy_apu_power_w(self.k, self.bank.values, u)

@@ -20,8 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, kernel_function
 from ..paramspec import spec
-from .base import StrategyInputs
+from .base import POWER_FOLLOWER, StrategyInputs
 
 
 @dataclass(frozen=True)
@@ -44,46 +45,75 @@ class PowerFollowerParams:
             raise ParameterError(f"{section}.min_fraction", f"must not exceed max_fraction ({self.max_fraction})")
 
 
+POWER_FOLLOWER_STATE = RecordSpec("PowerFollowerState", ("on", "power_w", "off_since_s"))
+POWER_FOLLOWER_CONSTANTS = RecordSpec("PowerFollowerConstants", (
+    "soc_lo", "soc_hi", "charge_power_w", "power_min_w", "power_max_w", "rate_up_w_per_s", "rate_down_w_per_s",
+    "min_off_s", "light_load_off"))
+
+
+@kernel_function
+def power_follower_apu_power_w(s, k, u):
+    """The power follower of the module docstring: demand plus SOC correction, clamped and
+    rate-limited, with its on/off rules."""
+    mid, half = 0.5 * (k.soc_hi + k.soc_lo), 0.5 * (k.soc_hi - k.soc_lo)
+    correction = min(max((mid - u.soc) / half, -1.0), 1.0)
+    target = u.demand_power_w + k.charge_power_w * correction
+    lo = k.power_min_w
+    hi = k.power_max_w
+    shortfall = u.demand_power_w > u.batt_pwr_dis_max_w
+    light = k.light_load_off and u.soc > mid and target < lo
+    rested = u.time_s - s.off_since_s >= k.min_off_s
+    if s.on and (u.soc > k.soc_hi or light) and not shortfall:
+        s.on = 0.0
+        s.off_since_s = u.time_s
+    elif not s.on:
+        wanted = shortfall or (k.light_load_off and (target >= lo or u.soc < mid))
+        if u.soc < k.soc_lo or (wanted and rested):
+            s.on = 1.0
+    if not s.on:
+        s.power_w = 0.0
+        return 0.0
+    if u.soc < k.soc_lo or u.demand_power_w - u.batt_pwr_dis_max_w > hi:
+        hi = u.apu_power_max_w
+    target = min(max(target, lo), hi)
+    step_up, step_down = k.rate_up_w_per_s * u.dt_s, k.rate_down_w_per_s * u.dt_s
+    s.power_w = min(max(target, s.power_w - step_down), s.power_w + step_up)
+    return s.power_w
+
+
 class PowerFollower:
     name = "power-follower"
+    kernel_code = POWER_FOLLOWER
 
-    def __init__(self, p: PowerFollowerParams, engine_power_max_w: float):
-        self.p = p
+    def __init__(self, p: PowerFollowerParams, engine_power_max_w: float, compiled: bool = False):
+        self.s = POWER_FOLLOWER_STATE.new(compiled)
+        self.k = POWER_FOLLOWER_CONSTANTS.new(compiled)
         self.engine_power_max_w = engine_power_max_w
+        self.retune(p)
         self.reset()
 
     def retune(self, p) -> None:
         """Take changed parameters mid-run, keeping the present state."""
         self.p = p
+        k = self.k
+        for name in ("soc_lo", "soc_hi", "charge_power_w", "rate_up_w_per_s", "rate_down_w_per_s", "min_off_s"):
+            setattr(k, name, getattr(p, name))
+        k.power_min_w = p.min_fraction * self.engine_power_max_w
+        k.power_max_w = p.max_fraction * self.engine_power_max_w
+        k.light_load_off = float(p.light_load_off)
+
+    @property
+    def on(self) -> bool:
+        return bool(self.s.on)
+
+    @property
+    def power_w(self) -> float:
+        return float(self.s.power_w)
 
     def reset(self) -> None:
-        self.on = self.p.start_on
-        self.power_w = 0.0
-        self.off_since_s = -1e9
+        self.s.on = float(self.p.start_on)
+        self.s.power_w = 0.0
+        self.s.off_since_s = -1e9
 
     def apu_power_w(self, u: StrategyInputs) -> float:
-        p = self.p
-        mid, half = 0.5 * (p.soc_hi + p.soc_lo), 0.5 * (p.soc_hi - p.soc_lo)
-        correction = min(max((mid - u.soc) / half, -1.0), 1.0)
-        target = u.demand_power_w + p.charge_power_w * correction
-        lo = p.min_fraction * self.engine_power_max_w
-        hi = p.max_fraction * self.engine_power_max_w
-        shortfall = u.demand_power_w > u.batt_pwr_dis_max_w
-        light = p.light_load_off and u.soc > mid and target < lo
-        rested = u.time_s - self.off_since_s >= p.min_off_s
-        if self.on and (u.soc > p.soc_hi or light) and not shortfall:
-            self.on = False
-            self.off_since_s = u.time_s
-        elif not self.on:
-            wanted = shortfall or (p.light_load_off and (target >= lo or u.soc < mid))
-            if u.soc < p.soc_lo or (wanted and rested):
-                self.on = True
-        if not self.on:
-            self.power_w = 0.0
-            return 0.0
-        if u.soc < p.soc_lo or u.demand_power_w - u.batt_pwr_dis_max_w > hi:
-            hi = u.apu_power_max_w
-        target = min(max(target, lo), hi)
-        step_up, step_down = p.rate_up_w_per_s * u.dt_s, p.rate_down_w_per_s * u.dt_s
-        self.power_w = min(max(target, self.power_w - step_down), self.power_w + step_up)
-        return self.power_w
+        return power_follower_apu_power_w(self.s, self.k, u)

@@ -58,10 +58,14 @@ class Tunable:
 class StrategyContext:
     """What a strategy may know of the car beyond its own parameters: the whole parameter set,
     and the controller's own models (never the plant's objects): the best-efficiency
-    operating line and a battery model to place at the measured SOC (`battery.set_soc`)."""
+    operating line and a battery model to place at the measured SOC (`battery.set_soc`).
+    A built-in strategy also puts its tables in the controller's table `bank` and makes its
+    records for the `compiled` kernel when asked (`sim_core.kernel`)."""
     params: Any
     line: Any
     battery: Any
+    bank: Any = None
+    compiled: bool = False
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
+from ..kernel import RecordSpec, kernel_function
 from ..paramspec import spec
-from .base import StrategyInputs
+from .base import THERMOSTAT, StrategyInputs
 
 
 @dataclass(frozen=True)
@@ -25,27 +26,46 @@ class ThermostatParams:
             raise ParameterError(f"{section}.soc_on", f"must be below soc_off ({self.soc_off})")
 
 
+THERMOSTAT_STATE = RecordSpec("ThermostatState", ("on",))
+THERMOSTAT_CONSTANTS = RecordSpec("ThermostatConstants", ("soc_on", "soc_off", "power_w"))
+
+
+@kernel_function
+def thermostat_apu_power_w(s, k, u):
+    """On below soc_on, off at soc_off; while on, a constant power (capped by the APU's limit)."""
+    if u.soc < k.soc_on:
+        s.on = 1.0
+    elif u.soc >= k.soc_off:
+        s.on = 0.0
+    if not s.on:
+        return 0.0
+    return k.power_w if k.power_w < u.apu_power_max_w else u.apu_power_max_w
+
+
 class Thermostat:
     name = "thermostat"
+    kernel_code = THERMOSTAT
 
-    def __init__(self, p: ThermostatParams, engine_power_max_w: float, generator_efficiency: float):
-        self.p = p
+    def __init__(self, p: ThermostatParams, engine_power_max_w: float, generator_efficiency: float,
+                 compiled: bool = False):
+        self.s = THERMOSTAT_STATE.new(compiled)
+        self.k = THERMOSTAT_CONSTANTS.new(compiled)
         self.engine_power_max_w = engine_power_max_w
         self.generator_efficiency = generator_efficiency
-        self.on = False
+        self.retune(p)
 
     def retune(self, p) -> None:
         """Take changed parameters mid-run, keeping the present state."""
         self.p = p
+        self.k.soc_on, self.k.soc_off = p.soc_on, p.soc_off
+        self.k.power_w = p.power_fraction * self.engine_power_max_w * self.generator_efficiency
+
+    @property
+    def on(self) -> bool:
+        return bool(self.s.on)
 
     def reset(self) -> None:
-        self.on = False
+        self.s.on = 0.0
 
     def apu_power_w(self, u: StrategyInputs) -> float:
-        if u.soc < self.p.soc_on:
-            self.on = True
-        elif u.soc >= self.p.soc_off:
-            self.on = False
-        if not self.on:
-            return 0.0
-        return min(self.p.power_fraction * self.engine_power_max_w * self.generator_efficiency, u.apu_power_max_w)
+        return thermostat_apu_power_w(self.s, self.k, u)
