@@ -6,12 +6,15 @@ import contextlib
 import json
 import math
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
 from sim_core.cycles import load_cycle
 from sim_core.params import load_params
 from sim_core.simulator import Simulator
+from sim_core.units import KMH_PER_MPS
 
 from .scheduling import DEFAULT_RT_PRIORITY
 
@@ -29,34 +32,97 @@ def _python_loop_us() -> float:
     return statistics.median(samples)
 
 
-def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial", dt_s: float = 0.001) -> int:
+BUILT_IN_STRATEGIES = ("fuzzy", "thermostat", "power-follower", "ecms")
+
+
+def _median_run(params, drive, dt_s: float, kernel: str, runs: int) -> dict:
+    """Median wall time of `runs` whole-cycle runs (the build, with its compilation or cache
+    load, is not timed; `first_build_s` is the first build's time in this process)."""
+    walls, builds = [], []
+    sim = None
+    for _ in range(runs):
+        t = time.perf_counter()
+        sim = Simulator(params, drive, soc0=0.5, dt_s=dt_s, kernel=kernel)
+        builds.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        sim.run()
+        walls.append(time.perf_counter() - t)
+    wall = statistics.median(walls)
+    return {"runs": runs, "steps": sim.step_count, "wall_time_median_s": wall, "wall_time_min_s": min(walls),
+            "wall_time_max_s": max(walls), "ns_per_step": wall / sim.step_count * 1e9,
+            "realtime_factor": drive.duration_s / wall, "fuel_g": sim.engine.fuel_g, "first_build_s": builds[0]}
+
+
+def _fastsim_prius(drive, runs: int) -> dict | None:
+    """FASTSim 3's 2016 Prius on the same cycle (1 s steps), if FASTSim is installed:
+    the median of `runs` walks (building the SimDrive is not timed, as ours is not)."""
+    try:
+        import fastsim
+    except ImportError:
+        return None
+    cycle = fastsim.Cycle.from_pydict({"time_seconds": [float(t) for t in drive.time_s],
+                                       "speed_meters_per_second": [v / KMH_PER_MPS for v in drive.speed_kmh]})
+    vehicle = fastsim.Vehicle.from_resource("2016_TOYOTA_Prius_Two.yaml")
+    vehicle.set_save_interval(None)
+    walls = []
+    for _ in range(runs):
+        run = fastsim.SimDrive(vehicle, cycle)
+        t = time.perf_counter()
+        run.walk()
+        walls.append(time.perf_counter() - t)
+    wall = statistics.median(walls)
+    return {"version": getattr(fastsim, "__version__", "?"), "vehicle": "2016_TOYOTA_Prius_Two", "dt_s": 1.0,
+            "wall_time_median_s": wall, "realtime_factor": drive.duration_s / wall}
+
+
+def _warm_start_s(cycle: str) -> float:
+    """Wall time of a whole `shev-dash run --cycle NAME --json` in a new process (warm caches)."""
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "shev_dash", "run", "--cycle", cycle, "--json"], check=True,
+                   stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
+                kernels: tuple[str, ...] = ("compiled", "python"), dts: tuple[float, ...] = (0.001, 0.01)) -> int:
+    """Per kernel, plant step and built-in strategy: real-time factor and ns per step (median
+    of `runs`); fuel at each step against the finest; FASTSim 3's Prius on the same cycle when
+    it is installed; and the wall time of a whole `shev-dash run` from warm caches."""
     params = load_params()
     drive = load_cycle(cycle)
-    results = {}
-    for strategy in ("fuzzy", "thermostat"):
-        walls = []
-        steps = 0
-        for _ in range(runs):
-            sim = Simulator(params.with_overrides({"controller.strategy": strategy}), drive, soc0=0.5, dt_s=dt_s)
-            t = time.perf_counter()
-            sim.run()
-            walls.append(time.perf_counter() - t)
-            steps = sim.step_count
-        wall = statistics.median(walls)
-        results[strategy] = {"runs": runs, "steps": steps, "sim_time_s": drive.duration_s, "wall_time_median_s": wall,
-                             "wall_time_min_s": min(walls), "wall_time_max_s": max(walls),
-                             "steps_per_s": steps / wall, "step_cost_us": wall / steps * 1e6,
-                             "realtime_factor": drive.duration_s / wall}
-    out = {"cycle": cycle, "dt_s": dt_s, "python_loop_us_per_100": _python_loop_us(), "strategies": results}
+    results = []
+    for kernel in kernels:
+        for dt_s in dts:
+            for strategy in BUILT_IN_STRATEGIES:
+                r = _median_run(params.with_overrides({"controller.strategy": strategy}), drive, dt_s, kernel,
+                                runs if kernel == "compiled" else max(1, min(runs, 3)))
+                results.append({"kernel": kernel, "dt_s": dt_s, "strategy": strategy, **r})
+    finest = min(dts)
+    for r in results:
+        ref = next(x for x in results if x["kernel"] == r["kernel"] and x["strategy"] == r["strategy"] and x["dt_s"] == finest)
+        r["fuel_vs_finest_pct"] = 100.0 * (r["fuel_g"] / ref["fuel_g"] - 1.0) if ref["fuel_g"] else 0.0
+    fastsim = _fastsim_prius(drive, runs)
+    out = {"cycle": cycle, "duration_s": drive.duration_s, "python_loop_us_per_100": _python_loop_us(),
+           "results": results, "fastsim": fastsim, "warm_start_s": _warm_start_s(cycle)}
     if as_json:
         print(json.dumps(out))
         return 0
-    print(f"model benchmark: {cycle}, dt {dt_s * 1000:g} ms, median of {runs} runs "
-          f"(machine: {out['python_loop_us_per_100']:.2f} us per 100-iteration float loop)")
-    print(f"{'strategy':16s} {'steps/s':>10s} {'us/step':>8s} {'realtime x':>10s} {'wall s (min-max)':>20s}")
-    for name, r in results.items():
-        print(f"{name:16s} {r['steps_per_s']:10.0f} {r['step_cost_us']:8.2f} {r['realtime_factor']:10.1f} "
-              f"{r['wall_time_median_s']:8.2f} ({r['wall_time_min_s']:.2f}-{r['wall_time_max_s']:.2f})")
+    print(f"model benchmark: {cycle} ({drive.duration_s:g} s), median of {runs} runs (python kernel: up to 3); "
+          f"machine: {out['python_loop_us_per_100']:.2f} us per 100-iteration float loop")
+    print(f"{'kernel':9s} {'dt ms':>5s} {'strategy':15s} {'realtime x':>10s} {'ns/step':>8s} {'fuel g':>9s} "
+          f"{'vs finest':>9s} {'first build s':>13s}")
+    for r in results:
+        print(f"{r['kernel']:9s} {r['dt_s'] * 1000:5g} {r['strategy']:15s} {r['realtime_factor']:10.0f} "
+              f"{r['ns_per_step']:8.0f} {r['fuel_g']:9.3f} {r['fuel_vs_finest_pct']:8.4f}% {r['first_build_s']:13.2f}")
+    if fastsim is None:
+        print("FASTSim: not installed (pip install -e '.[bench]' to compare)")
+    else:
+        print(f"FASTSim {fastsim['version']}, {fastsim['vehicle']} at 1 s steps: {fastsim['realtime_factor']:.0f}x real time")
+        for r in results:
+            if r["kernel"] == "compiled" and r["dt_s"] == max(dts):
+                print(f"  shev-dash compiled at {r['dt_s'] * 1000:g} ms, {r['strategy']}: "
+                      f"{r['realtime_factor'] / fastsim['realtime_factor']:.2f} x FASTSim's simulated seconds per wall second")
+    print(f"warm start: `shev-dash run --cycle {cycle}` took {out['warm_start_s']:.2f} s of wall time in all")
     return 0
 
 

@@ -4,17 +4,37 @@ Nothing here is physics or control: `drive` and `run_plant` take the records of 
 `Simulator` (one-element structured arrays, and the table banks) and call
 `simulator.drive` and `simulator.plant_steps`, which numba compiles together with every
 block's functions (`@njit(cache=True, error_model="numpy")`, no fastmath: every operation is the interpreted
-kernel's). The machine code is cached on disk (next to the sources, or in
-`NUMBA_CACHE_DIR`), so only the first run on a machine pays the compilation.
+kernel's). The machine code is cached on disk (`sim_core.cache`, or `NUMBA_CACHE_DIR`),
+so only the first run on a machine pays the compilation.
 
 `NUMBA_DISABLE_JIT=1` runs these same loops interpreted, for a debugger.
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
+import numba
 from numba import njit
 
 from . import simulator
+from .cache import cache_dir, digest
+
+
+def _machine_code_dir() -> str | None:
+    """A cache folder named by a hash of every source of the model and numba's version: numba
+    itself checks only this file's date, not the blocks' functions it compiles in."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return None  # the user's own choice stands
+    sources = sorted(Path(__file__).resolve().parent.rglob("*.py"))
+    folder = cache_dir("numba", digest(numba.__version__, *(p.read_bytes() for p in sources)))
+    return str(folder) if folder is not None else None
+
+
+_CODE_DIR = _machine_code_dir()
+if _CODE_DIR is not None:
+    numba.config.CACHE_DIR = _CODE_DIR  # read when the functions below are declared
 
 
 @njit(cache=True, error_model="numpy")

@@ -12,6 +12,7 @@ change, and cached by content.
 from __future__ import annotations
 
 import functools
+import io
 import json
 import math
 import tomllib
@@ -19,6 +20,9 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
+from ..cache import cache_dir, digest, write_atomically
 from ..errors import ParameterError
 from ..kernel import RecordSpec, TableBank, kernel_function, lookup2
 from ..maps import Table2D
@@ -127,7 +131,6 @@ def _variable(where: str, var: dict, soc_target: float | None, scale: float) -> 
 
 def build_controller(rule_base: dict):
     """The scikit-fuzzy ControlSystem for a parsed rule base."""
-    import numpy as np
     import skfuzzy as fuzz
     from skfuzzy import control as ctrl
 
@@ -158,18 +161,52 @@ def evaluate_exact(system, soc, demand_kw):
     return sim.output[OUTPUT]
 
 
+SURFACE_SOC_POINTS = 101
+
+
 @functools.lru_cache(maxsize=16)
 def _surface_cached(key: str) -> Table2D:
-    import numpy as np
+    """The surface for a rule base (`key`: its JSON), from the disk cache when it was made
+    before (the inference takes seconds; the file, a few milliseconds)."""
+    folder = cache_dir("fuzzy")
+    path = folder / f"{digest(key, _scikit_fuzzy_version(), str(SURFACE_SOC_POINTS))}.npz" if folder else None
+    if path is not None and path.exists():
+        try:
+            with np.load(path) as saved:
+                return Table2D(saved["soc"].tolist(), saved["demand_kw"].tolist(), saved["apu_kw"].tolist(),
+                               name="fuzzy.surface")
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: made again below and written over
+    soc_axis, demand_axis, out = _infer_surface(key)
+    if path is not None:
+        buffer = io.BytesIO()
+        np.savez(buffer, soc=soc_axis, demand_kw=demand_axis, apu_kw=out)
+        try:
+            write_atomically(path, buffer.getvalue())
+        except OSError:
+            pass  # a full or read-only disk costs only the next start's time
+    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out.tolist(), name="fuzzy.surface")
+
+
+def _infer_surface(key: str):
+    """scikit-fuzzy's Mamdani output over the whole input grid (SOC x demand kW, 1 kW apart)."""
     rule_base = json.loads(key)
     rule_base["rules"] = {tuple(k.split("|")): v for k, v in rule_base["rules"].items()}
     system = build_controller(rule_base)
-    soc_axis = np.linspace(*rule_base["variables"]["soc"]["universe"][:2], 101)
+    soc_axis = np.linspace(*rule_base["variables"]["soc"]["universe"][:2], SURFACE_SOC_POINTS)
     lo, hi, _ = rule_base["variables"]["demand_power_kw"]["universe"]
     demand_axis = np.linspace(lo, hi, int(round(hi - lo)) + 1)
     s, d = np.meshgrid(soc_axis, demand_axis, indexing="ij")
     out = np.asarray(evaluate_exact(system, s.ravel(), d.ravel()), dtype=float).reshape(s.shape)
-    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out.tolist(), name="fuzzy.surface")
+    return soc_axis, demand_axis, out
+
+
+def _scikit_fuzzy_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("scikit-fuzzy")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def surface_for(rule_base: dict) -> Table2D:
@@ -196,10 +233,13 @@ class FuzzyStrategy:
         self.p = p
         text, source = load_rule_text(p, base_dir)
         self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale)
-        from skfuzzy.defuzzify.exceptions import DefuzzifyError
         try:
             self.surface = surface_for(self.rule_base)
-        except DefuzzifyError as exc:  # scikit-fuzzy: an input that no rule covers has no centroid
+        except Exception as exc:
+            from skfuzzy.defuzzify.exceptions import DefuzzifyError  # scikit-fuzzy only when it ran
+            if not isinstance(exc, DefuzzifyError):
+                raise
+            # scikit-fuzzy: an input that no rule covers has no centroid
             raise ParameterError("fuzzy.membership_scale",
                                  f"with these SOC terms some inputs fire no rule ({exc}); widen the terms "
                                  f"(a larger membership_scale) or cover them in {source}") from None

@@ -1,0 +1,80 @@
+"""The compiled kernel and the interpreted one are the same model: same answers, same books,
+the same live changes; and a strategy written in Python still drives a compiled plant."""
+
+import math
+
+import pytest
+
+from sim_core.cycles import load_cycle
+from sim_core.params import load_params
+from sim_core.simulator import Simulator
+from sim_core.strategies import names
+
+STRATEGIES = ("fuzzy", "thermostat", "power-follower", "ecms")
+
+
+def finish(params, cycle, kernel, **kw):
+    sim = Simulator(params, cycle, kernel=kernel, **kw)
+    sim.run()
+    return sim
+
+
+def figures(sim):
+    e = sim.energy_ledger()
+    return {"fuel_g": sim.engine.fuel_g, "soc": sim.battery.soc, "distance_m": sim.vehicle.distance_m,
+            "residual_share": abs(e["residual"]) / (e["fuel"] + max(e["battery_out"], 0.0))}
+
+
+def test_every_built_in_strategy_is_compiled():
+    assert set(STRATEGIES) <= set(names())
+    for name in STRATEGIES:
+        sim = Simulator(load_params().with_overrides({"controller.strategy": name}), load_cycle("arterial"))
+        assert sim._controller_inside, name  # the controller runs inside the compiled loop
+
+
+@pytest.mark.parametrize("cycle", ["arterial", "cbd", "commuter"])
+def test_compiled_and_interpreted_kernels_agree(cycle):
+    drive = load_cycle(cycle)
+    for name in STRATEGIES:
+        params = load_params().with_overrides({"controller.strategy": name})
+        compiled, python = (figures(finish(params, drive, k)) for k in ("compiled", "python"))
+        for key in ("fuel_g", "soc", "distance_m"):
+            assert compiled[key] == pytest.approx(python[key], rel=1e-6, abs=1e-9), (cycle, name, key)
+        assert compiled["residual_share"] < 1e-9 and python["residual_share"] < 1e-9, (cycle, name)
+        assert compiled["distance_m"] > 1000.0  # the car drove the cycle
+
+
+def test_live_changes_and_manual_pedals_act_the_same_on_both_kernels():
+    base = load_params().with_overrides({"controller.strategy": "thermostat"})
+    runs = {}
+    for kernel in ("compiled", "python"):
+        sim = Simulator(base, None, driver_mode="manual", kernel=kernel, soc0=0.45)
+        sim.set_pedals(0.3, 0.0)
+        sim.run(40.0)
+        changed = base.with_overrides({"vehicle.mass_kg": 1800.0, "thermostat.soc_on": 0.5,
+                                       "vehicle.grade_offset_pct": 3.0, "battery.temperature_c": 0.0})
+        sim.prepare_params(changed)()
+        sim.set_pedals(0.0, 0.4)
+        sim.run(60.0)
+        runs[kernel] = (figures(sim), sim.engine.starts, sim.params.vehicle.mass_kg)
+    compiled, python = runs["compiled"], runs["python"]
+    assert compiled[1] == python[1] >= 1 and compiled[2] == 1800.0
+    for key in ("fuel_g", "soc", "distance_m"):
+        assert compiled[0][key] == pytest.approx(python[0][key], rel=1e-9), key
+    assert compiled[0]["fuel_g"] > 0.0  # the lower soc_on started the engine
+
+
+def test_a_python_strategy_drives_the_compiled_plant():
+    from sim_core.strategies import registry
+    saved = dict(registry._REGISTRY)
+    try:
+        registry.load_file("examples/strategies/soc_hold.py:SocHold")
+        params = load_params().with_overrides({"controller.strategy": "soc-hold"})
+        sims = {k: finish(params, load_cycle("arterial"), k) for k in ("compiled", "python")}
+    finally:
+        registry._REGISTRY.clear()
+        registry._REGISTRY.update(saved)
+    assert not sims["compiled"]._controller_inside  # called from Python at each control step
+    a, b = figures(sims["compiled"]), figures(sims["python"])
+    assert a["fuel_g"] == pytest.approx(b["fuel_g"], rel=1e-9) and a["fuel_g"] > 0.0
+    assert math.isclose(a["soc"], b["soc"], rel_tol=1e-9) and a["residual_share"] < 1e-9
