@@ -29,7 +29,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import Body, FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Body, FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
@@ -188,31 +188,75 @@ class ReaderPool:
                 self._pool = None
 
 
+class Service:
+    """What the routes share: the engine, the run store, the cycle library, the access policy,
+    the reader and worker pools, and the caches of encoded answers."""
+
+    def __init__(self, runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary,
+                 jobs: BatchJobs, dashboard_url: str | None):
+        self.runner, self.store, self.policy, self.library = runner, store, policy, library
+        self.jobs, self.dashboard_url = jobs, dashboard_url
+        self.readers = ReaderPool()
+        self.traces: OrderedDict[tuple, bytes] = OrderedDict()
+        self.traces_lock = threading.Lock()
+        self.state_cache: dict[str, Any] = {"snapshot": None, "body": b""}
+
+    def run_or_404(self, run_id: str) -> dict:
+        check_run_id(run_id)
+        try:
+            return self.store.get(run_id)
+        except KeyError:
+            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"no run {run_id}"}]) from None
+
+    def encoded_state(self) -> bytes:
+        snap = self.runner.snapshot()
+        cache = self.state_cache
+        if snap is not cache["snapshot"]:  # replaced whole every frame: encode once per frame
+            cache["body"] = json.dumps(_finite({**snap, "realtime": self.runner.realtime_figures()})).encode()
+            cache["snapshot"] = snap
+        return cache["body"]
+
+    def shutdown(self) -> None:
+        self.jobs.shutdown()
+        self.readers.shutdown()
+
+
+def field_error(status: int, field: str, message: str) -> JSONResponse:
+    return JSONResponse(status_code=status, content={"detail": [{"loc": [field], "msg": message}]})
+
+
+def no_log(run_id: str) -> HTTPException:
+    return HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}])
+
+
 def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary | None = None,
                dashboard_url: str | None = None, jobs: BatchJobs | None = None) -> FastAPI:
     library = library or CycleLibrary(store.root / "cycles")
     if runner.cycles is None:
         runner.cycles = library  # the names a client starts a run with are this library's
-    readers = ReaderPool()
-    jobs = jobs or BatchJobs(store, library.path)
-    traces: OrderedDict[tuple, bytes] = OrderedDict()
-    traces_lock = threading.Lock()
-    state_cache: dict[str, Any] = {"snapshot": None, "body": b""}
+    svc = Service(runner, store, policy, library, jobs or BatchJobs(store, library.path), dashboard_url)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         yield
-        jobs.shutdown()
-        readers.shutdown()
+        svc.shutdown()
 
     # FastAPI's /docs loads Swagger UI from a CDN (a blank page offline); ours is vendored
     app = FastAPI(title="shev-dash", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Real-time series-hybrid simulation: run control, live state, run history, batch jobs. "
                               "Every request that changes something needs the session token printed by `shev-dash serve` "
                               "(header `Authorization: Bearer <token>`).")
+    _guard(app, policy)
+    for routes in (_live_routes, _control_routes, _cycle_routes, _history_routes, _batch_routes):
+        app.include_router(routes(svc))
+    app.include_router(_page_routes(svc, app))
+    app.mount("/web", StaticFiles(directory=web_dir()), name="web")
+    app.state.jobs = svc.jobs
+    return app
 
-    def field_error(status: int, field: str, message: str) -> JSONResponse:
-        return JSONResponse(status_code=status, content={"detail": [{"loc": [field], "msg": message}]})
+
+def _guard(app: FastAPI, policy: AccessPolicy) -> None:
+    """Errors that name the field, and the access checks every request passes first."""
 
     @app.exception_handler(InputError)
     async def input_error(request: Request, exc: InputError):
@@ -242,34 +286,19 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             response.headers["set-cookie"] = policy.set_cookie_header()
         return response
 
-    def no_log(run_id: str) -> HTTPException:
-        return HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"run {run_id} has no log"}])
+def _live_routes(svc: Service) -> APIRouter:
+    """The live state: health, the state snapshot (encoded once per frame) and its event stream."""
+    router = APIRouter()
 
-    def run_or_404(run_id: str) -> dict:
-        check_run_id(run_id)
-        try:
-            return store.get(run_id)
-        except KeyError:
-            raise HTTPException(404, detail=[{"loc": ["run_id"], "msg": f"no run {run_id}"}]) from None
-
-    # ----- health, state, stream -------------------------------------------------------------
-
-    @app.get("/api/health")
+    @router.get("/api/health")
     async def health() -> dict:
-        return {"status": "ok", "version": __version__, "dashboard": dashboard_url, "control_needs_token": True}
+        return {"status": "ok", "version": __version__, "dashboard": svc.dashboard_url, "control_needs_token": True}
 
-    def encoded_state() -> bytes:
-        snap = runner.snapshot()
-        if snap is not state_cache["snapshot"]:  # replaced whole every frame: encode once per frame
-            state_cache["body"] = json.dumps(_finite({**snap, "realtime": runner.realtime_figures()})).encode()
-            state_cache["snapshot"] = snap
-        return state_cache["body"]
-
-    @app.get("/api/state")
+    @router.get("/api/state")
     async def state() -> Response:
-        return Response(encoded_state(), media_type="application/json")
+        return Response(svc.encoded_state(), media_type="application/json")
 
-    @app.get("/api/stream")
+    @router.get("/api/stream")
     async def stream(rate_hz: float = Query(10.0, gt=0.0, le=100.0), seconds: float | None = Query(None, gt=0.0, le=86400.0)):
         """Server-sent events: one `data:` line of JSON state per tick."""
         import asyncio
@@ -278,13 +307,19 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             loop = asyncio.get_running_loop()
             end = None if seconds is None else loop.time() + seconds
             while end is None or loop.time() < end:
-                yield b"data: " + encoded_state() + b"\n\n"
+                yield b"data: " + svc.encoded_state() + b"\n\n"
                 await asyncio.sleep(1.0 / rate_hz)
         return StreamingResponse(events(), media_type="text/event-stream")
 
-    # ----- run control ---------------------------------------------------------------------------
+    return router
 
-    @app.post("/api/run")
+
+def _control_routes(svc: Service) -> APIRouter:
+    """Run control: start, pause, stop, time scale, pedals (HTTP and a websocket), parameters, strategies."""
+    router = APIRouter()
+    runner, policy, library = svc.runner, svc.policy, svc.library
+
+    @router.post("/api/run")
     def start_run(req: RunRequest | None = None) -> dict:
         req = req or RunRequest()
         if req.cycle is not None:
@@ -293,22 +328,22 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
                                         time_scale=req.time_scale))
         return {"run_id": run_id, "status": runner.status}
 
-    @app.post("/api/run/{action}")
+    @router.post("/api/run/{action}")
     def control(action: Literal["pause", "resume", "stop", "reset"]) -> dict:
         {"pause": runner.pause, "resume": runner.resume, "stop": runner.stop, "reset": runner.reset}[action]()
         return {"status": runner.status, "run_id": runner.run_id}
 
-    @app.put("/api/run/time_scale")
+    @router.put("/api/run/time_scale")
     def time_scale(req: TimeScale) -> dict:
         scale = runner.set_time_scale(req.time_scale)
         return {"time_scale": "max" if math.isinf(scale) else scale}
 
-    @app.put("/api/pedals")
+    @router.put("/api/pedals")
     async def pedals(req: Pedals) -> dict:
         runner.set_pedals(req.accelerator, req.brake)
         return {"accelerator": req.accelerator, "brake": req.brake}
 
-    @app.websocket("/api/pedals/ws")
+    @router.websocket("/api/pedals/ws")
     async def pedals_stream(ws: WebSocket):
         """Pedals at 50-100 Hz from the /drive page: one JSON object {"accelerator", "brake"} per
         message. The HTTP checks do not run for websockets, so they are made here: Host,
@@ -334,7 +369,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         except WebSocketDisconnect:
             return
 
-    @app.get("/api/params")
+    @router.get("/api/params")
     def get_params() -> dict:
         return {"params": runner.params.to_dict(),
                 "schema": {name: describe(cls) for name, cls in SECTIONS.items()}}
@@ -347,21 +382,27 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
 
     # the body's model covers the strategies registered when the app is made
     patch_params.__annotations__["changes"] = live_params_model()
-    app.patch("/api/params")(patch_params)
+    router.patch("/api/params")(patch_params)
 
-    @app.get("/api/strategies")
+    @router.get("/api/strategies")
     def list_strategies() -> list[dict]:
         # a strategy from a file is shown by its file's name: no local path leaves the machine
         return [{"name": info.name, "section": info.section or None, "origin": Path(info.origin).name if ".py:" in info.origin else info.origin,
                  "live": [t.key for t in info.tuning]} for info in strategies()]
 
-    # ----- cycles --------------------------------------------------------------------------------
+    return router
 
-    @app.get("/api/cycles")
+
+def _cycle_routes(svc: Service) -> APIRouter:
+    """The cycle library: list and upload (by name: no path ever comes from the network)."""
+    router = APIRouter()
+    library = svc.library
+
+    @router.get("/api/cycles")
     def cycles() -> list[dict]:
         return [library.load(n).summary() | {"name": n} for n in library.names()]
 
-    @app.post("/api/cycles", status_code=201)
+    @router.post("/api/cycles", status_code=201)
     async def upload_cycle(request: Request, name: str = Query(..., pattern=CYCLE_PATTERN,
                                                                description="name to store the cycle under")) -> dict:
         body = b""
@@ -375,20 +416,26 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             raise InputError("body", "a cycle file must be UTF-8 text (CSV)") from None
         return library.add(name, text).summary() | {"name": name}
 
-    # ----- run history -----------------------------------------------------------------------------
+    return router
 
-    @app.get("/api/runs")
+
+def _history_routes(svc: Service) -> APIRouter:
+    """The run history: runs, their logs (built in the reader processes), reports, traces."""
+    router = APIRouter()
+    store, readers, traces, traces_lock = svc.store, svc.readers, svc.traces, svc.traces_lock
+
+    @router.get("/api/runs")
     def runs() -> list[dict]:
         return [_finite(r) for r in store.list()]
 
-    @app.get("/api/runs/{run_id}")
+    @router.get("/api/runs/{run_id}")
     def run(run_id: str) -> dict:
-        return _finite(run_or_404(run_id))
+        return _finite(svc.run_or_404(run_id))
 
-    @app.get("/api/runs/{run_id}/log")
+    @router.get("/api/runs/{run_id}/log")
     def run_log(run_id: str, format: Literal["csv", "parquet", "mf4"] = "csv"):
         """The run's log (a running run's: as far as its journal goes, a second behind)."""
-        run_or_404(run_id)
+        svc.run_or_404(run_id)
         try:
             path = store.export_file(run_id, format, lambda journal, fmt, target: readers.call(export_journal, journal, fmt, target))
             handle = open(path, "rb")
@@ -404,12 +451,12 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         return StreamingResponse(chunks(), media_type=MEDIA_TYPES[format], headers={
             "Content-Length": str(size), "Content-Disposition": f'attachment; filename="shev-{run_id}.{format}"'})
 
-    @app.get("/api/report")
+    @router.get("/api/report")
     def report(runs: str = Query(..., pattern=RUN_LIST_PATTERN, description="run ids, comma-separated (up to 8)")) -> Response:
         """A report page (HTML with vector figures) of one run, or a comparison of several."""
         ids = runs.split(",")
         for run_id in ids:
-            run_or_404(run_id)
+            svc.run_or_404(run_id)
             if not store.journal(run_id).exists():
                 raise no_log(run_id)
         try:
@@ -418,11 +465,11 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
             raise InputError("runs", str(exc)) from None
         return Response(page, media_type="text/html; charset=utf-8")
 
-    @app.get("/api/runs/{run_id}/trace")
+    @router.get("/api/runs/{run_id}/trace")
     def run_trace(run_id: str, signals: str = Query("vehicle_speed_kmh,cycle_speed_kmh,soc,battery_power_w,apu_power_w",
                                                     pattern=r"^[a-z0-9_]+(,[a-z0-9_]+){0,39}$"),
                   points: int = Query(1000, ge=10, le=20000)) -> Response:
-        run_or_404(run_id)
+        svc.run_or_404(run_id)
         journal = store.journal(run_id)
         try:
             size = journal.stat().st_size
@@ -444,15 +491,21 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
                     traces.popitem(last=False)
         return Response(body, media_type="application/json")
 
-    @app.delete("/api/runs/{run_id}")
+    @router.delete("/api/runs/{run_id}")
     def delete_run(run_id: str) -> dict:
-        run_or_404(run_id)
+        svc.run_or_404(run_id)
         store.delete(run_id)
         return {"deleted": run_id}
 
-    # ----- batch jobs ----------------------------------------------------------------------------------
+    return router
 
-    @app.post("/api/batch", status_code=202)
+
+def _batch_routes(svc: Service) -> APIRouter:
+    """Batch jobs in worker processes."""
+    router = APIRouter()
+    runner, library, jobs = svc.runner, svc.library, svc.jobs
+
+    @router.post("/api/batch", status_code=202)
     def batch(req: BatchRequest) -> dict:
         """Queue a batch run (PI driver, as fast as possible); follow it at GET /api/batch/{id}."""
         duration = library.load(req.cycle).duration_s * req.repeat
@@ -473,7 +526,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         except QueueFull as exc:
             return field_error(429, "batch", str(exc))
 
-    @app.get("/api/batch")
+    @router.get("/api/batch")
     def batch_jobs() -> list[dict]:
         return [_finite(j) for j in jobs.list()]
 
@@ -483,26 +536,32 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
         except KeyError:
             raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
 
-    @app.get("/api/batch/{job_id}")
+    @router.get("/api/batch/{job_id}")
     def batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
         return job_or_404(jobs.get, job_id)
 
-    @app.delete("/api/batch/{job_id}")
+    @router.delete("/api/batch/{job_id}")
     def cancel_batch_job(job_id: str = PathParam(pattern=JOB_PATTERN)) -> dict:
         return job_or_404(jobs.cancel, job_id)
 
-    # ----- pages -------------------------------------------------------------------------------------
+    return router
 
-    @app.get("/", include_in_schema=False)
+
+def _page_routes(svc: Service, app: FastAPI) -> APIRouter:
+    """The pages and the offline API docs."""
+    router = APIRouter()
+    dashboard_url = svc.dashboard_url
+
+    @router.get("/", include_in_schema=False)
     def index():
         return RedirectResponse("/web/index.html")
 
-    @app.get("/drive", include_in_schema=False)
+    @router.get("/drive", include_in_schema=False)
     def drive(request: Request):
         """The pedals page (USB pedals, wheels, gamepads); `?token=` sets the cookie on the way."""
         return RedirectResponse("/web/drive.html")
 
-    @app.get("/docs", include_in_schema=False)
+    @router.get("/docs", include_in_schema=False)
     def docs():
         """The API docs from files shipped with the package (web/vendor/swagger-ui)."""
         vendor = "/web/vendor/swagger-ui"
@@ -510,13 +569,11 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
                                    swagger_js_url=f"{vendor}/swagger-ui-bundle.js", swagger_css_url=f"{vendor}/swagger-ui.css",
                                    swagger_favicon_url=f"{vendor}/favicon-32x32.png")
 
-    @app.get("/api/dashboard", include_in_schema=False)
+    @router.get("/api/dashboard", include_in_schema=False)
     def dashboard() -> dict:
         return {"url": dashboard_url}
 
-    app.mount("/web", StaticFiles(directory=web_dir()), name="web")
-    app.state.jobs = jobs
-    return app
+    return router
 
 
 def _finite(value):

@@ -15,7 +15,7 @@ import math
 import time
 from array import array
 
-from .stalls import Stall, StallLog, thread_usage
+from .stalls import Stall, StallLog, ThreadCounters
 
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
@@ -73,7 +73,8 @@ class Pacer:
     frame. It never reads the model, only its simulation time."""
 
     __slots__ = ("metrics", "frame_s", "max_lag_s", "clock", "sleep", "wall0", "sim0", "due", "next_frame",
-                 "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage")
+                 "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage",
+                 "_counters")
 
     def __init__(self, metrics: Metrics, frame_s: float, max_lag_s: float, clock, sleep):
         self.metrics = metrics
@@ -86,7 +87,8 @@ class Pacer:
         self.due = self.next_frame = self.frame_start = 0.0
         self._cpu0 = self._cpu_wall0 = 0.0
         self._late_ms = self._frame_cpu = 0.0
-        self._frame_usage = (0, 0)
+        self._frame_usage = (0, 0, 0, 0.0)
+        self._counters: ThreadCounters | None = None
 
     def anchor(self, sim_time_s: float) -> None:
         """Simulation time `sim_time_s` stands for wall time now (at a start, a resume or a new time scale)."""
@@ -94,6 +96,9 @@ class Pacer:
         self.sim0 = sim_time_s
 
     def start(self, sim_time_s: float) -> None:
+        """Called in the thread that will step the model (its counters are that thread's)."""
+        self._counters = ThreadCounters()
+        self._mark_frame_end()
         self.anchor(sim_time_s)
         self.due = self.clock()
         self.next_frame = self.due + self.frame_s
@@ -102,7 +107,6 @@ class Pacer:
     def begin_frame(self, running: bool) -> None:
         m = self.metrics
         self.frame_start = self.clock()
-        self._frame_cpu, self._frame_usage = time.thread_time(), thread_usage()
         self._late_ms = 0.0
         if running:
             late_ms = self._late_ms = (self.frame_start - self.due) * 1000.0
@@ -160,13 +164,27 @@ class Pacer:
             m.overruns += 1
         if now - self.frame_start > 0.5 * self.frame_s or self._late_ms > 500.0 * self.frame_s:
             self._keep_stall(now, worst, steps)
+        self._mark_frame_end()
         return now
 
+    def finish(self) -> None:
+        """The run is over: let go of the thread's counters."""
+        if self._counters is not None:
+            self._counters.close()
+            self._counters = None
+
+    def _mark_frame_end(self) -> None:
+        """The counters at the end of a frame: a late frame's evidence runs from here."""
+        self._frame_cpu = time.thread_time()
+        self._frame_usage = self._counters.read() if self._counters is not None else (0, 0, 0, 0.0)
+
     def _keep_stall(self, now: float, worst_step_s: float, steps: int) -> None:
-        preempted, faults = thread_usage()
+        before = self._frame_usage
+        preempted, voluntary, faults, queued_s = self._counters.read() if self._counters is not None else before
         self.metrics.stall_log.stalls.append(Stall(
             self.frame_start, (now - self.frame_start) * 1000.0, (time.thread_time() - self._frame_cpu) * 1000.0,
-            worst_step_s * 1000.0, self._late_ms, steps, preempted - self._frame_usage[0], faults - self._frame_usage[1]))
+            worst_step_s * 1000.0, self._late_ms, steps, preempted - before[0], faults - before[2],
+            blocked=max(0, voluntary - before[1] - 1), queued_ms=(queued_s - before[3]) * 1000.0))
 
     def measure(self, sim_time_s: float, time_scale: float, running: bool, now: float) -> None:
         """Drift (simulation minus scaled wall time) after the frame, and the thread's CPU use."""

@@ -152,7 +152,8 @@ class RealtimeRunner:
     def _realtime_signals(self) -> tuple[Signal, ...]:
         m = lambda: self.metrics  # noqa: E731  (read the current Metrics object at sample time)
         return (
-            Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame", lambda s: m().frame_turnaround_max_us),
+            Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame (per step of its slowest control period)",
+                   lambda s: m().frame_turnaround_max_us),
             Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: m().overruns),
             Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: m().dropped_steps),
             Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: m().drift_ms),
@@ -372,6 +373,7 @@ class RealtimeRunner:
             self.reason = f"{type(exc).__name__}: {exc}"
             self._event("error", {"reason": self.reason, "traceback": traceback.format_exc(limit=5)})
         policy.release()
+        pacer.finish()
         self._finish(final)
 
     def _finish(self, final: str) -> None:

@@ -1,15 +1,24 @@
 """What the process was doing when a frame ran late: the evidence for a long run's rare stalls.
 
-A frame whose work or wake-up takes more than half a frame is kept as a `Stall`, with the
-simulation thread's own CPU time over the frame (a thread that waited for the interpreter lock
-or was preempted shows wall time without CPU time), its involuntary context switches and page
-faults (from getrusage of the thread), and the collector's and the log writer's slow moments
-around it. Everything is a bounded ring: a soak of hours keeps the last few hundred.
+A frame whose work or wake-up takes more than half a frame is kept as a `Stall`, with what
+tells the causes apart, counted for the simulation thread from the end of the frame before
+(so the sleep and the wake-up are included) to the end of this one:
+- its CPU time: time it computed;
+- the time it sat in the run queue (`/proc/thread-self/schedstat`): runnable, but a core
+  went to another task;
+- its voluntary context switches beyond the one sleep (getrusage): it blocked, on the
+  interpreter lock or on I/O;
+- its involuntary ones and page faults.
+Wall time that none of these explains passed while the thread was, as far as this kernel
+knows, running: on a virtual machine, the host took the core (steal). The collector's and the
+log writer's slow moments around the frame are listed with it. Everything is a bounded ring:
+a soak of hours keeps the last few hundred.
 """
 
 from __future__ import annotations
 
 import gc
+import os
 import resource
 import threading
 import time
@@ -24,12 +33,14 @@ SLOW_WRITE_S = 0.005
 class Stall(NamedTuple):
     at_s: float  # monotonic clock at the frame's start
     work_ms: float  # wall time of the frame's steps
-    cpu_ms: float  # the simulation thread's CPU time over them
+    cpu_ms: float  # the simulation thread's CPU time from the end of the frame before
     worst_step_ms: float
     wake_late_ms: float  # how late the frame started
     steps: int
-    preempted: int  # involuntary context switches of the thread during the frame
-    faults: int  # page faults (minor + major) of the thread during the frame
+    preempted: int  # involuntary context switches of the thread (from the end of the frame before)
+    faults: int  # page faults (minor + major) of the thread
+    blocked: int = 0  # voluntary context switches beyond the frame's sleep: lock or I/O waits
+    queued_ms: float = 0.0  # time runnable in the run queue, waiting for a core
 
 
 class Moment(NamedTuple):
@@ -39,10 +50,29 @@ class Moment(NamedTuple):
     what: str
 
 
-def thread_usage() -> tuple[int, int]:
-    """(involuntary context switches, page faults) of the calling thread so far."""
-    u = resource.getrusage(resource.RUSAGE_THREAD)
-    return u.ru_nivcsw, u.ru_minflt + u.ru_majflt
+class ThreadCounters:
+    """The calling thread's counters, read cheaply (a getrusage call and a pread): make it in
+    the thread it is about."""
+
+    def __init__(self) -> None:
+        try:
+            self._schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:  # not Linux, or no schedstat: the run-queue wait reads 0
+            self._schedstat = None
+
+    def read(self) -> tuple[int, int, int, float]:
+        """(involuntary switches, voluntary switches, page faults, run-queue wait in s) so far."""
+        u = resource.getrusage(resource.RUSAGE_THREAD)
+        queued_s = 0.0
+        if self._schedstat is not None:
+            fields = os.pread(self._schedstat, 96, 0).split()
+            queued_s = int(fields[1]) * 1e-9 if len(fields) > 1 else 0.0
+        return u.ru_nivcsw, u.ru_nvcsw, u.ru_minflt + u.ru_majflt, queued_s
+
+    def close(self) -> None:
+        if self._schedstat is not None:
+            os.close(self._schedstat)
+            self._schedstat = None
 
 
 class StallLog:
@@ -88,11 +118,15 @@ class StallLog:
 
 
 def describe(stall: Stall, moments: list[Moment]) -> str:
-    """One line on a late frame: what it cost and what else was going on."""
-    waited = stall.work_ms - stall.cpu_ms
+    """One line on a late frame: what it cost, where its time went, what else was going on."""
+    lost = stall.wake_late_ms + stall.work_ms
+    unexplained = lost - stall.cpu_ms - stall.queued_ms
     text = (f"frame started {stall.wake_late_ms:.1f} ms late, {stall.steps} steps took {stall.work_ms:.1f} ms "
-            f"(thread CPU {stall.cpu_ms:.1f} ms, so {max(0.0, waited):.1f} ms waiting; worst step {stall.worst_step_ms:.1f} ms; "
-            f"{stall.preempted} preemptions, {stall.faults} page faults)")
+            f"(worst step {stall.worst_step_ms:.1f} ms); since the frame before: thread CPU {stall.cpu_ms:.1f} ms, "
+            f"{stall.queued_ms:.1f} ms queued for a core, {stall.blocked} lock or I/O waits, {stall.preempted} preemptions, "
+            f"{stall.faults} page faults")
+    if unexplained > 2.0 and not stall.blocked and not stall.preempted:
+        text += f"; {unexplained:.1f} ms unexplained while running (the host's steal?)"
     if moments:
         text += "; meanwhile: " + ", ".join(f"{m.what} {m.ms:.1f} ms" for m in moments)
     return text

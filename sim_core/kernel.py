@@ -84,6 +84,15 @@ def _record_repr(self) -> str:
     return f"{type(self).__name__}(" + ", ".join(f"{f}={getattr(self, f)!r}" for f in names) + ")"
 
 
+def field_property(record: str, name: str, convert=float) -> property:
+    """A read-only attribute that shows field `name` of the record held in attribute `record`
+    (`p_term = field_property("s", "p_term")`), converted to a plain Python value."""
+    def get(self):
+        return convert(getattr(getattr(self, record), name))
+
+    return property(get, doc=f"{record}.{name}")
+
+
 def as_array(record) -> np.ndarray:
     """The one-element structured array behind a compiled record (what a compiled function takes)."""
     return record.array

@@ -10,8 +10,13 @@ Signal flow of one plant step (dt, default 1 ms), the block diagram read left to
                    algebraic loop between controller and plant)
 
 The simulator never sleeps or reads a clock; the real-time runner decides when to call
-`step()`. Every power is integrated to an energy in the block that produces it, and
+`advance(steps)`. Every power is integrated to an energy in the block that produces it, and
 `energy_ledger()` closes the balance fuel + battery = road work + losses + stored change.
+
+The wiring is written once, as kernel functions (`sim_core.kernel`): `plant_step` (one plant
+step at a fixed command), `drive` (the whole vehicle with the built-in controller for many
+steps) and the sensor, driver and statistics functions it calls. The interpreted kernel
+calls them as they are; `sim_core.compiled` runs them compiled by numba.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from .blocks.vehicle import VehicleBody, vehicle_step
 from .cycles import Cycle
 from .errors import ModelError, ParameterError
 from .history import History
-from .kernel import RecordSpec, TableBank, as_array, kernel_function, lookup1
+from .kernel import RecordSpec, TableBank, as_array, field_property, kernel_function, lookup1
 from .params import Params, field_of
 from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 from .units import KMH_PER_MPS
@@ -290,25 +295,15 @@ class Simulator:
 
     # ----- time, as the clock record keeps it -----------------------------------------------
 
-    @property
-    def step_count(self) -> int:
-        return int(self.clock.step_count)
+    step_count = field_property("clock", "step_count", int)
 
-    @property
-    def time_s(self) -> float:
-        return float(self.clock.time_s)
+    time_s = field_property("clock", "time_s")
 
-    @property
-    def cycle_speed_mps(self) -> float:
-        return float(self.clock.cycle_speed_mps)
+    cycle_speed_mps = field_property("clock", "cycle_speed_mps")
 
-    @property
-    def grade_pct(self) -> float:
-        return float(self.clock.grade_pct)
+    grade_pct = field_property("clock", "grade_pct")
 
-    @property
-    def accessory_power_w(self) -> float:
-        return float(self.bus.accessory_power_w)
+    accessory_power_w = field_property("bus", "accessory_power_w")
 
     @property
     def finished(self) -> bool:

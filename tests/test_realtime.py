@@ -119,7 +119,11 @@ def test_a_slow_collection_is_recorded_with_its_thread_and_explains_a_stall():
     stall = Stall(at_s=slow[0].at_s + 0.001, work_ms=12.0, cpu_ms=2.0, worst_step_ms=10.0, wake_late_ms=0.0,
                   steps=100, preempted=0, faults=0)
     assert slow[0] in log.explain(stall)
-    assert "10.0 ms waiting" in describe(stall, slow[:1]) and "gc gen 2" in describe(stall, slow[:1])
+    # 12 ms of wall time, 2 ms of CPU, neither queued nor blocked: 10 ms the kernel cannot account for
+    assert "10.0 ms unexplained" in describe(stall, slow[:1]) and "gc gen 2" in describe(stall, slow[:1])
+    waited = stall._replace(blocked=2, queued_ms=1.5)  # it blocked (the lock) and queued: no steal claimed
+    assert "2 lock or I/O waits" in describe(waited, []) and "1.5 ms queued" in describe(waited, [])
+    assert "unexplained" not in describe(waited, [])
     far = stall._replace(at_s=stall.at_s + 10.0)
     assert log.explain(far) == []
 

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, kernel_function, locate1, value_at1
+from ..kernel import RecordSpec, field_property, kernel_function, locate1, value_at1
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
 from .block import Block
@@ -205,9 +205,7 @@ class Battery(Block):
         battery_state_maps(self.s, k, self.tables)
         battery_refresh_limits(self.s, k)
 
-    @property
-    def capacity_c(self) -> float:
-        return float(self.k.capacity_c)
+    capacity_c = field_property("k", "capacity_c")
 
     def set_soc(self, soc: float) -> None:
         """Place the model at a SOC (a controller's own copy follows the measured SOC)."""

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, TableBank, kernel_function, locate1, lookup1, value_at1
+from ..kernel import RecordSpec, TableBank, field_property, kernel_function, locate1, lookup1, value_at1
 from ..maps import Table1D
 from ..operating_line import OperatingLine
 from ..paramspec import require_increasing, require_same_length, spec
@@ -217,13 +217,9 @@ class VehicleController:
         """Whether the compiled controller can run the strategy (else it is called in Python)."""
         return self.k.strategy_code != PYTHON_STRATEGY
 
-    @property
-    def step_s(self) -> float:
-        return float(self.k.step_s)
+    step_s = field_property("k", "step_s")
 
-    @property
-    def engine_on(self) -> bool:
-        return bool(self.c.engine_on)
+    engine_on = field_property("c", "engine_on", bool)
 
     @property
     def tables(self):

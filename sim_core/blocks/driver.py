@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..kernel import RecordSpec, kernel_function
+from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 
 
@@ -62,21 +62,13 @@ class PIDriver:
         self.p = p
         self.k.kp_per_mps, self.k.ki_per_m, self.k.hold_brake_pedal = p.kp_per_mps, p.ki_per_m, p.hold_brake_pedal
 
-    @property
-    def p_term(self) -> float:
-        return float(self.s.p_term)
+    p_term = field_property("s", "p_term")
 
-    @property
-    def i_term(self) -> float:
-        return float(self.s.i_term)
+    i_term = field_property("s", "i_term")
 
-    @property
-    def integral_m(self) -> float:
-        return float(self.s.integral_m)
+    integral_m = field_property("s", "integral_m")
 
-    @property
-    def output(self) -> float:
-        return float(self.s.output)
+    output = field_property("s", "output")
 
     def update(self, speed_ref_mps: float, speed_mps: float, dt_s: float) -> tuple[float, float]:
         return pi_driver_update(self.s, self.k, speed_ref_mps, speed_mps, dt_s)

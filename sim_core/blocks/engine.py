@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, kernel_function, locate1, lookup2, value_at1
+from ..kernel import RecordSpec, field_property, kernel_function, locate1, lookup2, value_at1
 from ..maps import Table1D, Table2D
 from ..paramspec import spec
 from .block import Block
@@ -196,9 +196,7 @@ class Engine(Block):
     def state(self) -> EngineState:
         return EngineState(int(self.s.state))
 
-    @property
-    def starts(self) -> int:
-        return int(self.s.starts)
+    starts = field_property("s", "starts", int)
 
     def max_torque_nm(self, speed_radps: float) -> float:
         return self._max_curve(speed_radps)

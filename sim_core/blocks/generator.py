@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from ..errors import ParameterError
 from ..integrate import step_nonnegative
-from ..kernel import RecordSpec, kernel_function, lookup2
+from ..kernel import RecordSpec, field_property, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
 from .block import Block
@@ -123,9 +123,7 @@ class GeneratorShaft(Block):
             setattr(k, name, getattr(p, name))
         k.eff_map = self.eff_map.add_to(self.bank)
 
-    @property
-    def inertia_kg_m2(self) -> float:
-        return float(self.k.inertia_kg_m2)
+    inertia_kg_m2 = field_property("k", "inertia_kg_m2")
 
     def kinetic_energy_j(self) -> float:
         return 0.5 * self.inertia_kg_m2 * self.speed_radps * self.speed_radps

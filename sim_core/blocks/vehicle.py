@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 from ..integrate import step_nonnegative
-from ..kernel import RecordSpec, kernel_function
+from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 from .block import Block
 
@@ -118,13 +118,9 @@ class VehicleBody(Block):
             p.wheel_inertia_kg_m2, self.motor_inertia_kg_m2, k.overall_ratio, p.wheel_radius_m)
         self.s.grade_seen_pct = math.nan
 
-    @property
-    def overall_ratio(self) -> float:
-        return float(self.k.overall_ratio)
+    overall_ratio = field_property("k", "overall_ratio")
 
-    @property
-    def equivalent_mass_kg(self) -> float:
-        return float(self.k.equivalent_mass_kg)
+    equivalent_mass_kg = field_property("k", "equivalent_mass_kg")
 
     @property
     def rotating_mass_factor(self) -> float:

@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 
 from ..blocks.battery import battery_state_maps, chemical_power_w, rint_current_a
-from ..kernel import RecordSpec, kernel_function
+from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 from .base import ECMS, StrategyInputs
 
@@ -93,9 +93,7 @@ class Ecms:
         self.retune(p)
         self.reset()
 
-    @property
-    def equivalence(self) -> float:
-        return float(self.s.equivalence)
+    equivalence = field_property("s", "equivalence")
 
     def retune(self, p) -> None:
         """Take changed parameters mid-run, keeping the present state."""

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, kernel_function
+from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 from .base import POWER_FOLLOWER, StrategyInputs
 
@@ -102,13 +102,9 @@ class PowerFollower:
         k.power_max_w = p.max_fraction * self.engine_power_max_w
         k.light_load_off = float(p.light_load_off)
 
-    @property
-    def on(self) -> bool:
-        return bool(self.s.on)
+    on = field_property("s", "on", bool)
 
-    @property
-    def power_w(self) -> float:
-        return float(self.s.power_w)
+    power_w = field_property("s", "power_w")
 
     def reset(self) -> None:
         self.s.on = float(self.p.start_on)

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, kernel_function
+from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 from .base import THERMOSTAT, StrategyInputs
 
@@ -60,9 +60,7 @@ class Thermostat:
         self.k.soc_on, self.k.soc_off = p.soc_on, p.soc_off
         self.k.power_w = p.power_fraction * self.engine_power_max_w * self.generator_efficiency
 
-    @property
-    def on(self) -> bool:
-        return bool(self.s.on)
+    on = field_property("s", "on", bool)
 
     def reset(self) -> None:
         self.s.on = 0.0
