@@ -3,9 +3,11 @@
 Nothing here is physics or control: `drive` and `run_plant` take the records of a
 `Simulator` (one-element structured arrays, and the table banks) and call
 `simulator.drive` and `simulator.plant_steps`, which numba compiles together with every
-block's functions (`@njit(cache=True, error_model="numpy")`, no fastmath: every operation is the interpreted
-kernel's). The machine code is cached on disk (`sim_core.cache`, or `NUMBA_CACHE_DIR`),
-so only the first run on a machine pays the compilation.
+block's functions. No fastmath: every floating-point operation is the interpreted kernel's.
+`error_model="numpy"` drops Python's division-by-zero checks from the machine code (a zero
+divisor would give inf or NaN instead of an exception; the parameters' ranges keep every
+divisor positive). The machine code is cached on disk (`sim_core.cache`, or
+`NUMBA_CACHE_DIR`), so only the first run on a machine pays the compilation.
 
 `NUMBA_DISABLE_JIT=1` runs these same loops interpreted, for a debugger.
 """
@@ -16,6 +18,7 @@ import os
 from pathlib import Path
 
 import numba
+import numpy as np
 from numba import njit
 
 from . import simulator
@@ -35,6 +38,22 @@ def _machine_code_dir() -> str | None:
 _CODE_DIR = _machine_code_dir()
 if _CODE_DIR is not None:
     numba.config.CACHE_DIR = _CODE_DIR  # read when the functions below are declared
+
+
+def entry_point(dispatcher):
+    """The machine code a dispatcher compiled for the one signature a simulator calls it with
+    (its records never change type), callable without numba's type dispatch; the dispatcher
+    itself when there is not exactly one (or numba interprets, under NUMBA_DISABLE_JIT)."""
+    overloads = getattr(dispatcher, "overloads", {})
+    if len(overloads) != 1:
+        return dispatcher
+    return getattr(next(iter(overloads.values())), "entry_point", dispatcher)
+
+
+def kernel_array(record_array: np.ndarray) -> np.ndarray:
+    """A record's array as the loops below take it: as it is when numba compiles them; as a
+    numpy record array under NUMBA_DISABLE_JIT=1, whose elements Python reads by field name."""
+    return record_array.view(np.recarray) if numba.config.DISABLE_JIT else record_array
 
 
 @njit(cache=True, error_model="numpy")

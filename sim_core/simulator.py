@@ -282,13 +282,18 @@ class Simulator:
         if compiled:
             from . import compiled as compiled_kernel  # numba and its compilation only when asked for
             self._kernel_args = tuple(r if isinstance(r, np.ndarray) and r.dtype == np.float64 and r.ndim == 1
-                                      and r.dtype.names is None else as_array(r) for r in records)
+                                      and r.dtype.names is None else compiled_kernel.kernel_array(as_array(r))
+                                      for r in records)
             self._drive, self._plant_steps = compiled_kernel.drive, compiled_kernel.run_plant
-            # compile (or load from the disk cache) now, in the caller's thread, not in the first step
+            # compile (or load from the disk cache) now, in the caller's thread, not in the first step;
+            # then call that machine code directly: numba's dispatch would type the same 40
+            # arguments again at every call (8 of its 15 us)
             if self._controller_inside:
                 self._drive(*self._kernel_args, 0, False)
+                self._drive = compiled_kernel.entry_point(self._drive)
             else:
                 self._plant_steps(*self._kernel_args, 0.0, self.dt_s, 0)
+                self._plant_steps = compiled_kernel.entry_point(self._plant_steps)
         else:
             self._kernel_args = tuple(records)
             self._drive, self._plant_steps = drive, plant_steps

@@ -78,3 +78,23 @@ def test_a_python_strategy_drives_the_compiled_plant():
     a, b = figures(sims["compiled"]), figures(sims["python"])
     assert a["fuel_g"] == pytest.approx(b["fuel_g"], rel=1e-9) and a["fuel_g"] > 0.0
     assert math.isclose(a["soc"], b["soc"], rel_tol=1e-9) and a["residual_share"] < 1e-9
+
+
+def test_the_compiled_loop_runs_interpreted_for_a_debugger():
+    """NUMBA_DISABLE_JIT=1: the compiled kernel's own loop, in Python (slow; a few seconds here)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    code = ("import json; from sim_core.params import load_params; from sim_core.cycles import load_cycle; "
+            "from sim_core.simulator import Simulator; "
+            "s = Simulator(load_params().with_overrides({'controller.strategy': 'thermostat'}), load_cycle('arterial'), "
+            "soc0=0.35, dt_s=0.01); s.run(20.0); print(json.dumps([s.engine.fuel_g, s.battery.soc, s.vehicle.distance_m]))")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300, check=True)
+    interpreted = json.loads(out.stdout)
+    sim = Simulator(load_params().with_overrides({"controller.strategy": "thermostat"}), load_cycle("arterial"),
+                    soc0=0.35, dt_s=0.01)
+    sim.run(20.0)
+    assert interpreted == pytest.approx([sim.engine.fuel_g, sim.battery.soc, sim.vehicle.distance_m], rel=1e-9)
+    assert interpreted[0] > 0.0  # the engine ran (SOC below soc_on): the loop stepped the whole model
