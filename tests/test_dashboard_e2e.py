@@ -104,6 +104,11 @@ def test_drive_by_hand_and_download_log(service, tmp_path):
 
         accelerator = slider_after(page, "Accelerator")
         brake = slider_after(page, "Brake")
+        # the sliders were read-only while the PI driver held the pedals (before Start); the
+        # dashboard hands them to the driving browser at its next refresh: wait for that, and
+        # for the browser to have it, before pressing keys
+        assert wait_until(lambda: not any(h.disabled for h in dash.pedal_handles[dash.driver_id]))
+        page.wait_for_timeout(500)
         accelerator.focus()
         for _ in range(40):
             page.keyboard.press("ArrowRight")
