@@ -40,13 +40,14 @@ from ..kernel import RecordSpec, TableBank, field_property, kernel_function, loc
 from ..maps import Table1D
 from ..operating_line import OperatingLine
 from ..paramspec import require_increasing, require_same_length, spec
-from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, ControlDiagnostics, DriverOutput, EngineReason,
-                       EngineState, Mode, PlantMeasurement)
+from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, ControlDiagnostics, DriverOutput, EngineReason, Mode,
+                       PlantMeasurement)
 from ..strategies import StrategyContext, StrategyInputs, build_strategy, get as get_strategy, names as strategy_names
 from ..strategies.base import STRATEGY_INPUTS
 from ..strategies.kernels import builtin_apu_power_w, strategy_records
 from ..units import KMH_PER_MPS
 from .battery import Battery
+from .engine import is_firing
 from .motor import Motor, motor_electrical_power_w
 from .vehicle import motor_torque_for_wheel_force_nm, wheel_force_n
 
@@ -85,7 +86,6 @@ CONTROLLER_CONSTANTS = RecordSpec("ControllerConstants", (
 _ELECTRIC, _HYBRID, _BRAKING = int(Mode.ELECTRIC), int(Mode.HYBRID), int(Mode.BRAKING)
 _NO_REASON, _DEMAND, _MIN_ON_TIME, _LOW_SOC = (int(EngineReason.NONE), int(EngineReason.DEMAND),
                                                int(EngineReason.MIN_ON_TIME), int(EngineReason.LOW_SOC))
-_ON, _IDLE = int(EngineState.ON), int(EngineState.IDLE)
 PYTHON_STRATEGY = -1.0  # strategy_code of a strategy the compiled controller cannot call
 
 
@@ -125,8 +125,7 @@ def controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
     u.time_s, u.dt_s, u.soc, u.demand_power_w, u.speed_mps = time_s, k.step_s, m.batt_soc, demand, speed
     u.apu_power_max_w = k.apu_power_max_w
     u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
-    state = int(m.eng_state)
-    u.apu_power_w, u.engine_running = m.gen_pwr_w, state == _ON or state == _IDLE
+    u.apu_power_w, u.engine_running = m.gen_pwr_w, is_firing(int(m.eng_state))
 
 
 @kernel_function

@@ -122,6 +122,12 @@ _OFF, _CRANKING, _IDLE, _ON = int(OFF), int(CRANKING), int(IDLE), int(ON)  # pla
 
 
 @kernel_function
+def is_firing(state):
+    """Whether an engine in state `state` (a code) burns fuel and makes torque: on or idling."""
+    return state == _ON or state == _IDLE
+
+
+@kernel_function
 def engine_update(s, k, tables, on_request, torque_cmd_nm, speed_radps):
     """Advance the state machine (off / cranking / idle / on) and return the brake torque at
     this speed; sets the fuel rate (cut when off or motored)."""
@@ -133,12 +139,12 @@ def engine_update(s, k, tables, on_request, torque_cmd_nm, speed_radps):
         s.starts += 1.0
     if state == _CRANKING and speed_radps >= k.idle_speed_radps:
         state = _ON
-    if state == _ON or state == _IDLE:
+    if is_firing(state):
         state = _IDLE if torque_cmd_nm <= 0.0 else _ON
         if speed_radps < 0.5 * k.idle_speed_radps:
             state = _CRANKING  # stalled: the generator has to crank it again
     s.state = state
-    firing = state == _ON or state == _IDLE
+    firing = is_firing(state)
     # The ECU inverts the torque map at this speed; the map rises with the command, so
     # inverting and then reading it back is the command clamped between its end curves.
     i, f = locate1(tables, int(k.closed_throttle), speed_radps)
