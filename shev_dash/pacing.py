@@ -12,10 +12,11 @@ further behind than `max_lag_s` are steps dropped, and they are counted, never h
 from __future__ import annotations
 
 import math
+import threading
 import time
 from array import array
 
-from .stalls import Stall, StallLog, ThreadCounters
+from .stalls import Stall, StallLog, ThreadCensus, ThreadCounters
 
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
@@ -74,7 +75,7 @@ class Pacer:
 
     __slots__ = ("metrics", "frame_s", "max_lag_s", "clock", "sleep", "wall0", "sim0", "due", "next_frame",
                  "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage",
-                 "_counters")
+                 "_counters", "_census", "_frame_threads", "_thread_id")
 
     def __init__(self, metrics: Metrics, frame_s: float, max_lag_s: float, clock, sleep):
         self.metrics = metrics
@@ -89,6 +90,9 @@ class Pacer:
         self._late_ms = self._frame_cpu = 0.0
         self._frame_usage = (0, 0, 0, 0.0)
         self._counters: ThreadCounters | None = None
+        self._census: ThreadCensus | None = None
+        self._frame_threads: dict[int, int] = {}
+        self._thread_id = 0
 
     def anchor(self, sim_time_s: float) -> None:
         """Simulation time `sim_time_s` stands for wall time now (at a start, a resume or a new time scale)."""
@@ -98,6 +102,8 @@ class Pacer:
     def start(self, sim_time_s: float) -> None:
         """Called in the thread that will step the model (its counters are that thread's)."""
         self._counters = ThreadCounters()
+        self._census = ThreadCensus()
+        self._thread_id = threading.get_native_id()
         self._mark_frame_end()
         self.anchor(sim_time_s)
         self.due = self.clock()
@@ -172,19 +178,25 @@ class Pacer:
         if self._counters is not None:
             self._counters.close()
             self._counters = None
+        if self._census is not None:
+            self._census.close()
+            self._census = None
 
     def _mark_frame_end(self) -> None:
         """The counters at the end of a frame: a late frame's evidence runs from here."""
         self._frame_cpu = time.thread_time()
         self._frame_usage = self._counters.read() if self._counters is not None else (0, 0, 0, 0.0)
+        self._frame_threads = self._census.read(self.clock()) if self._census is not None else {}
 
     def _keep_stall(self, now: float, worst_step_s: float, steps: int) -> None:
         before = self._frame_usage
         preempted, voluntary, faults, queued_s = self._counters.read() if self._counters is not None else before
+        others = () if self._census is None else self._census.busiest(
+            self._frame_threads, self._census.read(now), self._thread_id)
         self.metrics.stall_log.stalls.append(Stall(
             self.frame_start, (now - self.frame_start) * 1000.0, (time.thread_time() - self._frame_cpu) * 1000.0,
             worst_step_s * 1000.0, self._late_ms, steps, preempted - before[0], faults - before[2],
-            blocked=max(0, voluntary - before[1] - 1), queued_ms=(queued_s - before[3]) * 1000.0))
+            blocked=max(0, voluntary - before[1] - 1), queued_ms=(queued_s - before[3]) * 1000.0, others=others))
 
     def measure(self, sim_time_s: float, time_scale: float, running: bool, now: float) -> None:
         """Drift (simulation minus scaled wall time) after the frame, and the thread's CPU use."""

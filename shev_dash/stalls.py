@@ -8,7 +8,10 @@ tells the causes apart, counted for the simulation thread from the end of the fr
   went to another task;
 - its voluntary context switches beyond the one sleep (getrusage): it blocked, on the
   interpreter lock or on I/O;
-- its involuntary ones and page faults.
+- its involuntary ones and page faults;
+- the CPU time every other thread of the process got meanwhile (`/proc/self/task/*/schedstat`):
+  when the simulation thread waited for the interpreter lock, the thread that ran is the one
+  that held it.
 Wall time that none of these explains passed while the thread was, as far as this kernel
 knows, running: on a virtual machine, the host took the core (steal). The collector's and the
 log writer's slow moments around the frame are listed with it. Everything is a bounded ring:
@@ -41,6 +44,7 @@ class Stall(NamedTuple):
     faults: int  # page faults (minor + major) of the thread
     blocked: int = 0  # voluntary context switches beyond the frame's sleep: lock or I/O waits
     queued_ms: float = 0.0  # time runnable in the run queue, waiting for a core
+    others: tuple = ()  # (thread name, CPU ms) of the other threads that ran most meanwhile
 
 
 class Moment(NamedTuple):
@@ -73,6 +77,66 @@ class ThreadCounters:
         if self._schedstat is not None:
             os.close(self._schedstat)
             self._schedstat = None
+
+
+class ThreadCensus:
+    """The CPU time of every thread of the process so far, by thread name, read from
+    `/proc/self/task/<tid>/schedstat` (nanoseconds on a core). The thread list is read again
+    at most once a second; the files stay open, so a reading is one pread per thread."""
+
+    RELIST_S = 1.0
+
+    def __init__(self) -> None:
+        self._files: dict[int, int] = {}
+        self._names: dict[int, str] = {}
+        self._listed_at = -self.RELIST_S
+
+    def _relist(self) -> None:
+        try:
+            tids = {int(t) for t in os.listdir("/proc/self/task")}
+        except OSError:  # not Linux: nothing to read
+            return
+        python_names = {t.native_id: t.name for t in threading.enumerate()}
+        for tid in list(self._files):
+            if tid not in tids:
+                os.close(self._files.pop(tid))
+                self._names.pop(tid, None)
+        for tid in tids - self._files.keys():
+            try:
+                self._files[tid] = os.open(f"/proc/self/task/{tid}/schedstat", os.O_RDONLY)
+                with open(f"/proc/self/task/{tid}/comm") as comm:
+                    self._names[tid] = python_names.get(tid) or comm.read().strip()
+            except OSError:  # the thread ended between the listing and the open
+                self._files.pop(tid, None)
+        for tid, name in python_names.items():
+            if tid in self._names:
+                self._names[tid] = name
+
+    def read(self, now_s: float) -> dict[int, int]:
+        """{thread id: ns on a core so far}."""
+        if now_s - self._listed_at >= self.RELIST_S:
+            self._listed_at = now_s
+            self._relist()
+        cpu_ns = {}
+        for tid, fd in self._files.items():
+            try:
+                cpu_ns[tid] = int(os.pread(fd, 96, 0).split(maxsplit=1)[0])
+            except (OSError, ValueError, IndexError):  # the thread has ended
+                pass
+        return cpu_ns
+
+    def busiest(self, before: dict[int, int], after: dict[int, int], skip: int, count: int = 3) -> tuple:
+        """The `count` threads other than `skip` with the most CPU between two readings, as
+        (name, ms), busiest first; threads that did not run are left out."""
+        ran = [(self._names.get(tid, str(tid)), (ns - before[tid]) * 1e-6)
+               for tid, ns in after.items() if tid != skip and tid in before and ns > before[tid]]
+        ran.sort(key=lambda item: -item[1])
+        return tuple(ran[:count])
+
+    def close(self) -> None:
+        for fd in self._files.values():
+            os.close(fd)
+        self._files.clear()
 
 
 class StallLog:
@@ -127,6 +191,8 @@ def describe(stall: Stall, moments: list[Moment]) -> str:
             f"{stall.faults} page faults")
     if unexplained > 2.0 and not stall.blocked and not stall.preempted:
         text += f"; {unexplained:.1f} ms unexplained while running (the host's steal?)"
+    if stall.others:
+        text += "; other threads ran " + ", ".join(f"{name} {ms:.1f} ms" for name, ms in stall.others)
     if moments:
         text += "; meanwhile: " + ", ".join(f"{m.what} {m.ms:.1f} ms" for m in moments)
     return text

@@ -1,6 +1,8 @@
 """The real-time engine: pacing, control of a run, live inputs, clean stops, logs on disk."""
 
 import gc
+import os
+import threading
 import math
 import time
 
@@ -126,6 +128,39 @@ def test_a_slow_collection_is_recorded_with_its_thread_and_explains_a_stall():
     assert "unexplained" not in describe(waited, [])
     far = stall._replace(at_s=stall.at_s + 10.0)
     assert log.explain(far) == []
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads Linux's per-thread schedstat")
+def test_the_census_names_the_thread_that_ran_while_this_one_waited():
+    from shev_dash.stalls import ThreadCensus, Stall, describe
+    census = ThreadCensus()
+    started, done, release = threading.Event(), threading.Event(), threading.Event()
+
+    def burn():
+        started.wait()
+        end = time.thread_time() + 0.05
+        while time.thread_time() < end:  # 50 ms of this thread's own CPU time, holding the interpreter lock most of it
+            pass
+        done.set()
+        release.wait()  # an ended thread's counters are gone: it stays until it has been read
+
+    burner = threading.Thread(target=burn, name="burner")
+    burner.start()
+    try:
+        before = census.read(time.monotonic())
+        started.set()
+        done.wait(10.0)
+        after = census.read(time.monotonic())
+        ran = dict(census.busiest(before, after, skip=threading.get_native_id()))
+    finally:
+        release.set()
+        burner.join()
+        census.close()
+    assert ran.get("burner", 0.0) >= 45.0, ran  # schedstat counts ns on a core: 50 ms is 50 ms, not 50 s or 0.05
+    assert threading.current_thread().name not in ran  # the waiting thread itself is skipped
+    stall = Stall(at_s=0.0, work_ms=30.0, cpu_ms=1.0, worst_step_ms=30.0, wake_late_ms=0.0, steps=10, preempted=0,
+                  faults=0, blocked=12, others=(("burner", ran["burner"]),))
+    assert "other threads ran burner" in describe(stall, [])
 
 
 def test_manual_driving_from_another_thread(store):
