@@ -1,4 +1,4 @@
-"""Command line: `shev-dash run | cycles | params | bench`."""
+"""Command line: `shev-dash serve | run | compare | sweep | calibrate | report | cycles | params | bench`."""
 
 from __future__ import annotations
 
@@ -136,6 +136,44 @@ def build_parser() -> argparse.ArgumentParser:
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
     compare.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
+
+    def study_options(p, strategy_help: str) -> None:
+        p.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
+        p.add_argument("--repeat", type=_positive_int, default=1, help="drive the cycle N times back to back")
+        p.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
+        p.add_argument("--dt", type=_plant_step, default=0.001, help="plant step in s (default 0.001)")
+        p.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
+        p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="fix one parameter for every point (repeatable)")
+        p.add_argument("--strategy", required=strategy_help.startswith("the"), help=strategy_help)
+        p.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                       help="an existing Dask cluster's scheduler (default: a LocalCluster on this machine's cores)")
+        p.add_argument("--workers", type=_positive_int, help="LocalCluster: worker processes (default: one per core)")
+        p.add_argument("--seed", type=_in_range(int, 0), default=0, help="random design or sampler seed (default 0)")
+        p.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
+        p.add_argument("--json", action="store_true", help="JSON lines: one per point or trial, then the result")
+
+    sweep = sub.add_parser("sweep", help="a grid or random design over parameters and strategies, on Dask; one Parquet row per point")
+    study_options(sweep, "strategies, comma-separated (default: the vehicle file's)")
+    sweep.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=A,B,C|START:STOP:COUNT",
+                       help="a varied parameter: a list of values or an evenly spaced range (repeatable)")
+    sweep.add_argument("--design", choices=("grid", "random"), default="grid",
+                       help="grid: every combination; random: --points draws (lists by choice, ranges uniformly)")
+    sweep.add_argument("--points", type=_positive_int, default=20, help="random design: points to draw (default 20)")
+    sweep.add_argument("--out", required=True, help="the study's Parquet file (points already in it are skipped)")
+
+    calibrate = sub.add_parser("calibrate", help="optuna over a strategy's tunable parameters, trials on Dask; writes the best vehicle file")
+    study_options(calibrate, "the strategy to calibrate")
+    calibrate.add_argument("--objective", default="fuel_corrected_l_per_100km", help="the figure to minimise (default fuel_corrected_l_per_100km)")
+    calibrate.add_argument("--constraint", dest="constraints", action="append", default=[], metavar="EXPR",
+                           help='e.g. "soc_min>=0.6" or "abs(soc_final-soc_initial)<=0.02" (repeatable)')
+    calibrate.add_argument("--trials", type=_positive_int, default=100, help="finished trials the study should have (default 100)")
+    calibrate.add_argument("--space", action="append", default=[], metavar="SECTION.KEY=LOW:HIGH",
+                           help="search this range (replaces or adds to the strategy's own; repeatable)")
+    calibrate.add_argument("--storage", help="optuna storage URL (default: SQLite in the data directory)")
+    calibrate.add_argument("--data-dir", help="where the study database lives (default ~/.local/share/shev-dash)")
+    calibrate.add_argument("--study", help="study name (default: derived from the question, so a rerun continues it)")
+    calibrate.add_argument("--out", required=True, help="the best parameter set, as a whole vehicle file (.toml)")
 
     report = sub.add_parser("report", help="a report (HTML or PDF) of a run or a log file, or a comparison of several")
     report.add_argument("sources", nargs="+", metavar="RUN|LOG",
@@ -293,6 +331,112 @@ def cmd_params(a) -> int:
     return 0
 
 
+def _study_inputs(a):
+    from sim_core.cycles import load_cycle
+    from .batch import prepare_params
+    return prepare_params(a.vehicle, a.overrides), load_cycle(a.cycle)
+
+
+@contextlib.contextmanager
+def _cluster(a):
+    import logging
+    from .sweep import dask_client
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    with dask_client(a.scheduler, a.workers) as client:
+        print(f"dask: {len(client.nthreads())} workers; dashboard {client.dashboard_link}", file=sys.stderr)
+        yield client
+
+
+def _count_bar(total: int, label: str, a):
+    if a.json or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=label, file=sys.stderr, dynamic_ncols=True)
+
+
+def cmd_sweep(a) -> int:
+    from .design import design_points, parse_variation
+    from .sweep import run_sweep
+    params, cycle = _study_inputs(a)
+    variations = [parse_variation(text) for text in a.vary]
+    strategies = [_strategy(name.strip()) for name in a.strategy.split(",")] if a.strategy else [params.controller.strategy]
+    total = len(design_points(variations, strategies, a.design, a.points, a.seed))
+    bar = _count_bar(total, f"sweep {a.cycle}", a)
+
+    def on_row(row: dict, done: int, of: int) -> None:
+        if a.json:
+            print(json.dumps({"done": done, "total": of, "row": row}, default=str), flush=True)
+        elif bar is not None:
+            bar.n = done
+            bar.set_postfix_str("failed: " + row["error"][:60] if row["error"] else "", refresh=True)
+
+    with _cluster(a) as client:
+        try:
+            result = run_sweep(client, params, cycle, variations, strategies, a.out, repeat=a.repeat, soc0=a.soc0,
+                               dt_s=a.dt, kernel=a.kernel, design=a.design, count=a.points, seed=a.seed, on_row=on_row)
+        finally:
+            if bar is not None:
+                bar.close()
+    if a.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['points']} points: {result['ran']} run, {result['skipped']} already in {a.out}, "
+              f"{result['failed']} failed; written to {a.out}")
+    return 0
+
+
+def cmd_calibrate(a) -> int:
+    from .calibrate import calibrate, default_storage, search_space, vehicle_file_text
+    from .design import parse_constraint
+    from .serve import default_data_dir
+    from .sweep import figure_keys
+    from sim_core.cache import write_atomically
+    if not a.out.lower().endswith(".toml"):
+        raise InputError("out", f"the best parameter set is written as a .toml vehicle file, got {a.out!r}")
+    params, cycle = _study_inputs(a)
+    strategy = _strategy(a.strategy)
+    keys = figure_keys()
+    if a.objective not in keys:
+        raise InputError("objective", f"unknown figure {a.objective!r} (known: {', '.join(sorted(keys))})")
+    constraints = [parse_constraint(text, keys) for text in a.constraints]
+    dims = search_space(strategy, a.space)
+    storage = a.storage or default_storage(a.data_dir or default_data_dir())
+    bar = _count_bar(a.trials, f"calibrate {strategy}", a)
+
+    def on_trial(trial: dict) -> None:
+        if a.json:
+            print(json.dumps(trial), flush=True)
+        elif bar is not None:
+            bar.n = trial["trials"]
+            bar.refresh()
+
+    with _cluster(a) as client:
+        try:
+            result = calibrate(client, params, cycle, strategy, a.objective, constraints, a.trials, storage, dims,
+                               repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, kernel=a.kernel, seed=a.seed, name=a.study,
+                               on_trial=on_trial)
+        finally:
+            if bar is not None:
+                bar.close()
+    best = result.pop("best_params_full")
+    if best is not None:
+        write_atomically(Path(a.out), vehicle_file_text(best).encode())
+    result["out"] = a.out if best is not None else None
+    if a.json:
+        print(json.dumps(result))
+    else:
+        print(f"study {result['study']}: {result['trials']} trials, {result['feasible']} feasible")
+        print(f"baseline {a.objective} = {result['baseline_value']:.4f}" + ("" if result["baseline_feasible"] else " (breaks a constraint)"))
+        if best is None:
+            print("no trial met every constraint: nothing written")
+        else:
+            print(f"best     {a.objective} = {result['best_value']:.4f} (trial {result['best_trial']})")
+            for key, value in result["best_params"].items():
+                print(f"  {key} = {value:.6g}")
+            print(f"written to {a.out}: `shev-dash run --vehicle {a.out} --cycle {a.cycle} --repeat {a.repeat}` reproduces it")
+    return 0 if best is not None else 1
+
+
 def cmd_bench(a) -> int:
     from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak
     if a.what == "model":
@@ -315,7 +459,8 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
     a = parser.parse_args(argv)
-    handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+    handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep,
+                "calibrate": cmd_calibrate, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

@@ -16,10 +16,13 @@ from .errors import ParameterError
 
 def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: float | None = None,
          lt: float | None = None, le: float | None = None, live: bool = False,
-         choices: "tuple[str, ...] | Callable[[], tuple[str, ...]] | None" = None):
-    """A dataclass field with unit, description, bounds and whether it may change mid-run."""
+         choices: "tuple[str, ...] | Callable[[], tuple[str, ...]] | None" = None,
+         search: tuple[float, float] | None = None):
+    """A dataclass field with unit, description, bounds and whether it may change mid-run.
+    `search` is the range a calibration explores (inside the bounds: where a sensible value
+    lies, narrower than what the model accepts)."""
     meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "live": live,
-            "choices": choices}
+            "choices": choices, "search": search}
     if isinstance(default, (list, tuple)):
         return dataclasses.field(default_factory=lambda: tuple(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -114,7 +117,8 @@ def describe(record_cls: type) -> list[dict[str, Any]]:
         rows.append({"name": f.name, "unit": f.metadata.get("unit"), "doc": f.metadata.get("doc"),
                      "default": default, "live": f.metadata.get("live", False),
                      **{k: f.metadata.get(k) for k in ("gt", "ge", "lt", "le") if f.metadata.get(k) is not None},
-                     **({"choices": list(choices_of(f.metadata))} if f.metadata.get("choices") else {})})
+                     **({"choices": list(choices_of(f.metadata))} if f.metadata.get("choices") else {}),
+                     **({"search": list(f.metadata["search"])} if f.metadata.get("search") else {})})
     return rows
 
 

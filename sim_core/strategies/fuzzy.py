@@ -37,8 +37,14 @@ SHAPES = {"trimf": 3, "trapmf": 4}
 
 @dataclass(frozen=True)
 class FuzzyParams:
-    soc_target: float = spec(0.7, "-", "SOC the rule base holds (centre of the middle SOC term)", gt=0.1, lt=0.9, live=True)
-    membership_scale: float = spec(1.0, "-", "widens (> 1) or narrows (< 1) the SOC terms around the target", gt=0.2, le=5, live=True)
+    soc_target: float = spec(0.7, "-", "SOC the rule base holds (centre of the middle SOC term)", gt=0.1, lt=0.9, live=True,
+                             search=(0.62, 0.78))
+    membership_scale: float = spec(1.0, "-", "widens (> 1) or narrows (< 1) the SOC terms around the target", gt=0.2, le=5, live=True,
+                                   search=(0.5, 3.0))
+    demand_scale: float = spec(1.0, "-", "stretches the demand-power terms and their universe (> 1: each term spans more kW)",
+                               ge=0.25, le=4, live=True, search=(0.5, 2.0))
+    output_scale: float = spec(1.0, "-", "stretches the APU-power terms and their universe (> 1: each term asks for more kW)",
+                               ge=0.25, le=4, live=True, search=(0.6, 1.6))
     rule_file: str = spec("", "path", "rule base (TOML); empty = the built-in one")
 
 
@@ -54,8 +60,10 @@ def load_rule_text(params: FuzzyParams, base_dir: str = ".") -> tuple[str, str]:
         raise ParameterError("fuzzy.rule_file", f"cannot read {path}: {exc}") from None
 
 
-def parse_rules(text: str, source: str, soc_target: float, membership_scale: float) -> dict:
-    """Validate a rule base and resolve SOC terms to absolute SOC. Errors name the entry."""
+def parse_rules(text: str, source: str, soc_target: float, membership_scale: float,
+                demand_scale: float = 1.0, output_scale: float = 1.0) -> dict:
+    """Validate a rule base and resolve SOC terms to absolute SOC; stretch the demand and
+    output variables (universe and terms) by their scales. Errors name the entry."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -69,8 +77,8 @@ def parse_rules(text: str, source: str, soc_target: float, membership_scale: flo
             var = block.get(name)
             if not isinstance(var, dict):
                 raise ParameterError(f"{source}: [{group}.{name}]", f"missing input or output {name!r}")
-            variables[name] = _variable(f"{source}: {group}.{name}", var, soc_target if name == "soc" else None,
-                                        membership_scale)
+            stretch = {"soc": membership_scale, "demand_power_kw": demand_scale, OUTPUT: output_scale}[name]
+            variables[name] = _variable(f"{source}: {group}.{name}", var, soc_target if name == "soc" else None, stretch)
         extra = sorted(set(block) - set(names))
         if extra:
             raise ParameterError(f"{source}: {group}.{extra[0]}", f"unknown variable (expected {', '.join(names)})")
@@ -100,12 +108,17 @@ def parse_rules(text: str, source: str, soc_target: float, membership_scale: flo
 
 
 def _variable(where: str, var: dict, soc_target: float | None, scale: float) -> dict:
+    """One variable's universe and terms. A SOC variable relative to the target is widened
+    by `scale` around it (and clipped to its universe); any other variable is stretched by
+    `scale`, universe and terms alike (a change of its unit, as it were)."""
     universe = var.get("universe")
     if (not isinstance(universe, list) or len(universe) != 3 or not all(isinstance(v, (int, float)) for v in universe)
             or not universe[0] < universe[1] or int(universe[2]) < 3):
         raise ParameterError(f"{where}.universe", f"must be [from, to, points] with from < to and >= 3 points, got {universe!r}")
     lo, hi, points = float(universe[0]), float(universe[1]), int(universe[2])
     relative = bool(var.get("relative_to_target", False))
+    stretch = 1.0 if relative or soc_target is not None else scale
+    lo, hi = lo * stretch, hi * stretch
     if relative and soc_target is None:
         raise ParameterError(f"{where}.relative_to_target", "only the soc input can be relative to the target")
     terms = var.get("terms")
@@ -120,7 +133,7 @@ def _variable(where: str, var: dict, soc_target: float | None, scale: float) -> 
         for v in definition[1]:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ParameterError(f"{where}.terms.{name}", f"point {v!r} is not a finite number")
-            pts.append(min(max(soc_target + scale * v, lo), hi) if relative else float(v))
+            pts.append(min(max(soc_target + scale * v, lo), hi) if relative else float(v) * stretch)
         if any(b < a for a, b in zip(pts, pts[1:])):
             raise ParameterError(f"{where}.terms.{name}", f"points must not decrease, got {pts}")
         if not relative and (pts[0] < lo or pts[-1] > hi):
@@ -232,7 +245,7 @@ class FuzzyStrategy:
     def __init__(self, p: FuzzyParams, base_dir: str = ".", bank: TableBank | None = None, compiled: bool = False):
         self.p = p
         text, source = load_rule_text(p, base_dir)
-        self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale)
+        self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale, p.demand_scale, p.output_scale)
         try:
             self.surface = surface_for(self.rule_base)
         except Exception as exc:

@@ -27,14 +27,14 @@ from .base import POWER_FOLLOWER, StrategyInputs
 
 @dataclass(frozen=True)
 class PowerFollowerParams:
-    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True)
-    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True)
-    charge_power_w: float = spec(5000.0, "W", "SOC-correction power cs_charge_pwr", ge=0, le=1e6, live=True)
-    min_fraction: float = spec(0.15, "-", "minimum APU power share of the engine's peak", ge=0, le=1, live=True)
-    max_fraction: float = spec(0.55, "-", "maximum APU power share of the engine's peak", gt=0, le=1, live=True)
-    rate_up_w_per_s: float = spec(2000.0, "W/s", "APU power rise limit", gt=0, le=1e6, live=True)
-    rate_down_w_per_s: float = spec(3000.0, "W/s", "APU power fall limit", gt=0, le=1e6, live=True)
-    min_off_s: float = spec(90.0, "s", "minimum time the engine stays off", ge=0, le=3600, live=True)
+    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True, search=(0.35, 0.7))
+    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True, search=(0.7, 0.85))
+    charge_power_w: float = spec(5000.0, "W", "SOC-correction power cs_charge_pwr", ge=0, le=1e6, live=True, search=(0.0, 15000.0))
+    min_fraction: float = spec(0.15, "-", "minimum APU power share of the engine's peak", ge=0, le=1, live=True, search=(0.05, 0.3))
+    max_fraction: float = spec(0.55, "-", "maximum APU power share of the engine's peak", gt=0, le=1, live=True, search=(0.3, 0.9))
+    rate_up_w_per_s: float = spec(2000.0, "W/s", "APU power rise limit", gt=0, le=1e6, live=True, search=(500.0, 10000.0))
+    rate_down_w_per_s: float = spec(3000.0, "W/s", "APU power fall limit", gt=0, le=1e6, live=True, search=(500.0, 10000.0))
+    min_off_s: float = spec(90.0, "s", "minimum time the engine stays off", ge=0, le=3600, live=True, search=(0.0, 300.0))
     start_on: bool = spec(True, "-", "engine on at the start of a run")
     light_load_off: bool = spec(True, "-", "also stop the engine at light load above mid-band (see module doc)", live=True)
 

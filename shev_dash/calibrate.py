@@ -1,0 +1,197 @@
+"""Strategy calibration: optuna searches a strategy's tunable parameters for the lowest
+figure (corrected fuel, say) under constraints on the others (SOC window, charge balance).
+
+The search space is each strategy's own: the fields its parameters declare a `search`
+range for (fuzzy membership position and widths, ECMS s0, SOC gain and engine-on cost,
+thermostat band and power, power-follower settings), or the ranges given. optuna's TPE
+sampler proposes parameter sets (ask), the Dask cluster of the sweeps runs them (the same
+`run_point`), and each result is told back with its constraint violations
+(`Trial.set_constraint`), which the sampler takes into account. The study lives in optuna's
+storage (SQLite in the data directory by default, or any RDB URL), so a calibration run
+again continues its study. The default parameters are run first as the baseline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Callable
+
+from sim_core.cache import digest
+from sim_core.errors import InputError, ParameterError
+from sim_core.params import Params, SECTIONS, field_of
+
+from .design import Constraint
+from .sweep import make_tasks, run_point, run_setting
+
+STUDY_FILE = "studies.db"
+
+
+@dataclasses.dataclass(frozen=True)
+class Dimension:
+    key: str  # section.key
+    low: float
+    high: float
+    integer: bool = False
+
+
+def search_space(strategy: str, ranges: list[str] = ()) -> list[Dimension]:
+    """The strategy's declared search ranges, with `section.key=low:high` replacing or adding."""
+    from sim_core.strategies import get
+    section = get(strategy).section
+    dims: dict[str, Dimension] = {}
+    if section:
+        for f in dataclasses.fields(SECTIONS[section]):
+            if f.metadata.get("search"):
+                low, high = f.metadata["search"]
+                dims[f"{section}.{f.name}"] = Dimension(f"{section}.{f.name}", float(low), float(high), f.type in ("int", int))
+    for text in ranges:
+        dotted, _, raw = text.partition("=")
+        f = field_of(dotted.strip())
+        try:
+            low, high = (float(x) for x in raw.split(":"))
+        except ValueError:
+            raise ParameterError(dotted, f"a search range is section.key=low:high, got {text!r}") from None
+        if not low < high:
+            raise ParameterError(dotted, f"a search range needs low < high, got {low:g}:{high:g}")
+        dims[dotted.strip()] = Dimension(dotted.strip(), low, high, f.type in ("int", int))
+    if not dims:
+        raise ParameterError("strategy", f"{strategy!r} declares nothing to calibrate; give ranges with --space section.key=low:high")
+    return list(dims.values())
+
+
+def default_storage(data_dir: str | Path) -> str:
+    folder = Path(data_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{folder / STUDY_FILE}"
+
+
+def study_name(strategy: str, cycle, objective: str, constraints: list[Constraint], dims: list[Dimension],
+               setting: dict) -> str:
+    """The same question (strategy, objective, constraints, space, and the vehicle, cycle and
+    run settings) gets the same study, so a calibration run again continues it."""
+    key = digest(json.dumps({"strategy": strategy, "objective": objective, "constraints": [c.text for c in constraints],
+                             "space": [dataclasses.astuple(d) for d in dims], **setting}, sort_keys=True))
+    return f"{strategy}-{cycle.name}-{objective}-{key[:10]}"
+
+
+def _feasible(trial) -> bool:
+    return all(v <= 0.0 for v in trial.constraints.values())
+
+
+def calibrate(client, params: Params, cycle, strategy: str, objective: str, constraints: list[Constraint],
+              trials: int, storage: str, dims: list[Dimension], repeat: int = 1, soc0: float = 0.7,
+              dt_s: float = 0.001, kernel: str = "compiled", seed: int = 0, name: str | None = None,
+              on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
+    """Run the study up to `trials` finished trials; returns the baseline, the best feasible
+    trial and the whole best parameter set (`best_params_full`, a Params)."""
+    import optuna
+    from distributed import wait as wait_for
+
+    constraints = list({c.text: c for c in constraints}.values())  # one constraint given twice counts once
+    base = params.with_overrides({"controller.strategy": strategy})
+    name = name or study_name(strategy, cycle, objective, constraints, dims,
+                              run_setting(base, cycle, repeat, soc0, dt_s, kernel))
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(10, max(1, trials // 4)))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name=name, storage=storage, sampler=sampler, direction="minimize",
+                                load_if_exists=True)
+    distributions = {d.key: (optuna.distributions.IntDistribution(int(d.low), int(d.high)) if d.integer
+                             else optuna.distributions.FloatDistribution(d.low, d.high)) for d in dims}
+
+    baseline = study.user_attrs.get("baseline")
+    if baseline is None:
+        task = make_tasks(base, cycle, [{}], repeat, soc0, dt_s, kernel)[0]
+        value, violations, error, _ = _judge(client.submit(run_point, task, pure=False).result(), objective, constraints)
+        if error:
+            raise InputError("strategy", f"the baseline run failed: {error}")
+        baseline = {"value": value, "constraints": violations}
+        study.set_user_attr("baseline", baseline)
+        defaults = {d.key: getattr(getattr(base, d.key.split(".")[0]), d.key.split(".")[1]) for d in dims}
+        if all(d.low <= defaults[d.key] <= d.high for d in dims):
+            study.enqueue_trial(defaults)  # the search starts from where the defaults stand
+
+    def finished():
+        return [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
+
+    in_flight: dict = {}
+    parallel = max(1, sum(client.nthreads().values()))
+    while True:
+        while len(in_flight) < parallel and len(finished()) + len(in_flight) < trials and not (should_stop and should_stop()):
+            trial = study.ask(distributions)
+            try:
+                base.with_overrides(trial.params)  # a pair the parameters refuse (soc_on >= soc_off) is not run
+            except ParameterError as exc:
+                trial.set_user_attr("error", str(exc))
+                study.tell(trial, state=optuna.trial.TrialState.FAIL)
+                continue
+            task = make_tasks(base, cycle, [dict(trial.params)], repeat, soc0, dt_s, kernel)[0]
+            in_flight[client.submit(run_point, task, pure=False)] = trial
+        if not in_flight:
+            break
+        done, _ = wait_for(list(in_flight), return_when="FIRST_COMPLETED")
+        for future in done:
+            trial = in_flight.pop(future)
+            try:
+                row = future.result()
+            except Exception as exc:  # Dask gave up on the task
+                row = {"error": f"{type(exc).__name__}: {exc}"}
+            value, violations, error, figures = _judge(row, objective, constraints)
+            if error or value is None:
+                trial.set_user_attr("error", error or f"no {objective}")
+                study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            else:
+                trial.set_user_attr("figures", figures)
+                for constraint, violation in zip(constraints, violations):
+                    trial.set_constraint(constraint.text, violation)
+                study.tell(trial, value)
+            if on_trial is not None:
+                on_trial({"number": trial.number, "value": value, "feasible": all(v <= 0 for v in violations),
+                          "params": trial.params, "error": error, "trials": len(finished())})
+    return _result(study, base, baseline)
+
+
+def _judge(row: dict, objective: str, constraints: list[Constraint]) -> tuple[float | None, list[float], str | None, dict]:
+    """(objective value, violations, error, figures) of a finished point."""
+    if row.get("error"):
+        return None, [math.inf] * len(constraints), row["error"], {}
+    figures = {k: v for k, v in row.items() if k != "point_id" and isinstance(v, (int, float)) and not isinstance(v, bool)}
+    value = figures.get(objective)
+    if value is None or not math.isfinite(value):
+        return None, [math.inf] * len(constraints), f"{objective} is not a number in this run", figures
+    return float(value), [c.violation(figures) for c in constraints], None, figures
+
+
+def _result(study, base: Params, baseline: dict) -> dict:
+    import optuna
+    complete = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
+    feasible = [t for t in complete if _feasible(t)]
+    best = min(feasible, key=lambda t: t.value) if feasible else None
+    baseline_ok = all(v <= 0 for v in baseline["constraints"])
+    return {
+        "study": study.study_name,
+        "trials": len([t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]),
+        "complete": len(complete),
+        "feasible": len(feasible),
+        "baseline_value": baseline["value"],
+        "baseline_feasible": baseline_ok,
+        "best_value": best.value if best else None,
+        "best_trial": best.number if best else None,
+        "best_params": dict(best.params) if best else None,
+        "best_params_full": base.with_overrides(best.params) if best else None,
+    }
+
+
+def vehicle_file_text(params: Params) -> str:
+    """A whole parameter set as a vehicle file that reads the same from any folder: relative
+    file paths (maps, rule files) made absolute against the set's own folder."""
+    from sim_core.params import dump_toml, path_keys
+    changes = {}
+    for dotted in path_keys():
+        section, key = dotted.split(".")
+        value = getattr(getattr(params, section), key)
+        if value and not Path(value).is_absolute():
+            changes[dotted] = str((Path(params.base_dir) / value).resolve())
+    return dump_toml(params.with_overrides(changes) if changes else params)

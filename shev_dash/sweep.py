@@ -1,0 +1,188 @@
+"""Design sweeps on Dask distributed: one cycle run per point, one Parquet row per point.
+
+The points run as Dask tasks, on a `LocalCluster` of this machine's cores (bound to the
+loopback) or on an existing cluster (`dask scheduler` / `dask worker`). Dask does the
+scheduling: a worker that dies has its points run again elsewhere. A point whose run fails
+(a bad parameter pair, a battery that cannot deliver) gets its reason in the `error` column
+and the sweep goes on.
+
+The table is rewritten whole, to a temporary name and renamed, every few seconds and at the
+end: whatever stops the sweep, the file holds every point finished before the last save, and
+a sweep run again skips the points it holds (by a hash of each point's values, vehicle,
+cycle and run settings).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+from sim_core.cache import write_atomically
+from sim_core.errors import InputError, ParameterError
+
+from .design import Variation, design_points, point_id
+
+SAVE_EVERY_S = 5.0
+FIGURES = ("fuel_g", "fuel_l_per_100km", "fuel_corrected_g", "fuel_corrected_l_per_100km", "distance_km",
+           "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh", "speed_error_max_kmh",
+           "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "energy_balance_error_pct", "sim_time_s",
+           "wall_time_s")
+LEDGER = ("fuel", "battery_out", "aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss",
+          "generator_loss", "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
+          "shaft_kinetic_delta", "regen", "apu_electrical", "traction_wheel_work", "battery_delta")
+
+
+def figure_keys() -> set[str]:
+    """The names a row's figures go by (what constraints and objectives may use)."""
+    return set(FIGURES) | {f"energy_kwh.{k}" for k in LEDGER} | {"soc_swing"}
+
+
+def figures_of(summary: dict) -> dict:
+    """A run summary's numbers, flat: the ledger as `energy_kwh.<item>`, and the SOC swing."""
+    out = {key: summary.get(key) for key in FIGURES}
+    out.update((f"energy_kwh.{k}", summary["energy_kwh"].get(k)) for k in LEDGER)
+    out["soc_swing"] = summary["soc_max"] - summary["soc_min"]
+    return out
+
+
+def run_point(task: dict) -> dict:
+    """One point, on a Dask worker: the run's figures, or the reason it failed. `task` holds
+    the whole vehicle (as a dict), the point's values, the cycle and the run settings."""
+    from sim_core.params import params_from_dict
+    from .batch import run_batch
+    row = {"point_id": task["point_id"], **task["values"], "error": None}
+    started = time.perf_counter()
+    try:
+        params = params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
+        summary = run_batch(task["cycle"], params=params, dt_s=task["dt_s"], repeat=task["repeat"], soc0=task["soc0"],
+                            kernel=task["kernel"])
+        row.update(figures_of(summary))
+    except InputError as exc:
+        row["error"] = str(exc)
+    except Exception as exc:  # the model stopped (ModelError) or broke: the point fails, the sweep goes on
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    row["worker_s"] = time.perf_counter() - started
+    return row
+
+
+class StudyTable:
+    """The rows of a study and their Parquet file (rewritten atomically)."""
+
+    def __init__(self, path: str | Path, columns: Iterable[str] = ()):
+        self.path = Path(path)
+        if self.path.suffix.lower() != ".parquet":
+            raise ParameterError("out", f"a study is written as .parquet, got {self.path.name!r}")
+        self.rows: list[dict] = []
+        self.columns = list(columns)
+        if self.path.exists():
+            import pyarrow.parquet as pq
+            try:
+                self.rows = pq.read_table(self.path).to_pylist()
+            except Exception as exc:  # pyarrow's errors: a file that is not a study is not overwritten
+                raise ParameterError("out", f"cannot read the existing study {self.path}: {exc}") from None
+        self._saved_at = time.monotonic()
+
+    def done_ids(self) -> set[str]:
+        """Points finished without error (a failed point is run again on resume)."""
+        return {r["point_id"] for r in self.rows if r.get("error") is None}
+
+    def add(self, row: dict) -> None:
+        self.rows = [r for r in self.rows if r["point_id"] != row["point_id"]] + [row]
+        if time.monotonic() - self._saved_at >= SAVE_EVERY_S:
+            self.save()
+
+    def save(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        names = list(dict.fromkeys([*self.columns, *(k for r in self.rows for k in r)]))
+        columns = {name: [r.get(name) for r in self.rows] for name in names}
+        table = pa.table({name: _column(values) for name, values in columns.items()})
+        buffer = io.BytesIO()
+        pq.write_table(table, buffer)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomically(self.path, buffer.getvalue())
+        self._saved_at = time.monotonic()
+
+
+def _column(values: list):
+    """A column of one type: numbers as float64 (ints stay ints), text as strings, all-null as string."""
+    import pyarrow as pa
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, bool) for v in present):
+        return pa.array(values, pa.bool_())
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        return pa.array(values, pa.int64())
+    if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+        return pa.array([None if v is None else float(v) for v in values], pa.float64())
+    return pa.array([None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in values], pa.string())
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None):
+    """A Dask client: to `scheduler` (tcp://host:8786) if given, else to a `LocalCluster` of
+    one single-threaded worker process per core (or `workers`), on the loopback only."""
+    from distributed import Client, LocalCluster
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    count = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0") as cluster, Client(cluster) as client:
+        yield client
+
+
+def run_setting(params, cycle, repeat: int, soc0: float, dt_s: float, kernel: str) -> dict:
+    """Everything a point's result depends on besides its own values."""
+    return {"vehicle": params.to_dict(), "cycle": [cycle.name, list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)],
+            "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel}
+
+
+def make_tasks(params, cycle, points: list[dict], repeat: int, soc0: float, dt_s: float, kernel: str) -> list[dict]:
+    """One task per point, each naming its point's identity."""
+    setting = run_setting(params, cycle, repeat, soc0, dt_s, kernel)
+    vehicle = params.to_dict()
+    return [{"point_id": point_id(values, setting), "values": values, "vehicle": vehicle, "base_dir": params.base_dir,
+             "cycle": cycle, "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel} for values in points]
+
+
+def run_sweep(client, params, cycle, variations: list[Variation], strategies: list[str], out: str | Path,
+              repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001, kernel: str = "compiled", design: str = "grid",
+              count: int = 0, seed: int = 0, on_row: Callable[[dict, int, int], None] | None = None,
+              should_stop: Callable[[], bool] | None = None) -> dict:
+    """Run the points not yet in `out` on `client`; `on_row(row, done, total)` after each.
+    Returns {points, skipped, ran, failed, out}."""
+    from distributed import as_completed
+    points = design_points(variations, strategies, design, count, seed)
+    tasks = make_tasks(params, cycle, points, repeat, soc0, dt_s, kernel)
+    table = StudyTable(out, columns=["point_id", *(v.key for v in variations), "controller.strategy", *FIGURES, "error"])
+    done = table.done_ids()
+    todo = [t for t in tasks if t["point_id"] not in done]
+    skipped = len(tasks) - len(todo)
+    failed = 0
+    futures = client.map(run_point, todo, key=[f"shev-point-{t['point_id']}" for t in todo], pure=False)
+    task_of = dict(zip(futures, todo))
+    finished = skipped
+    try:
+        for future in as_completed(futures):
+            try:
+                row = future.result()
+            except Exception as exc:  # Dask gave up on the task (a worker died on it too often)
+                task = task_of[future]
+                row = {"point_id": task["point_id"], **task["values"], "error": f"{type(exc).__name__}: {exc}"}
+            failed += row["error"] is not None
+            finished += 1
+            table.add(row)
+            if on_row is not None:
+                on_row(row, finished, len(tasks))
+            if should_stop is not None and should_stop():
+                client.cancel(futures)
+                break
+    finally:
+        table.save()
+    return {"points": len(tasks), "skipped": skipped, "ran": finished - skipped, "failed": failed, "out": str(out)}

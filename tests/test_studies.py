@@ -1,0 +1,171 @@
+"""Sweeps and calibrations: the design, the constraint grammar, and studies run on a real
+two-worker Dask LocalCluster (with physics checks that fail if the model or the bookkeeping
+of the points is wrong)."""
+
+import json
+import math
+import os
+import signal
+
+import pytest
+
+from sim_core.cycles import load_cycle
+from sim_core.errors import InputError, ParameterError
+from sim_core.params import load_params
+from shev_dash.design import design_points, parse_constraint, parse_variation
+from shev_dash.sweep import StudyTable, figure_keys, run_sweep
+
+distributed = pytest.importorskip("distributed")
+
+
+def test_a_variation_is_a_list_or_an_evenly_spaced_range_and_names_what_is_wrong():
+    assert parse_variation("vehicle.mass_kg=1200:1600:3").grid_values() == (1200.0, 1400.0, 1600.0)
+    assert parse_variation("engine.power_max_w=30000, 45000").grid_values() == (30000.0, 45000.0)
+    assert parse_variation("battery.module_count=20:30:3").grid_values() == (20, 25, 30)  # a whole-number field stays whole
+    assert parse_variation("controller.strategy=fuzzy").values == ("fuzzy",)
+    with pytest.raises(ParameterError) as bad:
+        parse_variation("vehicle.mass_kg=1200,-5")
+    assert bad.value.field == "vehicle.mass_kg"
+    with pytest.raises(ParameterError) as bad:
+        parse_variation("vehicle.weight=1,2")
+    assert bad.value.field == "vehicle.weight"
+    with pytest.raises(ParameterError) as bad:
+        parse_variation("vehicle.mass_kg=1200:1600:0")
+    assert "count" in str(bad.value)
+
+
+def test_designs_cross_the_points_with_the_strategies():
+    mass = parse_variation("vehicle.mass_kg=1200,1400,1600")
+    power = parse_variation("engine.power_max_w=30000:60000:7")
+    grid = design_points([mass, power], ["fuzzy", "ecms"])
+    assert len(grid) == 3 * 7 * 2
+    assert {p["controller.strategy"] for p in grid} == {"fuzzy", "ecms"}
+    assert len({json.dumps(p, sort_keys=True) for p in grid}) == len(grid)
+    drawn = design_points([mass, power], ["fuzzy"], design="random", count=50, seed=3)
+    assert len(drawn) == 50 and drawn == design_points([mass, power], ["fuzzy"], design="random", count=50, seed=3)
+    assert {p["vehicle.mass_kg"] for p in drawn} <= {1200.0, 1400.0, 1600.0}  # a list is drawn from
+    powers = [p["engine.power_max_w"] for p in drawn]
+    assert all(30000 <= w <= 60000 for w in powers) and len(set(powers)) == 50  # a range uniformly
+    with pytest.raises(ParameterError) as twice:
+        design_points([mass, mass], ["fuzzy"])
+    assert twice.value.field == "vehicle.mass_kg"
+
+
+def test_constraints_are_parsed_by_the_grammar_and_never_run_as_python():
+    keys = figure_keys()
+    balance = parse_constraint("abs(soc_final-soc_initial)<=0.02", keys)
+    assert balance.violation({"soc_final": 0.71, "soc_initial": 0.7}) == pytest.approx(-0.01)
+    assert balance.violation({"soc_final": 0.65, "soc_initial": 0.7}) == pytest.approx(0.03)
+    floor = parse_constraint("soc_min >= 0.6", keys)
+    assert floor.violation({"soc_min": 0.55}) == pytest.approx(0.05) and floor.violation({"soc_min": 0.65}) < 0
+    assert floor.violation({}) == math.inf  # a missing figure never passes
+    ratio = parse_constraint("-fuel_g / distance_km * 2 + 1 < -(3 - 1)", keys)
+    assert ratio.violation({"fuel_g": 10.0, "distance_km": 2.0}) == pytest.approx(-9.0 + 2.0)
+    assert parse_constraint("soc_max < 0.5", keys).violation({"soc_max": 0.5}) > 0  # strict: equality fails
+    for text in ("__import__('os').system('true') >= 0", "soc_min >= 0.6; soc_max", "soc_min", "soc_min >= ",
+                 "open(1) <= 2", "fuel_g ** 2 <= 1", "soc_minimum >= 0.1"):
+        with pytest.raises(InputError) as bad:
+            parse_constraint(text, keys)
+        assert bad.value.field == "constraint"
+
+
+@pytest.fixture(scope="module")
+def client():
+    from shev_dash.sweep import dask_client
+    with dask_client(workers=2) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def arterial():
+    return load_cycle("arterial")
+
+
+def _rows(path):
+    return {(r["vehicle.mass_kg"] if "vehicle.mass_kg" in r else None, r["controller.strategy"]): r
+            for r in StudyTable(path).rows}
+
+
+def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, arterial, tmp_path):
+    out = tmp_path / "study.parquet"
+    mass = parse_variation("vehicle.mass_kg=1200:1600:3")
+    params = load_params()
+    result = run_sweep(client, params, arterial, [mass], ["fuzzy", "thermostat"], out, dt_s=0.01)
+    assert result == {"points": 6, "skipped": 0, "ran": 6, "failed": 0, "out": str(out)}
+    rows = _rows(out)
+    assert len(rows) == 6 and all(r["error"] is None for r in rows.values())
+    for strategy in ("fuzzy", "thermostat"):
+        fuel = [rows[(m, strategy)]["fuel_corrected_l_per_100km"] for m in (1200.0, 1400.0, 1600.0)]
+        assert fuel[0] < fuel[1] < fuel[2], (strategy, fuel)  # a heavier car burns more, corrected for SOC
+        for m in (1200.0, 1400.0, 1600.0):
+            assert rows[(m, strategy)]["energy_balance_error_pct"] < 1e-6
+    # the point's own figure is what a single run of the same car gives
+    from shev_dash.batch import run_batch
+    single = run_batch(arterial, params=params.with_overrides({"vehicle.mass_kg": 1400.0, "controller.strategy": "fuzzy"}),
+                       dt_s=0.01)
+    assert rows[(1400.0, "fuzzy")]["fuel_g"] == single["fuel_g"]
+    # run again with one more mass: only the new points run
+    more = parse_variation("vehicle.mass_kg=1200:1800:4")
+    again = run_sweep(client, params, arterial, [more], ["fuzzy", "thermostat"], out, dt_s=0.01)
+    assert again["skipped"] == 3 * 2 and again["ran"] == 2  # 1200, 1400 and 1600 are held; 1800 is new
+    assert len(StudyTable(out).rows) == 8
+
+
+def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails_alone(client, arterial, tmp_path):
+    out = tmp_path / "battery.parquet"
+    params = load_params().with_overrides({"thermostat.soc_off": 0.75})
+    capacity = parse_variation("battery.capacity_ah=15,25,40")
+    on = parse_variation("thermostat.soc_on=0.5,0.8")  # 0.8 is above soc_off: that point cannot be built
+    result = run_sweep(client, params, arterial, [capacity, on], ["thermostat"], out, repeat=2, dt_s=0.01)
+    assert result["failed"] == 3 and result["ran"] == 6
+    rows = StudyTable(out).rows
+    bad = [r for r in rows if r["thermostat.soc_on"] == 0.8]
+    assert all("thermostat.soc_on" in r["error"] and r["fuel_g"] is None for r in bad)
+    swing = {r["battery.capacity_ah"]: r["soc_swing"] for r in rows if r["error"] is None}
+    assert swing[15.0] > swing[25.0] > swing[40.0] > 0, swing
+    # resume: the failed points run again (and fail again), the good ones are skipped
+    again = run_sweep(client, params, arterial, [capacity, on], ["thermostat"], out, repeat=2, dt_s=0.01)
+    assert again["skipped"] == 3 and again["failed"] == 3
+
+
+def test_a_killed_worker_costs_only_its_points(client, arterial, tmp_path):
+    out = tmp_path / "killed.parquet"
+    mass = parse_variation("vehicle.mass_kg=1100:1700:8")
+    pids = list(client.run(os.getpid).values())
+    killed = []
+
+    def kill_one(row, done, total):
+        if not killed:
+            os.kill(pids[0], signal.SIGKILL)  # mid-sweep: the other points are running or waiting
+            killed.append(pids[0])
+
+    result = run_sweep(client, load_params(), arterial, [mass], ["ecms"], out, repeat=2, dt_s=0.01, on_row=kill_one)
+    assert killed and result["ran"] == 8 and result["failed"] == 0
+    rows = StudyTable(out).rows
+    assert sorted(r["vehicle.mass_kg"] for r in rows) == pytest.approx([1100 + 600 * i / 7 for i in range(8)])
+    client.wait_for_workers(2, timeout=60)  # the nanny restarted it
+
+
+def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_figure(client, arterial, tmp_path):
+    from shev_dash.calibrate import calibrate, default_storage, search_space, vehicle_file_text
+    from shev_dash.batch import run_batch
+    params = load_params()
+    constraints = [parse_constraint("soc_min >= 0.45", figure_keys())]
+    storage = default_storage(tmp_path)
+    dims = search_space("power-follower")
+    assert {d.key for d in dims} == {f"power_follower.{k}" for k in (
+        "soc_lo", "soc_hi", "charge_power_w", "min_fraction", "max_fraction", "rate_up_w_per_s", "rate_down_w_per_s",
+        "min_off_s")}
+    first = calibrate(client, params, arterial, "power-follower", "fuel_corrected_l_per_100km", constraints, 30, storage,
+                      dims, repeat=2, dt_s=0.01, seed=1)
+    assert first["trials"] == 30 and first["baseline_feasible"]
+    assert first["best_value"] < first["baseline_value"], first
+    resumed = calibrate(client, params, arterial, "power-follower", "fuel_corrected_l_per_100km", constraints, 36,
+                        storage, dims, repeat=2, dt_s=0.01, seed=1)
+    assert resumed["study"] == first["study"] and resumed["trials"] == 36 and resumed["best_value"] <= first["best_value"]
+    best_file = tmp_path / "best.toml"
+    best_file.write_text(vehicle_file_text(resumed["best_params_full"]))
+    again = run_batch(arterial, params=load_params(best_file), repeat=2, dt_s=0.01)
+    assert again["strategy"] == "power-follower"
+    assert again["fuel_corrected_l_per_100km"] == pytest.approx(resumed["best_value"], rel=1e-6)
+    assert again["soc_min"] >= 0.45
