@@ -39,10 +39,12 @@ from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationErr
 from sim_core.errors import InputError
 from sim_core.params import SECTIONS, refuse_paths
 from sim_core.paramspec import describe
-from sim_core.simulator import DRIVER_MODES
-from sim_core.strategies import names as strategy_names, registry, strategies
+from sim_core.strategies import registry, strategies
 
 from . import __version__
+from .api_studies import study_routes
+from .api_types import (CYCLE_PATTERN, DT_CHOICES, MAX_BATCH_SIM_S, CycleName, DriverMode, SocValue, StrategyName,
+                        Strict, field_error, finite)
 from .export import MEDIA_TYPES, export_journal, trace_json
 from .jobs import BatchJobs, QueueFull
 from .library import CycleLibrary
@@ -50,36 +52,14 @@ from .report import ReportError, run_report_html
 from .realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
 from .security import AccessPolicy
 from .store import RunStore, check_run_id
+from .studies import StudyJobs
 
 MAX_CYCLE_BYTES = 1_000_000
-MAX_BATCH_SIM_S = 6 * 3600
-DT_CHOICES = (0.0002, 0.00025, 0.0005, 0.001, 0.002, 0.0025, 0.005, 0.01)  # plant steps that divide the 10 ms control step
-CYCLE_PATTERN = r"^[A-Za-z0-9_-]{1,40}$"
 JOB_PATTERN = r"^b[0-9]{5}$"
 RUN_LIST_PATTERN = r"^[0-9-]{19,24}(,[0-9-]{19,24}){0,7}$"
 TRACE_CACHE = 32
 READ_TIMEOUT_S = 300.0
 
-CycleName = Annotated[str, Field(pattern=CYCLE_PATTERN, description="a built-in or uploaded cycle (GET /api/cycles)")]
-
-
-def _strategy_name(value):
-    if not isinstance(value, str) or value not in strategy_names():
-        raise ValueError(f"must be one of {', '.join(strategy_names())} (GET /api/strategies)")
-    return value
-
-
-class _RegisteredStrategies:
-    """The schema lists the strategies registered when it is generated."""
-
-    def __get_pydantic_json_schema__(self, core_schema, handler):
-        return {"type": "string", "enum": list(strategy_names()), "description": "a registered strategy (GET /api/strategies)"}
-
-
-# checked against the strategy registry when a request arrives (a strategy can be added later)
-StrategyName = Annotated[str, PlainValidator(_strategy_name), _RegisteredStrategies()]
-DriverMode = Literal[DRIVER_MODES]  # type: ignore[valid-type]
-SocValue = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False, description="state of charge (battery.check_soc)")]
 UNION_TAG = re.compile(r"^(constrained-\w+|literal\[.*\]|function-\w+.*|float|int|bool|str|list\[.*\]|none)$")
 
 
@@ -103,10 +83,6 @@ def web_dir() -> Path:
     except ModuleNotFoundError:
         return Path(__file__).resolve().parent.parent / "web"
     return Path(next(iter(pages.__path__)))
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class RunRequest(Strict):
@@ -193,9 +169,9 @@ class Service:
     the reader and worker pools, and the caches of encoded answers."""
 
     def __init__(self, runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary,
-                 jobs: BatchJobs, dashboard_url: str | None):
+                 jobs: BatchJobs, studies: StudyJobs, dashboard_url: str | None):
         self.runner, self.store, self.policy, self.library = runner, store, policy, library
-        self.jobs, self.dashboard_url = jobs, dashboard_url
+        self.jobs, self.studies, self.dashboard_url = jobs, studies, dashboard_url
         self.readers = ReaderPool()
         self.traces: OrderedDict[tuple, bytes] = OrderedDict()
         self.traces_lock = threading.Lock()
@@ -212,17 +188,14 @@ class Service:
         snap = self.runner.snapshot()
         cache = self.state_cache
         if snap is not cache["snapshot"]:  # replaced whole every frame: encode once per frame
-            cache["body"] = json.dumps(_finite({**snap, "realtime": self.runner.realtime_figures()})).encode()
+            cache["body"] = json.dumps(finite({**snap, "realtime": self.runner.realtime_figures()})).encode()
             cache["snapshot"] = snap
         return cache["body"]
 
     def shutdown(self) -> None:
         self.jobs.shutdown()
+        self.studies.shutdown()
         self.readers.shutdown()
-
-
-def field_error(status: int, field: str, message: str) -> JSONResponse:
-    return JSONResponse(status_code=status, content={"detail": [{"loc": [field], "msg": message}]})
 
 
 def no_log(run_id: str) -> HTTPException:
@@ -230,11 +203,13 @@ def no_log(run_id: str) -> HTTPException:
 
 
 def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary | None = None,
-               dashboard_url: str | None = None, jobs: BatchJobs | None = None) -> FastAPI:
+               dashboard_url: str | None = None, jobs: BatchJobs | None = None,
+               studies: StudyJobs | None = None) -> FastAPI:
     library = library or CycleLibrary(store.root / "cycles")
     if runner.cycles is None:
         runner.cycles = library  # the names a client starts a run with are this library's
-    svc = Service(runner, store, policy, library, jobs or BatchJobs(store, library.path), dashboard_url)
+    svc = Service(runner, store, policy, library, jobs or BatchJobs(store, library.path),
+                  studies or StudyJobs(store.root / "studies"), dashboard_url)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -243,11 +218,12 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
 
     # FastAPI's /docs loads Swagger UI from a CDN (a blank page offline); ours is vendored
     app = FastAPI(title="shev-dash", version=__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
-                  description="Real-time series-hybrid simulation: run control, live state, run history, batch jobs. "
+                  description="Real-time series-hybrid simulation: run control, live state, run history, batch jobs, "
+                              "sweeps and calibrations. "
                               "Every request that changes something needs the session token printed by `shev-dash serve` "
                               "(header `Authorization: Bearer <token>`).")
     _guard(app, policy)
-    for routes in (_live_routes, _control_routes, _cycle_routes, _history_routes, _batch_routes):
+    for routes in (_live_routes, _control_routes, _cycle_routes, _history_routes, _batch_routes, study_routes):
         app.include_router(routes(svc))
     app.include_router(_page_routes(svc, app))
     app.mount("/web", StaticFiles(directory=web_dir()), name="web")
@@ -426,11 +402,11 @@ def _history_routes(svc: Service) -> APIRouter:
 
     @router.get("/api/runs")
     def runs() -> list[dict]:
-        return [_finite(r) for r in store.list()]
+        return [finite(r) for r in store.list()]
 
     @router.get("/api/runs/{run_id}")
     def run(run_id: str) -> dict:
-        return _finite(svc.run_or_404(run_id))
+        return finite(svc.run_or_404(run_id))
 
     @router.get("/api/runs/{run_id}/log")
     def run_log(run_id: str, format: Literal["csv", "parquet", "mf4"] = "csv"):
@@ -528,11 +504,11 @@ def _batch_routes(svc: Service) -> APIRouter:
 
     @router.get("/api/batch")
     def batch_jobs() -> list[dict]:
-        return [_finite(j) for j in jobs.list()]
+        return [finite(j) for j in jobs.list()]
 
     def job_or_404(action, job_id: str) -> dict:
         try:
-            return _finite(action(job_id))
+            return finite(action(job_id))
         except KeyError:
             raise HTTPException(404, detail=[{"loc": ["job_id"], "msg": f"no batch job {job_id}"}]) from None
 
@@ -574,14 +550,3 @@ def _page_routes(svc: Service, app: FastAPI) -> APIRouter:
         return {"url": dashboard_url}
 
     return router
-
-
-def _finite(value):
-    """JSON has no NaN or infinity: they become null."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value

@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--token", help="session token every control needs (default: $SHEV_DASH_TOKEN, else a new one, printed)")
     serve.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"SCHED_FIFO priority of the simulation thread while paced (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
+    serve.add_argument("--scheduler", metavar="tcp://HOST:8786",
+                       help="run sweeps and calibrations on this Dask cluster (default: local worker processes)")
+    serve.add_argument("--workers", type=_positive_int,
+                       help="local Dask worker processes for studies (default: one fewer than the cores)")
 
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
@@ -209,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_serve(a) -> int:
     from .serve import serve
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
-                 rt_priority=a.rt_priority, token=a.token)
+                 rt_priority=a.rt_priority, token=a.token, scheduler=a.scheduler, workers=a.workers)
 
 
 @contextlib.contextmanager

@@ -53,6 +53,8 @@ PEDAL_DISPLAY_S = 0.1  # the sliders follow what drives at 10 Hz (each change is
 EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
+NO_STUDY = "(no calibration yet)"
+STUDY_LIST_S = 2.0
 
 # (title, y range, [(signal, label, colour)])
 PLOTS = (
@@ -129,8 +131,9 @@ def _show(value, fmt: str) -> str:
 class Dashboard:
     def __init__(self, runner: RealtimeRunner, policy: AccessPolicy, host: str = "127.0.0.1", port: int = 8080,
                  api_url: str | None = None, library: CycleLibrary | None = None, refresh_hz: float = 20.0,
-                 window_s: float = 60.0, preview_s: float = 20.0):
+                 window_s: float = 60.0, preview_s: float = 20.0, studies=None):
         self.runner = runner
+        self.studies = studies  # the server's sweeps and calibrations (StudyJobs), for their best sets
         self.api_url = api_url
         self.policy = policy
         self.library = library
@@ -256,6 +259,13 @@ class Dashboard:
             load.on_upload(self._load_params)
         with gui.add_folder("Logs"):
             self.log_links = gui.add_markdown(self._log_markdown())
+        with gui.add_folder("Studies", expand_by_default=False):
+            # the options grow as calibrations finish (the refresh thread adds them; a chosen one stays)
+            self.study_in = gui.add_dropdown("Calibration", self._calibrations(), initial_value=self._calibrations()[0])
+            load_best = gui.add_button("Load its best parameters")
+            load_best.on_click(self._load_study)
+            gui.add_markdown(f"[Sweeps and calibrations]({self.api_url}/web/studies.html)" if self.api_url else "")
+        self._studies_listed_at = time.monotonic()
 
         panel = gui.add_panel()
         with panel.add_tab("Plots"):
@@ -446,6 +456,35 @@ class Dashboard:
             handle.value = self._param_value(key)
         client.add_notification("Parameters loaded", upload.name, color="green")
 
+    def _calibrations(self) -> tuple[str, ...]:
+        """Finished calibrations with a best parameter set, newest first, as `id · strategy · value`."""
+        if self.studies is None:
+            return (NO_STUDY,)
+        found = tuple(f"{s['id']} · {s['request'].get('strategy')} · {s['result']['best_value']:.4f}"
+                      for s in self.studies.list()
+                      if s["kind"] == "calibration" and s["status"] == "done" and (s["result"] or {}).get("best_value") is not None)
+        return found or (NO_STUDY,)
+
+    async def _load_study(self, event) -> None:
+        client = event.client
+        if not self._allowed(client):
+            return
+        choice = self.study_in.value
+        if self.studies is None or choice == NO_STUDY:
+            client.add_notification("Nothing to load", "no calibration has finished yet", color="yellow")
+            return
+        study_id = choice.split(" ", 1)[0]
+        from sim_core.params import load_params
+        try:
+            new = load_params(self.studies.best_file(study_id))
+        except (KeyError, InputError) as exc:
+            client.add_notification("Rejected", f"study {study_id}: {exc}", color="red")
+            return
+        self._guarded(client, lambda: self.runner.load_params(new))
+        for key, handle in self.tuners.items():
+            handle.value = self._param_value(key)
+        client.add_notification("Best parameters loaded", f"study {study_id} ({new.controller.strategy})", color="green")
+
     def _log_markdown(self) -> str:
         if not self.api_url:
             return "Logs: start shev-dash with its API (`shev-dash serve`) to download them."
@@ -478,6 +517,7 @@ class Dashboard:
         if text != self.displays.content:  # every update costs a message per browser: send changes only
             self.displays.content = text
         self._show_pedals(snap)
+        self._list_studies()
         if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
             return
         self._last_plot_time = snap["sim_time_s"]
@@ -487,6 +527,17 @@ class Dashboard:
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
         self.speed_plot.data = (self._x, vehicle, np.asarray(self.runner.cycle_preview(self._offsets), dtype=float))
+
+    def _list_studies(self) -> None:
+        now = time.monotonic()
+        if self.studies is None or now - self._studies_listed_at < STUDY_LIST_S:
+            return
+        self._studies_listed_at = now
+        options = self._calibrations()
+        if tuple(self.study_in.options) != options:
+            self.study_in.options = options
+            if self.study_in.value not in options:  # the placeholder gives way to the first calibration
+                self.study_in.value = options[0]
 
     def _show_pedals(self, snap: dict) -> None:
         """Pedal sliders show what drives the car: read-only with the PI driver's (or another

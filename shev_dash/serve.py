@@ -30,7 +30,8 @@ def _port_free(host: str, port: int) -> bool:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
-          vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None) -> int:
+          vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None,
+          scheduler: str | None = None, workers: int | None = None) -> int:
     import uvicorn
 
     from .api import create_app
@@ -41,6 +42,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from .scheduling import probe_fifo_scheduling
     from .security import AccessPolicy, resolve_token, write_token_file
     from .store import RunStore
+    from .studies import StudyJobs
 
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
@@ -52,10 +54,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library)
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
-    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library)
+    studies = StudyJobs(store.root / "studies", scheduler=scheduler, workers=workers)
+    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library, studies=studies)
     shown_dashboard = f"http://{shown_host}:{dashboard.port}"
     jobs = BatchJobs(store, library.path)
-    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs)
+    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs, studies=studies)
     if dashboard.port != port:
         print(f"port {port} was busy: the dashboard moved to {dashboard.port}")
     print(f"shev-dash dashboard  {shown_dashboard}/?token={policy.token}", flush=True)
@@ -69,10 +72,13 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     for error in broken:
         print(f"  not loaded: {error}", flush=True)
     print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
+    print(f"studies              {api_url}/web/studies.html  (on Dask: "
+          f"{scheduler or f'{studies.workers} local worker processes, started at the first study'})", flush=True)
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")
     finally:
         jobs.shutdown()
+        studies.shutdown()
         runner.stop("server shut down")
         dashboard.stop()
         with contextlib.suppress(OSError):

@@ -532,3 +532,82 @@ def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
         assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.5)
     assert sum(e["kind"] == "pedals" for e in runner.events) == 1  # 50 repeats, one change
     assert runner.snapshot()["pedal_source"] == "drive page"
+
+
+def wait_for_study(client, study_id, timeout=180.0):
+    assert wait_until(lambda: client.get(f"/api/studies/{study_id}").json()["status"] not in ("queued", "running"),
+                      timeout=timeout)
+    return client.get(f"/api/studies/{study_id}").json()
+
+
+def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_live_car(tmp_path):
+    import io
+    import pyarrow.parquet as pq
+    from shev_dash.studies import StudyJobs
+    store = RunStore(tmp_path / "d")
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    studies = StudyJobs(store.root / "studies", workers=1)
+    app = create_app(runner, store, AccessPolicy(TOKEN), library=library, studies=studies)
+    with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+        sweep = client.post("/api/sweeps", json={"cycle": "arterial", "dt_s": 0.01, "strategies": ["fuzzy", "ecms"],
+                                                 "vary": {"vehicle.mass_kg": {"start": 1200, "stop": 1600, "count": 2}}})
+        assert sweep.status_code == 202 and sweep.json()["total"] == 4, sweep.json()
+        calibration = client.post("/api/calibrations", json={
+            "cycle": "arterial", "dt_s": 0.01, "repeat": 2, "strategy": "power-follower", "trials": 12,
+            "constraints": ["soc_min >= 0.45"], "space": {"power_follower.min_off_s": [0, 120]}})
+        assert calibration.status_code == 202, calibration.json()
+        done = wait_for_study(client, sweep.json()["id"])
+        assert done["status"] == "done" and done["done"] == 4 and done["result"]["failed"] == 0, done
+        assert done["dask_dashboard"].startswith("http://127.0.0.1:")
+        rows = client.get(f"/api/studies/{done['id']}/rows").json()
+        table = [dict(zip(rows["columns"], r)) for r in rows["rows"]]
+        assert sorted((r["vehicle.mass_kg"], r["controller.strategy"]) for r in table) == [
+            (1200.0, "ecms"), (1200.0, "fuzzy"), (1600.0, "ecms"), (1600.0, "fuzzy")]
+        parquet = client.get(f"/api/studies/{done['id']}/table.parquet")
+        assert parquet.status_code == 200 and pq.read_table(io.BytesIO(parquet.content)).num_rows == 4
+        cal = wait_for_study(client, calibration.json()["id"])
+        assert cal["status"] == "done" and cal["result"]["trials"] == 12, cal
+        assert cal["result"]["best_value"] <= cal["result"]["baseline_value"]
+        trials = client.get(f"/api/studies/{cal['id']}/rows").json()
+        assert len(trials["rows"]) == 12 and {"trial", "value", "feasible", "power_follower.min_off_s"} <= set(trials["columns"])
+        best = client.get(f"/api/studies/{cal['id']}/best.toml")
+        assert best.status_code == 200 and 'strategy = "power-follower"' in best.text
+        applied = client.post(f"/api/studies/{cal['id']}/apply")
+        assert applied.status_code == 200 and runner.base_params.controller.strategy == "power-follower"
+        for key, value in cal["result"]["best_params"].items():
+            section, name = key.split(".")
+            assert getattr(getattr(runner.base_params, section), name) == pytest.approx(value)
+        listed = [s["id"] for s in client.get("/api/studies").json()]
+        assert listed == [cal["id"], done["id"]]
+        assert client.post(f"/api/studies/{done['id']}/apply").status_code == 422  # a sweep has no best set
+    # the record outlives the server: a new one lists the studies it finds
+    again = StudyJobs(store.root / "studies", workers=1)
+    try:
+        assert [s["id"] for s in again.list()] == [cal["id"], done["id"]]
+    finally:
+        again.shutdown()
+
+
+def test_bad_study_requests_are_refused_by_name_and_need_the_token(service):
+    client, _, _ = service
+    for path, body, field in (
+            ("/api/sweeps", {"vary": {"vehicle.mass_kg": [1200, -1]}}, "vehicle.mass_kg"),
+            ("/api/sweeps", {"vary": {"vehicle.wings": [2]}}, "vehicle.wings"),
+            ("/api/sweeps", {"vary": {"engine.map_file": ["/etc/passwd"]}}, "engine.map_file"),
+            ("/api/sweeps", {"overrides": {"fuzzy.rule_file": "/etc/shadow"}}, "fuzzy.rule_file"),
+            ("/api/sweeps", {"vary": {"vehicle.mass_kg": {"start": 1000, "stop": 2000, "count": 1000},
+                                      "engine.power_max_w": {"start": 30000, "stop": 60000, "count": 10}}}, "vary"),
+            ("/api/sweeps", {"cycle": "../../etc/passwd"}, "cycle"),
+            ("/api/calibrations", {"strategy": "fuzzy", "constraints": ["__import__('os') > 0"]}, "constraint"),
+            ("/api/calibrations", {"strategy": "fuzzy", "objective": "wall_clock"}, "objective"),
+            ("/api/calibrations", {"strategy": "nonesuch"}, "strategy"),
+            ("/api/calibrations", {"strategy": "ecms", "space": {"ecms.soc_gain": [5, 1]}}, "ecms.soc_gain")):
+        bad = client.post(path, json=body)
+        named = [str(part) for d in bad.json()["detail"] for part in d["loc"]]
+        assert bad.status_code == 422 and field in named, (body, bad.json())
+    anonymous = client.post("/api/sweeps", json={}, headers={"Authorization": ""})
+    assert anonymous.status_code == 401
+    for study_id in ("s99999", "../x", "b00001"):
+        assert client.get(f"/api/studies/{study_id}").status_code in (404, 422)
+    assert client.get("/api/studies").json() == []

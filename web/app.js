@@ -1,5 +1,5 @@
 // Run history and comparison pages of shev-dash (plain JS, served by the API; nothing fetched from outside).
-const COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
+// (the comparison page also loads plots.js: uPlot charts and the colours)
 
 async function getJSON(url) {
   const r = await fetch(url);
@@ -38,40 +38,28 @@ async function showHistory() {
   report.addEventListener("click", () => { location.href = "/api/report?runs=" + ticked().join(","); });
 }
 
-function drawLines(svg, traces, scale) {
-  const W = 900, H = 220, L = 50, B = 24;
-  let xmax = 0, ymin = Infinity, ymax = -Infinity;
-  for (const t of traces) {
-    for (let i = 0; i < t.x.length; i++) {
-      const y = t.y[i] * scale;
-      if (y === null || Number.isNaN(y)) continue;
-      xmax = Math.max(xmax, t.x[i]); ymin = Math.min(ymin, y); ymax = Math.max(ymax, y);
-    }
-  }
-  if (!isFinite(ymin)) return;
-  if (ymax === ymin) { ymax += 1; ymin -= 1; }
-  const px = x => L + (W - L - 10) * x / (xmax || 1);
-  const py = y => H - B - (H - B - 10) * (y - ymin) / (ymax - ymin);
-  let out = `<line x1="${L}" y1="${H - B}" x2="${W - 10}" y2="${H - B}" stroke="#888"/>`;
-  out += `<text x="${L - 4}" y="${py(ymax) + 4}" text-anchor="end" font-size="11">${ymax.toFixed(2)}</text>`;
-  out += `<text x="${L - 4}" y="${py(ymin) + 4}" text-anchor="end" font-size="11">${ymin.toFixed(2)}</text>`;
-  out += `<text x="${W - 10}" y="${H - 6}" text-anchor="end" font-size="11">${xmax.toFixed(0)} s</text>`;
-  traces.forEach((t, k) => {
-    const pts = t.x.map((x, i) => t.y[i] === null ? null : `${px(x).toFixed(1)},${py(t.y[i] * scale).toFixed(1)}`).filter(Boolean);
-    out += `<polyline fill="none" stroke="${COLOURS[k % COLOURS.length]}" stroke-width="1.5" points="${pts.join(" ")}"/>`;
-  });
-  svg.innerHTML = out;
-}
-
 async function showComparison() {
   const ids = (new URLSearchParams(location.search).get("runs") || "").split(",").filter(Boolean);
-  const signals = ["vehicle_speed_kmh", "soc", "battery_power_w", "apu_power_w"];
-  const runs = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}/trace?signals=${signals.join(",")}&points=1500`)));
+  const signals = [["vehicle_speed_kmh", "Vehicle speed", "km/h", 1], ["soc", "SOC", "-", 1],
+                   ["battery_power_w", "Battery power", "kW", 1e-3], ["apu_power_w", "APU power", "kW", 1e-3]];
+  const runs = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}/trace?signals=${signals.map(s => s[0]).join(",")}&points=1500`)));
   const meta = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}`)));
   document.getElementById("legend").innerHTML = meta.map((m, k) =>
     `<span style="color:${COLOURS[k % COLOURS.length]}">■ ${m.id} · ${m.strategy} · ${m.cycle || "manual"} · ${fmt(m.fuel_g, 1)} g</span>`).join("");
-  for (const s of signals) {
-    const traces = runs.map(r => ({x: r.signals.time_s, y: r.signals[s]}));
-    drawLines(document.getElementById(`plot-${s}`), traces, s.endsWith("_w") ? 1e-3 : 1);
+  // runs are sampled on their own time grids: each is a group of (t, value) points joined by a line
+  const box = document.getElementById("plots");
+  for (const [name, title, unit, scale] of signals) {
+    const groups = runs.map((r, k) => ({label: `${meta[k].strategy} ${meta[k].id.slice(-8)}`,
+      points: r.signals.time_s.map((t, i) => [t, r.signals[name][i] === null ? null : r.signals[name][i] * scale])}));
+    linesOverTime(plotBox(box, `plot-${name}`), `${title} (${unit})`, unit, groups);
   }
+}
+
+function linesOverTime(el, title, unit, groups) {
+  const xs = [...new Set(groups.flatMap(g => g.points.map(p => p[0])))].sort((a, b) => a - b);
+  const index = new Map(xs.map((x, i) => [x, i]));
+  const data = [xs, ...groups.map(g => { const y = new Array(xs.length).fill(null); for (const [x, v] of g.points) y[index.get(x)] = v; return y; })];
+  return new uPlot({title, width: plotWidth(el), height: 240, scales: {x: {time: false}}, axes: [{label: "time (s)"}, {label: unit}],
+    series: [{label: "t (s)"}, ...groups.map((g, k) => ({label: g.label, stroke: COLOURS[k % COLOURS.length], width: 1.5, spanGaps: true}))]},
+    data, el);
 }

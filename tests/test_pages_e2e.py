@@ -1,0 +1,135 @@
+"""The API server's pages in headless Chromium, as a user meets them: the studies list, a
+sweep's and a calibration's plots (uPlot: axes, values on hover), loading a calibration's
+best set into the live car, and the comparison of two runs.
+
+Needs Debian's `chromium` and the `playwright` package; skips and says why where either is missing."""
+
+import json
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from helpers import free_port, wait_until
+
+CHROMIUM = "/usr/bin/chromium"
+playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    import uvicorn
+
+    from shev_dash.api import create_app
+    from shev_dash.library import CycleLibrary
+    from shev_dash.realtime import RealtimeRunner
+    from shev_dash.security import AccessPolicy, new_token
+    from shev_dash.store import RunStore
+    from shev_dash.studies import StudyJobs
+
+    store = RunStore(tmp_path_factory.mktemp("data"))
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    port = free_port()
+    policy = AccessPolicy(new_token(), cookie_scope=port)
+    app = create_app(runner, store, policy, library=library, studies=StudyJobs(store.root / "studies", workers=1))
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=srv.run, daemon=True)
+    thread.start()
+    while not srv.started:
+        time.sleep(0.05)
+    yield runner, f"http://127.0.0.1:{port}", policy.token
+    runner.stop("test over")
+    srv.should_exit = True
+    thread.join(30)
+
+
+def call(base, token, method, path, body=None):
+    request = urllib.request.Request(base + path, method=method, data=None if body is None else json.dumps(body).encode(),
+                                     headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=60) as answer:
+        return json.loads(answer.read())
+
+
+def finished(base, token, path):
+    assert wait_until(lambda: call(base, token, "GET", path)["status"] not in ("queued", "running", None), timeout=240)
+    return call(base, token, "GET", path)
+
+
+def plots_are_whole_and_answer_the_pointer(page, count):
+    """Each plot's centre and the middle of its axis area hit-test to that plot, and hovering
+    its centre shows values in its legend."""
+    page.wait_for_function(f"document.querySelectorAll('figure.plot .uplot').length >= {count}", timeout=30000)
+    for plot in page.locator("figure.plot").all():
+        plot.scroll_into_view_if_needed()  # a page of plots scrolls; each must be whole once in view
+        box = plot.locator(".u-over").bounding_box()
+        axis = plot.locator(".uplot").bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        for x, y in ((cx, cy), ((axis["x"] + box["x"]) / 2, cy), (cx, box["y"] + box["height"] + 12)):
+            inside = page.evaluate("([x, y, id]) => document.getElementById(id).contains(document.elementFromPoint(x, y))",
+                                   [x, y, plot.get_attribute("id")])
+            assert inside, (plot.get_attribute("id"), x, y)
+        page.mouse.move(cx, cy)
+        values = plot.locator(".u-legend .u-value").all_inner_texts()
+        assert values and values[0] not in ("", "--"), (plot.get_attribute("id"), values)
+
+
+@pytest.fixture(scope="module")
+def two_studies(server):
+    """A sweep and a calibration, run once for the module through the API."""
+    _, base, token = server
+    sweep = call(base, token, "POST", "/api/sweeps", {"dt_s": 0.01, "strategies": ["fuzzy", "thermostat"],
+                                                      "vary": {"vehicle.mass_kg": [1200, 1400, 1600]}})
+    cal = call(base, token, "POST", "/api/calibrations", {"dt_s": 0.01, "repeat": 2, "strategy": "ecms", "trials": 8,
+                                                          "constraints": ["soc_min >= 0.5"]})
+    assert finished(base, token, f"/api/studies/{sweep['id']}")["status"] == "done"
+    cal = finished(base, token, f"/api/studies/{cal['id']}")
+    assert cal["status"] == "done" and cal["result"]["best_value"] is not None, cal
+    return sweep["id"], cal
+
+
+@pytest.mark.parametrize("viewport", [(1366, 768), (1920, 1080)])
+def test_studies_pages_show_plots_and_load_the_best_set_into_the_car(server, two_studies, viewport):
+    runner, base, token = server
+    sweep_id, cal = two_studies
+    cal_id = cal["id"]
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
+        errors = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(f"{base}/web/studies.html?token={token}")
+        page.get_by_role("link", name=sweep_id).click()
+        page.wait_for_url(f"**/studies.html?id={sweep_id}")
+        plots_are_whole_and_answer_the_pointer(page, 2)  # the figure against mass, and fuel against SOC deviation
+        assert page.locator("#rows tbody tr").count() == 6
+        page.goto(f"{base}/web/studies.html?id={cal_id}")
+        plots_are_whole_and_answer_the_pointer(page, 5)  # history, three parameters, fuel against SOC deviation
+        page.get_by_role("button", name="Load the best set into the live car").click()
+        page.get_by_text("loaded (ecms)").wait_for(timeout=10000)
+        assert runner.base_params.controller.strategy == "ecms"
+        assert runner.base_params.ecms.equivalence_factor == pytest.approx(cal["result"]["best_params"]["ecms.equivalence_factor"])
+        assert not errors, errors
+        browser.close()
+
+
+def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
+    runner, base, token = server
+    jobs = [call(base, token, "POST", "/api/batch", {"strategy": s, "dt_s": 0.01}) for s in ("fuzzy", "thermostat")]
+    runs = [finished(base, token, f"/api/batch/{j['id']}")["run_id"] for j in jobs]
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        errors = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(f"{base}/web/compare.html?runs={','.join(runs)}&token={token}")
+        plots_are_whole_and_answer_the_pointer(page, 4)
+        legend = page.locator("#plot-vehicle_speed_kmh .u-legend").inner_text()
+        assert "fuzzy" in legend and "thermostat" in legend
+        assert not errors, errors
+        browser.close()

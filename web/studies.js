@@ -1,0 +1,148 @@
+// The studies pages: the list of sweeps and calibrations, and one study's plots and rows.
+const REFRESH_MS = 3000;
+const FIGURE_KEYS = ["fuel_corrected_l_per_100km", "fuel_l_per_100km", "fuel_corrected_g", "fuel_g", "soc_final", "soc_min",
+  "soc_max", "soc_swing", "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh", "value"];
+
+async function getJSON(url) {
+  const r = await fetch(url);
+  if (!r.ok) throw new Error(`${url}: ${r.status}`);
+  return r.json();
+}
+
+function num(v, digits = 4) {
+  if (v === null || v === undefined || v === "") return "–";
+  return typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toPrecision(digits)) : String(v);
+}
+
+function esc(text) { const d = document.createElement("span"); d.textContent = String(text); return d.innerHTML; }
+
+async function showList() {
+  const studies = await getJSON("/api/studies");
+  const body = document.querySelector("#studies tbody");
+  body.innerHTML = studies.length ? "" : '<tr><td colspan="9">no studies yet</td></tr>';
+  for (const s of studies) {
+    const req = s.request || {}, res = s.result || {};
+    const tr = document.createElement("tr");
+    const strategies = s.kind === "sweep" ? (req.strategies || []).join(", ") || "(the car's)" : req.strategy;
+    tr.innerHTML = `<td><a href="?id=${esc(s.id)}">${esc(s.id)}</a></td><td>${esc(s.kind)}</td>
+      <td class="status-${esc(s.status)}" title="${esc(s.error || "")}">${esc(s.status)}</td>
+      <td>${s.done}/${s.total}</td><td>${esc(req.cycle)} ×${req.repeat}</td><td>${esc(strategies)}</td>
+      <td>${num(res.baseline_value)}</td><td>${num(res.best_value)}</td><td>${new Date(s.created * 1000).toLocaleString()}</td>`;
+    body.appendChild(tr);
+  }
+}
+
+let shown = {plots: []};
+
+async function showStudy(id) {
+  document.getElementById("list").hidden = true;
+  document.getElementById("study").hidden = false;
+  const study = await getJSON(`/api/studies/${encodeURIComponent(id)}`);
+  const table = await getJSON(`/api/studies/${encodeURIComponent(id)}/rows`);
+  const rows = table.rows.map(r => Object.fromEntries(table.columns.map((c, i) => [c, r[i]])));
+  const req = study.request, res = study.result || {};
+  document.getElementById("title").textContent =
+    `${study.id}: ${study.kind} on ${req.cycle} ×${req.repeat}` + (study.kind === "calibration" ? ` (${req.strategy}, minimising ${req.objective})` : "");
+  let summary = `${study.status} · ${study.done} of ${study.total} ${study.kind === "sweep" ? "points" : "trials"}`;
+  if (study.error) summary += ` · ${study.error}`;
+  if (study.kind === "calibration" && res.baseline_value !== undefined) {
+    summary += ` · baseline ${num(res.baseline_value)}${res.baseline_feasible ? "" : " (breaks a constraint)"}`
+      + ` · best ${num(res.best_value)}` + (res.best_trial !== null ? ` (trial ${res.best_trial})` : "");
+    if (req.constraints && req.constraints.length) summary += ` · constraints: ${req.constraints.join(", ")}`;
+  }
+  document.getElementById("summary").textContent = summary;
+  if (study.dask_dashboard) {
+    const link = document.createElement("a");
+    link.href = study.dask_dashboard;
+    link.textContent = "Dask dashboard";
+    document.getElementById("summary").append(" · ", link);
+  }
+  showActions(study, res);
+  const figures = FIGURE_KEYS.filter(k => table.columns.includes(k));
+  const select = document.getElementById("figure");
+  const chosen = select.value || (study.kind === "calibration" ? "value" : "fuel_corrected_l_per_100km");
+  select.innerHTML = figures.map(k => `<option ${k === chosen ? "selected" : ""}>${k}</option>`).join("");
+  select.onchange = () => drawPlots(study, rows, select.value);
+  drawPlots(study, rows, select.value || chosen);
+  drawRows(table);
+  if (study.status === "queued" || study.status === "running") setTimeout(() => showStudy(id), REFRESH_MS);
+}
+
+function showActions(study, res) {
+  const box = document.getElementById("actions");
+  const parts = [];
+  if (study.kind === "sweep") parts.push(`<a href="/api/studies/${study.id}/table.parquet">table (Parquet)</a>`);
+  if (study.kind === "calibration" && res.best_value !== null && res.best_value !== undefined) {
+    parts.push(`<a href="/api/studies/${study.id}/best.toml">best parameter set (TOML)</a>`);
+    parts.push(`<button id="apply">Load the best set into the live car</button> <span id="applied"></span>`);
+  }
+  box.innerHTML = parts.join(" · ");
+  const apply = document.getElementById("apply");
+  if (apply) apply.onclick = async () => {
+    const r = await fetch(`/api/studies/${study.id}/apply`, {method: "POST"});
+    const body = await r.json();
+    document.getElementById("applied").textContent = r.ok ? `loaded (${body.strategy})`
+      : `refused: ${(body.detail || []).map(d => d.msg).join("; ")}`;
+  };
+}
+
+function drawPlots(study, rows, figure) {
+  for (const p of shown.plots) p.destroy();
+  shown.plots = [];
+  const box = document.getElementById("plots");
+  box.innerHTML = "";
+  const ok = rows.filter(r => r.error === null || r.error === undefined);
+  const keys = study.kind === "sweep" ? Object.keys(study.request.vary || {})
+    : Object.keys(ok[0] || {}).filter(k => k.includes(".") && !k.startsWith("energy_kwh."));
+  const groupsBy = study.kind === "sweep" ? (r => r["controller.strategy"]) : (r => r.feasible ? "feasible" : "breaks a constraint");
+  const label = figure === "value" ? study.request.objective : figure;
+  if (study.kind === "calibration") {
+    const trials = rows.filter(r => r.value !== null);
+    let best = Infinity;
+    const bestSoFar = rows.filter(r => r.value !== null && r.feasible).map(r => [r.trial, best = Math.min(best, r.value)]);
+    bestSoFar.label = "best so far (feasible)";
+    shown.plots.push(scatterPlot(plotBox(box, "plot-history"), "Optimisation history", "trial", study.request.objective,
+      groups(trials, groupsBy, r => [r.trial, r.value]), bestSoFar));
+  }
+  for (const key of keys) {
+    shown.plots.push(scatterPlot(plotBox(box, `plot-${key}`), `${label} against ${key}`, key, label,
+      groups(ok.filter(r => r[figure] !== null && r[key] !== null), groupsBy, r => [r[key], r[figure]])));
+  }
+  const tradeoff = ok.filter(r => r.soc_final !== null && r.fuel_l_per_100km !== null && r.soc_final !== undefined);
+  if (tradeoff.length) {
+    const soc0 = study.request.soc0;
+    const point = r => [Math.abs(r.soc_final - soc0), r.fuel_l_per_100km];
+    const front = paretoFront(tradeoff.map(point));
+    front.label = "Pareto front";
+    shown.plots.push(scatterPlot(plotBox(box, "plot-pareto"), "Fuel against SOC deviation", "|SOC final − initial|",
+      "fuel L/100 km (uncorrected)", groups(tradeoff, groupsBy, point), front));
+  }
+}
+
+// Rows grouped into series by `by`; a calibration's trials always as feasible (coloured) and
+// infeasible (grey), in that order
+const TRIAL_GROUPS = {"feasible": "#1f77b4", "breaks a constraint": "#9a9a9a"};
+
+function groups(rows, by, point) {
+  const out = new Map(rows.length && by(rows[0]) in TRIAL_GROUPS
+    ? Object.entries(TRIAL_GROUPS).map(([label, colour]) => [label, {label, colour, points: []}]) : []);
+  for (const r of rows) {
+    const label = String(by(r));
+    if (!out.has(label)) out.set(label, {label, points: []});
+    out.get(label).points.push(point(r));
+  }
+  return [...out.values()].filter(g => g.points.length);
+}
+
+function drawRows(table) {
+  const head = document.querySelector("#rows thead"), body = document.querySelector("#rows tbody");
+  const columns = table.columns.filter(c => c !== "point_id" && !c.startsWith("energy_kwh."));
+  head.innerHTML = "<tr>" + columns.map(c => `<th>${esc(c)}</th>`).join("") + "</tr>";
+  body.innerHTML = table.rows.map(r => {
+    const row = Object.fromEntries(table.columns.map((c, i) => [c, r[i]]));
+    return "<tr>" + columns.map(c => `<td>${esc(num(row[c]))}</td>`).join("") + "</tr>";
+  }).join("");
+}
+
+const studyId = new URLSearchParams(location.search).get("id");
+if (studyId) showStudy(studyId); else { showList(); setInterval(showList, REFRESH_MS); }
