@@ -310,3 +310,40 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
            **_realtime_figures(runner)}
     return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
                                           f"({clients} connected), plots at 20 Hz")
+
+
+def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, dt_s: float = 0.001,
+                as_json: bool = False, cycle: str = "arterial") -> int:
+    """Points per minute of a sweep on a LocalCluster: `points` points (masses, crossed with the
+    four built-in strategies), each `repeat` times the cycle, at plant step `dt_s`; also the
+    cluster's start and the median time a worker spends on one point."""
+    from pathlib import Path
+    from .design import parse_variation
+    from .sweep import StudyTable, dask_client, run_sweep
+    per_strategy = max(1, points // len(BUILT_IN_STRATEGIES))
+    mass = parse_variation(f"vehicle.mass_kg=1100:1700:{per_strategy}")
+    started = time.perf_counter()
+    with dask_client(workers=workers) as client, tempfile.TemporaryDirectory() as folder:
+        up_s = time.perf_counter() - started
+        nworkers = len(client.nthreads())
+        out = Path(folder) / "bench.parquet"
+        client.run(lambda: __import__("shev_dash.sweep"))  # the import is start-up, not a point's cost
+        t0 = time.perf_counter()
+        result = run_sweep(client, load_params(), load_cycle(cycle), [mass], list(BUILT_IN_STRATEGIES), out,
+                           repeat=repeat, dt_s=dt_s)
+        wall_s = time.perf_counter() - t0
+        rows = StudyTable(out).rows
+    per_point = statistics.median(r["worker_s"] for r in rows)
+    figures = {"cycle": cycle, "repeat": repeat, "dt_s": dt_s, "workers": nworkers, "points": result["points"],
+               "failed": result["failed"], "cluster_start_s": up_s, "wall_s": wall_s,
+               "points_per_minute": 60.0 * result["points"] / wall_s, "median_point_s": per_point,
+               "first_point_s": max(r["worker_s"] for r in rows)}
+    if as_json:
+        print(json.dumps(figures))
+        return 0
+    print(f"sweep benchmark: {figures['points']} points ({len(BUILT_IN_STRATEGIES)} strategies x {per_strategy} masses), "
+          f"{cycle} x{repeat} at {dt_s * 1000:g} ms, {nworkers} Dask workers (LocalCluster, started in {up_s:.1f} s)")
+    print(f"  {figures['points_per_minute']:.0f} points per minute ({wall_s:.1f} s in all, {result['failed']} failed); "
+          f"a point takes a worker {per_point:.2f} s (median), the slowest {figures['first_point_s']:.2f} s "
+          f"(a worker's first: its compiled kernel loaded from the cache)")
+    return 0

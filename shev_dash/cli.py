@@ -193,7 +193,10 @@ def build_parser() -> argparse.ArgumentParser:
     params.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
-    bench.add_argument("what", choices=("model", "realtime", "dashboard", "soak"))
+    bench.add_argument("what", choices=("model", "realtime", "dashboard", "soak", "sweep"))
+    bench.add_argument("--points", type=_positive_int, default=40, help="sweep: points (default 40)")
+    bench.add_argument("--repeat", type=_positive_int, default=3, help="sweep: cycle repeats per point (default 3)")
+    bench.add_argument("--workers", type=_positive_int, help="sweep: Dask workers (default: one per core)")
     bench.add_argument("--browsers", type=_in_range(int, 0), default=None,
                        help="dashboard: headless browsers to open (default 2); soak: (default 0)")
     bench.add_argument("--runs", type=_positive_int, default=5, help="model: runs to take the median of")
@@ -360,7 +363,8 @@ def _count_bar(total: int, label: str, a):
 
 def cmd_sweep(a) -> int:
     from .design import design_points, parse_variation
-    from .sweep import run_sweep
+    from .sweep import check_study_path, run_sweep
+    check_study_path(a.out)
     params, cycle = _study_inputs(a)
     variations = [parse_variation(text) for text in a.vary]
     strategies = [_strategy(name.strip()) for name in a.strategy.split(",")] if a.strategy else [params.controller.strategy]
@@ -442,7 +446,9 @@ def cmd_calibrate(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak
+    from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak, bench_sweep
+    if a.what == "sweep":
+        return bench_sweep(points=a.points, repeat=a.repeat, workers=a.workers, as_json=a.json, cycle=a.cycle)
     if a.what == "model":
         return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle,
                            kernels=KERNELS if a.kernel == "both" else (a.kernel,))

@@ -25,6 +25,7 @@ makes to a shared widget (run settings, tuning) is put back and changes nothing.
 
 from __future__ import annotations
 
+import html
 import http
 import math
 import threading
@@ -42,6 +43,7 @@ from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
+from .instruments import instruments_html
 from .library import CycleLibrary
 from .realtime import RealtimeRunner, RunConfig
 from .scheduling import helper_priority, use_fifo_scheduling
@@ -55,6 +57,17 @@ TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
 STUDY_LIST_S = 2.0
+INSTRUMENT_S = 0.1  # the power flow and gauges are redrawn at 10 Hz
+# One screen at 1366 x 768 and up: the controls column on the left (run settings over the
+# pedals), two columns of plots on the right, and between them the instruments, as large as
+# the browser's canvas. Docked panels share a column by halving: the controls get half of it,
+# the Control panel a quarter, each pedal an eighth (room for a slider).
+CONTROLS_W = 300
+PLOT_COLUMN_W = 320
+INSTRUMENTS_W = (380, 1000)  # narrowest and widest instrument panel
+INSTRUMENTS_MARGIN = 4
+RUN_ACTIONS = ("Start", "Pause", "Resume", "Stop", "Reset")
+PLOT_ASPECT = 2.1  # three plots and their legends to a column of 768 px
 
 # (title, y range, [(signal, label, colour)])
 PLOTS = (
@@ -148,6 +161,9 @@ class Dashboard:
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
+        self.instrument_handles: dict[int, object] = {}  # per browser: its instrument panel's HTML
+        self.instrument_text = instruments_html({}, "", ())
+        self._instruments_at = 0.0
         self._pedals_shown_at = 0.0
         self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
         with gated_websocket_server(self._gate):
@@ -241,11 +257,7 @@ class Dashboard:
                 (self.scale_in, "1", lambda v: v in TIME_SCALES))}
             for setting in self.run_settings.values():
                 self._run_setting(setting)
-            for label, action in (("Start", self._start), ("Pause", self.runner.pause), ("Resume", self.runner.resume),
-                                  ("Stop", self.runner.stop), ("Reset", self.runner.reset)):
-                self._control_button(gui, label, action)
-        with gui.add_folder("Displays"):
-            self.displays = gui.add_markdown("")
+            self._run_actions(gui.add_button_group("Run", RUN_ACTIONS))
         with gui.add_folder("Tune", expand_by_default=False):
             self.tuners = {}
             for group, rows in tuning_groups():
@@ -267,26 +279,34 @@ class Dashboard:
             gui.add_markdown(f"[Sweeps and calibrations]({self.api_url}/web/studies.html)" if self.api_url else "")
         self._studies_listed_at = time.monotonic()
 
-        panel = gui.add_panel()
-        with panel.add_tab("Plots"):
-            nan = np.full(PLOT_POINTS, np.nan)
+        gui.main_panel.dock_left()
+        gui.main_panel.set_width(CONTROLS_W)
+        nan = np.full(PLOT_POINTS, np.nan)
+        columns = (gui.add_panel(), gui.add_panel())
+        with columns[0].add_tab("Speed, powers, SOC"):
             self.speed_plot = gui.add_uplot(
                 data=(self._x, nan.copy(), nan.copy()),
                 series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
                         uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0))),
                 title="Speed: vehicle and cycle (ahead: the coming trace)",
                 scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
-                aspect=2.2)
-            self.plots = []
-            for title, yrange, series in PLOTS:
-                handle = gui.add_uplot(
-                    data=(self._xs,) + tuple(nan.copy() for _ in series),
-                    series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
-                    title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
-                    aspect=2.6)
-                self.plots.append((handle, [name for name, _, _ in series]))
-        panel.dock_right()
-        panel.set_width(640)
+                aspect=PLOT_ASPECT)
+            self.plots = [self._scope_plot(gui, *plot) for plot in PLOTS[:2]]
+        with columns[1].add_tab("Engine, pedals, mode"):
+            self.plots += [self._scope_plot(gui, *plot) for plot in PLOTS[2:]]
+        for column in reversed(columns):  # the first docked sits at the edge: speed reads first, left
+            column.dock_right()
+            column.set_width(PLOT_COLUMN_W)
+
+    def _scope_plot(self, gui, title: str, yrange: tuple, series: list) -> tuple:
+        """An oscilloscope plot of the last window: (handle, its signals)."""
+        nan = np.full(PLOT_POINTS, np.nan)
+        handle = gui.add_uplot(
+            data=(self._xs,) + tuple(nan.copy() for _ in series),
+            series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
+            title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
+            aspect=PLOT_ASPECT)
+        return handle, [name for name, _, _ in series]
 
     def _run_setting(self, setting: list) -> None:
         handle = setting[0]
@@ -307,14 +327,16 @@ class Dashboard:
         """What the next Start uses for this run setting (the last accepted value)."""
         return self.run_settings[handle.label][1]
 
-    def _control_button(self, gui, label: str, action) -> None:
-        button = gui.add_button(label)
+    def _run_actions(self, group) -> None:
+        actions = dict(zip(RUN_ACTIONS, (self._start, self.runner.pause, self.runner.resume, self.runner.stop,
+                                         self.runner.reset)))
 
         async def clicked(event) -> None:
-            if self._allowed(event.client):
+            action = actions.get(group.value)
+            if action is not None and self._allowed(event.client):
                 self._guarded(event.client, action)
 
-        button.on_click(clicked)
+        group.on_click(clicked)
 
     def _tuner(self, handle, key: str) -> None:
         self.tuners[key] = handle
@@ -333,20 +355,34 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         gui = client.gui
+        control_panel = gui.add_panel()
+        with control_panel.add_tab("Control"):
+            token = gui.add_text("Token", "", hint="printed by shev-dash serve (or open the URL it printed)")
+            take = gui.add_button("Take control")
+            release = gui.add_button("Release all pedals")
         accel_panel = gui.add_panel()
         with accel_panel.add_tab("Accelerator"):
             accel = gui.add_slider("Accelerator", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
         brake_panel = gui.add_panel()
         with brake_panel.add_tab("Brake"):
             brake = gui.add_slider("Brake", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
-        control_panel = gui.add_panel()
-        with control_panel.add_tab("Control"):
-            token = gui.add_text("Token", "", hint="printed by shev-dash serve (or open the URL it printed)")
-            take = gui.add_button("Take control")
-            release = gui.add_button("Release all pedals")
-        for p in (control_panel, accel_panel, brake_panel):
-            p.dock_left()
-            p.set_width(230)
+        # below the run settings, each in its own panel (one throttled sender per panel)
+        control_panel.dock_below(gui.main_panel)
+        accel_panel.dock_below(control_panel)
+        brake_panel.dock_below(accel_panel)
+        instruments = gui.add_panel()
+        with instruments.add_tab("Instruments"):
+            pictures = gui.add_html(self.instrument_text)
+        # over the canvas this browser has left between the docked columns (its size is known
+        # from the first camera message, which comes before the connection counts), where the
+        # eye goes first; it covers only the empty 3-D view
+        window_w = client.camera.image_width or 1366
+        window_h = client.camera.image_height or 768
+        canvas_w = window_w - CONTROLS_W - 2 * PLOT_COLUMN_W
+        instruments.float(x=INSTRUMENTS_MARGIN, y=INSTRUMENTS_MARGIN,
+                          width=float(min(max(canvas_w - 2 * INSTRUMENTS_MARGIN, INSTRUMENTS_W[0]), INSTRUMENTS_W[1])),
+                          height=float(max(window_h - 2 * INSTRUMENTS_MARGIN, 300)))
+        self.instrument_handles[client.client_id] = pictures
         self.pedal_handles[client.client_id] = (accel, brake)
 
         async def pedal_moved(event) -> None:
@@ -385,6 +421,7 @@ class Dashboard:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.pedal_handles.pop(client.client_id, None)
+        self.instrument_handles.pop(client.client_id, None)
         self.authorised.discard(client.client_id)
         if self.driver_id == client.client_id:
             self.driver_id = None
@@ -504,18 +541,12 @@ class Dashboard:
                 with self.server.atomic():  # one batch of messages per refresh
                     self._refresh()
             except Exception as exc:  # a display problem must never touch the car
-                self.displays.content = f"display error: {exc}"
+                self.instrument_text = f"<p>display error: {html.escape(str(exc))}</p>"
             self._stop.wait(max(0.0, self.refresh_s - (time.perf_counter() - started)))
 
     def _refresh(self) -> None:
         snap = self.runner.snapshot()
-        rows = "".join(f"| {row[1]} | {_show(snap.get(row[0]), row[2])} | {display_unit(row)} |\n" for row in DISPLAYS)
-        status = (f"**{snap['status']}** {snap['reason']} · t = {snap['sim_time_s']:.1f} s · mode **{snap['mode']}** · "
-                  f"engine {snap['engine_state']} · strategy {snap['strategy']} · driver {snap['driver']} · "
-                  f"scale {snap['time_scale']}\n\n")
-        text = status + "| | | |\n|---|---:|---|\n" + rows
-        if text != self.displays.content:  # every update costs a message per browser: send changes only
-            self.displays.content = text
+        self._show_instruments(snap)
         self._show_pedals(snap)
         self._list_studies()
         if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
@@ -527,6 +558,21 @@ class Dashboard:
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
         self.speed_plot.data = (self._x, vehicle, np.asarray(self.runner.cycle_preview(self._offsets), dtype=float))
+
+    def _show_instruments(self, snap: dict) -> None:
+        """Each browser's gauges, power flow and displays, at 10 Hz; sent only when changed
+        (every update is a message to that browser)."""
+        now = time.monotonic()
+        if now - self._instruments_at < INSTRUMENT_S:
+            return
+        self._instruments_at = now
+        readings = [(row[1], _show(snap.get(row[0]), row[2]), display_unit(row)) for row in DISPLAYS]
+        status = (f"{snap['status']} {snap['reason']} · t = {snap['sim_time_s']:.1f} s · strategy {snap['strategy']} · "
+                  f"driver {snap['driver']} · scale {snap['time_scale']}")
+        self.instrument_text = instruments_html(snap, status, readings)
+        for pictures in list(self.instrument_handles.values()):
+            if pictures.content != self.instrument_text:
+                pictures.content = self.instrument_text
 
     def _list_studies(self) -> None:
         now = time.monotonic()

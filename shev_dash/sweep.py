@@ -70,13 +70,18 @@ def run_point(task: dict) -> dict:
     return row
 
 
+def check_study_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.suffix.lower() != ".parquet":
+        raise ParameterError("out", f"a study is written as .parquet, got {path.name!r}")
+    return path
+
+
 class StudyTable:
     """The rows of a study and their Parquet file (rewritten atomically)."""
 
     def __init__(self, path: str | Path, columns: Iterable[str] = ()):
-        self.path = Path(path)
-        if self.path.suffix.lower() != ".parquet":
-            raise ParameterError("out", f"a study is written as .parquet, got {self.path.name!r}")
+        self.path = check_study_path(path)
         self.rows: list[dict] = []
         self.columns = list(columns)
         if self.path.exists():

@@ -123,3 +123,42 @@ def test_progress_only_on_a_terminal():
         update(0.5)
     text = shown.getvalue()
     assert "arterial" in text and "146/291 s simulated" in text and "x real time" in text and "<" in text
+
+
+def test_sweep_and_calibrate_from_the_command_line_and_the_best_file_reproduces(capsys, tmp_path):
+    pytest.importorskip("distributed")
+    out = tmp_path / "study.parquet"
+    assert main(["sweep", "--cycle", "arterial", "--dt", "0.01", "--vary", "vehicle.mass_kg=1200,1500",
+                 "--strategy", "fuzzy,thermostat", "--workers", "2", "--out", str(out), "--json"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["done"] for line in lines[:-1]] == [1, 2, 3, 4] and lines[-1]["ran"] == 4
+    import pyarrow.parquet as pq
+    table = pq.read_table(out)
+    assert {"vehicle.mass_kg", "controller.strategy", "fuel_corrected_l_per_100km", "soc_min", "soc_max", "soc_final",
+            "energy_kwh.fuel", "energy_balance_error_pct", "speed_error_rms_kmh", "error"} <= set(table.column_names)
+    best = tmp_path / "best.toml"
+    args = ["calibrate", "--strategy", "ecms", "--cycle", "arterial", "--repeat", "2", "--dt", "0.01", "--trials", "6",
+            "--constraint", "soc_min>=0.5", "--constraint", "abs(soc_final-soc_initial)<=0.05", "--workers", "2",
+            "--data-dir", str(tmp_path / "data"), "--out", str(best), "--json"]
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert {"baseline_value", "best_value", "best_params", "trials"} <= result.keys() and result["trials"] == 6
+    assert (tmp_path / "data" / "studies.db").exists()  # optuna's storage, so a second call continues the study
+    assert main(["run", "--vehicle", str(best), "--cycle", "arterial", "--repeat", "2", "--dt", "0.01", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["strategy"] == "ecms"
+    assert again["fuel_corrected_l_per_100km"] == pytest.approx(result["best_value"], rel=1e-6)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["sweep", "--vary", "vehicle.mass_kg=1200:1600", "--out", "x.parquet"], "vehicle.mass_kg"),
+    (["sweep", "--vary", "vehicle.mass_kg=1,2", "--out", "x.csv"], "out"),
+    (["calibrate", "--strategy", "ecms", "--constraint", "soc_min >= os.system(1)", "--out", "b.toml"], "constraint"),
+    (["calibrate", "--strategy", "ecms", "--objective", "speed", "--out", "b.toml"], "objective"),
+    (["calibrate", "--strategy", "ecms", "--out", "best.json"], "out"),
+])
+def test_bad_study_arguments_are_named(capsys, tmp_path, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err, err

@@ -41,8 +41,8 @@ def test_refresh_shows_the_figures(dash):
     dash.runner.start(cycle="arterial", time_scale="max")
     dash.runner.wait(timeout=0.5)
     dash._refresh()
-    assert "Speed" in dash.displays.content and "km/h" in dash.displays.content
-    assert "running" in dash.displays.content or "finished" in dash.displays.content
+    assert "Speed" in dash.instrument_text and "km/h" in dash.instrument_text
+    assert "running" in dash.instrument_text or "finished" in dash.instrument_text
     assert len(dash.speed_plot.data) == 3 and all(len(col) == len(dash.speed_plot.data[0]) for col in dash.speed_plot.data)
     assert "/api/runs/" in dash.log_links.content or "No run" in dash.log_links.content
 

@@ -72,8 +72,19 @@ def close_webgl_notice(page) -> None:
 
 
 def slider_after(page, label: str):
-    """The slider that follows its label (viser's slider thumbs carry no accessible name)."""
-    return page.locator(f"xpath=(//*[normalize-space(text())='{label}'])[last()]/following::*[@role='slider'][1]")
+    """The slider on its label's row (viser's slider thumbs carry no accessible name, and the
+    panels' order in the page is not their order on the screen)."""
+    labels = page.locator(f"xpath=//*[normalize-space(text())='{label}']")
+    for k in range(labels.count() - 1, -1, -1):
+        spot = labels.nth(k).bounding_box()
+        if spot is None:
+            continue
+        sliders = page.get_by_role("slider")
+        for i in range(sliders.count()):
+            box = sliders.nth(i).bounding_box()
+            if box and abs(box["y"] + box["height"] / 2 - (spot["y"] + spot["height"] / 2)) < 14 and box["x"] > spot["x"]:
+                return sliders.nth(i)
+    raise AssertionError(f"no slider beside a visible label {label!r}")
 
 
 def choose(page, label: str, option: str) -> None:
@@ -205,5 +216,87 @@ def test_real_pedals_page_drives_and_the_dashboard_shows_what_drives(service):
         stranger.add_init_script(GAMEPAD)
         stranger.goto(f"{api_url}/web/drive.html")
         stranger.locator("#link", has_text="no control").wait_for(timeout=15000)
+        browser.close()
+    runner.stop("test over")
+
+
+def close_notices(page) -> None:
+    """Close every notification (the WebGL notice, "You have control") as a user would."""
+    notices = page.locator(".mantine-Notification-root")
+    deadline = time.monotonic() + 10.0
+    while notices.count() and time.monotonic() < deadline:
+        try:
+            notices.first.locator("button").first.click(timeout=2000)
+        except playwright_api.Error:  # it closed itself meanwhile
+            pass
+        page.wait_for_timeout(200)
+
+
+def hits(page, x: float, y: float, element) -> bool:
+    """Whether the point (x, y) of the page hit-tests to `element` or inside it."""
+    return page.evaluate("([x, y, el]) => { const at = document.elementFromPoint(x, y); return !!at && el.contains(at); }",
+                         [x, y, element.element_handle()])
+
+
+def flow(page, link: str) -> str:
+    return page.evaluate(f"() => {{ const g = document.querySelector('[data-link=\"{link}\"]'); return g && g.dataset.direction; }}")
+
+
+@pytest.mark.parametrize("viewport", [(1366, 768), (1920, 1080)])
+def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport, tmp_path):
+    """At both sizes every plot is whole (its centre and its axis area hit-test to it), the
+    pedals, the run buttons and the instruments are uncovered; driving then braking turns the
+    motor's and the battery's arrows round."""
+    runner, dash, _ = service
+    if runner.status in ("running", "paused"):
+        runner.stop("next test")
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
+        page.goto(dash.token_url)
+        page.get_by_role("button", name="Start").wait_for(timeout=30000)
+        page.locator("svg.power-flow").wait_for(timeout=30000)
+        assert wait_until(lambda: dash.driver_id is not None)
+        close_notices(page)
+        plots = page.locator(".uplot")
+        assert wait_until(lambda: plots.count() == 5)
+        for k in range(5):
+            plot = plots.nth(k)
+            box, over = plot.bounding_box(), plot.locator(".u-over").bounding_box()
+            assert box["x"] >= 0 and box["y"] >= 0 and box["x"] + box["width"] <= viewport[0] + 1
+            assert box["y"] + box["height"] <= viewport[1] + 1, (k, box)  # whole, no scrolling needed
+            middle_y = over["y"] + over["height"] / 2
+            for x, y in ((over["x"] + over["width"] / 2, middle_y), ((box["x"] + over["x"]) / 2, middle_y),
+                         (over["x"] + over["width"] / 2, over["y"] + over["height"] + 10)):
+                assert hits(page, x, y, plot), (k, plot.locator(".u-title").inner_text(), x, y)
+        for element in (page.locator("svg.power-flow"), page.locator("svg.gauge").first,
+                        page.get_by_role("button", name="Start"), slider_after(page, "Accelerator"),
+                        slider_after(page, "Brake")):
+            b = element.bounding_box()
+            assert b and b["y"] + b["height"] <= viewport[1] + 1, (element, b)
+            assert hits(page, b["x"] + b["width"] / 2, b["y"] + b["height"] / 2, element)
+        page.screenshot(path=str(Path(tmp_path) / f"dashboard-{viewport[0]}x{viewport[1]}.png"))
+
+        choose(page, "Driver mode", "manual")
+        choose(page, "Cycle", "(none)")
+        page.get_by_role("button", name="Start").click()
+        assert wait_until(lambda: runner.status == "running")
+        assert wait_until(lambda: not any(h.disabled for h in dash.pedal_handles[dash.driver_id]))
+        page.wait_for_timeout(500)
+        page.get_by_role("button", name="Release all pedals").click()  # the last run's pedals stay where they were
+        assert wait_until(lambda: runner.sim.pedals.brake_pedal == 0.0)
+        slider_after(page, "Accelerator").focus()
+        for _ in range(50):
+            page.keyboard.press("ArrowRight")
+        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 30.0)
+        assert wait_until(lambda: flow(page, "bus>motor") == "motoring" and flow(page, "motor>wheels") == "motoring")
+        slider_after(page, "Accelerator").focus()
+        page.keyboard.press("Home")
+        slider_after(page, "Brake").focus()
+        for _ in range(30):
+            page.keyboard.press("ArrowRight")
+        assert wait_until(lambda: flow(page, "bus>motor") == "regenerating" and flow(page, "battery>bus") == "charge"), \
+            (flow(page, "bus>motor"), flow(page, "battery>bus"), runner.snapshot()["mode"])
+        assert page.locator("text.mode").get_attribute("data-mode") == "braking"
         browser.close()
     runner.stop("test over")
