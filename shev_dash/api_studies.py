@@ -141,19 +141,19 @@ def study_routes(svc) -> APIRouter:
         table = study_or_404(lambda sid: study_rows(studies, sid), study_id)
         return Response(json.dumps(table), media_type="application/json")
 
+    def study_file(study_id: str, where, what: str, media_type: str, suffix: str):
+        path = study_or_404(where, study_id)
+        if not path.exists():
+            raise HTTPException(404, detail=[{"loc": ["study_id"], "msg": f"study {study_id} has no {what} (yet)"}])
+        return FileResponse(path, media_type=media_type, filename=f"{study_id}{suffix}")
+
     @router.get("/api/studies/{study_id}/table.parquet")
     def table(study_id: StudyId):
-        path = study_or_404(studies.table_path, study_id)
-        if not path.exists():
-            raise HTTPException(404, detail=[{"loc": ["study_id"], "msg": f"study {study_id} has no table (yet)"}])
-        return FileResponse(path, media_type="application/vnd.apache.parquet", filename=f"{study_id}.parquet")
+        return study_file(study_id, studies.table_path, "table", "application/vnd.apache.parquet", ".parquet")
 
     @router.get("/api/studies/{study_id}/best.toml")
     def best(study_id: StudyId):
-        path = study_or_404(studies.best_file, study_id)
-        if not path.exists():
-            raise HTTPException(404, detail=[{"loc": ["study_id"], "msg": f"study {study_id} has no best parameter set"}])
-        return FileResponse(path, media_type="application/toml", filename=f"{study_id}.toml")
+        return study_file(study_id, studies.best_file, "best parameter set", "application/toml", ".toml")
 
     @router.post("/api/studies/{study_id}/cancel")
     def cancel(study_id: StudyId) -> dict:

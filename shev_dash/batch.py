@@ -44,12 +44,14 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
               log_path: str | Path | None = None, raster_s: float = 0.01, params: Params | None = None,
               journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
               should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None,
-              kernel: str = DEFAULT_KERNEL) -> dict:
+              kernel: str = DEFAULT_KERNEL, controller=None) -> dict:
     """Run and return the summary. With `log_path`, also write the log (format from its
     suffix) and its sidecar; with `journal_path`, keep the journal there instead (the run
     store's folder). `progress(fraction)` is called every simulated second; `should_stop()`
     true ends the run early with its log written (raises Cancelled). When the run ends early,
-    its summary so far is put in `summary_out["summary"]`."""
+    its summary so far is put in `summary_out["summary"]`. `controller`: another controller
+    than the built-in one (an external one over CAN): its link figures join the summary and
+    its events the log."""
     from .export import Journal, check_log_path
     params = params or prepare_params(vehicle, overrides, strategy)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
@@ -65,7 +67,7 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         history.sink = journal.append
     else:
         history = None
-    sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel)
+    sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel, controller=controller)
     start = time.perf_counter()
     try:
         while not sim.finished:
@@ -78,22 +80,34 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         # nothing lost: the log so far goes to disk before the interruption propagates
         if journal is not None:
             with signals_deferred():
-                summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
+                summary = _summary(sim, params, controller, time.perf_counter() - start)
                 summary["interrupted"] = str(exc) or type(exc).__name__
                 if summary_out is not None:
                     summary_out["summary"] = summary
                 _finish_log(history, journal, log_path, summary,
-                            [{"sim_time_s": sim.time_s, "kind": "interrupted", "reason": summary["interrupted"]}])
+                            _events(controller) + [{"sim_time_s": sim.time_s, "kind": "interrupted", "reason": summary["interrupted"]}])
         raise
     except BaseException:
         if journal is not None:
             journal.close()
         raise
     with signals_deferred() if journal is not None else contextlib.nullcontext():
-        summary = run_summary(sim, params.controller.strategy, time.perf_counter() - start)
+        summary = _summary(sim, params, controller, time.perf_counter() - start)
         if journal is not None:
-            _finish_log(history, journal, log_path, summary, [])
+            _finish_log(history, journal, log_path, summary, _events(controller))
     return summary
+
+
+def _summary(sim, params, controller, wall_time_s: float) -> dict:
+    summary = run_summary(sim, params.controller.strategy, wall_time_s)
+    figures = getattr(controller, "figures", None)
+    if figures is not None:
+        summary["controller_link"] = figures()
+    return summary
+
+
+def _events(controller) -> list:
+    return list(getattr(controller, "events", ()))
 
 
 def _journal_beside(log_path: Path) -> Path:

@@ -95,6 +95,35 @@ def _strategy(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+CONTROLLERS = ("builtin", "can", "can-loopback")
+
+
+def can_options(p, controller: bool = False, pedals: bool = False) -> None:
+    """The CAN link's options (python-can interface and channel, the DBC and its mapping)."""
+    if controller:
+        p.add_argument("--controller", choices=CONTROLLERS, default="builtin",
+                       help="builtin; can: commands from an external controller on the bus; can-loopback: the "
+                            "reference controller in this process over a virtual bus (the whole DBC path)")
+    if pedals:
+        p.add_argument("--pedals", choices=("dashboard", "can"), default="dashboard",
+                       help="can: manual driving takes the DRIVER_PEDALS frame from a pedal box on the bus")
+    p.add_argument("--can-interface", default="virtual", help="python-can interface: virtual (default), socketcan, ...")
+    p.add_argument("--can-channel", default="shev-dash", help="the bus channel (vcan0, can0, ...; default shev-dash)")
+    p.add_argument("--can-dbc", help="your own DBC file (default: the one shipped, shev_dash/data/shev_dash.dbc)")
+    p.add_argument("--can-mapping", help="TOML naming your DBC's messages and signals ([messages], [signals])")
+    if controller:
+        p.add_argument("--can-hold-ms", type=_in_range(float, 0.0, 10000.0), default=50.0,
+                       help="hold the last command this long without a valid answer, then the safe state (default 50)")
+        p.add_argument("--can-reply-ms", type=_in_range(float, 0.1, 10000.0), default=5.0,
+                       help="wait this long (wall time) for each answer (default 5; can-loopback: 1000)")
+
+
+def can_link(a) -> dict:
+    """The CAN options as keywords of `can_link.make_controller` (and `serve`)."""
+    return {"interface": a.can_interface, "channel": a.can_channel, "dbc": a.can_dbc, "mapping": a.can_mapping,
+            "hold_s": a.can_hold_ms / 1000.0, "reply_timeout_s": a.can_reply_ms / 1000.0}
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="shev-dash", description="Real-time testing of series-hybrid energy-management strategies.")
     sub = ap.add_subparsers(dest="command")
@@ -112,6 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run sweeps and calibrations on this Dask cluster (default: local worker processes)")
     serve.add_argument("--workers", type=_positive_int,
                        help="local Dask worker processes for studies (default: one fewer than the cores)")
+    can_options(serve, controller=True, pedals=True)
+
+    controller = sub.add_parser("controller", help="the built-in controller on a CAN bus, answering a plant "
+                                                   "(`run|serve --controller can` on the other end)")
+    controller.add_argument("--vehicle", help="vehicle parameter file (TOML)")
+    controller.add_argument("--strategy", type=_strategy, help="energy-management strategy (default from the vehicle file)")
+    can_options(controller)
 
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
@@ -128,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--raster", type=_positive_float, default=0.01, help="log raster in s (a multiple of the 10 ms control step)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
+    can_options(run, controller=True)
 
     compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
     compare.add_argument("--cycle", default="arterial")
@@ -216,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_serve(a) -> int:
     from .serve import serve
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
-                 rt_priority=a.rt_priority, token=a.token, scheduler=a.scheduler, workers=a.workers)
+                 rt_priority=a.rt_priority, token=a.token, scheduler=a.scheduler, workers=a.workers,
+                 controller=a.controller, pedals=a.pedals, can=can_link(a))
 
 
 @contextlib.contextmanager
@@ -245,11 +283,17 @@ def _drive_seconds(a) -> float:
 
 
 def cmd_run(a) -> int:
-    from .batch import run_batch
-    with progress_bar(_drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
-        summary = run_batch(cycle=a.cycle, strategy=a.strategy, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0,
-                            vehicle=a.vehicle, overrides=a.overrides, log_path=a.log, raster_s=a.raster,
-                            progress=progress, kernel=a.kernel)
+    from .batch import prepare_params, run_batch
+    from .can_link import make_controller
+    params = prepare_params(a.vehicle, a.overrides, a.strategy)
+    controller = make_controller(a.controller, params, **can_link(a))
+    try:
+        with progress_bar(_drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
+            summary = run_batch(cycle=a.cycle, params=params, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0, log_path=a.log,
+                                raster_s=a.raster, progress=progress, kernel=a.kernel, controller=controller)
+    finally:
+        if controller is not None:
+            controller.close()
     if a.json:
         print(json.dumps(summary))
     else:
@@ -445,6 +489,25 @@ def cmd_calibrate(a) -> int:
     return 0 if best is not None else 1
 
 
+def cmd_controller(a) -> int:
+    import threading
+    from .batch import prepare_params
+    from .can_link import CanSchema, ReferenceController, open_bus
+    params = prepare_params(a.vehicle, (), a.strategy)
+    reference = ReferenceController(open_bus(a.can_interface, a.can_channel), params, CanSchema(a.can_dbc, a.can_mapping))
+    print(f"controller ({params.controller.strategy}) on {a.can_interface} {a.can_channel}: answering the plant; "
+          "Ctrl-C stops", flush=True)
+    stop = threading.Event()
+    try:
+        reference.serve(stop)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        reference.bus.shutdown()
+        print(f"answered {reference.answered} steps ({reference.bad_checksum} frames with a bad checksum dropped)")
+    return 0
+
+
 def cmd_bench(a) -> int:
     from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak, bench_sweep
     if a.what == "sweep":
@@ -470,7 +533,7 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
     a = parser.parse_args(argv)
     handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep,
-                "calibrate": cmd_calibrate, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+                "calibrate": cmd_calibrate, "controller": cmd_controller, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

@@ -97,9 +97,12 @@ def check_config(config: RunConfig) -> RunConfig:
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
-                 rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep):
+                 rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep,
+                 controller=None):
         """`rt_priority`: the SCHED_FIFO priority of the paced simulation thread (1-99), 0 for
-        normal scheduling. `clock` and `sleep` pace the run (the wall clock; a test gives its own)."""
+        normal scheduling. `clock` and `sleep` pace the run (the wall clock; a test gives its own).
+        `controller`: another controller than the built-in one (an external one over CAN),
+        reset for each run; its events join the run's and its link figures the real-time ones."""
         if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
             raise InputError("rt_priority", f"must be a whole number in [0, 99], got {rt_priority!r}")
         self.base_params = params or load_params(vehicle)
@@ -123,6 +126,8 @@ class RealtimeRunner:
         self.events: deque = deque(maxlen=RECENT_EVENTS)
         self.pedal_source: tuple[str, float] = ("", 0.0)  # who last moved the pedals, and when (monotonic)
         self._unlogged: list[dict] = []
+        self.controller = controller
+        self._controller_events_seen = 0
         self._prepare(self.config)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
@@ -139,7 +144,11 @@ class RealtimeRunner:
         self.pacer = Pacer(self.metrics, self.frame_s, self.max_lag_s, self._clock, self._sleep)
         # without a run store nothing is logged: only the live window is kept
         history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard)
-        self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history)
+        if self.controller is not None:
+            self.controller.reset()
+            self._controller_events_seen = getattr(self.controller, "event_total", 0)
+        self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history,
+                             controller=self.controller)
         self.history = history
         self.config = config
         self.time_scale = check_time_scale(config.time_scale)
@@ -313,6 +322,12 @@ class RealtimeRunner:
         self._unlogged.append(event)
 
     def _log_events(self) -> None:
+        total = getattr(self.controller, "event_total", 0)
+        if total > self._controller_events_seen:  # the link's own events (lost answers, safe state) join the run's
+            fresh = list(self.controller.events)[-min(total - self._controller_events_seen, len(self.controller.events)):]
+            for event in fresh:
+                self._event("controller", {"what": event["what"], "detail": event["detail"]})
+            self._controller_events_seen = total
         if self.log is not None and self._unlogged:
             events, self._unlogged = self._unlogged, []
             self.log.events(events)

@@ -31,7 +31,8 @@ def _port_free(host: str, port: int) -> bool:
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
           vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None,
-          scheduler: str | None = None, workers: int | None = None) -> int:
+          scheduler: str | None = None, workers: int | None = None, controller: str = "builtin",
+          pedals: str = "dashboard", can: dict | None = None) -> int:
     import uvicorn
 
     from .api import create_app
@@ -51,7 +52,16 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     token_file = write_token_file(store.root, policy.token)
     library = CycleLibrary(store.root / "cycles")
     own_strategies, broken = registry.load_directory(store.root / "strategies")
-    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library)
+    from sim_core.params import load_params
+    from .can_link import CanSchema, PedalReceiver, make_controller, open_bus
+    can = can or {}
+    external = make_controller(controller, load_params(vehicle), **can)
+    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=external)
+    pedal_box = None
+    if pedals == "can":
+        pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
+                                  lambda accel, brake: runner.set_pedals(accel, brake, source="CAN pedal box"),
+                                  CanSchema(can.get("dbc"), can.get("mapping")))
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
     studies = StudyJobs(store.root / "studies", scheduler=scheduler, workers=workers)
@@ -72,6 +82,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     for error in broken:
         print(f"  not loaded: {error}", flush=True)
     print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
+    if external is not None or pedal_box is not None:
+        print(f"CAN                  {can.get('interface')} {can.get('channel')}: controller {controller}, pedals {pedals}",
+              flush=True)
     print(f"studies              {api_url}/web/studies.html  (on Dask: "
           f"{scheduler or f'{studies.workers} local worker processes, started at the first study'})", flush=True)
     try:
@@ -80,6 +93,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
         jobs.shutdown()
         studies.shutdown()
         runner.stop("server shut down")
+        for link in (pedal_box, external):  # after the run: its thread no longer uses them
+            if link is not None:
+                link.close()
         dashboard.stop()
         with contextlib.suppress(OSError):
             token_file.unlink()

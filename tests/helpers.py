@@ -1,6 +1,8 @@
 """Small helpers shared by the tests that watch a running simulation."""
 
+import contextlib
 import socket
+import threading
 import time
 
 
@@ -19,3 +21,19 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def served(app, port: int):
+    """The ASGI `app` on 127.0.0.1:`port` in a thread (as `serve` runs it) until the block ends."""
+    import uvicorn
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        yield
+    finally:
+        server.should_exit = True
+        thread.join(30)

@@ -6,12 +6,11 @@ Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (inst
 .ci/run); skips and says why where either is missing."""
 
 import re
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from helpers import free_port, wait_until
+from helpers import free_port, served, wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
@@ -24,8 +23,6 @@ LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-ru
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
-    import uvicorn
-
     from shev_dash.api import create_app
     from shev_dash.dashboard import Dashboard
     from shev_dash.library import CycleLibrary
@@ -40,16 +37,9 @@ def service(tmp_path_factory):
     policy = AccessPolicy(new_token(), cookie_scope=api_port)
     dash = Dashboard(runner, policy, host="127.0.0.1", port=free_port(), api_url=f"http://127.0.0.1:{api_port}",
                      library=library)
-    server = uvicorn.Server(uvicorn.Config(create_app(runner, store, policy, library=library, dashboard_url=dash.url),
-                                           host="127.0.0.1", port=api_port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.05)
-    yield runner, dash, f"http://127.0.0.1:{api_port}"
-    runner.stop("test over")
-    server.should_exit = True
-    thread.join(5)
+    with served(create_app(runner, store, policy, library=library, dashboard_url=dash.url), api_port):
+        yield runner, dash, f"http://127.0.0.1:{api_port}"
+        runner.stop("test over")
     dash.stop()
 
 

@@ -5,13 +5,11 @@ best set into the live car, and the comparison of two runs.
 Needs Debian's `chromium` and the `playwright` package; skips and says why where either is missing."""
 
 import json
-import threading
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
-from helpers import free_port, wait_until
+from helpers import free_port, served, wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
@@ -23,8 +21,6 @@ LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-bac
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    import uvicorn
-
     from shev_dash.api import create_app
     from shev_dash.library import CycleLibrary
     from shev_dash.realtime import RealtimeRunner
@@ -38,15 +34,9 @@ def server(tmp_path_factory):
     port = free_port()
     policy = AccessPolicy(new_token(), cookie_scope=port)
     app = create_app(runner, store, policy, library=library, studies=StudyJobs(store.root / "studies", workers=1))
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=srv.run, daemon=True)
-    thread.start()
-    while not srv.started:
-        time.sleep(0.05)
-    yield runner, f"http://127.0.0.1:{port}", policy.token
-    runner.stop("test over")
-    srv.should_exit = True
-    thread.join(30)
+    with served(app, port):
+        yield runner, f"http://127.0.0.1:{port}", policy.token
+        runner.stop("test over")
 
 
 def call(base, token, method, path, body=None):

@@ -51,15 +51,6 @@ async function showComparison() {
   for (const [name, title, unit, scale] of signals) {
     const groups = runs.map((r, k) => ({label: `${meta[k].strategy} ${meta[k].id.slice(-8)}`,
       points: r.signals.time_s.map((t, i) => [t, r.signals[name][i] === null ? null : r.signals[name][i] * scale])}));
-    linesOverTime(plotBox(box, `plot-${name}`), `${title} (${unit})`, unit, groups);
+    linesPlot(plotBox(box, `plot-${name}`), `${title} (${unit})`, "time (s)", unit, groups);
   }
-}
-
-function linesOverTime(el, title, unit, groups) {
-  const xs = [...new Set(groups.flatMap(g => g.points.map(p => p[0])))].sort((a, b) => a - b);
-  const index = new Map(xs.map((x, i) => [x, i]));
-  const data = [xs, ...groups.map(g => { const y = new Array(xs.length).fill(null); for (const [x, v] of g.points) y[index.get(x)] = v; return y; })];
-  return new uPlot({title, width: plotWidth(el), height: 240, scales: {x: {time: false}}, axes: [{label: "time (s)"}, {label: unit}],
-    series: [{label: "t (s)"}, ...groups.map((g, k) => ({label: g.label, stroke: COLOURS[k % COLOURS.length], width: 1.5, spanGaps: true}))]},
-    data, el);
 }

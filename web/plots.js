@@ -4,42 +4,34 @@ const COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b
 
 function plotWidth(el) { return Math.max(320, Math.min(el.clientWidth || 600, 900)); }
 
-// Lines over a shared x: series = [{label, y, colour?, dash?}]
-function linePlot(el, title, xLabel, yLabel, x, series) {
-  const opts = {
-    title, width: plotWidth(el), height: 260,
-    scales: {x: {time: false}},
-    axes: [{label: xLabel}, {label: yLabel}],
-    series: [{label: xLabel}, ...series.map((s, k) => ({
-      label: s.label, stroke: s.colour || COLOURS[k % COLOURS.length], width: s.width || 1.5, dash: s.dash,
-      points: {show: s.points || false, size: 6}, paths: s.points === "only" ? () => null : undefined,
-    }))],
-  };
-  return new uPlot(opts, [x, ...series.map(s => s.y)], el);
-}
-
-// Points: groups = [{label, points: [[x, y], ...]}], optionally a line through `line` ([[x, y], ...]).
-// uPlot wants one sorted x for all series: the groups are merged, each series null where it has no point.
-function scatterPlot(el, title, xLabel, yLabel, groups, line) {
+// A chart of groups of (x, y) points: groups = [{label, points: [[x, y], ...], colour?}],
+// drawn as points (`asLines` false) or lines, plus an optional dashed `line` ([[x, y], ...]
+// with a `label`). uPlot wants one sorted x for all series: the groups are merged, each series
+// null where it has no point (lines span those gaps).
+function groupChart(el, title, xLabel, yLabel, groups, line, asLines) {
   const all = groups.map(g => g.points);
   if (line) all.push(line);
   const xs = [...new Set(all.flat().map(p => p[0]))].sort((a, b) => a - b);
   const index = new Map(xs.map((x, i) => [x, i]));
   const column = pts => { const y = new Array(xs.length).fill(null); for (const [x, v] of pts) y[index.get(x)] = v; return y; };
-  const series = groups.map(g => ({label: g.label, y: column(g.points), points: "only", colour: g.colour}));
-  if (line) series.push({label: line.label || "front", y: column(line), colour: "#000", width: 1, dash: [4, 3], spanGaps: true});
+  const series = groups.map((g, k) => ({label: g.label, y: column(g.points), colour: g.colour || COLOURS[k % COLOURS.length],
+                                        dots: !asLines}));
+  if (line) series.push({label: line.label || "front", y: column(line), colour: "#000", width: 1, dash: [4, 3], dots: false});
   const opts = {
     title, width: plotWidth(el), height: 260,
     scales: {x: {time: false}},
     axes: [{label: xLabel}, {label: yLabel}],
-    series: [{label: xLabel}, ...series.map((s, k) => ({
-      label: s.label, stroke: s.colour || COLOURS[k % COLOURS.length], width: s.width || 1.5, dash: s.dash,
-      spanGaps: !!s.spanGaps, points: {show: s.points === "only", size: 7, fill: s.colour || COLOURS[k % COLOURS.length]},
-      paths: s.points === "only" ? () => null : undefined,
+    series: [{label: xLabel}, ...series.map(s => ({
+      label: s.label, stroke: s.colour, width: s.width || 1.5, dash: s.dash, spanGaps: !s.dots,
+      points: {show: s.dots, size: 7, fill: s.colour}, paths: s.dots ? () => null : undefined,
     }))],
   };
   return new uPlot(opts, [xs, ...series.map(s => s.y)], el);
 }
+
+function scatterPlot(el, title, xLabel, yLabel, groups, line) { return groupChart(el, title, xLabel, yLabel, groups, line, false); }
+
+function linesPlot(el, title, xLabel, yLabel, groups) { return groupChart(el, title, xLabel, yLabel, groups, null, true); }
 
 // The points not dominated by another (both coordinates minimised), in x order.
 function paretoFront(points) {
