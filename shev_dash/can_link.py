@@ -255,6 +255,11 @@ class CanController:
         self.events.append({"sim_time_s": time_s, "kind": "can", "what": what, "detail": detail})
         self.event_total += 1
 
+    @property
+    def state(self) -> str:
+        """What the link is doing now, for the displays: ok, holding or safe state."""
+        return "safe state" if self._safe else "holding" if self._holding else "ok"
+
     def figures(self) -> dict:
         """The link's real-time figures: frames, losses, latency (send to whole answer)."""
         lat = sorted(self._latency_ms)

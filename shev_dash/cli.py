@@ -143,6 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)
 
+    fmu = sub.add_parser("fmu", help="the plant as an FMI 2.0 co-simulation FMU (pythonfmu)")
+    fmu_sub = fmu.add_subparsers(dest="fmu_command", required=True)
+    export = fmu_sub.add_parser("export", help="write plant.fmu: the controller's commands (or the pedals) in, the measurement out")
+    export.add_argument("out", help="the FMU file (.fmu)")
+    export.add_argument("--vehicle", help="vehicle parameter file (TOML); its maps go into the FMU")
+    export.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    export.add_argument("--inputs", choices=("commands", "pedals"), default="commands",
+                        help="commands: the controller stays outside (default); pedals: the built-in controller inside")
+    export.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
+
     controller = sub.add_parser("controller", help="the built-in controller on a CAN bus, answering a plant "
                                                    "(`run|serve --controller can` on the other end)")
     controller.add_argument("--vehicle", help="vehicle parameter file (TOML)")
@@ -489,6 +499,14 @@ def cmd_calibrate(a) -> int:
     return 0 if best is not None else 1
 
 
+def cmd_fmu(a) -> int:
+    from .batch import prepare_params
+    from .fmu import export_fmu
+    out = export_fmu(prepare_params(a.vehicle, a.overrides), a.out, inputs=a.inputs, soc0=a.soc0)
+    print(f"FMI 2.0 co-simulation FMU written to {out} (inputs: {a.inputs}); load it with any FMI master, e.g. fmpy")
+    return 0
+
+
 def cmd_controller(a) -> int:
     import threading
     from .batch import prepare_params
@@ -533,7 +551,8 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["serve"] + argv  # `shev-dash [--port ...]` is `shev-dash serve [--port ...]`
     a = parser.parse_args(argv)
     handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep,
-                "calibrate": cmd_calibrate, "controller": cmd_controller, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+                "calibrate": cmd_calibrate, "controller": cmd_controller,
+                "fmu": cmd_fmu, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

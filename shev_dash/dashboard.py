@@ -119,6 +119,7 @@ DISPLAYS = (
     ("dropped_steps", "Dropped steps", "{}", ""), ("drift_ms", "Drift (sim - wall)", "{:.2f}", "ms"),
     ("wake_late_max_ms", "Latest frame start", "{:.2f}", "ms late"),
     ("cpu_pct", "Simulation CPU", "{:.1f}", "%"), ("scheduling", "Scheduling", "{}", ""),
+    ("controller_link", "External controller (CAN)", "{}", ""),
 )
 
 

@@ -436,6 +436,7 @@ class RealtimeRunner:
             "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
             "scheduling": m.scheduling,
             "pedal_source": "PI driver" if self.config.driver == "pi" else self.pedal_source[0] or None,
+            "controller_link": getattr(self.controller, "state", None),
         })
         self._snapshot = snapshot
 
@@ -453,6 +454,8 @@ class RealtimeRunner:
         figures["log"] = {"rows": log.rows, "bytes": log.bytes, "write_rate_bps": log.write_rate_bps,
                           "failure": log.failure} if log is not None else None
         figures["rss_mb"] = rss_mb()
+        link = getattr(self.controller, "figures", None)
+        figures["controller_link"] = link() if link is not None else None
         return figures
 
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:

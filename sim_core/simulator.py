@@ -354,8 +354,7 @@ class Simulator:
             return 0, END_OF_CYCLE
         phase = self.step_count % per
         if phase == 0:
-            measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
-                    self.generator.s, self.bus)
+            self.measurement()
             sense_and_drive(self.clock, ck, self.bank.values, self.vehicle.s, self.driver.s, self.driver.k,
                             self.pedals, self.manual_pedals)
             COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
@@ -369,6 +368,12 @@ class Simulator:
         if ran < chunk:
             return ran, BATTERY_FAILED
         return ran, SAMPLE if phase == 0 and self.history is not None else DONE
+
+    def measurement(self):
+        """The plant's sensors now (what a controller would read at a control step here)."""
+        measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
+                self.generator.s, self.bus)
+        return self.meas
 
     def run(self, until_s: float | None = None) -> None:
         """Step until `until_s` (default: the end of the cycle)."""

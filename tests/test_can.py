@@ -204,3 +204,19 @@ def test_run_with_nobody_answering_ends_in_a_safe_car_with_its_log(tmp_path, cap
     sidecar = json.loads((tmp_path / "run.csv.json").read_text())
     assert [e["what"] for e in sidecar["events"] if e.get("kind") == "can"] == ["holding", "safe state"]
     assert len(log.read_text().splitlines()) > 500
+
+
+def test_a_paced_run_with_the_controller_over_can_reports_the_link():
+    from shev_dash.realtime import RealtimeRunner
+    params = load_params()
+    link = loopback_controller(params, reply_timeout_s=0.005)
+    runner = RealtimeRunner(params=params, controller=link)
+    try:
+        runner.start(cycle="arterial", driver="pi", time_scale=2.0)
+        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
+        assert runner.snapshot()["controller_link"] == "ok"
+        figures = runner.realtime_figures()["controller_link"]
+        assert figures["frames_sent"] > 100 and figures["latency_ms_p50"] < 5.0
+    finally:
+        runner.stop("test over")
+        link.close()
