@@ -404,6 +404,12 @@ def _history_routes(svc: Service) -> APIRouter:
     def runs() -> list[dict]:
         return [finite(r) for r in store.list()]
 
+    @router.get("/api/signals")
+    def signals() -> list[dict]:
+        """Every recorded signal with its unit and meaning (what a trace may ask for)."""
+        from sim_core.catalogue import SIGNALS
+        return [{"name": sig.name, "unit": sig.unit, "description": sig.description} for sig in SIGNALS]
+
     @router.get("/api/runs/{run_id}")
     def run(run_id: str) -> dict:
         return finite(svc.run_or_404(run_id))

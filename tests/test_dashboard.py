@@ -149,3 +149,44 @@ def test_the_websocket_refuses_foreign_origins_and_hosts_and_marks_token_handsha
         urllib.request.urlopen(bad)
     assert page_refused.value.code == 403
     page_refused.value.close()
+
+
+def test_a_calibrations_best_set_is_offered_and_loaded_by_the_driver_only(tmp_path):
+    """The Studies folder lists finished calibrations with a best set (the list grows while the
+    dashboard runs, a chosen entry stays) and loads the chosen one into the car for the driver."""
+    import asyncio
+    from sim_core.params import dump_toml, load_params
+    best = tmp_path / "c00001.toml"
+    best.write_text(dump_toml(load_params().with_overrides({"controller.strategy": "ecms", "ecms.soc_gain": 55.0})))
+
+    class Studies:
+        done = []
+
+        def list(self):
+            return list(self.done)
+
+        def best_file(self, study_id):
+            if study_id != "c00001":
+                raise KeyError(study_id)
+            return best
+
+    runner = RealtimeRunner()
+    d = Dashboard(runner, AccessPolicy(TOKEN), port=free_port(), studies=Studies())
+    try:
+        assert d.study_in.options == ("(no calibration yet)",)
+        Studies.done = [{"id": "c00001", "kind": "calibration", "status": "done", "request": {"strategy": "ecms"},
+                         "result": {"best_value": 5.9123}},
+                        {"id": "s00002", "kind": "sweep", "status": "done", "request": {}, "result": {}}]
+        d._studies_listed_at = 0.0
+        d._list_studies()
+        assert d.study_in.options == ("c00001 · ecms · 5.9123",) and d.study_in.value == "c00001 · ecms · 5.9123"
+        watcher, driver = Client(1), Client(2)
+        d.driver_id = 2
+        asyncio.run(d._load_study(Event(watcher)))
+        assert watcher.notes == ["Take control first"] and runner.base_params.controller.strategy == "fuzzy"
+        asyncio.run(d._load_study(Event(driver)))
+        assert driver.notes == ["Best parameters loaded"]
+        assert runner.base_params.controller.strategy == "ecms" and runner.base_params.ecms.soc_gain == 55.0
+    finally:
+        runner.stop()
+        d.stop()

@@ -5,6 +5,7 @@ best set into the live car, and the comparison of two runs.
 Needs Debian's `chromium` and the `playwright` package; skips and says why where either is missing."""
 
 import json
+import re
 import urllib.request
 from pathlib import Path
 
@@ -16,6 +17,7 @@ playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwrig
 if not Path(CHROMIUM).exists():
     pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
 
+DEFAULT_SIGNALS = ("vehicle_speed_kmh", "soc", "battery_power_w", "apu_power_w")
 LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
 
 
@@ -118,8 +120,33 @@ def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
         errors = []
         page.on("pageerror", lambda exc: errors.append(str(exc)))
         page.goto(f"{base}/web/compare.html?runs={','.join(runs)}&token={token}")
-        plots_are_whole_and_answer_the_pointer(page, 4)
-        legend = page.locator("#plot-vehicle_speed_kmh .u-legend").inner_text()
-        assert "fuzzy" in legend and "thermostat" in legend
+        plots_are_whole_and_answer_the_pointer(page, 5)  # four signals and the energy ledger's bars
+        speed = page.locator("#plot-vehicle_speed_kmh")
+        speed.scroll_into_view_if_needed()
+        over = speed.locator(".u-over").bounding_box()
+        page.mouse.move(over["x"] + over["width"] * 0.3, over["y"] + over["height"] / 2)
+        legend = speed.locator(".u-legend").inner_text()
+        assert "fuzzy" in legend and "thermostat" in legend and "km/h" in legend, legend  # values under the cursor, with units
+        summary = page.locator("#summary").inner_text()
+        assert "fuel corrected" in summary and "SOC max" in summary
+        energy = page.locator("#plot-energy")
+        energy.scroll_into_view_if_needed()
+        over = energy.locator(".u-over").bounding_box()
+        shown = []
+        for k in range(40):  # along the bars: each run's value of an item, in kWh
+            page.mouse.move(over["x"] + over["width"] * (k + 0.5) / 40, over["y"] + over["height"] / 2)
+            shown.append(energy.locator(".u-legend").inner_text())
+        for strategy in ("fuzzy", "thermostat"):  # each run's bars answer the cursor, in kWh
+            assert any(re.search(rf"{strategy} .{{8}}[-+0-9.e]+ kWh", text) for text in shown), (strategy, shown[:6])
+        # any signals of the runs: choose two others and draw them
+        page.locator("#chooser summary").click()
+        for name in DEFAULT_SIGNALS:
+            page.locator(f"#signal-list input[value={name}]").uncheck()
+        for name in ("engine_speed_rpm", "motor_torque_nm"):
+            page.locator(f"#signal-list input[value={name}]").check()
+        page.get_by_role("button", name="Draw these").click()
+        page.wait_for_url("**signals=*")
+        plots_are_whole_and_answer_the_pointer(page, 3)
+        assert page.locator("figure.plot").count() == 3 and "rpm" in page.locator("#plot-engine_speed_rpm").inner_text()
         assert not errors, errors
         browser.close()

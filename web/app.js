@@ -38,19 +38,53 @@ async function showHistory() {
   report.addEventListener("click", () => { location.href = "/api/report?runs=" + ticked().join(","); });
 }
 
+const DEFAULT_SIGNALS = ["vehicle_speed_kmh", "soc", "battery_power_w", "apu_power_w"];
+const SUMMARY_ROWS = [["fuel_g", "fuel", "g", 1], ["fuel_l_per_100km", "fuel", "L/100 km", 2],
+  ["fuel_corrected_g", "fuel corrected to the start's SOC", "g", 1], ["fuel_corrected_l_per_100km", "fuel corrected", "L/100 km", 2],
+  ["distance_km", "distance", "km", 3], ["soc_initial", "SOC at the start", "", 3], ["soc_min", "SOC min", "", 4],
+  ["soc_max", "SOC max", "", 4], ["soc_final", "SOC at the end", "", 4], ["engine_starts", "engine starts", "", 0],
+  ["speed_error_rms_kmh", "speed error (RMS)", "km/h", 3], ["energy_balance_error_pct", "energy balance error", "%", 6]];
+let charts = [];
+
 async function showComparison() {
-  const ids = (new URLSearchParams(location.search).get("runs") || "").split(",").filter(Boolean);
-  const signals = [["vehicle_speed_kmh", "Vehicle speed", "km/h", 1], ["soc", "SOC", "-", 1],
-                   ["battery_power_w", "Battery power", "kW", 1e-3], ["apu_power_w", "APU power", "kW", 1e-3]];
-  const runs = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}/trace?signals=${signals.map(s => s[0]).join(",")}&points=1500`)));
-  const meta = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}`)));
+  const query = new URLSearchParams(location.search);
+  const ids = (query.get("runs") || "").split(",").filter(Boolean);
+  const chosen = (query.get("signals") || DEFAULT_SIGNALS.join(",")).split(",").filter(Boolean);
+  const [catalogue, meta] = await Promise.all([getJSON("/api/signals"), Promise.all(ids.map(id => getJSON(`/api/runs/${id}`)))]);
+  const units = Object.fromEntries(catalogue.map(s => [s.name, s.unit]));
   document.getElementById("legend").innerHTML = meta.map((m, k) =>
-    `<span style="color:${COLOURS[k % COLOURS.length]}">■ ${m.id} · ${m.strategy} · ${m.cycle || "manual"} · ${fmt(m.fuel_g, 1)} g</span>`).join("");
-  // runs are sampled on their own time grids: each is a group of (t, value) points joined by a line
+    `<span style="color:${COLOURS[k % COLOURS.length]}">■ ${m.id} · ${m.kind || "live"} · ${m.strategy} · ${m.cycle || "manual"}</span>`).join("");
+  document.getElementById("signal-list").innerHTML = catalogue.filter(s => s.name !== "time_s").map(s =>
+    `<label title="${s.description}"><input type="checkbox" value="${s.name}" ${chosen.includes(s.name) ? "checked" : ""}> ${s.name}</label>`).join(" ");
+  document.getElementById("redraw").onclick = () => {
+    const picked = [...document.querySelectorAll("#signal-list input:checked")].map(x => x.value);
+    query.set("signals", picked.join(","));
+    location.search = query.toString();
+  };
+  showSummary(meta);
+  for (const c of charts) c.destroy();
+  charts = [];
   const box = document.getElementById("plots");
-  for (const [name, title, unit, scale] of signals) {
-    const groups = runs.map((r, k) => ({label: `${meta[k].strategy} ${meta[k].id.slice(-8)}`,
+  box.innerHTML = "";
+  const traces = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}/trace?signals=${chosen.join(",")}&points=1500`)));
+  // runs are sampled on their own time grids: each is a group of (t, value) points joined by a line;
+  // powers are shown in kW
+  for (const name of chosen) {
+    const scale = units[name] === "W" ? 1e-3 : 1, unit = units[name] === "W" ? "kW" : units[name] || "";
+    const groups = traces.map((r, k) => ({label: `${meta[k].strategy} ${meta[k].id.slice(-8)}`,
       points: r.signals.time_s.map((t, i) => [t, r.signals[name][i] === null ? null : r.signals[name][i] * scale])}));
-    linesPlot(plotBox(box, `plot-${name}`), `${title} (${unit})`, "time (s)", unit, groups);
+    charts.push(linesPlot(plotBox(box, `plot-${name}`), `${name} (${unit || "-"})`, "time (s)", unit, groups, unit));
   }
+  const ledger = Object.keys((meta.find(m => m.summary) || {summary: {energy_kwh: {}}}).summary.energy_kwh || {});
+  if (ledger.length) {
+    charts.push(barsPlot(plotBox(box, "plot-energy"), "Energy ledger (kWh)", "kWh", ledger,
+      meta.map(m => ({label: `${m.strategy} ${m.id.slice(-8)}`, values: ledger.map(k => (m.summary || {energy_kwh: {}}).energy_kwh[k] ?? null)})), "kWh"));
+  }
+}
+
+function showSummary(meta) {
+  const head = "<tr><th></th>" + meta.map((m, k) => `<th style="color:${COLOURS[k % COLOURS.length]}">${m.strategy}<br>${m.id.slice(-8)}</th>`).join("") + "</tr>";
+  const rows = SUMMARY_ROWS.map(([key, label, unit, digits]) => `<tr><td>${label}${unit ? ` (${unit})` : ""}</td>` +
+    meta.map(m => `<td>${fmt((m.summary || {})[key], digits)}</td>`).join("") + "</tr>").join("");
+  document.getElementById("summary").innerHTML = head + rows;
 }

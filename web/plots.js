@@ -8,7 +8,7 @@ function plotWidth(el) { return Math.max(320, Math.min(el.clientWidth || 600, 90
 // drawn as points (`asLines` false) or lines, plus an optional dashed `line` ([[x, y], ...]
 // with a `label`). uPlot wants one sorted x for all series: the groups are merged, each series
 // null where it has no point (lines span those gaps).
-function groupChart(el, title, xLabel, yLabel, groups, line, asLines) {
+function groupChart(el, title, xLabel, yLabel, groups, line, asLines, unit, bars) {
   const all = groups.map(g => g.points);
   if (line) all.push(line);
   const xs = [...new Set(all.flat().map(p => p[0]))].sort((a, b) => a - b);
@@ -22,8 +22,10 @@ function groupChart(el, title, xLabel, yLabel, groups, line, asLines) {
     scales: {x: {time: false}},
     axes: [{label: xLabel}, {label: yLabel}],
     series: [{label: xLabel}, ...series.map(s => ({
-      label: s.label, stroke: s.colour, width: s.width || 1.5, dash: s.dash, spanGaps: !s.dots,
-      points: {show: s.dots, size: 7, fill: s.colour}, paths: s.dots ? () => null : undefined,
+      label: s.label, stroke: s.colour, width: s.width || 1.5, dash: s.dash, spanGaps: !s.dots && !bars,
+      points: {show: s.dots, size: 7, fill: s.colour}, fill: bars ? s.colour : undefined,
+      paths: bars ? uPlot.paths.bars({size: [0.9 / Math.max(1, groups.length), 80]}) : s.dots ? () => null : undefined,
+      value: unit ? (u, v) => (v === null || v === undefined ? "–" : `${Number(v).toPrecision(4)} ${unit}`) : undefined,
     }))],
   };
   return new uPlot(opts, [xs, ...series.map(s => s.y)], el);
@@ -31,7 +33,17 @@ function groupChart(el, title, xLabel, yLabel, groups, line, asLines) {
 
 function scatterPlot(el, title, xLabel, yLabel, groups, line) { return groupChart(el, title, xLabel, yLabel, groups, line, false); }
 
-function linesPlot(el, title, xLabel, yLabel, groups) { return groupChart(el, title, xLabel, yLabel, groups, null, true); }
+function linesPlot(el, title, xLabel, yLabel, groups, unit) { return groupChart(el, title, xLabel, yLabel, groups, null, true, unit); }
+
+// Grouped bars: categories along x (their names on the axis), one series per group, side by side.
+function barsPlot(el, title, yLabel, categories, groups, unit) {
+  const n = groups.length;
+  const shifted = groups.map((g, k) => ({...g, points: g.values.map((v, i) => [i + (k - (n - 1) / 2) * 0.8 / n, v])}));
+  const chart = groupChart(el, title, "", yLabel, shifted, null, true, unit, true);
+  chart.axes[0].values = (u, splits) => splits.map(x => Number.isInteger(x) && categories[x] ? categories[x] : "");
+  chart.redraw(false, true);
+  return chart;
+}
 
 // The points not dominated by another (both coordinates minimised), in x order.
 function paretoFront(points) {
