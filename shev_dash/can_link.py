@@ -11,7 +11,8 @@ counter. Each frame has a checksum in its last byte (the DBC's comment says how 
 waits (at most `reply_timeout_s` of wall time) for the answer. A missing, stale (wrong
 counter) or corrupt (checksum) answer holds the last command for `hold_s` of simulated time;
 after that the car goes to a safe state (APU off, motor torque 0, friction brake on) until
-valid answers return. Each such event is kept with the figures (frames, losses, latency).
+valid answers return; a bus that fails (an adapter unplugged) is treated the same way. Each
+such event is kept with the figures (frames, losses, latency).
 
 `ReferenceController` is the far end: the built-in controller answering on a bus, so the loop
 closes without hardware (`shev-dash controller`, or `loopback_controller` in one process on
@@ -141,6 +142,22 @@ class CanSchema:
         return abs(self.messages[ours].get_signal_by_name(self.signal_names[ours][field]).scale)
 
 
+def receive(bus, schema: CanSchema, stop: threading.Event, wanted: tuple, on_bad, poll_s: float = 0.05):
+    """The decoded frames named in `wanted` that arrive on `bus` until `stop` is set; a frame
+    with a bad checksum calls `on_bad` and is dropped, other frames are ignored."""
+    while not stop.is_set():
+        frame = bus.recv(timeout=poll_s)
+        if frame is None:
+            continue
+        try:
+            decoded = schema.decode(frame)
+        except BadFrame:
+            on_bad()
+            continue
+        if decoded is not None and decoded[0] in wanted:
+            yield decoded
+
+
 def open_bus(interface: str, channel: str):
     """A python-can bus (`virtual`, `socketcan`, and every interface python-can supports)."""
     import can
@@ -169,6 +186,7 @@ class CanController:
         self._last_valid_s = 0.0
         self._safe = False
         self._holding = False
+        self._bus_failed = False
         self._latency_ms: deque[float] = deque(maxlen=100_000)
         self.frames_sent = self.frames_received = self.lost = self.bad_checksum = self.stale = 0
         self.safe_state_entries = 0
@@ -181,11 +199,18 @@ class CanController:
         values = {f: float(getattr(m, f)) for frame in MEASUREMENT_FRAMES for f in FRAMES[frame]}
         values.update(accel_pedal=driver.accel_pedal, brake_pedal=driver.brake_pedal)
         sent_at = time.perf_counter()
-        for frame in (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"):
-            self.bus.send(self.schema.encode(frame, {f: values[f] for f in FRAMES[frame]}, counter))
-            self.frames_sent += 1
-        answer = self._await_answer(counter, sent_at + self.reply_timeout_s)
+        try:
+            for frame in (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"):
+                self.bus.send(self.schema.encode(frame, {f: values[f] for f in FRAMES[frame]}, counter))
+                self.frames_sent += 1
+            answer = self._await_answer(counter, sent_at + self.reply_timeout_s)
+        except Exception as exc:  # python-can's errors, or an OSError: the adapter went away mid-run
+            if not self._bus_failed:
+                self._event(time_s, "bus error", f"{type(exc).__name__}: {exc}")
+            self._bus_failed = True
+            answer = None
         if answer is not None:
+            self._bus_failed = False
             self._latency_ms.append((time.perf_counter() - sent_at) * 1000.0)
             self._take(answer)
             self._last_valid_s = time_s
@@ -267,7 +292,8 @@ class CanController:
         return {"frames_sent": self.frames_sent, "frames_received": self.frames_received, "steps_without_answer": self.lost,
                 "bad_checksum": self.bad_checksum, "stale_frames": self.stale, "safe_state_entries": self.safe_state_entries,
                 "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99), "latency_ms_max": lat[-1] if lat else None,
-                "jitter_ms": statistics.pstdev(lat) if len(lat) > 1 else None, "in_safe_state": self._safe}
+                "jitter_ms": statistics.pstdev(lat) if len(lat) > 1 else None, "in_safe_state": self._safe,
+                "bus_failed": self._bus_failed}
 
     def close(self) -> None:
         if self._on_close is not None:
@@ -289,18 +315,11 @@ class ReferenceController:
 
     def serve(self, stop: threading.Event, poll_s: float = 0.05) -> None:
         pending: dict[int, dict] = {}
-        while not stop.is_set():
-            frame = self.bus.recv(timeout=poll_s)
-            if frame is None:
-                continue
-            try:
-                decoded = self.schema.decode(frame)
-            except BadFrame:
-                self.bad_checksum += 1
-                continue
-            if decoded is None or decoded[0] not in (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"):
-                continue
-            name, values, counter = decoded
+
+        def bad() -> None:
+            self.bad_checksum += 1
+
+        for name, values, counter in receive(self.bus, self.schema, stop, (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"), bad, poll_s):
             step = pending.setdefault(counter, {})
             step[name] = values
             if len(step) == len(MEASUREMENT_FRAMES) + 1:
@@ -377,22 +396,15 @@ class PedalReceiver:
         self._thread.start()
 
     def _listen(self) -> None:
-        while not self._stop.is_set():
-            frame = self.bus.recv(timeout=0.05)
-            if frame is None:
-                continue
+        def bad() -> None:
+            self.bad += 1
+
+        for _, values, _ in receive(self.bus, self.schema, self._stop, ("DRIVER_PEDALS",), bad):
             try:
-                decoded = self.schema.decode(frame)
-            except BadFrame:
-                self.bad += 1
-                continue
-            if decoded is not None and decoded[0] == "DRIVER_PEDALS":
-                values = decoded[1]
-                try:
-                    self.set_pedals(min(max(values["accel_pedal"], 0.0), 1.0), min(max(values["brake_pedal"], 0.0), 1.0))
-                    self.received += 1
-                except InputError:
-                    self.bad += 1  # refused by the car (no run, or not manual driving)
+                self.set_pedals(min(max(values["accel_pedal"], 0.0), 1.0), min(max(values["brake_pedal"], 0.0), 1.0))
+                self.received += 1
+            except InputError:
+                bad()  # refused by the car (no run, or not manual driving)
 
     def close(self) -> None:
         self._stop.set()

@@ -220,3 +220,21 @@ def test_a_paced_run_with_the_controller_over_can_reports_the_link():
     finally:
         runner.stop("test over")
         link.close()
+
+
+def test_a_bus_that_goes_away_mid_run_leaves_a_safe_car_and_the_run_going():
+    params = load_params()
+    link = loopback_controller(params)
+    sim = Simulator(params, load_cycle("arterial"), controller=link)
+    try:
+        sim.run(24.99)
+        assert sim.vehicle.speed_mps > 5.0
+        link.bus.shutdown()  # the adapter is unplugged
+        sim.run(30.0)
+        figures = link.figures()
+        assert figures["bus_failed"] and figures["in_safe_state"]
+        assert [e["what"] for e in link.events] == ["bus error", "holding", "safe state"]
+        assert link.cmd.brk_frc_cmd_n == link.safe_brake_force_n and not link.cmd.eng_on
+        assert sim.time_s == pytest.approx(30.0)
+    finally:
+        link._on_close()
