@@ -143,6 +143,20 @@ def build_parser() -> argparse.ArgumentParser:
                        help="local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)
 
+    best = sub.add_parser("optimum", help="the fuel optimum of a cycle by dynamic programming, and its schedule "
+                                          "replayed in the forward model")
+    best.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
+    best.add_argument("--repeat", type=_positive_int, default=1)
+    best.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
+    best.add_argument("--soc-final", type=_soc, help="the least SOC at the end (default: soc0)")
+    best.add_argument("--soc-window", default="0.4,0.9", help="the SOC the path must stay in, LOW,HIGH (default 0.4,0.9)")
+    best.add_argument("--step", type=_positive_float, default=1.0, help="DP stage in s (whole controller steps; default 1)")
+    best.add_argument("--soc-step", type=_positive_float, default=0.001, help="SOC grid step (default 0.001)")
+    best.add_argument("--vehicle")
+    best.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    best.add_argument("--out", help="write the APU schedule (JSON: step_s, apu_power_w, engine_on, soc)")
+    best.add_argument("--json", action="store_true")
+
     fmu = sub.add_parser("fmu", help="the plant as an FMI 2.0 co-simulation FMU (pythonfmu)")
     fmu_sub = fmu.add_subparsers(dest="fmu_command", required=True)
     export = fmu_sub.add_parser("export", help="write plant.fmu: the controller's commands (or the pedals) in, the measurement out")
@@ -499,6 +513,44 @@ def cmd_calibrate(a) -> int:
     return 0 if best is not None else 1
 
 
+def cmd_optimum(a) -> int:
+    from sim_core.cache import write_atomically
+    from sim_core.cycles import load_cycle
+    from sim_core.optimum import optimum, replay_controller
+    from .batch import prepare_params, run_batch
+    try:
+        window = tuple(float(x) for x in a.soc_window.split(","))
+    except ValueError:
+        raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}") from None
+    if len(window) != 2:
+        raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
+    params = prepare_params(a.vehicle, a.overrides)
+    cycle = load_cycle(a.cycle).repeated(a.repeat)
+    result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, soc_window=window,
+                     soc_step=a.soc_step)
+    replay = run_batch(cycle, params=params, soc0=a.soc0, controller=replay_controller(params, result))
+    if a.out:
+        keep = {k: result[k] for k in ("step_s", "apu_power_w", "engine_on", "soc", "fuel_g", "cycle")}
+        write_atomically(Path(a.out), json.dumps(keep).encode())
+    figures = {k: v for k, v in result.items() if not isinstance(v, list)}
+    figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
+                                                 "engine_starts", "energy_balance_error_pct")}
+    if a.json:
+        print(json.dumps(figures, default=float))
+        return 0
+    print(f"optimum of {result['cycle']} by DP ({result['stages']} stages of {result['step_s']:g} s, SOC grid of "
+          f"{result['soc_points']} points in {window}, {result['apu_levels']} APU levels): solved in {result['solve_s']:.1f} s, "
+          f"{result['memory_mb']:.0f} MB of cost-to-go")
+    print(f"  DP:     {result['fuel_g']:.2f} g, {result['fuel_l_per_100km']:.3f} L/100 km, SOC {a.soc0:.3f} -> "
+          f"{result['soc_final']:.4f}, {result['starts']} engine starts")
+    print(f"  replay: {replay['fuel_g']:.2f} g, corrected to the start's SOC {replay['fuel_corrected_g']:.2f} g "
+          f"({replay['fuel_corrected_l_per_100km']:.3f} L/100 km), SOC -> {replay['soc_final']:.4f}, "
+          f"{replay['engine_starts']} starts")
+    print("  (the replay is the forward car: the controller switches the engine by its own thresholds and minimum "
+          "times, cranks it, and steps the plant at 1 ms; the DP steps a quasi-static battery at its stage)")
+    return 0
+
+
 def cmd_fmu(a) -> int:
     from .batch import prepare_params
     from .fmu import export_fmu
@@ -552,7 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     handlers = {"serve": cmd_serve, "run": cmd_run, "compare": cmd_compare, "sweep": cmd_sweep,
                 "calibrate": cmd_calibrate, "controller": cmd_controller,
-                "fmu": cmd_fmu, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
+                "fmu": cmd_fmu, "optimum": cmd_optimum, "report": cmd_report, "cycles": cmd_cycles, "params": cmd_params, "bench": cmd_bench}
     signal.signal(signal.SIGTERM, _terminate)
     try:
         return handlers[a.command](a)

@@ -184,7 +184,9 @@ class VehicleController:
     Its state, constants and tables are kernel records (`sim_core.kernel`); `compiled` makes
     them for the compiled kernel."""
 
-    def __init__(self, params, compiled: bool = False):
+    def __init__(self, params, compiled: bool = False, strategy=None):
+        """`strategy`: a strategy object to use instead of the one `params` names (a replayed
+        schedule, say); it runs in Python."""
         self.compiled = compiled
         self.bank = TableBank()  # the controller's own tables (never the plant's)
         self.motor_model = Motor(params.motor, params.map_data("motor"), compiled, self.bank)
@@ -199,7 +201,7 @@ class VehicleController:
         self.inputs = STRATEGY_INPUTS.new(compiled) if compiled else StrategyInputs()
         self._regen_table = None
         self.configure(params)
-        self._use_strategy(self._build_strategy(params))
+        self._use_strategy(strategy if strategy is not None else self._build_strategy(params))
 
     def _build_strategy(self, params):
         return build_strategy(params.controller.strategy,

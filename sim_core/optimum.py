@@ -1,0 +1,312 @@
+"""The fuel optimum of a cycle by dynamic programming (Bellman's backward recursion, as in
+Sundstroem and Guzzella's DPM): with the cycle known in advance, the APU power sequence that
+burns the least fuel and ends at or above a final SOC.
+
+The problem:
+- Stages of `step_s` (1 s by default). The DC bus must be given the power the driven cycle
+  draws: the motor's electrical power plus the accessories, from a run of the same forward
+  model (`bus_demand_w`), averaged over each stage.
+- State: SOC on a grid over the allowed window, the engine on or off, and the time since it
+  last switched (so the controller's minimum on and off times hold).
+- Control: the APU's electrical power, 0 with the engine off, or a level on the engine's
+  operating line with it on (`OperatingLine`: the least fuel for each electrical power).
+- Battery: the Rint model of the battery block at the stage's start SOC,
+  P = Voc I - R I^2 (discharge and charge resistances), charge counting with the coulombic
+  efficiency on charge, and the BMS's power limits; a step outside them is infeasible.
+- Cost: fuel (g), plus a start's fuel equivalent when the engine is switched on.
+- Terminal: SOC at the end >= `soc_final`.
+
+Infeasible states have an infinite cost. Interpolating the cost-to-go next to them would
+spread that infinity into feasible SOC (the leak DPM's boundary line avoids): here the cost-to-go
+is interpolated between finite neighbours only, and in the grid cell where the lowest feasible
+SOC lies (computed for every stage from maximum charging) the finite neighbour's value is used.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .blocks.battery import Battery
+from .catalogue import SIGNALS
+from .cycles import Cycle
+from .errors import ParameterError
+from .operating_line import OperatingLine
+from .params import Params
+from .simulator import Simulator
+
+_READ = {sig.name: sig.read for sig in SIGNALS}
+
+
+def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float = 0.7) -> tuple[np.ndarray, float]:
+    """(the bus power the driven cycle draws in each stage, W; the distance, km): the motor's
+    electrical power plus the accessories, from a forward run of the same car and driver,
+    averaged over each stage. In a series hybrid it does not depend on the strategy (only
+    through the battery's limits on regeneration)."""
+    sim = Simulator(params, cycle, soc0=soc0)
+    per = sim.steps_per_control
+    control_s = sim.controller.step_s
+    stages = int(round(cycle.duration_s / step_s))
+    per_stage = int(round(step_s / control_s))
+    if per_stage < 1 or abs(per_stage * control_s - step_s) > 1e-9:
+        raise ParameterError("step_s", f"must be a whole number of controller steps ({control_s} s), got {step_s}")
+    energy = np.zeros(stages)
+    motor, accessories = _READ["motor_power_w"], _READ["accessory_power_w"]
+    for k in range(stages * per_stage):
+        sim.advance(per)
+        energy[k // per_stage] += (motor(sim) + accessories(sim)) * control_s
+    return energy / step_s, sim.vehicle.distance_m / 1000.0
+
+
+@dataclass
+class Battery1D:
+    """The battery on the SOC grid: open-circuit voltage, both resistances and the BMS limits."""
+    soc: np.ndarray
+    ocv_v: np.ndarray
+    r_discharge_ohm: np.ndarray
+    r_charge_ohm: np.ndarray
+    discharge_limit_w: np.ndarray
+    charge_limit_w: np.ndarray
+    capacity_c: float
+    coulombic_efficiency: float
+
+    @classmethod
+    def from_params(cls, params: Params, soc: np.ndarray) -> "Battery1D":
+        b = Battery(params.battery, 0.5, params.map_data("battery"))
+        cols = {name: [] for name in ("ocv_v", "r_discharge_ohm", "r_charge_ohm", "discharge_limit_w", "charge_limit_w")}
+        for value in soc:
+            b.set_soc(float(value))
+            b.refresh_limits()
+            for name in cols:
+                cols[name].append(getattr(b.s, name))
+        return cls(soc, *(np.asarray(cols[n]) for n in cols), b.capacity_c, params.battery.coulombic_efficiency)
+
+    def next_soc(self, soc_index: np.ndarray | slice, power_w: np.ndarray, dt_s: float) -> np.ndarray:
+        """SOC after `dt_s` at terminal power `power_w` (> 0 discharge) from the grid points;
+        NaN where the power is beyond the limits or no current delivers it (Rint)."""
+        ocv = self.ocv_v[soc_index]
+        r = np.where(power_w >= 0.0, self.r_discharge_ohm[soc_index], self.r_charge_ohm[soc_index])
+        disc = ocv * ocv - 4.0 * r * power_w
+        with np.errstate(invalid="ignore"):
+            current = (ocv - np.sqrt(disc)) / (2.0 * r)
+        stored = np.where(current >= 0.0, current, current * self.coulombic_efficiency)
+        nxt = self.soc[soc_index] - stored * dt_s / self.capacity_c
+        ok = (disc >= 0.0) & (power_w <= self.discharge_limit_w[soc_index]) & (-power_w <= self.charge_limit_w[soc_index])
+        return np.where(ok, nxt, np.nan)
+
+
+def start_fuel_g(params: Params, line: OperatingLine) -> float:
+    """A start's fuel equivalent: the shaft's kinetic energy at idle (engine and generator
+    inertia, 1/2 J w^2), made by the APU at its best efficiency."""
+    inertia = params.engine.inertia_kg_m2 + params.generator.inertia_kg_m2
+    energy_j = 0.5 * inertia * params.engine.idle_speed_radps ** 2
+    lhv = params.engine.fuel_lhv_j_per_g
+    return energy_j / (line.best_efficiency(lhv) * lhv)
+
+
+def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float = 0.7, soc_final: float = 0.7,
+          soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.001, apu_levels: int = 24,
+          start_cost_g: float | None = None) -> dict:
+    """The optimum over the stages of `demand_w` (see the module's description); returns the
+    fuel, the APU schedule and the SOC trajectory of the best path from `soc0`, engine off.
+    The SOC grid is the multiples of `soc_step` inside the window, so windows share their grid
+    points: a tighter window only removes paths."""
+    started = time.perf_counter()
+    lo, hi = soc_window
+    if not 0.0 <= lo < hi <= 1.0:
+        raise ParameterError("soc_window", f"must be 0 <= low < high <= 1, got {soc_window}")
+    for name, value in (("soc0", soc0), ("soc_final", soc_final)):
+        if not lo <= value <= hi:
+            raise ParameterError(name, f"must lie in the SOC window [{lo}, {hi}], got {value}")
+    if not 0.0 < soc_step <= (hi - lo) / 4:
+        raise ParameterError("soc_step", f"must be > 0 and give at least 5 grid points in the window, got {soc_step}")
+    grid = np.arange(math.ceil(lo / soc_step - 1e-9), math.floor(hi / soc_step + 1e-9) + 1) * soc_step
+    soc_points = len(grid)
+    battery = Battery1D.from_params(params, grid)
+    line = OperatingLine.from_params(params)
+    apu_max = min(line.power_max_w, params.controller.apu_power_max_w)
+    on_powers = np.linspace(0.0, apu_max, apu_levels)
+    on_fuel = np.array([line.fuel_rate_g_per_s(float(p)) for p in on_powers]) * step_s
+    # the controls: engine off (APU 0), or on at one of the levels
+    powers = np.concatenate(([0.0], on_powers))
+    fuel = np.concatenate(([0.0], on_fuel))
+    engine = np.concatenate(([0], np.ones(apu_levels, dtype=int)))
+    start_g = start_fuel_g(params, line) if start_cost_g is None else start_cost_g
+    min_on = int(math.ceil(params.controller.engine_min_on_s / step_s - 1e-9))
+    min_off = int(math.ceil(params.controller.engine_min_off_s / step_s - 1e-9))
+    cap = max(min_on, min_off, 1)
+    rules = SwitchRules(powers, engine, cap, min_on, min_off, params.controller.engine_on_power_w,
+                        params.controller.engine_off_power_w, start_g)
+    stages = len(demand_w)
+    J = np.where(grid >= soc_final - 1e-12, 0.0, np.inf)[None, None, :].repeat(2, 0).repeat(cap + 1, 1)
+    boundary = (soc_final, 0.0, hi, 0.0)  # the boundary lines after the last stage: (low SOC, cost, high SOC, cost)
+    to_go = [None] * (stages + 1)  # the cost-to-go after each stage, with its boundary
+    to_go[stages] = (J, boundary)
+    for t in range(stages - 1, -1, -1):
+        nxt = battery.next_soc(slice(None), demand_w[t] - powers[:, None], step_s)  # (controls, N)
+        # each control's cost from each grid point, with the cost-to-go where it leads, for each
+        # (engine state, time since the last switch) after it
+        after = np.empty((len(powers), cap + 1, soc_points))
+        for e2 in (0, 1):  # all the controls of one engine state and every tau at once
+            chosen = engine == e2
+            after[chosen] = fuel[chosen, None, None] + _interp_rows(grid, J[e2], boundary, nxt[chosen])
+        J_new = np.full((2, cap + 1, soc_points), np.inf)
+        for e in (0, 1):
+            for tau in range(cap + 1):
+                options = [after[c, tau2] + extra for c, tau2, extra in rules.moves(e, tau)]
+                J_new[e, tau] = np.min(options, axis=0)
+        boundary = _boundary(grid, nxt, fuel, boundary)
+        J = J_new
+        to_go[t] = (J, boundary)
+    result = _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules)
+    result.update(solve_s=time.perf_counter() - started, stages=stages, step_s=step_s, soc_points=soc_points, soc_step=soc_step,
+                  apu_levels=apu_levels, soc_window=[lo, hi], soc_final_min=soc_final, start_cost_g=start_g,
+                  memory_mb=sum(j.nbytes for j, _ in to_go) / 1e6)
+    return result
+
+
+def _interp_rows(grid: np.ndarray, values: np.ndarray, boundary: tuple, x: np.ndarray) -> np.ndarray:
+    """The cost-to-go rows `values` (tau, N) at the next SOCs `x` (controls, N), as
+    (controls, tau, N): linear between finite grid values; in the cell where the low boundary
+    line lies (`boundary`: its SOC and cost-to-go, then the high line's SOC), linear between
+    the line and the first finite grid point above it; in the cell of the high line, the
+    finite value below it; inf beyond the lines or at NaN."""
+    n = len(grid)
+    soc_b, cost_b, soc_h, _ = boundary
+    with np.errstate(invalid="ignore"):
+        pos = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, n - 2)  # (C, N)
+        lo = values[:, pos].transpose(1, 0, 2)  # (C, tau, N)
+        hi = values[:, pos + 1].transpose(1, 0, 2)
+        t = ((x - grid[pos]) / (grid[pos + 1] - grid[pos]))[:, None, :]
+        out = np.where(np.isfinite(lo) & np.isfinite(hi), lo + t * (hi - lo), np.inf)
+        if np.isfinite(cost_b):
+            span = np.maximum(grid[pos + 1] - soc_b, 1e-15)[:, None, :]
+            edge = ~np.isfinite(lo) & np.isfinite(hi) & (x >= soc_b)[:, None, :]
+            out = np.where(edge, cost_b + (x[:, None, :] - soc_b) / span * (hi - cost_b), out)
+        # below the high line the cost-to-go falls with SOC (more charge, less fuel to come):
+        # the finite grid value below is an upper bound there, never an optimistic one
+        edge = np.isfinite(lo) & ~np.isfinite(hi) & (x <= soc_h)[:, None, :]
+        out = np.where(edge, lo, out)
+        outside = (~(x >= max(grid[0], soc_b) - 1e-12) | (x > min(grid[-1], soc_h) + 1e-12))[:, None, :]
+    return np.where(outside, np.inf, out)
+
+
+def _boundary(grid: np.ndarray, nxt: np.ndarray, fuel: np.ndarray, boundary_next: tuple) -> tuple:
+    """The boundary lines one stage earlier (DPM). Low: the lowest SOC now from which maximum
+    charging still reaches the next low line, with its cost-to-go (the charging control's
+    fuel plus the next line's). High: the highest SOC now from which the least charging stays
+    under the next high line (its cost is not used). Each is linear between the grid points on
+    either side of where it lies; inf when no grid point qualifies."""
+    soc_b, cost_b, soc_h, cost_h = boundary_next
+    index = np.arange(len(grid))
+    most = np.argmax(np.where(np.isnan(nxt), -np.inf, nxt), axis=0)
+    least = np.argmin(np.where(np.isnan(nxt), np.inf, nxt), axis=0)
+    return (*_crossing(grid, nxt[most, index], soc_b, cost_b, fuel[most], low=True),
+            *_crossing(grid, nxt[least, index], soc_h, cost_h, fuel[least], low=False))
+
+
+def _crossing(grid, reach, target, cost_next, fuel, low: bool) -> tuple[float, float]:
+    """Where `reach` (the next SOC from each grid point) crosses `target`: the lowest grid SOC
+    with reach >= target (low) or the highest with reach <= target (high), refined linearly."""
+    ok = np.isfinite(reach) & ((reach >= target) if low else (reach <= target))
+    if not ok.any() or not np.isfinite(target):
+        return math.inf if low else -math.inf, math.inf
+    i = int(np.argmax(ok)) if low else len(grid) - 1 - int(np.argmax(ok[::-1]))
+    cost = cost_next + float(fuel[i])
+    j = i - 1 if low else i + 1
+    if j < 0 or j >= len(grid) or not np.isfinite(reach[j]) or reach[i] == reach[j]:
+        return float(grid[i]), cost
+    return float(grid[j] + (target - reach[j]) / (reach[i] - reach[j]) * (grid[i] - grid[j])), cost
+
+
+def _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules: "SwitchRules"):
+    """The best path from `soc0`, engine off and free to start: at each stage every allowed
+    control is tried from the exact SOC against the next stage's cost-to-go."""
+    soc, e, tau, total, starts = soc0, 0, rules.cap, 0.0, 0
+    schedule, socs, engine_on = [], [soc0], []
+    for t in range(len(demand_w)):
+        J, boundary = to_go[t + 1]
+        best, choice = math.inf, None
+        for c, tau2, extra in rules.moves(e, tau):
+            nxt = _next_soc_exact(battery, soc, np.array([demand_w[t] - powers[c]]), step_s)
+            cost = fuel[c] + extra + float(_interp_rows(grid, J[engine[c], tau2:tau2 + 1], boundary, np.array([[nxt]]))[0, 0, 0])
+            if cost < best:
+                best, choice, choice_tau, choice_soc = cost, c, tau2, nxt
+        if choice is None:
+            raise ParameterError("soc_final", f"no APU schedule reaches the final SOC from soc0 (stuck at t = {t * step_s:.0f} s)")
+        if engine[choice] == 1 and e == 0:
+            starts += 1
+            total += rules.start_g
+        e, tau = int(engine[choice]), choice_tau
+        total += fuel[choice]
+        soc = float(choice_soc)
+        schedule.append(float(powers[choice]))
+        engine_on.append(bool(e))
+        socs.append(soc)
+    return {"fuel_g": total, "starts": starts, "soc_final": soc, "apu_power_w": schedule, "engine_on": engine_on,
+            "soc": socs}
+
+
+@dataclass
+class SwitchRules:
+    """The controller's engine switching (`switch_engine`) as moves between DP states
+    (engine on or off, whole stages since it last switched, capped at `cap`):
+    - a running engine may run at any level while its minimum on time lasts; after it, at a
+      level >= the stop threshold, or it stops;
+    - a stopped engine starts only at a level >= the start threshold, after its minimum off
+      time, and a start costs `start_g`."""
+    powers: np.ndarray
+    engine: np.ndarray
+    cap: int
+    min_on: int
+    min_off: int
+    on_threshold_w: float
+    off_threshold_w: float
+    start_g: float
+
+    def moves(self, e: int, tau: int):
+        """(control, stages since the switch after it, extra cost) of every allowed move."""
+        later = min(tau + 1, self.cap)
+        for c, (power, e2) in enumerate(zip(self.powers, self.engine)):
+            if e == 1 and e2 == 1:
+                if tau < self.min_on or power >= self.off_threshold_w:
+                    yield c, later, 0.0
+            elif e == 1:
+                if tau >= self.min_on:
+                    yield c, 1, 0.0
+            elif e2 == 0:
+                yield c, later, 0.0
+            elif tau >= self.min_off and power >= self.on_threshold_w:
+                yield c, 1, self.start_g
+
+
+def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: float) -> float:
+    """One stage from an SOC between grid points: the battery's tables interpolated there."""
+    fields = {}
+    for name in ("ocv_v", "r_discharge_ohm", "r_charge_ohm", "discharge_limit_w", "charge_limit_w"):
+        fields[name] = np.array([np.interp(soc, battery.soc, getattr(battery, name))])
+    one = Battery1D(np.array([soc]), **fields, capacity_c=battery.capacity_c,
+                    coulombic_efficiency=battery.coulombic_efficiency)
+    return float(one.next_soc(slice(None), power_w, dt_s)[0])
+
+
+def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | None = None, step_s: float = 1.0,
+            **options) -> dict:
+    """The DP optimum of a cycle for this car: the demand from a forward run, then `solve`;
+    the figures per 100 km use the forward run's distance."""
+    demand, distance_km = bus_demand_w(params, cycle, step_s, soc0)
+    result = solve(params, demand, step_s, soc0=soc0, soc_final=soc0 if soc_final is None else soc_final, **options)
+    result["distance_km"] = distance_km
+    result["fuel_l_per_100km"] = result["fuel_g"] / params.engine.fuel_density_g_per_l / distance_km * 100.0
+    result["cycle"] = cycle.name
+    return result
+
+
+def replay_controller(params: Params, result: dict):
+    """The built-in controller playing the optimum's APU schedule (for the forward model)."""
+    from .blocks.controller import VehicleController
+    from .strategies.schedule import ScheduleStrategy
+    return VehicleController(params, strategy=ScheduleStrategy(result["step_s"], result["apu_power_w"]))

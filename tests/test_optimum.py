@@ -1,0 +1,69 @@
+"""The DP optimum: on a cycle small enough to enumerate, DP finds what brute force finds; its
+path keeps every limit; its schedule replays in the forward model."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, optimum, replay_controller, solve
+from sim_core.params import load_params
+
+
+def brute_force(params, demand, soc0, soc_final, levels, window):
+    """Every control sequence of the DP's own controls, with its rules and battery model."""
+    from sim_core.operating_line import OperatingLine
+    line = OperatingLine.from_params(params)
+    on = np.linspace(0.0, min(line.power_max_w, params.controller.apu_power_max_w), levels)
+    powers = np.concatenate(([0.0], on))
+    fuel = np.concatenate(([0.0], [line.fuel_rate_g_per_s(float(p)) for p in on]))
+    engine = np.concatenate(([0], np.ones(levels, dtype=int)))
+    grid = np.arange(round(window[0] / 0.001), round(window[1] / 0.001) + 1) * 0.001
+    battery = Battery1D.from_params(params, grid)
+    rules = SwitchRules(powers, engine, 1, 0, 0, params.controller.engine_on_power_w,
+                        params.controller.engine_off_power_w, 0.0)
+    best = np.inf
+    for sequence in itertools.product(range(len(powers)), repeat=len(demand)):
+        soc, e, tau, total = soc0, 0, 1, 0.0
+        for t, c in enumerate(sequence):
+            allowed = {move[0]: move[1] for move in rules.moves(e, tau)}
+            if c not in allowed:
+                break
+            soc = _next_soc_exact(battery, soc, np.array([demand[t] - powers[c]]), 1.0)
+            if not (window[0] <= soc <= window[1]):
+                break
+            e, tau, total = int(engine[c]), allowed[c], total + fuel[c]
+        else:
+            if soc >= soc_final:
+                best = min(best, total)
+    return best
+
+
+def test_dp_finds_the_brute_force_optimum_on_a_cycle_small_enough_to_enumerate():
+    params = load_params().with_overrides({"controller.engine_min_on_s": 0.0, "controller.engine_min_off_s": 0.0})
+    demand = np.array([30000.0, 25000.0, -15000.0, 20000.0, 35000.0])  # W on the bus, five 1 s stages
+    soc0, soc_final, window = 0.7, 0.7, (0.69, 0.71)
+    exact = brute_force(params, demand, soc0, soc_final, 4, window)
+    assert np.isfinite(exact)
+    dp = solve(params, demand, soc0=soc0, soc_final=soc_final, soc_window=window, soc_step=0.001, apu_levels=4,
+               start_cost_g=0.0)
+    assert dp["fuel_g"] == pytest.approx(exact, rel=1e-9), (dp["fuel_g"], exact)
+    assert dp["soc_final"] >= soc_final
+
+
+def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
+    from shev_dash.batch import run_batch
+    params = load_params()
+    result = optimum(params, __import__("sim_core.cycles", fromlist=["load_cycle"]).load_cycle("arterial"))
+    lo, hi = result["soc_window"]
+    assert min(result["soc"]) >= lo and max(result["soc"]) <= hi and result["soc_final"] >= 0.7
+    assert max(result["apu_power_w"]) <= params.controller.apu_power_max_w
+    assert all(p == 0.0 for p, on in zip(result["apu_power_w"], result["engine_on"]) if not on)
+    # fuel at the same final SOC as the start: each built-in strategy's SOC-corrected fuel
+    for strategy in ("fuzzy", "ecms", "power-follower", "thermostat"):
+        run = run_batch("arterial", params=params.with_overrides({"controller.strategy": strategy}))
+        assert result["fuel_g"] < run["fuel_corrected_g"], strategy
+    # the schedule replayed in the forward model: the controller's own switching and the 1 ms
+    # plant give a figure within 2 % of the DP's
+    replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
+    assert replay["fuel_corrected_g"] == pytest.approx(result["fuel_g"], rel=0.02)
