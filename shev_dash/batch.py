@@ -129,9 +129,11 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
                 vehicle: str | Path | None = None, overrides: Iterable[str] = (),
                 strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None,
-                kernel: str = DEFAULT_KERNEL) -> list[dict]:
+                kernel: str = DEFAULT_KERNEL, optimum: bool = True) -> list[dict]:
     """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
-    the share of the whole comparison done."""
+    the share of the whole comparison done. With `optimum`, each row also has the DP optimum of
+    the cycle at the same final SOC as the start (`sim_core.optimum`) and the strategy's gap to
+    it, from its fuel corrected to that SOC: `gap_to_optimum_pct`."""
     from sim_core.strategies import names as registered
     base = prepare_params(vehicle, overrides)
     names = tuple(strategies or registered())
@@ -140,4 +142,10 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
         share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))
         rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share, kernel=kernel,
                               params=base.with_overrides({"controller.strategy": name})))
+    if optimum:
+        from sim_core.optimum import optimum as solve_optimum
+        best = solve_optimum(base, (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat), soc0=soc0)
+        for row in rows:
+            row["optimum_fuel_g"] = best["fuel_g"]
+            row["gap_to_optimum_pct"] = 100.0 * (row["fuel_corrected_g"] / best["fuel_g"] - 1.0) if best["fuel_g"] > 0 else None
     return rows

@@ -201,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
     compare.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
+    compare.add_argument("--no-optimum", dest="optimum", action="store_false",
+                         help="skip the DP optimum and the gap column (it takes a few seconds)")
 
     def study_options(p, strategy_help: str) -> None:
         p.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
@@ -333,6 +335,7 @@ COMPARE_COLUMNS = (
     ("soc_initial", "{:6.3f}", "soc0"), ("soc_final", "{:6.3f}", "soc1"), ("soc_min", "{:6.3f}", "min"),
     ("soc_max", "{:6.3f}", "max"), ("engine_starts", "{:6d}", "starts"), ("apu_energy_kwh", "{:7.3f}", "APU kWh"),
     ("regen_energy_kwh", "{:8.3f}", "regen kWh"), ("speed_error_rms_kmh", "{:8.3f}", "err km/h"),
+    ("gap_to_optimum_pct", "{:+8.2f}", "gap* %"),
 )
 
 
@@ -340,8 +343,12 @@ def format_compare(rows: list[dict]) -> str:
     head = " ".join(f"{title:>{len(fmt.format(0 if 'd' in fmt or 'f' in fmt else ''))}s}" for _, fmt, title in COMPARE_COLUMNS)
     lines = [head]
     for r in rows:
-        lines.append(" ".join(fmt.format(r[key]) for key, fmt, _ in COMPARE_COLUMNS))
-    lines.append("* corrected to zero change of stored battery energy at the run's own APU efficiency")
+        lines.append(" ".join(fmt.format(r[key]) if r.get(key) is not None else f"{'-':>{len(title)}s}"
+                              for key, fmt, title in COMPARE_COLUMNS))
+    lines.append("* corrected to zero change of stored battery energy at the run's own APU efficiency; gap: that "
+                 "corrected fuel against the DP optimum of the cycle at the same final SOC as the start")
+    if rows and rows[0].get("optimum_fuel_g") is not None:
+        lines.append(f"  optimum (shev-dash optimum): {rows[0]['optimum_fuel_g']:.1f} g")
     return "\n".join(lines)
 
 
@@ -352,7 +359,8 @@ def cmd_compare(a) -> int:
     with progress_bar(_drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
         rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,
-                           overrides=a.overrides, strategies=chosen, progress=progress, kernel=a.kernel)
+                           overrides=a.overrides, strategies=chosen, progress=progress, kernel=a.kernel,
+                           optimum=a.optimum)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 

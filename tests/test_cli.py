@@ -76,8 +76,12 @@ def test_compare_prints_every_strategy(capsys):
                     "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh"):
             assert r[key] is not None, (r["strategy"], key)
     assert rows[1]["fuel_g"] == 0.0 and rows[1]["fuel_corrected_g"] > 0.0  # thermostat off from 0.7, corrected for the SOC drop
-    assert main(["compare", "--dt", "0.005"]) == 0
-    assert "L/100km*" in capsys.readouterr().out
+    # the DP optimum of the cycle at the start's SOC is below every strategy's corrected fuel
+    assert len({r["optimum_fuel_g"] for r in rows}) == 1
+    assert all(0.0 < r["gap_to_optimum_pct"] < 10.0 for r in rows), [r["gap_to_optimum_pct"] for r in rows]
+    assert main(["compare", "--dt", "0.005", "--no-optimum"]) == 0
+    out = capsys.readouterr().out
+    assert "L/100km*" in out and "optimum (" not in out
 
 
 def test_bench_realtime_prints_its_figures(capsys):
