@@ -99,7 +99,9 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
 
 
 def _summary(sim, params, controller, wall_time_s: float) -> dict:
-    summary = run_summary(sim, params.controller.strategy, wall_time_s)
+    # a controller given its own strategy (a replayed schedule) is named by it
+    name = getattr(getattr(controller, "strategy", None), "name", None) or params.controller.strategy
+    summary = run_summary(sim, name, wall_time_s)
     figures = getattr(controller, "figures", None)
     if figures is not None:
         summary["controller_link"] = figures()

@@ -175,9 +175,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
     run.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
-    run.add_argument("--strategy", type=_strategy, metavar="NAME|FILE.py:CLASS",
-                     help="energy-management strategy: a registered name (see `shev-dash params`) or a class in a "
-                          "Python file (default from the vehicle file)")
+    run.add_argument("--strategy", type=_run_strategy, metavar="NAME|FILE.py:CLASS|optimum:FILE",
+                     help="energy-management strategy: a registered name (see `shev-dash params`), a class in a "
+                          "Python file, or optimum:FILE, a schedule from `shev-dash optimum --out FILE` "
+                          "(default from the vehicle file)")
     run.add_argument("--dt", type=_plant_step, default=0.001, help="plant step in s (default 0.001)")
     run.add_argument("--repeat", type=_positive_int, default=1, help="drive the cycle N times back to back")
     run.add_argument("--soc0", type=_soc, default=0.7, help="initial SOC (default 0.7)")
@@ -308,17 +309,31 @@ def _drive_seconds(a) -> float:
     return load_cycle(a.cycle).duration_s * a.repeat
 
 
+def _run_strategy(text: str) -> str:
+    """`run --strategy`: a strategy as elsewhere, or `optimum:FILE`, a schedule written by
+    `shev-dash optimum --out FILE`, played by the built-in controller."""
+    return text if text.startswith("optimum:") else _strategy(text)
+
+
 def cmd_run(a) -> int:
     from .batch import prepare_params, run_batch
     from .can_link import make_controller
-    params = prepare_params(a.vehicle, a.overrides, a.strategy)
-    controller = make_controller(a.controller, params, **can_link(a))
+    schedule = a.strategy[len("optimum:"):] if a.strategy and a.strategy.startswith("optimum:") else None
+    params = prepare_params(a.vehicle, a.overrides, None if schedule else a.strategy)
+    if schedule:
+        if a.controller != "builtin":
+            raise InputError("strategy", "a schedule is played by the built-in controller: not with --controller " + a.controller)
+        from sim_core.blocks.controller import VehicleController
+        from sim_core.strategies.schedule import ScheduleStrategy
+        controller = VehicleController(params, strategy=ScheduleStrategy.from_file(schedule))
+    else:
+        controller = make_controller(a.controller, params, **can_link(a))
     try:
         with progress_bar(_drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
             summary = run_batch(cycle=a.cycle, params=params, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0, log_path=a.log,
                                 raster_s=a.raster, progress=progress, kernel=a.kernel, controller=controller)
     finally:
-        if controller is not None:
+        if getattr(controller, "close", None) is not None:
             controller.close()
     if a.json:
         print(json.dumps(summary))

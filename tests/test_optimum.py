@@ -67,3 +67,17 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # plant give a figure within 2 % of the DP's
     replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
     assert replay["fuel_corrected_g"] == pytest.approx(result["fuel_g"], rel=0.02)
+
+
+def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
+    import json
+    from shev_dash.cli import main
+    schedule = tmp_path / "schedule.json"
+    assert main(["optimum", "--cycle", "cbd", "--soc-window", "0.5,0.9", "--out", str(schedule), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["soc_final"] >= 0.7 and figures["stages"] == len(json.loads(schedule.read_text())["apu_power_w"])
+    assert main(["run", "--cycle", "cbd", "--strategy", f"optimum:{schedule}", "--json"]) == 0
+    replay = json.loads(capsys.readouterr().out)
+    assert replay["strategy"] == "schedule"
+    assert replay["fuel_g"] == pytest.approx(figures["replay"]["fuel_g"], rel=1e-12)  # the same forward run
+    assert main(["optimum", "--soc-window", "0.9,0.4"]) == 2 and "soc_window" in capsys.readouterr().err
