@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     best.add_argument("--soc-final", type=_soc, help="the least SOC at the end (default: soc0)")
     best.add_argument("--soc-window", default="0.4,0.9", help="the SOC the path must stay in, LOW,HIGH (default 0.4,0.9)")
     best.add_argument("--step", type=_positive_float, default=1.0, help="DP stage in s (whole controller steps; default 1)")
-    best.add_argument("--soc-step", type=_positive_float, default=0.001, help="SOC grid step (default 0.001)")
+    best.add_argument("--soc-step", type=_positive_float, default=0.0005, help="SOC grid step (default 0.0005)")
     best.add_argument("--vehicle")
     best.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     best.add_argument("--out", help="write the APU schedule (JSON: step_s, apu_power_w, engine_on, soc)")

@@ -108,7 +108,7 @@ def start_fuel_g(params: Params, line: OperatingLine) -> float:
 
 
 def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float = 0.7, soc_final: float = 0.7,
-          soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.001, apu_levels: int = 24,
+          soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.0005, apu_levels: int = 24,
           start_cost_g: float | None = None) -> dict:
     """The optimum over the stages of `demand_w` (see the module's description); returns the
     fuel, the APU schedule and the SOC trajectory of the best path from `soc0`, engine off.

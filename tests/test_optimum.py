@@ -81,3 +81,19 @@ def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     assert replay["strategy"] == "schedule"
     assert replay["fuel_g"] == pytest.approx(figures["replay"]["fuel_g"], rel=1e-12)  # the same forward run
     assert main(["optimum", "--soc-window", "0.9,0.4"]) == 2 and "soc_window" in capsys.readouterr().err
+
+
+def test_a_tighter_soc_window_can_only_raise_the_optimum():
+    """Nested windows share the grid's points (multiples of the SOC step): the tighter one
+    only takes paths away. The loosest here does not bind, the tighter ones do."""
+    from sim_core.cycles import load_cycle
+    from sim_core.optimum import bus_demand_w
+    params = load_params()
+    demand, _ = bus_demand_w(params, load_cycle("arterial"))
+    fuel = [solve(params, demand, soc_window=window)["fuel_g"]
+            for window in ((0.6, 0.8), (0.69, 0.71), (0.695, 0.705), (0.698, 0.702))]
+    assert fuel[0] <= fuel[1] <= fuel[2] <= fuel[3], fuel
+    assert fuel[3] > fuel[0] + 1.0  # a window of +-0.002 costs more than a gram on ARTERIAL
+    with pytest.raises(Exception) as squeezed:  # +-0.001: a braking's regeneration alone leaves it
+        solve(params, demand, soc_window=(0.699, 0.701))
+    assert "no APU schedule" in str(squeezed.value)
