@@ -5,11 +5,13 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from sim_core.cycles import load_cycle
 from sim_core.params import load_params
@@ -75,12 +77,39 @@ def _fastsim_prius(drive, runs: int) -> dict | None:
             "wall_time_median_s": wall, "realtime_factor": drive.duration_s / wall}
 
 
-def _warm_start_s(cycle: str) -> float:
-    """Wall time of a whole `shev-dash run --cycle NAME --json` in a new process (warm caches)."""
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "shev_dash", "run", "--cycle", cycle, "--json"], check=True,
-                   stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t
+def _wall_time_s(command: list[str], env: dict[str, str] | None = None, runs: int = 3) -> float:
+    """Median wall time of `command` in a new process, after one run to warm every cache."""
+    walls = []
+    for n in range(runs + 1):
+        t = time.perf_counter()
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env=env)
+        if n:
+            walls.append(time.perf_counter() - t)
+    return statistics.median(walls)
+
+
+# numba's own start: import it and call one cached function, in a cache folder of its own
+_NUMBA_FLOOR = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import numba_floor
+numba_floor.add_one(1.0)
+"""
+
+
+def _warm_start_s(cycle: str) -> dict[str, float]:
+    """Median wall time of a whole `shev-dash run --cycle NAME --json` in a new process with
+    warm caches, and of numba's start alone (import, one cached function): the floor that
+    any compiled run pays. Python may write its bytecode cache, as it does for a user
+    (PYTHONDONTWRITEBYTECODE would make it compile the changed modules at every start)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    run_s = _wall_time_s([sys.executable, "-m", "shev_dash", "run", "--cycle", cycle, "--json"], env)
+    with tempfile.TemporaryDirectory() as folder:
+        Path(folder, "numba_floor.py").write_text(
+            "from numba import njit\n\n\n@njit(cache=True)\ndef add_one(x):\n    return x + 1.0\n")
+        floor_s = _wall_time_s([sys.executable, "-c", _NUMBA_FLOOR, folder],
+                               {**env, "NUMBA_CACHE_DIR": str(Path(folder, "cache"))})
+    return {"run_s": run_s, "numba_floor_s": floor_s}
 
 
 def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
@@ -122,7 +151,9 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
             if r["kernel"] == "compiled" and r["dt_s"] == max(dts):
                 print(f"  shev-dash compiled at {r['dt_s'] * 1000:g} ms, {r['strategy']}: "
                       f"{r['realtime_factor'] / fastsim['realtime_factor']:.2f} x FASTSim's simulated seconds per wall second")
-    print(f"warm start: `shev-dash run --cycle {cycle}` took {out['warm_start_s']:.2f} s of wall time in all")
+    warm = out["warm_start_s"]
+    print(f"warm start: `shev-dash run --cycle {cycle}` takes {warm['run_s']:.2f} s of wall time in all (median of 3); "
+          f"numba's own start alone (import, one cached function) {warm['numba_floor_s']:.2f} s")
     return 0
 
 

@@ -1,5 +1,5 @@
 """Where the model keeps what is slow to make and never changes for the same inputs: the
-compiled kernel's machine code and fuzzy surfaces. Each entry is named by a hash of
+compiled kernel's machine code, fuzzy surfaces and DP optima. Each entry is named by a hash of
 everything it depends on, so a changed source or rule file can never meet a stale entry.
 
 The place is `$SHEV_DASH_CACHE_DIR`, else `$XDG_CACHE_HOME/shev-dash`, else
@@ -39,6 +39,12 @@ def digest(*chunks: bytes | str) -> str:
         h.update(chunk.encode() if isinstance(chunk, str) else chunk)
         h.update(b"\0")
     return h.hexdigest()[:20]
+
+
+def model_sources() -> list[Path]:
+    """Every source file of the model (`sim_core`), in a fixed order: a cache entry whose
+    content the model computes is named by them too, so a changed equation misses it."""
+    return sorted(Path(__file__).resolve().parent.rglob("*.py"))
 
 
 def write_atomically(path: Path, data: bytes) -> None:

@@ -15,14 +15,14 @@ divisor positive). The machine code is cached on disk (`sim_core.cache`, or
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numba
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic, overload
 
 from . import simulator
-from .cache import cache_dir, digest
+from .cache import cache_dir, digest, model_sources
 
 
 def _machine_code_dir() -> str | None:
@@ -30,8 +30,7 @@ def _machine_code_dir() -> str | None:
     itself checks only this file's date, not the blocks' functions it compiles in."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return None  # the user's own choice stands
-    sources = sorted(Path(__file__).resolve().parent.rglob("*.py"))
-    folder = cache_dir("numba", digest(numba.__version__, *(p.read_bytes() for p in sources)))
+    folder = cache_dir("numba", digest(numba.__version__, *(p.read_bytes() for p in model_sources())))
     return str(folder) if folder is not None else None
 
 
@@ -56,20 +55,43 @@ def kernel_array(record_array: np.ndarray) -> np.ndarray:
     return record_array.view(np.recarray) if numba.config.DISABLE_JIT else record_array
 
 
+def borrowed(bank: np.ndarray) -> np.ndarray:
+    """The table bank as the loops pass it on: itself, interpreted."""
+    return bank
+
+
+@intrinsic
+def _float64_pointer(typingctx, address):
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+    return types.CPointer(types.float64)(types.uintp), codegen
+
+
+@overload(borrowed)
+def _borrowed_compiled(bank):
+    """Compiled: a view of the bank's memory that owns no reference. numba counts references
+    to an owned array at every function it is passed into (an atomic add and subtract on the
+    array's header, a dozen times a plant step); a view without an owner has nothing to
+    count. The caller's argument keeps the bank alive for as long as the loop runs."""
+    def view(bank):
+        return numba.carray(_float64_pointer(bank.ctypes.data), bank.shape)
+    return view
+
+
 @njit(cache=True, error_model="numpy")
 def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, meas, pedals, manual,
           driver_s, driver_k, c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
           fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k, diag, u, steps, stop_to_sample):
     """`simulator.drive` on the records' arrays (see there)."""
     return simulator.drive(clock[0], ck[0], stats[0], veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0],
-                           eng[0], ke[0], tables, bus[0], cmd[0], meas[0], pedals[0], manual[0], driver_s[0],
-                           driver_k[0], c[0], ck_controller[0], motor_model_k[0], battery_model_s[0],
-                           battery_model_k[0], controller_tables, fuzzy_k[0], thermostat_s[0], thermostat_k[0],
+                           eng[0], ke[0], borrowed(tables), bus[0], cmd[0], meas[0], pedals[0], manual[0],
+                           driver_s[0], driver_k[0], c[0], ck_controller[0], motor_model_k[0], battery_model_s[0],
+                           battery_model_k[0], borrowed(controller_tables), fuzzy_k[0], thermostat_s[0], thermostat_k[0],
                            follower_s[0], follower_k[0], ecms_s[0], ecms_k[0], diag[0], u[0], steps, stop_to_sample)
 
 
 @njit(cache=True, error_model="numpy")
 def run_plant(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s, steps):
     """`simulator.plant_steps` on the records' arrays (see there)."""
-    return simulator.plant_steps(veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0], eng[0], ke[0], tables,
+    return simulator.plant_steps(veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0], eng[0], ke[0], borrowed(tables),
                                  bus[0], cmd[0], grade_pct, dt_s, steps)

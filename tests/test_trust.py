@@ -172,9 +172,11 @@ def test_delete_waits_for_a_conversion_under_way(store):
 
 
 def interrupted_twice(tmp_path, log: Path, signum: int, extra: list[str] = ()) -> str:
-    """Run `shev-dash run --repeat 3 --log LOG`, and once its journal holds a few seconds of
+    """Run `shev-dash run --repeat 20 --log LOG`, and once its journal holds a few seconds of
     rows send `signum` twice, 0.1 s apart (a user pressing Ctrl-C twice); returns stderr."""
-    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "3", *extra, "--log", str(log)],
+    # 20 cycles: the compiled kernel runs 3 of them in a fraction of a second, so the signals
+    # could land in the final write of a finished run instead of in the run
+    child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "20", *extra, "--log", str(log)],
                              cwd=ROOT, stderr=subprocess.PIPE, text=True)
     assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
                       next(tmp_path.glob(".*.arrows")).stat().st_size > 3_000_000, timeout=60)
