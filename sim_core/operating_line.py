@@ -1,8 +1,11 @@
 """Best-efficiency operating line of the engine-generator set (APU).
 
 For each electrical output power P_el the line gives the shaft speed and engine torque that
-burn the least fuel: minimise fuel_rate(T_e, w) over w subject to T_e w eta_g(w, T_e) = P_el,
-T_e <= T_max(w), T_e <= T_gen,max. The speed is then made non-decreasing in power so the
+burn the least fuel: minimise fuel_rate(T_e, w) over w subject to, in the steady state of the
+shaft (J dw/dt = T_e - T_L - c w = 0), T_e = T_L + c w with T_L w eta_g(w, T_L) = P_el, and
+T_e <= T_max(w), T_L <= T_gen,max. (The damping c w is 0.5-0.9 % of the torque on the line:
+left out, every command delivered that much less power than the line's fuel paid for, which
+the DP optimum's replay found.) The speed is then made non-decreasing in power so the
 set never slows down when asked for more (ADVISOR's series control locus is built the same
 way: best efficiency per power level).
 """
@@ -34,16 +37,22 @@ class OperatingLine:
         w_lo, w_hi = speeds[0], min(speeds[-1], generator.p.speed_max_radps)
         grid = [w_lo + (w_hi - w_lo) * k / (speed_points - 1) for k in range(speed_points)]
 
+        damping = generator.p.viscous_damping_nm_s
+
         def engine_torque_for(p_el: float, w: float) -> float:
-            torque = p_el / (w * generator.p.efficiency)
+            load = p_el / (w * generator.p.efficiency)
             for _ in range(3):
-                torque = p_el / (w * generator.eff_map(w, torque))
-            return torque
+                load = p_el / (w * generator.eff_map(w, load))
+            return load + damping * w
+
+        def feasible(torque: float, w: float) -> bool:
+            return (torque <= engine.max_torque_nm(w) * (1 + 1e-9)
+                    and torque - damping * w <= generator.p.torque_max_nm * (1 + 1e-9))
 
         p_max = 0.0
         for w in grid:
-            t = min(engine.max_torque_nm(w), generator.p.torque_max_nm)
-            p_max = max(p_max, t * w * generator.eff_map(w, t))
+            load = min(engine.max_torque_nm(w) - damping * w, generator.p.torque_max_nm)
+            p_max = max(p_max, load * w * generator.eff_map(w, load))
         self.power_max_w = p_max
         powers = [p_max * k / (points - 1) for k in range(points)]
         best_speed, best_torque, best_fuel = [], [], []
@@ -54,7 +63,7 @@ class OperatingLine:
                 if w < floor:
                     continue
                 t = engine_torque_for(p_el, w) if p_el > 0 else 0.0
-                if t > min(engine.max_torque_nm(w), generator.p.torque_max_nm) * (1 + 1e-9):
+                if not feasible(t, w):
                     continue
                 fuel = engine.fuel_map(w, t)
                 if choice is None or fuel < choice[2]:

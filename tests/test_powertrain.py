@@ -167,3 +167,27 @@ def test_pi_driver_anti_windup():
 def test_driver_holds_brake_at_rest():
     d = PIDriver(DriverParams())
     assert d.update(0.0, 0.0, 0.01) == (0.0, DriverParams().hold_brake_pedal)
+
+
+def test_a_point_of_the_operating_line_delivers_its_power_and_burns_its_fuel():
+    """Steady state of J dw/dt = T_e - T_L - c w: the line's engine torque for P_el must pay for
+    the shaft's damping c w too, or the generator delivers less than P_el (0.5-0.9 % here)."""
+    from sim_core.blocks.controller import VehicleController
+    from sim_core.catalogue import SIGNALS
+    from sim_core.cycles import Cycle
+    from sim_core.operating_line import OperatingLine
+    from sim_core.params import load_params
+    from sim_core.simulator import Simulator
+    from sim_core.strategies.schedule import ScheduleStrategy
+    read = {s.name: s.read for s in SIGNALS}
+    params = load_params()
+    line = OperatingLine.from_params(params)
+    for power_w in (6000.0, 12000.0, 20000.0):
+        schedule = ScheduleStrategy(1.0, [power_w] * 30)
+        sim = Simulator(params, Cycle("rest", (0.0, 30.0), (0.0, 0.0), (0.0, 0.0)), soc0=0.7,
+                        controller=VehicleController(params, strategy=schedule))
+        sim.run()
+        # within the line's interpolation between its 41 points (0.11 % at most; without the
+        # damping term the power fell 0.5-0.9 % short)
+        assert read["apu_power_w"](sim) == pytest.approx(power_w, rel=2.5e-3)
+        assert read["fuel_rate_g_per_s"](sim) == pytest.approx(line.fuel_rate_g_per_s(power_w), rel=2.5e-3)

@@ -1,14 +1,17 @@
 """Pinned results: a change to the model that moves a figure shows here. Where a result
 changes on purpose, update the pin and say why in the commit.
 
-Pinned 2026-12-14 (`shev-dash run --cycle arterial --json`, default vehicle, fuzzy, 1 ms).
+Pinned 2026-12-15 (`shev-dash run --cycle arterial --json`, default vehicle, fuzzy, 1 ms), after
+the operating line came to pay for the shaft's damping (c w): the APU delivers the power the
+line promises, the fuzzy run burns 0.4 % more fuel and ends at a higher SOC (it was
+154.53080250096997 g, SOC 0.7058172089421791).
 """
 
 import pytest
 
 from shev_dash.batch import run_batch
 
-ARTERIAL_FUZZY = {"fuel_g": 154.53080250096997, "soc_final": 0.7058172089421791, "distance_km": 3.2013486055560874}
+ARTERIAL_FUZZY = {"fuel_g": 155.13048494598112, "soc_final": 0.7060779361312225, "distance_km": 3.2013486055560874}
 
 
 def test_arterial_summary_is_unchanged():
