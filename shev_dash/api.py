@@ -110,6 +110,8 @@ class BatchRequest(Strict):
     repeat: int = Field(1, ge=1, le=50)
     overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$")], float | bool | list[float] | StrategyName] = Field(
         default_factory=dict, description="section.key: value, as `shev-dash run --set` (no file paths)")
+    optimum: bool = Field(True, description="also the DP optimum of the car on the cycle and the run's gap to it "
+                                            "(cycles up to an hour; solved once per car and cycle, then cached)")
 
 
 def live_params_model() -> type[BaseModel]:
@@ -501,7 +503,7 @@ def _batch_routes(svc: Service) -> APIRouter:
         base.with_overrides(overrides)  # every name and value checked now, not in the worker
         try:
             return jobs.submit({"cycle": req.cycle, "strategy": overrides.get("controller.strategy", base.controller.strategy),
-                                "soc0": req.soc0, "dt_s": req.dt_s, "repeat": req.repeat,
+                                "soc0": req.soc0, "dt_s": req.dt_s, "repeat": req.repeat, "optimum": req.optimum,
                                 "overrides": [f"{k}={json.dumps(v)}" for k, v in overrides.items()],
                                 "vehicle": {"params": base.to_dict(), "base_dir": base.base_dir},
                                 "strategy_files": registry.file_refs()})

@@ -51,6 +51,7 @@ class SweepRequest(StudySettings):
         default_factory=dict, description="section.key: a list of values, or {start, stop, count}")
     design: Literal["grid", "random"] = "grid"
     points: int = Field(20, ge=1, le=MAX_STUDY_POINTS, description="random design: points to draw")
+    optimum: bool = Field(False, description="also each point's gap to the DP optimum (solved once per car)")
 
 
 class CalibrationRequest(StudySettings):
@@ -103,7 +104,7 @@ def study_routes(svc) -> APIRouter:
         request = req.model_dump()
         return queued("sweep", request, len(points),
                       ("sweep", params, cycle, variations, names, {**options, "design": req.design, "count": req.points,
-                                                                   "seed": req.seed}))
+                                                                   "seed": req.seed, "optimum": req.optimum}))
 
     @router.post("/api/calibrations", status_code=202)
     def calibration(req: CalibrationRequest) -> dict:

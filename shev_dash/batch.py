@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from sim_core.cycles import Cycle, load_cycle
-from sim_core.errors import ParameterError
+from sim_core.errors import InputError, ParameterError
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
 from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
@@ -23,6 +23,7 @@ from sim_core.summary import run_summary
 from .interrupts import signals_deferred
 
 CHUNK_S = 1.0  # simulated seconds between progress reports and cancellation checks
+OPTIMUM_MAX_S = 3600.0  # the DP keeps every stage's cost-to-go: about 180 MB per 1000 s of cycle
 BATCH_BLOCK_ROWS = 1000
 
 
@@ -128,6 +129,22 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
                 journal.path.unlink()
 
 
+def optimum_figures(params: Params, drive: Cycle, soc0: float, fuel_corrected_g: float,
+                    max_duration_s: float = OPTIMUM_MAX_S) -> dict:
+    """The DP optimum of the car on the driven cycle from `soc0` back to it
+    (`sim_core.optimum`, cached), and a run's gap to it from its corrected fuel; with the
+    reason instead when there is none (no schedule reaches the final SOC, a cycle too long)."""
+    from sim_core.optimum import gap_to_optimum_pct, optimum
+    if drive.duration_s > max_duration_s:
+        return {"optimum_fuel_g": None, "gap_to_optimum_pct": None,
+                "optimum_error": f"the cycle lasts {drive.duration_s:.0f} s; the optimum is solved up to {max_duration_s:.0f} s"}
+    try:
+        best = optimum(params, drive, soc0=soc0)
+    except InputError as exc:
+        return {"optimum_fuel_g": None, "gap_to_optimum_pct": None, "optimum_error": str(exc)}
+    return {"optimum_fuel_g": best["fuel_g"], "gap_to_optimum_pct": gap_to_optimum_pct(fuel_corrected_g, best["fuel_g"])}
+
+
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
                 vehicle: str | Path | None = None, overrides: Iterable[str] = (),
                 strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None,
@@ -145,9 +162,9 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
         rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share, kernel=kernel,
                               params=base.with_overrides({"controller.strategy": name})))
     if optimum:
-        from sim_core.optimum import optimum as solve_optimum
+        from sim_core.optimum import gap_to_optimum_pct, optimum as solve_optimum
         best = solve_optimum(base, (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat), soc0=soc0)
         for row in rows:
             row["optimum_fuel_g"] = best["fuel_g"]
-            row["gap_to_optimum_pct"] = 100.0 * (row["fuel_corrected_g"] / best["fuel_g"] - 1.0) if best["fuel_g"] > 0 else None
+            row["gap_to_optimum_pct"] = gap_to_optimum_pct(row["fuel_corrected_g"], best["fuel_g"])
     return rows

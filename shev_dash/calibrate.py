@@ -21,10 +21,11 @@ from typing import Callable
 
 from sim_core.cache import digest
 from sim_core.errors import InputError, ParameterError
+from sim_core.optimum import gap_to_optimum_pct
 from sim_core.params import Params, SECTIONS, field_of
 
 from .design import Constraint
-from .sweep import make_tasks, run_point, run_setting
+from .sweep import make_tasks, optimum_of, run_point, run_setting
 
 STUDY_FILE = "studies.db"
 
@@ -101,13 +102,15 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
     distributions = {d.key: (optuna.distributions.IntDistribution(int(d.low), int(d.high)) if d.integer
                              else optuna.distributions.FloatDistribution(d.low, d.high)) for d in dims}
 
+    base_task = make_tasks(base, cycle, [{}], repeat, soc0, dt_s, kernel)[0]
+    best_possible = client.submit(optimum_of, base_task, pure=False)  # the same for every trial: solved once, beside them
     baseline = study.user_attrs.get("baseline")
     if baseline is None:
-        task = make_tasks(base, cycle, [{}], repeat, soc0, dt_s, kernel)[0]
-        value, violations, error, _ = _judge(client.submit(run_point, task, pure=False).result(), objective, constraints)
+        value, violations, error, figures = _judge(client.submit(run_point, base_task, pure=False).result(), objective,
+                                                   constraints)
         if error:
             raise InputError("strategy", f"the baseline run failed: {error}")
-        baseline = {"value": value, "constraints": violations}
+        baseline = {"value": value, "constraints": violations, "fuel_corrected_g": figures.get("fuel_corrected_g")}
         study.set_user_attr("baseline", baseline)
         defaults = {d.key: getattr(getattr(base, d.key.split(".")[0]), d.key.split(".")[1]) for d in dims}
         if all(d.low <= defaults[d.key] <= d.high for d in dims):
@@ -150,7 +153,29 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
             if on_trial is not None:
                 on_trial({"number": trial.number, "value": value, "feasible": all(v <= 0 for v in violations),
                           "params": trial.params, "error": error, "trials": len(finished())})
-    return _result(study, base, baseline)
+    if should_stop is not None and should_stop():
+        best_possible.cancel()
+        return {**_result(study, base, baseline), "optimum_fuel_g": None, "optimum_error": "the calibration was stopped"}
+    return {**_result(study, base, baseline), **_gap_closed(best_possible, baseline, study)}
+
+
+def _gap_closed(best_possible, baseline: dict, study) -> dict:
+    """The DP optimum of the calibration's car and cycle, the baseline's and the best trial's
+    gaps to it (their fuel corrected to the start's SOC), and the share of the baseline's gap
+    the calibration closed."""
+    try:
+        optimum_g = best_possible.result()["fuel_g"]
+    except Exception as exc:  # no schedule reaches the final SOC, or the solve broke: the calibration stands
+        return {"optimum_fuel_g": None, "optimum_error": f"{type(exc).__name__}: {exc}"}
+    best = _trials(study)[2]
+    best_g = best.user_attrs.get("figures", {}).get("fuel_corrected_g") if best is not None else None
+    base_g = baseline.get("fuel_corrected_g")
+    baseline_gap = gap_to_optimum_pct(base_g, optimum_g) if base_g is not None else None
+    best_gap = gap_to_optimum_pct(best_g, optimum_g) if best_g is not None else None
+    closed = (100.0 * (baseline_gap - best_gap) / baseline_gap if baseline_gap and best_gap is not None and baseline_gap > 0
+              else None)
+    return {"optimum_fuel_g": optimum_g, "baseline_gap_pct": baseline_gap, "best_gap_pct": best_gap,
+            "gap_closed_pct": closed}
 
 
 def _judge(row: dict, objective: str, constraints: list[Constraint]) -> tuple[float | None, list[float], str | None, dict]:
@@ -164,11 +189,16 @@ def _judge(row: dict, objective: str, constraints: list[Constraint]) -> tuple[fl
     return float(value), [c.violation(figures) for c in constraints], None, figures
 
 
-def _result(study, base: Params, baseline: dict) -> dict:
+def _trials(study) -> tuple[list, list, object]:
+    """(the complete trials, the feasible ones, the best feasible one or None)."""
     import optuna
     complete = [t for t in study.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
     feasible = [t for t in complete if _feasible(t)]
-    best = min(feasible, key=lambda t: t.value) if feasible else None
+    return complete, feasible, min(feasible, key=lambda t: t.value) if feasible else None
+
+
+def _result(study, base: Params, baseline: dict) -> dict:
+    complete, feasible, best = _trials(study)
     baseline_ok = all(v <= 0 for v in baseline["constraints"])
     return {
         "study": study.study_name,

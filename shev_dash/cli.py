@@ -228,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--design", choices=("grid", "random"), default="grid",
                        help="grid: every combination; random: --points draws (lists by choice, ranges uniformly)")
     sweep.add_argument("--points", type=_positive_int, default=20, help="random design: points to draw (default 20)")
+    sweep.add_argument("--optimum", action="store_true",
+                       help="also each point's gap to the DP optimum of its car (solved once per car, cached)")
     sweep.add_argument("--out", required=True, help="the study's Parquet file (points already in it are skipped)")
 
     calibrate = sub.add_parser("calibrate", help="optuna over a strategy's tunable parameters, trials on Dask; writes the best vehicle file")
@@ -472,7 +474,8 @@ def cmd_sweep(a) -> int:
     with _cluster(a) as client:
         try:
             result = run_sweep(client, params, cycle, variations, strategies, a.out, repeat=a.repeat, soc0=a.soc0,
-                               dt_s=a.dt, kernel=a.kernel, design=a.design, count=a.points, seed=a.seed, on_row=on_row)
+                               dt_s=a.dt, kernel=a.kernel, design=a.design, count=a.points, seed=a.seed, on_row=on_row,
+                               optimum=a.optimum)
         finally:
             if bar is not None:
                 bar.close()
@@ -533,7 +536,23 @@ def cmd_calibrate(a) -> int:
             for key, value in result["best_params"].items():
                 print(f"  {key} = {value:.6g}")
             print(f"written to {a.out}: `shev-dash run --vehicle {a.out} --cycle {a.cycle} --repeat {a.repeat}` reproduces it")
+        print(_gap_closed_line(result))
     return 0 if best is not None else 1
+
+
+def _gap_closed_line(result: dict) -> str:
+    """How far the baseline and the best trial are from the DP optimum (fuel corrected to the
+    start's SOC), and how much of the baseline's gap the calibration closed."""
+    if result.get("optimum_fuel_g") is None:
+        return f"optimum: not known ({result.get('optimum_error')})"
+    line = f"optimum (DP) {result['optimum_fuel_g']:.2f} g"
+    if result.get("baseline_gap_pct") is not None:
+        line += f"; gap to it: baseline {result['baseline_gap_pct']:+.2f} %"
+    if result.get("best_gap_pct") is not None:
+        line += f", best {result['best_gap_pct']:+.2f} %"
+    if result.get("gap_closed_pct") is not None:
+        line += f": {result['gap_closed_pct']:.0f} % of the gap closed"
+    return line
 
 
 def cmd_optimum(a) -> int:

@@ -34,7 +34,7 @@ class QueueFull(Exception):
 def _worker(conn, spec: dict) -> None:
     """The job's process: run the batch, report progress, obey a cancel, send the outcome."""
     resource.setrlimit(resource.RLIMIT_AS, (WORKER_MEMORY_BYTES, WORKER_MEMORY_BYTES))
-    from .batch import Cancelled, run_batch
+    from .batch import Cancelled, optimum_figures, run_batch
     last = [0.0]
     cancelled = [False]
 
@@ -61,6 +61,11 @@ def _worker(conn, spec: dict) -> None:
         summary = run_batch(spec["cycle_path"], params=params, dt_s=spec["dt_s"], repeat=spec["repeat"],
                             soc0=spec["soc0"], journal_path=spec["journal"], progress=progress,
                             should_stop=should_stop, summary_out=box)
+        if spec.get("optimum", True):  # the run is whole: its gap to the best any strategy could do
+            conn.send(("ran", summary))  # kept at once: the optimum may take a minute
+            from sim_core.cycles import load_cycle
+            summary.update(optimum_figures(params, load_cycle(spec["cycle_path"]).repeated(spec["repeat"]),
+                                           spec["soc0"], summary["fuel_corrected_g"]))
         conn.send(("done", summary))
     except Cancelled as exc:
         conn.send(("cancelled", box.get("summary"), str(exc)))
@@ -214,11 +219,20 @@ class BatchJobs:
             message = job._conn.recv()
         except (EOFError, OSError):
             job._process.join(5.0)
-            self._end(job, "failed", None, f"the worker stopped without an answer (exit code {job._process.exitcode})")
+            if job.summary is not None:  # the run was whole; only the optimum after it is missing
+                self._end(job, "done", {**job.summary, "optimum_error": "the worker stopped while solving it"}, None)
+            else:
+                self._end(job, "failed", None, f"the worker stopped without an answer (exit code {job._process.exitcode})")
             return
         kind = message[0]
         if kind == "progress":
             job.progress = message[1]
+        elif kind == "ran":
+            job.summary, job.progress = message[1], 1.0
+            try:
+                self.store.save_summary(job.run_id, job.summary, "finished")
+            except OSError:
+                pass  # written again with the optimum, or reported then
         elif kind == "done":
             self._end(job, "done", message[1], None)
         elif kind == "cancelled":

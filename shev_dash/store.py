@@ -31,7 +31,7 @@ SIDECAR = "run.json"
 EXPORTS = "exports"
 COLUMNS = ("id", "started_at", "ended_at", "status", "reason", "kind", "cycle", "strategy", "driver", "sim_time_s",
            "fuel_g", "fuel_l_per_100km", "fuel_corrected_l_per_100km", "distance_km", "soc_initial", "soc_final",
-           "soc_min", "soc_max")
+           "soc_min", "soc_max", "optimum_fuel_g", "gap_to_optimum_pct")
 ACTIVE = ("queued", "running", "paused")
 RECENT_EVENTS = 1000
 

@@ -32,6 +32,7 @@ FIGURES = ("fuel_g", "fuel_l_per_100km", "fuel_corrected_g", "fuel_corrected_l_p
            "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh", "speed_error_max_kmh",
            "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "energy_balance_error_pct", "sim_time_s",
            "wall_time_s")
+OPTIMUM_FIGURES = ("optimum_fuel_g", "gap_to_optimum_pct", "optimum_error")
 LEDGER = ("fuel", "battery_out", "aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss",
           "generator_loss", "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
           "shaft_kinetic_delta", "regen", "apu_electrical", "traction_wheel_work", "battery_delta")
@@ -54,7 +55,7 @@ def run_point(task: dict) -> dict:
     """One point, on a Dask worker: the run's figures, or the reason it failed. `task` holds
     the whole vehicle (as a dict), the point's values, the cycle and the run settings."""
     from sim_core.params import params_from_dict
-    from .batch import run_batch
+    from .batch import optimum_figures, run_batch
     row = {"point_id": task["point_id"], **task["values"], "error": None}
     started = time.perf_counter()
     try:
@@ -66,8 +67,27 @@ def run_point(task: dict) -> dict:
         row["error"] = str(exc)
     except Exception as exc:  # the model stopped (ModelError) or broke: the point fails, the sweep goes on
         row["error"] = f"{type(exc).__name__}: {exc}"
+    if task.get("optimum") and row["error"] is None:
+        row.update(optimum_figures(params, task_cycle(task), task["soc0"], row["fuel_corrected_g"]))
     row["worker_s"] = time.perf_counter() - started
     return row
+
+
+def task_cycle(task: dict):
+    """The cycle a task drives, repeated as it says."""
+    from sim_core.cycles import Cycle, load_cycle
+    cycle = task["cycle"] if isinstance(task["cycle"], Cycle) else load_cycle(task["cycle"])
+    return cycle.repeated(task["repeat"])
+
+
+def optimum_of(task: dict) -> dict:
+    """The DP optimum (`sim_core.optimum`) of a task's car on its cycle from its start SOC.
+    The optimum belongs to the car, not to the strategy, and is cached on disk, so a sweep over
+    strategies or their settings solves it once; a sweep over the car solves it per point."""
+    from sim_core.optimum import optimum
+    from sim_core.params import params_from_dict
+    params = params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
+    return optimum(params, task_cycle(task), soc0=task["soc0"])
 
 
 def check_study_path(path: str | Path) -> Path:
@@ -148,24 +168,31 @@ def run_setting(params, cycle, repeat: int, soc0: float, dt_s: float, kernel: st
             "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel}
 
 
-def make_tasks(params, cycle, points: list[dict], repeat: int, soc0: float, dt_s: float, kernel: str) -> list[dict]:
-    """One task per point, each naming its point's identity."""
+def make_tasks(params, cycle, points: list[dict], repeat: int, soc0: float, dt_s: float, kernel: str,
+               optimum: bool = False) -> list[dict]:
+    """One task per point, each naming its point's identity; with `optimum`, each point also
+    gets its gap to the DP optimum (and a point found without one runs again)."""
     setting = run_setting(params, cycle, repeat, soc0, dt_s, kernel)
+    if optimum:
+        setting["optimum"] = True
     vehicle = params.to_dict()
     return [{"point_id": point_id(values, setting), "values": values, "vehicle": vehicle, "base_dir": params.base_dir,
-             "cycle": cycle, "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel} for values in points]
+             "cycle": cycle, "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel, "optimum": optimum}
+            for values in points]
 
 
 def run_sweep(client, params, cycle, variations: list[Variation], strategies: list[str], out: str | Path,
               repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001, kernel: str = "compiled", design: str = "grid",
               count: int = 0, seed: int = 0, on_row: Callable[[dict, int, int], None] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> dict:
+              should_stop: Callable[[], bool] | None = None, optimum: bool = False) -> dict:
     """Run the points not yet in `out` on `client`; `on_row(row, done, total)` after each.
+    With `optimum`, every row also has the DP optimum and the point's gap to it.
     Returns {points, skipped, ran, failed, out}."""
     from distributed import as_completed
     points = design_points(variations, strategies, design, count, seed)
-    tasks = make_tasks(params, cycle, points, repeat, soc0, dt_s, kernel)
-    table = StudyTable(out, columns=["point_id", *(v.key for v in variations), "controller.strategy", *FIGURES, "error"])
+    tasks = make_tasks(params, cycle, points, repeat, soc0, dt_s, kernel, optimum)
+    table = StudyTable(out, columns=["point_id", *(v.key for v in variations), "controller.strategy", *FIGURES,
+                                     *(OPTIMUM_FIGURES if optimum else ()), "error"])
     done = table.done_ids()
     todo = [t for t in tasks if t["point_id"] not in done]
     skipped = len(tasks) - len(todo)

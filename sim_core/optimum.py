@@ -13,7 +13,9 @@ The problem:
 - Battery: the Rint model of the battery block at the stage's start SOC,
   P = Voc I - R I^2 (discharge and charge resistances), charge counting with the coulombic
   efficiency on charge, and the BMS's power limits; a step outside them is infeasible.
-- Cost: fuel (g), plus a start's fuel equivalent when the engine is switched on.
+- Cost: fuel (g), plus a start's cost when the engine is switched on, measured on the forward
+  model at each level (`start_fuel_g`: cranking, idle and the run-up burn fuel and deliver
+  less than the level for a few seconds).
 - Terminal: SOC at the end >= `soc_final`.
 
 Infeasible states have an infinite cost. Interpolating the cost-to-go next to them would
@@ -24,6 +26,9 @@ SOC lies (computed for every stage from maximum charging) the finite neighbour's
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -31,11 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .blocks.battery import Battery
+from .blocks.controller import ControllerParams
+from .cache import cache_dir, digest, model_sources, write_atomically
 from .catalogue import SIGNALS
 from .cycles import Cycle
 from .errors import ParameterError
 from .operating_line import OperatingLine
-from .params import Params
+from .params import MAP_KEYS, Params
 from .simulator import Simulator
 
 _READ = {sig.name: sig.read for sig in SIGNALS}
@@ -98,13 +105,30 @@ class Battery1D:
         return np.where(ok, nxt, np.nan)
 
 
-def start_fuel_g(params: Params, line: OperatingLine) -> float:
-    """A start's fuel equivalent: the shaft's kinetic energy at idle (engine and generator
-    inertia, 1/2 J w^2), made by the APU at its best efficiency."""
-    inertia = params.engine.inertia_kg_m2 + params.generator.inertia_kg_m2
-    energy_j = 0.5 * inertia * params.engine.idle_speed_radps ** 2
+START_RUN_S = 15  # how long a measured start runs at its level (the run-up is over within a few seconds)
+
+
+def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> np.ndarray:
+    """What a start costs at each APU level, measured on the forward model: the car at rest,
+    the built-in controller playing "APU off for 2 s, then `power` for 15 s" (cranking, idle
+    and the run-up on the shaft, J dw/dt = T_e - T_L - c w), and the fuel burnt beyond what
+    the DP charges for those 15 stages, fuel_rate(P) * 15 s, with the energy the APU fell
+    short of P * 15 s valued at the line's best efficiency (so the cost is never overstated)."""
+    from .blocks.controller import VehicleController
+    from .strategies.schedule import ScheduleStrategy
     lhv = params.engine.fuel_lhv_j_per_g
-    return energy_j / (line.best_efficiency(lhv) * lhv)
+    best_g_per_j = 1.0 / (line.best_efficiency(lhv) * lhv)
+    costs = []
+    for power in map(float, powers_w):
+        schedule = ScheduleStrategy(1.0, [0.0, 0.0] + [power] * START_RUN_S)
+        rest = Cycle("start", (0.0, 2.0 + START_RUN_S), (0.0, 0.0), (0.0, 0.0))
+        sim = Simulator(params, rest, soc0=0.7, controller=VehicleController(params, strategy=schedule))
+        sim.run()
+        ledger = sim.energy_ledger()
+        burnt_g = ledger["fuel"] / lhv
+        shortfall_j = power * START_RUN_S - ledger["apu_electrical"]
+        costs.append(max(0.0, burnt_g - line.fuel_rate_g_per_s(power) * START_RUN_S + shortfall_j * best_g_per_j))
+    return np.array(costs)
 
 
 def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float = 0.7, soc_final: float = 0.7,
@@ -134,7 +158,8 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
     powers = np.concatenate(([0.0], on_powers))
     fuel = np.concatenate(([0.0], on_fuel))
     engine = np.concatenate(([0], np.ones(apu_levels, dtype=int)))
-    start_g = start_fuel_g(params, line) if start_cost_g is None else start_cost_g
+    start_g = np.concatenate(([0.0], start_fuel_g(params, line, on_powers) if start_cost_g is None
+                                      else np.full(apu_levels, float(start_cost_g))))
     min_on = int(math.ceil(params.controller.engine_min_on_s / step_s - 1e-9))
     min_off = int(math.ceil(params.controller.engine_min_off_s / step_s - 1e-9))
     cap = max(min_on, min_off, 1)
@@ -163,7 +188,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
         to_go[t] = (J, boundary)
     result = _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules)
     result.update(solve_s=time.perf_counter() - started, stages=stages, step_s=step_s, soc_points=soc_points, soc_step=soc_step,
-                  apu_levels=apu_levels, soc_window=[lo, hi], soc_final_min=soc_final, start_cost_g=start_g,
+                  apu_levels=apu_levels, soc_window=[lo, hi], soc_final_min=soc_final, start_cost_g=start_g.tolist(),
                   memory_mb=sum(j.nbytes for j, _ in to_go) / 1e6)
     return result
 
@@ -239,7 +264,7 @@ def _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s,
             raise ParameterError("soc_final", f"no APU schedule reaches the final SOC from soc0 (stuck at t = {t * step_s:.0f} s)")
         if engine[choice] == 1 and e == 0:
             starts += 1
-            total += rules.start_g
+            total += rules.start_g[choice]
         e, tau = int(engine[choice]), choice_tau
         total += fuel[choice]
         soc = float(choice_soc)
@@ -257,7 +282,7 @@ class SwitchRules:
     - a running engine may run at any level while its minimum on time lasts; after it, at a
       level >= the stop threshold, or it stops;
     - a stopped engine starts only at a level >= the start threshold, after its minimum off
-      time, and a start costs `start_g`."""
+      time, and a start at control c costs `start_g[c]`."""
     powers: np.ndarray
     engine: np.ndarray
     cap: int
@@ -265,7 +290,7 @@ class SwitchRules:
     min_off: int
     on_threshold_w: float
     off_threshold_w: float
-    start_g: float
+    start_g: np.ndarray
 
     def moves(self, e: int, tau: int):
         """(control, stages since the switch after it, extra cost) of every allowed move."""
@@ -280,7 +305,7 @@ class SwitchRules:
             elif e2 == 0:
                 yield c, later, 0.0
             elif tau >= self.min_off and power >= self.on_threshold_w:
-                yield c, 1, self.start_g
+                yield c, 1, self.start_g[c]
 
 
 def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: float) -> float:
@@ -294,15 +319,55 @@ def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: f
 
 
 def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | None = None, step_s: float = 1.0,
-            **options) -> dict:
+            cache: bool = True, **options) -> dict:
     """The DP optimum of a cycle for this car: the demand from a forward run, then `solve`;
-    the figures per 100 km use the forward run's distance."""
-    demand, distance_km = bus_demand_w(params, cycle, step_s, soc0)
-    result = solve(params, demand, step_s, soc0=soc0, soc_final=soc0 if soc_final is None else soc_final, **options)
+    the figures per 100 km use the forward run's distance.
+
+    The optimum belongs to the car, not to a strategy: the demand run uses the default
+    strategy with its default settings whatever `params` choose, so every strategy and every
+    trial of a calibration is measured against the same figure. With `cache`, a result is
+    kept on disk (`sim_core.cache`), named by the car, its maps, the cycle, the options and
+    the model's sources; a cached result says `"cached": True`."""
+    car = optimum_car(params)
+    soc_final = soc0 if soc_final is None else soc_final
+    path = _cache_path(car, cycle, soc0, soc_final, step_s, options) if cache else None
+    if path is not None and path.exists():
+        with contextlib.suppress(OSError, ValueError):
+            return {**json.loads(path.read_text()), "cached": True}
+    demand, distance_km = bus_demand_w(car, cycle, step_s, soc0)
+    result = solve(car, demand, step_s, soc0=soc0, soc_final=soc_final, **options)
     result["distance_km"] = distance_km
-    result["fuel_l_per_100km"] = result["fuel_g"] / params.engine.fuel_density_g_per_l / distance_km * 100.0
+    result["fuel_l_per_100km"] = result["fuel_g"] / car.engine.fuel_density_g_per_l / distance_km * 100.0
     result["cycle"] = cycle.name
-    return result
+    if path is not None:
+        with contextlib.suppress(OSError):
+            write_atomically(path, json.dumps(result, default=float).encode())
+    return {**result, "cached": False}
+
+
+def optimum_car(params: Params) -> Params:
+    """The car of a parameter set without its choice of strategy: the default strategy, and
+    every strategy's settings at their defaults."""
+    default = ControllerParams().strategy
+    return dataclasses.replace(params, strategy_sections={}).with_overrides({"controller.strategy": default})
+
+
+def gap_to_optimum_pct(fuel_corrected_g: float, optimum_fuel_g: float) -> float | None:
+    """How much more fuel a run burnt than the optimum, in %, from its fuel corrected to the
+    optimum's final SOC (the start's); None when the optimum burns nothing."""
+    return 100.0 * (fuel_corrected_g / optimum_fuel_g - 1.0) if optimum_fuel_g > 0 else None
+
+
+def _cache_path(car: Params, cycle: Cycle, soc0: float, soc_final: float, step_s: float, options: dict):
+    folder = cache_dir("optimum")
+    if folder is None:
+        return None
+    maps = [json.dumps(car.map_data(section), sort_keys=True) for section in sorted(MAP_KEYS)]
+    key = digest(json.dumps({"car": car.to_dict(), "soc0": soc0, "soc_final": soc_final, "step_s": step_s,
+                             "options": options}, sort_keys=True, default=str), *maps,
+                 np.asarray([cycle.time_s, cycle.speed_kmh, cycle.grade_pct], dtype=np.float64).tobytes(),
+                 *(p.read_bytes() for p in model_sources()))
+    return folder / f"{key}.json"
 
 
 def replay_controller(params: Params, result: dict):

@@ -9,6 +9,8 @@ import pytest
 from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, optimum, replay_controller, solve
 from sim_core.params import load_params
 
+REPLAY_TOLERANCE = 0.005  # the replay's figure against the DP's (measured: +0.28 % on ARTERIAL)
+
 
 def brute_force(params, demand, soc0, soc_final, levels, window):
     """Every control sequence of the DP's own controls, with its rules and battery model."""
@@ -21,7 +23,7 @@ def brute_force(params, demand, soc0, soc_final, levels, window):
     grid = np.arange(round(window[0] / 0.001), round(window[1] / 0.001) + 1) * 0.001
     battery = Battery1D.from_params(params, grid)
     rules = SwitchRules(powers, engine, 1, 0, 0, params.controller.engine_on_power_w,
-                        params.controller.engine_off_power_w, 0.0)
+                        params.controller.engine_off_power_w, np.zeros(len(powers)))
     best = np.inf
     for sequence in itertools.product(range(len(powers)), repeat=len(demand)):
         soc, e, tau, total = soc0, 0, 1, 0.0
@@ -59,14 +61,17 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     assert min(result["soc"]) >= lo and max(result["soc"]) <= hi and result["soc_final"] >= 0.7
     assert max(result["apu_power_w"]) <= params.controller.apu_power_max_w
     assert all(p == 0.0 for p, on in zip(result["apu_power_w"], result["engine_on"]) if not on)
-    # fuel at the same final SOC as the start: each built-in strategy's SOC-corrected fuel
+    # the schedule replayed in the forward model: the controller's own switching, the shaft's
+    # run-up at each level change and the 1 ms plant make it dearer than the DP's own figure,
+    # by less than REPLAY_TOLERANCE
+    replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
+    assert result["fuel_g"] <= replay["fuel_corrected_g"] <= result["fuel_g"] * (1 + REPLAY_TOLERANCE)
+    # fuel at the same final SOC as the start: each built-in strategy's SOC-corrected fuel;
+    # the optimum beats every one, and its replay does within the replay's tolerance
     for strategy in ("fuzzy", "ecms", "power-follower", "thermostat"):
         run = run_batch("arterial", params=params.with_overrides({"controller.strategy": strategy}))
         assert result["fuel_g"] < run["fuel_corrected_g"], strategy
-    # the schedule replayed in the forward model: the controller's own switching and the 1 ms
-    # plant give a figure within 2 % of the DP's
-    replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
-    assert replay["fuel_corrected_g"] == pytest.approx(result["fuel_g"], rel=0.02)
+        assert replay["fuel_corrected_g"] <= run["fuel_corrected_g"] * (1 + REPLAY_TOLERANCE), strategy
 
 
 def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
@@ -97,3 +102,28 @@ def test_a_tighter_soc_window_can_only_raise_the_optimum():
     with pytest.raises(Exception) as squeezed:  # +-0.001: a braking's regeneration alone leaves it
         solve(params, demand, soc_window=(0.699, 0.701))
     assert "no APU schedule" in str(squeezed.value)
+
+
+def test_the_optimum_belongs_to_the_car_is_cached_and_a_gap_has_its_sign(tmp_path, monkeypatch):
+    """One optimum per car and cycle whatever strategy the set chooses; kept on disk, solved
+    again when the car changes or the entry is damaged."""
+    from sim_core.cycles import Cycle, load_cycle
+    from sim_core.optimum import gap_to_optimum_pct
+    monkeypatch.setenv("SHEV_DASH_CACHE_DIR", str(tmp_path))
+    arterial = load_cycle("arterial")
+    short = Cycle("first-80-s", arterial.time_s[:81], arterial.speed_kmh[:81], arterial.grade_pct[:81])
+    params = load_params()
+    first = optimum(params, short)
+    assert first["cached"] is False and first["fuel_g"] > 0
+    other_strategy = params.with_overrides({"controller.strategy": "thermostat", "thermostat.soc_on": 0.3})
+    again = optimum(other_strategy, short)
+    assert again["cached"] is True and again["fuel_g"] == first["fuel_g"]
+    heavier = optimum(params.with_overrides({"vehicle.mass_kg": params.vehicle.mass_kg + 400.0}), short)
+    assert heavier["cached"] is False and heavier["fuel_g"] > first["fuel_g"]
+    for entry in (tmp_path / "optimum").glob("*.json"):
+        entry.write_text("{not json")
+    mended = optimum(params, short)
+    assert mended["cached"] is False and mended["fuel_g"] == first["fuel_g"]
+    assert gap_to_optimum_pct(101.0, 100.0) == pytest.approx(1.0)
+    assert gap_to_optimum_pct(99.0, 100.0) == pytest.approx(-1.0)
+    assert gap_to_optimum_pct(5.0, 0.0) is None

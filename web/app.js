@@ -9,6 +9,8 @@ async function getJSON(url) {
 
 function fmt(v, digits) { return v === null || v === undefined ? "–" : Number(v).toFixed(digits); }
 
+function signed(v, digits) { return v === null || v === undefined ? "–" : (v >= 0 ? "+" : "") + Number(v).toFixed(digits); }
+
 async function showHistory() {
   const dash = await getJSON("/api/dashboard");
   const link = document.getElementById("dashboard-link");
@@ -16,7 +18,7 @@ async function showHistory() {
   const runs = await getJSON("/api/runs");
   const body = document.querySelector("#runs tbody");
   body.innerHTML = "";
-  if (!runs.length) body.innerHTML = '<tr><td colspan="11">no runs yet: start one from the dashboard or POST /api/run</td></tr>';
+  if (!runs.length) body.innerHTML = '<tr><td colspan="12">no runs yet: start one from the dashboard or POST /api/run</td></tr>';
   for (const r of runs) {
     const tr = document.createElement("tr");
     const logs = ["csv", "parquet", "mf4"].map(f => `<a href="/api/runs/${r.id}/log?format=${f}">${f}</a>`).join(" ")
@@ -24,7 +26,8 @@ async function showHistory() {
     tr.innerHTML = `<td><input type="checkbox" value="${r.id}"></td><td>${r.started_at}</td>
       <td class="status-${r.status}" title="${r.reason || ""}">${r.status}</td><td>${r.cycle || "(manual)"}</td>
       <td>${r.strategy}</td><td>${r.driver}</td><td>${fmt(r.sim_time_s, 1)}</td><td>${fmt(r.fuel_g, 1)}</td>
-      <td>${fmt(r.fuel_l_per_100km, 2)}</td><td>${fmt(r.soc_min, 3)}–${fmt(r.soc_max, 3)}</td><td>${logs}</td>`;
+      <td>${fmt(r.fuel_l_per_100km, 2)}</td><td>${fmt(r.soc_min, 3)}–${fmt(r.soc_max, 3)}</td>
+      <td class="gap">${signed(r.gap_to_optimum_pct, 2)}</td><td>${logs}</td>`;
     body.appendChild(tr);
   }
   const button = document.getElementById("compare");
@@ -43,7 +46,8 @@ const SUMMARY_ROWS = [["fuel_g", "fuel", "g", 1], ["fuel_l_per_100km", "fuel", "
   ["fuel_corrected_g", "fuel corrected to the start's SOC", "g", 1], ["fuel_corrected_l_per_100km", "fuel corrected", "L/100 km", 2],
   ["distance_km", "distance", "km", 3], ["soc_initial", "SOC at the start", "", 3], ["soc_min", "SOC min", "", 4],
   ["soc_max", "SOC max", "", 4], ["soc_final", "SOC at the end", "", 4], ["engine_starts", "engine starts", "", 0],
-  ["speed_error_rms_kmh", "speed error (RMS)", "km/h", 3], ["energy_balance_error_pct", "energy balance error", "%", 6]];
+  ["speed_error_rms_kmh", "speed error (RMS)", "km/h", 3], ["energy_balance_error_pct", "energy balance error", "%", 6],
+  ["optimum_fuel_g", "optimum of the car and cycle (DP)", "g", 1], ["gap_to_optimum_pct", "gap to the optimum", "%", 2]];
 let charts = [];
 
 async function showComparison() {

@@ -1,7 +1,8 @@
 // The studies pages: the list of sweeps and calibrations, and one study's plots and rows.
 const REFRESH_MS = 3000;
 const FIGURE_KEYS = ["fuel_corrected_l_per_100km", "fuel_l_per_100km", "fuel_corrected_g", "fuel_g", "soc_final", "soc_min",
-  "soc_max", "soc_swing", "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh", "value"];
+  "soc_max", "soc_swing", "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh", "gap_to_optimum_pct",
+  "value"];
 
 async function getJSON(url) {
   const r = await fetch(url);
@@ -19,7 +20,7 @@ function esc(text) { const d = document.createElement("span"); d.textContent = S
 async function showList() {
   const studies = await getJSON("/api/studies");
   const body = document.querySelector("#studies tbody");
-  body.innerHTML = studies.length ? "" : '<tr><td colspan="9">no studies yet</td></tr>';
+  body.innerHTML = studies.length ? "" : '<tr><td colspan="10">no studies yet</td></tr>';
   for (const s of studies) {
     const req = s.request || {}, res = s.result || {};
     const tr = document.createElement("tr");
@@ -27,7 +28,9 @@ async function showList() {
     tr.innerHTML = `<td><a href="?id=${esc(s.id)}">${esc(s.id)}</a></td><td>${esc(s.kind)}</td>
       <td class="status-${esc(s.status)}" title="${esc(s.error || "")}">${esc(s.status)}</td>
       <td>${s.done}/${s.total}</td><td>${esc(req.cycle)} ×${req.repeat}</td><td>${esc(strategies)}</td>
-      <td>${num(res.baseline_value)}</td><td>${num(res.best_value)}</td><td>${new Date(s.created * 1000).toLocaleString()}</td>`;
+      <td>${num(res.baseline_value)}</td><td>${num(res.best_value)}</td>
+      <td>${res.gap_closed_pct === null || res.gap_closed_pct === undefined ? "–" : res.gap_closed_pct.toFixed(0) + " %"}</td>
+      <td>${new Date(s.created * 1000).toLocaleString()}</td>`;
     body.appendChild(tr);
   }
 }
@@ -49,6 +52,7 @@ async function showStudy(id) {
     summary += ` · baseline ${num(res.baseline_value)}${res.baseline_feasible ? "" : " (breaks a constraint)"}`
       + ` · best ${num(res.best_value)}` + (res.best_trial !== null ? ` (trial ${res.best_trial})` : "");
     if (req.constraints && req.constraints.length) summary += ` · constraints: ${req.constraints.join(", ")}`;
+    summary += " · " + gapClosed(res);
   }
   document.getElementById("summary").textContent = summary;
   if (study.dask_dashboard) {
@@ -66,6 +70,18 @@ async function showStudy(id) {
   drawPlots(study, rows, select.value || chosen);
   drawRows(table);
   if (study.status === "queued" || study.status === "running") setTimeout(() => showStudy(id), REFRESH_MS);
+}
+
+function gapClosed(res) {
+  // how far the baseline and the best trial are from the DP optimum, and how much of the gap closed
+  if (res.optimum_fuel_g === null || res.optimum_fuel_g === undefined)
+    return res.optimum_error ? `optimum not known (${res.optimum_error})` : "optimum: when the study ends";
+  const pct = v => (v >= 0 ? "+" : "") + v.toFixed(2) + " %";
+  let text = `optimum (DP) ${res.optimum_fuel_g.toFixed(2)} g`;
+  if (res.baseline_gap_pct !== null && res.baseline_gap_pct !== undefined) text += `; gap: baseline ${pct(res.baseline_gap_pct)}`;
+  if (res.best_gap_pct !== null && res.best_gap_pct !== undefined) text += `, best ${pct(res.best_gap_pct)}`;
+  if (res.gap_closed_pct !== null && res.gap_closed_pct !== undefined) text += ` (${res.gap_closed_pct.toFixed(0)} % of it closed)`;
+  return text;
 }
 
 function showActions(study, res) {
