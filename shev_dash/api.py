@@ -111,7 +111,7 @@ class BatchRequest(Strict):
     overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$")], float | bool | list[float] | StrategyName] = Field(
         default_factory=dict, description="section.key: value, as `shev-dash run --set` (no file paths)")
     optimum: bool = Field(True, description="also the DP optimum of the car on the cycle and the run's gap to it "
-                                            "(cycles up to an hour; solved once per car and cycle, then cached)")
+                                            "(cycles up to 3000 s; solved once per car, cycle and final SOC, then cached)")
 
 
 def live_params_model() -> type[BaseModel]:

@@ -8,6 +8,7 @@ writes the log so far; a second signal during that write is deferred, not fatal.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import time
 from pathlib import Path
@@ -23,7 +24,7 @@ from sim_core.summary import run_summary
 from .interrupts import signals_deferred
 
 CHUNK_S = 1.0  # simulated seconds between progress reports and cancellation checks
-OPTIMUM_MAX_S = 3600.0  # the DP keeps every stage's cost-to-go: about 180 MB per 1000 s of cycle
+OPTIMUM_MAX_S = 3000.0  # the DP keeps every stage's cost-to-go: 350 MB per 1000 s of cycle (10x ARTERIAL: 1.2 GB peak)
 BATCH_BLOCK_ROWS = 1000
 
 
@@ -129,20 +130,20 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
                 journal.path.unlink()
 
 
-def optimum_figures(params: Params, drive: Cycle, soc0: float, fuel_corrected_g: float,
-                    max_duration_s: float = OPTIMUM_MAX_S) -> dict:
-    """The DP optimum of the car on the driven cycle from `soc0` back to it
-    (`sim_core.optimum`, cached), and a run's gap to it from its corrected fuel; with the
-    reason instead when there is none (no schedule reaches the final SOC, a cycle too long)."""
+def optimum_figures(params: Params, drive: Cycle, summary: dict, max_duration_s: float = OPTIMUM_MAX_S) -> dict:
+    """The DP optimum of the car on the driven cycle from the run's start SOC to (at least) its
+    final SOC (`sim_core.optimum`, cached), and the run's gap to it: fuel against fuel, no
+    correction for a change of stored energy; with the reason instead when there is none (the
+    run ended outside the DP's SOC window, no schedule, a cycle too long)."""
     from sim_core.optimum import gap_to_optimum_pct, optimum
     if drive.duration_s > max_duration_s:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None,
                 "optimum_error": f"the cycle lasts {drive.duration_s:.0f} s; the optimum is solved up to {max_duration_s:.0f} s"}
     try:
-        best = optimum(params, drive, soc0=soc0)
+        best = optimum(params, drive, soc0=summary["soc_initial"], soc_final=summary["soc_final"])
     except InputError as exc:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None, "optimum_error": str(exc)}
-    return {"optimum_fuel_g": best["fuel_g"], "gap_to_optimum_pct": gap_to_optimum_pct(fuel_corrected_g, best["fuel_g"])}
+    return {"optimum_fuel_g": best["fuel_g"], "gap_to_optimum_pct": gap_to_optimum_pct(summary["fuel_g"], best["fuel_g"])}
 
 
 def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
@@ -151,8 +152,8 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
                 kernel: str = DEFAULT_KERNEL, optimum: bool = True) -> list[dict]:
     """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
     the share of the whole comparison done. With `optimum`, each row also has the DP optimum of
-    the cycle at the same final SOC as the start (`sim_core.optimum`) and the strategy's gap to
-    it, from its fuel corrected to that SOC: `gap_to_optimum_pct`."""
+    the cycle from the same start to the same final SOC as the strategy's run
+    (`sim_core.optimum`) and its gap to it: `optimum_fuel_g`, `gap_to_optimum_pct`."""
     from sim_core.strategies import names as registered
     base = prepare_params(vehicle, overrides)
     names = tuple(strategies or registered())
@@ -162,9 +163,7 @@ def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_
         rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share, kernel=kernel,
                               params=base.with_overrides({"controller.strategy": name})))
     if optimum:
-        from sim_core.optimum import gap_to_optimum_pct, optimum as solve_optimum
-        best = solve_optimum(base, (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat), soc0=soc0)
+        drive = (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat)
         for row in rows:
-            row["optimum_fuel_g"] = best["fuel_g"]
-            row["gap_to_optimum_pct"] = gap_to_optimum_pct(row["fuel_corrected_g"], best["fuel_g"])
+            row.update(optimum_figures(base, drive, row, max_duration_s=math.inf))
     return rows

@@ -103,14 +103,14 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
                              else optuna.distributions.FloatDistribution(d.low, d.high)) for d in dims}
 
     base_task = make_tasks(base, cycle, [{}], repeat, soc0, dt_s, kernel)[0]
-    best_possible = client.submit(optimum_of, base_task, pure=False)  # the same for every trial: solved once, beside them
     baseline = study.user_attrs.get("baseline")
     if baseline is None:
         value, violations, error, figures = _judge(client.submit(run_point, base_task, pure=False).result(), objective,
                                                    constraints)
         if error:
             raise InputError("strategy", f"the baseline run failed: {error}")
-        baseline = {"value": value, "constraints": violations, "fuel_corrected_g": figures.get("fuel_corrected_g")}
+        baseline = {"value": value, "constraints": violations, "fuel_g": figures.get("fuel_g"),
+                    "soc_final": figures.get("soc_final")}
         study.set_user_attr("baseline", baseline)
         defaults = {d.key: getattr(getattr(base, d.key.split(".")[0]), d.key.split(".")[1]) for d in dims}
         if all(d.low <= defaults[d.key] <= d.high for d in dims):
@@ -153,29 +153,32 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
             if on_trial is not None:
                 on_trial({"number": trial.number, "value": value, "feasible": all(v <= 0 for v in violations),
                           "params": trial.params, "error": error, "trials": len(finished())})
+    result = _result(study, base, baseline)
     if should_stop is not None and should_stop():
-        best_possible.cancel()
-        return {**_result(study, base, baseline), "optimum_fuel_g": None, "optimum_error": "the calibration was stopped"}
-    return {**_result(study, base, baseline), **_gap_closed(best_possible, baseline, study)}
+        return {**result, "optimum_error": "the calibration was stopped"}
+    return {**result, **_gap_closed(client, base_task, baseline, _trials(study)[2])}
 
 
-def _gap_closed(best_possible, baseline: dict, study) -> dict:
-    """The DP optimum of the calibration's car and cycle, the baseline's and the best trial's
-    gaps to it (their fuel corrected to the start's SOC), and the share of the baseline's gap
-    the calibration closed."""
-    try:
-        optimum_g = best_possible.result()["fuel_g"]
-    except Exception as exc:  # no schedule reaches the final SOC, or the solve broke: the calibration stands
-        return {"optimum_fuel_g": None, "optimum_error": f"{type(exc).__name__}: {exc}"}
-    best = _trials(study)[2]
-    best_g = best.user_attrs.get("figures", {}).get("fuel_corrected_g") if best is not None else None
-    base_g = baseline.get("fuel_corrected_g")
-    baseline_gap = gap_to_optimum_pct(base_g, optimum_g) if base_g is not None else None
-    best_gap = gap_to_optimum_pct(best_g, optimum_g) if best_g is not None else None
-    closed = (100.0 * (baseline_gap - best_gap) / baseline_gap if baseline_gap and best_gap is not None and baseline_gap > 0
-              else None)
-    return {"optimum_fuel_g": optimum_g, "baseline_gap_pct": baseline_gap, "best_gap_pct": best_gap,
-            "gap_closed_pct": closed}
+def _gap_closed(client, base_task: dict, baseline: dict, best) -> dict:
+    """The baseline's and the best trial's gaps to the DP optimum of the car and cycle from the
+    same start to the same final SOC as each (two solves on the cluster, cached), and the share
+    of the baseline's gap the calibration closed."""
+    runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
+    runs = {name: run for name, run in runs.items() if run.get("fuel_g") is not None and run.get("soc_final") is not None}
+    solves = {name: client.submit(optimum_of, base_task, run["soc_final"], pure=False) for name, run in runs.items()}
+    out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}
+    for name, future in solves.items():
+        try:
+            optimum_g = future.result()["fuel_g"]
+        except Exception as exc:  # no schedule reaches that SOC, or the solve broke: the calibration stands
+            out.setdefault("optimum_error", f"{name}: {type(exc).__name__}: {exc}")
+            continue
+        out[f"{name}_optimum_fuel_g"] = optimum_g
+        out[f"{name}_gap_pct"] = gap_to_optimum_pct(runs[name]["fuel_g"], optimum_g)
+    base_gap, best_gap = out["baseline_gap_pct"], out["best_gap_pct"]
+    if base_gap is not None and best_gap is not None and base_gap > 0:
+        out["gap_closed_pct"] = 100.0 * (base_gap - best_gap) / base_gap
+    return out
 
 
 def _judge(row: dict, objective: str, constraints: list[Constraint]) -> tuple[float | None, list[float], str | None, dict]:

@@ -151,10 +151,12 @@ def build_parser() -> argparse.ArgumentParser:
     best.add_argument("--soc-final", type=_soc, help="the least SOC at the end (default: soc0)")
     best.add_argument("--soc-window", default="0.4,0.9", help="the SOC the path must stay in, LOW,HIGH (default 0.4,0.9)")
     best.add_argument("--step", type=_positive_float, default=1.0, help="DP stage in s (whole controller steps; default 1)")
-    best.add_argument("--soc-step", type=_positive_float, default=0.0005, help="SOC grid step (default 0.0005)")
+    best.add_argument("--soc-step", type=_positive_float, default=0.00025, help="SOC grid step (default 0.00025)")
     best.add_argument("--vehicle")
     best.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
     best.add_argument("--out", help="write the APU schedule (JSON: step_s, apu_power_w, engine_on, soc)")
+    best.add_argument("--no-cache", dest="cache", action="store_false",
+                      help="solve again even if this car, cycle and model were solved before")
     best.add_argument("--json", action="store_true")
 
     fmu = sub.add_parser("fmu", help="the plant as an FMI 2.0 co-simulation FMU (pythonfmu)")
@@ -352,20 +354,22 @@ COMPARE_COLUMNS = (
     ("soc_initial", "{:6.3f}", "soc0"), ("soc_final", "{:6.3f}", "soc1"), ("soc_min", "{:6.3f}", "min"),
     ("soc_max", "{:6.3f}", "max"), ("engine_starts", "{:6d}", "starts"), ("apu_energy_kwh", "{:7.3f}", "APU kWh"),
     ("regen_energy_kwh", "{:8.3f}", "regen kWh"), ("speed_error_rms_kmh", "{:8.3f}", "err km/h"),
-    ("gap_to_optimum_pct", "{:+8.2f}", "gap* %"),
+    ("optimum_fuel_g", "{:9.1f}", "optimum g"), ("gap_to_optimum_pct", "{:+7.2f}", "gap %"),
 )
 
 
 def format_compare(rows: list[dict]) -> str:
-    head = " ".join(f"{title:>{len(fmt.format(0 if 'd' in fmt or 'f' in fmt else ''))}s}" for _, fmt, title in COMPARE_COLUMNS)
+    with_optimum = any("optimum_fuel_g" in r for r in rows)
+    columns = [c for c in COMPARE_COLUMNS if with_optimum or c[0] not in ("optimum_fuel_g", "gap_to_optimum_pct")]
+    head = " ".join(f"{title:>{len(fmt.format(0 if 'd' in fmt or 'f' in fmt else ''))}s}" for _, fmt, title in columns)
     lines = [head]
     for r in rows:
         lines.append(" ".join(fmt.format(r[key]) if r.get(key) is not None else f"{'-':>{len(title)}s}"
-                              for key, fmt, title in COMPARE_COLUMNS))
-    lines.append("* corrected to zero change of stored battery energy at the run's own APU efficiency; gap: that "
-                 "corrected fuel against the DP optimum of the cycle at the same final SOC as the start")
-    if rows and rows[0].get("optimum_fuel_g") is not None:
-        lines.append(f"  optimum (shev-dash optimum): {rows[0]['optimum_fuel_g']:.1f} g")
+                              for key, fmt, title in columns))
+    lines.append("* corrected to zero change of stored battery energy at the run's own APU efficiency")
+    if with_optimum:
+        lines.append("optimum: the DP optimum of the car on the cycle (shev-dash optimum) from the same start to the "
+                     "same final SOC as the run; gap: the run's fuel against it")
     return "\n".join(lines)
 
 
@@ -541,17 +545,15 @@ def cmd_calibrate(a) -> int:
 
 
 def _gap_closed_line(result: dict) -> str:
-    """How far the baseline and the best trial are from the DP optimum (fuel corrected to the
-    start's SOC), and how much of the baseline's gap the calibration closed."""
-    if result.get("optimum_fuel_g") is None:
-        return f"optimum: not known ({result.get('optimum_error')})"
-    line = f"optimum (DP) {result['optimum_fuel_g']:.2f} g"
-    if result.get("baseline_gap_pct") is not None:
-        line += f"; gap to it: baseline {result['baseline_gap_pct']:+.2f} %"
-    if result.get("best_gap_pct") is not None:
-        line += f", best {result['best_gap_pct']:+.2f} %"
+    """How far the baseline and the best trial are from the DP optimum (each against the
+    optimum to its own final SOC), and how much of the baseline's gap the calibration closed."""
+    parts = [f"{name} {result[f'{name}_gap_pct']:+.2f} % (optimum {result[f'{name}_optimum_fuel_g']:.2f} g)"
+             for name in ("baseline", "best") if result.get(f"{name}_gap_pct") is not None]
+    line = "gap to the DP optimum at the same final SOC: " + (", ".join(parts) or "not known")
     if result.get("gap_closed_pct") is not None:
-        line += f": {result['gap_closed_pct']:.0f} % of the gap closed"
+        line += f"; {result['gap_closed_pct']:.0f} % of the baseline's gap closed"
+    if result.get("optimum_error"):
+        line += f" ({result['optimum_error']})"
     return line
 
 
@@ -568,28 +570,34 @@ def cmd_optimum(a) -> int:
         raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
     params = prepare_params(a.vehicle, a.overrides)
     cycle = load_cycle(a.cycle).repeated(a.repeat)
-    result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, soc_window=window,
-                     soc_step=a.soc_step)
+    result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, cache=a.cache,
+                     soc_window=window, soc_step=a.soc_step)
     replay = run_batch(cycle, params=params, soc0=a.soc0, controller=replay_controller(params, result))
+    # like for like: the DP from the same start to where the replay ended
+    at_replay_end = optimum(params, cycle, soc0=a.soc0, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
+                            step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
     if a.out:
         keep = {k: result[k] for k in ("step_s", "apu_power_w", "engine_on", "soc", "fuel_g", "cycle")}
         write_atomically(Path(a.out), json.dumps(keep).encode())
     figures = {k: v for k, v in result.items() if not isinstance(v, list)}
     figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
                                                  "engine_starts", "energy_balance_error_pct")}
+    figures["replay"]["optimum_at_its_final_soc_g"] = at_replay_end["fuel_g"]
     if a.json:
         print(json.dumps(figures, default=float))
         return 0
     print(f"optimum of {result['cycle']} by DP ({result['stages']} stages of {result['step_s']:g} s, SOC grid of "
-          f"{result['soc_points']} points in {window}, {result['apu_levels']} APU levels): solved in {result['solve_s']:.1f} s, "
+          f"{result['soc_points']} points in {window}, {result['apu_levels']} APU levels): "
+          + ("from the cache, " if result["cached"] else "") + f"solved in {result['solve_s']:.1f} s, "
           f"{result['memory_mb']:.0f} MB of cost-to-go")
     print(f"  DP:     {result['fuel_g']:.2f} g, {result['fuel_l_per_100km']:.3f} L/100 km, SOC {a.soc0:.3f} -> "
           f"{result['soc_final']:.4f}, {result['starts']} engine starts")
     print(f"  replay: {replay['fuel_g']:.2f} g, corrected to the start's SOC {replay['fuel_corrected_g']:.2f} g "
           f"({replay['fuel_corrected_l_per_100km']:.3f} L/100 km), SOC -> {replay['soc_final']:.4f}, "
-          f"{replay['engine_starts']} starts")
-    print("  (the replay is the forward car: the controller switches the engine by its own thresholds and minimum "
-          "times, cranks it, and steps the plant at 1 ms; the DP steps a quasi-static battery at its stage)")
+          f"{replay['engine_starts']} starts; the DP to that SOC: {at_replay_end['fuel_g']:.2f} g, so the replay is "
+          f"{100.0 * (replay['fuel_g'] / at_replay_end['fuel_g'] - 1.0):+.2f} % on it")
+    print("  (the replay is the forward car: the shaft runs up to each new level in a fraction of a second, the "
+          "demand varies within each stage, the plant steps at 1 ms; the DP holds each stage's power at once)")
     return 0
 
 

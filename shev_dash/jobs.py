@@ -64,8 +64,7 @@ def _worker(conn, spec: dict) -> None:
         if spec.get("optimum", True):  # the run is whole: its gap to the best any strategy could do
             conn.send(("ran", summary))  # kept at once: the optimum may take a minute
             from sim_core.cycles import load_cycle
-            summary.update(optimum_figures(params, load_cycle(spec["cycle_path"]).repeated(spec["repeat"]),
-                                           spec["soc0"], summary["fuel_corrected_g"]))
+            summary.update(optimum_figures(params, load_cycle(spec["cycle_path"]).repeated(spec["repeat"]), summary))
         conn.send(("done", summary))
     except Cancelled as exc:
         conn.send(("cancelled", box.get("summary"), str(exc)))

@@ -68,7 +68,7 @@ def run_point(task: dict) -> dict:
     except Exception as exc:  # the model stopped (ModelError) or broke: the point fails, the sweep goes on
         row["error"] = f"{type(exc).__name__}: {exc}"
     if task.get("optimum") and row["error"] is None:
-        row.update(optimum_figures(params, task_cycle(task), task["soc0"], row["fuel_corrected_g"]))
+        row.update(optimum_figures(params, task_cycle(task), row))
     row["worker_s"] = time.perf_counter() - started
     return row
 
@@ -80,14 +80,13 @@ def task_cycle(task: dict):
     return cycle.repeated(task["repeat"])
 
 
-def optimum_of(task: dict) -> dict:
-    """The DP optimum (`sim_core.optimum`) of a task's car on its cycle from its start SOC.
-    The optimum belongs to the car, not to the strategy, and is cached on disk, so a sweep over
-    strategies or their settings solves it once; a sweep over the car solves it per point."""
+def optimum_of(task: dict, soc_final: float) -> dict:
+    """The DP optimum (`sim_core.optimum`) of a task's car on its cycle from its start SOC to
+    `soc_final`. It belongs to the car, not to the strategy, and is cached on disk."""
     from sim_core.optimum import optimum
     from sim_core.params import params_from_dict
     params = params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
-    return optimum(params, task_cycle(task), soc0=task["soc0"])
+    return optimum(params, task_cycle(task), soc0=task["soc0"], soc_final=soc_final)
 
 
 def check_study_path(path: str | Path) -> Path:

@@ -113,26 +113,32 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> n
     the built-in controller playing "APU off for 2 s, then `power` for 15 s" (cranking, idle
     and the run-up on the shaft, J dw/dt = T_e - T_L - c w), and the fuel burnt beyond what
     the DP charges for those 15 stages, fuel_rate(P) * 15 s, with the energy the APU fell
-    short of P * 15 s valued at the line's best efficiency (so the cost is never overstated)."""
+    short of P * 15 s valued at the line's best efficiency (so the cost is never overstated).
+    At rest only the battery takes the power: a level it cannot absorb (the generator derates,
+    the APU ends more than 1 % below the level) takes the cost of the highest level it can."""
     from .blocks.controller import VehicleController
     from .strategies.schedule import ScheduleStrategy
     lhv = params.engine.fuel_lhv_j_per_g
     best_g_per_j = 1.0 / (line.best_efficiency(lhv) * lhv)
-    costs = []
+    costs, measurable = [], 0.0
     for power in map(float, powers_w):
         schedule = ScheduleStrategy(1.0, [0.0, 0.0] + [power] * START_RUN_S)
         rest = Cycle("start", (0.0, 2.0 + START_RUN_S), (0.0, 0.0), (0.0, 0.0))
         sim = Simulator(params, rest, soc0=0.7, controller=VehicleController(params, strategy=schedule))
         sim.run()
+        if _READ["apu_power_w"](sim) < 0.99 * power:
+            costs.append(measurable)
+            continue
         ledger = sim.energy_ledger()
         burnt_g = ledger["fuel"] / lhv
         shortfall_j = power * START_RUN_S - ledger["apu_electrical"]
-        costs.append(max(0.0, burnt_g - line.fuel_rate_g_per_s(power) * START_RUN_S + shortfall_j * best_g_per_j))
+        measurable = max(0.0, burnt_g - line.fuel_rate_g_per_s(power) * START_RUN_S + shortfall_j * best_g_per_j)
+        costs.append(measurable)
     return np.array(costs)
 
 
 def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float = 0.7, soc_final: float = 0.7,
-          soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.0005, apu_levels: int = 24,
+          soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.00025, apu_levels: int = 24,
           start_cost_g: float | None = None) -> dict:
     """The optimum over the stages of `demand_w` (see the module's description); returns the
     fuel, the APU schedule and the SOC trajectory of the best path from `soc0`, engine off.
@@ -352,10 +358,12 @@ def optimum_car(params: Params) -> Params:
     return dataclasses.replace(params, strategy_sections={}).with_overrides({"controller.strategy": default})
 
 
-def gap_to_optimum_pct(fuel_corrected_g: float, optimum_fuel_g: float) -> float | None:
-    """How much more fuel a run burnt than the optimum, in %, from its fuel corrected to the
-    optimum's final SOC (the start's); None when the optimum burns nothing."""
-    return 100.0 * (fuel_corrected_g / optimum_fuel_g - 1.0) if optimum_fuel_g > 0 else None
+def gap_to_optimum_pct(fuel_g: float, optimum_fuel_g: float) -> float | None:
+    """How much more fuel a run burnt than the optimum from the same start to the same final
+    SOC, in %; 0 when both burn nothing, None when only the run burns (no ratio)."""
+    if optimum_fuel_g > 0:
+        return 100.0 * (fuel_g / optimum_fuel_g - 1.0)
+    return 0.0 if fuel_g <= 0 else None
 
 
 def _cache_path(car: Params, cycle: Cycle, soc0: float, soc_final: float, step_s: float, options: dict):

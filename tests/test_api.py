@@ -178,15 +178,15 @@ def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
     listed = {row["id"]: row for row in client.get("/api/runs").json()}
     row = listed[job["run_id"]]
     assert row["kind"] == "batch" and row["status"] == "finished" and row["fuel_g"] == pytest.approx(cli["fuel_g"])
-    # the history row has the run's gap to the DP optimum of the car on the cycle: the
-    # thermostat burns more than the optimum, never less
+    # the history row has the run's gap to the DP optimum of the car on the cycle from the
+    # same start to the same final SOC
     from sim_core.cycles import load_cycle
-    from sim_core.optimum import optimum
+    from sim_core.optimum import gap_to_optimum_pct, optimum
     from sim_core.params import load_params
-    best = optimum(load_params(), load_cycle("arterial"), soc0=0.5)
+    best = optimum(load_params(), load_cycle("arterial"), soc0=0.5, soc_final=cli["soc_final"])
     assert job["summary"]["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
-    assert row["gap_to_optimum_pct"] == pytest.approx(100.0 * (cli["fuel_corrected_g"] / best["fuel_g"] - 1.0), rel=1e-9)
-    assert row["gap_to_optimum_pct"] > 0.0
+    assert row["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
+    assert row["gap_to_optimum_pct"] == pytest.approx(gap_to_optimum_pct(cli["fuel_g"], best["fuel_g"]), rel=1e-9)
     log = client.get(f"/api/runs/{job['run_id']}/log", params={"format": "csv"})
     assert log.status_code == 200 and len(log.text.splitlines()) == pytest.approx(291 / 0.01, abs=2)
 

@@ -68,7 +68,7 @@ def test_params_listing(capsys):
 
 
 def test_compare_prints_every_strategy(capsys):
-    assert main(["compare", "--dt", "0.005", "--json"]) == 0
+    assert main(["compare", "--json"]) == 0  # 1 ms, as test_optimum's runs: their optima are cached
     rows = json.loads(capsys.readouterr().out)
     assert [r["strategy"] for r in rows] == ["fuzzy", "thermostat", "power-follower", "ecms"]
     for r in rows:
@@ -76,12 +76,17 @@ def test_compare_prints_every_strategy(capsys):
                     "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh"):
             assert r[key] is not None, (r["strategy"], key)
     assert rows[1]["fuel_g"] == 0.0 and rows[1]["fuel_corrected_g"] > 0.0  # thermostat off from 0.7, corrected for the SOC drop
-    # the DP optimum of the cycle at the start's SOC is below every strategy's corrected fuel
-    assert len({r["optimum_fuel_g"] for r in rows}) == 1
-    assert all(0.0 < r["gap_to_optimum_pct"] < 10.0 for r in rows), [r["gap_to_optimum_pct"] for r in rows]
-    assert main(["compare", "--dt", "0.005", "--no-optimum"]) == 0
+    # each strategy against the DP optimum to its own final SOC: the ones that run the engine
+    # burn more than it; the thermostat, whose engine stays off, burns what it does (nothing)
+    thermostat = rows[1]
+    assert thermostat["optimum_fuel_g"] == 0.0 and thermostat["gap_to_optimum_pct"] == 0.0
+    others = [r for r in rows if r is not thermostat]
+    assert all(0.0 < r["gap_to_optimum_pct"] < 5.0 and r["optimum_fuel_g"] < r["fuel_g"] for r in others), \
+        [(r["strategy"], r["gap_to_optimum_pct"]) for r in others]
+    assert len({round(r["optimum_fuel_g"], 3) for r in others}) == 3  # three final SOCs, three optima
+    assert main(["compare", "--no-optimum"]) == 0
     out = capsys.readouterr().out
-    assert "L/100km*" in out and "optimum (" not in out
+    assert "L/100km*" in out and "optimum g" not in out
 
 
 def test_bench_realtime_prints_its_figures(capsys):

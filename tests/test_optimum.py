@@ -9,7 +9,7 @@ import pytest
 from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, optimum, replay_controller, solve
 from sim_core.params import load_params
 
-REPLAY_TOLERANCE = 0.005  # the replay's figure against the DP's (measured: +0.28 % on ARTERIAL)
+REPLAY_TOLERANCE = 0.005  # the replay's figure against the DP's (measured: +0.36 % on ARTERIAL)
 
 
 def brute_force(params, demand, soc0, soc_final, levels, window):
@@ -55,8 +55,10 @@ def test_dp_finds_the_brute_force_optimum_on_a_cycle_small_enough_to_enumerate()
 
 def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     from shev_dash.batch import run_batch
+    from sim_core.cycles import load_cycle
     params = load_params()
-    result = optimum(params, __import__("sim_core.cycles", fromlist=["load_cycle"]).load_cycle("arterial"))
+    arterial = load_cycle("arterial")
+    result = optimum(params, arterial)
     lo, hi = result["soc_window"]
     assert min(result["soc"]) >= lo and max(result["soc"]) <= hi and result["soc_final"] >= 0.7
     assert max(result["apu_power_w"]) <= params.controller.apu_power_max_w
@@ -66,11 +68,14 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # by less than REPLAY_TOLERANCE
     replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
     assert result["fuel_g"] <= replay["fuel_corrected_g"] <= result["fuel_g"] * (1 + REPLAY_TOLERANCE)
-    # fuel at the same final SOC as the start: each built-in strategy's SOC-corrected fuel;
-    # the optimum beats every one, and its replay does within the replay's tolerance
+    # every built-in strategy: the optimum from the same start to the same final SOC burns no
+    # more than it does (the thermostat's engine stays off: both burn nothing); and at the
+    # start's SOC (fuel corrected for the change of stored energy) the optimum's replay is no
+    # worse, within the replay's tolerance
     for strategy in ("fuzzy", "ecms", "power-follower", "thermostat"):
         run = run_batch("arterial", params=params.with_overrides({"controller.strategy": strategy}))
-        assert result["fuel_g"] < run["fuel_corrected_g"], strategy
+        at_its_end = optimum(params, arterial, soc_final=run["soc_final"])
+        assert at_its_end["fuel_g"] <= run["fuel_g"] and at_its_end["soc_final"] >= run["soc_final"], strategy
         assert replay["fuel_corrected_g"] <= run["fuel_corrected_g"] * (1 + REPLAY_TOLERANCE), strategy
 
 
@@ -90,14 +95,19 @@ def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
 
 def test_a_tighter_soc_window_can_only_raise_the_optimum():
     """Nested windows share the grid's points (multiples of the SOC step): the tighter one
-    only takes paths away. The loosest here does not bind, the tighter ones do."""
+    only takes paths away. The loosest here does not bind, the tighter ones do. The DP is exact
+    only to its grid (the cost-to-go is interpolated between SOC points, and the boundary
+    lines move with the window): at the default step, 0.00025, a window that does not bind
+    came out lower by 0.002 g (0.0015 %), inside the grid's own error (0.08 % from halving the
+    step); this test runs at 0.0005 (half the time) and allows 0.01 %."""
     from sim_core.cycles import load_cycle
     from sim_core.optimum import bus_demand_w
     params = load_params()
     demand, _ = bus_demand_w(params, load_cycle("arterial"))
-    fuel = [solve(params, demand, soc_window=window)["fuel_g"]
+    fuel = [solve(params, demand, soc_window=window, soc_step=0.0005)["fuel_g"]
             for window in ((0.6, 0.8), (0.69, 0.71), (0.695, 0.705), (0.698, 0.702))]
-    assert fuel[0] <= fuel[1] <= fuel[2] <= fuel[3], fuel
+    grid_resolution = 1e-4  # relative
+    assert all(a <= b * (1 + grid_resolution) for a, b in zip(fuel, fuel[1:])), fuel
     assert fuel[3] > fuel[0] + 1.0  # a window of +-0.002 costs more than a gram on ARTERIAL
     with pytest.raises(Exception) as squeezed:  # +-0.001: a braking's regeneration alone leaves it
         solve(params, demand, soc_window=(0.699, 0.701))

@@ -176,8 +176,11 @@ def interrupted_twice(tmp_path, log: Path, signum: int, extra: list[str] = ()) -
     rows send `signum` twice, 0.1 s apart (a user pressing Ctrl-C twice); returns stderr."""
     # 20 cycles: the compiled kernel runs 3 of them in a fraction of a second, so the signals
     # could land in the final write of a finished run instead of in the run
+    # the child gets a terminal's default dispositions even when the tests run in the
+    # background (where the shell starts them with SIGINT ignored, and a child inherits that)
     child = subprocess.Popen([sys.executable, "-m", "shev_dash", "run", "--repeat", "20", *extra, "--log", str(log)],
-                             cwd=ROOT, stderr=subprocess.PIPE, text=True)
+                             cwd=ROOT, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: [signal.signal(s, signal.SIG_DFL) for s in (signal.SIGINT, signal.SIGTERM)])
     assert wait_until(lambda: any(tmp_path.glob(".*.arrows")) and
                       next(tmp_path.glob(".*.arrows")).stat().st_size > 3_000_000, timeout=60)
     child.send_signal(signum)

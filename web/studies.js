@@ -73,13 +73,12 @@ async function showStudy(id) {
 }
 
 function gapClosed(res) {
-  // how far the baseline and the best trial are from the DP optimum, and how much of the gap closed
-  if (res.optimum_fuel_g === null || res.optimum_fuel_g === undefined)
-    return res.optimum_error ? `optimum not known (${res.optimum_error})` : "optimum: when the study ends";
+  // the baseline's and the best trial's gaps to the DP optimum at their own final SOC, and how much closed
   const pct = v => (v >= 0 ? "+" : "") + v.toFixed(2) + " %";
-  let text = `optimum (DP) ${res.optimum_fuel_g.toFixed(2)} g`;
-  if (res.baseline_gap_pct !== null && res.baseline_gap_pct !== undefined) text += `; gap: baseline ${pct(res.baseline_gap_pct)}`;
-  if (res.best_gap_pct !== null && res.best_gap_pct !== undefined) text += `, best ${pct(res.best_gap_pct)}`;
+  const parts = ["baseline", "best"].filter(k => res[`${k}_gap_pct`] !== null && res[`${k}_gap_pct`] !== undefined)
+    .map(k => `${k} ${pct(res[`${k}_gap_pct`])}`);
+  if (!parts.length) return res.optimum_error ? `gap to the optimum not known (${res.optimum_error})` : "gap to the optimum: when the study ends";
+  let text = "gap to the DP optimum at the same final SOC: " + parts.join(", ");
   if (res.gap_closed_pct !== null && res.gap_closed_pct !== undefined) text += ` (${res.gap_closed_pct.toFixed(0)} % of it closed)`;
   return text;
 }
