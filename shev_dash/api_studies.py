@@ -62,6 +62,7 @@ class CalibrationRequest(StudySettings):
     trials: int = Field(50, ge=1, le=MAX_TRIALS)
     space: dict[ParamKey, Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
         default_factory=dict, description="section.key: [low, high], replacing or adding to the strategy's own ranges")
+    optimum: bool = Field(True, description="at the end, the baseline's and the best trial's gaps to the DP optimum")
 
 
 def study_routes(svc) -> APIRouter:
@@ -121,7 +122,7 @@ def study_routes(svc) -> APIRouter:
         dims = search_space(req.strategy, [f"{k}={low!r}:{high!r}" for k, (low, high) in req.space.items()])
         return queued("calibration", req.model_dump(), req.trials,
                       ("calibration", params, cycle, req.strategy, req.objective, constraints, dims,
-                       {**options, "seed": req.seed}))
+                       {**options, "seed": req.seed, "optimum": req.optimum}))
 
     def study_or_404(action, study_id: str):
         try:

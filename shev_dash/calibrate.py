@@ -85,9 +85,11 @@ def _feasible(trial) -> bool:
 def calibrate(client, params: Params, cycle, strategy: str, objective: str, constraints: list[Constraint],
               trials: int, storage: str, dims: list[Dimension], repeat: int = 1, soc0: float = 0.7,
               dt_s: float = 0.001, kernel: str = "compiled", seed: int = 0, name: str | None = None,
-              on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
+              on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
+              optimum: bool = True) -> dict:
     """Run the study up to `trials` finished trials; returns the baseline, the best feasible
-    trial and the whole best parameter set (`best_params_full`, a Params)."""
+    trial and the whole best parameter set (`best_params_full`, a Params); with `optimum`,
+    also their gaps to the DP optimum and the share of the gap closed."""
     import optuna
     from distributed import wait as wait_for
 
@@ -154,6 +156,8 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
                 on_trial({"number": trial.number, "value": value, "feasible": all(v <= 0 for v in violations),
                           "params": trial.params, "error": error, "trials": len(finished())})
     result = _result(study, base, baseline)
+    if not optimum:
+        return result
     if should_stop is not None and should_stop():
         return {**result, "optimum_error": "the calibration was stopped"}
     return {**result, **_gap_closed(client, base_task, baseline, _trials(study)[2])}

@@ -240,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--constraint", dest="constraints", action="append", default=[], metavar="EXPR",
                            help='e.g. "soc_min>=0.6" or "abs(soc_final-soc_initial)<=0.02" (repeatable)')
     calibrate.add_argument("--trials", type=_positive_int, default=100, help="finished trials the study should have (default 100)")
+    calibrate.add_argument("--no-optimum", dest="optimum", action="store_false",
+                           help="skip the baseline's and the best trial's gaps to the DP optimum (two solves at the end)")
     calibrate.add_argument("--space", action="append", default=[], metavar="SECTION.KEY=LOW:HIGH",
                            help="search this range (replaces or adds to the strategy's own; repeatable)")
     calibrate.add_argument("--storage", help="optuna storage URL (default: SQLite in the data directory)")
@@ -520,7 +522,7 @@ def cmd_calibrate(a) -> int:
         try:
             result = calibrate(client, params, cycle, strategy, a.objective, constraints, a.trials, storage, dims,
                                repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, kernel=a.kernel, seed=a.seed, name=a.study,
-                               on_trial=on_trial)
+                               on_trial=on_trial, optimum=a.optimum)
         finally:
             if bar is not None:
                 bar.close()
@@ -540,7 +542,8 @@ def cmd_calibrate(a) -> int:
             for key, value in result["best_params"].items():
                 print(f"  {key} = {value:.6g}")
             print(f"written to {a.out}: `shev-dash run --vehicle {a.out} --cycle {a.cycle} --repeat {a.repeat}` reproduces it")
-        print(_gap_closed_line(result))
+        if a.optimum:
+            print(_gap_closed_line(result))
     return 0 if best is not None else 1
 
 

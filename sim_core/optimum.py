@@ -52,7 +52,12 @@ def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float 
     """(the bus power the driven cycle draws in each stage, W; the distance, km): the motor's
     electrical power plus the accessories, from a forward run of the same car and driver,
     averaged over each stage. In a series hybrid it does not depend on the strategy (only
-    through the battery's limits on regeneration)."""
+    through the battery's limits on regeneration). Kept in the disk cache: every solve for the
+    car, cycle and start (each final SOC) needs the same demand."""
+    path = _cache_path("optimum-demand", params, cycle=_trace(cycle), soc0=soc0, step_s=step_s)
+    kept = _read_cached(path)
+    if kept is not None:
+        return np.array(kept["demand_w"]), kept["distance_km"]
     sim = Simulator(params, cycle, soc0=soc0)
     per = sim.steps_per_control
     control_s = sim.controller.step_s
@@ -65,7 +70,9 @@ def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float 
     for k in range(stages * per_stage):
         sim.advance(per)
         energy[k // per_stage] += (motor(sim) + accessories(sim)) * control_s
-    return energy / step_s, sim.vehicle.distance_m / 1000.0
+    demand_w, distance_km = energy / step_s, sim.vehicle.distance_m / 1000.0
+    _keep(path, {"demand_w": demand_w.tolist(), "distance_km": distance_km})
+    return demand_w, distance_km
 
 
 @dataclass
@@ -115,9 +122,14 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> n
     the DP charges for those 15 stages, fuel_rate(P) * 15 s, with the energy the APU fell
     short of P * 15 s valued at the line's best efficiency (so the cost is never overstated).
     At rest only the battery takes the power: a level it cannot absorb (the generator derates,
-    the APU ends more than 1 % below the level) takes the cost of the highest level it can."""
+    the APU ends more than 1 % below the level) takes the cost of the highest level it can.
+    Kept in the disk cache by car: every solve for it (each final SOC) needs the same costs."""
     from .blocks.controller import VehicleController
     from .strategies.schedule import ScheduleStrategy
+    path = _cache_path("optimum-starts", params, powers_w=[float(p) for p in powers_w], run_s=START_RUN_S)
+    kept = _read_cached(path)
+    if kept is not None:
+        return np.array(kept)
     lhv = params.engine.fuel_lhv_j_per_g
     best_g_per_j = 1.0 / (line.best_efficiency(lhv) * lhv)
     costs, measurable = [], 0.0
@@ -134,6 +146,7 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> n
         shortfall_j = power * START_RUN_S - ledger["apu_electrical"]
         measurable = max(0.0, burnt_g - line.fuel_rate_g_per_s(power) * START_RUN_S + shortfall_j * best_g_per_j)
         costs.append(measurable)
+    _keep(path, costs)
     return np.array(costs)
 
 
@@ -336,18 +349,17 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
     the model's sources; a cached result says `"cached": True`."""
     car = optimum_car(params)
     soc_final = soc0 if soc_final is None else soc_final
-    path = _cache_path(car, cycle, soc0, soc_final, step_s, options) if cache else None
-    if path is not None and path.exists():
-        with contextlib.suppress(OSError, ValueError):
-            return {**json.loads(path.read_text()), "cached": True}
+    path = (_cache_path("optimum", car, cycle=_trace(cycle), soc0=soc0, soc_final=soc_final, step_s=step_s,
+                        options=options) if cache else None)
+    kept = _read_cached(path)
+    if kept is not None:
+        return {**kept, "cached": True}
     demand, distance_km = bus_demand_w(car, cycle, step_s, soc0)
     result = solve(car, demand, step_s, soc0=soc0, soc_final=soc_final, **options)
     result["distance_km"] = distance_km
     result["fuel_l_per_100km"] = result["fuel_g"] / car.engine.fuel_density_g_per_l / distance_km * 100.0
     result["cycle"] = cycle.name
-    if path is not None:
-        with contextlib.suppress(OSError):
-            write_atomically(path, json.dumps(result, default=float).encode())
+    _keep(path, result)
     return {**result, "cached": False}
 
 
@@ -366,16 +378,34 @@ def gap_to_optimum_pct(fuel_g: float, optimum_fuel_g: float) -> float | None:
     return 0.0 if fuel_g <= 0 else None
 
 
-def _cache_path(car: Params, cycle: Cycle, soc0: float, soc_final: float, step_s: float, options: dict):
-    folder = cache_dir("optimum")
+def _cache_path(kind: str, car: Params, **settings):
+    """Where a result of `kind` for this car and these settings is kept (None: no cache),
+    named by the car, its maps, the settings and the model's sources."""
+    folder = cache_dir(kind)
     if folder is None:
         return None
     maps = [json.dumps(car.map_data(section), sort_keys=True) for section in sorted(MAP_KEYS)]
-    key = digest(json.dumps({"car": car.to_dict(), "soc0": soc0, "soc_final": soc_final, "step_s": step_s,
-                             "options": options}, sort_keys=True, default=str), *maps,
-                 np.asarray([cycle.time_s, cycle.speed_kmh, cycle.grade_pct], dtype=np.float64).tobytes(),
+    key = digest(json.dumps({"car": car.to_dict(), **settings}, sort_keys=True, default=str), *maps,
                  *(p.read_bytes() for p in model_sources()))
     return folder / f"{key}.json"
+
+
+def _trace(cycle: Cycle) -> list:
+    return [list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)]
+
+
+def _read_cached(path):
+    """The JSON kept at `path`, or None (no cache, none yet, or a damaged entry)."""
+    if path is not None and path.exists():
+        with contextlib.suppress(OSError, ValueError):
+            return json.loads(path.read_text())
+    return None
+
+
+def _keep(path, value) -> None:
+    if path is not None:
+        with contextlib.suppress(OSError):
+            write_atomically(path, json.dumps(value, default=float).encode())
 
 
 def replay_controller(params: Params, result: dict):

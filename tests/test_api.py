@@ -472,7 +472,8 @@ def test_batch_jobs_drive_the_served_vehicle(tmp_path):
     runner = RealtimeRunner(params=heavy, store=store, cycles=library)
     app = create_app(runner, store, AccessPolicy(TOKEN), library=library)
     with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
-        r = client.post("/api/batch", json={"dt_s": 0.005, "strategy": "thermostat", "overrides": {"vehicle.drag_coefficient": 0.3}})
+        r = client.post("/api/batch", json={"dt_s": 0.005, "strategy": "thermostat", "optimum": False,
+                                            "overrides": {"vehicle.drag_coefficient": 0.3}})
         job = wait_for_job(client, r.json()["id"])
         assert job["status"] == "done", job
         assert job["summary"]["params"]["vehicle"]["mass_kg"] == 1800.0
@@ -502,7 +503,8 @@ def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tm
         with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
             listed = {s["name"]: s for s in client.get("/api/strategies").json()}
             assert listed["soc-hold"]["origin"] == "soc_hold.py:SocHold" and listed["soc-hold"]["section"] == "soc_hold"
-            r = client.post("/api/batch", json={"dt_s": 0.01, "strategy": "soc-hold", "overrides": {"soc_hold.soc_target": 0.68}})
+            r = client.post("/api/batch", json={"dt_s": 0.01, "strategy": "soc-hold", "optimum": False,
+                                                "overrides": {"soc_hold.soc_target": 0.68}})
             job = wait_for_job(client, r.json()["id"])
             assert job["status"] == "done", job
             assert job["summary"]["strategy"] == "soc-hold" and job["summary"]["params"]["soc_hold"]["soc_target"] == 0.68
@@ -564,7 +566,7 @@ def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_li
         assert sweep.status_code == 202 and sweep.json()["total"] == 4, sweep.json()
         calibration = client.post("/api/calibrations", json={
             "cycle": "arterial", "dt_s": 0.01, "repeat": 2, "strategy": "power-follower", "trials": 12,
-            "constraints": ["soc_min >= 0.45"], "space": {"power_follower.min_off_s": [0, 120]}})
+            "constraints": ["soc_min >= 0.45"], "space": {"power_follower.min_off_s": [0, 120]}, "optimum": False})
         assert calibration.status_code == 202, calibration.json()
         done = wait_for_study(client, sweep.json()["id"])
         assert done["status"] == "done" and done["done"] == 4 and done["result"]["failed"] == 0, done

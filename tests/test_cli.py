@@ -148,7 +148,7 @@ def test_sweep_and_calibrate_from_the_command_line_and_the_best_file_reproduces(
     best = tmp_path / "best.toml"
     args = ["calibrate", "--strategy", "ecms", "--cycle", "arterial", "--repeat", "2", "--dt", "0.01", "--trials", "6",
             "--constraint", "soc_min>=0.5", "--constraint", "abs(soc_final-soc_initial)<=0.05", "--workers", "2",
-            "--data-dir", str(tmp_path / "data"), "--out", str(best), "--json"]
+            "--data-dir", str(tmp_path / "data"), "--out", str(best), "--json", "--no-optimum"]
     assert main(args) == 0
     result = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert {"baseline_value", "best_value", "best_params", "trials"} <= result.keys() and result["trials"] == 6

@@ -78,7 +78,7 @@ def two_studies(server):
     sweep = call(base, token, "POST", "/api/sweeps", {"dt_s": 0.01, "strategies": ["fuzzy", "thermostat"],
                                                       "vary": {"vehicle.mass_kg": [1200, 1400, 1600]}})
     cal = call(base, token, "POST", "/api/calibrations", {"dt_s": 0.01, "repeat": 2, "strategy": "ecms", "trials": 8,
-                                                          "constraints": ["soc_min >= 0.5"]})
+                                                          "constraints": ["soc_min >= 0.5"], "optimum": False})
     assert finished(base, token, f"/api/studies/{sweep['id']}")["status"] == "done"
     cal = finished(base, token, f"/api/studies/{cal['id']}")
     assert cal["status"] == "done" and cal["result"]["best_value"] is not None, cal
@@ -112,8 +112,11 @@ def test_studies_pages_show_plots_and_load_the_best_set_into_the_car(server, two
 
 def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
     runner, base, token = server
-    jobs = [call(base, token, "POST", "/api/batch", {"strategy": s, "dt_s": 0.01}) for s in ("fuzzy", "thermostat")]
+    # the fuzzy run gets its gap to the DP optimum (one solve), the thermostat's is skipped
+    jobs = [call(base, token, "POST", "/api/batch", {"strategy": s, "dt_s": 0.01, "optimum": s == "fuzzy"})
+            for s in ("fuzzy", "thermostat")]
     runs = [finished(base, token, f"/api/batch/{j['id']}")["run_id"] for j in jobs]
+    fuzzy_gap = call(base, token, "GET", f"/api/runs/{runs[0]}")["summary"]["gap_to_optimum_pct"]
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
@@ -129,6 +132,8 @@ def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
         assert "fuzzy" in legend and "thermostat" in legend and "km/h" in legend, legend  # values under the cursor, with units
         summary = page.locator("#summary").inner_text()
         assert "fuel corrected" in summary and "SOC max" in summary
+        gap_row = next(line for line in summary.splitlines() if line.startswith("gap to the optimum"))
+        assert f"{fuzzy_gap:.2f}" in gap_row and "–" in gap_row, gap_row  # fuzzy's gap; the thermostat's not asked for
         energy = page.locator("#plot-energy")
         energy.scroll_into_view_if_needed()
         over = energy.locator(".u-over").bounding_box()

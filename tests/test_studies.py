@@ -187,7 +187,7 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
         assert first["gap_closed_pct"] == pytest.approx(
             100.0 * (first["baseline_gap_pct"] - first["best_gap_pct"]) / first["baseline_gap_pct"])
     resumed = calibrate(client, params, arterial, "power-follower", "fuel_corrected_l_per_100km", constraints, 36,
-                        storage, dims, repeat=2, dt_s=0.01, seed=1)
+                        storage, dims, repeat=2, dt_s=0.01, seed=1, optimum=False)
     assert resumed["study"] == first["study"] and resumed["trials"] == 36 and resumed["best_value"] <= first["best_value"]
     best_file = tmp_path / "best.toml"
     best_file.write_text(vehicle_file_text(resumed["best_params_full"]))
