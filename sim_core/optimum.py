@@ -48,13 +48,14 @@ from .simulator import Simulator
 _READ = {sig.name: sig.read for sig in SIGNALS}
 
 
-def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float = 0.7) -> tuple[np.ndarray, float]:
+def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float = 0.7,
+                 cache: bool = True) -> tuple[np.ndarray, float]:
     """(the bus power the driven cycle draws in each stage, W; the distance, km): the motor's
     electrical power plus the accessories, from a forward run of the same car and driver,
     averaged over each stage. In a series hybrid it does not depend on the strategy (only
     through the battery's limits on regeneration). Kept in the disk cache: every solve for the
-    car, cycle and start (each final SOC) needs the same demand."""
-    path = _cache_path("optimum-demand", params, cycle=_trace(cycle), soc0=soc0, step_s=step_s)
+    car, cycle and start (each final SOC) needs the same demand (unless `cache` is false)."""
+    path = _cache_path("optimum-demand", params, cycle=_trace(cycle), soc0=soc0, step_s=step_s) if cache else None
     kept = _read_cached(path)
     if kept is not None:
         return np.array(kept["demand_w"]), kept["distance_km"]
@@ -115,7 +116,7 @@ class Battery1D:
 START_RUN_S = 15  # how long a measured start runs at its level (the run-up is over within a few seconds)
 
 
-def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> np.ndarray:
+def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray, cache: bool = True) -> np.ndarray:
     """What a start costs at each APU level, measured on the forward model: the car at rest,
     the built-in controller playing "APU off for 2 s, then `power` for 15 s" (cranking, idle
     and the run-up on the shaft, J dw/dt = T_e - T_L - c w), and the fuel burnt beyond what
@@ -123,10 +124,12 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> n
     short of P * 15 s valued at the line's best efficiency (so the cost is never overstated).
     At rest only the battery takes the power: a level it cannot absorb (the generator derates,
     the APU ends more than 1 % below the level) takes the cost of the highest level it can.
-    Kept in the disk cache by car: every solve for it (each final SOC) needs the same costs."""
+    Kept in the disk cache by car (unless `cache` is false): every solve for it (each final
+    SOC) needs the same costs."""
     from .blocks.controller import VehicleController
     from .strategies.schedule import ScheduleStrategy
-    path = _cache_path("optimum-starts", params, powers_w=[float(p) for p in powers_w], run_s=START_RUN_S)
+    path = (_cache_path("optimum-starts", params, powers_w=[float(p) for p in powers_w], run_s=START_RUN_S)
+            if cache else None)
     kept = _read_cached(path)
     if kept is not None:
         return np.array(kept)
@@ -152,11 +155,11 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray) -> n
 
 def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float = 0.7, soc_final: float = 0.7,
           soc_window: tuple[float, float] = (0.4, 0.9), soc_step: float = 0.00025, apu_levels: int = 24,
-          start_cost_g: float | None = None) -> dict:
+          start_cost_g: float | None = None, cache: bool = True) -> dict:
     """The optimum over the stages of `demand_w` (see the module's description); returns the
     fuel, the APU schedule and the SOC trajectory of the best path from `soc0`, engine off.
     The SOC grid is the multiples of `soc_step` inside the window, so windows share their grid
-    points: a tighter window only removes paths."""
+    points: a tighter window only removes paths. `cache`: the start costs from the disk cache."""
     started = time.perf_counter()
     lo, hi = soc_window
     if not 0.0 <= lo < hi <= 1.0:
@@ -177,7 +180,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
     powers = np.concatenate(([0.0], on_powers))
     fuel = np.concatenate(([0.0], on_fuel))
     engine = np.concatenate(([0], np.ones(apu_levels, dtype=int)))
-    start_g = np.concatenate(([0.0], start_fuel_g(params, line, on_powers) if start_cost_g is None
+    start_g = np.concatenate(([0.0], start_fuel_g(params, line, on_powers, cache) if start_cost_g is None
                                       else np.full(apu_levels, float(start_cost_g))))
     min_on = int(math.ceil(params.controller.engine_min_on_s / step_s - 1e-9))
     min_off = int(math.ceil(params.controller.engine_min_off_s / step_s - 1e-9))
@@ -344,9 +347,10 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
 
     The optimum belongs to the car, not to a strategy: the demand run uses the default
     strategy with its default settings whatever `params` choose, so every strategy and every
-    trial of a calibration is measured against the same figure. With `cache`, a result is
-    kept on disk (`sim_core.cache`), named by the car, its maps, the cycle, the options and
-    the model's sources; a cached result says `"cached": True`."""
+    trial of a calibration is measured against the same figure. With `cache`, a result (and
+    the demand run and start costs it needs) is kept on disk (`sim_core.cache`), named by the
+    car, its maps, the cycle, the options and the model's sources; a cached result says
+    `"cached": True`. Without it, everything is computed again and nothing is kept."""
     car = optimum_car(params)
     soc_final = soc0 if soc_final is None else soc_final
     path = (_cache_path("optimum", car, cycle=_trace(cycle), soc0=soc0, soc_final=soc_final, step_s=step_s,
@@ -354,8 +358,8 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
     kept = _read_cached(path)
     if kept is not None:
         return {**kept, "cached": True}
-    demand, distance_km = bus_demand_w(car, cycle, step_s, soc0)
-    result = solve(car, demand, step_s, soc0=soc0, soc_final=soc_final, **options)
+    demand, distance_km = bus_demand_w(car, cycle, step_s, soc0, cache)
+    result = solve(car, demand, step_s, soc0=soc0, soc_final=soc_final, cache=cache, **options)
     result["distance_km"] = distance_km
     result["fuel_l_per_100km"] = result["fuel_g"] / car.engine.fuel_density_g_per_l / distance_km * 100.0
     result["cycle"] = cycle.name
