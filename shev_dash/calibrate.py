@@ -21,11 +21,10 @@ from typing import Callable
 
 from sim_core.cache import digest
 from sim_core.errors import InputError, ParameterError
-from sim_core.optimum import gap_to_optimum_pct
 from sim_core.params import Params, SECTIONS, field_of
 
 from .design import Constraint
-from .sweep import make_tasks, optimum_of, run_point, run_setting
+from .sweep import make_tasks, optimum_figures_of, run_point, run_setting
 
 STUDY_FILE = "studies.db"
 
@@ -165,20 +164,23 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
 
 def _gap_closed(client, base_task: dict, baseline: dict, best) -> dict:
     """The baseline's and the best trial's gaps to the DP optimum of the car and cycle from the
-    same start to the same final SOC as each (two solves on the cluster, cached), and the share
-    of the baseline's gap the calibration closed."""
+    same start to the same final SOC as each (`batch.optimum_figures`, two solves on the
+    cluster, cached), and the share of the baseline's gap the calibration closed."""
     runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
-    runs = {name: run for name, run in runs.items() if run.get("fuel_g") is not None and run.get("soc_final") is not None}
-    solves = {name: client.submit(optimum_of, base_task, run["soc_final"], pure=False) for name, run in runs.items()}
+    runs = {name: {**run, "soc_initial": base_task["soc0"]} for name, run in runs.items()
+            if run.get("fuel_g") is not None and run.get("soc_final") is not None}
+    solves = {name: client.submit(optimum_figures_of, base_task, run, pure=False) for name, run in runs.items()}
     out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}
     for name, future in solves.items():
         try:
-            optimum_g = future.result()["fuel_g"]
-        except Exception as exc:  # no schedule reaches that SOC, or the solve broke: the calibration stands
-            out.setdefault("optimum_error", f"{name}: {type(exc).__name__}: {exc}")
+            figures = future.result()
+        except Exception as exc:  # the solve broke: the calibration stands
+            figures = {"optimum_error": f"{type(exc).__name__}: {exc}"}
+        if figures.get("optimum_error"):
+            out.setdefault("optimum_error", f"{name}: {figures['optimum_error']}")
             continue
-        out[f"{name}_optimum_fuel_g"] = optimum_g
-        out[f"{name}_gap_pct"] = gap_to_optimum_pct(runs[name]["fuel_g"], optimum_g)
+        out[f"{name}_optimum_fuel_g"] = figures["optimum_fuel_g"]
+        out[f"{name}_gap_pct"] = figures["gap_to_optimum_pct"]
     base_gap, best_gap = out["baseline_gap_pct"], out["best_gap_pct"]
     if base_gap is not None and best_gap is not None and base_gap > 0:
         out["gap_closed_pct"] = 100.0 * (base_gap - best_gap) / base_gap

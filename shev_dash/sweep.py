@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -54,12 +55,11 @@ def figures_of(summary: dict) -> dict:
 def run_point(task: dict) -> dict:
     """One point, on a Dask worker: the run's figures, or the reason it failed. `task` holds
     the whole vehicle (as a dict), the point's values, the cycle and the run settings."""
-    from sim_core.params import params_from_dict
     from .batch import optimum_figures, run_batch
     row = {"point_id": task["point_id"], **task["values"], "error": None}
     started = time.perf_counter()
     try:
-        params = params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
+        params = task_params(task)
         summary = run_batch(task["cycle"], params=params, dt_s=task["dt_s"], repeat=task["repeat"], soc0=task["soc0"],
                             kernel=task["kernel"])
         row.update(figures_of(summary))
@@ -73,6 +73,12 @@ def run_point(task: dict) -> dict:
     return row
 
 
+def task_params(task: dict):
+    """The car of a task: its vehicle with the point's values."""
+    from sim_core.params import params_from_dict
+    return params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
+
+
 def task_cycle(task: dict):
     """The cycle a task drives, repeated as it says."""
     from sim_core.cycles import Cycle, load_cycle
@@ -80,13 +86,11 @@ def task_cycle(task: dict):
     return cycle.repeated(task["repeat"])
 
 
-def optimum_of(task: dict, soc_final: float) -> dict:
-    """The DP optimum (`sim_core.optimum`) of a task's car on its cycle from its start SOC to
-    `soc_final`. It belongs to the car, not to the strategy, and is cached on disk."""
-    from sim_core.optimum import optimum
-    from sim_core.params import params_from_dict
-    params = params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
-    return optimum(params, task_cycle(task), soc0=task["soc0"], soc_final=soc_final)
+def optimum_figures_of(task: dict, run: dict) -> dict:
+    """`batch.optimum_figures` for a run of a task's car on its cycle (a run's `fuel_g`,
+    `soc_initial` and `soc_final`), on a Dask worker; any cycle length."""
+    from .batch import optimum_figures
+    return optimum_figures(task_params(task), task_cycle(task), run, max_duration_s=math.inf)
 
 
 def check_study_path(path: str | Path) -> Path:
