@@ -51,7 +51,7 @@ class SweepRequest(StudySettings):
         default_factory=dict, description="section.key: a list of values, or {start, stop, count}")
     design: Literal["grid", "random"] = "grid"
     points: int = Field(20, ge=1, le=MAX_STUDY_POINTS, description="random design: points to draw")
-    optimum: bool = Field(False, description="also each point's gap to the DP optimum (solved once per car)")
+    optimum: bool = Field(False, description="also each point's gap to the DP optimum (a solve per car and final SOC, cached)")
 
 
 class CalibrationRequest(StudySettings):

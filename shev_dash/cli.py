@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
     compare.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
     compare.add_argument("--no-optimum", dest="optimum", action="store_false",
-                         help="skip the DP optimum and the gap column (it takes a few seconds)")
+                         help="skip the DP optimum and gap columns (a solve per strategy: about half a minute on ARTERIAL when not cached)")
 
     def study_options(p, strategy_help: str) -> None:
         p.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="grid: every combination; random: --points draws (lists by choice, ranges uniformly)")
     sweep.add_argument("--points", type=_positive_int, default=20, help="random design: points to draw (default 20)")
     sweep.add_argument("--optimum", action="store_true",
-                       help="also each point's gap to the DP optimum of its car (solved once per car, cached)")
+                       help="also each point's gap to the DP optimum of its car (a solve per car and final SOC, cached)")
     sweep.add_argument("--out", required=True, help="the study's Parquet file (points already in it are skipped)")
 
     calibrate = sub.add_parser("calibrate", help="optuna over a strategy's tunable parameters, trials on Dask; writes the best vehicle file")
