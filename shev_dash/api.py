@@ -2,9 +2,12 @@
 
 OpenAPI at /openapi.json, docs at /docs. The schema states the ranges and names the server
 enforces; every bad request gets a 4xx whose detail names the field. Access follows
-`security.AccessPolicy`: foreign Hosts and Origins are refused, and every request that can
-change anything (POST, PUT, PATCH, DELETE) needs the session token (`Authorization: Bearer
-<token>`, or the cookie the dashboard URL sets). No CORS headers are sent.
+`security.AccessPolicy`: foreign Hosts and Origins are refused; every request but
+/api/health and the pages' scripts and styles needs a token (`Authorization: Bearer <token>`,
+or the cookie the URL `serve` printed sets): the view token reads, and every request that can
+change anything (POST, PUT, PATCH, DELETE) needs the session token. A page asked for without
+one is a page saying how to get in. No CORS headers are sent; every answer has the secure
+headers.
 
 Reads cannot disturb the clock: the live state is encoded once per frame and shared by every
 poller; traces and log exports of past runs are built in a reader process (encoding or
@@ -22,6 +25,7 @@ import math
 import multiprocessing
 import os
 import re
+import shutil
 import threading
 from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
@@ -32,7 +36,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Body, FastAPI, HTTPException, Path as PathParam, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, create_model
 
@@ -43,18 +47,17 @@ from sim_core.strategies import registry, strategies
 
 from . import __version__
 from .api_studies import study_routes
-from .api_types import (CYCLE_PATTERN, DT_CHOICES, MAX_BATCH_SIM_S, CycleName, DriverMode, SocValue, StrategyName,
+from .api_types import (CYCLE_PATTERN, DT_CHOICES, MAX_BATCH_SIM_S, MAX_UPLOAD_BYTES, CycleName, DriverMode, SocValue, StrategyName,
                         Strict, field_error, finite)
 from .export import MEDIA_TYPES, export_journal, trace_json
 from .jobs import BatchJobs, QueueFull
 from .library import CycleLibrary
 from .report import ReportError, run_report_html
 from .realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
-from .security import AccessPolicy
-from .store import RunStore, check_run_id
+from .security import SECURITY_HEADERS, AccessPolicy, how_to_get_in_page, script_hash_policy
+from .store import DiskFull, RunStore, check_run_id
 from .studies import StudyJobs
 
-MAX_CYCLE_BYTES = 1_000_000
 JOB_PATTERN = r"^b[0-9]{5}$"
 RUN_LIST_PATTERN = r"^[0-9-]{19,24}(,[0-9-]{19,24}){0,7}$"
 TRACE_CACHE = 32
@@ -108,7 +111,7 @@ class BatchRequest(Strict):
     soc0: SocValue = 0.7
     dt_s: Literal[DT_CHOICES] = 0.001  # type: ignore[valid-type]
     repeat: int = Field(1, ge=1, le=50)
-    overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$")], float | bool | list[float] | StrategyName] = Field(
+    overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z0-9_]+$")], float | bool | list[float] | StrategyName] = Field(
         default_factory=dict, description="section.key: value, as `shev-dash run --set` (no file paths)")
     optimum: bool = Field(True, description="also the DP optimum of the car on the cycle and the run's gap to it "
                                             "(cycles up to 3000 s; solved once per car, cycle and final SOC, then cached)")
@@ -206,7 +209,8 @@ def no_log(run_id: str) -> HTTPException:
 
 def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, library: CycleLibrary | None = None,
                dashboard_url: str | None = None, jobs: BatchJobs | None = None,
-               studies: StudyJobs | None = None) -> FastAPI:
+               studies: StudyJobs | None = None, token_file: Path | None = None) -> FastAPI:
+    """`token_file`: where the page for a browser without a token says the token can be read."""
     library = library or CycleLibrary(store.root / "cycles")
     if runner.cycles is None:
         runner.cycles = library  # the names a client starts a run with are this library's
@@ -224,7 +228,7 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
                               "sweeps and calibrations. "
                               "Every request that changes something needs the session token printed by `shev-dash serve` "
                               "(header `Authorization: Bearer <token>`).")
-    _guard(app, policy)
+    _guard(app, policy, token_file)
     for routes in (_live_routes, _control_routes, _cycle_routes, _history_routes, _batch_routes, study_routes):
         app.include_router(routes(svc))
     app.include_router(_page_routes(svc, app))
@@ -233,12 +237,13 @@ def create_app(runner: RealtimeRunner, store: RunStore, policy: AccessPolicy, li
     return app
 
 
-def _guard(app: FastAPI, policy: AccessPolicy) -> None:
+def _guard(app: FastAPI, policy: AccessPolicy, token_file: Path | None) -> None:
     """Errors that name the field, and the access checks every request passes first."""
 
     @app.exception_handler(InputError)
     async def input_error(request: Request, exc: InputError):
-        return field_error(409 if exc.field == "run" else 422, exc.field, str(exc))
+        status = 507 if isinstance(exc, DiskFull) else 409 if exc.field == "run" else 422
+        return field_error(status, exc.field, str(exc))
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
@@ -250,19 +255,46 @@ def _guard(app: FastAPI, policy: AccessPolicy) -> None:
 
     @app.middleware("http")
     async def access(request: Request, call_next):
-        host = request.headers.get("host")
-        if not policy.host_ok(host):
-            return field_error(403, "host", f"unknown Host {host!r}: this server answers to its loopback names only")
-        if not policy.origin_ok(request.headers.get("origin"), host):
-            return field_error(403, "origin", "requests from pages of another origin are refused")
-        given = policy.given_token(request.headers, request.url.query)
-        if request.method not in ("GET", "HEAD", "OPTIONS") and not policy.token_ok(given):
-            return field_error(401, "authorization", "send the session token printed by shev-dash serve "
-                                                     "('Authorization: Bearer <token>', or open the dashboard URL it printed)")
-        response = await call_next(request)
-        if request.method == "GET" and "token" in request.query_params and policy.token_ok(given):
-            response.headers["set-cookie"] = policy.set_cookie_header()
+        response = _refusal(request, policy, token_file)
+        if response is None:
+            response = await call_next(request)
+            given = policy.given_token(request.headers, request.url.query)
+            if request.method == "GET" and "token" in request.query_params and policy.may_watch(given):
+                response.headers["set-cookie"] = policy.set_cookie_header(given)
+        for name, value in SECURITY_HEADERS.items():
+            response.headers.setdefault(name, value)  # a page with a policy of its own keeps it
         return response
+
+
+def _is_open(path: str) -> bool:
+    """What anyone may fetch: the health check and the pages' scripts, styles and images."""
+    return path == "/api/health" or (path.startswith("/web/") and not path.endswith((".html", "/")))
+
+
+def _is_page(path: str) -> bool:
+    return path in ("/", "/drive", "/docs") or (path.startswith("/web/") and path.endswith((".html", "/")))
+
+
+def _refusal(request: Request, policy: AccessPolicy, token_file: Path | None) -> Response | None:
+    """The answer to a request that may not pass, or None."""
+    host = request.headers.get("host")
+    if not policy.host_ok(host):
+        return field_error(403, "host", f"unknown Host {host!r}: this server answers to its loopback names only")
+    if not policy.origin_ok(request.headers.get("origin"), host):
+        return field_error(403, "origin", "requests from pages of another origin are refused")
+    path = request.url.path
+    if _is_open(path):
+        return None
+    given = policy.given_token(request.headers, request.url.query)
+    if not policy.may_watch(given):
+        if _is_page(path):
+            return HTMLResponse(how_to_get_in_page("API", str(token_file) if token_file else None), status_code=401)
+        return field_error(401, "authorization", "send the session token printed by shev-dash serve "
+                                                 "('Authorization: Bearer <token>', or open the URL it printed)")
+    if request.method not in ("GET", "HEAD", "OPTIONS") and not policy.token_ok(given):
+        return field_error(403, "authorization", "this is the view token: it watches and never drives; "
+                                                 "send the session token to change anything")
+    return None
 
 def _live_routes(svc: Service) -> APIRouter:
     """The live state: health, the state snapshot (encoded once per frame) and its event stream."""
@@ -326,7 +358,8 @@ def _control_routes(svc: Service) -> APIRouter:
         """Pedals at 50-100 Hz from the /drive page: one JSON object {"accelerator", "brake"} per
         message. The HTTP checks do not run for websockets, so they are made here: Host,
         Origin and the token (the page's cookie), else the handshake is refused. A bad message
-        is answered with the field at fault; the pedals keep their last good values."""
+        is answered with the field at fault; the pedals keep their last good values. A binary
+        frame closes the socket with 1003 (unsupported data) and the reason."""
         host = ws.headers.get("host")
         if not (policy.host_ok(host) and policy.origin_ok(ws.headers.get("origin"), host)
                 and policy.token_ok(policy.given_token(ws.headers, ws.url.query))):
@@ -335,7 +368,13 @@ def _control_routes(svc: Service) -> APIRouter:
         await ws.accept()
         try:
             while True:
-                text = await ws.receive_text()
+                message = await ws.receive()
+                if message["type"] == "websocket.disconnect":
+                    return
+                text = message.get("text")
+                if text is None:  # a binary frame: this socket speaks JSON text only
+                    await ws.close(code=1003, reason="pedals are JSON text frames: {\"accelerator\": a, \"brake\": b}")
+                    return
                 try:
                     req = Pedals.model_validate_json(text)
                     runner.set_pedals(req.accelerator, req.brake, source="drive page")
@@ -378,7 +417,7 @@ def _cycle_routes(svc: Service) -> APIRouter:
 
     @router.get("/api/cycles")
     def cycles() -> list[dict]:
-        return [library.load(n).summary() | {"name": n} for n in library.names()]
+        return library.summaries()
 
     @router.post("/api/cycles", status_code=201)
     async def upload_cycle(request: Request, name: str = Query(..., pattern=CYCLE_PATTERN,
@@ -386,8 +425,8 @@ def _cycle_routes(svc: Service) -> APIRouter:
         body = b""
         async for chunk in request.stream():
             body += chunk
-            if len(body) > MAX_CYCLE_BYTES:
-                return field_error(413, "body", f"a cycle file may be at most {MAX_CYCLE_BYTES} bytes")
+            if len(body) > MAX_UPLOAD_BYTES:
+                return field_error(413, "body", f"a cycle file may be at most {MAX_UPLOAD_BYTES} bytes")
         try:
             text = body.decode("utf-8")
         except UnicodeDecodeError:
@@ -425,6 +464,8 @@ def _history_routes(svc: Service) -> APIRouter:
             handle = open(path, "rb")
         except (KeyError, FileNotFoundError):
             raise no_log(run_id) from None
+        if store.is_scratch(path):  # built outside a full data directory: gone once opened
+            shutil.rmtree(path.parent, ignore_errors=True)
         size = os.fstat(handle.fileno()).st_size
 
         def chunks():
@@ -549,9 +590,11 @@ def _page_routes(svc: Service, app: FastAPI) -> APIRouter:
     def docs():
         """The API docs from files shipped with the package (web/vendor/swagger-ui)."""
         vendor = "/web/vendor/swagger-ui"
-        return get_swagger_ui_html(openapi_url=app.openapi_url, title="shev-dash API",
+        page = get_swagger_ui_html(openapi_url=app.openapi_url, title="shev-dash API",
                                    swagger_js_url=f"{vendor}/swagger-ui-bundle.js", swagger_css_url=f"{vendor}/swagger-ui.css",
                                    swagger_favicon_url=f"{vendor}/favicon-32x32.png")
+        page.headers["Content-Security-Policy"] = script_hash_policy(page.body.decode())
+        return page
 
     @router.get("/api/dashboard", include_in_schema=False)
     def dashboard() -> dict:

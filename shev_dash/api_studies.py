@@ -21,7 +21,7 @@ from .studies import STUDY_PATTERN, StudyQueueFull, study_rows
 
 MAX_STUDY_POINTS = 5000
 MAX_TRIALS = 2000
-ParamKey = Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z_]+$", description="section.key (GET /api/params)")]
+ParamKey = Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z0-9_]+$", description="section.key (GET /api/params)")]
 
 
 Value = float | bool | StrategyName
@@ -47,8 +47,8 @@ class StudySettings(Strict):
 class SweepRequest(StudySettings):
     strategies: list[StrategyName] = Field(default_factory=list, max_length=16,
                                            description="default: the live car's strategy")
-    vary: dict[ParamKey, list[Value] | Span] = Field(
-        default_factory=dict, description="section.key: a list of values, or {start, stop, count}")
+    vary: dict[ParamKey, Annotated[list[Value], Field(max_length=MAX_STUDY_POINTS)] | Span] = Field(
+        default_factory=dict, max_length=16, description="section.key: a list of values, or {start, stop, count}")
     design: Literal["grid", "random"] = "grid"
     points: int = Field(20, ge=1, le=MAX_STUDY_POINTS, description="random design: points to draw")
     optimum: bool = Field(False, description="also each point's gap to the DP optimum (a solve per car and final SOC, cached)")
@@ -60,8 +60,10 @@ class CalibrationRequest(StudySettings):
     constraints: list[Annotated[str, Field(max_length=200)]] = Field(
         default_factory=list, max_length=16, description='e.g. "soc_min>=0.6", "abs(soc_final-soc_initial)<=0.02"')
     trials: int = Field(50, ge=1, le=MAX_TRIALS)
-    space: dict[ParamKey, Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
-        default_factory=dict, description="section.key: [low, high], replacing or adding to the strategy's own ranges")
+    space: dict[ParamKey, Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=2, max_length=2)]] = Field(
+        default_factory=dict, max_length=16,
+        description="section.key: [low, high] of a numeric parameter, within its bounds; replacing or adding to the "
+                    "strategy's own ranges")
     optimum: bool = Field(True, description="at the end, the baseline's and the best trial's gaps to the DP optimum")
 
 
@@ -99,9 +101,7 @@ def study_routes(svc) -> APIRouter:
                 raise InputError(key, "give at least one value")
             variations.append(parse_variation(f"{key}={text}"))
         names = list(dict.fromkeys(req.strategies)) or [params.controller.strategy]
-        points = design_points(variations, names, req.design, req.points, req.seed)
-        if len(points) > MAX_STUDY_POINTS:
-            raise InputError("vary", f"the design has {len(points)} points; the limit is {MAX_STUDY_POINTS}")
+        points = design_points(variations, names, req.design, req.points, req.seed, limit=MAX_STUDY_POINTS)
         request = req.model_dump()
         return queued("sweep", request, len(points),
                       ("sweep", params, cycle, variations, names, {**options, "design": req.design, "count": req.points,

@@ -14,6 +14,7 @@ from sim_core.simulator import DRIVER_MODES
 from sim_core.strategies import names as strategy_names
 
 MAX_BATCH_SIM_S = 6 * 3600
+MAX_UPLOAD_BYTES = 1_000_000  # a cycle file or a parameter set, from the API or the dashboard
 DT_CHOICES = (0.0002, 0.00025, 0.0005, 0.001, 0.002, 0.0025, 0.005, 0.01)  # plant steps that divide the 10 ms control step
 CYCLE_PATTERN = r"^[A-Za-z0-9_-]{1,40}$"
 

@@ -345,16 +345,17 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
 
 def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, dt_s: float = 0.001,
                 as_json: bool = False, cycle: str = "arterial") -> int:
-    """Points per minute of a sweep on a LocalCluster: `points` points (masses, crossed with the
+    """Points per minute of a sweep on the private cluster: `points` points (masses, crossed with the
     four built-in strategies), each `repeat` times the cycle, at plant step `dt_s`; also the
     cluster's start and the median time a worker spends on one point."""
     from pathlib import Path
     from .design import parse_variation
-    from .sweep import StudyTable, dask_client, run_sweep
+    from .cluster import ClusterSpec, cluster_client
+    from .sweep import StudyTable, run_sweep
     per_strategy = max(1, points // len(BUILT_IN_STRATEGIES))
     mass = parse_variation(f"vehicle.mass_kg=1100:1700:{per_strategy}")
     started = time.perf_counter()
-    with dask_client(workers=workers) as client, tempfile.TemporaryDirectory() as folder:
+    with cluster_client(ClusterSpec(workers=workers or os.cpu_count())) as client, tempfile.TemporaryDirectory() as folder:
         up_s = time.perf_counter() - started
         nworkers = len(client.nthreads())
         out = Path(folder) / "bench.parquet"
@@ -373,7 +374,7 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
         print(json.dumps(figures))
         return 0
     print(f"sweep benchmark: {figures['points']} points ({len(BUILT_IN_STRATEGIES)} strategies x {per_strategy} masses), "
-          f"{cycle} x{repeat} at {dt_s * 1000:g} ms, {nworkers} Dask workers (LocalCluster, started in {up_s:.1f} s)")
+          f"{cycle} x{repeat} at {dt_s * 1000:g} ms, {nworkers} Dask workers (private TLS cluster, started in {up_s:.1f} s)")
     print(f"  {figures['points_per_minute']:.0f} points per minute ({wall_s:.1f} s in all, {result['failed']} failed); "
           f"a point takes a worker {per_point:.2f} s (median), the slowest {figures['first_point_s']:.2f} s "
           f"(a worker's first: its compiled kernel loaded from the cache)")

@@ -22,6 +22,7 @@ from typing import Callable
 from sim_core.cache import digest
 from sim_core.errors import InputError, ParameterError
 from sim_core.params import Params, SECTIONS, field_of
+from sim_core.paramspec import coerce_field
 
 from .design import Constraint
 from .sweep import make_tasks, optimum_figures_of, run_point, run_setting
@@ -56,6 +57,11 @@ def search_space(strategy: str, ranges: list[str] = ()) -> list[Dimension]:
             raise ParameterError(dotted, f"a search range is section.key=low:high, got {text!r}") from None
         if not low < high:
             raise ParameterError(dotted, f"a search range needs low < high, got {low:g}:{high:g}")
+        kind = f.type if isinstance(f.type, str) else f.type.__name__
+        if kind not in ("int", "float"):
+            raise ParameterError(dotted, f"is not a number ({kind}): only numeric parameters can be searched")
+        for end in (low, high):  # both ends within the parameter's own bounds
+            coerce_field(dotted.partition(".")[0], f, int(round(end)) if kind == "int" else end)
         dims[dotted.strip()] = Dimension(dotted.strip(), low, high, f.type in ("int", int))
     if not dims:
         raise ParameterError("strategy", f"{strategy!r} declares nothing to calibrate; give ranges with --space section.key=low:high")

@@ -137,10 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--token", help="session token every control needs (default: $SHEV_DASH_TOKEN, else a new one, printed)")
     serve.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"SCHED_FIFO priority of the simulation thread while paced (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
-    serve.add_argument("--scheduler", metavar="tcp://HOST:8786",
-                       help="run sweeps and calibrations on this Dask cluster (default: local worker processes)")
-    serve.add_argument("--workers", type=_positive_int,
-                       help="local Dask worker processes for studies (default: one fewer than the cores)")
+    cluster_options(serve, "local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)
 
     best = sub.add_parser("optimum", help="the fuel optimum of a cycle by dynamic programming, and its schedule "
@@ -216,9 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="fix one parameter for every point (repeatable)")
         p.add_argument("--strategy", required=strategy_help.startswith("the"), help=strategy_help)
-        p.add_argument("--scheduler", metavar="tcp://HOST:8786",
-                       help="an existing Dask cluster's scheduler (default: a LocalCluster on this machine's cores)")
-        p.add_argument("--workers", type=_positive_int, help="LocalCluster: worker processes (default: one per core)")
+        cluster_options(p, "private cluster: worker processes (default: one per core)")
         p.add_argument("--seed", type=_in_range(int, 0), default=0, help="random design or sampler seed (default 0)")
         p.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
         p.add_argument("--json", action="store_true", help="JSON lines: one per point or trial, then the result")
@@ -283,10 +278,29 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def cluster_options(p, workers_help: str) -> None:
+    """Where studies run: a private local cluster (TLS with a pair of its own), or an existing one."""
+    p.add_argument("--scheduler", metavar="tls://HOST:8786",
+                   help="an existing Dask cluster's scheduler (default: a private cluster of local worker processes, "
+                        "TLS on 127.0.0.1 with a certificate pair made for it)")
+    for part, what in (("ca", "the CA file"), ("cert", "this client's certificate"), ("key", "this client's key")):
+        p.add_argument(f"--scheduler-tls-{part}", metavar="FILE",
+                       help=f"--scheduler's TLS: {what} (default: Dask's configuration, distributed.comm.tls.*)")
+    p.add_argument("--workers", type=_positive_int, help=workers_help)
+    p.add_argument("--dask-dashboard", action="store_true",
+                   help="also Dask's dashboard (off by default), reached on 127.0.0.1 with the token only")
+
+
+def cluster_spec(a, tokens: tuple[str, ...] = ()):
+    from .cluster import ClusterSpec
+    return ClusterSpec(scheduler=a.scheduler, workers=a.workers, tls_ca=a.scheduler_tls_ca, tls_cert=a.scheduler_tls_cert,
+                       tls_key=a.scheduler_tls_key, dashboard=a.dask_dashboard, tokens=tokens)
+
+
 def cmd_serve(a) -> int:
     from .serve import serve
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
-                 rt_priority=a.rt_priority, token=a.token, scheduler=a.scheduler, workers=a.workers,
+                 rt_priority=a.rt_priority, token=a.token, cluster=cluster_spec(a),
                  controller=a.controller, pedals=a.pedals, can=can_link(a))
 
 
@@ -398,7 +412,7 @@ def cmd_report(a) -> int:
             if RUN_ID.fullmatch(source) and not Path(source).exists():
                 if store is None:
                     from .serve import default_data_dir
-                    store = RunStore(a.data_dir or default_data_dir())
+                    store = RunStore(a.data_dir or default_data_dir(), read_only=True)  # a server may be using it
                 try:
                     runs.append(from_store(store, source))
                 except (KeyError, FileNotFoundError):
@@ -446,10 +460,14 @@ def _study_inputs(a):
 @contextlib.contextmanager
 def _cluster(a):
     import logging
-    from .sweep import dask_client
+    from .cluster import cluster_client, dashboard_link
+    from .security import new_token
     logging.getLogger("distributed").setLevel(logging.WARNING)
-    with dask_client(a.scheduler, a.workers) as client:
-        print(f"dask: {len(client.nthreads())} workers; dashboard {client.dashboard_link}", file=sys.stderr)
+    spec = cluster_spec(a, (new_token(),) if a.dask_dashboard else ())
+    with cluster_client(spec) as client:
+        link = dashboard_link(client, spec)
+        shown = f"{link}?token={spec.tokens[0]}" if link and spec.tokens else link or "off (--dask-dashboard)"
+        print(f"dask: {len(client.nthreads())} workers; dashboard {shown}", file=sys.stderr)
         yield client
 
 
@@ -461,13 +479,13 @@ def _count_bar(total: int, label: str, a):
 
 
 def cmd_sweep(a) -> int:
-    from .design import design_points, parse_variation
+    from .design import design_size, parse_variation
     from .sweep import check_study_path, run_sweep
     check_study_path(a.out)
     params, cycle = _study_inputs(a)
     variations = [parse_variation(text) for text in a.vary]
     strategies = [_strategy(name.strip()) for name in a.strategy.split(",")] if a.strategy else [params.controller.strategy]
-    total = len(design_points(variations, strategies, a.design, a.points, a.seed))
+    total = design_size(variations, strategies, a.design, a.points)
     bar = _count_bar(total, f"sweep {a.cycle}", a)
 
     def on_row(row: dict, done: int, of: int) -> None:

@@ -16,11 +16,14 @@ It reads the runner only through its public methods (snapshot, params, plot_trac
 cycle_preview, realtime figures) and commands.
 
 Access (`security.AccessPolicy`): the websocket handshake and the page are refused for a
-foreign Origin or an unknown Host. A browser that opened the URL with the session token
-(which sets a cookie) may drive; the first such browser to arrive drives at once when nobody
-else does, another takes over with "Take control". Every other browser watches: a change it
-makes to a shared widget (run settings, tuning) is put back and changes nothing. Names
-(cycles, strategies, driver modes, time scales) are checked against their lists.
+foreign Origin or an unknown Host, and without a token (the page then says how to get in).
+A browser that opened the URL with the session token (which sets a cookie) may drive; the
+first such browser to arrive drives at once when nobody else does, another takes over with
+"Take control". A browser with the view token watches: a change it makes to a shared widget
+(run settings, tuning, the calibration to load) is put back and changes nothing, and it may
+not upload (an upload it announces is refused before any part is kept; so is one over
+MAX_UPLOAD_BYTES from the driver). Names (cycles, strategies, driver modes, time scales) are
+checked against their lists. Every answer carries the secure headers.
 """
 
 from __future__ import annotations
@@ -43,11 +46,12 @@ from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
+from .api_types import MAX_UPLOAD_BYTES
 from .instruments import instruments_html
 from .library import CycleLibrary
 from .realtime import RealtimeRunner, RunConfig
 from .scheduling import helper_priority, use_fifo_scheduling
-from .security import AccessPolicy, gated_websocket_server
+from .security import SECURITY_HEADERS, VISER_PAGE_POLICY, AccessPolicy, gated_websocket_server, how_to_get_in_page
 
 PLOT_POINTS = 300
 DASHBOARD_PEDALS = "dashboard sliders"
@@ -58,6 +62,7 @@ NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
 STUDY_LIST_S = 2.0
 INSTRUMENT_S = 0.1  # the power flow and gauges are redrawn at 10 Hz
+MAX_MESSAGE_BYTES = 2 * 1024 * 1024  # a browser's message: an upload part (512 KiB) with room to spare
 # One screen at 1366 x 768 and up: the controls column on the left (run settings over the
 # pedals), two columns of plots on the right, and between them the instruments, as large as
 # the browser's canvas. Docked panels share a column by halving: the controls get half of it,
@@ -145,8 +150,10 @@ def _show(value, fmt: str) -> str:
 class Dashboard:
     def __init__(self, runner: RealtimeRunner, policy: AccessPolicy, host: str = "127.0.0.1", port: int = 8080,
                  api_url: str | None = None, library: CycleLibrary | None = None, refresh_hz: float = 20.0,
-                 window_s: float = 60.0, preview_s: float = 20.0, studies=None):
+                 window_s: float = 60.0, preview_s: float = 20.0, studies=None, token_file: str | None = None):
+        """`token_file`: where the page for a browser without a token says the token can be read."""
         self.runner = runner
+        self.token_file = str(token_file) if token_file else None
         self.studies = studies  # the server's sweeps and calibrations (StudyJobs), for their best sets
         self.api_url = api_url
         self.policy = policy
@@ -167,7 +174,7 @@ class Dashboard:
         self._instruments_at = 0.0
         self._pedals_shown_at = 0.0
         self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
-        with gated_websocket_server(self._gate):
+        with gated_websocket_server(self._gate, MAX_MESSAGE_BYTES):
             self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
         self.port = self.server.get_port()
         self.host = host
@@ -176,6 +183,7 @@ class Dashboard:
         self._build_global()
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
+        self._guard_uploads()
         # viser's event loop and the refresh thread hold the interpreter lock in short bursts:
         # in SCHED_FIFO just below the simulation thread they never wait for a core while
         # holding it (see the real-time engine's notes)
@@ -211,18 +219,53 @@ class Dashboard:
                 return connection.respond(http.HTTPStatus.FORBIDDEN, "unknown Host: this server answers to its loopback names only\n")
             if not policy.origin_ok(origins[0] if origins else None, host):
                 return connection.respond(http.HTTPStatus.FORBIDDEN, "connections from pages of another origin are refused\n")
-            query = request.path.partition("?")[2]
-            with_token = policy.token_ok(policy.given_token(request.headers, query))
+            path, _, query = request.path.partition("?")
+            given = policy.given_token(request.headers, query)
             if request.headers.get("Upgrade", "").lower() == "websocket":
-                if with_token:
+                if not policy.may_watch(given):
+                    return connection.respond(http.HTTPStatus.UNAUTHORIZED, "open the URL shev-dash serve printed\n")
+                if policy.token_ok(given):
                     self._token_connections.add(connection)
                 return None
-            response = viser_hook(connection, request) if viser_hook is not None else None
-            if response is not None and with_token and "token=" in query:
-                response.headers["Set-Cookie"] = policy.set_cookie_header()
+            if path in ("/", "/index.html") and not policy.may_watch(given):
+                response = connection.respond(http.HTTPStatus.UNAUTHORIZED, how_to_get_in_page("dashboard", self.token_file))
+                del response.headers["Content-Type"]  # websockets' headers append on assignment
+                response.headers["Content-Type"] = "text/html; charset=utf-8"
+            else:
+                response = viser_hook(connection, request) if viser_hook is not None else None
+            if response is None:
+                return None
+            if "token=" in query and policy.may_watch(given):
+                response.headers["Set-Cookie"] = policy.set_cookie_header(given)
+            for name, value in SECURITY_HEADERS.items():
+                response.headers[name] = VISER_PAGE_POLICY if name == "Content-Security-Policy" else value
             return response
 
         return process_request
+
+    def _guard_uploads(self) -> None:
+        """viser buffers an upload's parts for whoever announces one, of any size, until the
+        last part comes. Its handler of the announcement is wrapped: an upload from a browser
+        that does not drive, or over MAX_UPLOAD_BYTES, is refused there, so no part of it is
+        kept (viser drops parts of a transfer it does not know)."""
+        from viser._messages import FileTransferStartUpload
+        websocket = self.server._websock_server
+        accept = self.server.gui._handle_file_transfer_start
+        websocket.unregister_handler(FileTransferStartUpload, accept)
+
+        def announced(client_id, message) -> None:
+            client = self.server.get_clients().get(client_id)
+            if client_id != self.driver_id:
+                refusal = "only the browser that drives may upload (Take control first)"
+            elif not isinstance(message.size_bytes, int) or not 0 <= message.size_bytes <= MAX_UPLOAD_BYTES:
+                refusal = f"{message.filename!r} has {message.size_bytes} bytes; a parameter set may have {MAX_UPLOAD_BYTES}"
+            else:
+                accept(client_id, message)
+                return
+            if client is not None:
+                client.add_notification("Upload refused", refusal, color="red")
+
+        websocket.register_handler(FileTransferStartUpload, announced)
 
     def _arrived_with_token(self, client) -> bool:
         """Whether this client's websocket handshake carried the token. viser gives no public
@@ -275,6 +318,8 @@ class Dashboard:
         with gui.add_folder("Studies", expand_by_default=False):
             # the options grow as calibrations finish (the refresh thread adds them; a chosen one stays)
             self.study_in = gui.add_dropdown("Calibration", self._calibrations(), initial_value=self._calibrations()[0])
+            self.study_setting = [self.study_in, self.study_in.value, lambda v: v in self._calibrations()]
+            self._run_setting(self.study_setting)
             load_best = gui.add_button("Load its best parameters")
             load_best.on_click(self._load_study)
             gui.add_markdown(f"[Sweeps and calibrations]({self.api_url}/web/studies.html)" if self.api_url else "")
@@ -486,6 +531,9 @@ class Dashboard:
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             client.add_notification("Rejected", f"not a TOML parameter file: {exc}", color="red")
             return
+        except RecursionError:
+            client.add_notification("Rejected", "not a parameter file: its tables are nested too deep", color="red")
+            return
         except InputError as exc:
             client.add_notification("Rejected", str(exc), color="red")
             return
@@ -507,7 +555,7 @@ class Dashboard:
         client = event.client
         if not self._allowed(client):
             return
-        choice = self.study_in.value
+        choice = self.study_setting[1]  # the driver's choice, never a watcher's
         if self.studies is None or choice == NO_STUDY:
             client.add_notification("Nothing to load", "no calibration has finished yet", color="yellow")
             return
@@ -583,7 +631,8 @@ class Dashboard:
         options = self._calibrations()
         if tuple(self.study_in.options) != options:
             self.study_in.options = options
-            if self.study_in.value not in options:  # the placeholder gives way to the first calibration
+            if self.study_setting[1] not in options:  # the placeholder gives way to the first calibration
+                self.study_setting[1] = options[0]
                 self.study_in.value = options[0]
 
     def _show_pedals(self, snap: dict) -> None:

@@ -39,6 +39,11 @@ class Variation:
     values: tuple = ()
     span: tuple[float, float, int] | None = None
 
+    @property
+    def size(self) -> int:
+        """How many values a grid takes from it (counted, not built)."""
+        return len(self.values) if self.span is None else self.span[2]
+
     def grid_values(self) -> tuple:
         if self.span is None:
             return self.values
@@ -95,12 +100,21 @@ def parse_variation(text: str) -> Variation:
     return Variation(dotted, values=tuple(values))
 
 
-def design_points(variations: list[Variation], strategies: list[str], design: str = "grid", count: int = 0,
-                  seed: int = 0) -> list[dict]:
-    """The points: dicts of `section.key` values (with `controller.strategy`), in run order."""
-    import numpy as np
+def design_size(variations: list[Variation], strategies: list[str], design: str = "grid", count: int = 0) -> int:
+    """How many points the design has, counted from the variations' sizes without building one."""
     if design not in DESIGNS:
         raise ParameterError("design", f"must be one of {', '.join(DESIGNS)}, got {design!r}")
+    return (math.prod(v.size for v in variations) if design == "grid" else count) * len(strategies)
+
+
+def design_points(variations: list[Variation], strategies: list[str], design: str = "grid", count: int = 0,
+                  seed: int = 0, limit: int | None = None) -> list[dict]:
+    """The points: dicts of `section.key` values (with `controller.strategy`), in run order.
+    A design of more than `limit` points is refused before any is built."""
+    import numpy as np
+    size = design_size(variations, strategies, design, count)
+    if limit is not None and size > limit:
+        raise ParameterError("vary" if design == "grid" else "points", f"the design has {size} points; the limit is {limit}")
     keys = [v.key for v in variations]
     if len(set(keys)) != len(keys):
         raise ParameterError(next(k for k in keys if keys.count(k) > 1), "is varied twice")

@@ -199,16 +199,11 @@ class RealtimeRunner:
     def pause(self) -> None:
         """Pause the active run; returns once the simulation thread has paused it."""
         self._require_active()
-        self._command_and_wait("pause")
+        self._submit(("pause", None), wait=True)
 
     def resume(self) -> None:
         self._require_active()
-        self._command_and_wait("resume")
-
-    def _command_and_wait(self, kind: str) -> None:
-        applied = threading.Event()
-        self._commands.append((kind, applied))
-        applied.wait(COMMAND_WAIT_S)
+        self._submit(("resume", None), wait=True)
 
     def _log_failed(self, reason: str) -> None:
         """The log writer could not write: stop the run (the final status says "failed")."""
@@ -267,7 +262,7 @@ class RealtimeRunner:
         with self._lock:
             new = self.sim.params.with_overrides(changes)
             apply = self.sim.prepare_params(new)
-        self._submit(("params", apply))
+        self._submit(("params", apply), wait=True)  # what the caller reads next is the new value
         return sorted(changes)
 
     def load_params(self, new: Params) -> None:
@@ -276,20 +271,26 @@ class RealtimeRunner:
         with self._lock:
             if self.status in ("running", "paused"):
                 apply = self.sim.prepare_params(new)
-                self._submit(("params", apply))
+                self._submit(("params", apply), wait=True)
             else:
                 self.base_params = new
                 self._prepare(replace(self.config, strategy=new.controller.strategy))
 
-    def _submit(self, command: tuple) -> None:
+    def _submit(self, command: tuple, wait: bool = False) -> None:
+        """Hand a command to the simulation thread (applied at its next frame), or apply it
+        here when no run is active. `wait`: return once it is applied (up to COMMAND_WAIT_S)."""
+        applied = threading.Event() if wait else None
         with self._lock:
             if self.status in ("running", "paused"):
-                self._commands.append(command)
+                self._commands.append((*command, applied))
             else:
-                self._apply(command)
+                self._apply((*command, None))
+                return
+        if applied is not None:
+            applied.wait(COMMAND_WAIT_S)
 
     def _apply(self, command: tuple) -> None:
-        kind, value = command
+        kind, value, applied = command
         sim = self.sim
         if kind == "pedals":
             held = sim.manual_pedals
@@ -308,13 +309,13 @@ class RealtimeRunner:
             if self.status == "running":
                 self.status = "paused"
                 self._event("pause", {})
-            value.set()
         elif kind == "resume":
             if self.status == "paused":
                 self.status = "running"
                 self.pacer.anchor(self.sim.time_s)
                 self._event("resume", {})
-            value.set()
+        if applied is not None:
+            applied.set()
 
     def _event(self, kind: str, detail: dict) -> None:
         event = {"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail}

@@ -389,5 +389,5 @@ def write_report(runs: list[RunData], out: str | Path) -> Path:
 def run_report_html(store_root: str, run_ids: list[str]) -> str:
     """The HTML report of stored runs (for the API: runs in the reader process)."""
     from .store import RunStore
-    store = RunStore(store_root)
+    store = RunStore(store_root, read_only=True)  # the server's store: never marks its running run interrupted
     return html_report([from_store(store, run_id) for run_id in run_ids])

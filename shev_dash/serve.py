@@ -31,8 +31,13 @@ def _port_free(host: str, port: int) -> bool:
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
           vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None,
-          scheduler: str | None = None, workers: int | None = None, controller: str = "builtin",
-          pedals: str = "dashboard", can: dict | None = None) -> int:
+          cluster=None, controller: str = "builtin", pedals: str = "dashboard", can: dict | None = None) -> int:
+    """`cluster`: where studies run (`cluster.ClusterSpec`; default a private local cluster)."""
+    # everything the server and its workers write is this user's only (set before the modules
+    # that write are imported: the log exporter reads the mask once)
+    os.umask(0o077)
+    from dataclasses import replace
+
     import uvicorn
 
     from .api import create_app
@@ -41,15 +46,17 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from .library import CycleLibrary
     from .realtime import RealtimeRunner
     from .scheduling import probe_fifo_scheduling
-    from .security import AccessPolicy, resolve_token, write_token_file
+    from .cluster import ClusterSpec
+    from .security import AccessPolicy, new_token, resolve_token, write_token_file
     from .store import RunStore
     from .studies import StudyJobs
 
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
     store = RunStore(data_dir or default_data_dir())
-    policy = AccessPolicy(resolve_token(token), bind_host=host, cookie_scope=api_port)
+    policy = AccessPolicy(resolve_token(token), bind_host=host, cookie_scope=api_port, view_token=new_token())
     token_file = write_token_file(store.root, policy.token)
+    view_file = write_token_file(store.root, policy.view_token, "view-token")
     library = CycleLibrary(store.root / "cycles")
     own_strategies, broken = registry.load_directory(store.root / "strategies")
     from sim_core.params import load_params
@@ -64,14 +71,19 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
                                   CanSchema(can.get("dbc"), can.get("mapping")))
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
-    studies = StudyJobs(store.root / "studies", scheduler=scheduler, workers=workers)
-    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library, studies=studies)
+    cluster = replace(cluster or ClusterSpec(), tokens=(policy.token, policy.view_token), cookie_name=policy.cookie_name)
+    studies = StudyJobs(store.root / "studies", cluster)
+    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library, studies=studies,
+                          token_file=token_file)
     shown_dashboard = f"http://{shown_host}:{dashboard.port}"
     jobs = BatchJobs(store, library.path)
-    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs, studies=studies)
+    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs, studies=studies,
+                     token_file=token_file)
     if dashboard.port != port:
         print(f"port {port} was busy: the dashboard moved to {dashboard.port}")
     print(f"shev-dash dashboard  {shown_dashboard}/?token={policy.token}", flush=True)
+    print(f"view                 {shown_dashboard}/?token={policy.view_token}   (watches, never drives: a second screen)",
+          flush=True)
     print(f"shev-dash API        {api_url}   (run history {api_url}/?token={policy.token} , docs {api_url}/docs)", flush=True)
     print(f"token  {policy.token}", flush=True)
     print(f"  (also in {token_file}; scripts send 'Authorization: Bearer <token>')", flush=True)
@@ -86,7 +98,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
         print(f"CAN                  {can.get('interface')} {can.get('channel')}: controller {controller}, pedals {pedals}",
               flush=True)
     print(f"studies              {api_url}/web/studies.html  (on Dask: "
-          f"{scheduler or f'{studies.workers} local worker processes, started at the first study'})", flush=True)
+          f"{cluster.scheduler or f'{cluster.workers_or_default} private local worker processes, started at the first study'}"
+          f"; Dask dashboard {'on, with the token' if cluster.dashboard else 'off'})", flush=True)
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")
     finally:
@@ -97,7 +110,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
             if link is not None:
                 link.close()
         dashboard.stop()
-        with contextlib.suppress(OSError):
-            token_file.unlink()
+        for path in (token_file, view_file):
+            with contextlib.suppress(OSError):
+                path.unlink()
         print(f"stopped; the runs' logs are in {store.root / 'runs'}", flush=True)
     return 0

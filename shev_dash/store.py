@@ -6,15 +6,25 @@ replaced atomically). The index survives restarts: a run still "running" at star
 "interrupted" and keeps everything its journal holds. Exports (CSV, Parquet, MF4) are built
 from the journal on request, once per state of the journal, under the run's lock: concurrent
 downloads share one conversion, and a deletion waits for it.
+
+A full disk: an index update the disk refuses is kept in memory, shown by every read at
+once, and written when the disk takes it again (so a run that failed says "failed" and why,
+during and after). A new run is refused (`DiskFull`, HTTP 507) while the disk is full. An
+export the data directory has no room for is built in a scratch directory instead (RAM-backed
+where the machine has one) and removed once it is opened: what was recorded is still served.
+The data directory is this user's only (0700).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
+import os
 import re
 import shutil
 import sqlite3
+import tempfile
 import threading
 import time
 from collections import deque
@@ -36,8 +46,23 @@ ACTIVE = ("queued", "running", "paused")
 RECENT_EVENTS = 1000
 
 
+MIN_FREE_BYTES = 1_000_000  # below this the disk counts as full: no new run starts
+SCRATCH_DIRS = ("/dev/shm",)  # then tempfile's own
+
+
 class DataDirError(InputError):
     """The data directory cannot be used (the message says why and what to do)."""
+
+
+class DiskFull(InputError):
+    """The data directory's disk has no room (the API answers 507)."""
+
+
+def disk_full(exc: BaseException) -> bool:
+    """Whether `exc` says the disk (or the user's quota) is full."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(exc, sqlite3.OperationalError) and "full" in str(exc)
 
 
 def check_run_id(run_id) -> str:
@@ -47,14 +72,31 @@ def check_run_id(run_id) -> str:
 
 
 class RunStore:
-    def __init__(self, data_dir: str | Path):
+    def __init__(self, data_dir: str | Path, read_only: bool = False):
+        """`read_only`: a reader of another process's store (a report, an export): it opens the
+        index as it is, writes nothing, and needs no room on the disk."""
         self.root = Path(data_dir)
+        self._lock = threading.Lock()
+        self._run_locks: dict[str, threading.Lock] = {}
+        self._protected: set[str] = set()
+        self._pending: dict[str, dict] = {}  # index updates the disk refused, by run
+        if read_only:
+            try:
+                self._db = sqlite3.connect(f"{(self.root / 'runs.sqlite').absolute().as_uri()}?mode=ro", uri=True,
+                                           check_same_thread=False)
+                self._db.execute("SELECT id FROM runs LIMIT 1")
+            except sqlite3.Error as exc:
+                raise DataDirError("data-dir", f"no run index in {self.root} ({exc}): is it a shev-dash data directory?") from None
+            return
         try:
-            (self.root / "runs").mkdir(parents=True, exist_ok=True)
+            self.root.mkdir(mode=0o700, parents=True, exist_ok=True)
+            self.root.chmod(0o700)  # other users read no run (a folder made by an earlier version was 0755)
+            (self.root / "runs").mkdir(exist_ok=True)
             probe = self.root / ".write-test"
             probe.write_text("")
             probe.unlink()
             self._db = sqlite3.connect(self.root / "runs.sqlite", check_same_thread=False)
+            (self.root / "runs.sqlite").chmod(0o600)
             with self._db:
                 self._db.execute(f"CREATE TABLE IF NOT EXISTS runs ({', '.join(c + (' TEXT PRIMARY KEY' if c == 'id' else '') for c in COLUMNS)})")
                 known = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
@@ -67,9 +109,17 @@ class RunStore:
             raise DataDirError("data-dir", f"cannot write to {self.root}: {getattr(exc, 'strerror', None) or exc}; "
                                            "choose another folder with --data-dir") from None
         load_writer_libraries()
-        self._lock = threading.Lock()
-        self._run_locks: dict[str, threading.Lock] = {}
-        self._protected: set[str] = set()
+
+    def check_space(self) -> None:
+        """DiskFull when the data directory's disk has no room for a new run."""
+        try:
+            st = os.statvfs(self.root)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < MIN_FREE_BYTES:
+            raise DiskFull("disk", f"the disk of {self.root} is full ({free} bytes free): free some space, "
+                                   "then start again (what was recorded is kept)")
 
     # ----- paths and locks ------------------------------------------------------------------
 
@@ -97,6 +147,7 @@ class RunStore:
     # ----- writing ----------------------------------------------------------------------------
 
     def new_run(self, cycle: str | None, strategy: str, driver: str, kind: str = "live", status: str = "running") -> str:
+        self.check_space()
         with self._lock:
             while True:
                 now = time.time()
@@ -106,9 +157,15 @@ class RunStore:
                     break
                 except FileExistsError:
                     time.sleep(0.002)
-            with self._db:
-                self._db.execute("INSERT INTO runs (id, started_at, status, kind, cycle, strategy, driver) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                                 (run_id, time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(now)), status, kind, cycle, strategy, driver))
+            try:
+                with self._db:
+                    self._db.execute("INSERT INTO runs (id, started_at, status, kind, cycle, strategy, driver) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                     (run_id, time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(now)), status, kind, cycle, strategy, driver))
+            except sqlite3.Error as exc:
+                shutil.rmtree(self.root / "runs" / run_id, ignore_errors=True)
+                if disk_full(exc):
+                    raise DiskFull("disk", f"the disk of {self.root} is full: free some space, then start again") from None
+                raise
         return run_id
 
     def append_events(self, run_id: str, events: list[dict]) -> None:
@@ -126,25 +183,47 @@ class RunStore:
         self.set_status(run_id, status, reason, **values)
 
     def set_status(self, run_id: str, status: str, reason: str = "", **values) -> None:
+        """Update the run's index row; one the disk refuses is kept and shown until it is written."""
         values.update(status=status, reason=reason,
                       ended_at=time.strftime("%Y-%m-%dT%H:%M:%S") if status not in ACTIVE else None)
-        with self._lock, self._db:
-            self._db.execute(f"UPDATE runs SET {', '.join(f'{k} = ?' for k in values)} WHERE id = ?", (*values.values(), run_id))
+        with self._lock:
+            self._pending.setdefault(run_id, {}).update(values)
+            self._write_pending()
+
+    def _write_pending(self) -> None:
+        """Write the kept index updates (under the lock); those the disk refuses stay kept."""
+        for run_id, values in list(self._pending.items()):
+            try:
+                with self._db:
+                    self._db.execute(f"UPDATE runs SET {', '.join(f'{k} = ?' for k in values)} WHERE id = ?",
+                                     (*values.values(), run_id))
+            except sqlite3.Error as exc:
+                if not disk_full(exc):
+                    raise
+                return
+            del self._pending[run_id]
 
     # ----- reading ----------------------------------------------------------------------------
 
-    def list(self) -> list[dict]:
+    def _rows(self, where: str = "", args: tuple = ()) -> list[dict]:
         with self._lock:
-            rows = self._db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs ORDER BY id DESC").fetchall()
-        return [dict(zip(COLUMNS, r)) for r in rows]
+            if self._pending:
+                self._write_pending()
+            rows = [dict(zip(COLUMNS, r)) for r in
+                    self._db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs {where} ORDER BY id DESC", args).fetchall()]
+            for row in rows:
+                row.update(self._pending.get(row["id"], {}))
+        return rows
+
+    def list(self) -> list[dict]:
+        return self._rows()
 
     def row(self, run_id: str) -> dict:
         check_run_id(run_id)
-        with self._lock:
-            row = self._db.execute(f"SELECT {', '.join(COLUMNS)} FROM runs WHERE id = ?", (run_id,)).fetchone()
-        if row is None:
+        rows = self._rows("WHERE id = ?", (run_id,))
+        if not rows:
             raise KeyError(run_id)
-        return dict(zip(COLUMNS, row))
+        return rows[0]
 
     def get(self, run_id: str) -> dict:
         """The index row, with the summary, parameters and events from the run's folder."""
@@ -186,12 +265,36 @@ class RunStore:
             exports = self.folder(run_id) / EXPORTS
             target = exports / f"log-{size}.{fmt}"
             if not target.exists():
-                exports.mkdir(exist_ok=True)
-                convert(journal, fmt, target)
+                try:
+                    exports.mkdir(exist_ok=True)
+                    convert(journal, fmt, target)
+                except OSError as exc:
+                    if not disk_full(exc):
+                        raise
+                    return self._scratch_export(journal, fmt, convert)
                 for stale in exports.glob(f"log-*.{fmt}"):
                     if stale != target:
                         stale.unlink(missing_ok=True)
             return target
+
+    @staticmethod
+    def _scratch_export(journal: Path, fmt: str, convert) -> Path:
+        """The export built outside the full data directory; the caller removes it once opened."""
+        for folder in (*SCRATCH_DIRS, tempfile.gettempdir()):
+            if not os.access(folder, os.W_OK):
+                continue
+            target = Path(tempfile.mkdtemp(prefix="shev-export-", dir=folder)) / f"log.{fmt}"
+            try:
+                convert(journal, fmt, target)
+                return target
+            except OSError as exc:
+                shutil.rmtree(target.parent, ignore_errors=True)
+                if not disk_full(exc):
+                    raise
+        raise DiskFull("disk", "no disk has room to build this export: free some space and ask again")
+
+    def is_scratch(self, path: Path) -> bool:
+        return self.root not in path.parents
 
     def delete(self, run_id: str) -> None:
         with self.run_lock(run_id):
@@ -202,3 +305,4 @@ class RunStore:
             shutil.rmtree(self.folder(run_id), ignore_errors=True)
             with self._lock, self._db:
                 self._db.execute("DELETE FROM runs WHERE id = ?", (run_id,))
+                self._pending.pop(run_id, None)

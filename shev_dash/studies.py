@@ -1,11 +1,12 @@
 """Sweeps and calibrations as jobs of the server: submitted at once, run one at a time on a
 Dask cluster, followed by status and progress, cancellable, and kept in the data directory.
 
-The cluster is Dask's own: by default a `SubprocessCluster` (scheduler and workers in
-processes of their own, started at the first study, so neither takes the interpreter lock
-from the real-time thread; one worker fewer than the cores, so the paced run keeps a core),
-or an existing one given to `serve --scheduler`. This process only drives it, from the jobs
-thread: each result is a few kilobytes.
+The cluster is Dask's own (`cluster.ClusterSpec`): by default a private cluster (scheduler
+and workers in processes of their own, started at the first study, so neither takes the
+interpreter lock from the real-time thread; one worker fewer than the cores, so the paced run
+keeps a core; TLS with a certificate pair of its own, so nobody else can use it), or an
+existing one given to `serve --scheduler`. This process only drives it, from the jobs thread:
+each result is a few kilobytes.
 
 Each study is a folder entry under `studies/` named by its id: `<id>.json` (request,
 status, progress, result; rewritten atomically), `<id>.parquet` (a sweep's rows, the table
@@ -27,6 +28,8 @@ from pathlib import Path
 
 from sim_core.cache import write_atomically
 from sim_core.errors import InputError
+
+from .cluster import ClusterSpec, connect, dashboard_link
 
 STUDY_PATTERN = r"^[sc][0-9]{5}$"
 MAX_QUEUED = 8
@@ -53,11 +56,10 @@ class Study:
 
 
 class StudyJobs:
-    def __init__(self, folder: str | Path, scheduler: str | None = None, workers: int | None = None):
+    def __init__(self, folder: str | Path, cluster: ClusterSpec | None = None):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.scheduler = scheduler
-        self.workers = workers or max(1, (os.cpu_count() or 1) - 1)
+        self.cluster = cluster or ClusterSpec()
         self._studies: OrderedDict[str, Study] = OrderedDict()
         self._work: dict[str, tuple] = {}
         self._queue: list[Study] = []
@@ -185,19 +187,12 @@ class StudyJobs:
 
     def _ensure_client(self):
         if self._client is None:
-            from distributed import Client
-            if self.scheduler:
-                self._client = Client(self.scheduler)
-            else:
-                from distributed.deploy.subprocess import SubprocessCluster
-                self._cluster = SubprocessCluster(host="127.0.0.1", n_workers=self.workers, threads_per_worker=1,
-                                                  dashboard_address="127.0.0.1:0")
-                self._client = Client(self._cluster)
+            self._client, self._cluster = connect(self.cluster)
         return self._client
 
     def dashboard_link(self) -> str | None:
-        client = self._client
-        return client.dashboard_link if client is not None else None
+        """The Dask dashboard, where one was asked for and the cluster is up."""
+        return dashboard_link(self._client, self.cluster)
 
     def _close_cluster(self) -> None:
         for thing in (self._client, self._cluster):

@@ -1,7 +1,7 @@
 """Design sweeps on Dask distributed: one cycle run per point, one Parquet row per point.
 
-The points run as Dask tasks, on a `LocalCluster` of this machine's cores (bound to the
-loopback) or on an existing cluster (`dask scheduler` / `dask worker`). Dask does the
+The points run as Dask tasks, on a private cluster of this machine's cores (`cluster`: TLS
+on the loopback) or on an existing cluster (`dask scheduler` / `dask worker`). Dask does the
 scheduling: a worker that dies has its points run again elsewhere. A point whose run fails
 (a bad parameter pair, a battery that cannot deliver) gets its reason in the `error` column
 and the sweep goes on.
@@ -148,21 +148,6 @@ def _column(values: list):
     if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
         return pa.array([None if v is None else float(v) for v in values], pa.float64())
     return pa.array([None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in values], pa.string())
-
-
-@contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None):
-    """A Dask client: to `scheduler` (tcp://host:8786) if given, else to a `LocalCluster` of
-    one single-threaded worker process per core (or `workers`), on the loopback only."""
-    from distributed import Client, LocalCluster
-    if scheduler:
-        with Client(scheduler) as client:
-            yield client
-        return
-    count = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0") as cluster, Client(cluster) as client:
-        yield client
 
 
 def run_setting(params, cycle, repeat: int, soc0: float, dt_s: float, kernel: str) -> dict:

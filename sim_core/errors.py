@@ -7,7 +7,13 @@ class InputError(ValueError):
 
     def __init__(self, field: str, message: str):
         self.field = field
+        self.message = message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self):
+        # what a worker process raises reaches its parent whole (the default would call
+        # __init__ with the one formatted string)
+        return type(self), (self.field, self.message)
 
 
 class ParameterError(InputError):

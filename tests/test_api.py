@@ -160,6 +160,32 @@ def test_cycles_list_and_upload(service):
     assert huge.status_code == 413
 
 
+def test_uploaded_cycles_are_bounded_and_listed_from_an_index(service, monkeypatch):
+    """At most MAX_UPLOADED files and MAX_UPLOADED_BYTES in all (a replacement by name is
+    always taken); the list comes from the index, and a file changed behind its back is read
+    again."""
+    from shev_dash import library as library_module
+    client, runner, _ = service
+    monkeypatch.setattr(library_module, "MAX_UPLOADED", 3)
+    csv = "time_s,speed_kmh\n0,0\n10,30\n20,30\n30,0\n"
+    for name in ("a", "b", "c"):
+        assert client.post("/api/cycles", params={"name": name}, content=csv).status_code == 201
+    fourth = client.post("/api/cycles", params={"name": "d"}, content=csv)
+    assert fourth.status_code == 422 and field_of(fourth) == ["name"] and "at most 3" in fourth.text
+    assert client.post("/api/cycles", params={"name": "c"}, content=csv.replace("30,0", "40,0")).status_code == 201
+    monkeypatch.setattr(library_module, "MAX_UPLOADED_BYTES", 3 * len(csv) + 5)  # b and c, and a grown by 10
+    bigger = client.post("/api/cycles", params={"name": "a"}, content=csv + "50,0\n60,0\n")
+    assert bigger.status_code == 422 and field_of(bigger) == ["body"]
+    library = runner.cycles
+    listed = {c["name"]: c for c in client.get("/api/cycles").json()}
+    assert listed["c"]["duration_s"] == 40 and (library.upload_dir / "index.json").exists()
+    monkeypatch.setattr(library_module, "parse_cycle", lambda *a, **k: pytest.fail("listed by parsing every file"))
+    assert {c["name"]: c for c in client.get("/api/cycles").json()} == listed
+    monkeypatch.undo()
+    (library.upload_dir / "b.csv").write_text(csv.replace("30,0", "90,0"))  # changed by hand
+    assert {c["name"]: c for c in client.get("/api/cycles").json()}["b"]["duration_s"] == 90
+
+
 def wait_for_job(client, job_id, timeout=120.0) -> dict:
     assert wait_until(lambda: client.get(f"/api/batch/{job_id}").json()["status"] not in ("queued", "running"), timeout=timeout)
     return client.get(f"/api/batch/{job_id}").json()
@@ -220,14 +246,74 @@ def test_pages_served(service):
     client, _, _ = service
     page = client.get("/", follow_redirects=True)
     assert page.status_code == 200 and "Run history" in page.text
-    assert "showComparison" in client.get("/web/compare.html").text
+    compare = client.get("/web/compare.html")
+    assert 'data-page="comparison"' in compare.text and "<script>" not in compare.text  # no inline script
+    for response in (page, compare, client.get("/api/state"), client.get("/web/app.js")):
+        headers = response.headers
+        assert headers["x-frame-options"] == "DENY" and headers["x-content-type-options"] == "nosniff"
+        assert headers["referrer-policy"] == "no-referrer"
+        policy = headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in policy and "default-src 'self'" in policy and "unsafe-eval" not in policy
+        assert "script-src" not in policy  # scripts from this origin only (default-src)
+    docs = client.get("/docs")  # Swagger's inline start-up script, and no other, runs by its hash
+    assert docs.status_code == 200 and "script-src 'self' 'sha256-" in docs.headers["content-security-policy"]
     assert client.get("/api/dashboard").json()["url"] == "http://127.0.0.1:8080"
+
+
+def test_the_web_pages_put_no_server_string_into_markup():
+    """Run, study and signal fields (statuses, reasons, names) are written as text, never as
+    HTML: no `innerHTML` in any page script."""
+    from shev_dash.api import web_dir
+    for script in web_dir().glob("*.js"):
+        assert "innerHTML" not in script.read_text(), script.name
+
+
+def test_every_read_needs_a_token_and_a_browser_without_one_is_told_how_to_get_in(tmp_path):
+    """As Jupyter: the health check and the pages' scripts and styles are open; every other
+    read needs a token, and a page asked for without one says where the token is."""
+    store, runner, app = make_service(tmp_path / "d")
+    with TestClient(app, base_url=BASE) as client:
+        assert client.get("/api/health").status_code == 200
+        assert client.get("/web/app.js").status_code == 200 and client.get("/web/style.css").status_code == 200
+        for url in ("/api/state", "/api/runs", "/api/params", "/api/studies", "/api/cycles", "/api/strategies",
+                    "/api/signals", "/api/batch", "/api/dashboard", "/api/stream?seconds=1", "/openapi.json",
+                    "/api/runs/20990101-000000-000/log", "/api/report?runs=20990101-000000-000"):
+            r = client.get(url)
+            assert r.status_code == 401 and field_of(r) == ["authorization"], url
+            assert client.get(url, headers={"Authorization": "Bearer wrong-token-000"}).status_code == 401
+        for url in ("/", "/web/index.html", "/web/compare.html", "/web/studies.html", "/drive", "/docs"):
+            r = client.get(url, follow_redirects=False)
+            assert r.status_code == 401 and "a token is needed" in r.text and "?token=" in r.text, url
+            assert "text/html" in r.headers["content-type"]
+        assert client.get("/api/state", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+    runner.stop()
+
+
+def test_the_view_token_watches_and_never_drives(tmp_path):
+    """A second screen's link: every read, no change; its cookie keeps the view token."""
+    store = RunStore(tmp_path / "d")
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    view = "view-token-0123456789"
+    app = create_app(runner, store, AccessPolicy(TOKEN, view_token=view), library=library)
+    with TestClient(app, base_url=BASE) as client:
+        first = client.get("/api/state", params={"token": view})
+        assert first.status_code == 200 and f"={view};" in first.headers["set-cookie"]
+        assert client.get("/api/runs").status_code == 200  # the cookie
+        for method, url, body in (("post", "/api/run", {"time_scale": 1}), ("put", "/api/pedals", {"accelerator": 0, "brake": 0}),
+                                  ("patch", "/api/params", {"vehicle.mass_kg": 1400}), ("post", "/api/sweeps", {}),
+                                  ("delete", "/api/runs/20990101-000000-000", None)):
+            r = client.request(method, url, json=body)
+            assert r.status_code == 403 and field_of(r) == ["authorization"] and "view token" in r.text, url
+        assert runner.status == "ready"
+    with pytest.raises(ValueError):
+        AccessPolicy(TOKEN, view_token=TOKEN)
+    runner.stop()
 
 
 def test_control_needs_the_token_on_loopback_too(tmp_path):
     store, runner, app = make_service(tmp_path / "d")
     with TestClient(app, base_url=BASE) as client:
-        assert client.get("/api/state").status_code == 200  # reads stay open on loopback
         for method, url, body in (("post", "/api/run", {"time_scale": 1}), ("post", "/api/run/stop", None),
                                   ("put", "/api/pedals", {"accelerator": 0, "brake": 0}),
                                   ("patch", "/api/params", {"vehicle.mass_kg": 1400}), ("post", "/api/batch", {}),
@@ -242,7 +328,7 @@ def test_control_needs_the_token_on_loopback_too(tmp_path):
         ok = client.post("/api/run", json={"time_scale": 1}, headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200
         # the dashboard URL's token sets a cookie that later requests carry
-        page = client.get("/api/health", params={"token": TOKEN})
+        page = client.get("/api/runs", params={"token": TOKEN})
         assert "HttpOnly" in page.headers["set-cookie"] and "SameSite=Strict" in page.headers["set-cookie"]
         assert client.post("/api/run/stop").status_code == 200
         assert "access-control-allow-origin" not in {k.lower() for k in client.get("/api/state").headers}
@@ -261,10 +347,12 @@ def test_foreign_origins_and_unknown_hosts_are_refused(tmp_path):
             simple = client.post("/api/run/stop", headers={**auth, "Origin": origin, "Content-Type": "text/plain"})
             assert simple.status_code == 403
         assert client.post("/api/run/stop", headers={**auth, "Origin": BASE}).status_code == 200
-        for host in ("evil.example:8000", "attacker.test"):
-            r = client.get("/api/state", headers={"Host": host})
+        for host in ("evil.example:8000", "attacker.test", "localhost:8000@evil.com", "127.0.0.1:8000@evil.com",
+                     "localhost:8000/x", "localhost:80:80", "local host", "[::1]:8000@evil.com"):
+            r = client.get("/api/state", headers={"Host": host, **auth})
             assert r.status_code == 403 and field_of(r) == ["host"], host
-        assert client.get("/api/state", headers={"Host": "localhost:8000"}).status_code == 200
+        assert client.get("/api/state", headers={"Host": "localhost:8000", **auth}).status_code == 200
+        assert client.get("/api/state", headers={"Host": "[::1]:8000", **auth}).status_code == 200
     runner.stop()
 
 
@@ -281,6 +369,7 @@ def test_policy_and_token_helpers(tmp_path):
     assert not token_matches("abc", None)
     remote = AccessPolicy(token, bind_host="0.0.0.0")
     assert remote.host_ok("192.168.1.20:8000") and not AccessPolicy(token).host_ok("192.168.1.20:8000")
+    assert not remote.host_ok("192.168.1.20:8000@evil.com")  # not a plain name[:port], wherever it is bound
     os.environ["SHEV_DASH_TOKEN"] = "from-the-environment"
     try:
         assert resolve_token(None) == "from-the-environment" and resolve_token("given-token") == "given-token"
@@ -410,7 +499,14 @@ def test_sigterm_with_batch_jobs_queued_exits_in_seconds_with_logs_saved(tmp_pat
     from shev_dash.export import read_journal
     assert read_journal(store.journal(batch_runs[0]["id"])).num_rows > 100
     assert "token  " + TOKEN in output and f"?token={TOKEN}" in output
-    assert not (tmp_path / "d" / "token").exists()  # removed on the way out
+    view = next(line for line in output.splitlines() if line.startswith("view "))
+    assert "?token=" in view and TOKEN not in view  # a token of its own, for watching
+    assert not (tmp_path / "d" / "token").exists() and not (tmp_path / "d" / "view-token").exists()  # removed on the way out
+    import stat
+    data = tmp_path / "d"
+    assert stat.S_IMODE(data.stat().st_mode) == 0o700  # other users read no run
+    for written in (data / "runs.sqlite", store.journal(batch_runs[0]["id"]), store.folder(batch_runs[0]["id"]) / "run.json"):
+        assert stat.S_IMODE(written.stat().st_mode) == 0o600, written
 
 
 def _healthy(client) -> bool:
@@ -543,6 +639,12 @@ def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
         assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.5)
     assert sum(e["kind"] == "pedals" for e in runner.events) == 1  # 50 repeats, one change
     assert runner.snapshot()["pedal_source"] == "drive page"
+    with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Authorization": f"Bearer {TOKEN}"}) as ws:
+        ws.send_bytes(b"\x00\x01binary")  # not a KeyError and a dropped socket: a close that says why
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_json()
+    assert closed.value.code == 1003 and "JSON text" in closed.value.reason
+    assert runner.sim.manual_pedals.accel_pedal == 0.5 and runner.status == "running"  # the last good values hold
 
 
 def wait_for_study(client, study_id, timeout=180.0):
@@ -554,11 +656,12 @@ def wait_for_study(client, study_id, timeout=180.0):
 def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_live_car(tmp_path):
     import io
     import pyarrow.parquet as pq
+    from shev_dash.cluster import ClusterSpec
     from shev_dash.studies import StudyJobs
     store = RunStore(tmp_path / "d")
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
-    studies = StudyJobs(store.root / "studies", workers=1)
+    studies = StudyJobs(store.root / "studies", ClusterSpec(workers=1))
     app = create_app(runner, store, AccessPolicy(TOKEN), library=library, studies=studies)
     with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
         sweep = client.post("/api/sweeps", json={"cycle": "arterial", "dt_s": 0.01, "strategies": ["fuzzy", "ecms"],
@@ -570,7 +673,7 @@ def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_li
         assert calibration.status_code == 202, calibration.json()
         done = wait_for_study(client, sweep.json()["id"])
         assert done["status"] == "done" and done["done"] == 4 and done["result"]["failed"] == 0, done
-        assert done["dask_dashboard"].startswith("http://127.0.0.1:")
+        assert done["dask_dashboard"] is None  # Dask's dashboard is off unless asked for
         rows = client.get(f"/api/studies/{done['id']}/rows").json()
         table = [dict(zip(rows["columns"], r)) for r in rows["rows"]]
         assert sorted((r["vehicle.mass_kg"], r["controller.strategy"]) for r in table) == [
@@ -593,11 +696,32 @@ def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_li
         assert listed == [cal["id"], done["id"]]
         assert client.post(f"/api/studies/{done['id']}/apply").status_code == 422  # a sweep has no best set
     # the record outlives the server: a new one lists the studies it finds
-    again = StudyJobs(store.root / "studies", workers=1)
+    again = StudyJobs(store.root / "studies", ClusterSpec(workers=1))
     try:
         assert [s["id"] for s in again.list()] == [cal["id"], done["id"]]
     finally:
         again.shutdown()
+
+
+def test_a_study_is_sized_before_it_is_built(service):
+    """10^9 points from three ranges are refused by their count (a product of three numbers),
+    without one point being built: the request allocates almost nothing."""
+    import tracemalloc
+    client, _, _ = service
+    huge = {"vary": {key: {"start": 1000, "stop": 2000, "count": 1000}
+                     for key in ("vehicle.mass_kg", "vehicle.frontal_area_m2", "vehicle.drag_coefficient")}}
+    huge["vary"]["vehicle.frontal_area_m2"].update(start=1.5, stop=3.0)
+    huge["vary"]["vehicle.drag_coefficient"].update(start=0.2, stop=0.5)
+    tracemalloc.start()
+    try:
+        r = client.post("/api/sweeps", json={**huge, "strategies": ["fuzzy", "ecms"]})
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert r.status_code == 422 and "2000000000 points; the limit is 5000" in r.text, r.text
+    assert peak < 5_000_000, peak  # a built design of 2e9 dicts would not fit in memory at all
+    too_many_values = client.post("/api/sweeps", json={"vary": {"vehicle.mass_kg": [1000.0] * 5001}})
+    assert too_many_values.status_code == 422
 
 
 def test_bad_study_requests_are_refused_by_name_and_need_the_token(service):
@@ -613,7 +737,10 @@ def test_bad_study_requests_are_refused_by_name_and_need_the_token(service):
             ("/api/calibrations", {"strategy": "fuzzy", "constraints": ["__import__('os') > 0"]}, "constraint"),
             ("/api/calibrations", {"strategy": "fuzzy", "objective": "wall_clock"}, "objective"),
             ("/api/calibrations", {"strategy": "nonesuch"}, "strategy"),
-            ("/api/calibrations", {"strategy": "ecms", "space": {"ecms.soc_gain": [5, 1]}}, "ecms.soc_gain")):
+            ("/api/calibrations", {"strategy": "ecms", "space": {"ecms.soc_gain": [5, 1]}}, "ecms.soc_gain"),
+            ("/api/calibrations", {"strategy": "ecms", "space": {"controller.strategy": [0, 1]}}, "controller.strategy"),
+            ("/api/calibrations", {"strategy": "ecms", "space": {"vehicle.mass_kg": [-5, 1000]}}, "vehicle.mass_kg"),
+            ("/api/calibrations", {"strategy": "ecms", "space": {"vehicle.mass_kg": [1000, "Infinity"]}}, "space")):
         bad = client.post(path, json=body)
         named = [str(part) for d in bad.json()["detail"] for part in d["loc"]]
         assert bad.status_code == 422 and field in named, (body, bad.json())

@@ -29,7 +29,7 @@ def make_app(tmp_dir):
 import tempfile  # noqa: E402
 
 APP = make_app(tempfile.mkdtemp(prefix="shev-schema-"))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "127.0.0.1"}).exclude(path_regex="^/api/stream$")
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "127.0.0.1", "Authorization": f"Bearer {TOKEN}"}).exclude(path_regex="^/api/stream$")
 
 
 @schema.parametrize()

@@ -11,12 +11,13 @@ from shev_dash.realtime import RealtimeRunner
 from shev_dash.security import AccessPolicy
 
 TOKEN = "dashboard-test-token"
+VIEW = "dashboard-view-token"
 
 
 @pytest.fixture
 def dash():
     runner = RealtimeRunner()
-    d = Dashboard(runner, AccessPolicy(TOKEN), port=free_port(), api_url="http://127.0.0.1:9")
+    d = Dashboard(runner, AccessPolicy(TOKEN, view_token=VIEW), port=free_port(), api_url="http://127.0.0.1:9")
     yield d
     runner.stop()
     d.stop()
@@ -137,18 +138,96 @@ def test_the_websocket_refuses_foreign_origins_and_hosts_and_marks_token_handsha
                     additional_headers={"Origin": f"http://evil.example:{dash.port}"}).close()
     assert refused.value.response.status_code == 403
     own = {"Origin": f"http://127.0.0.1:{dash.port}"}
-    connect(url, additional_headers=own, subprotocols=protocol, open_timeout=5).close()
+    with pytest.raises(InvalidStatus) as refused:  # no token: not even to watch
+        connect(url, additional_headers=own, subprotocols=protocol, open_timeout=5).close()
+    assert refused.value.response.status_code == 401
+    connect(url, additional_headers={**own, "Cookie": f"shev_dash_token={VIEW}"}, subprotocols=protocol,
+            open_timeout=5).close()  # the view token watches
     assert len(dash._token_connections) == 0
     with urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/?token={TOKEN}") as page:
         cookie = page.headers["Set-Cookie"]
+        assert page.headers["X-Frame-Options"] == "DENY" and page.headers["X-Content-Type-Options"] == "nosniff"
+        assert "frame-ancestors 'none'" in page.headers["Content-Security-Policy"]
+        assert page.headers["Referrer-Policy"] == "no-referrer"
     assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
     with connect(url, additional_headers={**own, "Cookie": cookie.split(";")[0]}, subprotocols=protocol, open_timeout=5):
         assert len(dash._token_connections) == 1
-    bad = urllib.request.Request(f"http://127.0.0.1:{dash.port}/", headers={"Host": "rebound.example"})
-    with pytest.raises(urllib.error.HTTPError) as page_refused:
-        urllib.request.urlopen(bad)
-    assert page_refused.value.code == 403
-    page_refused.value.close()
+    for headers in ({"Host": "rebound.example"}, {"Host": f"localhost:{dash.port}@evil.com"}):
+        bad = urllib.request.Request(f"http://127.0.0.1:{dash.port}/?token={TOKEN}", headers=headers)
+        with pytest.raises(urllib.error.HTTPError) as page_refused:
+            urllib.request.urlopen(bad)
+        assert page_refused.value.code == 403
+        page_refused.value.close()
+    with pytest.raises(urllib.error.HTTPError) as no_token:  # a browser without the token is told how to get in
+        urllib.request.urlopen(f"http://127.0.0.1:{dash.port}/")
+    assert no_token.value.code == 401 and "a token is needed" in no_token.value.read().decode()
+    no_token.value.close()
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * __import__("os").sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def test_an_upload_from_a_watcher_or_over_the_limit_is_refused_before_any_part_is_kept(dash):
+    """The attack: a watcher's websocket announces a 1 TiB parameter set and streams parts.
+    Nothing is buffered (the announcement is refused), a part over the message limit closes
+    the socket, and the server's memory stays where it was."""
+    import msgspec
+    from viser._messages import FileTransferStartUpload
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+    from shev_dash.api_types import MAX_UPLOAD_BYTES
+    from shev_dash.dashboard import MAX_MESSAGE_BYTES
+    button = next(uuid for uuid, h in dash.server.gui._gui_input_handle_from_uuid.items()
+                  if h.label == "Load parameter set (TOML)")
+    states = dash.server.gui._current_file_upload_states
+    before = _rss_mb()
+    own = {"Origin": f"http://127.0.0.1:{dash.port}", "Cookie": f"shev_dash_token={VIEW}"}
+    with connect(f"ws://127.0.0.1:{dash.port}", additional_headers=own, open_timeout=5,
+                 subprotocols=[f"viser-v{__import__('viser').__version__}"]) as ws:
+        ws.send(msgspec.msgpack.encode({"type": "FileTransferStartUpload", "source_component_uuid": button,
+                                        "transfer_uuid": "attack", "filename": "huge.toml", "mime_type": "",
+                                        "part_count": 2 ** 21, "size_bytes": 2 ** 40}))
+        part = b"x" * (MAX_MESSAGE_BYTES // 2)
+        for index in range(40):  # 40 MiB in parts of 1 MiB
+            ws.send(msgspec.msgpack.encode({"type": "FileTransferPart", "source_component_uuid": button,
+                                            "transfer_uuid": "attack", "part_index": index, "content": part}))
+        ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "x", "updates": {}}))  # still served
+        with pytest.raises(ConnectionClosed) as closed:
+            ws.send(b"y" * (MAX_MESSAGE_BYTES + 1))  # one frame over the limit
+            ws.recv(timeout=5)
+            ws.recv(timeout=5)
+        assert closed.value.rcvd is None or closed.value.rcvd.code == 1009
+    assert states == {}
+    assert _rss_mb() - before < 20.0
+    # the driver may upload, within MAX_UPLOAD_BYTES
+    announce = dash.server._websock_server._incoming_handlers[FileTransferStartUpload][0]
+    dash.driver_id = 7
+    common = dict(source_component_uuid=button, filename="p.toml", mime_type="", part_count=1)
+    announce(7, FileTransferStartUpload(transfer_uuid="big", size_bytes=MAX_UPLOAD_BYTES + 1, **common))
+    announce(8, FileTransferStartUpload(transfer_uuid="watcher", size_bytes=100, **common))
+    assert states == {}
+    announce(7, FileTransferStartUpload(transfer_uuid="fine", size_bytes=100, **common))
+    assert list(states) == ["fine"]
+
+
+def test_a_deeply_nested_parameter_file_is_rejected_with_a_notification(dash):
+    import asyncio
+
+    class Upload:
+        name = "deep.toml"
+        content = ("a = " + "[" * 20000 + "]" * 20000).encode()
+
+    class Target:
+        value = Upload()
+
+    driver = Client(2)
+    dash.driver_id = 2
+    event = Event(driver)
+    event.target = Target()
+    asyncio.run(dash._load_params(event))
+    assert driver.notes == ["Rejected"]
 
 
 def test_a_calibrations_best_set_is_offered_and_loaded_by_the_driver_only(tmp_path):
@@ -182,8 +261,12 @@ def test_a_calibrations_best_set_is_offered_and_loaded_by_the_driver_only(tmp_pa
         assert d.study_in.options == ("c00001 · ecms · 5.9123",) and d.study_in.value == "c00001 · ecms · 5.9123"
         watcher, driver = Client(1), Client(2)
         d.driver_id = 2
+        d.study_in._impl.value = "c00002 · fuzzy · 1.0"  # a watcher picks another entry (any string, as a client can)
+        for cb in _callbacks(d.study_in):
+            asyncio.run(cb(Event(watcher)))
+        assert d.study_in.value == "c00001 · ecms · 5.9123" and d.study_setting[1] == "c00001 · ecms · 5.9123"
         asyncio.run(d._load_study(Event(watcher)))
-        assert watcher.notes == ["Take control first"] and runner.base_params.controller.strategy == "fuzzy"
+        assert watcher.notes == ["Take control first"] * 2 and runner.base_params.controller.strategy == "fuzzy"
         asyncio.run(d._load_study(Event(driver)))
         assert driver.notes == ["Best parameters loaded"]
         assert runner.base_params.controller.strategy == "ecms" and runner.base_params.ecms.soc_gain == 55.0

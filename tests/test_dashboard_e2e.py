@@ -34,7 +34,7 @@ def service(tmp_path_factory):
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
     api_port = free_port()
-    policy = AccessPolicy(new_token(), cookie_scope=api_port)
+    policy = AccessPolicy(new_token(), cookie_scope=api_port, view_token=new_token())
     dash = Dashboard(runner, policy, host="127.0.0.1", port=free_port(), api_url=f"http://127.0.0.1:{api_port}",
                      library=library)
     with served(create_app(runner, store, policy, library=library, dashboard_url=dash.url), api_port):
@@ -86,11 +86,16 @@ def test_drive_by_hand_and_download_log(service, tmp_path):
     runner, dash, _ = service
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        stranger = browser.new_context().new_page()
+        stranger.goto(dash.url)  # no token at all: told how to get in, no websocket
+        assert "a token is needed" in stranger.content()
         watcher = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
-        watcher.goto(dash.url)  # no token: this browser only watches
+        csp_refusals = []
+        watcher.on("console", lambda m: csp_refusals.append(m.text) if "Content Security Policy" in m.text else None)
+        watcher.goto(f"{dash.url}/?token={dash.policy.view_token}")  # the view link: this browser only watches
         watcher.get_by_role("button", name="Take control").wait_for(timeout=30000)
         assert wait_until(lambda: len(dash.server.get_clients()) == 1)
-        assert dash.driver_id is None
+        assert dash.driver_id is None and not csp_refusals, csp_refusals  # viser runs under its page policy
         page = browser.new_context(accept_downloads=True, viewport={"width": 1600, "height": 1000}).new_page()
         page.goto(dash.token_url)
         page.get_by_role("button", name="Take control").wait_for(timeout=30000)
@@ -139,7 +144,7 @@ def test_api_docs_render_with_the_outside_network_blocked(service):
     """Lab machines are often offline: /docs must load nothing from outside (FastAPI's default
     page takes Swagger UI from a CDN and stays blank there)."""
     from urllib.parse import urlsplit
-    _, _, api_url = service
+    _, dash, api_url = service
     outside = []
 
     def only_loopback(route):
@@ -155,12 +160,14 @@ def test_api_docs_render_with_the_outside_network_blocked(service):
         context = browser.new_context()
         context.route("**/*", only_loopback)
         page = context.new_page()
-        page.goto(f"{api_url}/docs")
+        refusals = []
+        page.on("console", lambda m: refusals.append(m.text) if "Content Security Policy" in m.text else None)
+        page.goto(f"{api_url}/docs?token={dash.policy.view_token}")
         title = page.locator(".swagger-ui .info .title")
         title.wait_for(timeout=30000)
         assert "shev-dash" in title.inner_text()
         page.get_by_text("/api/pedals").first.wait_for(timeout=10000)  # the operations are listed
-        assert outside == []
+        assert outside == [] and refusals == [], refusals  # Swagger's start-up script runs by its hash
         browser.close()
 
 
@@ -182,7 +189,7 @@ def test_real_pedals_page_drives_and_the_dashboard_shows_what_drives(service):
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         watcher = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
-        watcher.goto(dash.url)
+        watcher.goto(f"{dash.url}/?token={dash.policy.view_token}")
         watcher.get_by_role("button", name="Take control").wait_for(timeout=30000)
         pedals = browser.new_context().new_page()
         pedals.add_init_script(GAMEPAD)
@@ -202,10 +209,13 @@ def test_real_pedals_page_drives_and_the_dashboard_shows_what_drives(service):
         # loaded machine (39-50/s seen here), so only a rate far below the 50/s aim fails
         assert int(rate.split()[0]) >= 20, rate
         assert runner.snapshot()["pedal_source"] == "drive page"
-        stranger = browser.new_context().new_page()  # no token: the websocket is refused
-        stranger.add_init_script(GAMEPAD)
+        stranger = browser.new_context().new_page()  # no token: not even the page
         stranger.goto(f"{api_url}/web/drive.html")
-        stranger.locator("#link", has_text="no control").wait_for(timeout=15000)
+        assert "a token is needed" in stranger.content()
+        viewer = browser.new_context().new_page()  # the view token: the page, but its websocket is refused
+        viewer.add_init_script(GAMEPAD)
+        viewer.goto(f"{api_url}/drive?token={dash.policy.view_token}")
+        viewer.locator("#link", has_text="no control").wait_for(timeout=15000)
         browser.close()
     runner.stop("test over")
 

@@ -28,16 +28,17 @@ def server(tmp_path_factory):
     from shev_dash.realtime import RealtimeRunner
     from shev_dash.security import AccessPolicy, new_token
     from shev_dash.store import RunStore
+    from shev_dash.cluster import ClusterSpec
     from shev_dash.studies import StudyJobs
 
     store = RunStore(tmp_path_factory.mktemp("data"))
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
     port = free_port()
-    policy = AccessPolicy(new_token(), cookie_scope=port)
-    app = create_app(runner, store, policy, library=library, studies=StudyJobs(store.root / "studies", workers=1))
+    policy = AccessPolicy(new_token(), cookie_scope=port, view_token=new_token())
+    app = create_app(runner, store, policy, library=library, studies=StudyJobs(store.root / "studies", ClusterSpec(workers=1)))
     with served(app, port):
-        yield runner, f"http://127.0.0.1:{port}", policy.token
+        yield runner, f"http://127.0.0.1:{port}", policy.token, policy.view_token
         runner.stop("test over")
 
 
@@ -53,10 +54,19 @@ def finished(base, token, path):
     return call(base, token, "GET", path)
 
 
+def watch_errors(page) -> list[str]:
+    """Script errors and content-policy refusals (an inline script or style the policy blocks)."""
+    errors = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.on("console", lambda msg: errors.append(msg.text) if "Content Security Policy" in msg.text else None)
+    return errors
+
+
 def plots_are_whole_and_answer_the_pointer(page, count):
     """Each plot's centre and the middle of its axis area hit-test to that plot, and hovering
     its centre shows values in its legend."""
-    page.wait_for_function(f"document.querySelectorAll('figure.plot .uplot').length >= {count}", timeout=30000)
+    # (a locator, not wait_for_function: the pages' policy forbids the eval Playwright polls with)
+    page.locator("figure.plot .uplot").nth(count - 1).wait_for(timeout=30000)
     for plot in page.locator("figure.plot").all():
         plot.scroll_into_view_if_needed()  # a page of plots scrolls; each must be whole once in view
         box = plot.locator(".u-over").bounding_box()
@@ -74,7 +84,7 @@ def plots_are_whole_and_answer_the_pointer(page, count):
 @pytest.fixture(scope="module")
 def two_studies(server):
     """A sweep and a calibration, run once for the module through the API."""
-    _, base, token = server
+    _, base, token, _ = server
     sweep = call(base, token, "POST", "/api/sweeps", {"dt_s": 0.01, "strategies": ["fuzzy", "thermostat"],
                                                       "vary": {"vehicle.mass_kg": [1200, 1400, 1600]}})
     cal = call(base, token, "POST", "/api/calibrations", {"dt_s": 0.01, "repeat": 2, "strategy": "ecms", "trials": 8,
@@ -87,14 +97,13 @@ def two_studies(server):
 
 @pytest.mark.parametrize("viewport", [(1366, 768), (1920, 1080)])
 def test_studies_pages_show_plots_and_load_the_best_set_into_the_car(server, two_studies, viewport):
-    runner, base, token = server
+    runner, base, token, _ = server
     sweep_id, cal = two_studies
     cal_id = cal["id"]
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
-        errors = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        errors = watch_errors(page)
         page.goto(f"{base}/web/studies.html?token={token}")
         page.get_by_role("link", name=sweep_id).click()
         page.wait_for_url(f"**/studies.html?id={sweep_id}")
@@ -111,7 +120,7 @@ def test_studies_pages_show_plots_and_load_the_best_set_into_the_car(server, two
 
 
 def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
-    runner, base, token = server
+    runner, base, token, _ = server
     # the fuzzy run gets its gap to the DP optimum (one solve), the thermostat's is skipped
     jobs = [call(base, token, "POST", "/api/batch", {"strategy": s, "dt_s": 0.01, "optimum": s == "fuzzy"})
             for s in ("fuzzy", "thermostat")]
@@ -120,8 +129,7 @@ def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
-        errors = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        errors = watch_errors(page)
         page.goto(f"{base}/web/compare.html?runs={','.join(runs)}&token={token}")
         plots_are_whole_and_answer_the_pointer(page, 5)  # four signals and the energy ledger's bars
         speed = page.locator("#plot-vehicle_speed_kmh")
@@ -153,5 +161,26 @@ def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
         page.wait_for_url("**signals=*")
         plots_are_whole_and_answer_the_pointer(page, 3)
         assert page.locator("figure.plot").count() == 3 and "rpm" in page.locator("#plot-engine_speed_rpm").inner_text()
+        assert not errors, errors
+        browser.close()
+
+
+def test_a_browser_without_the_token_is_told_how_to_get_in_and_the_view_link_only_watches(server, two_studies):
+    runner, base, token, view = server
+    _, cal = two_studies
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context().new_page()
+        errors = watch_errors(page)
+        for path in ("/", "/web/studies.html", "/drive"):
+            page.goto(base + path)
+            assert "a token is needed" in page.content() and "?token=" in page.inner_text("body"), path
+        page.goto(f"{base}/web/index.html?token={view}")
+        page.locator("#runs tbody tr:not(:has-text('loading'))").first.wait_for(timeout=10000)
+        before = runner.base_params.to_dict()
+        page.goto(f"{base}/web/studies.html?id={cal['id']}")
+        page.get_by_role("button", name="Load the best set into the live car").click()
+        page.get_by_text("refused: this is the view token").wait_for(timeout=10000)
+        assert runner.base_params.to_dict() == before
         assert not errors, errors
         browser.close()

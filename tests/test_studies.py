@@ -71,8 +71,8 @@ def test_constraints_are_parsed_by_the_grammar_and_never_run_as_python():
 
 @pytest.fixture(scope="module")
 def client():
-    from shev_dash.sweep import dask_client
-    with dask_client(workers=2) as c:
+    from shev_dash.cluster import ClusterSpec, cluster_client
+    with cluster_client(ClusterSpec(workers=2)) as c:
         yield c
 
 

@@ -246,3 +246,146 @@ def test_file_paths_are_refused_from_the_network(default_params):
         refuse_paths(changed, default_params)
     refuse_paths(default_params, default_params)  # a set whose paths are the present ones is fine
     refuse_paths({"vehicle.mass_kg": 1400})
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 6 MB tmpfs as the data directory's disk, where the machine lets us mount one."""
+    mount = tmp_path / "disk"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(mount)], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({done.stderr.strip() or done.returncode}); "
+                    "the injected-error test covers the same paths")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], capture_output=True)
+
+
+def _fill(disk: Path, leave_bytes: int) -> Path:
+    """A file that takes all but `leave_bytes` of the disk."""
+    import os
+    st = os.statvfs(disk)
+    filler = disk / "filler"
+    with open(filler, "wb") as f:
+        f.write(b"\0" * max(0, st.f_bavail * st.f_frsize - leave_bytes))
+    return filler
+
+
+def test_a_full_disk_all_the_way_on_a_real_small_disk(small_disk):
+    """The run fails with the reason at once; the record says so while the disk is full and
+    after; downloads and reports serve what was written; a new run is refused with 507."""
+    from fastapi.testclient import TestClient
+    from shev_dash.api import create_app
+    from shev_dash.library import CycleLibrary
+    from shev_dash.security import AccessPolicy
+    token = "disk-test-token-0123"
+    store = RunStore(small_disk / "data")
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    app = create_app(runner, store, AccessPolicy(token), library=library)
+    filler = _fill(small_disk, 1_500_000)  # room to start (MIN_FREE_BYTES), not to finish
+    with TestClient(app, base_url="http://127.0.0.1:8000", headers={"Authorization": f"Bearer {token}"}) as client:
+        run_id = client.post("/api/run", json={"cycle": "arterial", "time_scale": "max"}).json()["run_id"]
+        assert runner.wait(timeout=60)
+        assert runner.status == "failed" and "No space left on device" in runner.reason, runner.reason
+        row = next(r for r in client.get("/api/runs").json() if r["id"] == run_id)
+        assert row["status"] == "failed" and "No space left on device" in row["reason"], row
+        assert client.get(f"/api/runs/{run_id}").json()["status"] == "failed"
+        rows = read_journal(store.journal(run_id)).num_rows
+        assert rows > 0
+        for fmt in ("csv", "parquet", "mf4"):
+            log = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
+            assert log.status_code == 200 and len(log.content) > 1000, (fmt, log.status_code, log.text[:300])
+        csv_rows = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"}).text.count("\n") - 1
+        assert csv_rows == rows
+        report = client.get("/api/report", params={"runs": run_id})
+        assert report.status_code == 200 and "<svg" in report.text, report.text[:300]
+        refused = client.post("/api/run", json={"cycle": "arterial", "time_scale": "max"})
+        assert refused.status_code == 507 and refused.json()["detail"][0]["loc"] == ["disk"], refused.text
+        assert "full" in refused.json()["detail"][0]["msg"] and runner.status != "running"
+        filler.unlink()  # space again: the record keeps its reason
+        row = next(r for r in client.get("/api/runs").json() if r["id"] == run_id)
+        assert row["status"] == "failed" and "No space left on device" in row["reason"]
+    again = RunStore(store.root)  # and so does the next server's
+    assert again.row(run_id)["status"] == "failed" and "No space left on device" in again.row(run_id)["reason"]
+
+
+def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
+    """The same paths where no small disk can be mounted: the index refuses writes as SQLite
+    does on a full disk, exports in the data directory fail with ENOSPC."""
+    import sqlite3
+    from shev_dash import export, store as store_module
+    from shev_dash.export import export_journal
+    from shev_dash.store import DiskFull
+    original = export.Journal.append
+    full = threading.Event()
+
+    def filling(self, block):
+        if self.rows >= 300:
+            full.set()
+            raise OSError(errno.ENOSPC, "No space left on device")
+        original(self, block)
+
+    class FullIndex:
+        def __init__(self, db):
+            self.db = db
+
+        def execute(self, sql, *args):
+            if full.is_set() and not sql.lstrip().upper().startswith("SELECT"):
+                raise sqlite3.OperationalError("database or disk is full")
+            return self.db.execute(sql, *args)
+
+        def __enter__(self):
+            return self.db.__enter__()
+
+        def __exit__(self, *exc):
+            return self.db.__exit__(*exc)
+
+    monkeypatch.setattr(export.Journal, "append", filling)
+    store._db = FullIndex(store._db)
+    r = RealtimeRunner(store=store)
+    run_id = r.start(cycle="arterial", time_scale="max")
+    assert r.wait(timeout=30) and r.status == "failed"
+    row = store.row(run_id)
+    assert row["status"] == "failed" and "No space left on device" in row["reason"], row
+
+    def data_dir_full(journal, fmt, target):
+        if store.root in Path(target).parents:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        export_journal(journal, fmt, target)
+
+    path = store.export_file(run_id, "csv", data_dir_full)
+    assert store.is_scratch(path) and path.read_text().count("\n") == 301
+    monkeypatch.setattr(store_module, "MIN_FREE_BYTES", 1 << 62)  # no disk has that much room
+    with pytest.raises(DiskFull) as refused:
+        store.new_run("arterial", "fuzzy", "pi")
+    assert refused.value.field == "disk"
+    full.clear()
+    assert store.row(run_id)["reason"] == row["reason"] and store._pending == {}  # written once the disk takes it
+    status, reason = store._db.execute("SELECT status, reason FROM runs WHERE id = ?", (run_id,)).fetchone()
+    assert status == "failed" and reason == row["reason"]
+
+
+def test_input_errors_cross_process_boundaries_whole():
+    """A reader or worker process's InputError reaches the server as itself (it was an
+    un-picklable error logged by the reader pool)."""
+    import pickle
+    from sim_core.errors import CycleError, InputError, ParameterError
+    from shev_dash.store import DiskFull
+    for cls in (InputError, ParameterError, CycleError, DiskFull):
+        again = pickle.loads(pickle.dumps(cls("runs", "no run 1 with a log")))
+        assert type(again) is cls and again.field == "runs" and str(again) == "runs: no run 1 with a log"
+
+
+def test_the_data_directory_is_this_users_only(tmp_path):
+    import os
+    import stat
+    old = tmp_path / "old"
+    old.mkdir(mode=0o755)
+    os.chmod(old, 0o755)  # made by an earlier version
+    store = RunStore(old)
+    assert stat.S_IMODE(old.stat().st_mode) == 0o700
+    assert stat.S_IMODE((old / "runs.sqlite").stat().st_mode) == 0o600
+    assert store.list() == []

@@ -1,11 +1,5 @@
 // Run history and comparison pages of shev-dash (plain JS, served by the API; nothing fetched from outside).
-// (the comparison page also loads plots.js: uPlot charts and the colours)
-
-async function getJSON(url) {
-  const r = await fetch(url);
-  if (!r.ok) throw new Error(`${url}: ${r.status}`);
-  return r.json();
-}
+// (with dom.js; the comparison page also loads plots.js: uPlot charts and the colours)
 
 function fmt(v, digits) { return v === null || v === undefined ? "–" : Number(v).toFixed(digits); }
 
@@ -17,18 +11,16 @@ async function showHistory() {
   if (dash.url) link.href = dash.url; else link.replaceWith("(dashboard not running)");
   const runs = await getJSON("/api/runs");
   const body = document.querySelector("#runs tbody");
-  body.innerHTML = "";
-  if (!runs.length) body.innerHTML = '<tr><td colspan="12">no runs yet: start one from the dashboard or POST /api/run</td></tr>';
+  fill(body, runs.length ? [] : el("tr", {}, el("td", {colSpan: 12}, "no runs yet: start one from the dashboard or POST /api/run")));
   for (const r of runs) {
-    const tr = document.createElement("tr");
-    const logs = ["csv", "parquet", "mf4"].map(f => `<a href="/api/runs/${r.id}/log?format=${f}">${f}</a>`).join(" ")
-      + ` <a href="/api/report?runs=${r.id}">report</a>`;
-    tr.innerHTML = `<td><input type="checkbox" value="${r.id}"></td><td>${r.started_at}</td>
-      <td class="status-${r.status}" title="${r.reason || ""}">${r.status}</td><td>${r.cycle || "(manual)"}</td>
-      <td>${r.strategy}</td><td>${r.driver}</td><td>${fmt(r.sim_time_s, 1)}</td><td>${fmt(r.fuel_g, 1)}</td>
-      <td>${fmt(r.fuel_l_per_100km, 2)}</td><td>${fmt(r.soc_min, 3)}–${fmt(r.soc_max, 3)}</td>
-      <td class="gap">${signed(r.gap_to_optimum_pct, 2)}</td><td>${logs}</td>`;
-    body.appendChild(tr);
+    const logs = ["csv", "parquet", "mf4"].map(f => [el("a", {href: `/api/runs/${encodeURIComponent(r.id)}/log?format=${f}`}, f), " "]);
+    body.append(el("tr", {},
+      el("td", {}, el("input", {type: "checkbox", value: r.id})), el("td", {}, r.started_at),
+      el("td", {className: `status-${r.status}`, title: r.reason || ""}, r.status), el("td", {}, r.cycle || "(manual)"),
+      el("td", {}, r.strategy), el("td", {}, r.driver), el("td", {}, fmt(r.sim_time_s, 1)), el("td", {}, fmt(r.fuel_g, 1)),
+      el("td", {}, fmt(r.fuel_l_per_100km, 2)), el("td", {}, `${fmt(r.soc_min, 3)}–${fmt(r.soc_max, 3)}`),
+      el("td", {className: "gap"}, signed(r.gap_to_optimum_pct, 2)),
+      el("td", {}, logs, el("a", {href: `/api/report?runs=${encodeURIComponent(r.id)}`}, "report"))));
   }
   const button = document.getElementById("compare");
   const report = document.getElementById("report");
@@ -56,10 +48,10 @@ async function showComparison() {
   const chosen = (query.get("signals") || DEFAULT_SIGNALS.join(",")).split(",").filter(Boolean);
   const [catalogue, meta] = await Promise.all([getJSON("/api/signals"), Promise.all(ids.map(id => getJSON(`/api/runs/${id}`)))]);
   const units = Object.fromEntries(catalogue.map(s => [s.name, s.unit]));
-  document.getElementById("legend").innerHTML = meta.map((m, k) =>
-    `<span style="color:${COLOURS[k % COLOURS.length]}">■ ${m.id} · ${m.kind || "live"} · ${m.strategy} · ${m.cycle || "manual"}</span>`).join("");
-  document.getElementById("signal-list").innerHTML = catalogue.filter(s => s.name !== "time_s").map(s =>
-    `<label title="${s.description}"><input type="checkbox" value="${s.name}" ${chosen.includes(s.name) ? "checked" : ""}> ${s.name}</label>`).join(" ");
+  fill(document.getElementById("legend"), meta.map((m, k) =>
+    el("span", {style: {color: COLOURS[k % COLOURS.length]}}, `■ ${m.id} · ${m.kind || "live"} · ${m.strategy} · ${m.cycle || "manual"} `)));
+  fill(document.getElementById("signal-list"), catalogue.filter(s => s.name !== "time_s").map(s =>
+    [el("label", {title: s.description}, el("input", {type: "checkbox", value: s.name, checked: chosen.includes(s.name)}), ` ${s.name}`), " "]));
   document.getElementById("redraw").onclick = () => {
     const picked = [...document.querySelectorAll("#signal-list input:checked")].map(x => x.value);
     query.set("signals", picked.join(","));
@@ -68,8 +60,7 @@ async function showComparison() {
   showSummary(meta);
   for (const c of charts) c.destroy();
   charts = [];
-  const box = document.getElementById("plots");
-  box.innerHTML = "";
+  const box = fill(document.getElementById("plots"));
   const traces = await Promise.all(ids.map(id => getJSON(`/api/runs/${id}/trace?signals=${chosen.join(",")}&points=1500`)));
   // runs are sampled on their own time grids: each is a group of (t, value) points joined by a line;
   // powers are shown in kW
@@ -87,8 +78,12 @@ async function showComparison() {
 }
 
 function showSummary(meta) {
-  const head = "<tr><th></th>" + meta.map((m, k) => `<th style="color:${COLOURS[k % COLOURS.length]}">${m.strategy}<br>${m.id.slice(-8)}</th>`).join("") + "</tr>";
-  const rows = SUMMARY_ROWS.map(([key, label, unit, digits]) => `<tr><td>${label}${unit ? ` (${unit})` : ""}</td>` +
-    meta.map(m => `<td>${fmt((m.summary || {})[key], digits)}</td>`).join("") + "</tr>").join("");
-  document.getElementById("summary").innerHTML = head + rows;
+  const head = el("tr", {}, el("th"), meta.map((m, k) =>
+    el("th", {style: {color: COLOURS[k % COLOURS.length]}}, m.strategy, el("br"), m.id.slice(-8))));
+  const rows = SUMMARY_ROWS.map(([key, label, unit, digits]) => el("tr", {}, el("td", {}, `${label}${unit ? ` (${unit})` : ""}`),
+    meta.map(m => el("td", {}, fmt((m.summary || {})[key], digits)))));
+  fill(document.getElementById("summary"), head, rows);
 }
+
+// each page names what it shows in <body data-page="...">: no inline script (the pages' policy is self-only)
+({history: showHistory, comparison: showComparison})[document.body.dataset.page]?.();

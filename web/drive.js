@@ -56,8 +56,8 @@ function readPedals() {
 function listDevices() {
   const select = document.getElementById("device"), chosen = select.value;
   const pads = navigator.getGamepads ? [...navigator.getGamepads()].filter(Boolean) : [];
-  select.innerHTML = '<option value="">keyboard</option>' +
-    pads.map(p => `<option value="${p.index}">${p.id} (${p.mapping || "no standard mapping"})</option>`).join("");
+  fill(select, el("option", {value: ""}, "keyboard"),
+    pads.map(p => el("option", {value: String(p.index)}, `${p.id} (${p.mapping || "no standard mapping"})`)));
   if (pads.some(p => String(p.index) === chosen)) select.value = chosen;
   else if (pads.length) select.value = String(pads[0].index);
   buildTable();
@@ -71,17 +71,18 @@ function buildTable() {
     row.className = "pedal";
     row.id = "row-" + pedal;
     if (!pad) {
-      row.innerHTML = `<td>${pedal}</td><td colspan="6">${pedal === "accelerator" ? "↑" : "↓"} key</td><td class="value">0.00</td>`;
+      row.append(el("td", {}, pedal), el("td", {colSpan: 6}, `${pedal === "accelerator" ? "↑" : "↓"} key`),
+                 el("td", {className: "value"}, "0.00"));
     } else {
       const m = mappingFor(pad)[pedal];
-      row.innerHTML = `<td>${pedal}</td>
-        <td><select class="kind"><option value="button">button</option><option value="axis">axis</option></select>
-            <input class="index" type="number" min="0" max="31" value="${m.index}"></td>
-        <td><input class="min" type="number" step="0.01" value="${m.min}"></td>
-        <td><input class="max" type="number" step="0.01" value="${m.max}"></td>
-        <td><input class="invert" type="checkbox" ${m.invert ? "checked" : ""}></td>
-        <td><input class="deadzone" type="number" min="0" max="0.5" step="0.01" value="${m.deadzone}"></td>
-        <td><button class="calibrate">calibrate</button></td><td class="value">0.00</td>`;
+      const number = (className, value, extra = {}) => el("input", {className, type: "number", value: String(value), ...extra});
+      row.append(el("td", {}, pedal),
+        el("td", {}, el("select", {className: "kind"}, el("option", {value: "button"}, "button"), el("option", {value: "axis"}, "axis")),
+           number("index", m.index, {min: "0", max: "31"})),
+        el("td", {}, number("min", m.min, {step: "0.01"})), el("td", {}, number("max", m.max, {step: "0.01"})),
+        el("td", {}, el("input", {className: "invert", type: "checkbox", checked: m.invert})),
+        el("td", {}, number("deadzone", m.deadzone, {min: "0", max: "0.5", step: "0.01"})),
+        el("td", {}, el("button", {className: "calibrate"}, "calibrate")), el("td", {className: "value"}, "0.00"));
       row.querySelector(".kind").value = m.kind;
       row.addEventListener("change", () => {
         const mapping = mappingFor(pad);

@@ -1,37 +1,28 @@
-// The studies pages: the list of sweeps and calibrations, and one study's plots and rows.
+// The studies pages: the list of sweeps and calibrations, and one study's plots and rows (with dom.js and plots.js).
 const REFRESH_MS = 3000;
 const FIGURE_KEYS = ["fuel_corrected_l_per_100km", "fuel_l_per_100km", "fuel_corrected_g", "fuel_g", "soc_final", "soc_min",
   "soc_max", "soc_swing", "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "speed_error_rms_kmh", "gap_to_optimum_pct",
   "value"];
-
-async function getJSON(url) {
-  const r = await fetch(url);
-  if (!r.ok) throw new Error(`${url}: ${r.status}`);
-  return r.json();
-}
 
 function num(v, digits = 4) {
   if (v === null || v === undefined || v === "") return "–";
   return typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toPrecision(digits)) : String(v);
 }
 
-function esc(text) { const d = document.createElement("span"); d.textContent = String(text); return d.innerHTML; }
-
 async function showList() {
   const studies = await getJSON("/api/studies");
   const body = document.querySelector("#studies tbody");
-  body.innerHTML = studies.length ? "" : '<tr><td colspan="10">no studies yet</td></tr>';
+  fill(body, studies.length ? [] : el("tr", {}, el("td", {colSpan: 10}, "no studies yet")));
   for (const s of studies) {
     const req = s.request || {}, res = s.result || {};
-    const tr = document.createElement("tr");
     const strategies = s.kind === "sweep" ? (req.strategies || []).join(", ") || "(the car's)" : req.strategy;
-    tr.innerHTML = `<td><a href="?id=${esc(s.id)}">${esc(s.id)}</a></td><td>${esc(s.kind)}</td>
-      <td class="status-${esc(s.status)}" title="${esc(s.error || "")}">${esc(s.status)}</td>
-      <td>${s.done}/${s.total}</td><td>${esc(req.cycle)} ×${req.repeat}</td><td>${esc(strategies)}</td>
-      <td>${num(res.baseline_value)}</td><td>${num(res.best_value)}</td>
-      <td>${res.gap_closed_pct === null || res.gap_closed_pct === undefined ? "–" : res.gap_closed_pct.toFixed(0) + " %"}</td>
-      <td>${new Date(s.created * 1000).toLocaleString()}</td>`;
-    body.appendChild(tr);
+    body.append(el("tr", {},
+      el("td", {}, el("a", {href: `?id=${encodeURIComponent(s.id)}`}, s.id)), el("td", {}, s.kind),
+      el("td", {className: `status-${s.status}`, title: s.error || ""}, s.status),
+      el("td", {}, `${s.done}/${s.total}`), el("td", {}, `${req.cycle} ×${req.repeat}`), el("td", {}, strategies),
+      el("td", {}, num(res.baseline_value)), el("td", {}, num(res.best_value)),
+      el("td", {}, res.gap_closed_pct === null || res.gap_closed_pct === undefined ? "–" : res.gap_closed_pct.toFixed(0) + " %"),
+      el("td", {}, new Date(s.created * 1000).toLocaleString())));
   }
 }
 
@@ -55,17 +46,12 @@ async function showStudy(id) {
     summary += " · " + gapClosed(res);
   }
   document.getElementById("summary").textContent = summary;
-  if (study.dask_dashboard) {
-    const link = document.createElement("a");
-    link.href = study.dask_dashboard;
-    link.textContent = "Dask dashboard";
-    document.getElementById("summary").append(" · ", link);
-  }
+  if (study.dask_dashboard) document.getElementById("summary").append(" · ", el("a", {href: study.dask_dashboard}, "Dask dashboard"));
   showActions(study, res);
   const figures = FIGURE_KEYS.filter(k => table.columns.includes(k));
   const select = document.getElementById("figure");
   const chosen = select.value || (study.kind === "calibration" ? "value" : "fuel_corrected_l_per_100km");
-  select.innerHTML = figures.map(k => `<option ${k === chosen ? "selected" : ""}>${k}</option>`).join("");
+  fill(select, figures.map(k => el("option", {selected: k === chosen}, k)));
   select.onchange = () => drawPlots(study, rows, select.value);
   drawPlots(study, rows, select.value || chosen);
   drawRows(table);
@@ -84,28 +70,25 @@ function gapClosed(res) {
 }
 
 function showActions(study, res) {
-  const box = document.getElementById("actions");
-  const parts = [];
-  if (study.kind === "sweep") parts.push(`<a href="/api/studies/${study.id}/table.parquet">table (Parquet)</a>`);
+  const box = fill(document.getElementById("actions"));
+  const id = encodeURIComponent(study.id);
+  if (study.kind === "sweep") box.append(el("a", {href: `/api/studies/${id}/table.parquet`}, "table (Parquet)"));
   if (study.kind === "calibration" && res.best_value !== null && res.best_value !== undefined) {
-    parts.push(`<a href="/api/studies/${study.id}/best.toml">best parameter set (TOML)</a>`);
-    parts.push(`<button id="apply">Load the best set into the live car</button> <span id="applied"></span>`);
+    const applied = el("span", {id: "applied"});
+    const apply = el("button", {id: "apply"}, "Load the best set into the live car");
+    apply.onclick = async () => {
+      const r = await fetch(`/api/studies/${id}/apply`, {method: "POST"});
+      const body = await r.json();
+      applied.textContent = r.ok ? `loaded (${body.strategy})` : `refused: ${(body.detail || []).map(d => d.msg).join("; ")}`;
+    };
+    box.append(el("a", {href: `/api/studies/${id}/best.toml`}, "best parameter set (TOML)"), " · ", apply, " ", applied);
   }
-  box.innerHTML = parts.join(" · ");
-  const apply = document.getElementById("apply");
-  if (apply) apply.onclick = async () => {
-    const r = await fetch(`/api/studies/${study.id}/apply`, {method: "POST"});
-    const body = await r.json();
-    document.getElementById("applied").textContent = r.ok ? `loaded (${body.strategy})`
-      : `refused: ${(body.detail || []).map(d => d.msg).join("; ")}`;
-  };
 }
 
 function drawPlots(study, rows, figure) {
   for (const p of shown.plots) p.destroy();
   shown.plots = [];
-  const box = document.getElementById("plots");
-  box.innerHTML = "";
+  const box = fill(document.getElementById("plots"));
   const ok = rows.filter(r => r.error === null || r.error === undefined);
   const keys = study.kind === "sweep" ? Object.keys(study.request.vary || {})
     : Object.keys(ok[0] || {}).filter(k => k.includes(".") && !k.startsWith("energy_kwh."));
@@ -152,11 +135,11 @@ function groups(rows, by, point) {
 function drawRows(table) {
   const head = document.querySelector("#rows thead"), body = document.querySelector("#rows tbody");
   const columns = table.columns.filter(c => c !== "point_id" && !c.startsWith("energy_kwh."));
-  head.innerHTML = "<tr>" + columns.map(c => `<th>${esc(c)}</th>`).join("") + "</tr>";
-  body.innerHTML = table.rows.map(r => {
+  fill(head, el("tr", {}, columns.map(c => el("th", {}, c))));
+  fill(body, table.rows.map(r => {
     const row = Object.fromEntries(table.columns.map((c, i) => [c, r[i]]));
-    return "<tr>" + columns.map(c => `<td>${esc(num(row[c]))}</td>`).join("") + "</tr>";
-  }).join("");
+    return el("tr", {}, columns.map(c => el("td", {}, num(row[c]))));
+  }));
 }
 
 const studyId = new URLSearchParams(location.search).get("id");

@@ -1,0 +1,168 @@
+"""The Dask cluster that runs sweeps and calibrations, and that nobody else may use.
+
+A Dask scheduler runs whatever code a connected client submits, as the user who started it.
+On a shared machine a cluster reachable on the loopback would hand any local user (or any
+process) the server's rights and its session token. So, after Dask's own security model
+(`distributed.security`):
+
+- **The private local cluster** (the default) speaks TLS with mutual authentication on
+  127.0.0.1: `Security.temporary()` makes a certificate pair in memory, and every process of
+  the cluster (scheduler, nannies, workers) and our client require it. A process without that
+  pair cannot connect, submit or read anything. The pair reaches the cluster's processes
+  through Dask's own configuration in their environment (`DASK_DISTRIBUTED__COMM__TLS__...`),
+  which only this user can read, never on a command line (`ps` shows those to everyone).
+- **Every process of the cluster ends with the process that started it**, kill -9 included:
+  each runs `cluster_guard` (a Dask preload), which closes it within `GUARD_POLL_S` of its
+  parent's death (a worker's parent is its nanny) and exits outright after `GUARD_GRACE_S` more.
+- **The HTTP servers** Dask opens whatever its dashboard setting (the scheduler's, each
+  worker's) serve nothing unless the Dask dashboard is asked for (`dashboard=True`,
+  `--dask-dashboard`); then the scheduler's answers loopback Hosts, same-origin pages and
+  holders of the session token only (`cluster_guard.DashboardGate`).
+- **An existing cluster** (`scheduler=`) is reached with the TLS files it needs
+  (`tls_ca`, `tls_cert`, `tls_key`: `--scheduler-tls-ca/cert/key`), or with Dask's own
+  configuration (`distributed.comm.tls.*`) when they are not given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim_core.errors import InputError
+
+GUARD_MODULE = "shev_dash.cluster_guard"
+GUARD_DASHBOARD_ENV = "SHEV_DASH_DASK_DASHBOARD"  # the gate's settings: tokens and cookie name (JSON)
+GUARD_POLL_S = 0.25
+GUARD_GRACE_S = 5.0
+_ENVIRONMENT_LOCK = threading.Lock()  # os.environ is one for the whole process
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Where studies run. `scheduler`: an existing cluster's address (tls://host:8786), else a
+    private local cluster of `workers` processes. `dashboard`: Dask's dashboard, reachable
+    with `tokens` only (the session's drive and view tokens; the cookie `cookie_name` too)."""
+    scheduler: str | None = None
+    workers: int | None = None
+    tls_ca: str | None = None
+    tls_cert: str | None = None
+    tls_key: str | None = None
+    dashboard: bool = False
+    tokens: tuple[str, ...] = ()
+    cookie_name: str = "shev_dash_token"
+
+    def __post_init__(self):
+        given = [name for name in ("tls_ca", "tls_cert", "tls_key") if getattr(self, name)]
+        if given and self.scheduler is None:
+            raise InputError(given[0].replace("_", "-"), "TLS files are for an existing cluster (--scheduler)")
+        if given and len(given) != 3:
+            missing = sorted({"tls_ca", "tls_cert", "tls_key"} - set(given))
+            raise InputError(missing[0].replace("_", "-"), "give the CA, the certificate and the key together")
+        for name in given:
+            if not Path(getattr(self, name)).is_file():
+                raise InputError(name.replace("_", "-"), f"no such file: {getattr(self, name)}")
+
+    @property
+    def workers_or_default(self) -> int:
+        return self.workers or max(1, (os.cpu_count() or 1) - 1)
+
+
+def tls_environment(security) -> dict[str, str]:
+    """Dask's configuration for the private cluster, as environment variables: encryption
+    required, the in-memory certificate pair for every role, the guard preloaded in the
+    scheduler, the nannies and the workers, and no HTTP routes on the workers."""
+    env = {"DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True",
+           "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": security.tls_ca_file,
+           "DASK_DISTRIBUTED__WORKER__HTTP__ROUTES": "[]"}
+    for role in ("scheduler", "nanny", "worker"):
+        env[f"DASK_DISTRIBUTED__{role.upper()}__PRELOAD"] = json.dumps([GUARD_MODULE])
+    for role in ("scheduler", "worker", "client"):
+        env[f"DASK_DISTRIBUTED__COMM__TLS__{role.upper()}__CERT"] = getattr(security, f"tls_{role}_cert")
+        env[f"DASK_DISTRIBUTED__COMM__TLS__{role.upper()}__KEY"] = getattr(security, f"tls_{role}_key")
+    return env
+
+
+@contextlib.contextmanager
+def _environment(extra: dict[str, str]):
+    """`extra` in os.environ while the cluster's processes are started (they inherit it)."""
+    with _ENVIRONMENT_LOCK:
+        saved = {key: os.environ.get(key) for key in extra}
+        os.environ.update(extra)
+        try:
+            yield
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+
+
+def start_private_cluster(spec: ClusterSpec):
+    """A scheduler and `spec.workers` single-threaded worker processes, each in a process of
+    its own (so none takes this process's interpreter lock), speaking TLS with a pair made for
+    them alone. Returns (cluster, security) for a Client."""
+    import logging
+
+    from distributed import Security
+    from distributed.deploy.subprocess import SubprocessCluster
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    security = Security.temporary()
+    env = tls_environment(security)
+    if spec.dashboard:
+        if not spec.tokens:
+            raise InputError("dask-dashboard", "the Dask dashboard needs a session token to guard it")
+        env[GUARD_DASHBOARD_ENV] = json.dumps({"tokens": list(spec.tokens), "cookie": spec.cookie_name})
+    else:
+        env["DASK_DISTRIBUTED__SCHEDULER__HTTP__ROUTES"] = "[]"
+    with _environment(env):
+        cluster = SubprocessCluster(host="127.0.0.1", n_workers=spec.workers_or_default, threads_per_worker=1,
+                                    dashboard_address="127.0.0.1:0", scheduler_kwargs={"protocol": "tls", "dashboard": spec.dashboard},
+                                    worker_kwargs={"protocol": "tls"}, security=security)
+    return cluster, security
+
+
+def existing_cluster_security(spec: ClusterSpec):
+    """The client's TLS settings for an existing cluster: the files given, else Dask's
+    configuration (None)."""
+    if not spec.tls_ca:
+        return None
+    from distributed import Security
+    return Security(tls_ca_file=spec.tls_ca, tls_client_cert=spec.tls_cert, tls_client_key=spec.tls_key,
+                    require_encryption=True)
+
+
+def connect(spec: ClusterSpec):
+    """A Client for `spec` and the cluster it started (None for an existing one)."""
+    from distributed import Client
+    if spec.scheduler:
+        return Client(spec.scheduler, security=existing_cluster_security(spec)), None
+    cluster, security = start_private_cluster(spec)
+    try:
+        return Client(cluster, security=security), cluster
+    except BaseException:
+        cluster.close()
+        raise
+
+
+@contextlib.contextmanager
+def cluster_client(spec: ClusterSpec):
+    """`connect` for the length of a `with` block: the private cluster ends with it."""
+    client, cluster = connect(spec)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def dashboard_link(client, spec: ClusterSpec) -> str | None:
+    """The Dask dashboard's address, where there is one to visit."""
+    if client is None or (spec.scheduler is None and not spec.dashboard):
+        return None
+    return client.dashboard_link

@@ -1,0 +1,247 @@
+"""The studies' Dask cluster is ours alone: tried as another local user or process would try
+it (a real Dask client without the certificate pair, plain TCP, another pair), its processes
+end with their owner (kill -9 included), and its dashboard answers only the token holder."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+pytest.importorskip("cryptography")
+
+from shev_dash.cluster import GUARD_GRACE_S, GUARD_POLL_S, ClusterSpec, cluster_client, dashboard_link  # noqa: E402
+from sim_core.errors import InputError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TOKEN = "cluster-test-token-0123456789"
+VIEW = "cluster-view-token-0123456789"
+
+
+def _listening_ports(pids: set[int]) -> list[int]:
+    import psutil
+    ports = []
+    for pid in pids:
+        try:
+            ports += [c.laddr.port for c in psutil.Process(pid).net_connections(kind="inet") if c.status == "LISTEN"]
+        except psutil.NoSuchProcess:
+            pass
+    return ports
+
+
+def _cluster_pids() -> set[int]:
+    import psutil
+    return {p.pid for p in psutil.Process().children(recursive=True)}
+
+
+def test_a_client_without_the_pair_cannot_connect_run_code_or_read(tmp_path):
+    from distributed import Client, Security
+    from distributed.core import rpc
+    with cluster_client(ClusterSpec(workers=1)) as client:
+        address = client.scheduler.address
+        assert address.startswith("tls://127.0.0.1:")
+        assert client.submit(lambda x: x + 1, 1).result() == 2  # our client, with the pair, works
+        secret = tmp_path / "secret"
+        secret.write_text("the session token")
+        for attempt in (dict(address=address.replace("tls://", "tcp://")),  # plain TCP
+                        dict(address=address, security=Security.temporary())):  # a pair of the attacker's own
+            with pytest.raises((OSError, TimeoutError)):
+                other = Client(**attempt, timeout=3)
+                other.run_on_scheduler(lambda: open(secret).read())  # what the attacker is after
+        # no port of the cluster's processes answers plain TCP: not the nanny's, not the worker's
+        # (both run code on request: Nanny.run, Worker.run)
+        pids = _cluster_pids()
+        comm_ports = [int(a.rsplit(":", 1)[1]) for a in [address, *client.scheduler_info()["workers"]]]
+        nannies = [w["nanny"] for w in client.scheduler_info()["workers"].values()]
+        for port in comm_ports + [int(a.rsplit(":", 1)[1]) for a in nannies]:
+            assert port in _listening_ports(pids)
+
+            async def plain_identity(port=port):
+                async with rpc(f"tcp://127.0.0.1:{port}", timeout=3) as remote:
+                    return await remote.identity()
+            with pytest.raises((OSError, TimeoutError)):
+                client.sync(plain_identity)
+        # no key material on a command line (every local user can read those)
+        import psutil
+        command_lines = []
+        for pid in pids:
+            try:
+                command_lines.append(" ".join(psutil.Process(pid).cmdline()))
+            except psutil.NoSuchProcess:
+                pass
+        assert command_lines and not any("PRIVATE KEY" in line or "BEGIN CERTIFICATE" in line for line in command_lines)
+        assert dashboard_link(client, ClusterSpec()) is None  # off unless asked for
+    assert "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" not in os.environ  # the pair left this process's environment
+
+
+def test_every_process_of_the_cluster_ends_when_its_owner_is_killed(tmp_path):
+    """kill -9 of the server: the scheduler, the nannies and the workers close within the
+    guard's poll and grace (GUARD_POLL_S + GUARD_GRACE_S), with nobody to close them."""
+    import psutil
+    owner = subprocess.Popen([sys.executable, "-c", f"""
+import sys, time, psutil
+sys.path.insert(0, {str(ROOT)!r})
+from shev_dash.cluster import ClusterSpec, connect
+client, cluster = connect(ClusterSpec(workers=2))
+assert client.submit(sum, [1, 2]).result() == 3
+print(" ".join(str(p.pid) for p in psutil.Process().children(recursive=True)), flush=True)
+time.sleep(600)
+"""], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(p) for p in owner.stdout.readline().split()]
+        assert len(pids) >= 5  # a scheduler, two nannies and their two workers
+        assert all(psutil.pid_exists(p) for p in pids)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait()
+        deadline = time.monotonic() + GUARD_POLL_S + GUARD_GRACE_S + 10.0
+        alive = pids
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.2)
+            alive = [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+        assert not alive, [psutil.Process(p).cmdline()[:4] for p in alive]
+    finally:
+        owner.kill()
+        owner.stdout.close()
+
+
+def _get(url: str, headers: dict | None = None) -> tuple[int, str, dict]:
+    request = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as r:
+            return r.status, r.read().decode(errors="replace"), dict(r.headers)
+    except urllib.error.HTTPError as e:
+        return e.code, e.read().decode(errors="replace"), dict(e.headers)
+
+
+def test_the_dask_dashboard_is_off_unless_asked_and_then_needs_the_token():
+    from urllib.parse import urlsplit
+    with cluster_client(ClusterSpec(workers=1)) as client:
+        port = client.scheduler_info()["services"]["dashboard"]
+        for path in ("/status", "/json/index.html", "/info/main/workers.html", "/health", "/proxy/8000/127.0.0.1/"):
+            status, _, _ = _get(f"http://127.0.0.1:{port}{path}?token={TOKEN}")
+            assert status == 404, path  # off: nothing, even with a token
+    spec = ClusterSpec(workers=1, dashboard=True, tokens=(TOKEN, VIEW), cookie_name="shev_dash_token_8000")
+    with cluster_client(spec) as client:
+        link = dashboard_link(client, spec)
+        base = f"{urlsplit(link).scheme}://{urlsplit(link).netloc}"
+        assert base.startswith("http://127.0.0.1:")
+        assert _get(f"{base}/status")[0] == 401  # no token
+        assert _get(f"{base}/status?token=wrong-token-000")[0] == 401
+        rebinding = _get(f"{base}/status?token={TOKEN}", {"Host": "evil.com"})
+        assert rebinding[0] == 403 and "Host" in rebinding[1]  # DNS rebinding gets nothing
+        assert _get(f"{base}/status?token={TOKEN}", {"Host": "localhost:1@evil.com"})[0] in (400, 403)  # tornado: 400
+        assert _get(f"{base}/status?token={TOKEN}", {"Origin": "http://evil.com"})[0] == 403
+        status, body, headers = _get(f"{base}/status?token={TOKEN}")
+        assert status == 200 and "bokeh" in body.lower()
+        assert f"shev_dash_token_8000={TOKEN}" in headers.get("Set-Cookie", "")
+        assert headers["X-Frame-Options"] == "DENY" and headers["X-Content-Type-Options"] == "nosniff"
+        assert _get(f"{base}/status", {"Cookie": f"shev_dash_token_8000={VIEW}"})[0] == 200  # the view token watches
+        assert _get(f"{base}/json/identity.json", {"Authorization": f"Bearer {TOKEN}"})[0] == 200
+
+
+def test_cluster_settings_are_checked_before_anything_starts(tmp_path):
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x")
+    with pytest.raises(InputError) as bad:
+        ClusterSpec(tls_ca=str(ca), tls_cert=str(ca), tls_key=str(ca))
+    assert bad.value.field == "tls-ca" and "--scheduler" in str(bad.value)
+    with pytest.raises(InputError) as bad:
+        ClusterSpec(scheduler="tls://127.0.0.1:8786", tls_ca=str(ca))
+    assert bad.value.field == "tls-cert"
+    with pytest.raises(InputError) as bad:
+        ClusterSpec(scheduler="tls://127.0.0.1:8786", tls_ca=str(ca), tls_cert=str(ca), tls_key=str(tmp_path / "none"))
+    assert bad.value.field == "tls-key"
+    with pytest.raises(InputError) as bad:
+        with cluster_client(ClusterSpec(workers=1, dashboard=True)):
+            pass
+    assert bad.value.field == "dask-dashboard"
+
+
+def test_an_existing_cluster_is_reached_with_its_own_tls_files(tmp_path):
+    """`--scheduler` with `--scheduler-tls-ca/cert/key`: the README's `dask scheduler --tls-...`
+    cluster, reached with its files; without them, refused."""
+    from distributed import Client, Security
+    pair = Security.temporary()
+    for name in ("ca", "cert", "key"):
+        (tmp_path / f"{name}.pem").write_text(pair.tls_ca_file if name != "key" else pair.tls_scheduler_key)
+    files = {n: str(tmp_path / f"{n}.pem") for n in ("ca", "cert", "key")}
+    scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard", "--protocol", "tls", "--tls-ca-file", files["ca"], "--tls-cert", files["cert"],
+                                  "--tls-key", files["key"], "--scheduler-file", str(tmp_path / "scheduler.json")],
+                                 stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30
+        while not (tmp_path / "scheduler.json").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.3)
+        address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
+        spec = ClusterSpec(scheduler=address, tls_ca=files["ca"], tls_cert=files["cert"], tls_key=files["key"])
+        with cluster_client(spec) as client:
+            assert client.scheduler_info()["address"] == address
+        with pytest.raises((OSError, TimeoutError)):
+            Client(address, timeout=3, security=Security.temporary())  # anyone else's pair
+    finally:
+        scheduler.kill()
+        scheduler.wait()
+
+
+def test_every_port_a_running_server_opens_refuses_a_stranger(tmp_path):
+    """`shev-dash serve` after its first study, as another local user or a web page would try
+    it: every listening port of its process tree (the API, the dashboard, the cluster's
+    scheduler, nannies and workers and their HTTP servers) answers nothing without the token:
+    HTTP gets 401, 403 or 404, and a plain Dask connection is refused."""
+    import psutil
+    from distributed.core import rpc
+    from helpers import free_port, wait_until
+    import asyncio
+    import httpx2
+    api_port, port = free_port(), free_port()
+    server = subprocess.Popen([sys.executable, "-m", "shev_dash", "serve", "--data-dir", str(tmp_path / "d"), "--port", str(port),
+                               "--api-port", str(api_port), "--token", TOKEN, "--rt-priority", "0", "--workers", "1"],
+                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client = httpx2.Client(base_url=f"http://127.0.0.1:{api_port}", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
+    try:
+        def up():
+            try:
+                return client.get("/api/health").status_code == 200
+            except httpx2.HTTPError:
+                return False
+        assert wait_until(up, timeout=60)
+        study = client.post("/api/sweeps", json={"dt_s": 0.01, "vary": {"vehicle.mass_kg": [1300]}, "optimum": False}).json()
+        assert wait_until(lambda: client.get(f"/api/studies/{study['id']}").json()["status"] == "done", timeout=120)
+        tree = [psutil.Process(server.pid), *psutil.Process(server.pid).children(recursive=True)]
+        ports = sorted({c.laddr.port for p in tree for c in p.net_connections(kind="inet") if c.status == "LISTEN"})
+        assert api_port in ports and port in ports and len(ports) >= 7, ports  # + scheduler, nanny, worker, 2 HTTP
+        answers = {}
+        for each in ports:
+            for headers in ({}, {"Host": "evil.com", "Authorization": "Bearer x"}, {"Origin": "http://evil.com"}):
+                try:
+                    r = httpx2.get(f"http://127.0.0.1:{each}/", headers=headers, timeout=5)
+                    answers.setdefault(each, set()).add(r.status_code)
+                    for path in ("/api/state", "/status", "/info/main/workers.html", "/json/index.html", "/sitemap.json"):
+                        assert httpx2.get(f"http://127.0.0.1:{each}{path}", headers=headers, timeout=5).status_code in (
+                            400, 401, 403, 404), (each, path, headers)
+                except httpx2.HTTPError:
+                    answers.setdefault(each, set()).add("no HTTP")  # a TLS port: the handshake fails
+
+            async def identity(each=each):
+                async with rpc(f"tcp://127.0.0.1:{each}", timeout=3) as remote:
+                    return await asyncio.wait_for(remote.identity(), 5)  # an HTTP port never answers
+            try:
+                got = asyncio.run(identity())
+            except (OSError, TimeoutError, asyncio.TimeoutError):
+                got = None
+            assert got is None, (each, got)  # no Dask server answers plain TCP
+        assert all(codes <= {400, 401, 403, 404, "no HTTP"} for codes in answers.values()), answers
+        assert sum(codes == {"no HTTP"} for codes in answers.values()) >= 3, answers  # the cluster's TLS ports
+    finally:
+        client.close()
+        server.terminate()
+        server.wait(timeout=30)
