@@ -14,11 +14,9 @@ cycle and run settings).
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Callable, Iterable
