@@ -37,7 +37,7 @@ from sim_core.errors import InputError
 GUARD_MODULE = "shev_dash.cluster_guard"
 GUARD_DASHBOARD_ENV = "SHEV_DASH_DASK_DASHBOARD"  # the gate's settings: tokens and cookie name (JSON)
 GUARD_POLL_S = 0.25
-GUARD_GRACE_S = 5.0
+GUARD_GRACE_S = 2.0  # closing waits on a scheduler that is gone: 4.3 s seen for a nanny
 _ENVIRONMENT_LOCK = threading.Lock()  # os.environ is one for the whole process
 
 
