@@ -1,3 +1,4 @@
 from .entry import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # not when a spawned child (the real-time board, a worker) imports it again
+    raise SystemExit(main())

@@ -157,12 +157,19 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
     return 0
 
 
+@contextlib.contextmanager
 def _served_runner(data_dir: str, rt_priority: int):
-    """A runner set up as `shev-dash serve` sets it up: with a run store (so the periodic log
-    checkpoints are part of what is measured)."""
-    from .realtime import RealtimeRunner
+    """A runner set up as `shev-dash serve` sets it up: the loop on its board (a process of its
+    own), with a run store (so the periodic log checkpoints are part of what is measured)."""
+    from .board import BoardRunner
+    from .library import CycleLibrary
     from .store import RunStore
-    return RealtimeRunner(store=RunStore(data_dir), rt_priority=rt_priority)
+    store = RunStore(data_dir)
+    runner = BoardRunner(store=store, rt_priority=rt_priority, cycles=CycleLibrary(store.root / "cycles"))
+    try:
+        yield runner
+    finally:
+        runner.close("benchmark done")
 
 
 def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial",
@@ -172,15 +179,14 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
     duration = load_cycle(cycle).duration_s
     seconds = seconds or duration
     repeat = max(1, math.ceil(seconds / duration))
-    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
-        runner = _served_runner(data_dir, rt_priority)
+    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
         if not as_json:
             print(f"real-time benchmark: {cycle} x{repeat}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, "
                   f"{seconds:g} s of wall time ...", flush=True)
         runner.start(cycle=cycle, driver="pi", time_scale=1.0, repeat=repeat)
         windows = _watch(runner, seconds + (5.0 if seconds >= repeat * duration else 0.0), as_json)
         runner.stop("benchmark done")
-    out = {"cycle": cycle, "repeat": repeat, "seconds": seconds, **_realtime_figures(runner), "windows": windows}
+        out = {"cycle": cycle, "repeat": repeat, "seconds": seconds, **_realtime_figures(runner), "windows": windows}
     return _report_realtime(out, as_json, f"steps {out['steps']}, sim time {out['sim_time_s']:.1f} s, frames {out['frames']}")
 
 
@@ -192,8 +198,7 @@ def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, 
     from .realtime import check_time_scale
     check_time_scale(time_scale)
     wall_s = hours * 3600.0 / time_scale
-    with tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir:
-        runner = _served_runner(data_dir, rt_priority)
+    with tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
         with _browsers(runner, browsers):
             if not as_json:
                 print(f"soak: {hours:g} simulated hours at time scale {time_scale:g} ({wall_s / 60:.1f} min of wall time), "
@@ -223,30 +228,25 @@ def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
 
 def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
     """Follow a paced run for `wall_s` (or until it ends): one row of figures per 10 simulated
-    minutes (worst drift and latest frame start within the window, RSS, log size, write rate),
-    with the frames that ran more than half a frame late and what else was going on then."""
-    from .realtime import rss_mb
-    from .stalls import describe
+    minutes (worst drift and latest frame start within the window, RSS of the board's
+    process, log size, write rate), with the frames that ran more than half a frame late and
+    what else was going on then."""
     rows = []
     end = time.monotonic() + wall_s
     boundary = WINDOW_SIM_S
-    runner.metrics.take_window()
     window_start = time.monotonic()
+    runner.window_figures(window_start)
     while time.monotonic() < end and runner.status in ("running", "paused"):
         time.sleep(0.25)
         sim_s = runner.snapshot()["sim_time_s"]
         if sim_s >= boundary or runner.status not in ("running", "paused") or time.monotonic() >= end:
-            window = runner.metrics.take_window()
-            log = runner.log
-            frames = window["drift_max_ms"] / (runner.frame_s * 1000.0 * _scale(runner))
-            row = {"sim_min": round(sim_s / 60.0, 1), "drift_max_ms": round(window["drift_max_ms"], 2),
-                   "drift_max_frames": round(frames, 2),
-                   "wake_late_max_ms": round(window["wake_late_max_ms"], 2), "overruns": runner.metrics.overruns,
-                   "dropped_steps": runner.metrics.dropped_steps, "rss_mb": round(rss_mb(), 1),
-                   "log_mb": round(log.bytes / 1e6, 1) if log else 0.0,
-                   "write_kb_per_s": round(log.write_rate_bps / 1e3, 1) if log else 0.0}
-            stall_log = runner.metrics.stall_log
-            row["late_frames"] = [describe(stall, stall_log.explain(stall)) for stall in stall_log.since(window_start)]
+            w = runner.window_figures(window_start)
+            row = {"sim_min": round(sim_s / 60.0, 1), "drift_max_ms": round(w["drift_max_ms"], 2),
+                   "drift_max_frames": round(w["drift_max_ms"] / (runner.frame_s * 1000.0 * _scale(runner)), 2),
+                   "wake_late_max_ms": round(w["wake_late_max_ms"], 2),
+                   "steal_pct": None if w["steal_pct"] is None else round(w["steal_pct"], 2), "overruns": w["overruns"],
+                   "dropped_steps": w["dropped_steps"], "rss_mb": round(w["rss_mb"], 1), "log_mb": round(w["log_mb"], 1),
+                   "write_kb_per_s": round(w["write_kb_per_s"], 1), "late_frames": w["late_frames"]}
             window_start = time.monotonic()
             rows.append(row)
             if not quiet:
@@ -268,8 +268,7 @@ def _realtime_figures(runner) -> dict:
             "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
             "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
             "late_wakeups": m["late_wakeups"], "wake_late_max_ms": m["wake_late_max_ms"], "scheduling": m["scheduling"],
-            "log_writes": runner.log.writes if runner.log is not None else 0,
-            "log_bytes": runner.log.bytes if runner.log is not None else 0,
+            "log_writes": (m["log"] or {}).get("writes", 0), "log_bytes": (m["log"] or {}).get("bytes", 0),
             # one frame of wall time carries frame x time scale of simulated time
             "drift_max_frames": abs(m["drift_max_ms"]) / (frame_ms * _scale(runner)),
             "meets_bar": m["dropped_steps"] == 0 and abs(m["drift_max_ms"]) <= frame_ms * _scale(runner)}
@@ -332,13 +331,12 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
                     rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
-    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir:
-        runner = _served_runner(data_dir, rt_priority)
+    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
         with _browsers(runner, browsers) as dash:
             _paced_pi_run(runner, cycle, seconds)
-            clients = len(dash.server.get_clients())
-    out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
-           **_realtime_figures(runner)}
+            clients = len(dash.server.get_clients()) if dash is not None else 0
+        out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
+               **_realtime_figures(runner)}
     return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
                                           f"({clients} connected), plots at 20 Hz")
 

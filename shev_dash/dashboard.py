@@ -186,8 +186,9 @@ class Dashboard:
         self._guard_uploads()
         # viser's event loop and the refresh thread hold the interpreter lock in short bursts:
         # in SCHED_FIFO just below the simulation thread they never wait for a core while
-        # holding it (see the real-time engine's notes)
-        self._feed_priority = helper_priority(runner.rt_priority)
+        # holding it (see the real-time engine's notes); a runner on a board of its own shares
+        # no lock with them, and they need no priority
+        self._feed_priority = helper_priority(runner.rt_priority) if getattr(runner, "shares_interpreter", True) else 0
         if self._feed_priority:
             self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self._feed_priority)
         self._stop = threading.Event()

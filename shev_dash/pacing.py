@@ -6,7 +6,10 @@ time at the moment those steps will be done (the frame's expected work, a runnin
 is added: at time scale 10 a frame's 2-8 ms of work would otherwise leave the simulation
 20-80 ms behind each time), then sleeps to the next frame. A late wake-up (this kind of host
 sleeps up to a few ms late) is caught up in the next frame; only if the simulation falls
-further behind than `max_lag_s` are steps dropped, and they are counted, never hidden.
+further behind than `max_lag_s` of wall time (that much wall time's worth of simulated time:
+scaled, so a host that steals 100 ms costs nothing at any time scale; the compiled kernel
+catches up 2.5 s of simulated time in about half a millisecond) are steps dropped, and they
+are counted, never hidden.
 """
 
 from __future__ import annotations
@@ -123,14 +126,15 @@ class Pacer:
 
     def steps_owed(self, sim_time_s: float, dt_s: float, time_scale: float, paused: bool) -> int:
         """Plant steps that bring simulation time to scaled wall time when they are done;
-        beyond `max_lag_s` behind, the rest are dropped (counted, and the anchor moved)."""
+        beyond `max_lag_s` of wall time behind, the rest are dropped (counted, and the anchor
+        moved)."""
         if paused:
             return 0
         if time_scale == AS_FAST_AS_POSSIBLE:
             return max(1, int(self.frame_s / dt_s))
         lag_s = self.sim0 + (self.frame_start + self.work_s - self.wall0) * time_scale - sim_time_s
         steps = int(lag_s / dt_s + 1e-9)
-        limit = int(self.max_lag_s / dt_s)
+        limit = int(self.max_lag_s * time_scale / dt_s)
         if steps > limit:
             self.metrics.dropped_steps += steps - limit
             self.sim0 -= (steps - limit) * dt_s

@@ -94,15 +94,31 @@ def check_config(config: RunConfig) -> RunConfig:
     return config
 
 
+def realtime_signals(metrics) -> tuple[Signal, ...]:
+    """The real-time figures recorded beside the model's signals (`metrics()`: the run's Metrics)."""
+    return (
+        Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame (per step of its slowest control period)",
+               lambda s: metrics().frame_turnaround_max_us),
+        Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: metrics().overruns),
+        Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: metrics().dropped_steps),
+        Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: metrics().drift_ms),
+        Signal("rt_wake_late_max_ms", "ms", "latest frame start so far, after its due time", lambda s: metrics().wake_late_max_ms),
+        Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: metrics().cpu_pct),
+    )
+
+
 class RealtimeRunner:
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
                  rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep,
-                 controller=None):
+                 controller=None, page=None):
         """`rt_priority`: the SCHED_FIFO priority of the paced simulation thread (1-99), 0 for
         normal scheduling. `clock` and `sleep` pace the run (the wall clock; a test gives its own).
         `controller`: another controller than the built-in one (an external one over CAN),
-        reset for each run; its events join the run's and its link figures the real-time ones."""
+        reset for each run; its events join the run's and its link figures the real-time ones.
+        `page`: where another process reads this runner and writes its pedals (`board.SharedPage`:
+        its `ring` and `rows` hold the live window, `publish(snapshot)` takes each frame's
+        state, `take_pedals()` gives pedals set since the last frame, or None)."""
         if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
             raise InputError("rt_priority", f"must be a whole number in [0, 99], got {rt_priority!r}")
         self.base_params = params or load_params(vehicle)
@@ -128,6 +144,8 @@ class RealtimeRunner:
         self._unlogged: list[dict] = []
         self.controller = controller
         self._controller_events_seen = 0
+        self.page = page
+        self._steal_mark = cpu_ticks()
         self._prepare(self.config)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
@@ -143,7 +161,9 @@ class RealtimeRunner:
         self.metrics = Metrics()
         self.pacer = Pacer(self.metrics, self.frame_s, self.max_lag_s, self._clock, self._sleep)
         # without a run store nothing is logged: only the live window is kept
-        history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard)
+        page = self.page
+        history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard,
+                          ring=page.ring if page is not None else None, rows_out=page.rows if page is not None else None)
         if self.controller is not None:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
@@ -159,16 +179,7 @@ class RealtimeRunner:
         self._publish()
 
     def _realtime_signals(self) -> tuple[Signal, ...]:
-        m = lambda: self.metrics  # noqa: E731  (read the current Metrics object at sample time)
-        return (
-            Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame (per step of its slowest control period)",
-                   lambda s: m().frame_turnaround_max_us),
-            Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: m().overruns),
-            Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: m().dropped_steps),
-            Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: m().drift_ms),
-            Signal("rt_wake_late_max_ms", "ms", "latest frame start so far, after its due time", lambda s: m().wake_late_max_ms),
-            Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: m().cpu_pct),
-        )
+        return realtime_signals(lambda: self.metrics)  # the current Metrics object at sample time
 
     def start(self, config: RunConfig | None = None, **changes) -> str | None:
         """Start a run (a fresh one unless the present one is ready); returns its run id."""
@@ -317,6 +328,13 @@ class RealtimeRunner:
         if applied is not None:
             applied.set()
 
+    def _take_page_pedals(self) -> None:
+        pedals = self.page.take_pedals()
+        if pedals is not None:
+            accel, brake, source = pedals
+            self.pedal_source = (source, time.monotonic())
+            self._apply(("pedals", (accel, brake), None))
+
     def _event(self, kind: str, detail: dict) -> None:
         event = {"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail}
         self.events.append(event)
@@ -366,6 +384,8 @@ class RealtimeRunner:
         final = "stopped"
         try:
             while not self._stop.is_set():
+                if self.page is not None:
+                    self._take_page_pedals()
                 while self._commands:
                     self._apply(self._commands.popleft())
                 policy.update(self.time_scale, pacer.busy_since, self._clock())
@@ -440,6 +460,8 @@ class RealtimeRunner:
             "controller_link": getattr(self.controller, "state", None),
         })
         self._snapshot = snapshot
+        if self.page is not None:
+            self.page.publish(snapshot)
 
     def snapshot(self) -> dict:
         return self._snapshot
@@ -452,36 +474,81 @@ class RealtimeRunner:
     def realtime_figures(self) -> dict:
         figures = self.metrics.summary()
         log = self.log
-        figures["log"] = {"rows": log.rows, "bytes": log.bytes, "write_rate_bps": log.write_rate_bps,
+        figures["log"] = {"rows": log.rows, "bytes": log.bytes, "writes": log.writes, "write_rate_bps": log.write_rate_bps,
                           "failure": log.failure} if log is not None else None
         figures["rss_mb"] = rss_mb()
         link = getattr(self.controller, "figures", None)
         figures["controller_link"] = link() if link is not None else None
         return figures
 
+    def window_figures(self, since_s: float) -> dict:
+        """The figures of the window since the last call (worst drift and latest frame start
+        within it, the counts so far, memory, log) and the late frames since `since_s`
+        (monotonic clock), each described with what else ran meanwhile."""
+        from .stalls import describe
+        m = self.metrics
+        window = m.take_window()
+        stall_log = m.stall_log
+        log = self.log
+        steal, self._steal_mark = steal_share(self._steal_mark), cpu_ticks()
+        return {"drift_max_ms": window["drift_max_ms"], "wake_late_max_ms": window["wake_late_max_ms"],
+                "steal_pct": steal,
+                "overruns": m.overruns, "dropped_steps": m.dropped_steps, "rss_mb": rss_mb(),
+                "log_mb": log.bytes / 1e6 if log else 0.0, "write_kb_per_s": log.write_rate_bps / 1e3 if log else 0.0,
+                "late_frames": [describe(stall, stall_log.explain(stall)) for stall in stall_log.since(since_s)]}
+
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:
-        """The last `window_s` of each signal, thinned to at most `points` samples each and
-        right-aligned in a NaN-padded array of `points` (oscilloscope style)."""
-        import numpy as np
+        """The last `window_s` of each signal, oscilloscope style (see `thinned_tails`)."""
         history = self.history
-        count = int(window_s / history.raster_s)
-        stride = max(1, count // points)
-        out = {}
-        for name in names:
-            values = history.tail_array(name, count)[::-1][::stride][:points][::-1]
-            padded = np.full(points, np.nan)
-            if len(values):
-                padded[points - len(values):] = values
-            out[name] = padded
-        return out
+        return thinned_tails(history.tail_array, names, int(window_s / history.raster_s), points)
 
     def cycle_preview(self, offsets_s) -> list[float]:
         """The cycle speed (km/h) at the present time plus each offset (NaN outside the cycle)."""
         sim = self.sim
-        if sim.cycle is None:
-            return [math.nan] * len(offsets_s)
-        now, end = sim.time_s, sim.cycle.duration_s
-        return [sim.speed_ref(now + dx) * KMH_PER_MPS if 0.0 <= now + dx <= end else math.nan for dx in offsets_s]
+        return preview_speeds(sim.speed_ref, sim.cycle.duration_s if sim.cycle else 0.0, sim.time_s, offsets_s)
+
+
+def thinned_tails(tail, names, count: int, points: int) -> dict:
+    """The last `count` samples of each signal (`tail(name, count)`), thinned to at most
+    `points` each and right-aligned in a NaN-padded array of `points`."""
+    import numpy as np
+    stride = max(1, count // points)
+    out = {}
+    for name in names:
+        values = tail(name, count)[::-1][::stride][:points][::-1]
+        padded = np.full(points, np.nan)
+        if len(values):
+            padded[points - len(values):] = values
+        out[name] = padded
+    return out
+
+
+def preview_speeds(speed_table, duration_s: float, now_s: float, offsets_s) -> list[float]:
+    """The cycle's speed in km/h (`speed_table(t)` in m/s) at `now_s` plus each offset, NaN
+    outside the cycle or without one."""
+    if speed_table is None:
+        return [math.nan] * len(offsets_s)
+    return [speed_table(now_s + dx) * KMH_PER_MPS if 0.0 <= now_s + dx <= duration_s else math.nan for dx in offsets_s]
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, all) CPU ticks of the machine since boot (/proc/stat), or None off Linux. Steal
+    is the time a virtual machine's host ran something else while it had work: a late frame
+    the host caused, told apart from one the rig caused."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_share(since: tuple[int, int] | None) -> float | None:
+    """The share of CPU time (%) the host stole since `since` (a `cpu_ticks()`)."""
+    now = cpu_ticks()
+    if since is None or now is None or now[1] <= since[1]:
+        return None
+    return 100.0 * (now[0] - since[0]) / (now[1] - since[1])
 
 
 def _discard(block) -> None:

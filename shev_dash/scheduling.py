@@ -32,8 +32,19 @@ def use_fifo_scheduling(priority: int) -> str:
     except AttributeError:
         return "normal (this system has no SCHED_FIFO)"
     except OSError as exc:
-        return f"normal (SCHED_FIFO refused: {exc.strerror}; run as root or grant CAP_SYS_NICE)"
+        return f"normal (SCHED_FIFO refused: {exc.strerror}; {how_to_grant(priority)})"
     return f"SCHED_FIFO {priority}"
+
+
+def how_to_grant(priority: int) -> str:
+    """The administrator's line that lets this user's threads into SCHED_FIFO at `priority`."""
+    import getpass
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = "<user>"
+    return (f"an administrator grants it with the line '{user} - rtprio {priority}' in "
+            f"/etc/security/limits.d/shev-dash.conf (then log in again), or CAP_SYS_NICE")
 
 
 def probe_fifo_scheduling(priority: int) -> str:

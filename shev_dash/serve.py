@@ -1,6 +1,6 @@
-"""`shev-dash serve`: the real-time engine, the viser dashboard and the REST API in one
-process. Ctrl-C (or SIGTERM) stops the run with its log saved, cancels batch jobs (their logs
-saved too), then stops the servers."""
+"""`shev-dash serve`: the viser dashboard and the REST API in this process, the real-time
+engine in a process of its own (`board`). Ctrl-C (or SIGTERM) stops the run with its log
+saved, cancels batch jobs (their logs saved too), then stops the servers and the board."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from .dashboard import Dashboard
     from .jobs import BatchJobs
     from .library import CycleLibrary
-    from .realtime import RealtimeRunner
+    from .board import BoardRunner
     from .scheduling import probe_fifo_scheduling
     from .cluster import ClusterSpec
     from .security import AccessPolicy, new_token, resolve_token, write_token_file
@@ -59,11 +59,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     view_file = write_token_file(store.root, policy.view_token, "view-token")
     library = CycleLibrary(store.root / "cycles")
     own_strategies, broken = registry.load_directory(store.root / "strategies")
-    from sim_core.params import load_params
-    from .can_link import CanSchema, PedalReceiver, make_controller, open_bus
+    from .can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
-    external = make_controller(controller, load_params(vehicle), **can)
-    runner = RealtimeRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=external)
+    # the loop (and an external controller's link) in a process of its own: the board
+    runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=controller,
+                         can=can)
     pedal_box = None
     if pedals == "can":
         pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
@@ -93,8 +93,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
           flush=True)
     for error in broken:
         print(f"  not loaded: {error}", flush=True)
-    print(f"simulation thread    {probe_fifo_scheduling(rt_priority)} while a run is paced", flush=True)
-    if external is not None or pedal_box is not None:
+    print(f"real-time board      process {runner.process.pid}; {probe_fifo_scheduling(rt_priority)} while a run is paced",
+          flush=True)
+    if controller != "builtin" or pedal_box is not None:
         print(f"CAN                  {can.get('interface')} {can.get('channel')}: controller {controller}, pedals {pedals}",
               flush=True)
     print(f"studies              {api_url}/web/studies.html  (on Dask: "
@@ -105,10 +106,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     finally:
         jobs.shutdown()
         studies.shutdown()
-        runner.stop("server shut down")
-        for link in (pedal_box, external):  # after the run: its thread no longer uses them
-            if link is not None:
-                link.close()
+        runner.close("server shut down")  # the run stopped with its log written, then the board's process
+        if pedal_box is not None:
+            pedal_box.close()
         dashboard.stop()
         for path in (token_file, view_file):
             with contextlib.suppress(OSError):

@@ -72,9 +72,11 @@ def check_run_id(run_id) -> str:
 
 
 class RunStore:
-    def __init__(self, data_dir: str | Path, read_only: bool = False):
+    def __init__(self, data_dir: str | Path, read_only: bool = False, recover: bool = True):
         """`read_only`: a reader of another process's store (a report, an export): it opens the
-        index as it is, writes nothing, and needs no room on the disk."""
+        index as it is, writes nothing, and needs no room on the disk. `recover`: mark the
+        runs a stopped program left running as interrupted (not for a second process of the
+        same server, the real-time board, whose parent's jobs are running)."""
         self.root = Path(data_dir)
         self._lock = threading.Lock()
         self._run_locks: dict[str, threading.Lock] = {}
@@ -103,8 +105,9 @@ class RunStore:
                 for column in COLUMNS:
                     if column not in known:  # an index written by an earlier version
                         self._db.execute(f"ALTER TABLE runs ADD COLUMN {column}")
-                self._db.execute("UPDATE runs SET status = 'interrupted', reason = 'the program stopped during the run' "
-                                 f"WHERE status IN ({', '.join('?' * len(ACTIVE))})", ACTIVE)
+                if recover:
+                    self._db.execute("UPDATE runs SET status = 'interrupted', reason = 'the program stopped during the run' "
+                                     f"WHERE status IN ({', '.join('?' * len(ACTIVE))})", ACTIVE)
         except (OSError, sqlite3.Error) as exc:
             raise DataDirError("data-dir", f"cannot write to {self.root}: {getattr(exc, 'strerror', None) or exc}; "
                                            "choose another folder with --data-dir") from None

@@ -28,10 +28,14 @@ class History:
     """
 
     __slots__ = ("raster_s", "every", "signals", "index", "block_rows", "window_rows", "sink", "blocks",
-                 "rows", "_block", "_fill", "_ring", "_readers", "_count")
+                 "rows", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count")
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
-                 block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None):
+                 block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
+                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None):
+        """`ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
+        far, written after each row) let another process read the live window: e.g. arrays
+        over shared memory (see `ring_tail`)."""
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
@@ -46,7 +50,14 @@ class History:
         self.rows = 0  # rows recorded so far
         self._block = np.empty((block_rows, len(self.signals)))
         self._fill = 0
-        self._ring = np.full((window_rows, len(self.signals)), np.nan)
+        if ring is None:
+            ring = np.empty((window_rows, len(self.signals)))
+        elif ring.shape != (window_rows, len(self.signals)):
+            raise ParameterError("ring", f"must have shape {(window_rows, len(self.signals))}, got {ring.shape}")
+        ring.fill(np.nan)
+        self._ring = ring
+        self._rows_out = rows_out if rows_out is not None else np.zeros(1, dtype=np.int64)
+        self._rows_out[0] = 0
         self._readers = tuple(sig.read for sig in self.signals)
         self._count = 0
 
@@ -63,6 +74,7 @@ class History:
         self._ring[self.rows % self.window_rows] = row  # one assignment: a reader never sees half a row
         self._fill += 1
         self.rows += 1
+        self._rows_out[0] = self.rows
         if self._fill == self.block_rows:
             self._hand_over(self._block)
             self._block = np.empty_like(self._block)
@@ -88,14 +100,20 @@ class History:
         return {sig.name: table[:, k] for k, sig in enumerate(self.signals)}
 
     def tail_array(self, name: str, count: int) -> np.ndarray:
-        """The last `count` (at most `window_rows`) samples of one signal, oldest first, safe
-        while the simulation thread records: read again if the recorder lapped the rows
-        being copied (it wrote more than the window's spare rows meanwhile)."""
-        column = self.index[name]
-        while True:
-            rows = self.rows
-            count = min(count, rows, self.window_rows)
-            picks = np.arange(rows - count, rows) % self.window_rows
-            values = np.take(self._ring[:, column], picks)
-            if self.rows - rows <= self.window_rows - count:
-                return values
+        """The last `count` (at most `window_rows`) samples of one signal, oldest first."""
+        return ring_tail(self._ring, self._rows_out, self.index[name], count)
+
+
+def ring_tail(ring: np.ndarray, rows: np.ndarray, column: int, count: int) -> np.ndarray:
+    """The last `count` samples of `column` of a recorder's ring (`rows[0]`: rows recorded so
+    far), oldest first; safe while the recorder writes, in this process or another: read
+    again if it lapped the rows being copied (wrote more than the window's spare rows
+    meanwhile)."""
+    window_rows = ring.shape[0]
+    while True:
+        recorded = int(rows[0])
+        take = min(count, recorded, window_rows)
+        picks = np.arange(recorded - take, recorded) % window_rows
+        values = np.take(ring[:, column], picks)
+        if int(rows[0]) - recorded <= window_rows - take:
+            return values

@@ -338,6 +338,25 @@ def test_real_time_priority_off_and_bad_values():
         assert err.value.field == "rt_priority"
 
 
+def test_a_host_that_steals_100_ms_costs_no_step_at_time_scale_10(store):
+    """The lag limit is wall time: 100 ms stolen at time scale 10 leaves the simulation 1 s of
+    simulated time behind, which the next frame catches up (a limit of 0.25 s of simulated
+    time dropped most of it)."""
+    clock = FakeClock()
+
+    def sleep(seconds):
+        if 1.0 < clock.slept < 1.2:
+            clock.now += 0.1
+        clock.sleep(seconds)
+
+    r = RealtimeRunner(store=store, clock=clock, sleep=sleep, rt_priority=0)
+    r.start(cycle="arterial", driver="pi", time_scale=10.0)
+    assert wait_until(lambda: clock.slept >= 2.0)
+    r.stop()
+    m = r.metrics.summary()
+    assert m["dropped_steps"] == 0 and max(round(s.wake_late_ms) for s in r.metrics.stall_log.stalls) == 100
+
+
 def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch):
     """A model too slow for its time scale must not hold a core in the FIFO class."""
     r = RealtimeRunner(frame_s=0.001, rt_priority=10)

@@ -357,7 +357,11 @@ def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
         export_journal(journal, fmt, target)
 
     path = store.export_file(run_id, "csv", data_dir_full)
-    assert store.is_scratch(path) and path.read_text().count("\n") == 301
+    try:
+        assert store.is_scratch(path) and path.read_text().count("\n") == 301
+    finally:
+        import shutil
+        shutil.rmtree(path.parent)  # as the download route does once it has opened it
     monkeypatch.setattr(store_module, "MIN_FREE_BYTES", 1 << 62)  # no disk has that much room
     with pytest.raises(DiskFull) as refused:
         store.new_run("arterial", "fuzzy", "pi")
