@@ -361,7 +361,9 @@ class Dashboard:
         async def changed(event) -> None:
             _, accepted, valid = setting
             value = handle.value
-            if value == accepted:
+            # no client: the server's own assignment (a put-back, a new option list), which viser
+            # calls back later on its loop; judged then, it could undo a driver's newer change
+            if value == accepted or event.client is None:
                 return
             if event.client is not None and self._allowed(event.client) and valid(value):
                 setting[1] = value
@@ -391,7 +393,7 @@ class Dashboard:
         async def changed(event) -> None:
             value = float(handle.value)
             current = self._param_value(key)
-            if value == current:
+            if value == current or event.client is None:  # (as for run settings: the server's own assignment)
                 return
             if not self._allowed(event.client):
                 handle.value = current  # a watcher changes nothing shared

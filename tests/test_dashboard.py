@@ -95,6 +95,14 @@ def test_a_watcher_changes_no_shared_setting_and_names_are_checked(dash):
     change(dash.cycle_in, "cbd", driver)
     change(dash.mode_in, "manual", driver)
     assert dash._setting(dash.cycle_in) == "cbd" and dash._setting(dash.mode_in) == "manual"
+    # viser calls back a server-side assignment later, with no client (a put-back): it judges
+    # nothing, so it can never undo the driver's newer choice (the race a loaded CI machine lost)
+    dash.cycle_in._impl.value = "commuter"  # the driver's next choice arrives ...
+    for cb in _callbacks(dash.cycle_in):
+        asyncio.run(cb(Event(None)))  # ... a stale server-side callback runs first ...
+    for cb in _callbacks(dash.cycle_in):
+        asyncio.run(cb(Event(driver)))  # ... then the driver's own
+    assert dash._setting(dash.cycle_in) == "commuter" and dash.cycle_in.value == "commuter"
     mass = dash._param_value("vehicle.mass_kg")
     tuner = dash.tuners["vehicle.mass_kg"]
     change(tuner, 2500.0, watcher)
