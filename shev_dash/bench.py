@@ -158,14 +158,25 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
 
 
 @contextlib.contextmanager
-def _served_runner(data_dir: str, rt_priority: int):
+def _served_runner(data_dir: str, rt_priority: int, in_process: bool = False):
     """A runner set up as `shev-dash serve` sets it up: the loop on its board (a process of its
-    own), with a run store (so the periodic log checkpoints are part of what is measured)."""
+    own), with a run store (so the periodic log checkpoints are part of what is measured).
+    `in_process`: the loop as a thread of this process instead, as before the board (for
+    comparisons in one run)."""
     from .board import BoardRunner
     from .library import CycleLibrary
+    from .realtime import RealtimeRunner
     from .store import RunStore
     store = RunStore(data_dir)
-    runner = BoardRunner(store=store, rt_priority=rt_priority, cycles=CycleLibrary(store.root / "cycles"))
+    cycles = CycleLibrary(store.root / "cycles")
+    if in_process:
+        runner = RealtimeRunner(store=store, rt_priority=rt_priority, cycles=cycles)
+        try:
+            yield runner
+        finally:
+            runner.stop("benchmark done")
+        return
+    runner = BoardRunner(store=store, rt_priority=rt_priority, cycles=cycles)
     try:
         yield runner
     finally:
@@ -173,13 +184,14 @@ def _served_runner(data_dir: str, rt_priority: int):
 
 
 def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: str = "arterial",
-                   rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
+                   rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False) -> int:
     """Drive the cycle (repeated as often as `seconds` needs) paced to the wall clock with the PI
     driver and print the real-time figures, per 10-minute window on a long run."""
     duration = load_cycle(cycle).duration_s
     seconds = seconds or duration
     repeat = max(1, math.ceil(seconds / duration))
-    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
+    with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
+          _served_runner(data_dir, rt_priority, in_process) as runner):
         if not as_json:
             print(f"real-time benchmark: {cycle} x{repeat}, dt 1 ms, frames {runner.frame_s * 1000:g} ms, "
                   f"{seconds:g} s of wall time ...", flush=True)
@@ -191,14 +203,15 @@ def bench_realtime(seconds: float | None = None, as_json: bool = False, cycle: s
 
 
 def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, as_json: bool = False,
-               rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
+               rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False) -> int:
     """A long manual run at constant accelerator 0.25 (cruise at about 118 km/h), paced at
     `time_scale`, with `browsers` dashboard pages open: the real-time figures, RSS, log size
     and write rate per 10 simulated minutes."""
     from .realtime import check_time_scale
     check_time_scale(time_scale)
     wall_s = hours * 3600.0 / time_scale
-    with tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
+    with (tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir,
+          _served_runner(data_dir, rt_priority, in_process) as runner):
         with _browsers(runner, browsers):
             if not as_json:
                 print(f"soak: {hours:g} simulated hours at time scale {time_scale:g} ({wall_s / 60:.1f} min of wall time), "
@@ -328,17 +341,18 @@ def _browsers(runner, count: int, refresh_hz: float = 20.0):
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
-                    rt_priority: int = DEFAULT_RT_PRIORITY) -> int:
+                    rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
-    with tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir, _served_runner(data_dir, rt_priority) as runner:
+    with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
+          _served_runner(data_dir, rt_priority, in_process) as runner):
         with _browsers(runner, browsers) as dash:
             _paced_pi_run(runner, cycle, seconds)
             clients = len(dash.server.get_clients()) if dash is not None else 0
-        out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
-               **_realtime_figures(runner)}
+            out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
+               "loop": "thread" if in_process else "board", **_realtime_figures(runner)}
     return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
-                                          f"({clients} connected), plots at 20 Hz")
+                                          f"({clients} connected), plots at 20 Hz, the loop on {_where(in_process)}")
 
 
 def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, dt_s: float = 0.001,
@@ -377,3 +391,115 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
           f"a point takes a worker {per_point:.2f} s (median), the slowest {figures['first_point_s']:.2f} s "
           f"(a worker's first: its compiled kernel loaded from the cache)")
     return 0
+
+
+def _where(in_process: bool) -> str:
+    return "a thread of the server's process (as before the board)" if in_process else "its board (a process of its own)"
+
+
+def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_json: bool = False,
+                  rt_priority: int = DEFAULT_RT_PRIORITY, loops: tuple[str, ...] = ("thread", "board")) -> int:
+    """Input to plant, as the API serves it: a pedal change by HTTP (PUT /api/pedals) and by the
+    /drive page's websocket, and a parameter change (PATCH /api/params), each timed from the
+    request to the first published frame that carries it (polled every 0.2 ms); with 0, 2 and 5
+    dashboard browsers open; the loop as a thread of the server (before the board) and on the
+    board, alternated in one run. Beside them the drift and dropped steps of each segment and
+    the CPU of each process (% of one core)."""
+    import random
+    import socket
+
+    import httpx2 as httpx  # the test extra's HTTP client (benchmarks need the test extra anyway: browsers)
+    import psutil
+    from websockets.sync.client import connect
+
+    from .api import create_app
+    from .security import AccessPolicy, new_token
+    rows = []
+    for count in browsers:
+        for loop in loops:
+            with (tempfile.TemporaryDirectory(prefix="shev-latency-") as data_dir,
+                  _served_runner(data_dir, rt_priority, loop == "thread") as runner):
+                policy = AccessPolicy(new_token())
+                with socket.socket() as probe:
+                    probe.bind(("127.0.0.1", 0))
+                    port = probe.getsockname()[1]
+                with _uvicorn(create_app(runner, runner.store, policy, library=runner.cycles), port), \
+                        _browsers(runner, count):
+                    base = f"http://127.0.0.1:{port}"
+                    auth = {"Authorization": f"Bearer {policy.token}"}
+                    runner.start(cycle=None, driver="manual", time_scale=1.0)
+                    processes = [psutil.Process()] + ([psutil.Process(runner.process.pid)] if loop == "board" else [])
+                    cpu0, wall0 = [p.cpu_times() for p in processes], time.monotonic()
+                    rng = random.Random(count)
+                    with httpx.Client(base_url=base, headers=auth) as client, \
+                            connect(f"ws://127.0.0.1:{port}/api/pedals/ws", additional_headers=auth) as ws:
+                        http_ms, ws_ms, param_ms = [], [], []
+                        for k in range(samples):
+                            value = round(0.1 + 0.001 * k, 3)
+                            time.sleep(rng.uniform(0.0, 0.02))  # any phase of the frame
+                            t0 = time.perf_counter()
+                            if k % 2:
+                                client.put("/api/pedals", json={"accelerator": value, "brake": 0.0}).raise_for_status()
+                            else:
+                                ws.send(json.dumps({"accelerator": value, "brake": 0.0}))
+                            (http_ms if k % 2 else ws_ms).append(_until_frame(runner, "accel_pedal", value, t0))
+                        for k in range(max(10, samples // 10)):
+                            mass = 1300.0 + k
+                            time.sleep(rng.uniform(0.0, 0.02))
+                            t0 = time.perf_counter()
+                            client.patch("/api/params", json={"vehicle.mass_kg": mass}).raise_for_status()
+                            param_ms.append((time.perf_counter() - t0) * 1000.0)
+                    wall = time.monotonic() - wall0
+                    cpu = [100.0 * (sum(p.cpu_times()[:2]) - sum(c[:2])) / wall for p, c in zip(processes, cpu0)]
+                    figures = runner.realtime_figures()
+                    runner.stop("benchmark done")
+            row = {"loop": loop, "browsers": count, "samples": samples,
+                   "http_pedal_to_frame_ms": _percentiles(http_ms), "ws_pedal_to_frame_ms": _percentiles(ws_ms),
+                   "param_applied_ms": _percentiles(param_ms), "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
+                   "dropped_steps": figures["dropped_steps"], "wake_late_max_ms": round(figures["wake_late_max_ms"], 2),
+                   "scheduling": figures["scheduling"], "cpu_pct": {"server": round(cpu[0], 1),
+                                                                    "board": round(cpu[1], 1) if len(cpu) > 1 else None}}
+            rows.append(row)
+            if not as_json:
+                h, w, q = row["http_pedal_to_frame_ms"], row["ws_pedal_to_frame_ms"], row["param_applied_ms"]
+                print(f"{loop:6s} {count} browsers: pedal to frame HTTP p50 {h['p50']:.1f} p99 {h['p99']:.1f} ms, "
+                      f"websocket p50 {w['p50']:.1f} p99 {w['p99']:.1f} ms; parameter applied p50 {q['p50']:.1f} "
+                      f"p99 {q['p99']:.1f} ms; drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
+                      f"latest frame start {row['wake_late_max_ms']} ms; CPU server {row['cpu_pct']['server']} % "
+                      f"board {row['cpu_pct']['board']} %; {row['scheduling']}", flush=True)
+    if as_json:
+        print(json.dumps(rows))
+    return 0
+
+
+def _until_frame(runner, key: str, value: float, t0: float, timeout_s: float = 5.0) -> float:
+    """Milliseconds from `t0` until a published frame has `key` == `value`."""
+    while runner.snapshot().get(key) != value:
+        if time.perf_counter() - t0 > timeout_s:
+            raise RuntimeError(f"{key} never reached {value} within {timeout_s} s")
+        time.sleep(0.0002)
+    return (time.perf_counter() - t0) * 1000.0
+
+
+def _percentiles(values: list[float]) -> dict:
+    ordered = sorted(values)
+    return {"p50": statistics.median(ordered), "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
+            "max": ordered[-1]}
+
+
+@contextlib.contextmanager
+def _uvicorn(app, port: int):
+    """The API on 127.0.0.1:`port` in a thread of this process, as `serve` runs it."""
+    import threading
+
+    import uvicorn
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="shev-bench-api", daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        yield
+    finally:
+        server.should_exit = True
+        thread.join(30)

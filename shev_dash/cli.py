@@ -258,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     params.add_argument("--json", action="store_true")
 
     bench = sub.add_parser("bench", help="benchmarks that print figures (model speed; real-time pacing)")
-    bench.add_argument("what", choices=("model", "realtime", "dashboard", "soak", "sweep"))
+    bench.add_argument("what", choices=("model", "realtime", "dashboard", "soak", "sweep", "latency"))
     bench.add_argument("--points", type=_positive_int, default=40, help="sweep: points (default 40)")
     bench.add_argument("--repeat", type=_positive_int, default=3, help="sweep: cycle repeats per point (default 3)")
     bench.add_argument("--workers", type=_positive_int, help="sweep: Dask workers (default: one per core)")
@@ -272,6 +272,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--cycle", default="arterial")
     bench.add_argument("--rt-priority", type=_rt_priority, default=DEFAULT_RT_PRIORITY,
                        help=f"realtime, dashboard: SCHED_FIFO priority of the simulation thread (default {DEFAULT_RT_PRIORITY}; 0: normal scheduling)")
+    bench.add_argument("--in-process", action="store_true",
+                       help="realtime, dashboard, soak: the loop as a thread of this process, as before the board "
+                            "(default: on its board, a process of its own, as serve runs it)")
+    bench.add_argument("--samples", type=_positive_int, default=200, help="latency: pedal changes per case (default 200)")
     bench.add_argument("--json", action="store_true")
     bench.add_argument("--kernel", choices=KERNELS + ("both",), default="both",
                        help="model: the kernels to measure (default both)")
@@ -650,7 +654,10 @@ def cmd_controller(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_dashboard, bench_model, bench_realtime, bench_soak, bench_sweep
+    from .bench import bench_dashboard, bench_latency, bench_model, bench_realtime, bench_soak, bench_sweep
+    if a.what == "latency":
+        return bench_latency(samples=a.samples, browsers=(a.browsers,) if a.browsers is not None else (0, 2, 5),
+                             as_json=a.json, rt_priority=a.rt_priority)
     if a.what == "sweep":
         return bench_sweep(points=a.points, repeat=a.repeat, workers=a.workers, as_json=a.json, cycle=a.cycle)
     if a.what == "model":
@@ -658,11 +665,12 @@ def cmd_bench(a) -> int:
                            kernels=KERNELS if a.kernel == "both" else (a.kernel,))
     if a.what == "dashboard":
         return bench_dashboard(seconds=a.seconds or 60.0, browsers=max(1, a.browsers if a.browsers is not None else 2),
-                               as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)
+                               as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority, in_process=a.in_process)
     if a.what == "soak":
         return bench_soak(hours=a.hours, time_scale=a.time_scale, browsers=a.browsers or 0, as_json=a.json,
-                          rt_priority=a.rt_priority)
-    return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority)
+                          rt_priority=a.rt_priority, in_process=a.in_process)
+    return bench_realtime(seconds=a.seconds, as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority,
+                          in_process=a.in_process)
 
 
 def main(argv: list[str] | None = None) -> int:
