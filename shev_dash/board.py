@@ -3,7 +3,8 @@ ControlDesk watched from another computer.
 
 The child process (spawned, never forked from the threaded server) holds the plant, the
 controller, the pacing and the recording (`RealtimeRunner`): its only other work is writing
-the journal and answering the command channel. The server, the dashboard, readers, jobs and
+the journal and answering the command channel. Its memory is locked where the system allows
+(`lock_memory`), and its loop thread asks for SCHED_FIFO as before. The server, the dashboard, readers, jobs and
 studies live in the parent, whose interpreter lock (viser's loop, uvicorn's threads, a
 reader's conversion) can no longer delay a frame. They meet in two places:
 
@@ -189,6 +190,24 @@ ACTIONS = {
 }
 
 
+def lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE), as Linux real-time practice has it: the loop's pages
+    are never paged out under memory pressure. Returns what it got, in words."""
+    import ctypes
+    import ctypes.util
+    import resource
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        if libc.mlockall(3) == 0:
+            return "memory locked"
+        error = os.strerror(ctypes.get_errno())
+    except (OSError, AttributeError):
+        return "memory not locked (no mlockall on this system)"
+    soft, _ = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    limit = "unlimited" if soft == resource.RLIM_INFINITY else f"{soft // 1024} kB"
+    return f"memory not locked (mlockall: {error}; the memlock limit is {limit}: 'memlock unlimited' in limits.conf grants it)"
+
+
 def board_main(conn, page_name: str, setup: dict) -> None:
     """The child: the runner on the shared page, serving the command channel until the
     parent says exit or its end of the pipe closes (the parent died)."""
@@ -209,7 +228,7 @@ def board_main(conn, page_name: str, setup: dict) -> None:
                             cycles=CycleLibrary(setup["cycles_dir"]) if setup["cycles_dir"] else None,
                             controller=controller, page=page, **setup["timing"])
     page.runner = runner
-    conn.send(("ready", None, _state(runner)))
+    conn.send(("ready", lock_memory(), _state(runner)))
     try:
         while True:
             try:
@@ -283,7 +302,7 @@ class BoardRunner:
             if not self._conn.poll(START_TIMEOUT_S):
                 self.process.kill()
                 raise BoardDied(f"the real-time process did not start within {START_TIMEOUT_S:.0f} s")
-            _, _, self._state = self._recv()
+            _, self.memory, self._state = self._recv()
         except BaseException:
             self.page.close()
             raise

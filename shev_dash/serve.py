@@ -93,8 +93,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
           flush=True)
     for error in broken:
         print(f"  not loaded: {error}", flush=True)
-    print(f"real-time board      process {runner.process.pid}; {probe_fifo_scheduling(rt_priority)} while a run is paced",
-          flush=True)
+    print(f"real-time board      process {runner.process.pid}; {probe_fifo_scheduling(rt_priority)} while a run is paced; "
+          f"{runner.memory}", flush=True)
     if controller != "builtin" or pedal_box is not None:
         print(f"CAN                  {can.get('interface')} {can.get('channel')}: controller {controller}, pedals {pedals}",
               flush=True)
