@@ -191,14 +191,17 @@ ACTIONS = {
 
 
 def lock_memory() -> str:
-    """mlockall(MCL_CURRENT | MCL_FUTURE), as Linux real-time practice has it: the loop's pages
-    are never paged out under memory pressure. Returns what it got, in words."""
+    """mlockall(MCL_CURRENT), as Linux real-time practice has it: the pages the loop has
+    mapped once it is set up (interpreter, libraries, compiled kernel, the shared page) are
+    never paged out under memory pressure. Not MCL_FUTURE: with it, every later mapping is
+    faulted in and locked whole at once, and pyarrow's allocator reserves large ones (RSS
+    1.8 GB, and a 445 ms stall at the first run's start, measured). Returns what it got."""
     import ctypes
     import ctypes.util
     import resource
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-        if libc.mlockall(3) == 0:
+        if libc.mlockall(1) == 0:  # MCL_CURRENT
             return "memory locked"
         error = os.strerror(ctypes.get_errno())
     except (OSError, AttributeError):
