@@ -261,8 +261,15 @@ def board_main(conn, page_name: str, setup: dict) -> None:
 
 # ----- the parent --------------------------------------------------------------------------------
 
-class BoardDied(RuntimeError):
-    """The real-time process ended while a command waited for it."""
+class BoardDied(InputError):
+    """The real-time process ended while a command waited for it (a fresh one is on its way:
+    the caller may try again)."""
+
+    def __init__(self, message: str):
+        super().__init__("board", message)
+
+    def __reduce__(self):
+        return type(self), (self.message,)
 
 
 class BoardRunner:
