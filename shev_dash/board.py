@@ -190,6 +190,18 @@ ACTIONS = {
 }
 
 
+def own_session() -> None:
+    """A session of its own: the terminal's Ctrl-C and hang-up reach only the parent, which
+    stops the board in order (the run's log written first). (Where the kernel groups
+    processes by session for the CPU, autogroup, the board also competes as a group of its
+    own; with normal scheduling and two browsers on this 2-core machine that made no clear
+    difference: max drift 14.7-20.5 ms in its own session, 12.8-42.2 ms as a thread.)"""
+    try:
+        os.setsid()
+    except OSError:
+        pass  # a group leader already: it stays in its session
+
+
 def lock_memory() -> str:
     """mlockall(MCL_CURRENT), as Linux real-time practice has it: the pages the loop has
     mapped once it is set up (interpreter, libraries, compiled kernel, the shared page) are
@@ -215,6 +227,7 @@ def board_main(conn, page_name: str, setup: dict) -> None:
     """The child: the runner on the shared page, serving the command channel until the
     parent says exit or its end of the pipe closes (the parent died)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
+    own_session()
     from sim_core.strategies import registry
     from .library import CycleLibrary
     from .realtime import RealtimeRunner
@@ -345,6 +358,7 @@ class BoardRunner:
                 self.store.set_status(last["run_id"], "failed", reason)
             self._failure = {"status": "failed", "reason": reason, "run_id": last.get("run_id")}
             page.shm.unlink()  # the dashboard may still read the old page: it is unmapped when let go
+            self._setup["params"] = self._state["base_params"]  # the new board keeps what was tuned or loaded
             self._spawn()
 
     def _call(self, kind: str, *args):

@@ -71,6 +71,7 @@ def test_the_board_runs_in_a_process_of_its_own_and_answers_as_the_runner_does(b
 
 def test_a_board_that_dies_fails_its_run_with_the_reason_and_a_new_one_takes_over(board):
     runner, store = board
+    runner.set_params({"vehicle.mass_kg": 1450.0})
     run_id = runner.start(cycle="arterial", time_scale=5.0)
     assert wait_until(lambda: runner.snapshot()["sim_time_s"] > 3.0, timeout=30)
     dead = runner.process.pid
@@ -82,6 +83,7 @@ def test_a_board_that_dies_fails_its_run_with_the_reason_and_a_new_one_takes_ove
     assert read_journal(store.journal(run_id)).num_rows > 100  # readable up to its last block
     assert wait_until(lambda: runner.process.pid != dead and runner.process.is_alive(), timeout=60)
     assert runner.snapshot()["status"] == "failed"  # shown until the next start
+    assert runner.base_params.vehicle.mass_kg == 1450.0  # the new board keeps what was tuned
     again = runner.start(cycle="arterial", time_scale="max")
     assert again != run_id and runner.wait(timeout=60) and runner.status == "finished"
 

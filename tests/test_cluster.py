@@ -231,9 +231,12 @@ def test_every_port_a_running_server_opens_refuses_a_stranger(tmp_path):
                 except httpx2.HTTPError:
                     answers.setdefault(each, set()).add("no HTTP")  # a TLS port: the handshake fails
 
+            if answers[each] != {"no HTTP"}:
+                continue  # an HTTP server is no Dask server: the others must refuse plain Dask too
+
             async def identity(each=each):
                 async with rpc(f"tcp://127.0.0.1:{each}", timeout=3) as remote:
-                    return await asyncio.wait_for(remote.identity(), 5)  # an HTTP port never answers
+                    return await asyncio.wait_for(remote.identity(), 5)
             try:
                 got = asyncio.run(identity())
             except (OSError, TimeoutError, asyncio.TimeoutError):
