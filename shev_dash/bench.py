@@ -414,6 +414,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
 
     from .api import create_app
     from .security import AccessPolicy, new_token
+    from .serve import api_in_thread
     rows = []
     for count in browsers:
         for loop in loops:
@@ -423,7 +424,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                 with socket.socket() as probe:
                     probe.bind(("127.0.0.1", 0))
                     port = probe.getsockname()[1]
-                with _uvicorn(create_app(runner, runner.store, policy, library=runner.cycles), port), \
+                with api_in_thread(create_app(runner, runner.store, policy, library=runner.cycles), port), \
                         _browsers(runner, count):
                     base = f"http://127.0.0.1:{port}"
                     auth = {"Authorization": f"Bearer {policy.token}"}
@@ -485,21 +486,3 @@ def _percentiles(values: list[float]) -> dict:
     ordered = sorted(values)
     return {"p50": statistics.median(ordered), "p99": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
             "max": ordered[-1]}
-
-
-@contextlib.contextmanager
-def _uvicorn(app, port: int):
-    """The API on 127.0.0.1:`port` in a thread of this process, as `serve` runs it."""
-    import threading
-
-    import uvicorn
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, name="shev-bench-api", daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.05)
-    try:
-        yield
-    finally:
-        server.should_exit = True
-        thread.join(30)

@@ -20,6 +20,26 @@ def default_data_dir() -> Path:
     return Path(base) / "shev-dash"
 
 
+@contextlib.contextmanager
+def api_in_thread(app, port: int, host: str = "127.0.0.1"):
+    """The ASGI `app` on `host`:`port` in a thread of this process until the block ends (as
+    `serve` runs it, but not in the main thread: for benchmarks and tests)."""
+    import threading
+    import time
+
+    import uvicorn
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="shev-api", daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    try:
+        yield
+    finally:
+        server.should_exit = True
+        thread.join(30)
+
+
 def _port_free(host: str, port: int) -> bool:
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
         try:

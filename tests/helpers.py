@@ -1,9 +1,9 @@
 """Small helpers shared by the tests that watch a running simulation."""
 
-import contextlib
 import socket
-import threading
 import time
+
+from shev_dash.serve import api_in_thread as served  # noqa: F401  (the API in a thread, as the tests serve it)
 
 
 def wait_until(predicate, timeout: float = 20.0, poll_s: float = 0.05) -> bool:
@@ -23,17 +23,3 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@contextlib.contextmanager
-def served(app, port: int):
-    """The ASGI `app` on 127.0.0.1:`port` in a thread (as `serve` runs it) until the block ends."""
-    import uvicorn
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.05)
-    try:
-        yield
-    finally:
-        server.should_exit = True
-        thread.join(30)

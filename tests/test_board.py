@@ -129,3 +129,23 @@ def test_a_board_whose_server_is_killed_stops_within_a_second_with_its_log_whole
     assert row["status"] == "stopped" and row["reason"] == "the server stopped", row
     table = read_journal(RunStore(data).journal(run_id))
     assert table.num_rows == pytest.approx(row["sim_time_s"] / 0.01, abs=2)  # every sample up to the stop
+
+
+def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
+    """The live plots, the coming cycle trace and the displays come from the shared page."""
+    import math
+    from shev_dash.dashboard import Dashboard
+    from shev_dash.security import AccessPolicy
+    runner, _ = board
+    dash = Dashboard(runner, AccessPolicy("board-dashboard-token"), port=free_port())
+    try:
+        runner.start(cycle="arterial", time_scale=10.0)
+        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
+        dash._refresh()
+        speed, cycle = dash.speed_plot.data[1], dash.speed_plot.data[2]
+        assert any(v > 10.0 for v in speed if not math.isnan(v))  # the past window, from the ring
+        assert sum(not math.isnan(v) for v in cycle) > len(cycle) / 2  # the trace ahead, from the cycle
+        assert "km/h" in dash.instrument_text and "running" in dash.instrument_text
+        assert dash._feed_priority == 0  # its threads share no lock with the loop
+    finally:
+        dash.stop()

@@ -78,23 +78,28 @@ def test_the_frames_own_work_is_aimed_for(store):
     assert window["drift_max_ms"] < 0.25 * frame_sim_ms, window  # without the aim: 40.8 ms (0.41 frames)
 
 
-def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
-    """A wake-up 50 ms late is caught up in the next frame; one later than the 250 ms lag
-    limit drops the steps beyond it, and says how many."""
+def run_with_stalls(store, stalls: list[tuple[float, float]], time_scale: float, until_s: float):
+    """A paced PI run on a fake clock that loses `stall_s` of wall time once, at the first
+    sleep after `at_s` seconds of sleeping, for each (at_s, stall_s); stopped after `until_s`."""
     clock = FakeClock()
-    stalls = iter([0.05, 0.6])
+    pending = sorted(stalls)
 
     def sleep(seconds):
-        if clock.slept > 1.0 and clock.slept < 1.2:
-            clock.now += next(stalls, 0.0)
-        elif clock.slept > 2.0 and clock.slept < 2.2:
-            clock.now += next(stalls, 0.0)
+        if pending and clock.slept > pending[0][0]:
+            clock.now += pending.pop(0)[1]
         clock.sleep(seconds)
 
     r = RealtimeRunner(store=store, clock=clock, sleep=sleep, rt_priority=0)
-    r.start(cycle="arterial", driver="pi", time_scale=1.0)
-    assert wait_until(lambda: clock.slept >= 3.0)
+    r.start(cycle="arterial", driver="pi", time_scale=time_scale)
+    assert wait_until(lambda: clock.slept >= until_s)
     r.stop()
+    return r, clock
+
+
+def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
+    """A wake-up 50 ms late is caught up in the next frame; one later than the 250 ms lag
+    limit drops the steps beyond it, and says how many."""
+    r, clock = run_with_stalls(store, [(1.0, 0.05), (2.0, 0.6)], time_scale=1.0, until_s=3.0)
     m = r.metrics.summary()
     assert m["dropped_steps"] == pytest.approx(350, abs=10)  # 0.6 s late, 0.25 s caught up: 0.35 s of 1 ms steps
     behind = (clock.now - 1000.0) - m["dropped_steps"] * 0.001 - r.sim.time_s
@@ -342,17 +347,7 @@ def test_a_host_that_steals_100_ms_costs_no_step_at_time_scale_10(store):
     """The lag limit is wall time: 100 ms stolen at time scale 10 leaves the simulation 1 s of
     simulated time behind, which the next frame catches up (a limit of 0.25 s of simulated
     time dropped most of it)."""
-    clock = FakeClock()
-
-    def sleep(seconds):
-        if 1.0 < clock.slept < 1.2:
-            clock.now += 0.1
-        clock.sleep(seconds)
-
-    r = RealtimeRunner(store=store, clock=clock, sleep=sleep, rt_priority=0)
-    r.start(cycle="arterial", driver="pi", time_scale=10.0)
-    assert wait_until(lambda: clock.slept >= 2.0)
-    r.stop()
+    r, _ = run_with_stalls(store, [(1.0, 0.1)], time_scale=10.0, until_s=2.0)
     m = r.metrics.summary()
     assert m["dropped_steps"] == 0 and max(round(s.wake_late_ms) for s in r.metrics.stall_log.stalls) == 100
 
