@@ -2,6 +2,7 @@
 
 import socket
 import threading
+import time
 
 import pytest
 from helpers import free_port
@@ -204,8 +205,9 @@ def test_an_upload_from_a_watcher_or_over_the_limit_is_refused_before_any_part_i
         ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": "x", "updates": {}}))  # still served
         with pytest.raises(ConnectionClosed) as closed:
             ws.send(b"y" * (MAX_MESSAGE_BYTES + 1))  # one frame over the limit
-            ws.recv(timeout=5)
-            ws.recv(timeout=5)
+            deadline = time.monotonic() + 10.0
+            while True:  # the server's own messages (the GUI's state) may come first; then the close
+                ws.recv(timeout=max(0.01, deadline - time.monotonic()))
         assert closed.value.rcvd is None or closed.value.rcvd.code == 1009
     assert states == {}
     assert _rss_mb() - before < 20.0
