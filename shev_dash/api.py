@@ -277,11 +277,9 @@ def _is_page(path: str) -> bool:
 
 def _refusal(request: Request, policy: AccessPolicy, token_file: Path | None) -> Response | None:
     """The answer to a request that may not pass, or None."""
-    host = request.headers.get("host")
-    if not policy.host_ok(host):
-        return field_error(403, "host", f"unknown Host {host!r}: this server answers to its loopback names only")
-    if not policy.origin_ok(request.headers.get("origin"), host):
-        return field_error(403, "origin", "requests from pages of another origin are refused")
+    refused = policy.refusal(request.headers.get("host"), request.headers.get("origin"))
+    if refused is not None:
+        return field_error(*refused)
     path = request.url.path
     if _is_open(path):
         return None

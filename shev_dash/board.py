@@ -42,7 +42,7 @@ from sim_core.errors import InputError
 from sim_core.history import ring_tail
 from sim_core.params import Params
 
-from .realtime import (RunConfig, check_pedal, preview_speeds, realtime_signals, thinned_tails)
+from .realtime import RunConfig, checked_pedals, preview_speeds, realtime_signals, thinned_tails
 from .scheduling import DEFAULT_RT_PRIORITY
 
 WINDOW_ROWS = 15_000  # the recorder's live window (150 s at the 10 ms raster)
@@ -403,9 +403,7 @@ class BoardRunner:
         return True
 
     def set_pedals(self, accelerator, brake, source: str = "api") -> None:
-        accel, brk = check_pedal("accelerator", accelerator), check_pedal("brake", brake)
-        if self.config.driver == "pi":
-            raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
+        accel, brk = checked_pedals(self.config.driver, accelerator, brake)
         self.pedal_source = (source, time.monotonic())
         if self.status in ACTIVE:  # the loop takes them at its next frame, no round trip
             with self._pedal_lock:

@@ -63,11 +63,9 @@ class DashboardGate:
         def refusal(request) -> tuple[int, str] | None:
             if policy is None:
                 return 404, "the Dask dashboard is off (start shev-dash serve with --dask-dashboard)\n"
-            host = request.headers.get("Host")
-            if not policy.host_ok(host):
-                return 403, "unknown Host: this server answers to its loopback names only\n"
-            if not policy.origin_ok(request.headers.get("Origin"), host):
-                return 403, "requests from pages of another origin are refused\n"
+            refused = policy.refusal(request.headers.get("Host"), request.headers.get("Origin"))
+            if refused is not None:
+                return refused[0], refused[2] + "\n"
             if not policy.may_watch(given(request)):
                 return 401, "open the Dask dashboard from the link on shev-dash's studies page (it carries the token)\n"
             return None

@@ -215,11 +215,9 @@ class Dashboard:
             hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
             if len(hosts) != 1 or len(origins) > 1:
                 return connection.respond(http.HTTPStatus.BAD_REQUEST, "one Host and at most one Origin header, please\n")
-            host = hosts[0]
-            if not policy.host_ok(host):
-                return connection.respond(http.HTTPStatus.FORBIDDEN, "unknown Host: this server answers to its loopback names only\n")
-            if not policy.origin_ok(origins[0] if origins else None, host):
-                return connection.respond(http.HTTPStatus.FORBIDDEN, "connections from pages of another origin are refused\n")
+            refused = policy.refusal(hosts[0], origins[0] if origins else None)
+            if refused is not None:
+                return connection.respond(http.HTTPStatus(refused[0]), refused[2] + "\n")
             path, _, query = request.path.partition("?")
             given = policy.given_token(request.headers, query)
             if request.headers.get("Upgrade", "").lower() == "websocket":

@@ -80,6 +80,14 @@ def check_pedal(name: str, value: Any) -> float:
     return float(value)
 
 
+def checked_pedals(driver: str, accelerator: Any, brake: Any) -> tuple[float, float]:
+    """Both pedals checked, for a run whose driver is `driver` (the PI driver's are its own)."""
+    accel, brk = check_pedal("accelerator", accelerator), check_pedal("brake", brake)
+    if driver == "pi":
+        raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
+    return accel, brk
+
+
 def check_config(config: RunConfig) -> RunConfig:
     if config.driver not in DRIVER_MODES:
         raise InputError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {config.driver!r}")
@@ -251,10 +259,7 @@ class RealtimeRunner:
     def set_pedals(self, accelerator: Any, brake: Any, source: str = "api") -> None:
         """Manual pedals; `source` says who moved them (the dashboard's sliders, the /drive
         page, a script), so every display can show what drives the car."""
-        accel = check_pedal("accelerator", accelerator)
-        brk = check_pedal("brake", brake)
-        if self.config.driver == "pi":
-            raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
+        accel, brk = checked_pedals(self.config.driver, accelerator, brake)
         self.pedal_source = (source, time.monotonic())
         self._submit(("pedals", (accel, brk)))
 
@@ -490,7 +495,8 @@ class RealtimeRunner:
         window = m.take_window()
         stall_log = m.stall_log
         log = self.log
-        steal, self._steal_mark = steal_share(self._steal_mark), cpu_ticks()
+        now = cpu_ticks()
+        steal, self._steal_mark = steal_share(self._steal_mark, now), now
         return {"drift_max_ms": window["drift_max_ms"], "wake_late_max_ms": window["wake_late_max_ms"],
                 "steal_pct": steal,
                 "overruns": m.overruns, "dropped_steps": m.dropped_steps, "rss_mb": rss_mb(),
@@ -543,9 +549,8 @@ def cpu_ticks() -> tuple[int, int] | None:
     return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
 
 
-def steal_share(since: tuple[int, int] | None) -> float | None:
-    """The share of CPU time (%) the host stole since `since` (a `cpu_ticks()`)."""
-    now = cpu_ticks()
+def steal_share(since: tuple[int, int] | None, now: tuple[int, int] | None) -> float | None:
+    """The share of CPU time (%) the host stole between two `cpu_ticks()`."""
     if since is None or now is None or now[1] <= since[1]:
         return None
     return 100.0 * (now[0] - since[0]) / (now[1] - since[1])

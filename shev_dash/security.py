@@ -118,6 +118,15 @@ class AccessPolicy:
         parts = urlsplit(origin)
         return parts.scheme in ("http", "https") and bool(host_header) and parts.netloc.lower() == host_header.strip().lower()
 
+    def refusal(self, host_header: str | None, origin: str | None) -> tuple[int, str, str] | None:
+        """(status, field, message) for a request whose Host or Origin may not pass, else None:
+        the one answer of all three servers (the API, the dashboard, Dask's dashboard)."""
+        if not self.host_ok(host_header):
+            return 403, "host", f"unknown Host {host_header!r}: this server answers to its loopback names only"
+        if not self.origin_ok(origin, host_header):
+            return 403, "origin", "requests from pages of another origin are refused"
+        return None
+
     def token_ok(self, given: str | None) -> bool:
         """May drive: the session token."""
         return token_matches(self.token, given)
