@@ -17,12 +17,13 @@ from .errors import ParameterError
 def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: float | None = None,
          lt: float | None = None, le: float | None = None, live: bool = False,
          choices: "tuple[str, ...] | Callable[[], tuple[str, ...]] | None" = None,
-         search: tuple[float, float] | None = None):
+         search: tuple[float, float] | None = None, label: str | None = None):
     """A dataclass field with unit, description, bounds and whether it may change mid-run.
-    `search` is the range a calibration explores (inside the bounds: where a sensible value
-    lies, narrower than what the model accepts)."""
+    `search` is where a sensible value lies (inside the bounds, narrower than what the model
+    accepts): the range a calibration explores and a live slider spans. `label` is the short
+    name people read on a slider (default: the field's name)."""
     meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "live": live,
-            "choices": choices, "search": search}
+            "choices": choices, "search": search, "label": label}
     if isinstance(default, (list, tuple)):
         return dataclasses.field(default_factory=lambda: tuple(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -120,6 +121,37 @@ def describe(record_cls: type) -> list[dict[str, Any]]:
                      **({"choices": list(choices_of(f.metadata))} if f.metadata.get("choices") else {}),
                      **({"search": list(f.metadata["search"])} if f.metadata.get("search") else {})})
     return rows
+
+
+@dataclasses.dataclass(frozen=True)
+class Slider:
+    """A live slider for one parameter: `section.key` (or `section.key[i]`, one entry of a
+    table), its label and range."""
+    key: str
+    label: str
+    low: float
+    high: float
+    step: float
+
+
+def slider(key: str, f: dataclasses.Field, label: str | None = None) -> Slider:
+    """The slider of a live numeric field, from its own declaration: its `search` range where
+    it has one, else its bounds; a step of at most a hundredth of the range (1, 2 or 5 x 10^n)."""
+    meta = f.metadata
+    if not meta.get("live"):
+        raise ParameterError(key, "is not live: it cannot have a slider")
+    if meta.get("search"):
+        low, high = meta["search"]
+    else:
+        low, high = meta.get("ge", meta.get("gt")), meta.get("le", meta.get("lt"))
+        if low is None or high is None:
+            raise ParameterError(key, "a slider needs a search range or both bounds")
+    raw = (high - low) / 100.0
+    magnitude = 10.0 ** math.floor(math.log10(raw))
+    step = max(m * magnitude for m in (1.0, 2.0, 5.0) if m * magnitude <= raw * 1.001)
+    unit = meta.get("unit")
+    text = label or meta.get("label") or f.name.replace("_", " ")
+    return Slider(key, f"{text} ({unit})" if unit and unit != "-" else text, float(low), float(high), step)
 
 
 def choices_of(meta) -> tuple[str, ...] | None:

@@ -1,9 +1,39 @@
 """Small helpers shared by the tests that watch a running simulation."""
 
+import importlib
+import os
 import socket
 import time
+from pathlib import Path
 
-from shev_dash.serve import api_in_thread as served  # noqa: F401  (the API in a thread, as the tests serve it)
+import pytest
+
+from shev_dash.bench.browsers import CHROMIUM
+from shev_dash.server.serve import api_in_thread as served  # noqa: F401  (the API in a thread, as the tests serve it)
+
+
+IN_CI = bool(os.environ.get("CI"))
+
+
+def need(module: str):
+    """Import a dependency of a test module. Where it is missing, a contributor's run skips the
+    module and says which (`-rs` lists it); in CI (`CI` set) the import fails the run, since
+    there a missing dependency is a broken install, not a choice."""
+    if IN_CI:
+        return importlib.import_module(module)
+    return pytest.importorskip(module, reason=f"{module} is not installed: pip install -e '.[test]'")
+
+
+def need_chromium() -> str:
+    """Debian's Chromium for the browser tests (Playwright drives it, never downloads one):
+    missing, a skip on a contributor's machine and a failure in CI."""
+    need("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        message = f"{CHROMIUM} not found: install Debian's chromium package to run the browser tests"
+        if IN_CI:
+            pytest.fail(message, pytrace=False)
+        pytest.skip(message, allow_module_level=True)
+    return CHROMIUM
 
 
 def wait_until(predicate, timeout: float = 20.0, poll_s: float = 0.05) -> bool:

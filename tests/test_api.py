@@ -6,11 +6,11 @@ import pytest
 from helpers import wait_until
 from fastapi.testclient import TestClient
 
-from shev_dash.api import create_app
-from shev_dash.library import CycleLibrary
-from shev_dash.realtime import RealtimeRunner
-from shev_dash.security import AccessPolicy
-from shev_dash.store import RunStore
+from shev_dash.server.api import create_app
+from shev_dash.io.library import CycleLibrary
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.server.security import AccessPolicy
+from shev_dash.io.store import RunStore
 
 TOKEN = "test-token-0123456789"
 BASE = "http://127.0.0.1:8000"
@@ -50,6 +50,7 @@ def test_health_and_state(service):
     assert state["realtime"]["turnaround_us"].keys() == {"p50", "p99", "max"}
 
 
+@pytest.mark.slow
 def test_run_followed_on_state_and_log_downloaded_in_three_formats(service):
     client, runner, store = service
     r = client.post("/api/run", json={"cycle": "arterial", "strategy": "fuzzy", "driver": "pi", "soc0": 0.7, "time_scale": 10})
@@ -164,7 +165,7 @@ def test_uploaded_cycles_are_bounded_and_listed_from_an_index(service, monkeypat
     """At most MAX_UPLOADED files and MAX_UPLOADED_BYTES in all (a replacement by name is
     always taken); the list comes from the index, and a file changed behind its back is read
     again."""
-    from shev_dash import library as library_module
+    from shev_dash.io import library as library_module
     client, runner, _ = service
     monkeypatch.setattr(library_module, "MAX_UPLOADED", 3)
     csv = "time_s,speed_kmh\n0,0\n10,30\n20,30\n30,0\n"
@@ -191,8 +192,9 @@ def wait_for_job(client, job_id, timeout=120.0) -> dict:
     return client.get(f"/api/batch/{job_id}").json()
 
 
+@pytest.mark.slow
 def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
-    from shev_dash.batch import run_batch
+    from shev_dash.studies.batch import run_batch
     client, _, _ = service
     r = client.post("/api/batch", json={"cycle": "arterial", "strategy": "thermostat", "dt_s": 0.005, "soc0": 0.5})
     assert r.status_code == 202 and r.json()["status"] == "queued"
@@ -263,7 +265,7 @@ def test_pages_served(service):
 def test_the_web_pages_put_no_server_string_into_markup():
     """Run, study and signal fields (statuses, reasons, names) are written as text, never as
     HTML: no `innerHTML` in any page script."""
-    from shev_dash.api import web_dir
+    from shev_dash.server.api import web_dir
     for script in web_dir().glob("*.js"):
         assert "innerHTML" not in script.read_text(), script.name
 
@@ -359,7 +361,7 @@ def test_foreign_origins_and_unknown_hosts_are_refused(tmp_path):
 def test_policy_and_token_helpers(tmp_path):
     import os
     import stat
-    from shev_dash.security import is_loopback, new_token, resolve_token, token_matches, write_token_file
+    from shev_dash.server.security import is_loopback, new_token, resolve_token, token_matches, write_token_file
     for host in ("127.0.0.1", "localhost", "::1", "[::1]"):
         assert is_loopback(host)
     for host in ("0.0.0.0", "", "192.168.1.20", "::"):
@@ -426,10 +428,11 @@ def test_schema_states_what_the_server_enforces(service):
     assert schemas["LiveParameters"]["additionalProperties"] is False
 
 
+@pytest.mark.slow
 def test_batch_jobs_cancel_queue_full_and_a_dead_worker(tmp_path):
     import os
     import signal
-    from shev_dash.jobs import BatchJobs
+    from shev_dash.studies.batch_jobs import BatchJobs
     store = RunStore(tmp_path / "d")
     library = CycleLibrary(store.root / "cycles")
     jobs = BatchJobs(store, library.path, workers=1, max_queued=2)
@@ -461,6 +464,7 @@ def test_batch_jobs_cancel_queue_full_and_a_dead_worker(tmp_path):
     runner.stop()
 
 
+@pytest.mark.slow
 def test_sigterm_with_batch_jobs_queued_exits_in_seconds_with_logs_saved(tmp_path):
     """serve with a running and a queued job: SIGTERM cancels both and the process ends
     within a few seconds; the running job's run is kept, cancelled, with its log."""
@@ -496,7 +500,7 @@ def test_sigterm_with_batch_jobs_queued_exits_in_seconds_with_logs_saved(tmp_pat
     store = RunStore(tmp_path / "d")
     batch_runs = [r for r in store.list() if r["kind"] == "batch"]
     assert len(batch_runs) == 1 and batch_runs[0]["status"] == "cancelled", (batch_runs, output)
-    from shev_dash.export import read_journal
+    from shev_dash.io.export import read_journal
     assert read_journal(store.journal(batch_runs[0]["id"])).num_rows > 100
     assert "token  " + TOKEN in output and f"?token={TOKEN}" in output
     view = next(line for line in output.splitlines() if line.startswith("view "))
@@ -517,6 +521,7 @@ def _healthy(client) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
     """While a run records, four clients download its log again and again in every format:
     each answer is a whole file of the length it declares, readable as what it says."""
@@ -559,6 +564,7 @@ def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
     assert summary["status"] == "running" and summary["summary"]["sim_time_s"] > 0
 
 
+@pytest.mark.slow
 def test_batch_jobs_drive_the_served_vehicle(tmp_path):
     """`serve --vehicle my_car.toml`: a batch job runs that car, not the default one."""
     from sim_core.params import load_params
@@ -578,6 +584,7 @@ def test_batch_jobs_drive_the_served_vehicle(tmp_path):
     runner.stop()
 
 
+@pytest.mark.slow
 def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tmp_path):
     """A strategy file in <data-dir>/strategies is offered by name (no path crosses the
     network), runs live and in a batch job's own process, and a broken file beside it is
@@ -653,11 +660,12 @@ def wait_for_study(client, study_id, timeout=180.0):
     return client.get(f"/api/studies/{study_id}").json()
 
 
+@pytest.mark.slow
 def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_live_car(tmp_path):
     import io
     import pyarrow.parquet as pq
-    from shev_dash.cluster import ClusterSpec
-    from shev_dash.studies import StudyJobs
+    from shev_dash.studies.cluster import ClusterSpec
+    from shev_dash.studies.study_jobs import StudyJobs
     store = RunStore(tmp_path / "d")
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)

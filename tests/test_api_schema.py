@@ -5,16 +5,19 @@ are accepted but never started here (no workers): the API's answers are what is 
 and test_api.py runs real jobs. The event stream runs for as long as asked, by design."""
 
 import pytest
+from helpers import need
 
-schemathesis = pytest.importorskip("schemathesis")
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
+
+schemathesis = need("schemathesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-from shev_dash.api import create_app  # noqa: E402
-from shev_dash.jobs import BatchJobs  # noqa: E402
-from shev_dash.library import CycleLibrary  # noqa: E402
-from shev_dash.realtime import RealtimeRunner  # noqa: E402
-from shev_dash.security import AccessPolicy  # noqa: E402
-from shev_dash.store import RunStore  # noqa: E402
+from shev_dash.server.api import create_app  # noqa: E402
+from shev_dash.studies.batch_jobs import BatchJobs  # noqa: E402
+from shev_dash.io.library import CycleLibrary  # noqa: E402
+from shev_dash.live.realtime import RealtimeRunner  # noqa: E402
+from shev_dash.server.security import AccessPolicy  # noqa: E402
+from shev_dash.io.store import RunStore  # noqa: E402
 
 TOKEN = "schema-test-token"
 

@@ -14,11 +14,13 @@ from pathlib import Path
 import pytest
 from helpers import free_port, wait_until
 
-from shev_dash.board import BoardRunner
-from shev_dash.export import read_journal
-from shev_dash.library import CycleLibrary
-from shev_dash.store import RunStore
+from shev_dash.live.board import BoardRunner
+from shev_dash.io.export import read_journal
+from shev_dash.io.library import CycleLibrary
+from shev_dash.io.store import RunStore
 from sim_core.errors import InputError
+
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,7 +52,7 @@ def test_the_board_runs_in_a_process_of_its_own_and_answers_as_the_runner_does(b
     assert len(speeds) == 300 and speeds[-1] > 10.0 and 0.6 < traces["soc"][-1] < 0.8
     preview = runner.cycle_preview([0.0, 5.0])
     assert all(v >= 0.0 for v in preview)
-    assert runner.realtime_figures()["scheduling"] == "normal (real-time priority off)"
+    assert runner.realtime_figures()["scheduling"].endswith("(real-time priority off)")
     runner.pause()
     assert runner.status == "paused"
     paused_at = runner.snapshot()["sim_time_s"]
@@ -134,8 +136,8 @@ def test_a_board_whose_server_is_killed_stops_within_a_second_with_its_log_whole
 def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
     """The live plots, the coming cycle trace and the displays come from the shared page."""
     import math
-    from shev_dash.dashboard import Dashboard
-    from shev_dash.security import AccessPolicy
+    from shev_dash.server.dashboard import Dashboard
+    from shev_dash.server.security import AccessPolicy
     runner, _ = board
     dash = Dashboard(runner, AccessPolicy("board-dashboard-token"), port=free_port())
     try:

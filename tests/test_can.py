@@ -7,17 +7,19 @@ import threading
 import uuid
 
 import pytest
-from helpers import wait_until
+from helpers import need, wait_until
 
-can = pytest.importorskip("can")
-pytest.importorskip("cantools")
+can = need("can")
+need("cantools")
 
 from sim_core.cycles import load_cycle  # noqa: E402
 from sim_core.errors import ParameterError  # noqa: E402
 from sim_core.params import load_params  # noqa: E402
 from sim_core.simulator import Simulator  # noqa: E402
-from shev_dash.batch import run_batch  # noqa: E402
-from shev_dash.can_link import DEFAULT_DBC, CanController, CanSchema, PedalReceiver, ReferenceController, loopback_controller  # noqa: E402
+from shev_dash.studies.batch import run_batch  # noqa: E402
+from shev_dash.hil.can_link import DEFAULT_DBC, CanController, CanSchema, PedalReceiver, ReferenceController, loopback_controller  # noqa: E402
+
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
 
 def test_arterial_through_the_dbc_gives_the_builtin_controllers_fuel_and_soc():
@@ -166,7 +168,7 @@ def test_values_beyond_a_signals_range_are_sent_as_its_end_not_wrapped():
 
 
 def test_pedals_from_a_pedal_box_drive_the_car():
-    from shev_dash.realtime import RealtimeRunner
+    from shev_dash.live.realtime import RealtimeRunner
     channel = f"test-{uuid.uuid4().hex[:8]}"
     schema = CanSchema()
     box = can.Bus(interface="virtual", channel=channel)
@@ -191,7 +193,7 @@ def test_pedals_from_a_pedal_box_drive_the_car():
 
 
 def test_run_with_nobody_answering_ends_in_a_safe_car_with_its_log(tmp_path, capsys):
-    from shev_dash.cli import main
+    from shev_dash.cli.commands import main
     cycle = tmp_path / "short.csv"
     cycle.write_text("time_s,speed_kmh\n0,0\n3,30\n6,30\n")
     log = tmp_path / "run.csv"
@@ -207,7 +209,7 @@ def test_run_with_nobody_answering_ends_in_a_safe_car_with_its_log(tmp_path, cap
 
 
 def test_a_paced_run_with_the_controller_over_can_reports_the_link():
-    from shev_dash.realtime import RealtimeRunner
+    from shev_dash.live.realtime import RealtimeRunner
     params = load_params()
     link = loopback_controller(params, reply_timeout_s=0.005)
     runner = RealtimeRunner(params=params, controller=link)

@@ -11,6 +11,8 @@ from sim_core.cycles import load_cycle
 from sim_core.history import History
 from sim_core.simulator import Simulator
 
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
+
 ARTERIAL = load_cycle("arterial")
 
 

@@ -3,8 +3,9 @@ import subprocess
 import sys
 
 import pytest
+from helpers import need
 
-from shev_dash.cli import main
+from shev_dash.cli.commands import main
 
 REQUIRED = ("cycle", "strategy", "dt_s", "steps", "sim_time_s", "wall_time_s", "realtime_factor", "distance_km",
             "fuel_g", "fuel_l_per_100km", "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh",
@@ -13,6 +14,7 @@ ENERGY = ("fuel", "aero", "rolling", "grade", "friction_brake", "regen", "access
           "engine_loss", "generator_loss", "motor_loss", "battery_loss")
 
 
+@pytest.mark.slow
 def test_run_json_has_every_field(capsys, tmp_path):
     log = tmp_path / "run.csv"
     assert main(["run", "--cycle", "arterial", "--dt", "0.002", "--soc0", "0.35", "--json", "--log", str(log)]) == 0
@@ -67,6 +69,7 @@ def test_params_listing(capsys):
     assert mass["unit"] == "kg" and mass["default"] == 1373.0
 
 
+@pytest.mark.slow
 def test_compare_prints_every_strategy(capsys):
     assert main(["compare", "--json"]) == 0  # 1 ms, as test_optimum's runs: their optima are cached
     rows = json.loads(capsys.readouterr().out)
@@ -89,6 +92,7 @@ def test_compare_prints_every_strategy(capsys):
     assert "L/100km*" in out and "optimum g" not in out
 
 
+@pytest.mark.slow
 def test_bench_realtime_prints_its_figures(capsys):
     """A smoke run of the benchmark command (its figures are reported, never asserted as timings)."""
     assert main(["bench", "realtime", "--seconds", "1.5", "--json"]) == 0
@@ -100,13 +104,13 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert out["log_writes"] == pytest.approx(out["sim_time_s"], abs=1.01) and out["log_bytes"] > 0
     assert out["scheduling"].startswith(("SCHED_FIFO", "normal"))
     assert main(["bench", "realtime", "--seconds", "0.5", "--json", "--rt-priority", "0"]) == 0
-    assert json.loads(capsys.readouterr().out)["scheduling"] == "normal (real-time priority off)"
+    assert json.loads(capsys.readouterr().out)["scheduling"].endswith("(real-time priority off)")
     with pytest.raises(SystemExit):
         main(["bench", "realtime", "--rt-priority", "100"])
 
 
 def test_options_alone_mean_serve(monkeypatch):
-    import shev_dash.serve as serve_module
+    import shev_dash.server.serve as serve_module
     seen = {}
     monkeypatch.setattr(serve_module, "serve", lambda **kw: seen.update(kw) or 0)
     assert main(["--port", "9001", "--api-port", "9002", "--data-dir", "/tmp/x"]) == 0
@@ -120,7 +124,7 @@ def test_progress_only_on_a_terminal():
     """A bar with simulated time, real-time factor and time left on a terminal; nothing at all
     when the output is not one (pipes, --json, the tests' captured streams)."""
     import io
-    from shev_dash.cli import progress_bar
+    from shev_dash.cli.commands import progress_bar
     quiet = io.StringIO()
     with progress_bar(291.0, "arterial", stream=quiet) as update:
         assert update is None
@@ -134,8 +138,9 @@ def test_progress_only_on_a_terminal():
     assert "arterial" in text and "146/291 s simulated" in text and "x real time" in text and "<" in text
 
 
+@pytest.mark.slow
 def test_sweep_and_calibrate_from_the_command_line_and_the_best_file_reproduces(capsys, tmp_path):
-    pytest.importorskip("distributed")
+    need("distributed")
     out = tmp_path / "study.parquet"
     assert main(["sweep", "--cycle", "arterial", "--dt", "0.01", "--vary", "vehicle.mass_kg=1200,1500",
                  "--strategy", "fuzzy,thermostat", "--workers", "2", "--out", str(out), "--json"]) == 0

@@ -13,11 +13,14 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from helpers import need
 
-distributed = pytest.importorskip("distributed")
-pytest.importorskip("cryptography")
+distributed = need("distributed")
+need("cryptography")
 
-from shev_dash.cluster import GUARD_GRACE_S, GUARD_POLL_S, ClusterSpec, cluster_client, dashboard_link  # noqa: E402
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
+
+from shev_dash.studies.cluster import GUARD_GRACE_S, GUARD_POLL_S, ClusterSpec, cluster_client, dashboard_link  # noqa: E402
 from sim_core.errors import InputError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +91,7 @@ def test_every_process_of_the_cluster_ends_when_its_owner_is_killed(tmp_path):
     owner = subprocess.Popen([sys.executable, "-c", f"""
 import sys, time, psutil
 sys.path.insert(0, {str(ROOT)!r})
-from shev_dash.cluster import ClusterSpec, connect
+from shev_dash.studies.cluster import ClusterSpec, connect
 client, cluster = connect(ClusterSpec(workers=2))
 assert client.submit(sum, [1, 2]).result() == 3
 print(" ".join(str(p.pid) for p in psutil.Process().children(recursive=True)), flush=True)

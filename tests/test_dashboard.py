@@ -7,9 +7,9 @@ import time
 import pytest
 from helpers import free_port
 
-from shev_dash.dashboard import Dashboard, tuning_groups
-from shev_dash.realtime import RealtimeRunner
-from shev_dash.security import AccessPolicy
+from shev_dash.server.dashboard import Dashboard, tuning_groups
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.server.security import AccessPolicy
 
 TOKEN = "dashboard-test-token"
 VIEW = "dashboard-view-token"
@@ -25,11 +25,59 @@ def dash():
 
 
 def test_every_tuning_key_is_a_live_parameter(dash):
-    for _, rows in tuning_groups():
-        for key, _, lo, hi, _ in rows:
-            value = dash._param_value(key)
-            assert lo <= value <= hi, key
-            dash.runner.set_params(dash._change(key, value))  # accepted: live and in range
+    for _, rows in tuning_groups(dash.runner.params):
+        for s in rows:
+            value = dash._param_value(s.key)
+            assert s.low <= value <= s.high, s.key
+            dash.runner.set_params(dash._change(s.key, value))  # accepted: live and in range
+            assert dash.tuners[s.key].max == s.high and dash.tuners[s.key].label == s.label
+
+
+def test_slider_ranges_and_labels_come_from_the_parameter_declarations():
+    from sim_core.params import field_of, load_params
+    groups = dict(tuning_groups(load_params()))
+    mass = next(s for s in groups["Vehicle"] if s.key == "vehicle.mass_kg")
+    assert (mass.label, mass.low, mass.high) == ("mass (kg)", *field_of("vehicle.mass_kg").metadata["search"])
+    assert mass.step == 20.0  # the largest 1-2-5 step within a hundredth of 800..3000 kg
+    regen = groups["Regen share alpha(v)"]
+    assert [s.label for s in regen] == ["at 16.1 km/h", "at 96.6 km/h", "at 300 km/h"]  # the default car's axis
+    assert [s.key for s in regen] == [f"controller.regen_fraction[{i}]" for i in (1, 2, 3)]
+
+
+def test_a_vehicle_with_a_three_point_regen_table_loads_and_its_sliders_follow(tmp_path):
+    """Another vehicle file (a regen table of 3 points, not 4) builds the Tune folder from its own
+    axis, and loading the default set afterwards rebuilds the regen sliders again."""
+    import asyncio
+    from dataclasses import replace
+    from sim_core.params import dump_toml, load_params
+    base = load_params()
+    three = replace(base, controller=replace(base.controller, regen_speed_kmh=(0.0, 40.0, 200.0), regen_fraction=(0.0, 0.6, 0.7)))
+    runner = RealtimeRunner(params=three)
+    d = Dashboard(runner, AccessPolicy(TOKEN), port=free_port())
+    try:
+        regen = {k: h for k, h in d.tuners.items() if k.startswith("controller.regen_fraction[")}
+        assert sorted(regen) == ["controller.regen_fraction[1]", "controller.regen_fraction[2]"]
+        assert regen["controller.regen_fraction[1]"].label == "at 40 km/h" and regen["controller.regen_fraction[2]"].value == 0.7
+
+        class Upload:
+            name = "default.toml"
+            content = dump_toml(base).encode()
+
+        class Target:
+            value = Upload()
+
+        driver = Client(2)
+        d.driver_id = 2
+        event = Event(driver)
+        event.target = Target()
+        asyncio.run(d._load_params(event))
+        assert driver.notes == ["Parameters loaded"]
+        regen = {k: h for k, h in d.tuners.items() if k.startswith("controller.regen_fraction[")}
+        assert [regen[k].label for k in sorted(regen)] == ["at 16.1 km/h", "at 96.6 km/h", "at 300 km/h"]
+        assert [regen[k].value for k in sorted(regen)] == [0.5, 0.8, 0.8]
+    finally:
+        runner.stop()
+        d.stop()
 
 
 def test_table_entries_tune_one_value(dash):
@@ -186,8 +234,8 @@ def test_an_upload_from_a_watcher_or_over_the_limit_is_refused_before_any_part_i
     from viser._messages import FileTransferStartUpload
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
-    from shev_dash.api_types import MAX_UPLOAD_BYTES
-    from shev_dash.dashboard import MAX_MESSAGE_BYTES
+    from shev_dash.server.api_types import MAX_UPLOAD_BYTES
+    from shev_dash.server.dashboard import MAX_MESSAGE_BYTES
     button = next(uuid for uuid, h in dash.server.gui._gui_input_handle_from_uuid.items()
                   if h.label == "Load parameter set (TOML)")
     states = dash.server.gui._current_file_upload_states

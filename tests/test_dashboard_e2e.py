@@ -3,32 +3,31 @@ drives at once), start a manual run, press the accelerator and see the speed ris
 see it fall, download the log; a second browser without the token only watches.
 
 Needs Debian's `chromium` (/usr/bin/chromium) and the `playwright` package (installed by
-.ci/run); skips and says why where either is missing."""
+.ci/run); skips and says why where either is missing, and fails in CI."""
 
 import re
 import time
 from pathlib import Path
 
 import pytest
-from helpers import free_port, served, wait_until
+from helpers import free_port, need, need_chromium, served, wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+CHROMIUM = need_chromium()
+playwright_api = need("playwright.sync_api")
 
-LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-               "--disable-component-update", "--disable-sync"]
+from shev_dash.bench.browsers import LAUNCH_ARGS, close_webgl_notice, slider_after  # noqa: E402
+
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
 
 @pytest.fixture(scope="module")
 def service(tmp_path_factory):
-    from shev_dash.api import create_app
-    from shev_dash.dashboard import Dashboard
-    from shev_dash.library import CycleLibrary
-    from shev_dash.realtime import RealtimeRunner
-    from shev_dash.security import AccessPolicy, new_token
-    from shev_dash.store import RunStore
+    from shev_dash.server.api import create_app
+    from shev_dash.server.dashboard import Dashboard
+    from shev_dash.io.library import CycleLibrary
+    from shev_dash.live.realtime import RealtimeRunner
+    from shev_dash.server.security import AccessPolicy, new_token
+    from shev_dash.io.store import RunStore
 
     store = RunStore(tmp_path_factory.mktemp("data"))
     library = CycleLibrary(store.root / "cycles")
@@ -47,34 +46,6 @@ def displayed_speed(page) -> float:
     text = page.locator("body").inner_text()
     match = re.search(r"Speed\s*\|?\s*([0-9.]+)\s*\|?\s*km/h", text) or re.search(r"Speed\s+([0-9.]+)\s+km/h", text)
     return float(match.group(1)) if match else -1.0
-
-
-def close_webgl_notice(page) -> None:
-    """Headless Chromium renders WebGL in software, and viser says so in a notification over
-    the left of the page; close it as a user would."""
-    notice = page.locator(".mantine-Notification-root", has_text="WebGL")
-    try:
-        notice.first.wait_for(timeout=5000)
-    except playwright_api.TimeoutError:
-        return
-    notice.first.locator("button").first.click()
-    notice.first.wait_for(state="detached", timeout=5000)
-
-
-def slider_after(page, label: str):
-    """The slider on its label's row (viser's slider thumbs carry no accessible name, and the
-    panels' order in the page is not their order on the screen)."""
-    labels = page.locator(f"xpath=//*[normalize-space(text())='{label}']")
-    for k in range(labels.count() - 1, -1, -1):
-        spot = labels.nth(k).bounding_box()
-        if spot is None:
-            continue
-        sliders = page.get_by_role("slider")
-        for i in range(sliders.count()):
-            box = sliders.nth(i).bounding_box()
-            if box and abs(box["y"] + box["height"] / 2 - (spot["y"] + spot["height"] / 2)) < 14 and box["x"] > spot["x"]:
-                return sliders.nth(i)
-    raise AssertionError(f"no slider beside a visible label {label!r}")
 
 
 def choose(page, label: str, option: str) -> None:

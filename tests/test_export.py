@@ -3,8 +3,8 @@ import json
 import pytest
 
 from sim_core.history import SIGNALS, History
-from shev_dash.batch import run_batch
-from shev_dash.cli import main
+from shev_dash.studies.batch import run_batch
+from shev_dash.cli.commands import main
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])

@@ -3,9 +3,10 @@ driven on ARTERIAL by the built-in driver and controller outside it: the same fu
 `shev-dash run`."""
 
 import pytest
+from helpers import need
 
-pytest.importorskip("pythonfmu")
-fmpy = pytest.importorskip("fmpy")
+need("pythonfmu")
+fmpy = need("fmpy")
 
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
@@ -16,9 +17,11 @@ from sim_core.cycles import load_cycle  # noqa: E402
 from sim_core.errors import InputError  # noqa: E402
 from sim_core.params import load_params  # noqa: E402
 from sim_core.signals import DriverOutput, EngineState, PlantMeasurement  # noqa: E402
-from shev_dash.batch import run_batch  # noqa: E402
-from shev_dash.fmu import export_fmu  # noqa: E402
-from shev_dash.fmu_plant import COMMAND_INPUTS, MEASUREMENT_OUTPUTS  # noqa: E402
+from shev_dash.studies.batch import run_batch  # noqa: E402
+from shev_dash.hil.fmu import export_fmu  # noqa: E402
+from shev_dash.hil.fmu_plant import COMMAND_INPUTS, MEASUREMENT_OUTPUTS  # noqa: E402
+
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
 
 def open_fmu(path):

@@ -32,6 +32,7 @@ def test_every_built_in_strategy_is_compiled():
         assert sim._controller_inside, name  # the controller runs inside the compiled loop
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cycle", ["arterial", "cbd", "commuter"])
 def test_compiled_and_interpreted_kernels_agree(cycle):
     drive = load_cycle(cycle)
@@ -64,6 +65,7 @@ def test_live_changes_and_manual_pedals_act_the_same_on_both_kernels():
     assert compiled[0]["fuel_g"] > 0.0  # the lower soc_on started the engine
 
 
+@pytest.mark.slow
 def test_a_python_strategy_drives_the_compiled_plant():
     from sim_core.strategies import registry
     saved = dict(registry._REGISTRY)
@@ -80,6 +82,7 @@ def test_a_python_strategy_drives_the_compiled_plant():
     assert math.isclose(a["soc"], b["soc"], rel_tol=1e-9) and a["residual_share"] < 1e-9
 
 
+@pytest.mark.slow
 def test_the_compiled_loop_runs_interpreted_for_a_debugger():
     """NUMBA_DISABLE_JIT=1: the compiled kernel's own loop, in Python (slow; a few seconds here)."""
     import json

@@ -53,8 +53,9 @@ def test_dp_finds_the_brute_force_optimum_on_a_cycle_small_enough_to_enumerate()
     assert dp["soc_final"] >= soc_final
 
 
+@pytest.mark.slow
 def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
-    from shev_dash.batch import run_batch
+    from shev_dash.studies.batch import run_batch
     from sim_core.cycles import load_cycle
     params = load_params()
     arterial = load_cycle("arterial")
@@ -79,9 +80,10 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
         assert replay["fuel_corrected_g"] <= run["fuel_corrected_g"] * (1 + REPLAY_TOLERANCE), strategy
 
 
+@pytest.mark.slow
 def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     import json
-    from shev_dash.cli import main
+    from shev_dash.cli.commands import main
     schedule = tmp_path / "schedule.json"
     assert main(["optimum", "--cycle", "cbd", "--soc-window", "0.5,0.9", "--out", str(schedule), "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
@@ -93,6 +95,7 @@ def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     assert main(["optimum", "--soc-window", "0.9,0.4"]) == 2 and "soc_window" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_tighter_soc_window_can_only_raise_the_optimum():
     """Nested windows share the grid's points (multiples of the SOC step): the tighter one
     only takes paths away. The loosest here does not bind, the tighter ones do. The DP is exact
@@ -114,6 +117,7 @@ def test_a_tighter_soc_window_can_only_raise_the_optimum():
     assert "no APU schedule" in str(squeezed.value)
 
 
+@pytest.mark.slow
 def test_the_optimum_belongs_to_the_car_is_cached_and_a_gap_has_its_sign(tmp_path, monkeypatch):
     """One optimum per car and cycle whatever strategy the set chooses; kept on disk, solved
     again when the car changes or the entry is damaged."""

@@ -2,34 +2,34 @@
 sweep's and a calibration's plots (uPlot: axes, values on hover), loading a calibration's
 best set into the live car, and the comparison of two runs.
 
-Needs Debian's `chromium` and the `playwright` package; skips and says why where either is missing."""
+Needs Debian's `chromium` and the `playwright` package; skips and says why where either is missing, and fails in CI."""
 
 import json
 import re
 import urllib.request
-from pathlib import Path
 
 import pytest
-from helpers import free_port, served, wait_until
+from helpers import free_port, need, need_chromium, served, wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} not found: install Debian's chromium package to run the browser test", allow_module_level=True)
+CHROMIUM = need_chromium()
+playwright_api = need("playwright.sync_api")
+
+from shev_dash.bench.browsers import LAUNCH_ARGS  # noqa: E402
+
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
 DEFAULT_SIGNALS = ("vehicle_speed_kmh", "soc", "battery_power_w", "apu_power_w")
-LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    from shev_dash.api import create_app
-    from shev_dash.library import CycleLibrary
-    from shev_dash.realtime import RealtimeRunner
-    from shev_dash.security import AccessPolicy, new_token
-    from shev_dash.store import RunStore
-    from shev_dash.cluster import ClusterSpec
-    from shev_dash.studies import StudyJobs
+    from shev_dash.server.api import create_app
+    from shev_dash.io.library import CycleLibrary
+    from shev_dash.live.realtime import RealtimeRunner
+    from shev_dash.server.security import AccessPolicy, new_token
+    from shev_dash.io.store import RunStore
+    from shev_dash.studies.cluster import ClusterSpec
+    from shev_dash.studies.study_jobs import StudyJobs
 
     store = RunStore(tmp_path_factory.mktemp("data"))
     library = CycleLibrary(store.root / "cycles")

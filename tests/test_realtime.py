@@ -11,8 +11,8 @@ from helpers import wait_until
 
 from sim_core.errors import InputError, ParameterError
 from sim_core.simulator import ModelError
-from shev_dash.realtime import RealtimeRunner, check_pedal
-from shev_dash.store import RunStore
+from shev_dash.live.realtime import RealtimeRunner, check_pedal
+from shev_dash.io.store import RunStore
 
 
 
@@ -110,7 +110,7 @@ def test_a_late_frame_is_caught_up_and_a_long_stall_drops_counted_steps(store):
 
 
 def test_a_slow_collection_is_recorded_with_its_thread_and_explains_a_stall():
-    from shev_dash.stalls import Stall, StallLog, describe
+    from shev_dash.live.stalls import Stall, StallLog, describe
     log = StallLog()
     log.watch_collector()
     try:
@@ -137,7 +137,7 @@ def test_a_slow_collection_is_recorded_with_its_thread_and_explains_a_stall():
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads Linux's per-thread schedstat")
 def test_the_census_names_the_thread_that_ran_while_this_one_waited():
-    from shev_dash.stalls import ThreadCensus, Stall, describe
+    from shev_dash.live.stalls import ThreadCensus, Stall, describe
     census = ThreadCensus()
     started, done, release = threading.Event(), threading.Event(), threading.Event()
 
@@ -236,10 +236,11 @@ def test_pause_resume_and_time_scale():
 
 
 def exported(store, run_id, fmt):
-    from shev_dash.export import export_journal
+    from shev_dash.io.export import export_journal
     return store.export_file(run_id, fmt, export_journal)
 
 
+@pytest.mark.slow
 def test_run_to_the_end_of_the_cycle_saves_the_log(store):
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
@@ -255,7 +256,7 @@ def test_run_to_the_end_of_the_cycle_saves_the_log(store):
 
 
 def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
-    from shev_dash.export import read_journal
+    from shev_dash.io.export import read_journal
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
     original = r.sim.advance
@@ -273,10 +274,11 @@ def test_model_exception_stops_cleanly_with_log(store, monkeypatch):
     assert read_journal(store.journal(run_id)).num_rows == pytest.approx(2000, abs=2)
 
 
+@pytest.mark.slow
 def test_the_log_streams_through_the_writer_thread_and_memory_holds_a_window_only(store, monkeypatch):
     """The simulation thread only hands blocks over; a slow disk costs it nothing."""
     import threading
-    from shev_dash import export
+    from shev_dash.io import export
     writers = []
     original = export.Journal.append
 
@@ -313,7 +315,7 @@ def test_paced_thread_runs_in_the_fifo_class_where_allowed():
     assert wait_until(lambda: r.metrics.scheduling == "normal (time scale max)")
     fast_policy = _policy_of(r)
     r.stop()
-    if scheduling.startswith("normal (SCHED_FIFO refused"):
+    if "SCHED_FIFO refused" in scheduling:
         pytest.skip(f"this machine does not allow SCHED_FIFO: {scheduling}")
     assert scheduling == "SCHED_FIFO 12" and policy == os.SCHED_FIFO
     assert fast_policy == os.SCHED_OTHER
@@ -323,20 +325,38 @@ def test_paced_thread_runs_in_the_fifo_class_where_allowed():
 
 def test_probe_tells_what_a_run_will_get_without_changing_the_caller():
     import os
-    from shev_dash.scheduling import probe_fifo_scheduling
+    from shev_dash.live.scheduling import probe_fifo_scheduling
+    from shev_dash.live.scheduling import current_slice_ns
+    slice_before = current_slice_ns()
     got = probe_fifo_scheduling(7)
-    assert got == "SCHED_FIFO 7" or got.startswith("normal (SCHED_FIFO refused")
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER
-    assert probe_fifo_scheduling(0) == "normal (real-time priority off)"
+    assert got == "SCHED_FIFO 7" or got.startswith("normal, 0.1 ms EEVDF slice (SCHED_FIFO refused")
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER and current_slice_ns() == slice_before
+    assert probe_fifo_scheduling(0) in ("normal, 0.1 ms EEVDF slice (real-time priority off)",
+                                        "normal (real-time priority off)")  # the second: a kernel before 6.12
 
 
-def test_real_time_priority_off_and_bad_values():
+def test_paced_thread_without_fifo_asks_for_the_short_slice():
+    """With the real-time priority off the paced thread stays in normal scheduling; EEVDF
+    (Linux 6.12+) takes a slice from any user: the paced thread's is 0.1 ms, the flat-out
+    thread's the kernel's default again."""
     import os
+    from shev_dash.live.scheduling import SHORT_SLICE_NS, current_slice_ns
     r = RealtimeRunner(rt_priority=0)
     r.start(cycle="arterial", time_scale=1.0)
-    assert wait_until(lambda: r.snapshot()["scheduling"] == "normal (real-time priority off)")
-    assert _policy_of(r) == os.SCHED_OTHER
+    assert wait_until(lambda: r.snapshot()["scheduling"] != "normal")
+    paced, paced_slice = r.metrics.scheduling, current_slice_ns(r._thread.native_id)
+    assert paced.endswith("(real-time priority off)") and _policy_of(r) == os.SCHED_OTHER
+    r.set_time_scale("max")
+    assert wait_until(lambda: r.metrics.scheduling == "normal (time scale max)")
+    fast_slice = current_slice_ns(r._thread.native_id)
     r.stop()
+    if "EEVDF" not in paced:
+        pytest.skip(f"this kernel takes no slice: {paced}")
+    assert paced == "normal, 0.1 ms EEVDF slice (real-time priority off)" and paced_slice == SHORT_SLICE_NS
+    assert fast_slice != SHORT_SLICE_NS
+
+
+def test_bad_real_time_priorities_are_named():
     for bad in (-1, 100, 2.5, True, "10"):
         with pytest.raises(InputError) as err:
             RealtimeRunner(rt_priority=bad)
@@ -352,6 +372,7 @@ def test_a_host_that_steals_100_ms_costs_no_step_at_time_scale_10(store):
     assert m["dropped_steps"] == 0 and max(round(s.wake_late_ms) for s in r.metrics.stall_log.stalls) == 100
 
 
+@pytest.mark.slow
 def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch):
     """A model too slow for its time scale must not hold a core in the FIFO class."""
     r = RealtimeRunner(frame_s=0.001, rt_priority=10)
@@ -364,7 +385,7 @@ def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch)
 
     monkeypatch.setattr(r.sim, "advance", slow_advance)
     assert wait_until(lambda: r.metrics.scheduling != "normal")
-    if r.metrics.scheduling.startswith("normal (SCHED_FIFO refused"):
+    if "SCHED_FIFO refused" in r.metrics.scheduling:
         r.stop()
         pytest.skip(f"this machine does not allow SCHED_FIFO: {r.metrics.scheduling}")
     assert wait_until(lambda: r.metrics.scheduling == "normal (frames overran for 1 s)", timeout=30)

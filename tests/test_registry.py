@@ -35,6 +35,7 @@ def shev(*args, env=None, cwd=ROOT):
     return subprocess.run([sys.executable, "-m", "shev_dash", *args], capture_output=True, text=True, cwd=cwd, env=env)
 
 
+@pytest.mark.slow
 def test_a_strategy_from_a_file_drives_the_car_without_editing_the_package():
     proc = shev("run", "--strategy", f"{EXAMPLE}:SocHold", "--set", "soc_hold.soc_target=0.65", "--soc0", "0.7",
                 "--json")
@@ -62,6 +63,7 @@ def test_a_broken_file_is_named_with_its_line(tmp_path, source, where, what):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_a_strategy_that_fails_mid_run_stops_the_run_naming_its_line(tmp_path):
     path = tmp_path / "late.py"
     path.write_text(textwrap.dedent("""\
@@ -92,6 +94,7 @@ def test_a_strategy_answering_nan_is_refused_by_name(clean_registry, tmp_path):
         sim.run(1.0)
 
 
+@pytest.mark.slow
 def test_an_installed_package_adds_a_strategy_by_entry_point(tmp_path):
     (tmp_path / "my_rules.py").write_text(EXAMPLE.read_text().replace('name = "soc-hold"', 'name = "packaged-hold"'))
     dist = tmp_path / "my_rules-1.0.dist-info"

@@ -9,7 +9,7 @@ line promises, the fuzzy run burns 0.4 % more fuel and ends at a higher SOC (it 
 
 import pytest
 
-from shev_dash.batch import run_batch
+from shev_dash.studies.batch import run_batch
 
 ARTERIAL_FUZZY = {"fuel_g": 155.13048494598112, "soc_final": 0.7060779361312225, "distance_km": 3.2013486055560874}
 

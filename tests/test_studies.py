@@ -8,14 +8,17 @@ import os
 import signal
 
 import pytest
+from helpers import need
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.params import load_params
-from shev_dash.design import design_points, parse_constraint, parse_variation
-from shev_dash.sweep import StudyTable, figure_keys, run_sweep
+from shev_dash.studies.design import design_points, parse_constraint, parse_variation
+from shev_dash.studies.sweep import StudyTable, figure_keys, run_sweep
 
-distributed = pytest.importorskip("distributed")
+pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
+
+distributed = need("distributed")
 
 
 def test_a_variation_is_a_list_or_an_evenly_spaced_range_and_names_what_is_wrong():
@@ -71,7 +74,7 @@ def test_constraints_are_parsed_by_the_grammar_and_never_run_as_python():
 
 @pytest.fixture(scope="module")
 def client():
-    from shev_dash.cluster import ClusterSpec, cluster_client
+    from shev_dash.studies.cluster import ClusterSpec, cluster_client
     with cluster_client(ClusterSpec(workers=2)) as c:
         yield c
 
@@ -100,7 +103,7 @@ def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, art
         for m in (1200.0, 1400.0, 1600.0):
             assert rows[(m, strategy)]["energy_balance_error_pct"] < 1e-6
     # the point's own figure is what a single run of the same car gives
-    from shev_dash.batch import run_batch
+    from shev_dash.studies.batch import run_batch
     single = run_batch(arterial, params=params.with_overrides({"vehicle.mass_kg": 1400.0, "controller.strategy": "fuzzy"}),
                        dt_s=0.01)
     assert rows[(1400.0, "fuzzy")]["fuel_g"] == single["fuel_g"]
@@ -161,8 +164,8 @@ def test_a_killed_worker_costs_only_its_points(client, arterial, tmp_path):
 
 
 def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_figure(client, arterial, tmp_path):
-    from shev_dash.calibrate import calibrate, default_storage, search_space, vehicle_file_text
-    from shev_dash.batch import run_batch
+    from shev_dash.studies.calibrate import calibrate, default_storage, search_space, vehicle_file_text
+    from shev_dash.studies.batch import run_batch
     params = load_params()
     constraints = [parse_constraint("soc_min >= 0.45", figure_keys())]
     storage = default_storage(tmp_path)

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from helpers import wait_until
 
-from shev_dash.export import read_journal
-from shev_dash.realtime import RealtimeRunner
-from shev_dash.store import DataDirError, RunStore
+from shev_dash.io.export import read_journal
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.io.store import DataDirError, RunStore
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,6 +25,7 @@ def store(tmp_path):
     return RunStore(tmp_path / "data")
 
 
+@pytest.mark.slow
 def test_kill_9_loses_at_most_the_block_being_recorded(tmp_path):
     """A run killed outright keeps its journal up to the last whole block: the simulated time
     the program had reached when it died minus the journal's last sample is the loss."""
@@ -32,8 +33,8 @@ def test_kill_9_loses_at_most_the_block_being_recorded(tmp_path):
     child = subprocess.Popen([sys.executable, "-c", f"""
 import sys, time
 sys.path.insert(0, {str(ROOT)!r})
-from shev_dash.realtime import RealtimeRunner
-from shev_dash.store import RunStore
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.io.store import RunStore
 r = RealtimeRunner(store=RunStore({str(data)!r}))
 print(r.start(cycle="arterial", time_scale=5.0), flush=True)
 while True:
@@ -55,12 +56,12 @@ while True:
     last = table.column("time_s")[-1].as_py()
     assert 0.0 <= reached - last <= 5.0, (reached, last)  # the bar: at most 5 s at risk
     assert reached - last <= 1.5  # what the one-second blocks give
-    from shev_dash.export import export_journal
+    from shev_dash.io.export import export_journal
     assert again.export_file(run_id, "csv", export_journal).stat().st_size > 0
 
 
 def test_a_full_disk_ends_the_run_as_failed_with_what_was_written_kept(store, monkeypatch):
-    from shev_dash import export
+    from shev_dash.io import export
     original = export.Journal.append
     blocks = {"n": 0}
 
@@ -83,7 +84,8 @@ def test_a_full_disk_ends_the_run_as_failed_with_what_was_written_kept(store, mo
 
 
 def test_a_disk_that_cannot_keep_up_stops_the_run_cleanly(store, monkeypatch):
-    from shev_dash import export, logwriter
+    from shev_dash.io import export
+    from shev_dash.live import logwriter
     monkeypatch.setattr(logwriter, "QUEUE_BLOCKS", 3)
     release = threading.Event()
     original = export.Journal.append
@@ -112,15 +114,16 @@ def test_unusable_data_directory_gets_a_clear_message(tmp_path, capsys):
     blocker.write_text("")
     with pytest.raises(DataDirError, match="cannot write to .*--data-dir"):
         RunStore(blocker / "data")
-    from shev_dash.cli import main
+    from shev_dash.cli.commands import main
     assert main(["serve", "--data-dir", "/proc/shev-dash", "--api-port", "18731", "--port", "18732"]) == 2
     err = capsys.readouterr().err
     assert "data-dir" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_concurrent_first_downloads_share_one_export(store):
     """Eight first downloads at once: one conversion, every one served a whole file."""
-    from shev_dash.export import export_journal
+    from shev_dash.io.export import export_journal
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
     assert r.wait(timeout=60)
@@ -147,8 +150,9 @@ def test_concurrent_first_downloads_share_one_export(store):
     assert not list(store.folder(run_id).rglob("*.part*"))  # no temporary left behind
 
 
+@pytest.mark.slow
 def test_delete_waits_for_a_conversion_under_way(store):
-    from shev_dash.export import export_journal
+    from shev_dash.io.export import export_journal
     r = RealtimeRunner(store=store)
     run_id = r.start(cycle="arterial", time_scale="max")
     assert r.wait(timeout=60)
@@ -193,6 +197,7 @@ def interrupted_twice(tmp_path, log: Path, signum: int, extra: list[str] = ()) -
     return err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", [".csv", ".mf4"])
 def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
     """The second signal lands during the final write and is deferred (or after it, and is
@@ -208,6 +213,7 @@ def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
         assert len(MDF(str(log)).get("soc").samples) == side["samples"]
 
 
+@pytest.mark.slow
 def test_sigterm_twice_is_the_same(tmp_path):
     log = tmp_path / "run.parquet"
     interrupted_twice(tmp_path, log, signal.SIGTERM)
@@ -216,7 +222,7 @@ def test_sigterm_twice_is_the_same(tmp_path):
 
 
 def test_the_cli_never_calls_a_missing_log_written(capsys):
-    from shev_dash.cli import _log_note
+    from shev_dash.cli.commands import _log_note
 
     class Args:
         log = "/nonexistent/run.csv"
@@ -273,13 +279,14 @@ def _fill(disk: Path, leave_bytes: int) -> Path:
     return filler
 
 
+@pytest.mark.slow
 def test_a_full_disk_all_the_way_on_a_real_small_disk(small_disk):
     """The run fails with the reason at once; the record says so while the disk is full and
     after; downloads and reports serve what was written; a new run is refused with 507."""
     from fastapi.testclient import TestClient
-    from shev_dash.api import create_app
-    from shev_dash.library import CycleLibrary
-    from shev_dash.security import AccessPolicy
+    from shev_dash.server.api import create_app
+    from shev_dash.io.library import CycleLibrary
+    from shev_dash.server.security import AccessPolicy
     token = "disk-test-token-0123"
     store = RunStore(small_disk / "data")
     library = CycleLibrary(store.root / "cycles")
@@ -316,9 +323,10 @@ def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
     """The same paths where no small disk can be mounted: the index refuses writes as SQLite
     does on a full disk, exports in the data directory fail with ENOSPC."""
     import sqlite3
-    from shev_dash import export, store as store_module
-    from shev_dash.export import export_journal
-    from shev_dash.store import DiskFull
+    from shev_dash.io import export
+    from shev_dash.io import store as store_module
+    from shev_dash.io.export import export_journal
+    from shev_dash.io.store import DiskFull
     original = export.Journal.append
     full = threading.Event()
 
@@ -377,7 +385,7 @@ def test_input_errors_cross_process_boundaries_whole():
     un-picklable error logged by the reader pool)."""
     import pickle
     from sim_core.errors import CycleError, InputError, ParameterError
-    from shev_dash.store import DiskFull
+    from shev_dash.io.store import DiskFull
     for cls in (InputError, ParameterError, CycleError, DiskFull):
         again = pickle.loads(pickle.dumps(cls("runs", "no run 1 with a log")))
         assert type(again) is cls and again.field == "runs" and str(again) == "runs: no run 1 with a log"

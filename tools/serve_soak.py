@@ -32,9 +32,9 @@ def call(base: str, method: str, path: str, body=None):
 
 def main() -> int:
     sys.path.insert(0, str(ROOT))
-    from shev_dash.export import read_journal
-    from shev_dash.realtime import cpu_ticks
-    from shev_dash.store import RunStore
+    from shev_dash.io.export import read_journal
+    from shev_dash.live.realtime import cpu_ticks
+    from shev_dash.io.store import RunStore
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--time-scale", type=float, default=10.0)

@@ -13,8 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from shev_dash.cli import main  # noqa: E402
-from shev_dash.report import fig_engine_map, fig_power, fig_sankey, fig_soc, fig_speed, from_log  # noqa: E402
+from shev_dash.cli.commands import main  # noqa: E402
+from shev_dash.io.report import fig_engine_map, fig_power, fig_sankey, fig_soc, fig_speed, from_log  # noqa: E402
 
 OUT = ROOT / "docs" / "tutorial"
 
@@ -36,9 +36,9 @@ def dashboard_screenshot(name: str) -> None:
     """The dashboard while a manual run drives (headless Chromium, as a user's browser)."""
     import time
     from playwright.sync_api import sync_playwright
-    from shev_dash.dashboard import Dashboard
-    from shev_dash.realtime import RealtimeRunner
-    from shev_dash.security import AccessPolicy, new_token
+    from shev_dash.server.dashboard import Dashboard
+    from shev_dash.live.realtime import RealtimeRunner
+    from shev_dash.server.security import AccessPolicy, new_token
     runner = RealtimeRunner()
     dash = Dashboard(runner, AccessPolicy(new_token()), host="127.0.0.1", port=8765, api_url="http://127.0.0.1:8000")
     try:

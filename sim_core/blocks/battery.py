@@ -48,7 +48,7 @@ class BatteryParams:
     resistance_activation_k: float = spec(1500.0, "K", "Arrhenius constant B of the resistance-temperature law", ge=0, le=20000)
     voltage_min_v_per_module: float = spec(9.5, "V", "minimum terminal voltage per module", gt=0, le=1000)
     voltage_max_v_per_module: float = spec(16.5, "V", "maximum terminal voltage per module", gt=0, le=1000)
-    temperature_c: float = spec(25.0, "degC", "pack temperature (tunable live)", ge=-40, le=70, live=True)
+    temperature_c: float = spec(25.0, "degC", "pack temperature (tunable live)", ge=-40, le=70, live=True, search=(-20.0, 50.0), label="battery temperature")
     map_file: str = spec("", "path", "optional measured maps (JSON: soc, temperature_c, ocv_v, r_discharge_ohm, r_charge_ohm per module)")
 
     def check(self, section: str) -> None:

@@ -18,8 +18,8 @@ from ..paramspec import spec
 
 @dataclass(frozen=True)
 class DriverParams:
-    kp_per_mps: float = spec(0.8, "1/(m/s)", "proportional gain on the speed error", ge=0, le=100, live=True)
-    ki_per_m: float = spec(0.4, "1/m", "integral gain on the speed error", ge=0, le=100, live=True)
+    kp_per_mps: float = spec(0.8, "1/(m/s)", "proportional gain on the speed error", ge=0, le=100, live=True, search=(0.0, 5.0), label="Kp")
+    ki_per_m: float = spec(0.4, "1/m", "integral gain on the speed error", ge=0, le=100, live=True, search=(0.0, 2.0), label="Ki")
     hold_brake_pedal: float = spec(0.3, "-", "brake pedal held at a standstill when the cycle is at rest", ge=0, le=1, live=True)
 
 

@@ -29,8 +29,8 @@ from .block import Block
 
 @dataclass(frozen=True)
 class VehicleParams:
-    mass_kg: float = spec(1373.0, "kg", "test mass: glider, powertrain, battery, cargo", gt=0, le=60000, live=True)
-    drag_coefficient: float = spec(0.335, "-", "aerodynamic drag coefficient Cd", ge=0, le=3, live=True)
+    mass_kg: float = spec(1373.0, "kg", "test mass: glider, powertrain, battery, cargo", gt=0, le=60000, live=True, search=(800.0, 3000.0), label="mass")
+    drag_coefficient: float = spec(0.335, "-", "aerodynamic drag coefficient Cd", ge=0, le=3, live=True, search=(0.15, 0.8), label="Cd")
     frontal_area_m2: float = spec(2.0, "m^2", "frontal area A", gt=0, le=15)
     rolling_coefficient: float = spec(0.009, "-", "rolling resistance coefficient f", ge=0, le=0.1, live=True)
     air_density_kg_m3: float = spec(1.2, "kg/m^3", "air density rho", gt=0, le=2)
@@ -41,8 +41,8 @@ class VehicleParams:
     final_drive_ratio: float = spec(1.0, "-", "final-drive ratio", gt=0, le=20)
     gear_efficiency: float = spec(0.97, "-", "mesh efficiency of gear and final drive, both directions", gt=0.5, le=1)
     brake_force_max_n: float = spec(12000.0, "N", "friction brake force at full brake pedal (all wheels)", gt=0, le=500000)
-    accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True)
-    grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True)
+    accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True, search=(0.0, 5000.0), label="accessories")
+    grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True, search=(-10.0, 10.0), label="grade")
 
 
 VEHICLE_STATE = RecordSpec("VehicleState", (

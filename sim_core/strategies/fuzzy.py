@@ -38,7 +38,7 @@ SHAPES = {"trimf": 3, "trapmf": 4}
 @dataclass(frozen=True)
 class FuzzyParams:
     soc_target: float = spec(0.7, "-", "SOC the rule base holds (centre of the middle SOC term)", gt=0.1, lt=0.9, live=True,
-                             search=(0.62, 0.78))
+                             search=(0.62, 0.78), label="SOC target")
     membership_scale: float = spec(1.0, "-", "widens (> 1) or narrows (< 1) the SOC terms around the target", gt=0.2, le=5, live=True,
                                    search=(0.5, 3.0))
     demand_scale: float = spec(1.0, "-", "stretches the demand-power terms and their universe (> 1: each term spans more kW)",

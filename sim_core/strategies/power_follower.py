@@ -27,8 +27,8 @@ from .base import POWER_FOLLOWER, StrategyInputs
 
 @dataclass(frozen=True)
 class PowerFollowerParams:
-    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True, search=(0.35, 0.7))
-    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True, search=(0.7, 0.85))
+    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True, search=(0.35, 0.7), label="SOC low")
+    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True, search=(0.7, 0.85), label="SOC high")
     charge_power_w: float = spec(5000.0, "W", "SOC-correction power cs_charge_pwr", ge=0, le=1e6, live=True, search=(0.0, 15000.0))
     min_fraction: float = spec(0.15, "-", "minimum APU power share of the engine's peak", ge=0, le=1, live=True, search=(0.05, 0.3))
     max_fraction: float = spec(0.55, "-", "maximum APU power share of the engine's peak", gt=0, le=1, live=True, search=(0.3, 0.9))

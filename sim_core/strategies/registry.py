@@ -29,12 +29,13 @@ import sys
 import traceback
 import warnings
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Callable
 
 from ..errors import ModelError, ParameterError
+from ..paramspec import Slider, slider
 
 ENTRY_POINT_GROUP = "shev_dash.strategies"
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9-]{0,39}")
@@ -42,16 +43,6 @@ NAME_PATTERN = re.compile(r"[a-z][a-z0-9-]{0,39}")
 
 class StrategyError(ModelError):
     """A strategy from outside the package failed; the message names its file and line."""
-
-
-@dataclass(frozen=True)
-class Tunable:
-    """A dashboard slider for one live parameter: `section.key`, label and range."""
-    key: str
-    label: str
-    low: float
-    high: float
-    step: float
 
 
 @dataclass(frozen=True)
@@ -73,7 +64,7 @@ class StrategyInfo:
     name: str
     params_type: type | None
     build: Callable[[Any, StrategyContext], Any]
-    tuning: tuple[Tunable, ...] = ()
+    tuning: tuple[Slider, ...] = ()
     origin: str = "built in"
 
     @property
@@ -209,17 +200,21 @@ def from_class(cls, origin: str) -> StrategyInfo:
     return StrategyInfo(name, params_type, build, tunables(name.replace("-", "_"), params_type), origin)
 
 
-def tunables(section: str, params_type: type | None) -> tuple[Tunable, ...]:
-    """Sliders for a parameter record's live numeric fields that have both bounds."""
+def tunables(section: str, params_type: type | None, names: tuple[str, ...] | None = None) -> tuple[Slider, ...]:
+    """The sliders of a strategy's parameters (`names`, or every live float field with a search
+    range or both bounds), each from its field's own declaration (`paramspec.slider`), labelled
+    with the strategy's section."""
     if params_type is None:
         return ()
+    fields = {f.name: f for f in dataclasses.fields(params_type)}
+    if names is None:
+        names = tuple(n for n, f in fields.items() if f.metadata.get("live") and f.type in ("float", float)
+                      and (f.metadata.get("search") or (f.metadata.get("ge", f.metadata.get("gt")) is not None
+                                                        and f.metadata.get("le", f.metadata.get("lt")) is not None)))
     out = []
-    for f in dataclasses.fields(params_type):
-        meta = f.metadata
-        low = meta.get("ge", meta.get("gt"))
-        high = meta.get("le", meta.get("lt"))
-        if meta.get("live") and f.type in ("float", float) and low is not None and high is not None:
-            out.append(Tunable(f"{section}.{f.name}", f"{section} {f.name}", float(low), float(high), (high - low) / 100.0))
+    for name in names:
+        s = slider(f"{section}.{name}", fields[name])
+        out.append(replace(s, label=f"{section.replace('_', ' ')} {s.label}"))
     return tuple(out)
 
 

@@ -11,10 +11,13 @@ from pathlib import Path
 from sim_core.errors import InputError, ParameterError
 from sim_core.params import Params, dump_toml, path_keys
 
+from ..extras import require
+
 INPUT_KINDS = ("commands", "pedals")
 
 
 def export_fmu(params: Params, out: str | Path, inputs: str = "commands", soc0: float = 0.7) -> Path:
+    require("fmu")
     from pythonfmu import FmuBuilder
     out = Path(out)
     if out.suffix.lower() != ".fmu":

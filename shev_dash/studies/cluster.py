@@ -26,6 +26,7 @@ process) the server's rights and its session token. So, after Dask's own securit
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
 import threading
@@ -34,7 +35,9 @@ from pathlib import Path
 
 from sim_core.errors import InputError
 
-GUARD_MODULE = "shev_dash.cluster_guard"
+from ..extras import require
+
+GUARD_MODULE = "shev_dash.studies.cluster_guard"
 GUARD_DASHBOARD_ENV = "SHEV_DASH_DASK_DASHBOARD"  # the gate's settings: tokens and cookie name (JSON)
 GUARD_POLL_S = 0.25
 GUARD_GRACE_S = 2.0  # closing waits on a scheduler that is gone: 4.3 s seen for a nanny
@@ -114,6 +117,8 @@ def start_private_cluster(spec: ClusterSpec):
     security = Security.temporary()
     env = tls_environment(security)
     if spec.dashboard:
+        if importlib.util.find_spec("bokeh") is None:
+            raise InputError("dask-dashboard", "the Dask dashboard draws with bokeh, which is not installed: pip install bokeh")
         if not spec.tokens:
             raise InputError("dask-dashboard", "the Dask dashboard needs a session token to guard it")
         env[GUARD_DASHBOARD_ENV] = json.dumps({"tokens": list(spec.tokens), "cookie": spec.cookie_name})
@@ -138,6 +143,7 @@ def existing_cluster_security(spec: ClusterSpec):
 
 def connect(spec: ClusterSpec):
     """A Client for `spec` and the cluster it started (None for an existing one)."""
+    require("studies")
     from distributed import Client
     if spec.scheduler:
         return Client(spec.scheduler, security=existing_cluster_security(spec)), None

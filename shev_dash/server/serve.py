@@ -12,7 +12,7 @@ from pathlib import Path
 from sim_core.errors import InputError
 from sim_core.strategies import names as strategy_names, registry
 
-from .scheduling import DEFAULT_RT_PRIORITY
+from ..live.scheduling import DEFAULT_RT_PRIORITY
 
 
 def default_data_dir() -> Path:
@@ -62,15 +62,18 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
 
     from .api import create_app
     from .dashboard import Dashboard
-    from .jobs import BatchJobs
-    from .library import CycleLibrary
-    from .board import BoardRunner
-    from .scheduling import probe_fifo_scheduling
-    from .cluster import ClusterSpec
+    from ..studies.batch_jobs import BatchJobs
+    from ..io.library import CycleLibrary
+    from ..live.board import BoardRunner
+    from ..live.scheduling import probe_fifo_scheduling
+    from ..studies.cluster import ClusterSpec
+    from ..extras import require
     from .security import AccessPolicy, new_token, resolve_token, write_token_file
-    from .store import RunStore
-    from .studies import StudyJobs
+    from ..io.store import RunStore
+    from ..studies.study_jobs import StudyJobs
 
+    if controller != "builtin" or pedals == "can":
+        require("hil")  # before anything starts: the board would find it missing only in its own process
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
     store = RunStore(data_dir or default_data_dir())
@@ -79,7 +82,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     view_file = write_token_file(store.root, policy.view_token, "view-token")
     library = CycleLibrary(store.root / "cycles")
     own_strategies, broken = registry.load_directory(store.root / "strategies")
-    from .can_link import CanSchema, PedalReceiver, open_bus
+    from ..hil.can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
     # the loop (and an external controller's link) in a process of its own: the board
     runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=controller,

@@ -15,9 +15,9 @@ import threading
 import time
 from typing import Callable
 
-from .export import Journal
+from ..io.export import Journal
 from .stalls import SLOW_WRITE_S
-from .store import RunStore
+from ..io.store import RunStore
 
 QUEUE_BLOCKS = 600  # a minute of one-second blocks, with events and checkpoints between them
 SYNC_EVERY_S = 5.0

@@ -40,7 +40,8 @@ import viser
 import viser.uplot as uplot
 
 from sim_core.errors import InputError
-from sim_core.params import dump_toml, params_from_dict, refuse_paths
+from sim_core.params import dump_toml, field_of, params_from_dict, refuse_paths
+from sim_core.paramspec import Slider, slider
 from sim_core.simulator import DRIVER_MODES
 from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import UNITS
@@ -48,9 +49,9 @@ from sim_core.strategies import names as strategy_names, strategies
 
 from .api_types import MAX_UPLOAD_BYTES
 from .instruments import instruments_html
-from .library import CycleLibrary
-from .realtime import RealtimeRunner, RunConfig
-from .scheduling import helper_priority, use_fifo_scheduling
+from ..io.library import CycleLibrary
+from ..live.realtime import RealtimeRunner, RunConfig
+from ..live.scheduling import helper_priority, use_fifo_scheduling
 from .security import SECURITY_HEADERS, VISER_PAGE_POLICY, AccessPolicy, gated_websocket_server, how_to_get_in_page
 
 PLOT_POINTS = 300
@@ -91,25 +92,29 @@ PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + 
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
          "friction_brake_power_w": 1e-3, "engine_torque_nm": 50.0, "fuel_rate_g_per_s": 2000.0}
 
-# Live tuning: (dotted key, label, min, max, step); each strategy brings its own (the registry)
+# Live tuning: which parameters the Tune folder offers, by group; each slider's label and
+# range come from its parameter's declaration (`paramspec.slider`), each strategy brings its
+# own (the registry), and the regen table's sliders follow the vehicle's speed axis
 TUNING = (
-    ("Driver", (("driver.kp_per_mps", "Kp (1/(m/s))", 0.0, 5.0, 0.05), ("driver.ki_per_m", "Ki (1/m)", 0.0, 2.0, 0.02))),
-    ("Vehicle", (("vehicle.mass_kg", "mass (kg)", 800.0, 3000.0, 10.0), ("vehicle.drag_coefficient", "Cd", 0.15, 0.8, 0.005),
-                 ("vehicle.grade_offset_pct", "grade (%)", -10.0, 10.0, 0.5),
-                 ("vehicle.accessory_power_w", "accessories (W)", 0.0, 5000.0, 50.0))),
-    ("Regen share alpha(v)", (("controller.regen_fraction[1]", "at 16 km/h", 0.0, 1.0, 0.05),
-                              ("controller.regen_fraction[2]", "at 97 km/h", 0.0, 1.0, 0.05),
-                              ("controller.regen_fraction[3]", "above", 0.0, 1.0, 0.05))),
-    ("Battery and APU", (("battery.temperature_c", "battery temperature (C)", -20.0, 50.0, 1.0),
-                         ("controller.apu_power_max_w", "APU limit (W)", 5000.0, 38000.0, 500.0),
-                         ("controller.regen_soc_max", "no regen above SOC", 0.5, 1.0, 0.01))),
+    ("Driver", ("driver.kp_per_mps", "driver.ki_per_m")),
+    ("Vehicle", ("vehicle.mass_kg", "vehicle.drag_coefficient", "vehicle.grade_offset_pct", "vehicle.accessory_power_w")),
+    ("Battery and APU", ("battery.temperature_c", "controller.apu_power_max_w", "controller.regen_soc_max")),
 )
+REGEN_GROUP = "Regen share alpha(v)"
 
 
-def tuning_groups() -> tuple:
-    """The sliders: the fixed groups, and one "Strategy" group from every registered strategy."""
-    strategy_rows = tuple((t.key, t.label, t.low, t.high, t.step) for info in strategies() for t in info.tuning)
-    return TUNING[:1] + (("Strategy", strategy_rows),) + TUNING[1:]
+def regen_sliders(params) -> tuple[Slider, ...]:
+    """One slider per point of the vehicle's regen table above standstill, labelled with its speed."""
+    table = field_of("controller.regen_fraction")
+    return tuple(slider(f"controller.regen_fraction[{i}]", table, label=f"at {speed_kmh:g} km/h")
+                 for i, speed_kmh in enumerate(params.controller.regen_speed_kmh) if i > 0)
+
+
+def tuning_groups(params) -> tuple[tuple[str, tuple[Slider, ...]], ...]:
+    """The sliders of the Tune folder for the car `params`: driver, strategies, vehicle, regen table, battery and APU."""
+    fixed = [(group, tuple(slider(key, field_of(key)) for key in keys)) for group, keys in TUNING]
+    strategy_rows = tuple(t for info in strategies() for t in info.tuning)
+    return (fixed[0], ("Strategy", strategy_rows), fixed[1], (REGEN_GROUP, regen_sliders(params)), *fixed[2:])
 
 
 # (snapshot key, label, format); units from the signal catalogue, else the last field
@@ -303,11 +308,11 @@ class Dashboard:
             self._run_actions(gui.add_button_group("Run", RUN_ACTIONS))
         with gui.add_folder("Tune", expand_by_default=False):
             self.tuners = {}
-            for group, rows in tuning_groups():
-                with gui.add_folder(group):
-                    for key, label, lo, hi, step in rows:
-                        handle = gui.add_slider(label, lo, hi, step, self._param_value(key))
-                        self._tuner(handle, key)
+            for group, rows in tuning_groups(self.runner.params):
+                with gui.add_folder(group) as folder:
+                    self._add_sliders(rows)
+                if group == REGEN_GROUP:
+                    self.regen_folder, self.regen_axis = folder, self.runner.params.controller.regen_speed_kmh
             save = gui.add_button("Download parameter set (TOML)")
             save.on_click(self._save_params)
             load = gui.add_upload_button("Load parameter set (TOML)", mime_type=".toml")
@@ -384,6 +389,23 @@ class Dashboard:
                 self._guarded(event.client, action)
 
         group.on_click(clicked)
+
+    def _add_sliders(self, rows: tuple[Slider, ...]) -> None:
+        for s in rows:
+            self._tuner(self.server.gui.add_slider(s.label, s.low, s.high, s.step, self._param_value(s.key)), s.key)
+
+    def _show_params(self) -> None:
+        """The sliders after a whole parameter set was loaded: the regen table's rebuilt when its
+        speed axis changed (another vehicle file), every slider showing its loaded value."""
+        params = self.runner.params
+        if params.controller.regen_speed_kmh != self.regen_axis:
+            for key in [k for k in self.tuners if k.startswith("controller.regen_fraction[")]:
+                self.tuners.pop(key).remove()
+            with self.regen_folder:
+                self._add_sliders(regen_sliders(params))
+            self.regen_axis = params.controller.regen_speed_kmh
+        for key, handle in self.tuners.items():  # (the callbacks see no change)
+            handle.value = self._param_value(key)
 
     def _tuner(self, handle, key: str) -> None:
         self.tuners[key] = handle
@@ -539,8 +561,7 @@ class Dashboard:
             client.add_notification("Rejected", str(exc), color="red")
             return
         self._guarded(client, lambda: self.runner.load_params(new))
-        for key, handle in self.tuners.items():  # show the loaded values (the callbacks see no change)
-            handle.value = self._param_value(key)
+        self._show_params()
         client.add_notification("Parameters loaded", upload.name, color="green")
 
     def _calibrations(self) -> tuple[str, ...]:
@@ -568,8 +589,7 @@ class Dashboard:
             client.add_notification("Rejected", f"study {study_id}: {exc}", color="red")
             return
         self._guarded(client, lambda: self.runner.load_params(new))
-        for key, handle in self.tuners.items():
-            handle.value = self._param_value(key)
+        self._show_params()
         client.add_notification("Best parameters loaded", f"study {study_id} ({new.controller.strategy})", color="green")
 
     def _log_markdown(self) -> str:

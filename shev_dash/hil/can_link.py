@@ -1,7 +1,7 @@
 """The vehicle controller and the pedals over CAN (python-can for the bus, cantools for the
 frames), so a real ECU or a pedal box can take their place, as the DS1103's I/O panel let it.
 
-The frames are those of a DBC file (`shev_dash/data/shev_dash.dbc` by default, or a user's own
+The frames are those of a DBC file (`shev_dash/hil/data/shev_dash.dbc` by default, or a user's own
 with a mapping file that names its messages and signals). Every controller step the plant
 sends its measurement (PLANT_MEAS_1..4) and the pedals (DRIVER_PEDALS) with one rolling
 counter; the controller answers with CTRL_CMD_1, CTRL_CMD_2 and CTRL_DIAG carrying the same
@@ -31,6 +31,8 @@ from pathlib import Path
 
 from sim_core.errors import InputError, ParameterError
 from sim_core.signals import ControlCommand, ControlDiagnostics, DriverOutput, EngineState, PlantMeasurement
+
+from ..extras import require
 
 DEFAULT_DBC = Path(__file__).resolve().parent / "data" / "shev_dash.dbc"
 # message -> the bus record fields it carries (each DBC message also has `counter` and `checksum`)
@@ -65,6 +67,7 @@ class CanSchema:
     "VehSpd"`). Every required message and signal must be there: the first one missing is named."""
 
     def __init__(self, dbc: str | Path | None = None, mapping: str | Path | None = None):
+        require("hil")
         import cantools
         path = Path(dbc) if dbc else DEFAULT_DBC
         try:
@@ -160,6 +163,7 @@ def receive(bus, schema: CanSchema, stop: threading.Event, wanted: tuple, on_bad
 
 def open_bus(interface: str, channel: str):
     """A python-can bus (`virtual`, `socketcan`, and every interface python-can supports)."""
+    require("hil")
     import can
     try:
         return can.Bus(interface=interface, channel=channel)

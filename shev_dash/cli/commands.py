@@ -14,7 +14,7 @@ from pathlib import Path
 from sim_core.errors import InputError
 from sim_core.simulator import DEFAULT_KERNEL, KERNELS, ModelError
 
-from .scheduling import DEFAULT_RT_PRIORITY
+from ..live.scheduling import DEFAULT_RT_PRIORITY
 
 KERNEL_HELP = ("compiled (numba, the default) or python (the same model functions interpreted, for a debugger; "
                "NUMBA_DISABLE_JIT=1 interprets the compiled loop itself)")
@@ -109,7 +109,7 @@ def can_options(p, controller: bool = False, pedals: bool = False) -> None:
                        help="can: manual driving takes the DRIVER_PEDALS frame from a pedal box on the bus")
     p.add_argument("--can-interface", default="virtual", help="python-can interface: virtual (default), socketcan, ...")
     p.add_argument("--can-channel", default="shev-dash", help="the bus channel (vcan0, can0, ...; default shev-dash)")
-    p.add_argument("--can-dbc", help="your own DBC file (default: the one shipped, shev_dash/data/shev_dash.dbc)")
+    p.add_argument("--can-dbc", help="your own DBC file (default: the one shipped, shev_dash/hil/data/shev_dash.dbc)")
     p.add_argument("--can-mapping", help="TOML naming your DBC's messages and signals ([messages], [signals])")
     if controller:
         p.add_argument("--can-hold-ms", type=_in_range(float, 0.0, 10000.0), default=50.0,
@@ -296,13 +296,13 @@ def cluster_options(p, workers_help: str) -> None:
 
 
 def cluster_spec(a, tokens: tuple[str, ...] = ()):
-    from .cluster import ClusterSpec
+    from ..studies.cluster import ClusterSpec
     return ClusterSpec(scheduler=a.scheduler, workers=a.workers, tls_ca=a.scheduler_tls_ca, tls_cert=a.scheduler_tls_cert,
                        tls_key=a.scheduler_tls_key, dashboard=a.dask_dashboard, tokens=tokens)
 
 
 def cmd_serve(a) -> int:
-    from .serve import serve
+    from ..server.serve import serve
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
                  rt_priority=a.rt_priority, token=a.token, cluster=cluster_spec(a),
                  controller=a.controller, pedals=a.pedals, can=can_link(a))
@@ -340,8 +340,8 @@ def _run_strategy(text: str) -> str:
 
 
 def cmd_run(a) -> int:
-    from .batch import prepare_params, run_batch
-    from .can_link import make_controller
+    from ..studies.batch import prepare_params, run_batch
+    from ..hil.can_link import make_controller
     schedule = a.strategy[len("optimum:"):] if a.strategy and a.strategy.startswith("optimum:") else None
     params = prepare_params(a.vehicle, a.overrides, None if schedule else a.strategy)
     if schedule:
@@ -395,7 +395,7 @@ def format_compare(rows: list[dict]) -> str:
 
 def cmd_compare(a) -> int:
     from sim_core.strategies import names
-    from .batch import run_compare
+    from ..studies.batch import run_compare
     chosen = tuple(a.strategies or names())
     with progress_bar(_drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
@@ -407,15 +407,15 @@ def cmd_compare(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from .report import ReportError, from_log, from_store, write_report
-    from .store import RUN_ID, RunStore
+    from ..io.report import ReportError, from_log, from_store, write_report
+    from ..io.store import RUN_ID, RunStore
     store = None
     runs = []
     try:
         for source in a.sources:
             if RUN_ID.fullmatch(source) and not Path(source).exists():
                 if store is None:
-                    from .serve import default_data_dir
+                    from ..server.serve import default_data_dir
                     store = RunStore(a.data_dir or default_data_dir(), read_only=True)  # a server may be using it
                 try:
                     runs.append(from_store(store, source))
@@ -457,15 +457,15 @@ def cmd_params(a) -> int:
 
 def _study_inputs(a):
     from sim_core.cycles import load_cycle
-    from .batch import prepare_params
+    from ..studies.batch import prepare_params
     return prepare_params(a.vehicle, a.overrides), load_cycle(a.cycle)
 
 
 @contextlib.contextmanager
 def _cluster(a):
     import logging
-    from .cluster import cluster_client, dashboard_link
-    from .security import new_token
+    from ..studies.cluster import cluster_client, dashboard_link
+    from ..server.security import new_token
     logging.getLogger("distributed").setLevel(logging.WARNING)
     spec = cluster_spec(a, (new_token(),) if a.dask_dashboard else ())
     with cluster_client(spec) as client:
@@ -483,8 +483,8 @@ def _count_bar(total: int, label: str, a):
 
 
 def cmd_sweep(a) -> int:
-    from .design import design_size, parse_variation
-    from .sweep import check_study_path, run_sweep
+    from ..studies.design import design_size, parse_variation
+    from ..studies.sweep import check_study_path, run_sweep
     check_study_path(a.out)
     params, cycle = _study_inputs(a)
     variations = [parse_variation(text) for text in a.vary]
@@ -516,10 +516,10 @@ def cmd_sweep(a) -> int:
 
 
 def cmd_calibrate(a) -> int:
-    from .calibrate import calibrate, default_storage, search_space, vehicle_file_text
-    from .design import parse_constraint
-    from .serve import default_data_dir
-    from .sweep import figure_keys
+    from ..studies.calibrate import calibrate, default_storage, search_space, vehicle_file_text
+    from ..studies.design import parse_constraint
+    from ..server.serve import default_data_dir
+    from ..studies.sweep import figure_keys
     from sim_core.cache import write_atomically
     if not a.out.lower().endswith(".toml"):
         raise InputError("out", f"the best parameter set is written as a .toml vehicle file, got {a.out!r}")
@@ -586,7 +586,7 @@ def cmd_optimum(a) -> int:
     from sim_core.cache import write_atomically
     from sim_core.cycles import load_cycle
     from sim_core.optimum import optimum, replay_controller
-    from .batch import prepare_params, run_batch
+    from ..studies.batch import prepare_params, run_batch
     try:
         window = tuple(float(x) for x in a.soc_window.split(","))
     except ValueError:
@@ -627,8 +627,8 @@ def cmd_optimum(a) -> int:
 
 
 def cmd_fmu(a) -> int:
-    from .batch import prepare_params
-    from .fmu import export_fmu
+    from ..studies.batch import prepare_params
+    from ..hil.fmu import export_fmu
     out = export_fmu(prepare_params(a.vehicle, a.overrides), a.out, inputs=a.inputs, soc0=a.soc0)
     print(f"FMI 2.0 co-simulation FMU written to {out} (inputs: {a.inputs}); load it with any FMI master, e.g. fmpy")
     return 0
@@ -636,8 +636,8 @@ def cmd_fmu(a) -> int:
 
 def cmd_controller(a) -> int:
     import threading
-    from .batch import prepare_params
-    from .can_link import CanSchema, ReferenceController, open_bus
+    from ..studies.batch import prepare_params
+    from ..hil.can_link import CanSchema, ReferenceController, open_bus
     params = prepare_params(a.vehicle, (), a.strategy)
     reference = ReferenceController(open_bus(a.can_interface, a.can_channel), params, CanSchema(a.can_dbc, a.can_mapping))
     print(f"controller ({params.controller.strategy}) on {a.can_interface} {a.can_channel}: answering the plant; "
@@ -654,7 +654,7 @@ def cmd_controller(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from .bench import bench_dashboard, bench_latency, bench_model, bench_realtime, bench_soak, bench_sweep
+    from ..bench.benchmarks import bench_dashboard, bench_latency, bench_model, bench_realtime, bench_soak, bench_sweep
     if a.what == "latency":
         return bench_latency(samples=a.samples, browsers=(a.browsers,) if a.browsers is not None else (0, 2, 5),
                              as_json=a.json, rt_priority=a.rt_priority)

@@ -16,8 +16,9 @@ from sim_core.errors import InputError
 from sim_core.params import load_params, refuse_paths
 
 from .api_types import DT_CHOICES, MAX_BATCH_SIM_S, CycleName, SocValue, StrategyName, Strict, field_error, finite
-from .design import design_points, parse_constraint, parse_variation
-from .studies import STUDY_PATTERN, StudyQueueFull, study_rows
+from ..studies.design import design_points, parse_constraint, parse_variation
+from ..extras import require
+from ..studies.study_jobs import STUDY_PATTERN, StudyQueueFull, study_rows
 
 MAX_STUDY_POINTS = 5000
 MAX_TRIALS = 2000
@@ -82,6 +83,7 @@ def study_routes(svc) -> APIRouter:
         return params, cycle, options
 
     def queued(kind: str, request: dict, total: int, work: tuple):
+        require("studies")
         try:
             return studies.submit(kind, request, total, work)
         except StudyQueueFull as exc:
@@ -111,8 +113,8 @@ def study_routes(svc) -> APIRouter:
     def calibration(req: CalibrationRequest) -> dict:
         """Queue a calibration (optuna on the Dask cluster); its best parameter set at
         GET /api/studies/{id}/best.toml, or into the live car with POST /api/studies/{id}/apply."""
-        from .calibrate import search_space
-        from .sweep import figure_keys
+        from ..studies.calibrate import search_space
+        from ..studies.sweep import figure_keys
         params, cycle, options = settings(req)
         refuse_paths(req.space)
         keys = figure_keys()

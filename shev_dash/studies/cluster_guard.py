@@ -13,7 +13,7 @@ import signal
 import threading
 import time
 
-from shev_dash.cluster import GUARD_DASHBOARD_ENV, GUARD_GRACE_S, GUARD_POLL_S
+from shev_dash.studies.cluster import GUARD_DASHBOARD_ENV, GUARD_GRACE_S, GUARD_POLL_S
 
 
 def dask_setup(server) -> None:
@@ -51,7 +51,7 @@ class DashboardGate:
         from tornado.routing import Matcher, Rule
         from tornado.web import OutputTransform, RequestHandler
 
-        from shev_dash.security import SECURITY_HEADERS, AccessPolicy
+        from shev_dash.server.security import SECURITY_HEADERS, AccessPolicy
         config = json.loads(settings) if settings else None
         policy = AccessPolicy(*config["tokens"][:1], view_token=(config["tokens"][1:] or [None])[0]) if config else None
         if policy is not None:

@@ -45,18 +45,19 @@ from sim_core.params import SECTIONS, refuse_paths
 from sim_core.paramspec import describe
 from sim_core.strategies import registry, strategies
 
-from . import __version__
+from .. import __version__
 from .api_studies import study_routes
 from .api_types import (CYCLE_PATTERN, DT_CHOICES, MAX_BATCH_SIM_S, MAX_UPLOAD_BYTES, CycleName, DriverMode, SocValue, StrategyName,
                         Strict, field_error, finite)
-from .export import MEDIA_TYPES, export_journal, trace_json
-from .jobs import BatchJobs, QueueFull
-from .library import CycleLibrary
-from .report import ReportError, run_report_html
-from .realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
+from ..io.export import MEDIA_TYPES, export_journal, trace_json
+from ..studies.batch_jobs import BatchJobs, QueueFull
+from ..io.library import CycleLibrary
+from ..io.report import ReportError, run_report_html
+from ..live.realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
 from .security import SECURITY_HEADERS, AccessPolicy, how_to_get_in_page, script_hash_policy
-from .store import DiskFull, RunStore, check_run_id
-from .studies import StudyJobs
+from ..extras import MissingExtra
+from ..io.store import DiskFull, RunStore, check_run_id
+from ..studies.study_jobs import StudyJobs
 
 JOB_PATTERN = r"^b[0-9]{5}$"
 RUN_LIST_PATTERN = r"^[0-9-]{19,24}(,[0-9-]{19,24}){0,7}$"
@@ -84,7 +85,7 @@ def web_dir() -> Path:
     try:
         import shev_dash.web as pages
     except ModuleNotFoundError:
-        return Path(__file__).resolve().parent.parent / "web"
+        return Path(__file__).resolve().parents[2] / "web"
     return Path(next(iter(pages.__path__)))
 
 
@@ -242,7 +243,8 @@ def _guard(app: FastAPI, policy: AccessPolicy, token_file: Path | None) -> None:
 
     @app.exception_handler(InputError)
     async def input_error(request: Request, exc: InputError):
-        status = 507 if isinstance(exc, DiskFull) else 409 if exc.field == "run" else 422
+        status = (507 if isinstance(exc, DiskFull) else 501 if isinstance(exc, MissingExtra)
+                  else 409 if exc.field == "run" else 422)
         return field_error(status, exc.field, str(exc))
 
     @app.exception_handler(RequestValidationError)

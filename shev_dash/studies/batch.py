@@ -21,7 +21,7 @@ from sim_core.params import Params, load_params, parse_override
 from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
 from sim_core.summary import run_summary
 
-from .interrupts import signals_deferred
+from ..live.interrupts import signals_deferred
 
 CHUNK_S = 1.0  # simulated seconds between progress reports and cancellation checks
 OPTIMUM_MAX_S = 3000.0  # the DP keeps every stage's cost-to-go: 350 MB per 1000 s of cycle (10x ARTERIAL: 1.2 GB peak)
@@ -54,7 +54,7 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
     its summary so far is put in `summary_out["summary"]`. `controller`: another controller
     than the built-in one (an external one over CAN): its link figures join the summary and
     its events the log."""
-    from .export import Journal, check_log_path
+    from ..io.export import Journal, check_log_path
     params = params or prepare_params(vehicle, overrides, strategy)
     if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
         raise ParameterError("repeat", f"must be a whole number >= 1, got {repeat!r}")
@@ -119,7 +119,7 @@ def _journal_beside(log_path: Path) -> Path:
 
 
 def _finish_log(history: History, journal, log_path, summary: dict, events: list) -> None:
-    from .export import write_log
+    from ..io.export import write_log
     history.flush()
     journal.close()
     if log_path:

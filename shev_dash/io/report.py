@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .export import read_journal, table_meta, table_signals, write_atomic
+from ..extras import require
 
 DRAW_BUCKETS = 2500  # a longer series is drawn as each bucket's min and max: the envelope, at print resolution
 SUMMARY_ROWS = (  # (key, label, format)
@@ -323,6 +324,7 @@ def _cell(value, fmt: str) -> str:
 
 
 def html_report(runs: list[RunData]) -> str:
+    require("report")
     _needs(runs)
     title = f"shev-dash report: {runs[0].label}" if len(runs) == 1 else f"shev-dash comparison of {len(runs)} runs"
     svgs = []
@@ -355,6 +357,7 @@ svg{{width:100%;height:auto}}</style></head><body>
 
 
 def pdf_report(runs: list[RunData], path: Path) -> None:
+    require("report")
     from matplotlib.backends.backend_pdf import PdfPages
     from matplotlib.figure import Figure
     _needs(runs)

@@ -20,7 +20,7 @@ from multiprocessing.connection import wait as wait_for_messages
 
 from sim_core.errors import InputError
 
-from .store import RunStore
+from ..io.store import RunStore
 
 WORKER_MEMORY_BYTES = 4 << 30
 KEEP_FINISHED = 200

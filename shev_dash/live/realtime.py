@@ -41,8 +41,8 @@ from sim_core.units import KMH_PER_MPS
 
 from .logwriter import LogWriter
 from .pacing import AS_FAST_AS_POSSIBLE, Metrics, Pacer
-from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_fifo_scheduling
-from .store import RunStore
+from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_paced_scheduling
+from ..io.store import RunStore
 
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
 RECENT_EVENTS = 200  # kept in memory for the API and the dashboard; all of them go to the log
@@ -202,7 +202,7 @@ class RealtimeRunner:
                 feed = helper_priority(self.rt_priority)
                 self.log = LogWriter(self.store, self.run_id, self.history.signals, self.history.raster_s,
                                      on_failure=self._log_failed,
-                                     scheduling=(lambda: use_fifo_scheduling(feed)) if feed else None,
+                                     scheduling=lambda: use_paced_scheduling(feed),
                                      record_slow=self.metrics.stall_log.moment)
                 self.history.sink = self.log.block
             else:

@@ -18,7 +18,8 @@ from sim_core.params import load_params
 from sim_core.simulator import Simulator
 from sim_core.units import KMH_PER_MPS
 
-from .scheduling import DEFAULT_RT_PRIORITY
+from ..live.scheduling import DEFAULT_RT_PRIORITY
+from .browsers import open_browsers, slider_after
 
 
 def _python_loop_us() -> float:
@@ -163,10 +164,10 @@ def _served_runner(data_dir: str, rt_priority: int, in_process: bool = False):
     own), with a run store (so the periodic log checkpoints are part of what is measured).
     `in_process`: the loop as a thread of this process instead, as before the board (for
     comparisons in one run)."""
-    from .board import BoardRunner
-    from .library import CycleLibrary
-    from .realtime import RealtimeRunner
-    from .store import RunStore
+    from ..live.board import BoardRunner
+    from ..io.library import CycleLibrary
+    from ..live.realtime import RealtimeRunner
+    from ..io.store import RunStore
     store = RunStore(data_dir)
     cycles = CycleLibrary(store.root / "cycles")
     if in_process:
@@ -207,12 +208,12 @@ def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, 
     """A long manual run at constant accelerator 0.25 (cruise at about 118 km/h), paced at
     `time_scale`, with `browsers` dashboard pages open: the real-time figures, RSS, log size
     and write rate per 10 simulated minutes."""
-    from .realtime import check_time_scale
+    from ..live.realtime import check_time_scale
     check_time_scale(time_scale)
     wall_s = hours * 3600.0 / time_scale
     with (tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
-        with _browsers(runner, browsers):
+        with open_browsers(runner, browsers):
             if not as_json:
                 print(f"soak: {hours:g} simulated hours at time scale {time_scale:g} ({wall_s / 60:.1f} min of wall time), "
                       f"manual cruise at accelerator 0.25, {browsers} browsers", flush=True)
@@ -230,13 +231,18 @@ WINDOW_SIM_S = 600.0
 LATE_FRAMES_SHOWN = 5
 
 
-def _paced_pi_run(runner, cycle: str, seconds: float) -> None:
+def _paced_pi_run(runner, cycle: str, seconds: float) -> dict:
     """Drive `cycle` with the PI driver at 1x for `seconds` of wall time (a whole cycle ends
-    by itself, so it gets a few seconds' grace), then stop."""
+    by itself, so it gets a few seconds' grace), then stop. Returns the host's steal over the
+    run and its worst late frames, each with what else ran then."""
     runner.start(cycle=cycle, driver="pi", time_scale=1.0)
+    started = time.monotonic()
+    runner.window_figures(started)  # the steal count starts here
     whole = seconds >= load_cycle(cycle).duration_s
     runner.wait(timeout=seconds + 5.0 if whole else seconds)
+    window = runner.window_figures(started)
     runner.stop("benchmark done")
+    return {"steal_pct": window["steal_pct"], "late_frames": window["late_frames"]}
 
 
 def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
@@ -306,38 +312,14 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
           f"simulation-thread CPU {out['cpu_pct']:.1f} %   "
           f"scheduling {out['scheduling']}")
     print(f"run log: {out['log_writes']} blocks streamed to disk ({out['log_bytes'] / 1e6:.1f} MB) by the writer thread")
+    if "late_frames" in out:
+        steal = "unknown" if out["steal_pct"] is None else f"{out['steal_pct']:.2f} %"
+        print(f"the host stole {steal} of the CPU meanwhile; {len(out['late_frames'])} frames ran more than half a frame late"
+              + (", the last ones:" if out["late_frames"] else ""))
+        for line in out["late_frames"][-LATE_FRAMES_SHOWN:]:
+            print(f"  {line}")
     print("bar (zero dropped steps, drift within one frame of 10 ms x time scale): " + ("met" if out["meets_bar"] else "NOT met"))
     return 0
-
-
-@contextlib.contextmanager
-def _browsers(runner, count: int, refresh_hz: float = 20.0):
-    """`count` headless Chromium pages on the runner's dashboard (plots at `refresh_hz`), each
-    arriving with the token as a user would; yields the dashboard (None for no browsers)."""
-    if not count:
-        yield None
-        return
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        raise SystemExit("browsers need the playwright package (pip install -e '.[test]') and /usr/bin/chromium") from None
-    from .dashboard import Dashboard
-    from .security import AccessPolicy, new_token
-    args = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-            "--disable-component-update", "--disable-sync"]
-    with sync_playwright() as p:
-        dash = Dashboard(runner, AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz)
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
-        try:
-            for _ in range(count):
-                page = browser.new_page(viewport={"width": 1600, "height": 1000})
-                page.goto(dash.token_url)
-                page.get_by_role("button", name="Take control").wait_for(timeout=60000)
-            time.sleep(2.0)
-            yield dash
-        finally:
-            browser.close()
-            dash.stop()
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
@@ -346,11 +328,11 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
     (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
     with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
-        with _browsers(runner, browsers) as dash:
-            _paced_pi_run(runner, cycle, seconds)
-            clients = len(dash.server.get_clients()) if dash is not None else 0
+        with open_browsers(runner, browsers) as opened:
+            host = _paced_pi_run(runner, cycle, seconds)
+            clients = len(opened.dashboard.server.get_clients()) if opened.dashboard is not None else 0
             out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
-               "loop": "thread" if in_process else "board", **_realtime_figures(runner)}
+                   "loop": "thread" if in_process else "board", **_realtime_figures(runner), **host}
     return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
                                           f"({clients} connected), plots at 20 Hz, the loop on {_where(in_process)}")
 
@@ -361,9 +343,9 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
     four built-in strategies), each `repeat` times the cycle, at plant step `dt_s`; also the
     cluster's start and the median time a worker spends on one point."""
     from pathlib import Path
-    from .design import parse_variation
-    from .cluster import ClusterSpec, cluster_client
-    from .sweep import StudyTable, run_sweep
+    from ..studies.design import parse_variation
+    from ..studies.cluster import ClusterSpec, cluster_client
+    from ..studies.sweep import StudyTable, run_sweep
     per_strategy = max(1, points // len(BUILT_IN_STRATEGIES))
     mass = parse_variation(f"vehicle.mass_kg=1100:1700:{per_strategy}")
     started = time.perf_counter()
@@ -371,7 +353,7 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
         up_s = time.perf_counter() - started
         nworkers = len(client.nthreads())
         out = Path(folder) / "bench.parquet"
-        client.run(lambda: __import__("shev_dash.sweep"))  # the import is start-up, not a point's cost
+        client.run(lambda: __import__("shev_dash.studies.sweep"))  # the import is start-up, not a point's cost
         t0 = time.perf_counter()
         result = run_sweep(client, load_params(), load_cycle(cycle), [mass], list(BUILT_IN_STRATEGIES), out,
                            repeat=repeat, dt_s=dt_s)
@@ -401,10 +383,11 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                   rt_priority: int = DEFAULT_RT_PRIORITY, loops: tuple[str, ...] = ("thread", "board")) -> int:
     """Input to plant, as the API serves it: a pedal change by HTTP (PUT /api/pedals) and by the
     /drive page's websocket, and a parameter change (PATCH /api/params), each timed from the
-    request to the first published frame that carries it (polled every 0.2 ms); with 0, 2 and 5
-    dashboard browsers open; the loop as a thread of the server (before the board) and on the
-    board, alternated in one run. Beside them the drift and dropped steps of each segment and
-    the CPU of each process (% of one core)."""
+    request to the first published frame that carries it (polled every 0.2 ms); with browsers
+    open, also the dashboard's Accelerator slider moved by a key press in the first of them
+    (timed from the press); with 0, 2 and 5 dashboard browsers open; the loop as a thread of
+    the server (before the board) and on the board, alternated in one run. Beside them the
+    drift and dropped steps of each segment and the CPU of each process (% of one core)."""
     import random
     import socket
 
@@ -412,9 +395,9 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
     import psutil
     from websockets.sync.client import connect
 
-    from .api import create_app
-    from .security import AccessPolicy, new_token
-    from .serve import api_in_thread
+    from ..server.api import create_app
+    from ..server.security import AccessPolicy, new_token
+    from ..server.serve import api_in_thread
     rows = []
     for count in browsers:
         for loop in loops:
@@ -425,13 +408,14 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                     probe.bind(("127.0.0.1", 0))
                     port = probe.getsockname()[1]
                 with api_in_thread(create_app(runner, runner.store, policy, library=runner.cycles), port), \
-                        _browsers(runner, count):
+                        open_browsers(runner, count) as opened:
                     base = f"http://127.0.0.1:{port}"
                     auth = {"Authorization": f"Bearer {policy.token}"}
                     runner.start(cycle=None, driver="manual", time_scale=1.0)
                     processes = [psutil.Process()] + ([psutil.Process(runner.process.pid)] if loop == "board" else [])
                     cpu0, wall0 = [p.cpu_times() for p in processes], time.monotonic()
                     rng = random.Random(count)
+                    slider_ms = _slider_latency(runner, opened, rng, samples // 2) if count else []
                     with httpx.Client(base_url=base, headers=auth) as client, \
                             connect(f"ws://127.0.0.1:{port}/api/pedals/ws", additional_headers=auth) as ws:
                         http_ms, ws_ms, param_ms = [], [], []
@@ -456,7 +440,9 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                     runner.stop("benchmark done")
             row = {"loop": loop, "browsers": count, "samples": samples,
                    "http_pedal_to_frame_ms": _percentiles(http_ms), "ws_pedal_to_frame_ms": _percentiles(ws_ms),
-                   "param_applied_ms": _percentiles(param_ms), "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
+                   "param_applied_ms": _percentiles(param_ms),
+                   "slider_to_frame_ms": _percentiles(slider_ms) if slider_ms else None,
+                   "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
                    "dropped_steps": figures["dropped_steps"], "wake_late_max_ms": round(figures["wake_late_max_ms"], 2),
                    "scheduling": figures["scheduling"], "cpu_pct": {"server": round(cpu[0], 1),
                                                                     "board": round(cpu[1], 1) if len(cpu) > 1 else None}}
@@ -465,12 +451,38 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                 h, w, q = row["http_pedal_to_frame_ms"], row["ws_pedal_to_frame_ms"], row["param_applied_ms"]
                 print(f"{loop:6s} {count} browsers: pedal to frame HTTP p50 {h['p50']:.1f} p99 {h['p99']:.1f} ms, "
                       f"websocket p50 {w['p50']:.1f} p99 {w['p99']:.1f} ms; parameter applied p50 {q['p50']:.1f} "
-                      f"p99 {q['p99']:.1f} ms; drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
+                      f"p99 {q['p99']:.1f} ms; "
+                      + (f"dashboard slider p50 {row['slider_to_frame_ms']['p50']:.1f} p99 {row['slider_to_frame_ms']['p99']:.1f} ms; "
+                         if slider_ms else "")
+                      + f"drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
                       f"latest frame start {row['wake_late_max_ms']} ms; CPU server {row['cpu_pct']['server']} % "
                       f"board {row['cpu_pct']['board']} %; {row['scheduling']}", flush=True)
     if as_json:
         print(json.dumps(rows))
     return 0
+
+
+def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
+    """The first browser takes control and moves the Accelerator slider by key presses (one
+    step, 0.01, right and back); each timed from the press to the first frame carrying it."""
+    page, dash = opened.pages[0], opened.dashboard
+    page.get_by_role("button", name="Take control").click()
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and not (dash.driver_id is not None and dash.driver_id in dash.pedal_handles
+                                                 and not any(h.disabled for h in dash.pedal_handles[dash.driver_id])):
+        time.sleep(0.05)
+    page.wait_for_timeout(500)  # the browser has the enabled slider too
+    accelerator = slider_after(page, "Accelerator")
+    accelerator.focus()
+    page.keyboard.press("Home")
+    _until_frame(runner, "accel_pedal", 0.0, time.perf_counter())
+    out = []
+    for k in range(samples):
+        time.sleep(rng.uniform(0.06, 0.1))  # past viser's 50 ms input throttle: each press its own message
+        t0 = time.perf_counter()
+        page.keyboard.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
+        out.append(_until_frame(runner, "accel_pedal", 0.01 if k % 2 == 0 else 0.0, t0))
+    return out
 
 
 def _until_frame(runner, key: str, value: float, t0: float, timeout_s: float = 5.0) -> float:

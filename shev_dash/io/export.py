@@ -28,7 +28,7 @@ import numpy as np
 
 from sim_core.errors import InputError
 
-from . import __version__
+from .. import __version__
 
 FORMATS = {".csv": "csv", ".parquet": "parquet", ".mf4": "mf4"}
 MEDIA_TYPES = {"csv": "text/csv", "parquet": "application/vnd.apache.parquet", "mf4": "application/octet-stream"}

@@ -229,16 +229,16 @@ def board_main(conn, page_name: str, setup: dict) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
     own_session()
     from sim_core.strategies import registry
-    from .library import CycleLibrary
+    from ..io.library import CycleLibrary
     from .realtime import RealtimeRunner
-    from .store import RunStore
+    from ..io.store import RunStore
     for ref in setup["strategy_files"]:
         registry.load_file(ref)
     page = SharedPage.attach(page_name, len(ring_columns()))
     store = RunStore(setup["data_dir"], recover=False) if setup["data_dir"] else None
     controller = None
     if setup["controller"] != "builtin":
-        from .can_link import make_controller
+        from ..hil.can_link import make_controller
         controller = make_controller(setup["controller"], setup["params"], **setup["can"])
     runner = RealtimeRunner(params=setup["params"], store=store, rt_priority=setup["rt_priority"],
                             cycles=CycleLibrary(setup["cycles_dir"]) if setup["cycles_dir"] else None,

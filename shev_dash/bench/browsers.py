@@ -1,0 +1,78 @@
+"""Headless Chromium on the dashboard, as the benchmarks and the browser tests open it:
+Debian's `chromium` driven by Playwright (never a downloaded browser), and the ways a user
+finds a slider and closes a notice."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from dataclasses import dataclass, field
+
+CHROMIUM = "/usr/bin/chromium"
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync"]
+
+
+@dataclass
+class OpenBrowsers:
+    dashboard: object = None  # None: no browsers
+    pages: list = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def open_browsers(runner, count: int, refresh_hz: float = 20.0):
+    """`count` headless Chromium pages on a dashboard of `runner` (plots at `refresh_hz`), each
+    arriving with the token as a user would; yields them with the dashboard."""
+    if not count:
+        yield OpenBrowsers()
+        return
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        raise SystemExit(f"browsers need the playwright package (pip install -e '.[test]') and {CHROMIUM}") from None
+    from ..server.dashboard import Dashboard
+    from ..server.security import AccessPolicy, new_token
+    with sync_playwright() as p:
+        dash = Dashboard(runner, AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz)
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        try:
+            pages = []
+            for _ in range(count):
+                page = browser.new_page(viewport={"width": 1600, "height": 1000})
+                page.goto(dash.token_url)
+                page.get_by_role("button", name="Take control").wait_for(timeout=60000)
+                pages.append(page)
+            time.sleep(2.0)
+            yield OpenBrowsers(dash, pages)
+        finally:
+            browser.close()
+            dash.stop()
+
+
+def slider_after(page, label: str):
+    """The slider on its label's row (viser's slider thumbs carry no accessible name, and the
+    panels' order in the page is not their order on the screen)."""
+    labels = page.locator(f"xpath=//*[normalize-space(text())='{label}']")
+    for k in range(labels.count() - 1, -1, -1):
+        spot = labels.nth(k).bounding_box()
+        if spot is None:
+            continue
+        sliders = page.get_by_role("slider")
+        for i in range(sliders.count()):
+            box = sliders.nth(i).bounding_box()
+            if box and abs(box["y"] + box["height"] / 2 - (spot["y"] + spot["height"] / 2)) < 14 and box["x"] > spot["x"]:
+                return sliders.nth(i)
+    raise AssertionError(f"no slider beside a visible label {label!r}")
+
+
+def close_webgl_notice(page) -> None:
+    """Headless Chromium renders WebGL in software, and viser says so in a notification over
+    the left of the page; close it as a user would."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+    notice = page.locator(".mantine-Notification-root", has_text="WebGL")
+    try:
+        notice.first.wait_for(timeout=5000)
+    except PlaywrightTimeout:
+        return
+    notice.first.locator("button").first.click()
+    notice.first.wait_for(state="detached", timeout=5000)

@@ -1,0 +1,1 @@
+"""The command line (`shev-dash`): the parser and one handler per subcommand (`commands`)."""
