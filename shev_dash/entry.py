@@ -21,7 +21,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     gc.disable()
     try:
-        from .cli.commands import main as cli_main
+        from .cli import main as cli_main
     finally:
         gc.freeze()
         gc.enable()

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .blocks.battery import Battery
+from .blocks.battery import Battery, rint_current_a, soc_after, stored_current_a
 from .blocks.controller import ControllerParams
 from .cache import cache_dir, digest, model_sources, write_atomically
 from .catalogue import SIGNALS
@@ -101,16 +102,25 @@ class Battery1D:
 
     def next_soc(self, soc_index: np.ndarray | slice, power_w: np.ndarray, dt_s: float) -> np.ndarray:
         """SOC after `dt_s` at terminal power `power_w` (> 0 discharge) from the grid points;
-        NaN where the power is beyond the limits or no current delivers it (Rint)."""
-        ocv = self.ocv_v[soc_index]
+        NaN where the power is beyond the limits or no current delivers it. The battery block's
+        own functions (`rint_current_a`, `stored_current_a`, `soc_after`), as numpy ufuncs."""
+        rint_current, stored_current, after = battery_ufuncs()
         r = np.where(power_w >= 0.0, self.r_discharge_ohm[soc_index], self.r_charge_ohm[soc_index])
-        disc = ocv * ocv - 4.0 * r * power_w
-        with np.errstate(invalid="ignore"):
-            current = (ocv - np.sqrt(disc)) / (2.0 * r)
-        stored = np.where(current >= 0.0, current, current * self.coulombic_efficiency)
-        nxt = self.soc[soc_index] - stored * dt_s / self.capacity_c
-        ok = (disc >= 0.0) & (power_w <= self.discharge_limit_w[soc_index]) & (-power_w <= self.charge_limit_w[soc_index])
-        return np.where(ok, nxt, np.nan)
+        with np.errstate(invalid="ignore"):  # NaN (no current delivers the power) is an answer here
+            current = rint_current(self.ocv_v[soc_index], r, power_w)
+            nxt = after(self.soc[soc_index], stored_current(current, self.coulombic_efficiency), dt_s, self.capacity_c)
+        ok = (power_w <= self.discharge_limit_w[soc_index]) & (-power_w <= self.charge_limit_w[soc_index])
+        return np.where(ok, nxt, np.nan)  # NaN also where no current delivers the power
+
+
+@functools.cache
+def battery_ufuncs():
+    """The battery block's kernel functions compiled once per process into numpy ufuncs (numba's
+    `vectorize`), so that the DP evaluates a whole grid with the forward model's equations."""
+    import numba
+    return (numba.vectorize(["float64(float64, float64, float64)"])(rint_current_a),
+            numba.vectorize(["float64(float64, float64)"])(stored_current_a),
+            numba.vectorize(["float64(float64, float64, float64, float64)"])(soc_after))
 
 
 START_RUN_S = 15  # how long a measured start runs at its level (the run-up is over within a few seconds)

@@ -36,6 +36,27 @@ def need_chromium() -> str:
     return CHROMIUM
 
 
+def fifo_allowed(priority: int) -> bool:
+    """Whether this process may enter SCHED_FIFO at `priority`, read from the system itself
+    (root, CAP_SYS_NICE in the effective set, or an rtprio limit), not from the code under test."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    if os.geteuid() == 0:
+        return True
+    import resource
+    with open("/proc/self/status") as status:
+        cap_eff = int(next(line.split()[1] for line in status if line.startswith("CapEff:")), 16)
+    return bool(cap_eff & (1 << 23)) or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] >= priority
+
+
+def kernel_takes_slices() -> bool:
+    """Linux 6.12 and later take a thread's EEVDF slice through sched_setattr's sched_runtime."""
+    if os.uname().sysname != "Linux":
+        return False
+    major, minor = (int(x) for x in os.uname().release.split(".")[:2])
+    return (major, minor) >= (6, 12)
+
+
 def wait_until(predicate, timeout: float = 20.0, poll_s: float = 0.05) -> bool:
     """Poll `predicate` until it holds or `timeout` seconds pass; returns whether it held."""
     end = time.monotonic() + timeout

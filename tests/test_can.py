@@ -193,7 +193,7 @@ def test_pedals_from_a_pedal_box_drive_the_car():
 
 
 def test_run_with_nobody_answering_ends_in_a_safe_car_with_its_log(tmp_path, capsys):
-    from shev_dash.cli.commands import main
+    from shev_dash.cli import main
     cycle = tmp_path / "short.csv"
     cycle.write_text("time_s,speed_kmh\n0,0\n3,30\n6,30\n")
     log = tmp_path / "run.csv"

@@ -1,11 +1,12 @@
 import json
+import os
 import subprocess
 import sys
 
 import pytest
-from helpers import need
+from helpers import fifo_allowed, kernel_takes_slices, need
 
-from shev_dash.cli.commands import main
+from shev_dash.cli import main
 
 REQUIRED = ("cycle", "strategy", "dt_s", "steps", "sim_time_s", "wall_time_s", "realtime_factor", "distance_km",
             "fuel_g", "fuel_l_per_100km", "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh",
@@ -19,11 +20,16 @@ def test_run_json_has_every_field(capsys, tmp_path):
     log = tmp_path / "run.csv"
     assert main(["run", "--cycle", "arterial", "--dt", "0.002", "--soc0", "0.35", "--json", "--log", str(log)]) == 0
     s = json.loads(capsys.readouterr().out)
-    for key in REQUIRED:
-        assert key in s, key
-    for key in ENERGY:
-        assert key in s["energy_kwh"], key
+    assert set(REQUIRED) <= set(s) and set(ENERGY) <= set(s["energy_kwh"])
     assert s["steps"] == 145500 and s["dt_s"] == 0.002
+    # the figures agree with one another
+    assert s["sim_time_s"] == pytest.approx(s["steps"] * s["dt_s"])
+    assert s["realtime_factor"] == pytest.approx(s["sim_time_s"] / s["wall_time_s"], rel=0.01)
+    assert s["soc_min"] <= min(s["soc_initial"], s["soc_final"]) <= max(s["soc_initial"], s["soc_final"]) <= s["soc_max"]
+    assert s["soc_initial"] == 0.35 and s["fuel_g"] > 0.0 and s["energy_kwh"]["fuel"] > 0.0  # the thermostat ran the engine
+    losses = ("engine_loss", "generator_loss", "motor_loss", "battery_loss", "aero", "rolling", "friction_brake")
+    assert all(s["energy_kwh"][k] > 0.0 for k in losses), s["energy_kwh"]
+    assert abs(s["energy_balance_error_pct"]) < 1e-6
     assert s["params"]["vehicle"]["mass_kg"] == 1373.0
     header = log.read_text().splitlines()[0]
     assert header.startswith("time_s [s],cycle_speed_kmh [km/h]")
@@ -98,13 +104,18 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert main(["bench", "realtime", "--seconds", "1.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["steps"] > 500 and set(out["turnaround_us"]) == {"p50", "p99", "max"}
-    for key in ("overruns", "dropped_steps", "drift_max_ms", "wake_late_max_ms", "cpu_pct", "meets_bar"):
-        assert key in out
+    t = out["turnaround_us"]
+    assert 0.0 < t["p50"] <= t["p99"] <= t["max"]
+    # the verdict follows from the figures it reports (none is asserted as a timing)
+    assert out["meets_bar"] == (out["dropped_steps"] == 0 and out["drift_max_ms"] <= out["frame_ms"])
+    assert out["drift_max_frames"] == pytest.approx(out["drift_max_ms"] / out["frame_ms"])
+    assert out["overruns"] >= 0 and out["late_wakeups"] >= 0 and 0.0 < out["cpu_pct"] < 100.0 * os.cpu_count()
     # served with a run store, the log streams: one block per second of rows (plus the last one)
     assert out["log_writes"] == pytest.approx(out["sim_time_s"], abs=1.01) and out["log_bytes"] > 0
-    assert out["scheduling"].startswith(("SCHED_FIFO", "normal"))
+    assert out["scheduling"].startswith("SCHED_FIFO 10" if fifo_allowed(10) else "normal")
     assert main(["bench", "realtime", "--seconds", "0.5", "--json", "--rt-priority", "0"]) == 0
-    assert json.loads(capsys.readouterr().out)["scheduling"].endswith("(real-time priority off)")
+    normal = "normal, 0.1 ms EEVDF slice" if kernel_takes_slices() else "normal"
+    assert json.loads(capsys.readouterr().out)["scheduling"] == f"{normal} (real-time priority off)"
     with pytest.raises(SystemExit):
         main(["bench", "realtime", "--rt-priority", "100"])
 
@@ -124,7 +135,7 @@ def test_progress_only_on_a_terminal():
     """A bar with simulated time, real-time factor and time left on a terminal; nothing at all
     when the output is not one (pipes, --json, the tests' captured streams)."""
     import io
-    from shev_dash.cli.commands import progress_bar
+    from shev_dash.cli.options import progress_bar
     quiet = io.StringIO()
     with progress_bar(291.0, "arterial", stream=quiet) as update:
         assert update is None

@@ -89,12 +89,12 @@ def test_table_entries_tune_one_value(dash):
 
 def test_refresh_shows_the_figures(dash):
     dash.runner.start(cycle="arterial", time_scale="max")
-    dash.runner.wait(timeout=0.5)
+    assert dash.runner.wait(timeout=60) and dash.runner.status == "finished"
     dash._refresh()
     assert "Speed" in dash.instrument_text and "km/h" in dash.instrument_text
-    assert "running" in dash.instrument_text or "finished" in dash.instrument_text
+    assert "finished" in dash.instrument_text
     assert len(dash.speed_plot.data) == 3 and all(len(col) == len(dash.speed_plot.data[0]) for col in dash.speed_plot.data)
-    assert "/api/runs/" in dash.log_links.content or "No run" in dash.log_links.content
+    assert dash.log_links.content == "No run started yet.\n\nPast runs: [run history](http://127.0.0.1:9/)"  # no store: no log
 
 
 class Client:
@@ -162,16 +162,15 @@ def test_feed_threads_run_just_below_the_simulation_thread(dash):
     """viser's loop and the refresh thread hold the interpreter lock in bursts: they must not
     wait for a core behind other programs while the simulation thread waits for that lock."""
     import os
-    from helpers import wait_until
-    if not dash._feed_priority or not hasattr(os, "sched_getscheduler"):
-        pytest.skip("no real-time priority asked for")
+    from helpers import fifo_allowed, wait_until
+    assert dash._feed_priority == dash.runner.rt_priority - 1  # the fixture's runner shares this interpreter
+    if not fifo_allowed(dash._feed_priority):
+        pytest.skip("this user may not enter SCHED_FIFO (no rtprio limit, no CAP_SYS_NICE)")
     loop_thread = []
     dash.server.get_event_loop().call_soon_threadsafe(lambda: loop_thread.append(threading.get_native_id()))
     assert wait_until(lambda: loop_thread)
     wait_until(lambda: os.sched_getscheduler(dash._thread.native_id) == os.SCHED_FIFO, timeout=2.0)
     policies = {os.sched_getscheduler(tid) for tid in (loop_thread[0], dash._thread.native_id)}
-    if policies == {os.SCHED_OTHER}:
-        pytest.skip("this machine does not allow SCHED_FIFO")
     assert policies == {os.SCHED_FIFO}
     assert os.sched_getparam(dash._thread.native_id).sched_priority == dash.runner.rt_priority - 1
 
@@ -256,7 +255,7 @@ def test_an_upload_from_a_watcher_or_over_the_limit_is_refused_before_any_part_i
             deadline = time.monotonic() + 10.0
             while True:  # the server's own messages (the GUI's state) may come first; then the close
                 ws.recv(timeout=max(0.01, deadline - time.monotonic()))
-        assert closed.value.rcvd is None or closed.value.rcvd.code == 1009
+        assert closed.value.rcvd.code == 1009  # message too big, said in the close frame
     assert states == {}
     assert _rss_mb() - before < 20.0
     # the driver may upload, within MAX_UPLOAD_BYTES

@@ -4,7 +4,7 @@ import pytest
 
 from sim_core.history import SIGNALS, History
 from shev_dash.studies.batch import run_batch
-from shev_dash.cli.commands import main
+from shev_dash.cli import main
 
 
 @pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])

@@ -14,7 +14,7 @@ import pytest
 from helpers import need
 
 from shev_dash import extras
-from shev_dash.cli.commands import main
+from shev_dash.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

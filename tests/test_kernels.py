@@ -33,12 +33,15 @@ def test_every_built_in_strategy_is_compiled():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cycle", ["arterial", "cbd", "commuter"])
-def test_compiled_and_interpreted_kernels_agree(cycle):
+@pytest.mark.parametrize("cycle, dt_s", [("arterial", 0.001), ("cbd", 0.002), ("commuter", 0.002)])
+def test_compiled_and_interpreted_kernels_agree(cycle, dt_s):
+    """Every built-in strategy on each SAE J1376 phase; ARTERIAL at the 1 ms plant step the
+    figures are quoted at, the other two at 2 ms (the interpreted kernel's time halved; the
+    two kernels are compared step for step at whichever step they share)."""
     drive = load_cycle(cycle)
     for name in STRATEGIES:
         params = load_params().with_overrides({"controller.strategy": name})
-        compiled, python = (figures(finish(params, drive, k)) for k in ("compiled", "python"))
+        compiled, python = (figures(finish(params, drive, k, dt_s=dt_s)) for k in ("compiled", "python"))
         for key in ("fuel_g", "soc", "distance_m"):
             assert compiled[key] == pytest.approx(python[key], rel=1e-6, abs=1e-9), (cycle, name, key)
         assert compiled["residual_share"] < 1e-9 and python["residual_share"] < 1e-9, (cycle, name)

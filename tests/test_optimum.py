@@ -83,7 +83,7 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
 @pytest.mark.slow
 def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     import json
-    from shev_dash.cli.commands import main
+    from shev_dash.cli import main
     schedule = tmp_path / "schedule.json"
     assert main(["optimum", "--cycle", "cbd", "--soc-window", "0.5,0.9", "--out", str(schedule), "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
@@ -141,3 +141,32 @@ def test_the_optimum_belongs_to_the_car_is_cached_and_a_gap_has_its_sign(tmp_pat
     assert gap_to_optimum_pct(101.0, 100.0) == pytest.approx(1.0)
     assert gap_to_optimum_pct(99.0, 100.0) == pytest.approx(-1.0)
     assert gap_to_optimum_pct(5.0, 0.0) is None
+
+
+def test_the_dp_battery_is_the_battery_block_on_a_grid_of_soc_power_and_temperature():
+    """`Battery1D.next_soc` (the DP's stage) and `Battery.step` (the forward model) agree to
+    rounding at every grid point, discharge and charge, cold and warm; where the block cannot
+    deliver the power, or the BMS limits forbid it, the DP says NaN."""
+    from dataclasses import replace
+    from sim_core.blocks.battery import Battery
+    base = load_params()
+    soc_grid = np.linspace(0.3, 0.9, 7)
+    powers_w = np.array([-40000.0, -12000.0, -500.0, 0.0, 800.0, 15000.0, 45000.0, 400000.0])
+    checked = forbidden = 0
+    for temperature_c in (-10.0, 25.0, 45.0):
+        params = replace(base, battery=replace(base.battery, temperature_c=temperature_c))
+        dp = Battery1D.from_params(params, soc_grid)
+        for i, soc in enumerate(soc_grid):
+            got = dp.next_soc(np.full(len(powers_w), i), powers_w, 1.0)
+            for power_w, dp_soc in zip(powers_w, got):
+                block = Battery(params.battery, float(soc), params.map_data("battery"))
+                block.refresh_limits()
+                allowed = -block.s.charge_limit_w <= power_w <= block.s.discharge_limit_w
+                if not allowed:
+                    assert np.isnan(dp_soc), (temperature_c, soc, power_w)
+                    forbidden += 1
+                    continue
+                block.step(float(power_w), 1.0)
+                assert dp_soc == pytest.approx(block.s.soc, rel=0, abs=1e-15), (temperature_c, soc, power_w)
+                checked += 1
+    assert checked > 100 and forbidden > 0  # both branches were exercised

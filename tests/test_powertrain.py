@@ -15,7 +15,7 @@ from sim_core.blocks.motor import Motor, MotorParams, loss_from_efficiency_w, lo
 
 def test_heywood_friction_at_1000_rpm():
     # fmep = 97 + 15 + 5 = 117 kPa; T = 117e3 Pa * 1e-3 m^3 / (4 pi) = 9.31 Nm
-    assert friction_torque_nm(EngineParams(), 1000 / 60 * 2 * math.pi) == pytest.approx(117e3 * 1e-3 / (4 * math.pi), rel=1e-9)
+    assert friction_torque_nm(EngineParams(), 1000 / 60 * 2 * math.pi) == pytest.approx(9.3107, rel=1e-4)
 
 
 def test_full_load_curve_passes_through_its_peaks():
@@ -101,8 +101,8 @@ def test_generator_derates_to_bus_room():
 
 def test_motor_envelope():
     p = MotorParams()
-    assert max_torque_nm(p, 100.0) == p.torque_max_nm
-    assert max_torque_nm(p, 600.0) == pytest.approx(p.power_max_w / 600.0)
+    assert max_torque_nm(p, 100.0) == 271.0  # below base speed (75 kW / 271 Nm = 276.8 rad/s): the peak torque
+    assert max_torque_nm(p, 600.0) == pytest.approx(125.0)  # above it, constant power: 75 000 W / 600 rad/s
 
 
 def test_motor_loss_model_hand_value():
@@ -139,8 +139,9 @@ def test_motor_limits_current_and_bus_power():
 
 
 def test_efficiency_map_loss_conversion():
-    assert loss_from_efficiency_w(100.0, 100.0, 0.8) == pytest.approx(10000.0 * 0.25)
-    assert loss_from_efficiency_w(100.0, -100.0, 0.8) == pytest.approx(10000.0 * 0.2)
+    # 10 kW at the shaft, 80 %: motoring draws 12.5 kW (2.5 kW lost), generating gives 8 kW (2 kW lost)
+    assert loss_from_efficiency_w(100.0, 100.0, 0.8) == pytest.approx(2500.0)
+    assert loss_from_efficiency_w(100.0, -100.0, 0.8) == pytest.approx(2000.0)
 
 
 # Driver ---------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ import math
 import time
 
 import pytest
-from helpers import wait_until
+from helpers import fifo_allowed, kernel_takes_slices, wait_until
 
 from sim_core.errors import InputError, ParameterError
 from sim_core.simulator import ModelError
@@ -315,9 +315,10 @@ def test_paced_thread_runs_in_the_fifo_class_where_allowed():
     assert wait_until(lambda: r.metrics.scheduling == "normal (time scale max)")
     fast_policy = _policy_of(r)
     r.stop()
-    if "SCHED_FIFO refused" in scheduling:
-        pytest.skip(f"this machine does not allow SCHED_FIFO: {scheduling}")
-    assert scheduling == "SCHED_FIFO 12" and policy == os.SCHED_FIFO
+    if fifo_allowed(12):
+        assert scheduling == "SCHED_FIFO 12" and policy == os.SCHED_FIFO
+    else:  # refused, and it says why and how to get it
+        assert "(SCHED_FIFO refused: " in scheduling and "rtprio 12" in scheduling and policy == os.SCHED_OTHER
     assert fast_policy == os.SCHED_OTHER
     assert r.summary()["realtime"]["scheduling"] == "normal (time scale max)"
     assert [e for e in r.events if e["kind"] == "scheduling"]
@@ -327,12 +328,15 @@ def test_probe_tells_what_a_run_will_get_without_changing_the_caller():
     import os
     from shev_dash.live.scheduling import probe_fifo_scheduling
     from shev_dash.live.scheduling import current_slice_ns
+    normal = "normal, 0.1 ms EEVDF slice" if kernel_takes_slices() else "normal"
     slice_before = current_slice_ns()
     got = probe_fifo_scheduling(7)
-    assert got == "SCHED_FIFO 7" or got.startswith("normal, 0.1 ms EEVDF slice (SCHED_FIFO refused")
+    if fifo_allowed(7):
+        assert got == "SCHED_FIFO 7"
+    else:
+        assert got.startswith(f"{normal} (SCHED_FIFO refused: ")
     assert os.sched_getscheduler(0) == os.SCHED_OTHER and current_slice_ns() == slice_before
-    assert probe_fifo_scheduling(0) in ("normal, 0.1 ms EEVDF slice (real-time priority off)",
-                                        "normal (real-time priority off)")  # the second: a kernel before 6.12
+    assert probe_fifo_scheduling(0) == f"{normal} (real-time priority off)"
 
 
 def test_paced_thread_without_fifo_asks_for_the_short_slice():
@@ -350,8 +354,9 @@ def test_paced_thread_without_fifo_asks_for_the_short_slice():
     assert wait_until(lambda: r.metrics.scheduling == "normal (time scale max)")
     fast_slice = current_slice_ns(r._thread.native_id)
     r.stop()
-    if "EEVDF" not in paced:
-        pytest.skip(f"this kernel takes no slice: {paced}")
+    if not kernel_takes_slices():
+        assert paced == "normal (real-time priority off)"
+        return
     assert paced == "normal, 0.1 ms EEVDF slice (real-time priority off)" and paced_slice == SHORT_SLICE_NS
     assert fast_slice != SHORT_SLICE_NS
 
@@ -374,7 +379,8 @@ def test_a_host_that_steals_100_ms_costs_no_step_at_time_scale_10(store):
 
 @pytest.mark.slow
 def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch):
-    """A model too slow for its time scale must not hold a core in the FIFO class."""
+    """A model too slow for its time scale must not hold a core in the FIFO class (nor keep the
+    short slice it asks for without one)."""
     r = RealtimeRunner(frame_s=0.001, rt_priority=10)
     r.start(cycle="arterial", time_scale=1.0)
     original = r.sim.advance
@@ -385,9 +391,7 @@ def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch)
 
     monkeypatch.setattr(r.sim, "advance", slow_advance)
     assert wait_until(lambda: r.metrics.scheduling != "normal")
-    if "SCHED_FIFO refused" in r.metrics.scheduling:
-        r.stop()
-        pytest.skip(f"this machine does not allow SCHED_FIFO: {r.metrics.scheduling}")
+    assert r.metrics.scheduling.startswith("SCHED_FIFO 10" if fifo_allowed(10) else "normal")
     assert wait_until(lambda: r.metrics.scheduling == "normal (frames overran for 1 s)", timeout=30)
     r.stop()
     assert r.metrics.late_wakeups > 0 and r.metrics.dropped_steps > 0

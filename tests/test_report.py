@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from shev_dash.cli.commands import main
+from shev_dash.cli import main
 from shev_dash.io.report import ReportError, fig_sankey, from_log, html_report, write_report
 
 pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset

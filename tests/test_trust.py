@@ -114,7 +114,7 @@ def test_unusable_data_directory_gets_a_clear_message(tmp_path, capsys):
     blocker.write_text("")
     with pytest.raises(DataDirError, match="cannot write to .*--data-dir"):
         RunStore(blocker / "data")
-    from shev_dash.cli.commands import main
+    from shev_dash.cli import main
     assert main(["serve", "--data-dir", "/proc/shev-dash", "--api-port", "18731", "--port", "18732"]) == 2
     err = capsys.readouterr().err
     assert "data-dir" in err and "Traceback" not in err
@@ -222,7 +222,7 @@ def test_sigterm_twice_is_the_same(tmp_path):
 
 
 def test_the_cli_never_calls_a_missing_log_written(capsys):
-    from shev_dash.cli.commands import _log_note
+    from shev_dash.cli import _log_note
 
     class Args:
         log = "/nonexistent/run.csv"

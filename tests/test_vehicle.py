@@ -26,10 +26,14 @@ def test_coast_down_matches_closed_form():
 
 
 def test_coast_down_without_aero_is_linear():
-    p = VehicleParams(drag_coefficient=0.0)
-    body = coast(p, 10.0, 5.0)
-    decel = p.rolling_coefficient * p.mass_kg * p.gravity_mps2 / body.equivalent_mass_kg
-    assert body.speed_mps == pytest.approx(10.0 - decel * 5.0, rel=1e-9)
+    # no drag and no rotating inertia: dv/dt = -f g = -0.009 x 9.81 = -0.08829 m/s^2, whatever
+    # the mass; after 5 s from 10 m/s: 10 - 0.44145 = 9.55855 m/s
+    p = VehicleParams(drag_coefficient=0.0, wheel_inertia_kg_m2=0.0)
+    body = VehicleBody(p, motor_inertia_kg_m2=0.0)
+    body.speed_mps = 10.0
+    for _ in range(5000):
+        body.step(0.0, 0.0, 0.0, 0.001)
+    assert body.speed_mps == pytest.approx(9.55855, rel=1e-9)
 
 
 def test_road_load_power_hand_calculation():

@@ -13,7 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from shev_dash.cli.commands import main  # noqa: E402
+from shev_dash.cli import main  # noqa: E402
 from shev_dash.io.report import fig_engine_map, fig_power, fig_sankey, fig_soc, fig_speed, from_log  # noqa: E402
 
 OUT = ROOT / "docs" / "tutorial"

@@ -98,6 +98,19 @@ def chemical_power_w(ocv_v: float, current_a: float, coulombic_efficiency: float
 
 
 @kernel_function
+def stored_current_a(current_a: float, coulombic_efficiency: float) -> float:
+    """The current that changes the stored charge: all of a discharge current, eta_c of a
+    charge current (ADVISOR's ess_coulombic_eff)."""
+    return current_a if current_a >= 0.0 else current_a * coulombic_efficiency
+
+
+@kernel_function
+def soc_after(soc: float, stored_current_a: float, dt_s: float, capacity_c: float) -> float:
+    """Charge counting: SOC - I_stored dt / Q (Q in coulombs)."""
+    return soc - stored_current_a * dt_s / capacity_c
+
+
+@kernel_function
 def discharge_power_limit_w(ocv_v: float, r_ohm: float, v_min_v: float) -> float:
     """P at the terminal voltage floor max(V_min, Voc/2): V (Voc - V) / R."""
     v = max(v_min_v, 0.5 * ocv_v)
@@ -153,8 +166,7 @@ def battery_step(s, k, tables, power_w, dt_s):
     if current != current:
         return False
     eta = k.coulombic_efficiency
-    stored_current = current if current >= 0.0 else current * eta
-    soc = s.soc - stored_current * dt_s / k.capacity_c
+    soc = soc_after(s.soc, stored_current_a(current, eta), dt_s, k.capacity_c)
     s.soc = 0.0 if soc < 0.0 else 1.0 if soc > 1.0 else soc
     s.current_a = current
     s.power_w = power_w

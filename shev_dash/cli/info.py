@@ -1,0 +1,41 @@
+"""`shev-dash cycles` and `shev-dash params`: what is built in, and every parameter with its unit and range."""
+
+from __future__ import annotations
+
+import json
+
+from .options import strategy_name
+
+
+def add_parsers(sub) -> dict:
+    sub.add_parser("cycles", help="list the built-in cycles")
+    params = sub.add_parser("params", help="list every parameter with unit, range and default")
+    params.add_argument("--strategy", type=strategy_name, action="append", metavar="FILE.py:CLASS",
+                        help="also load a strategy from a file, to list its parameters")
+    params.add_argument("--json", action="store_true")
+    return {"cycles": cmd_cycles, "params": cmd_params}
+
+
+def cmd_cycles(a) -> int:
+    from sim_core.cycles import builtin_names, load_cycle
+    print(f"{'name':12s} {'duration_s':>10s} {'distance_km':>11s} {'max_kmh':>8s} {'stops':>5s}")
+    for name in builtin_names():
+        s = load_cycle(name).summary()
+        print(f"{name:12s} {s['duration_s']:10.0f} {s['distance_km']:11.3f} {s['max_speed_kmh']:8.2f} {s['stops']:5d}")
+    return 0
+
+
+def cmd_params(a) -> int:
+    from sim_core.paramspec import describe
+    from sim_core.params import SECTIONS
+    table = {name: describe(cls) for name, cls in SECTIONS.items()}
+    if a.json:
+        print(json.dumps(table, indent=1))
+        return 0
+    for section, rows in table.items():
+        print(f"[{section}]")
+        for r in rows:
+            bounds = " ".join(f"{k}{r[k]}" for k in ("gt", "ge", "lt", "le") if k in r).replace("gt", ">").replace("ge", ">=").replace("lt", "<").replace("le", "<=")
+            live = " (live)" if r["live"] else ""
+            print(f"  {r['name']:34s} {str(r['default']):>22s} {r['unit']:10s} {bounds:22s} {r['doc']}{live}")
+    return 0

@@ -1,0 +1,70 @@
+"""`shev-dash optimum`: the fuel optimum of a cycle by dynamic programming, replayed in the forward model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from sim_core.errors import InputError
+
+from .options import cycle_options, positive_float, soc_value, vehicle_options
+
+
+def add_parsers(sub) -> dict:
+    best = sub.add_parser("optimum", help="the fuel optimum of a cycle by dynamic programming, and its schedule "
+                                          "replayed in the forward model")
+    cycle_options(best, dt=False)
+    best.add_argument("--soc-final", type=soc_value, help="the least SOC at the end (default: soc0)")
+    best.add_argument("--soc-window", default="0.4,0.9", help="the SOC the path must stay in, LOW,HIGH (default 0.4,0.9)")
+    best.add_argument("--step", type=positive_float, default=1.0, help="DP stage in s (whole controller steps; default 1)")
+    best.add_argument("--soc-step", type=positive_float, default=0.00025, help="SOC grid step (default 0.00025)")
+    vehicle_options(best)
+    best.add_argument("--out", help="write the APU schedule (JSON: step_s, apu_power_w, engine_on, soc)")
+    best.add_argument("--no-cache", dest="cache", action="store_false",
+                      help="solve again even if this car, cycle and model were solved before")
+    best.add_argument("--json", action="store_true")
+    return {"optimum": cmd_optimum}
+
+
+def cmd_optimum(a) -> int:
+    from sim_core.cache import write_atomically
+    from sim_core.cycles import load_cycle
+    from sim_core.optimum import optimum, replay_controller
+    from ..studies.batch import prepare_params, run_batch
+    try:
+        window = tuple(float(x) for x in a.soc_window.split(","))
+    except ValueError:
+        raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}") from None
+    if len(window) != 2:
+        raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
+    params = prepare_params(a.vehicle, a.overrides)
+    cycle = load_cycle(a.cycle).repeated(a.repeat)
+    result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, cache=a.cache,
+                     soc_window=window, soc_step=a.soc_step)
+    replay = run_batch(cycle, params=params, soc0=a.soc0, controller=replay_controller(params, result))
+    # like for like: the DP from the same start to where the replay ended
+    at_replay_end = optimum(params, cycle, soc0=a.soc0, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
+                            step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
+    if a.out:
+        keep = {k: result[k] for k in ("step_s", "apu_power_w", "engine_on", "soc", "fuel_g", "cycle")}
+        write_atomically(Path(a.out), json.dumps(keep).encode())
+    figures = {k: v for k, v in result.items() if not isinstance(v, list)}
+    figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
+                                                 "engine_starts", "energy_balance_error_pct")}
+    figures["replay"]["optimum_at_its_final_soc_g"] = at_replay_end["fuel_g"]
+    if a.json:
+        print(json.dumps(figures, default=float))
+        return 0
+    print(f"optimum of {result['cycle']} by DP ({result['stages']} stages of {result['step_s']:g} s, SOC grid of "
+          f"{result['soc_points']} points in {window}, {result['apu_levels']} APU levels): "
+          + ("from the cache, " if result["cached"] else "") + f"solved in {result['solve_s']:.1f} s, "
+          f"{result['memory_mb']:.0f} MB of cost-to-go")
+    print(f"  DP:     {result['fuel_g']:.2f} g, {result['fuel_l_per_100km']:.3f} L/100 km, SOC {a.soc0:.3f} -> "
+          f"{result['soc_final']:.4f}, {result['starts']} engine starts")
+    print(f"  replay: {replay['fuel_g']:.2f} g, corrected to the start's SOC {replay['fuel_corrected_g']:.2f} g "
+          f"({replay['fuel_corrected_l_per_100km']:.3f} L/100 km), SOC -> {replay['soc_final']:.4f}, "
+          f"{replay['engine_starts']} starts; the DP to that SOC: {at_replay_end['fuel_g']:.2f} g, so the replay is "
+          f"{100.0 * (replay['fuel_g'] / at_replay_end['fuel_g'] - 1.0):+.2f} % on it")
+    print("  (the replay is the forward car: the shaft runs up to each new level in a fraction of a second, the "
+          "demand varies within each stage, the plant steps at 1 ms; the DP holds each stage's power at once)")
+    return 0
