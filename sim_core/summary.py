@@ -32,8 +32,9 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
         "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0 else None,
         "soc_initial": sim.soc0,
         "soc_final": sim.battery.soc,
-        "soc_min": st.soc_min,
-        "soc_max": st.soc_max,
+        # the extremes of the control instants' SOC and of the end's (after the last period's plant steps)
+        "soc_min": min(st.soc_min, sim.battery.soc),
+        "soc_max": max(st.soc_max, sim.battery.soc),
         "speed_error_rms_kmh": math.sqrt(st.speed_error_sq_sum / st.samples) if st.samples else None,
         "speed_error_max_kmh": st.speed_error_max_kmh if st.samples else None,
         "fuel_corrected_g": fuel_corrected_g,

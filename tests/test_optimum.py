@@ -170,3 +170,37 @@ def test_the_dp_battery_is_the_battery_block_on_a_grid_of_soc_power_and_temperat
                 assert dp_soc == pytest.approx(block.s.soc, rel=0, abs=1e-15), (temperature_c, soc, power_w)
                 checked += 1
     assert checked > 100 and forbidden > 0  # both branches were exercised
+
+
+def test_the_dp_switching_rules_are_the_controllers_switch_engine():
+    """Every move `SwitchRules` allows, from every engine state and time since the last switch,
+    is what the controller's own `switch_engine` does with that APU request (SOC above the
+    forced-on level), and every move it forbids is one the controller would not make."""
+    import math
+    from sim_core.blocks.controller import CONTROLLER_CONSTANTS, CONTROLLER_STATE, switch_engine
+    from sim_core.signals import DIAGNOSTICS
+    params = load_params()
+    p = params.controller
+    step_s = 1.0
+    levels = np.array([500.0, 1000.0, 1499.0, 1500.0, 2999.0, 3000.0, 12000.0, 38000.0])
+    powers = np.concatenate(([0.0], levels))
+    engine = np.concatenate(([0], np.ones(len(levels), dtype=int)))
+    min_on, min_off = (int(math.ceil(s / step_s - 1e-9)) for s in (p.engine_min_on_s, p.engine_min_off_s))
+    rules = SwitchRules(powers, engine, max(min_on, min_off, 1), min_on, min_off, p.engine_on_power_w,
+                        p.engine_off_power_w, np.zeros(len(powers)))
+    k = CONTROLLER_CONSTANTS.new(engine_on_power_w=p.engine_on_power_w, engine_off_power_w=p.engine_off_power_w,
+                                 engine_min_on_s=p.engine_min_on_s, engine_min_off_s=p.engine_min_off_s,
+                                 soc_force_on=p.soc_force_on)
+    checked = 0
+    for e in (0, 1):
+        for tau in range(rules.cap + 1):
+            allowed = {c for c, _, _ in rules.moves(e, tau)}
+            controller_would = set()
+            for c, power in enumerate(powers):
+                state = CONTROLLER_STATE.new(engine_on=float(e), on_since_s=-tau * step_s, off_since_s=-tau * step_s)
+                switch_engine(state, k, DIAGNOSTICS.new(), 0.0, float(power), 0.7)
+                if int(state.engine_on) == engine[c]:
+                    controller_would.add(c)
+            assert allowed == controller_would, (e, tau, sorted(allowed), sorted(controller_would))
+            checked += 1
+    assert checked == 2 * (rules.cap + 1) and rules.cap >= 5  # the minimum on and off times were crossed

@@ -19,9 +19,11 @@ from pathlib import Path
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
-COMMAND_INPUTS = ("eng_trq_cmd_nm", "gen_spd_cmd_radps", "mot_trq_cmd_nm", "brk_frc_cmd_n", "apu_pwr_cmd_w")
-MEASUREMENT_OUTPUTS = ("veh_spd_mps", "mot_spd_radps", "mot_trq_max_nm", "mot_trq_min_nm", "batt_soc", "batt_volt_v",
-                       "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "eng_state", "eng_spd_radps", "gen_pwr_w", "acc_pwr_w")
+from sim_core.signals import ControlCommand, PlantMeasurement
+
+# the bus records' own fields: one added to either is an FMU variable with no edit here
+COMMAND_INPUTS = tuple(name for name in ControlCommand.__slots__ if name != "eng_on")  # eng_on: a Boolean input
+MEASUREMENT_OUTPUTS = PlantMeasurement.__slots__
 EXTRA_OUTPUTS = ("fuel_g", "distance_m", "mode")
 
 
