@@ -198,6 +198,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
     rules = SwitchRules(powers, engine, cap, min_on, min_off, params.controller.engine_on_power_w,
                         params.controller.engine_off_power_w, start_g)
     stages = len(demand_w)
+    move_table = rules.table()
     J = np.where(grid >= soc_final - 1e-12, 0.0, np.inf)[None, None, :].repeat(2, 0).repeat(cap + 1, 1)
     boundary = (soc_final, 0.0, hi, 0.0)  # the boundary lines after the last stage: (low SOC, cost, high SOC, cost)
     to_go = [None] * (stages + 1)  # the cost-to-go after each stage, with its boundary
@@ -211,10 +212,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
             chosen = engine == e2
             after[chosen] = fuel[chosen, None, None] + _interp_rows(grid, J[e2], boundary, nxt[chosen])
         J_new = np.full((2, cap + 1, soc_points), np.inf)
-        for e in (0, 1):
-            for tau in range(cap + 1):
-                options = [after[c, tau2] + extra for c, tau2, extra in rules.moves(e, tau)]
-                J_new[e, tau] = np.min(options, axis=0)
+        _best_moves_kernel()(after, *move_table, J_new)
         boundary = _boundary(grid, nxt, fuel, boundary)
         J = J_new
         to_go[t] = (J, boundary)
@@ -230,25 +228,75 @@ def _interp_rows(grid: np.ndarray, values: np.ndarray, boundary: tuple, x: np.nd
     (controls, tau, N): linear between finite grid values; in the cell where the low boundary
     line lies (`boundary`: its SOC and cost-to-go, then the high line's SOC), linear between
     the line and the first finite grid point above it; in the cell of the high line, the
-    finite value below it; inf beyond the lines or at NaN."""
-    n = len(grid)
+    finite value below it; inf beyond the lines or at NaN. The DP's inner loop, compiled
+    (`_interp_rows_into`): each point is a few comparisons, where numpy made a dozen arrays of
+    (controls, tau, N) a stage."""
     soc_b, cost_b, soc_h, _ = boundary
-    with np.errstate(invalid="ignore"):
-        pos = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, n - 2)  # (C, N)
-        lo = values[:, pos].transpose(1, 0, 2)  # (C, tau, N)
-        hi = values[:, pos + 1].transpose(1, 0, 2)
-        t = ((x - grid[pos]) / (grid[pos + 1] - grid[pos]))[:, None, :]
-        out = np.where(np.isfinite(lo) & np.isfinite(hi), lo + t * (hi - lo), np.inf)
-        if np.isfinite(cost_b):
-            span = np.maximum(grid[pos + 1] - soc_b, 1e-15)[:, None, :]
-            edge = ~np.isfinite(lo) & np.isfinite(hi) & (x >= soc_b)[:, None, :]
-            out = np.where(edge, cost_b + (x[:, None, :] - soc_b) / span * (hi - cost_b), out)
-        # below the high line the cost-to-go falls with SOC (more charge, less fuel to come):
-        # the finite grid value below is an upper bound there, never an optimistic one
-        edge = np.isfinite(lo) & ~np.isfinite(hi) & (x <= soc_h)[:, None, :]
-        out = np.where(edge, lo, out)
-        outside = (~(x >= max(grid[0], soc_b) - 1e-12) | (x > min(grid[-1], soc_h) + 1e-12))[:, None, :]
-    return np.where(outside, np.inf, out)
+    out = np.empty((x.shape[0], values.shape[0], x.shape[1]))
+    _interp_kernel()(grid, np.ascontiguousarray(values), float(soc_b), float(cost_b), float(soc_h),
+                     np.ascontiguousarray(x), out)
+    return out
+
+
+def _interp_rows_into(grid, values, soc_b, cost_b, soc_h, x, out):
+    """`_interp_rows`, point by point into `out` (plain loops: numba compiles them)."""
+    n = grid.shape[0]
+    low_edge = max(grid[0], soc_b) - 1e-12
+    high_edge = min(grid[n - 1], soc_h) + 1e-12
+    boundary_known = math.isfinite(cost_b)
+    for c in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            xi = x[c, i]
+            if not (xi >= low_edge) or xi > high_edge:  # beyond the lines, or NaN
+                for tau in range(values.shape[0]):
+                    out[c, tau, i] = math.inf
+                continue
+            pos = min(max(np.searchsorted(grid, xi, side="right") - 1, 0), n - 2)
+            t = (xi - grid[pos]) / (grid[pos + 1] - grid[pos])
+            span = max(grid[pos + 1] - soc_b, 1e-15)
+            for tau in range(values.shape[0]):
+                lo, hi = values[tau, pos], values[tau, pos + 1]
+                lo_ok, hi_ok = math.isfinite(lo), math.isfinite(hi)
+                if lo_ok and hi_ok:
+                    v = lo + t * (hi - lo)
+                elif hi_ok and boundary_known and xi >= soc_b:
+                    v = cost_b + (xi - soc_b) / span * (hi - cost_b)
+                elif lo_ok and xi <= soc_h:
+                    # below the high line the cost-to-go falls with SOC (more charge, less fuel to
+                    # come): the finite grid value below is an upper bound, never an optimistic one
+                    v = lo
+                else:
+                    v = math.inf
+                out[c, tau, i] = v
+
+
+def _best_moves_into(after, controls, taus, extras, start, J_new):
+    """The cost-to-go of each state (e, tau) at each grid point: the cheapest of its moves,
+    after[control, tau after] + the move's extra cost (compiled by numba)."""
+    for e in range(2):
+        for tau in range(J_new.shape[1]):
+            best = J_new[e, tau]
+            best[:] = math.inf
+            for m in range(start[e, tau], start[e, tau + 1]):
+                row, extra = after[controls[m], taus[m]], extras[m]
+                for i in range(best.shape[0]):  # along the grid: contiguous
+                    cost = row[i] + extra
+                    if cost < best[i]:
+                        best[i] = cost
+
+
+@functools.cache
+def _best_moves_kernel():
+    import numba
+    from . import compiled  # noqa: F401  (its import names the machine-code cache folder)
+    return numba.njit(cache=True, error_model="numpy")(_best_moves_into)
+
+
+@functools.cache
+def _interp_kernel():
+    import numba
+    from . import compiled  # noqa: F401  (its import names the machine-code cache folder)
+    return numba.njit(cache=True, error_model="numpy")(_interp_rows_into)
 
 
 def _boundary(grid: np.ndarray, nxt: np.ndarray, fuel: np.ndarray, boundary_next: tuple) -> tuple:
@@ -323,6 +371,20 @@ class SwitchRules:
     on_threshold_w: float
     off_threshold_w: float
     start_g: np.ndarray
+
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every state's moves as flat arrays for the compiled stage: (control, tau after,
+        extra cost) of the moves of state (e, tau) at [start[e, tau], start[e, tau + 1])."""
+        controls, taus, extras, start = [], [], [], np.zeros((2, self.cap + 2), dtype=np.int64)
+        for e in (0, 1):
+            for tau in range(self.cap + 1):
+                start[e, tau] = len(controls)
+                for c, tau2, extra in self.moves(e, tau):
+                    controls.append(c)
+                    taus.append(tau2)
+                    extras.append(extra)
+            start[e, self.cap + 1] = len(controls)
+        return (np.array(controls, dtype=np.int64), np.array(taus, dtype=np.int64), np.array(extras, dtype=float), start)
 
     def moves(self, e: int, tau: int):
         """(control, stages since the switch after it, extra cost) of every allowed move."""

@@ -5,7 +5,7 @@ import threading
 import time
 
 import pytest
-from helpers import free_port
+from helpers import free_port, wait_until
 
 from shev_dash.server.dashboard import Dashboard, tuning_groups
 from shev_dash.live.realtime import RealtimeRunner
@@ -92,7 +92,7 @@ def test_refresh_shows_the_figures(dash):
     assert dash.runner.wait(timeout=60) and dash.runner.status == "finished"
     dash._refresh()
     assert "Speed" in dash.instrument_text and "km/h" in dash.instrument_text
-    assert "finished" in dash.instrument_text
+    assert wait_until(lambda: "finished" in dash.instrument_text, timeout=10)  # the 10 Hz instrument refresh shows it
     assert len(dash.speed_plot.data) == 3 and all(len(col) == len(dash.speed_plot.data[0]) for col in dash.speed_plot.data)
     assert dash.log_links.content == "No run started yet.\n\nPast runs: [run history](http://127.0.0.1:9/)"  # no store: no log
 
