@@ -212,7 +212,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
             chosen = engine == e2
             after[chosen] = fuel[chosen, None, None] + _interp_rows(grid, J[e2], boundary, nxt[chosen])
         J_new = np.full((2, cap + 1, soc_points), np.inf)
-        _best_moves_kernel()(after, *move_table, J_new)
+        _compiled(_best_moves_into)(after, *move_table, J_new)
         boundary = _boundary(grid, nxt, fuel, boundary)
         J = J_new
         to_go[t] = (J, boundary)
@@ -233,7 +233,7 @@ def _interp_rows(grid: np.ndarray, values: np.ndarray, boundary: tuple, x: np.nd
     (controls, tau, N) a stage."""
     soc_b, cost_b, soc_h, _ = boundary
     out = np.empty((x.shape[0], values.shape[0], x.shape[1]))
-    _interp_kernel()(grid, np.ascontiguousarray(values), float(soc_b), float(cost_b), float(soc_h),
+    _compiled(_interp_rows_into)(grid, np.ascontiguousarray(values), float(soc_b), float(cost_b), float(soc_h),
                      np.ascontiguousarray(x), out)
     return out
 
@@ -286,17 +286,12 @@ def _best_moves_into(after, controls, taus, extras, start, J_new):
 
 
 @functools.cache
-def _best_moves_kernel():
+def _compiled(function):
+    """One of the DP's loops compiled by numba, once per process (machine code cached on disk
+    beside the kernel's)."""
     import numba
     from . import compiled  # noqa: F401  (its import names the machine-code cache folder)
-    return numba.njit(cache=True, error_model="numpy")(_best_moves_into)
-
-
-@functools.cache
-def _interp_kernel():
-    import numba
-    from . import compiled  # noqa: F401  (its import names the machine-code cache folder)
-    return numba.njit(cache=True, error_model="numpy")(_interp_rows_into)
+    return numba.njit(cache=True, error_model="numpy")(function)
 
 
 def _boundary(grid: np.ndarray, nxt: np.ndarray, fuel: np.ndarray, boundary_next: tuple) -> tuple:

@@ -134,18 +134,27 @@ class Slider:
     step: float
 
 
+def slider_range(f: dataclasses.Field) -> tuple[float, float] | None:
+    """The range a live slider of `f` spans: its `search` range where it has one, else its
+    inclusive bounds (`ge`, `le`) when both are declared; None otherwise (an exclusive bound
+    is not a value a slider may stop at)."""
+    meta = f.metadata
+    if meta.get("search"):
+        return meta["search"]
+    low, high = meta.get("ge"), meta.get("le")
+    return None if low is None or high is None else (low, high)
+
+
 def slider(key: str, f: dataclasses.Field, label: str | None = None) -> Slider:
-    """The slider of a live numeric field, from its own declaration: its `search` range where
-    it has one, else its bounds; a step of at most a hundredth of the range (1, 2 or 5 x 10^n)."""
+    """The slider of a live numeric field, from its own declaration (`slider_range`); a step of
+    at most a hundredth of the range (1, 2 or 5 x 10^n)."""
     meta = f.metadata
     if not meta.get("live"):
         raise ParameterError(key, "is not live: it cannot have a slider")
-    if meta.get("search"):
-        low, high = meta["search"]
-    else:
-        low, high = meta.get("ge", meta.get("gt")), meta.get("le", meta.get("lt"))
-        if low is None or high is None:
-            raise ParameterError(key, "a slider needs a search range or both bounds")
+    span = slider_range(f)
+    if span is None:
+        raise ParameterError(key, "a slider needs a search range or both bounds")
+    low, high = span
     raw = (high - low) / 100.0
     magnitude = 10.0 ** math.floor(math.log10(raw))
     step = max(m * magnitude for m in (1.0, 2.0, 5.0) if m * magnitude <= raw * 1.001)

@@ -47,7 +47,6 @@ def test_slider_ranges_and_labels_come_from_the_parameter_declarations():
 def test_a_vehicle_with_a_three_point_regen_table_loads_and_its_sliders_follow(tmp_path):
     """Another vehicle file (a regen table of 3 points, not 4) builds the Tune folder from its own
     axis, and loading the default set afterwards rebuilds the regen sliders again."""
-    import asyncio
     from dataclasses import replace
     from sim_core.params import dump_toml, load_params
     base = load_params()
@@ -58,20 +57,7 @@ def test_a_vehicle_with_a_three_point_regen_table_loads_and_its_sliders_follow(t
         regen = {k: h for k, h in d.tuners.items() if k.startswith("controller.regen_fraction[")}
         assert sorted(regen) == ["controller.regen_fraction[1]", "controller.regen_fraction[2]"]
         assert regen["controller.regen_fraction[1]"].label == "at 40 km/h" and regen["controller.regen_fraction[2]"].value == 0.7
-
-        class Upload:
-            name = "default.toml"
-            content = dump_toml(base).encode()
-
-        class Target:
-            value = Upload()
-
-        driver = Client(2)
-        d.driver_id = 2
-        event = Event(driver)
-        event.target = Target()
-        asyncio.run(d._load_params(event))
-        assert driver.notes == ["Parameters loaded"]
+        assert load_as_driver(d, "default.toml", dump_toml(base).encode()).notes == ["Parameters loaded"]
         regen = {k: h for k, h in d.tuners.items() if k.startswith("controller.regen_fraction[")}
         assert [regen[k].label for k in sorted(regen)] == ["at 16.1 km/h", "at 96.6 km/h", "at 300 km/h"]
         assert [regen[k].value for k in sorted(regen)] == [0.5, 0.8, 0.8]
@@ -269,22 +255,21 @@ def test_an_upload_from_a_watcher_or_over_the_limit_is_refused_before_any_part_i
     assert list(states) == ["fine"]
 
 
-def test_a_deeply_nested_parameter_file_is_rejected_with_a_notification(dash):
+def load_as_driver(dash, name: str, content: bytes) -> "Client":
+    """The driving browser uploads a parameter file through the Tune folder's button; returns
+    that browser, with the notifications it was shown."""
     import asyncio
-
-    class Upload:
-        name = "deep.toml"
-        content = ("a = " + "[" * 20000 + "]" * 20000).encode()
-
-    class Target:
-        value = Upload()
-
+    from types import SimpleNamespace
     driver = Client(2)
     dash.driver_id = 2
     event = Event(driver)
-    event.target = Target()
+    event.target = SimpleNamespace(value=SimpleNamespace(name=name, content=content))
     asyncio.run(dash._load_params(event))
-    assert driver.notes == ["Rejected"]
+    return driver
+
+
+def test_a_deeply_nested_parameter_file_is_rejected_with_a_notification(dash):
+    assert load_as_driver(dash, "deep.toml", ("a = " + "[" * 20000 + "]" * 20000).encode()).notes == ["Rejected"]
 
 
 def test_a_calibrations_best_set_is_offered_and_loaded_by_the_driver_only(tmp_path):

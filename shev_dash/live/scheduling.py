@@ -21,6 +21,7 @@ that holds the core, instead of waiting out that browser's 1.4 ms slices.
 from __future__ import annotations
 
 import ctypes
+import functools
 import os
 import sys
 import threading
@@ -97,18 +98,22 @@ def _sched_attr_syscalls() -> tuple[int, int] | None:
     return _SCHED_ATTR_SYSCALLS.get(os.uname().machine) if sys.platform == "linux" else None
 
 
+@functools.cache
+def _libc():
+    return ctypes.CDLL(None, use_errno=True)
+
+
 def use_normal_scheduling(slice_ns: int = 0) -> str:
     """Move the calling thread into normal scheduling (SCHED_OTHER, its nice value kept) with
     the EEVDF time slice `slice_ns` (0: the kernel's default); returns what it got, in words."""
     calls = _sched_attr_syscalls()
-    if calls is None or not hasattr(os, "sched_setscheduler"):
+    if calls is None:  # not Linux on a machine we know the syscalls of
         if hasattr(os, "sched_setscheduler"):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return "normal"
-    libc = ctypes.CDLL(None, use_errno=True)
     attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr), sched_policy=os.SCHED_OTHER,
                       sched_nice=os.getpriority(os.PRIO_PROCESS, 0), sched_runtime=slice_ns)
-    if libc.syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
+    if _libc().syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
         error = os.strerror(ctypes.get_errno())
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return f"normal (a {slice_ns / 1e6:g} ms slice refused: {error})" if slice_ns else "normal"
@@ -122,8 +127,7 @@ def current_slice_ns(thread_id: int = 0) -> int:
     if calls is None:
         return 0
     attr = _SchedAttr()
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.syscall(calls[1], thread_id, ctypes.byref(attr), ctypes.sizeof(_SchedAttr), 0) != 0:
+    if _libc().syscall(calls[1], thread_id, ctypes.byref(attr), ctypes.sizeof(_SchedAttr), 0) != 0:
         return 0
     return int(attr.sched_runtime)
 
@@ -132,13 +136,13 @@ class SchedulingPolicy:
     """Decides, frame by frame, how the simulation thread is scheduled (paced: SCHED_FIFO or
     the short slice; flat out: normal), moves it, and reports each move (`record(text)`)."""
 
-    __slots__ = ("rt_priority", "metrics", "record", "paced", "fifo", "demoted", "scale_seen")
+    __slots__ = ("rt_priority", "metrics", "record", "paced", "demoted", "scale_seen")
 
     def __init__(self, rt_priority: int, metrics, record: Callable[[str], None]):
         self.rt_priority = rt_priority
         self.metrics = metrics
         self.record = record
-        self.paced = self.fifo = self.demoted = False  # scheduled for pacing now; in SCHED_FIFO; too slow
+        self.paced = self.demoted = False  # scheduled for pacing now; too slow for its time scale
         self.scale_seen = None
         metrics.scheduling = "normal"
 
@@ -155,11 +159,10 @@ class SchedulingPolicy:
             why_not = "time scale max" if time_scale == AS_FAST_AS_POSSIBLE else f"frames overran for {BUSY_S_BEFORE_DEMOTION:g} s"
             self.metrics.scheduling = f"{use_normal_scheduling()} ({why_not})"
         self.paced = paced
-        self.fifo = self.metrics.scheduling.startswith("SCHED_FIFO")
         self.record(self.metrics.scheduling)
 
     def release(self) -> None:
         """Back to normal scheduling, the kernel's default slice, at the end of the run."""
         if self.paced:
             use_normal_scheduling()
-            self.paced = self.fifo = False
+            self.paced = False

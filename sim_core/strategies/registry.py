@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..errors import ModelError, ParameterError
-from ..paramspec import Slider, slider
+from ..paramspec import Slider, slider, slider_range
 
 ENTRY_POINT_GROUP = "shev_dash.strategies"
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9-]{0,39}")
@@ -201,16 +201,15 @@ def from_class(cls, origin: str) -> StrategyInfo:
 
 
 def tunables(section: str, params_type: type | None, names: tuple[str, ...] | None = None) -> tuple[Slider, ...]:
-    """The sliders of a strategy's parameters (`names`, or every live float field with a search
-    range or both bounds), each from its field's own declaration (`paramspec.slider`), labelled
-    with the strategy's section."""
+    """The sliders of a strategy's parameters (`names`, or every live float field with a slider
+    range), each from its field's own declaration (`paramspec.slider`), labelled with the
+    strategy's section."""
     if params_type is None:
         return ()
     fields = {f.name: f for f in dataclasses.fields(params_type)}
     if names is None:
-        names = tuple(n for n, f in fields.items() if f.metadata.get("live") and f.type in ("float", float)
-                      and (f.metadata.get("search") or (f.metadata.get("ge", f.metadata.get("gt")) is not None
-                                                        and f.metadata.get("le", f.metadata.get("lt")) is not None)))
+        names = tuple(n for n, f in fields.items()
+                      if f.metadata.get("live") and f.type in ("float", float) and slider_range(f) is not None)
     out = []
     for name in names:
         s = slider(f"{section}.{name}", fields[name])
