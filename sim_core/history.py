@@ -28,14 +28,15 @@ class History:
     """
 
     __slots__ = ("raster_s", "every", "signals", "index", "block_rows", "window_rows", "sink", "blocks",
-                 "rows", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count")
+                 "rows", "watchers", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count")
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
                  block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
-                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None):
+                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None, watchers: tuple[Callable, ...] = ()):
         """`ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
         far, written after each row) let another process read the live window: e.g. arrays
-        over shared memory (see `ring_tail`)."""
+        over shared memory (see `ring_tail`). Each of `watchers` is given every block as it is
+        handed over, before the sink (e.g. the run's drive-quality account)."""
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
@@ -46,6 +47,7 @@ class History:
         self.block_rows = block_rows
         self.window_rows = window_rows
         self.sink = sink
+        self.watchers = tuple(watchers)
         self.blocks: list[np.ndarray] = []  # full blocks, kept only without a sink
         self.rows = 0  # rows recorded so far
         self._block = np.empty((block_rows, len(self.signals)))
@@ -87,6 +89,8 @@ class History:
             self._fill = 0
 
     def _hand_over(self, block: np.ndarray) -> None:
+        for watcher in self.watchers:
+            watcher(block)
         if self.sink is None:
             self.blocks.append(block)
         else:
@@ -99,21 +103,24 @@ class History:
         table = np.concatenate(parts) if parts else np.empty((0, len(self.signals)))
         return {sig.name: table[:, k] for k, sig in enumerate(self.signals)}
 
-    def tail_array(self, name: str, count: int) -> np.ndarray:
-        """The last `count` (at most `window_rows`) samples of one signal, oldest first."""
-        return ring_tail(self._ring, self._rows_out, self.index[name], count)
+    def tail_array(self, name: str, count: int, end: int | None = None) -> np.ndarray:
+        """The last `count` (at most `window_rows`) samples of one signal before row `end`
+        (default: all recorded so far), oldest first."""
+        return ring_tail(self._ring, self._rows_out, self.index[name], count, end)
 
 
-def ring_tail(ring: np.ndarray, rows: np.ndarray, column: int, count: int) -> np.ndarray:
+def ring_tail(ring: np.ndarray, rows: np.ndarray, column: int, count: int, end: int | None = None) -> np.ndarray:
     """The last `count` samples of `column` of a recorder's ring (`rows[0]`: rows recorded so
-    far), oldest first; safe while the recorder writes, in this process or another: read
-    again if it lapped the rows being copied (wrote more than the window's spare rows
-    meanwhile)."""
+    far) before row `end` (default: all recorded so far), oldest first; safe while the
+    recorder writes, in this process or another: read again if it lapped the rows being
+    copied (wrote more than the window's spare rows meanwhile). Rows that left the window
+    are not returned."""
     window_rows = ring.shape[0]
     while True:
         recorded = int(rows[0])
-        take = min(count, recorded, window_rows)
-        picks = np.arange(recorded - take, recorded) % window_rows
+        stop = recorded if end is None else min(end, recorded)
+        take = max(0, min(count, stop - (recorded - window_rows), stop))
+        picks = np.arange(stop - take, stop) % window_rows
         values = np.take(ring[:, column], picks)
-        if int(rows[0]) - recorded <= window_rows - take:
+        if int(rows[0]) - stop <= window_rows - take:
             return values

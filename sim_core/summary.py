@@ -8,7 +8,8 @@ from .simulator import Simulator
 from .units import J_PER_KWH
 
 
-def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None) -> dict:
+def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None, drive_quality=None) -> dict:
+    """`drive_quality`: the run's DriveQuality account, if its trace was followed and recorded."""
     e = sim.energy_ledger()
     st = sim.stats
     distance_km = sim.vehicle.distance_m / 1000.0
@@ -37,6 +38,7 @@ def run_summary(sim: Simulator, strategy: str, wall_time_s: float | None = None)
         "soc_max": max(st.soc_max, sim.battery.soc),
         "speed_error_rms_kmh": math.sqrt(st.speed_error_sq_sum / st.samples) if st.samples else None,
         "speed_error_max_kmh": st.speed_error_max_kmh if st.samples else None,
+        "drive_quality": drive_quality.figures() if drive_quality is not None else None,
         "fuel_corrected_g": fuel_corrected_g,
         "fuel_corrected_l_per_100km": (fuel_corrected_g / sim.params.engine.fuel_density_g_per_l / distance_km * 100.0
                                        if distance_km > 0 else None),

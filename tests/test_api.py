@@ -60,9 +60,9 @@ def test_run_followed_on_state_and_log_downloaded_in_three_formats(service):
     state = client.get("/api/state").json()
     assert state["status"] == "running" and state["run_id"] == run_id and state["cycle_speed_kmh"] > 0
     live = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"})  # while running: the log so far
-    assert live.status_code == 200 and live.text.startswith("time_s [s]")
+    assert live.status_code == 200 and live.text.startswith("time_s,")
     assert client.post("/api/run/stop").json()["status"] == "stopped"
-    for fmt, magic in (("csv", b"time_s [s]"), ("parquet", b"PAR1"), ("mf4", b"MDF     ")):
+    for fmt, magic in (("csv", b"time_s,"), ("parquet", b"PAR1"), ("mf4", b"MDF     ")):
         got = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
         assert got.status_code == 200 and got.content.startswith(magic), fmt
     summary = client.get(f"/api/runs/{run_id}").json()

@@ -47,11 +47,11 @@ def test_the_board_runs_in_a_process_of_its_own_and_answers_as_the_runner_does(b
     assert bad.value.field == "vehicle.mass_kg"
     assert runner.set_params({"vehicle.mass_kg": 1500.0}) == ["vehicle.mass_kg"]
     assert runner.params.vehicle.mass_kg == 1500.0 and runner.base_params.vehicle.mass_kg == 1500.0  # applied when answered
-    traces = runner.plot_traces(("vehicle_speed_kmh", "soc"), 60.0, 300)  # the recorder's window, from shared memory
+    _, traces = runner.plot_traces(("vehicle_speed_kmh", "soc"), 60.0, 300)  # the recorder's window, from shared memory
     speeds = traces["vehicle_speed_kmh"]
     assert len(speeds) == 300 and speeds[-1] > 10.0 and 0.6 < traces["soc"][-1] < 0.8
-    preview = runner.cycle_preview([0.0, 5.0])
-    assert all(v >= 0.0 for v in preview)
+    speed, lower, upper = runner.cycle_preview([0.0, 5.0])
+    assert all(0.0 <= low <= v < up for v, low, up in zip(speed, lower, upper))
     assert runner.realtime_figures()["scheduling"].endswith("(real-time priority off)")
     runner.pause()
     assert runner.status == "paused"

@@ -32,7 +32,7 @@ def test_run_json_has_every_field(capsys, tmp_path):
     assert abs(s["energy_balance_error_pct"]) < 1e-6
     assert s["params"]["vehicle"]["mass_kg"] == 1373.0
     header = log.read_text().splitlines()[0]
-    assert header.startswith("time_s [s],cycle_speed_kmh [km/h]")
+    assert header.startswith("time_s,cycle_speed_kmh,")
     side = json.loads((tmp_path / "run.csv.json").read_text())
     assert side["summary"]["fuel_g"] == pytest.approx(s["fuel_g"])
     assert side["params"]["battery"]["module_count"] == 25

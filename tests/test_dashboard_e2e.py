@@ -53,6 +53,39 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
+def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service):
+    """As a new user arrives: nothing clicked, the arrow keys move the accelerator at once;
+    viser's software-WebGL notice (the dashboard has no 3-D scene) and "You have control" go
+    by themselves."""
+    runner, dash, _ = service
+    runner.stop("next test")
+    runner.reset()
+    runner.start(cycle=None, driver="manual", time_scale=1.0)
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        page.goto(dash.token_url)
+        page.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        assert wait_until(lambda: dash.driver_id is not None and not any(h.disabled for h in dash.pedal_handles[dash.driver_id]))
+        page.wait_for_timeout(500)
+        assert page.evaluate("document.activeElement === document.body")  # nothing focused
+        for _ in range(10):
+            page.keyboard.press("ArrowRight")
+        assert wait_until(lambda: runner.snapshot()["accel_pedal"] == pytest.approx(0.1, abs=0.011), timeout=5)
+        page.get_by_role("button", name="Pause").click()
+        assert wait_until(lambda: runner.status == "paused")
+        page.get_by_role("button", name="Resume").click()  # the focus on a button: the keys still drive
+        assert wait_until(lambda: runner.status == "running")
+        page.keyboard.press("Home")
+        assert wait_until(lambda: runner.snapshot()["accel_pedal"] == 0.0, timeout=5)
+        page.wait_for_timeout(6000)
+        notices = page.locator(".mantine-Notification-root")
+        assert notices.filter(has_text="WebGL").count() == 0 and notices.filter(has_text="You have control").count() == 0
+        browser.close()
+    runner.stop("test over")
+    runner.reset()
+
+
 def test_drive_by_hand_and_download_log(service, tmp_path):
     runner, dash, _ = service
     with playwright_api.sync_playwright() as p:
@@ -106,7 +139,7 @@ def test_drive_by_hand_and_download_log(service, tmp_path):
         saved = tmp_path / "log.csv"
         download_info.value.save_as(saved)
         header = saved.read_text().splitlines()[0]
-        assert header.startswith("time_s [s],cycle_speed_kmh [km/h],vehicle_speed_kmh [km/h]")
+        assert header.startswith("time_s,cycle_speed_kmh,vehicle_speed_kmh,")
         assert len(saved.read_text().splitlines()) > 100
         browser.close()
 

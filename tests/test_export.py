@@ -17,10 +17,13 @@ def test_batch_log_formats_with_units_and_sidecar(tmp_path, suffix):
     assert {s["name"]: s["unit"] for s in side["signals"]}["vehicle_speed_kmh"] == "km/h"
     n = side["samples"]
     assert n == pytest.approx(291 / 0.01, rel=0.01)
+    names = [s["name"] for s in side["signals"]]  # every format: the same column names, units in the sidecar
+    if suffix == ".csv":
+        assert path.read_text().splitlines()[0].split(",") == names
     if suffix == ".parquet":
         import pyarrow.parquet as pq
         table = pq.read_table(path)
-        assert table.num_rows == n
+        assert table.num_rows == n and table.column_names == names
         assert table.schema.field("soc").metadata[b"unit"] == b"-"
     if suffix == ".mf4":
         from asammdf import MDF
@@ -42,7 +45,32 @@ def test_history_keeps_every_sample_in_blocks_and_a_bounded_window(default_param
     assert h._ring.shape[0] == 500  # the in-memory part is bounded whatever the run's length
     tail = h.tail_array("time_s", 300)
     assert list(tail) == pytest.approx(times[-300:])
+    assert list(h.tail_array("time_s", 300, end=4000)) == pytest.approx(times[-305:-5])  # the rows before row 4000
+    assert len(h.tail_array("time_s", 300, end=3600)) == 95  # rows before 3505 left the 500-row window
     assert {s.name for s in SIGNALS} <= set(h.index)
+
+
+def test_plot_points_are_the_same_rows_as_the_window_moves_on():
+    """The oscilloscope's points are every stride-th row of the run (rows 0, 2, 4, ... for a
+    window of 600 rows on 300 points), whatever the count recorded when read: a redraw
+    between two new points would draw the same picture, and a point never changes once drawn."""
+    import numpy as np
+    from shev_dash.live.realtime import thinned_tails
+    rows = np.arange(10_000, dtype=float)  # each row's value is its number
+
+    def read(recorded):
+        return thinned_tails(lambda name, count, end: rows[max(0, end - count):end], ("row",), 600, 300, recorded)
+
+    newest, traces = read(1000)
+    assert newest == 499
+    assert list(traces["row"][-3:]) == [994.0, 996.0, 998.0] and traces["row"][0] == 400.0
+    again, same = read(999)  # one row less (row 999 is between two points): the same picture
+    assert again == newest and np.array_equal(same["row"], traces["row"])
+    moved, shifted = read(1001)
+    assert moved == 500 and np.array_equal(shifted["row"][:-1], traces["row"][1:]) and shifted["row"][-1] == 1000.0
+    short_newest, short = read(5)  # a run 5 rows old: rows 0, 2, 4 on the right, nothing before
+    assert short_newest == 2 and list(short["row"][-3:]) == [0.0, 2.0, 4.0] and np.isnan(short["row"][:-3]).all()
+    assert read(0)[0] == -1 and np.isnan(read(0)[1]["row"]).all()
 
 
 def test_window_reads_are_consistent_while_another_thread_records(default_params):

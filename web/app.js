@@ -11,7 +11,7 @@ async function showHistory() {
   if (dash.url) link.href = dash.url; else link.replaceWith("(dashboard not running)");
   const runs = await getJSON("/api/runs");
   const body = document.querySelector("#runs tbody");
-  fill(body, runs.length ? [] : el("tr", {}, el("td", {colSpan: 12}, "no runs yet: start one from the dashboard or POST /api/run")));
+  fill(body, runs.length ? [] : el("tr", {}, el("td", {colSpan: 15}, "no runs yet: start one from the dashboard or POST /api/run")));
   for (const r of runs) {
     const logs = ["csv", "parquet", "mf4"].map(f => [el("a", {href: `/api/runs/${encodeURIComponent(r.id)}/log?format=${f}`}, f), " "]);
     body.append(el("tr", {},
@@ -19,6 +19,7 @@ async function showHistory() {
       el("td", {className: `status-${r.status}`, title: r.reason || ""}, r.status), el("td", {}, r.cycle || "(manual)"),
       el("td", {}, r.strategy), el("td", {}, r.driver), el("td", {}, fmt(r.sim_time_s, 1)), el("td", {}, fmt(r.fuel_g, 1)),
       el("td", {}, fmt(r.fuel_l_per_100km, 2)), el("td", {}, `${fmt(r.soc_min, 3)}–${fmt(r.soc_max, 3)}`),
+      el("td", {}, signed(r.iwr_pct, 2)), el("td", {}, fmt(r.rmsse_kmh, 2)), el("td", {}, fmt(r.tolerance_violations, 0)),
       el("td", {className: "gap"}, signed(r.gap_to_optimum_pct, 2)),
       el("td", {}, logs, el("a", {href: `/api/report?runs=${encodeURIComponent(r.id)}`}, "report"))));
   }
@@ -39,7 +40,15 @@ const SUMMARY_ROWS = [["fuel_g", "fuel", "g", 1], ["fuel_l_per_100km", "fuel", "
   ["distance_km", "distance", "km", 3], ["soc_initial", "SOC at the start", "", 3], ["soc_min", "SOC min", "", 4],
   ["soc_max", "SOC max", "", 4], ["soc_final", "SOC at the end", "", 4], ["engine_starts", "engine starts", "", 0],
   ["speed_error_rms_kmh", "speed error (RMS)", "km/h", 3], ["energy_balance_error_pct", "energy balance error", "%", 6],
-  ["optimum_fuel_g", "optimum of the car and cycle (DP)", "g", 1], ["gap_to_optimum_pct", "gap to the optimum", "%", 2]];
+  ["optimum_fuel_g", "optimum of the car and cycle (DP)", "g", 1], ["gap_to_optimum_pct", "gap to the optimum", "%", 2],
+  ["drive_quality.iwr_pct", "inertial work rating IWR (J2951)", "%", 2], ["drive_quality.er_pct", "energy rating ER", "%", 2],
+  ["drive_quality.dr_pct", "distance rating DR", "%", 2], ["drive_quality.eer_pct", "energy economy rating EER", "%", 2],
+  ["drive_quality.ascr_pct", "absolute speed change rating ASCR", "%", 2], ["drive_quality.rmsse_kmh", "RMS speed error RMSSE", "km/h", 3],
+  ["drive_quality.tolerance_violations", "outside EPA's 2 mph / 1 s band", "times", 0],
+  ["drive_quality.tolerance_outside_s", "outside EPA's band", "s", 1]];
+
+// a summary's figure by its dotted key ("drive_quality.iwr_pct")
+const pick = (summary, key) => key.split(".").reduce((v, part) => (v === null || v === undefined ? undefined : v[part]), summary);
 let charts = [];
 
 async function showComparison() {
@@ -81,7 +90,7 @@ function showSummary(meta) {
   const head = el("tr", {}, el("th"), meta.map((m, k) =>
     el("th", {style: {color: COLOURS[k % COLOURS.length]}}, m.strategy, el("br"), m.id.slice(-8))));
   const rows = SUMMARY_ROWS.map(([key, label, unit, digits]) => el("tr", {}, el("td", {}, `${label}${unit ? ` (${unit})` : ""}`),
-    meta.map(m => el("td", {}, fmt((m.summary || {})[key], digits)))));
+    meta.map(m => el("td", {}, fmt(pick(m.summary || {}, key), digits)))));
   fill(document.getElementById("summary"), head, rows);
 }
 

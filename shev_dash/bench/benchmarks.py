@@ -329,12 +329,45 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
     with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
         with open_browsers(runner, browsers) as opened:
+            browsers_cpu = _ChildrenCpu()
             host = _paced_pi_run(runner, cycle, seconds)
             clients = len(opened.dashboard.server.get_clients()) if opened.dashboard is not None else 0
+            sent = opened.sent.rates(browsers) if opened.sent else {"kb_per_s": 0.0, "messages_per_s": 0.0}
             out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
-                   "loop": "thread" if in_process else "board", **_realtime_figures(runner), **host}
-    return _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
-                                          f"({clients} connected), plots at 20 Hz, the loop on {_where(in_process)}")
+                   "loop": "thread" if in_process else "board", **_realtime_figures(runner), **host,
+                   "sent_kb_per_s_per_browser": sent["kb_per_s"], "sent_messages_per_s_per_browser": sent["messages_per_s"],
+                   "browsers_cpu_pct": browsers_cpu.pct()}
+    _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
+                                   f"({clients} connected), plots at 20 Hz, the loop on {_where(in_process)}")
+    if not as_json:
+        print(f"each browser received {out['sent_kb_per_s_per_browser']:.0f} kB/s in "
+              f"{out['sent_messages_per_s_per_browser']:.1f} websocket messages/s; the browsers' processes took "
+              f"{out['browsers_cpu_pct']:.0f} % of one core")
+    return 0
+
+
+class _ChildrenCpu:
+    """CPU of this process's children (the browsers: Playwright's driver and Chromium's
+    processes) from now on, in % of one core."""
+
+    def __init__(self):
+        self._since = time.monotonic()
+        self._start = self._cpu_s()
+
+    @staticmethod
+    def _cpu_s() -> dict:
+        import psutil
+        out = {}
+        for child in psutil.Process().children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                t = child.cpu_times()
+                out[child.pid] = t.user + t.system
+        return out
+
+    def pct(self) -> float:
+        now = self._cpu_s()
+        used = sum(cpu - self._start.get(pid, 0.0) for pid, cpu in now.items())
+        return 100.0 * used / max(time.monotonic() - self._since, 1e-9)
 
 
 def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, dt_s: float = 0.001,

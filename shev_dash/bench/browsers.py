@@ -17,6 +17,41 @@ LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-ru
 class OpenBrowsers:
     dashboard: object = None  # None: no browsers
     pages: list = field(default_factory=list)
+    sent: "SentToBrowsers | None" = None
+
+
+class SentToBrowsers:
+    """What the dashboard's server sends its browsers, counted where every viser message leaves
+    (the websocket connection's `send`): bytes and messages since `reset`."""
+
+    def __init__(self):
+        self.bytes = 0
+        self.messages = 0
+        self.since = time.monotonic()
+
+    def reset(self) -> None:
+        self.bytes, self.messages, self.since = 0, 0, time.monotonic()
+
+    def rates(self, browsers: int) -> dict:
+        """kB/s and messages/s per browser since the last reset."""
+        per_s = max(time.monotonic() - self.since, 1e-9) * max(browsers, 1)
+        return {"kb_per_s": self.bytes / 1e3 / per_s, "messages_per_s": self.messages / per_s}
+
+    @contextlib.contextmanager
+    def counting(self):
+        from websockets.asyncio.connection import Connection
+        original = Connection.send
+
+        async def send(connection, message, *args, **kwargs):
+            self.bytes += len(message)
+            self.messages += 1
+            return await original(connection, message, *args, **kwargs)
+
+        Connection.send = send
+        try:
+            yield self
+        finally:
+            Connection.send = original
 
 
 @contextlib.contextmanager
@@ -32,7 +67,7 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0):
         raise SystemExit(f"browsers need the playwright package (pip install -e '.[test]') and {CHROMIUM}") from None
     from ..server.dashboard import Dashboard
     from ..server.security import AccessPolicy, new_token
-    with sync_playwright() as p:
+    with sync_playwright() as p, SentToBrowsers().counting() as sent:
         dash = Dashboard(runner, AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz)
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         try:
@@ -43,7 +78,8 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0):
                 page.get_by_role("button", name="Take control").wait_for(timeout=60000)
                 pages.append(page)
             time.sleep(2.0)
-            yield OpenBrowsers(dash, pages)
+            sent.reset()
+            yield OpenBrowsers(dash, pages, sent)
         finally:
             browser.close()
             dash.stop()

@@ -172,9 +172,12 @@ def table_signals(table) -> list[dict]:
 
 
 def _write_csv(path: Path, table, meta: dict) -> None:
+    """The columns under the signals' own names, as in Parquet and MF4 (each name carries its
+    unit: `vehicle_speed_kmh`; the sidecar lists units and descriptions), so a script reads
+    any of the three formats with the same names."""
     import pyarrow.csv as pacsv
     with open(path, "wb") as f:
-        f.write((",".join(f"{s['name']} [{s['unit']}]" for s in table_signals(table)) + "\n").encode())
+        f.write((",".join(table.column_names) + "\n").encode())  # pyarrow would quote each name
         pacsv.write_csv(table, f, write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
 
 

@@ -33,8 +33,23 @@ SUMMARY_ROWS = (  # (key, label, format)
     ("engine_starts", "engine starts", "{:d}"), ("speed_error_rms_kmh", "speed error rms (km/h)", "{:.3f}"),
     ("speed_error_max_kmh", "speed error max (km/h)", "{:.2f}"),
     ("energy_balance_error_pct", "energy balance error (%)", "{:.1e}"),
+    # SAE J2951's drive quality and EPA's tolerance (a followed cycle's summary.drive_quality)
+    ("drive_quality.iwr_pct", "inertial work rating IWR (%)", "{:+.2f}"), ("drive_quality.er_pct", "energy rating ER (%)", "{:+.2f}"),
+    ("drive_quality.dr_pct", "distance rating DR (%)", "{:+.2f}"), ("drive_quality.eer_pct", "energy economy rating EER (%)", "{:+.2f}"),
+    ("drive_quality.ascr_pct", "abs. speed change rating ASCR (%)", "{:+.2f}"),
+    ("drive_quality.rmsse_kmh", "RMS speed error RMSSE (km/h)", "{:.3f}"),
+    ("drive_quality.tolerance_violations", "outside 2 mph / 1 s (times)", "{:d}"),
+    ("drive_quality.tolerance_outside_s", "outside 2 mph / 1 s (s)", "{:.1f}"),
 )
 MODE_COLOURS = ("#2ca02c", "#1f77b4", "#d62728")  # electric, hybrid, braking
+
+
+def summary_value(summary: dict, key: str):
+    """A summary's figure by its dotted key ("drive_quality.iwr_pct"); None where it has none."""
+    value = summary
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    return value
 
 
 class ReportError(ValueError):
@@ -95,11 +110,11 @@ def from_log(path: str | Path) -> RunData:
         if suffix == ".csv":
             import pyarrow.csv as pacsv
             table = pacsv.read_csv(path)
-            columns, units = {}, {}
+            columns, units = {}, {s["name"]: s["unit"] for s in side.get("signals") or ()}
             for header in table.column_names:
-                name, _, unit = header.partition(" [")
+                name, _, unit = header.partition(" [")  # logs of 0.x wrote `name [unit]`
                 columns[name] = table.column(header).to_numpy()
-                units[name] = unit.rstrip("]")
+                units[name] = unit.rstrip("]") if unit else units.get(name, "")
             return RunData(path.name, columns, units, side.get("summary") or {}, side.get("params"))
         if suffix == ".mf4":
             from asammdf import MDF
@@ -333,7 +348,7 @@ def html_report(runs: list[RunData]) -> str:
         fig.savefig(buffer, format="svg")
         svgs.append(buffer.getvalue()[buffer.getvalue().index("<svg"):])
     head = "".join(f"<th>{html.escape(r.label)}</th>" for r in runs)
-    rows = "".join(f"<tr><td>{label}</td>" + "".join(f"<td>{_cell(r.summary.get(key), fmt)}</td>" for r in runs) + "</tr>"
+    rows = "".join(f"<tr><td>{label}</td>" + "".join(f"<td>{_cell(summary_value(r.summary, key), fmt)}</td>" for r in runs) + "</tr>"
                    for key, label, fmt in (("strategy", "strategy", "{}"), ("cycle", "cycle", "{}")) + SUMMARY_ROWS)
     changes = []
     for run in runs:
@@ -366,7 +381,7 @@ def pdf_report(runs: list[RunData], path: Path) -> None:
         lines = [f"shev-dash report ({__version__})", ""]
         for run in runs:
             lines.append(f"{run.label}: {run.summary.get('strategy', '?')} on {run.summary.get('cycle', '?')}")
-            lines += [f"    {label:34s} {_cell(run.summary.get(key), fmt)}" for key, label, fmt in SUMMARY_ROWS]
+            lines += [f"    {label:34s} {_cell(summary_value(run.summary, key), fmt)}" for key, label, fmt in SUMMARY_ROWS]
             lines += [f"    {k} = {v} (default {d})" for k, d, v in changed_params(run.params)] or ["    the default vehicle"]
             lines.append("")
         page.text(0.06, 0.96, "\n".join(lines), va="top", family="monospace", fontsize=8)

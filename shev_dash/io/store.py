@@ -39,9 +39,10 @@ JOURNAL = "log.arrows"
 EVENTS = "events.jsonl"
 SIDECAR = "run.json"
 EXPORTS = "exports"
+QUALITY_COLUMNS = ("iwr_pct", "er_pct", "rmsse_kmh", "tolerance_violations")  # of the summary's drive_quality
 COLUMNS = ("id", "started_at", "ended_at", "status", "reason", "kind", "cycle", "strategy", "driver", "sim_time_s",
            "fuel_g", "fuel_l_per_100km", "fuel_corrected_l_per_100km", "distance_km", "soc_initial", "soc_final",
-           "soc_min", "soc_max", "optimum_fuel_g", "gap_to_optimum_pct")
+           "soc_min", "soc_max", "optimum_fuel_g", "gap_to_optimum_pct") + QUALITY_COLUMNS
 ACTIVE = ("queued", "running", "paused")
 RECENT_EVENTS = 1000
 
@@ -183,6 +184,7 @@ class RunStore:
                 "status": status, "reason": reason, "signals": signals, "samples": rows}
         write_text_atomic(self.folder(run_id) / SIDECAR, json.dumps(meta, indent=1, default=str))
         values = {k: summary[k] for k in COLUMNS if k in summary and k not in ("id", "status", "reason")}
+        values.update({k: v for k, v in (summary.get("drive_quality") or {}).items() if k in QUALITY_COLUMNS})
         self.set_status(run_id, status, reason, **values)
 
     def set_status(self, run_id: str, status: str, reason: str = "", **values) -> None:

@@ -481,16 +481,17 @@ class BoardRunner:
     def realtime_figures(self) -> dict:
         return self.page.read_snapshot().get("realtime") or {}
 
-    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:
+    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> tuple[int, dict]:
         page, columns = self.page, self._columns
-        return thinned_tails(lambda name, count: ring_tail(page.ring, page.rows, columns[name], count), names,
-                             int(window_s / self.raster_s), points)
+        return thinned_tails(lambda name, count, end: ring_tail(page.ring, page.rows, columns[name], count, end), names,
+                             int(window_s / self.raster_s), points, int(page.rows[0]))
 
-    def cycle_preview(self, offsets_s) -> list[float]:
+    def cycle_preview(self, offsets_s, at_s: float | None = None) -> tuple:
         config = self.config
         key = (config.cycle, config.repeat)
         if self._preview[0] != key:
             cycle = self.cycles.load(config.cycle).repeated(config.repeat) if config.cycle and self.cycles else None
             self._preview = (key, (cycle.speed_table_mps(), cycle.duration_s) if cycle else (None, 0.0))
         table, duration = self._preview[1]
-        return preview_speeds(table, duration, float(self.snapshot().get("sim_time_s", 0.0)), offsets_s)
+        now_s = float(self.snapshot().get("sim_time_s", 0.0)) if at_s is None else at_s
+        return preview_speeds(table, duration, now_s, offsets_s)

@@ -28,10 +28,13 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import Signal, live_values
+from sim_core.drive_quality import SAMPLE_S, DriveQuality, RoadLoad, tolerance_band_kmh
 from sim_core.history import History
 from sim_core.params import Params, field_of, load_params
 from sim_core.simulator import DRIVER_MODES, Simulator
@@ -172,6 +175,11 @@ class RealtimeRunner:
         page = self.page
         history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard,
                           ring=page.ring if page is not None else None, rows_out=page.rows if page is not None else None)
+        # a followed cycle is judged as the trace is recorded (SAE J2951), on the car's road
+        # load at the start: a live change of mass changes the car, not the yardstick
+        self.drive_quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle)) if cycle is not None else None
+        if self.drive_quality is not None:
+            history.watchers = (self.drive_quality.block_reader(history.index),)
         if self.controller is not None:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
@@ -437,7 +445,7 @@ class RealtimeRunner:
     # ----- outputs --------------------------------------------------------------------------
 
     def summary(self) -> dict:
-        s = run_summary(self.sim, self.sim.params.controller.strategy)
+        s = run_summary(self.sim, self.sim.params.controller.strategy, drive_quality=self.drive_quality)
         s["realtime"] = self.metrics.summary()
         s["status"] = self.status
         return s
@@ -463,6 +471,7 @@ class RealtimeRunner:
             "scheduling": m.scheduling,
             "pedal_source": "PI driver" if self.config.driver == "pi" else self.pedal_source[0] or None,
             "controller_link": getattr(self.controller, "state", None),
+            "drive_quality": self.drive_quality.figures() if self.drive_quality is not None else None,
         })
         self._snapshot = snapshot
         if self.page is not None:
@@ -503,38 +512,57 @@ class RealtimeRunner:
                 "log_mb": log.bytes / 1e6 if log else 0.0, "write_kb_per_s": log.write_rate_bps / 1e3 if log else 0.0,
                 "late_frames": [describe(stall, stall_log.explain(stall)) for stall in stall_log.since(since_s)]}
 
-    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> dict:
+    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> tuple[int, dict]:
         """The last `window_s` of each signal, oscilloscope style (see `thinned_tails`)."""
         history = self.history
-        return thinned_tails(history.tail_array, names, int(window_s / history.raster_s), points)
+        return thinned_tails(history.tail_array, names, int(window_s / history.raster_s), points, len(history))
 
-    def cycle_preview(self, offsets_s) -> list[float]:
-        """The cycle speed (km/h) at the present time plus each offset (NaN outside the cycle)."""
+    def cycle_preview(self, offsets_s, at_s: float | None = None) -> tuple:
+        """The cycle speed (km/h) at `at_s` (default: the present time) plus each offset, with
+        its tolerance band (see `preview_speeds`)."""
         sim = self.sim
-        return preview_speeds(sim.speed_ref, sim.cycle.duration_s if sim.cycle else 0.0, sim.time_s, offsets_s)
+        return preview_speeds(sim.speed_ref, sim.cycle.duration_s if sim.cycle else 0.0,
+                              sim.time_s if at_s is None else at_s, offsets_s)
 
 
-def thinned_tails(tail, names, count: int, points: int) -> dict:
-    """The last `count` samples of each signal (`tail(name, count)`), thinned to at most
-    `points` each and right-aligned in a NaN-padded array of `points`."""
-    import numpy as np
+def thinned_tails(tail, names, count: int, points: int, recorded: int) -> tuple[int, dict]:
+    """The last `count` of `recorded` samples of each signal, thinned to at most `points` each
+    and right-aligned in a NaN-padded array of `points`.
+
+    As an oscilloscope draws: the points are every `stride`-th row of the run (rows 0, stride,
+    2 stride, ...), so a point once drawn stays the same sample as the window moves on.
+    `tail(name, count, end)` gives the last `count` rows before row `end`. Returns the
+    newest point's number (-1 before the first; the picture changes only when it does) and
+    the traces."""
     stride = max(1, count // points)
+    newest = (recorded - 1) // stride if recorded else -1
+    end = newest * stride + 1
     out = {}
     for name in names:
-        values = tail(name, count)[::-1][::stride][:points][::-1]
+        values = tail(name, count, end)[::-1][::stride][:points][::-1] if newest >= 0 else ()
         padded = np.full(points, np.nan)
         if len(values):
             padded[points - len(values):] = values
         out[name] = padded
-    return out
+    return newest, out
 
 
-def preview_speeds(speed_table, duration_s: float, now_s: float, offsets_s) -> list[float]:
-    """The cycle's speed in km/h (`speed_table(t)` in m/s) at `now_s` plus each offset, NaN
-    outside the cycle or without one."""
-    if speed_table is None:
-        return [math.nan] * len(offsets_s)
-    return [speed_table(now_s + dx) * KMH_PER_MPS if 0.0 <= now_s + dx <= duration_s else math.nan for dx in offsets_s]
+def preview_speeds(speed_table, duration_s: float, now_s: float, offsets_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cycle's speed in km/h (`speed_table`, a Table1D in m/s) at `now_s` plus each offset,
+    with EPA's tolerance band around it (`drive_quality.tolerance_band_kmh`): (speed, lower,
+    upper), NaN outside the cycle or without one."""
+    at_s = now_s + np.asarray(offsets_s, dtype=float)
+    if speed_table is None or not len(at_s):
+        nan = np.full(len(at_s), np.nan)
+        return nan, nan.copy(), nan.copy()
+    xs, ys = np.asarray(speed_table.xs), np.asarray(speed_table.ys) * KMH_PER_MPS
+    grid_s = np.arange(at_s.min() - 1.0, at_s.max() + 1.0 + 1e-9, SAMPLE_S)  # the band's 10 Hz schedule, 1 s beyond
+    lower, upper = tolerance_band_kmh(np.interp(grid_s, xs, ys))
+    outside = (at_s < 0.0) | (at_s > duration_s)
+    out = [np.interp(at_s, xs, ys), np.interp(at_s, grid_s, lower), np.interp(at_s, grid_s, upper)]
+    for trace in out:
+        trace[outside] = np.nan
+    return tuple(out)
 
 
 def cpu_ticks() -> tuple[int, int] | None:

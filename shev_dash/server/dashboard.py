@@ -28,6 +28,8 @@ checked against their lists. Every answer carries the secure headers.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import html
 import http
 import math
@@ -38,6 +40,7 @@ import weakref
 import numpy as np
 import viser
 import viser.uplot as uplot
+import websockets.datastructures
 
 from sim_core.errors import InputError
 from sim_core.params import dump_toml, field_of, params_from_dict, refuse_paths
@@ -86,7 +89,7 @@ PLOTS = (
     ("Pedals and mode", (-0.05, 2.1), [("accel_pedal", "accelerator", "#2ca02c"), ("brake_pedal", "brake", "#d62728"),
                                        ("mode", "mode 0 el / 1 hyb / 2 brk", "#000000")]),
 )
-PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + ("vehicle_speed_kmh",)
+PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + ("vehicle_speed_kmh", "time_s")
 
 
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
@@ -131,6 +134,43 @@ DISPLAYS = (
     ("cpu_pct", "Simulation CPU", "{:.1f}", "%"), ("scheduling", "Scheduling", "{}", ""),
     ("controller_link", "External controller (CAN)", "{}", ""),
 )
+
+
+@functools.cache
+def _page_with_helpers(page: bytes) -> bytes:
+    from .api import web_dir
+    script = (web_dir() / "dashboard.js").read_text()
+    return page.replace(b"</body>", f"<script>{script}</script></body>".encode(), 1)
+
+
+def with_page_helpers(response):
+    """viser's page with the rig's helpers (web/dashboard.js: the arrow keys drive the
+    accelerator from the first press; the moot software-WebGL notice closed), sent whole
+    and uncompressed (0.8 MB, once per page load)."""
+    import gzip
+    page = gzip.decompress(response.body) if response.headers.get("Content-Encoding") == "gzip" else response.body
+    body = _page_with_helpers(bytes(page))
+    headers = websockets.datastructures.Headers(
+        [(k, v) for k, v in response.headers.raw_items() if k.lower() not in ("content-length", "content-encoding")])
+    headers["Content-Length"] = str(len(body))
+    return dataclasses.replace(response, headers=headers, body=body)
+
+
+def drive_quality_readings(quality: dict | None) -> list[tuple[str, str, str]]:
+    """The drive-quality displays (label, value, unit) of a followed cycle: SAE J2951's
+    ratings so far and the excursions beyond EPA's tolerance."""
+    if quality is None:
+        return []
+
+    def pct(key: str) -> str:
+        return _show(quality.get(key), "{:+.2f}")
+
+    outside = (f"{quality['tolerance_violations']} ({quality['tolerance_violations_1s']} of 1 s or more), "
+               f"{quality['tolerance_outside_s']:.1f} s")
+    return [("IWR · ER · DR (J2951)", f"{pct('iwr_pct')} · {pct('er_pct')} · {pct('dr_pct')}", "%"),
+            ("EER · ASCR (J2951)", f"{pct('eer_pct')} · {pct('ascr_pct')}", "%"),
+            ("RMS speed error (J2951)", _show(quality.get("rmsse_kmh"), "{:.2f}"), "km/h"),
+            ("Outside 2 mph / 1 s (EPA)", outside, "")]
 
 
 def display_unit(row: tuple) -> str:
@@ -197,7 +237,7 @@ class Dashboard:
         if self._feed_priority:
             self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self._feed_priority)
         self._stop = threading.Event()
-        self._last_plot_time = -1.0
+        self._plotted = None  # (run, newest point) the plots show
         self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
         self._thread.start()
 
@@ -237,6 +277,8 @@ class Dashboard:
                 response.headers["Content-Type"] = "text/html; charset=utf-8"
             else:
                 response = viser_hook(connection, request) if viser_hook is not None else None
+                if response is not None and path in ("/", "/index.html") and response.status_code == http.HTTPStatus.OK:
+                    response = with_page_helpers(response)
             if response is None:
                 return None
             if "token=" in query and policy.may_watch(given):
@@ -335,10 +377,12 @@ class Dashboard:
         columns = (gui.add_panel(), gui.add_panel())
         with columns[0].add_tab("Speed, powers, SOC"):
             self.speed_plot = gui.add_uplot(
-                data=(self._x, nan.copy(), nan.copy()),
+                data=(self._x, nan.copy(), nan.copy(), nan.copy(), nan.copy()),
                 series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
-                        uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0))),
-                title="Speed: vehicle and cycle (ahead: the coming trace)",
+                        uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0)),
+                        uplot.Series(label="EPA band: 2 mph, 1 s", stroke="#b8b8b8", width=1),
+                        uplot.Series(label="", stroke="#b8b8b8", width=1)),
+                title="Speed: vehicle and cycle, in its tolerance band (ahead: the coming trace)",
                 scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
                 aspect=PLOT_ASPECT)
             self.plots = [self._scope_plot(gui, *plot) for plot in PLOTS[:2]]
@@ -486,7 +530,8 @@ class Dashboard:
         self.authorised.add(client.client_id)
         self.driver_id = client.client_id
         self.driver_text.content = f"**Driver:** browser {client.client_id}"
-        client.add_notification("You have control", "pedals, run controls and tuning act on the car", color="green")
+        client.add_notification("You have control", "pedals, run controls and tuning act on the car", color="green",
+                                auto_close_seconds=4.0)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.pedal_handles.pop(client.client_id, None)
@@ -619,15 +664,23 @@ class Dashboard:
         self._show_instruments(snap)
         self._show_pedals(snap)
         self._list_studies()
-        if snap["sim_time_s"] == self._last_plot_time and snap["status"] != "running":
+        self._show_plots(snap)
+
+    def _show_plots(self, snap: dict) -> None:
+        """The plots, redrawn when they have a new point (one per window / PLOT_POINTS of
+        simulated time: 0.2 s, 5 times a second at 1x) or a new run: a redraw in between would
+        send every browser the same picture again."""
+        newest, traces = self.runner.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
+        shown = (snap.get("run_id"), snap.get("cycle"), newest)
+        if shown == self._plotted:
             return
-        self._last_plot_time = snap["sim_time_s"]
-        traces = self.runner.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
+        self._plotted = shown
         for handle, series in self.plots:
-            handle.data = (self._xs,) + tuple(np.asarray(traces[n]) * SCALE.get(n, 1.0) for n in series)
+            handle.data = (self._xs,) + tuple(traces[n] * SCALE.get(n, 1.0) for n in series)
         vehicle = np.full(PLOT_POINTS, np.nan)
-        vehicle[self._past] = np.interp(self._x[self._past], self._xs, np.asarray(traces["vehicle_speed_kmh"]), left=np.nan)
-        self.speed_plot.data = (self._x, vehicle, np.asarray(self.runner.cycle_preview(self._offsets), dtype=float))
+        vehicle[self._past] = np.interp(self._x[self._past], self._xs, traces["vehicle_speed_kmh"], left=np.nan)
+        newest_s = float(traces["time_s"][-1]) if newest >= 0 else 0.0
+        self.speed_plot.data = (self._x, vehicle, *self.runner.cycle_preview(self._offsets, newest_s))
 
     def _show_instruments(self, snap: dict) -> None:
         """Each browser's gauges, power flow and displays, at 10 Hz; sent only when changed
@@ -637,6 +690,7 @@ class Dashboard:
             return
         self._instruments_at = now
         readings = [(row[1], _show(snap.get(row[0]), row[2]), display_unit(row)) for row in DISPLAYS]
+        readings += drive_quality_readings(snap.get("drive_quality"))
         status = (f"{snap['status']} {snap['reason']} · t = {snap['sim_time_s']:.1f} s · strategy {snap['strategy']} · "
                   f"driver {snap['driver']} · scale {snap['time_scale']}")
         self.instrument_text = instruments_html(snap, status, readings)

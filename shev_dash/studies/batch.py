@@ -16,6 +16,7 @@ from typing import Callable, Iterable
 
 from sim_core.cycles import Cycle, load_cycle
 from sim_core.errors import InputError, ParameterError
+from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
 from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
@@ -67,8 +68,10 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         history = History(params.controller.step_s, raster_s, block_rows=BATCH_BLOCK_ROWS, window_rows=1)
         journal = Journal(target, history.signals, history.raster_s)
         history.sink = journal.append
+        quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle))  # the trace is judged where it is recorded
+        history.watchers = (quality.block_reader(history.index),)
     else:
-        history = None
+        history = quality = None
     sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel, controller=controller)
     start = time.perf_counter()
     try:
@@ -82,7 +85,8 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         # nothing lost: the log so far goes to disk before the interruption propagates
         if journal is not None:
             with signals_deferred():
-                summary = _summary(sim, params, controller, time.perf_counter() - start)
+                history.flush()
+                summary = _summary(sim, params, controller, time.perf_counter() - start, quality)
                 summary["interrupted"] = str(exc) or type(exc).__name__
                 if summary_out is not None:
                     summary_out["summary"] = summary
@@ -94,16 +98,18 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
             journal.close()
         raise
     with signals_deferred() if journal is not None else contextlib.nullcontext():
-        summary = _summary(sim, params, controller, time.perf_counter() - start)
+        if history is not None:
+            history.flush()
+        summary = _summary(sim, params, controller, time.perf_counter() - start, quality)
         if journal is not None:
             _finish_log(history, journal, log_path, summary, _events(controller))
     return summary
 
 
-def _summary(sim, params, controller, wall_time_s: float) -> dict:
+def _summary(sim, params, controller, wall_time_s: float, quality) -> dict:
     # a controller given its own strategy (a replayed schedule) is named by it
     name = getattr(getattr(controller, "strategy", None), "name", None) or params.controller.strategy
-    summary = run_summary(sim, name, wall_time_s)
+    summary = run_summary(sim, name, wall_time_s, quality)
     figures = getattr(controller, "figures", None)
     if figures is not None:
         summary["controller_link"] = figures()

@@ -1,0 +1,125 @@
+"""SAE J2951's ratings and EPA's tolerance count, against hand values."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_core.drive_quality import DriveQuality, RoadLoad, drive_quality, tolerance_band_kmh
+from sim_core.params import load_params
+
+ROAD = RoadLoad(a_n=120.0, b_n_per_mps=0.0, c_n_per_mps2=0.4, test_mass_kg=1400.0)
+MPH = 0.44704
+
+
+def _times(duration_s: float, raster_s: float = 0.1) -> np.ndarray:
+    return np.round(np.arange(0.0, duration_s + 1e-9, raster_s), 9)
+
+
+def _wave_mps(t):
+    """Two smooth trips from rest to 20 m/s and back, 60 s each."""
+    return 10.0 * (1.0 - np.cos(2.0 * math.pi * t / 60.0))
+
+
+def test_the_schedule_itself_scores_zero_on_every_rating():
+    t = _times(120.0)
+    q = drive_quality(t, _wave_mps(t), _wave_mps(t), ROAD)
+    for key in ("er_pct", "dr_pct", "eer_pct", "ascr_pct", "iwr_pct", "rmsse_kmh"):
+        assert q[key] == pytest.approx(0.0, abs=1e-12), key
+    assert q["tolerance_violations"] == 0 and q["tolerance_outside_s"] == 0.0
+
+
+def test_a_cruise_5_percent_faster_scores_the_hand_values():
+    """Constant 20 m/s against 21 m/s for 100 s: no acceleration, so CE = (A + C v^2) v * time."""
+    t = _times(100.0)
+    q = drive_quality(t, np.full(len(t), 21.0), np.full(len(t), 20.0), ROAD)
+    er = ((120.0 + 0.4 * 21.0 ** 2) * 21.0) / ((120.0 + 0.4 * 20.0 ** 2) * 20.0) - 1.0  # 0.0929...
+    assert q["dr_pct"] == pytest.approx(5.0, rel=1e-12)
+    assert q["er_pct"] == pytest.approx(100.0 * er, rel=1e-12)
+    assert q["eer_pct"] == pytest.approx(100.0 * (1.0 - 1.05 / (1.0 + er)), rel=1e-12)
+    assert q["rmsse_kmh"] == pytest.approx(3.6, rel=1e-12)  # 1 m/s
+    assert q["distance_target_m"] == pytest.approx(20.0 * 0.1 * (1001 - 10))  # all samples but 5 at each end
+    assert q["ascr_pct"] is None and q["iwr_pct"] is None  # no speed change on either: nothing to rate
+    # 1 m/s above the schedule is beyond 2 mph (0.894 m/s) the whole time: one violation, 100.1 s outside
+    assert (q["tolerance_violations"], q["tolerance_violations_1s"]) == (1, 1)
+    assert q["tolerance_outside_s"] == pytest.approx(100.1)
+
+
+def test_a_trace_5_percent_faster_everywhere_scales_as_the_formulas_say():
+    """Speeds x 1.05: distance and speed change scale by 1.05, inertial work (force x distance)
+    by 1.05^2; RMSSE is 5 % of the schedule's RMS speed."""
+    t = _times(120.0)
+    q = drive_quality(t, 1.05 * _wave_mps(t), _wave_mps(t), ROAD)
+    # to 0.01 points: J2951 takes speeds up to 0.03 m/s as 0, which cuts a few more samples of
+    # the slower trace as it leaves and reaches rest
+    assert q["dr_pct"] == pytest.approx(5.0, abs=0.01)
+    assert q["ascr_pct"] == pytest.approx(5.0, abs=0.01)
+    assert q["iwr_pct"] == pytest.approx(10.25, abs=0.01)
+    # RMSSE: 5 % of the schedule's RMS over the rated samples (all but 5 at each end); the
+    # smoothing leaves a 60 s wave as it is to 1e-3
+    assert q["rmsse_kmh"] == pytest.approx(0.05 * np.sqrt(np.mean(_wave_mps(t)[5:-5] ** 2)) * 3.6, rel=1e-3)
+    assert q["rmsse_kmh"] == pytest.approx(0.05 * 10.0 * math.sqrt(1.5) * 3.6, rel=1e-2)  # and of the wave's 10 sqrt(3/2) m/s
+    assert q["er_pct"] > 5.0  # more speed: more drag and more inertial work per metre
+    slower = drive_quality(t, 0.95 * _wave_mps(t), _wave_mps(t), ROAD)
+    assert slower["dr_pct"] == pytest.approx(-5.0, abs=0.01) and slower["er_pct"] < -5.0 and slower["iwr_pct"] < 0
+
+
+def test_tolerance_excursions_are_counted_and_those_of_a_second_apart():
+    t = _times(80.0)
+    target = np.full(len(t), 10.0)
+    driven = target.copy()
+    driven[(t >= 20.0) & (t < 20.45)] += 1.5  # 5 samples: 0.5 s outside, accepted by EPA
+    driven[(t >= 50.0) & (t < 51.95)] -= 1.5  # 20 samples: 2 s below
+    driven[(t >= 60.0) & (t < 65.0)] += 0.8  # within 2 mph: not a violation
+    q = drive_quality(t, driven, target, ROAD)
+    assert (q["tolerance_violations"], q["tolerance_violations_1s"]) == (2, 1)
+    assert q["tolerance_outside_s"] == pytest.approx(2.5)
+
+
+def test_the_band_takes_the_schedules_extremes_within_a_second():
+    schedule = np.r_[np.zeros(20), np.full(20, 36.0)]  # a step from 0 to 36 km/h at sample 20 (t = 2 s)
+    lower, upper = tolerance_band_kmh(schedule)
+    width = 2.0 * MPH * 3.6  # 3.2187 km/h
+    assert upper[9] == pytest.approx(width) and upper[10] == pytest.approx(36.0 + width)  # 1 s before the step
+    assert lower[29] == 0.0 and lower[30] == pytest.approx(36.0 - width)  # 1 s after it, never below 0
+
+
+def test_arriving_in_blocks_at_any_raster_gives_the_same_ratings():
+    """The live reading (rows a block at a time, at the recorder's 10 ms raster) ends where the
+    whole trace at 10 Hz does."""
+    t_fine = _times(120.0, 0.01)
+    live = DriveQuality(ROAD)
+    for start in range(0, len(t_fine), 37):
+        part = slice(start, start + 37)
+        live.add_rows(t_fine[part], 1.03 * _wave_mps(t_fine[part]) + 0.2, _wave_mps(t_fine[part]))
+        if start == 37 * 100:  # mid-run, a reading is the trace so far
+            t_so_far = t_fine[:start + 37]
+            assert live.figures()["distance_driven_m"] == pytest.approx(
+                drive_quality(t_so_far, 1.03 * _wave_mps(t_so_far) + 0.2, _wave_mps(t_so_far), ROAD)["distance_driven_m"])
+    t = _times(120.0)
+    whole = drive_quality(t, 1.03 * _wave_mps(t) + 0.2, _wave_mps(t), ROAD)
+    got = live.figures()
+    for key, value in whole.items():
+        assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+
+
+def test_the_cars_road_load_is_rolling_and_drag():
+    road = RoadLoad.of_vehicle(load_params().vehicle)
+    assert road.a_n == pytest.approx(0.009 * 1373.0 * 9.81)  # f m g = 121.2 N
+    assert road.b_n_per_mps == 0.0
+    assert road.c_n_per_mps2 == pytest.approx(0.5 * 1.2 * 0.335 * 2.0)  # rho Cd A / 2 = 0.402 kg/m
+    assert road.test_mass_kg == 1373.0
+
+
+def test_a_recorded_run_is_judged_against_its_cycle(tmp_path):
+    """The PI driver on ARTERIAL, judged from the recorded trace: the distances agree with the
+    simulator's own and the cycle's, and the driver follows as a good dyno driver does."""
+    from shev_dash.studies.batch import run_batch
+    from sim_core.cycles import load_cycle
+    summary = run_batch("arterial", dt_s=0.005, log_path=tmp_path / "run.parquet")
+    q = summary["drive_quality"]
+    assert q["distance_driven_m"] == pytest.approx(summary["distance_km"] * 1000.0, rel=0.005)
+    assert q["distance_target_m"] == pytest.approx(load_cycle("arterial").distance_km() * 1000.0, rel=0.005)
+    assert q["samples_10hz"] == pytest.approx(291 * 10, abs=2)
+    assert abs(q["dr_pct"]) < 0.5 and abs(q["iwr_pct"]) < 3.0 and q["rmsse_kmh"] < 1.0 and q["tolerance_violations"] == 0
+    assert q["eer_pct"] == pytest.approx(100.0 * (1.0 - (1.0 + q["dr_pct"] / 100.0) / (1.0 + q["er_pct"] / 100.0)))
