@@ -15,6 +15,7 @@ divisor positive). The machine code is cached on disk (`sim_core.cache`, or
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -37,6 +38,26 @@ def _machine_code_dir() -> str | None:
 _CODE_DIR = _machine_code_dir()
 if _CODE_DIR is not None:
     numba.config.CACHE_DIR = _CODE_DIR  # read when the functions below are declared
+
+
+def first_build_notice() -> str | None:
+    """What to tell a user before the first model is built on this machine (or after a change
+    of the model's sources or of numba): the compilation takes a while and says nothing
+    itself. None when the machine code is in the cache."""
+    folder = numba.config.CACHE_DIR
+    if folder and any(Path(folder).rglob("compiled.drive-*.nbi")):
+        return None
+    where = f" and kept in {folder}" if folder else ""
+    return (f"compiling the model for this machine: the first start after an install or an update only, "
+            f"15-30 s on 2 cores{where}")
+
+
+def say_first_build(stream) -> None:
+    """Print `first_build_notice` to `stream`, if there is one (a command-line tool's words:
+    the model prints nothing else)."""
+    notice = first_build_notice()
+    if notice:
+        print(notice, file=stream, flush=True)
 
 
 def entry_point(dispatcher):

@@ -104,3 +104,14 @@ def test_the_compiled_loop_runs_interpreted_for_a_debugger():
     sim.run(20.0)
     assert interpreted == pytest.approx([sim.engine.fuel_g, sim.battery.soc, sim.vehicle.distance_m], rel=1e-9)
     assert interpreted[0] > 0.0  # the engine ran (SOC below soc_on): the loop stepped the whole model
+
+
+def test_the_first_build_on_a_machine_is_announced(tmp_path, monkeypatch, default_params):
+    """An empty cache: a notice naming where the code will be kept; once the kernel is built
+    (compiled or loaded from the cache), none."""
+    import numba
+    from sim_core.compiled import first_build_notice
+    Simulator(default_params, load_cycle("arterial"), kernel="compiled").run(1.0)
+    assert first_build_notice() is None
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    assert str(tmp_path) in first_build_notice() and "compiling the model" in first_build_notice()

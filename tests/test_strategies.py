@@ -6,8 +6,8 @@ import pytest
 
 from sim_core.errors import ParameterError
 from sim_core.strategies.base import StrategyInputs
-from sim_core.strategies.fuzzy import (DEFAULT_RULE_FILE, FuzzyParams, FuzzyStrategy, build_controller, evaluate_exact,
-                                       parse_rules)
+from sim_core.strategies.fuzzy import (DEFAULT_RULE_FILE, FuzzyParams, FuzzyStrategy, NoRuleFires, build_controller,
+                                       evaluate_exact, mamdani, parse_rules)
 from sim_core.strategies.power_follower import PowerFollower, PowerFollowerParams
 from sim_core.strategies.thermostat import Thermostat, ThermostatParams
 
@@ -33,6 +33,34 @@ def test_fuzzy_surface_matches_compute_at_random_points(fuzzy):
         exact = float(evaluate_exact(system, soc, demand))
         worst = max(worst, abs(fuzzy.surface(soc, demand) - exact))
     assert worst < 0.02 * 38.0  # within 2 % of the output range
+
+
+@pytest.mark.parametrize("target, scale, demand_scale, output_scale", [(0.7, 1.0, 1.0, 1.0), (0.62, 2.3, 0.7, 1.4), (0.75, 1.5, 1.8, 0.8)])
+def test_the_whole_grid_inference_is_scikit_fuzzys(target, scale, demand_scale, output_scale):
+    """`mamdani` (the surface's inference, all points at once) against scikit-fuzzy's own
+    compute(), point by point, at random inputs and at the universes' edges and beyond
+    (clipped), for the default rule base and two others stretched every way."""
+    rule_base = parse_rules(DEFAULT_RULE_FILE.read_text(), "rules", target, scale, demand_scale, output_scale)
+    system = build_controller(rule_base)
+    rng = random.Random(11)
+    soc = [rng.uniform(0.0, 1.0) for _ in range(60)] + [0.0, 1.0, -0.2, 1.3, target]
+    demand = [rng.uniform(-60.0, 80.0) * demand_scale for _ in range(60)] + [-60.0 * demand_scale, 80.0 * demand_scale, -500.0, 500.0, 0.0]
+    fast = mamdani(rule_base, soc, demand)
+    exact = [float(evaluate_exact(system, s, d)) for s, d in zip(soc, demand)]
+    assert max(abs(a - b) for a, b in zip(fast, exact)) < 1e-9
+
+
+def test_an_input_no_rule_covers_is_named():
+    """SOC terms narrowed to 0.6 around 0.75: the lowest begins at SOC 0.15, so below it no rule
+    fires (scikit-fuzzy has no output there either); the strategy names the parameter."""
+    rule_base = parse_rules(DEFAULT_RULE_FILE.read_text(), "rules", 0.75, 0.6)
+    with pytest.raises(NoRuleFires, match="SOC 0.094, demand 32.9 kW"):
+        mamdani(rule_base, [0.5, 0.094], [8.0, 32.9])
+    with pytest.raises(Exception):
+        evaluate_exact(build_controller(rule_base), 0.094, 32.9)
+    with pytest.raises(ParameterError) as refused:
+        FuzzyStrategy(FuzzyParams(soc_target=0.75, membership_scale=0.6))
+    assert refused.value.field == "fuzzy.membership_scale"
 
 
 def test_fuzzy_holds_target_and_orders_soc_rows(fuzzy):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import sys
 
 from sim_core.errors import InputError
 
@@ -80,6 +81,8 @@ def cmd_run(a) -> int:
         controller = VehicleController(params, strategy=ScheduleStrategy.from_file(schedule))
     else:
         controller = make_controller(a.controller, params, **can_link(a))
+    from sim_core.compiled import say_first_build
+    say_first_build(sys.stderr)  # standard output may be JSON
     try:
         with progress_bar(drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
             summary = run_batch(cycle=a.cycle, params=params, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0, log_path=a.log,
@@ -125,6 +128,8 @@ def cmd_compare(a) -> int:
     from sim_core.strategies import names
     from ..studies.batch import run_compare
     chosen = tuple(a.strategies or names())
+    from sim_core.compiled import say_first_build
+    say_first_build(sys.stderr)  # standard output may be JSON
     with progress_bar(drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
         rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,

@@ -167,3 +167,4 @@ def progress_bar(total_sim_s: float, label: str, stream=None, force: bool = Fals
 def drive_seconds(a) -> float:
     from sim_core.cycles import load_cycle
     return load_cycle(a.cycle).duration_s * a.repeat
+

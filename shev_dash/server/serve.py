@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import sys
 from pathlib import Path
 
 from sim_core.errors import InputError
@@ -84,6 +85,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     own_strategies, broken = registry.load_directory(store.root / "strategies")
     from ..hil.can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
+    from sim_core.compiled import say_first_build
+    say_first_build(sys.stdout)
     # the loop (and an external controller's link) in a process of its own: the board
     runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=controller,
                          can=can)

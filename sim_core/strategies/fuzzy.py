@@ -4,9 +4,10 @@ Inputs: battery SOC and the demanded DC-bus power; output: the APU's electrical 
 Membership functions and rules are data (`sim_core/data/fuzzy_rules.toml` or a user file).
 Mamdani inference (min AND, max aggregation, centroid) is exact in scikit-fuzzy but costs
 about 8 ms a call, so the strategy evaluates a surface precomputed over the whole input
-grid with scikit-fuzzy's array input and interpolates it bilinearly (well under a
-microsecond); the surface is rebuilt whenever the rules, memberships, SOC target or scale
-change, and cached by content.
+grid and interpolates it bilinearly (well under a microsecond). The surface is scikit-fuzzy's
+inference done for the whole grid at once in numpy (`mamdani`, held to scikit-fuzzy's own by
+test): a tenth of a second, so a live change of the rules' memberships, SOC target or scales
+is in force within the next few control steps; it is cached by content.
 """
 
 from __future__ import annotations
@@ -202,16 +203,73 @@ def _surface_cached(key: str) -> Table2D:
 
 
 def _infer_surface(key: str):
-    """scikit-fuzzy's Mamdani output over the whole input grid (SOC x demand kW, 1 kW apart)."""
+    """The Mamdani output over the whole input grid (SOC x demand kW, 1 kW apart)."""
     rule_base = json.loads(key)
     rule_base["rules"] = {tuple(k.split("|")): v for k, v in rule_base["rules"].items()}
-    system = build_controller(rule_base)
     soc_axis = np.linspace(*rule_base["variables"]["soc"]["universe"][:2], SURFACE_SOC_POINTS)
     lo, hi, _ = rule_base["variables"]["demand_power_kw"]["universe"]
     demand_axis = np.linspace(lo, hi, int(round(hi - lo)) + 1)
     s, d = np.meshgrid(soc_axis, demand_axis, indexing="ij")
-    out = np.asarray(evaluate_exact(system, s.ravel(), d.ravel()), dtype=float).reshape(s.shape)
-    return soc_axis, demand_axis, out
+    return soc_axis, demand_axis, mamdani(rule_base, s.ravel(), d.ravel()).reshape(s.shape)
+
+
+class NoRuleFires(ValueError):
+    """An input of the grid that no rule covers: its output has no centroid."""
+
+
+def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
+    """scikit-fuzzy's Mamdani inference (`evaluate_exact`) for many inputs at once: its steps on
+    its discrete universes, as numpy arrays over all the inputs. Each input is clipped to its
+    universe and its memberships interpolated on the universe's samples (`interp_membership`);
+    a rule's strength is the minimum of its two memberships, a term's the maximum of its
+    rules'. As scikit-fuzzy does (`find_memberships`), the output universe gains the points
+    where each term's sampled shape crosses its strength, each term is cut there, the cuts are
+    joined by maximum, and the result is the centroid of that piecewise-linear shape, segment
+    by segment as `defuzz.centroid` takes them. scikit-fuzzy's own takes about 9 s for the
+    14,241 points of a surface, this a fraction of a second (tests/test_strategies.py holds
+    the two together point by point)."""
+    import skfuzzy as fuzz
+    inputs = {"soc": np.atleast_1d(np.asarray(soc, dtype=float)), "demand_power_kw": np.atleast_1d(np.asarray(demand_kw, dtype=float))}
+    memberships = {}
+    for name, x in inputs.items():
+        lo, hi, n = rule_base["variables"][name]["universe"]
+        universe = np.linspace(lo, hi, n)
+        x = np.clip(x, lo, hi)
+        memberships[name] = {term: np.interp(x, universe, getattr(fuzz, shape)(universe, pts))
+                             for term, (shape, pts) in rule_base["variables"][name]["terms"].items()}
+    strength = {}
+    for (soc_term, demand_term), out_term in rule_base["rules"].items():
+        fired = np.fmin(memberships["soc"][soc_term], memberships["demand_power_kw"][demand_term])
+        strength[out_term] = np.fmax(strength[out_term], fired) if out_term in strength else fired
+    lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
+    y = np.linspace(lo, hi, n)
+    shapes = {term: getattr(fuzz, kind)(y, pts) for term, (kind, pts) in rule_base["variables"][OUTPUT]["terms"].items()
+              if term in strength}
+    count = len(inputs["soc"])
+    # the points where each term's shape crosses its strength (`_interp_universe_fast`)
+    extra = []
+    for term, shape in shapes.items():
+        cut = strength[term][:, None]
+        above = np.where(cut == 0.0, shape[None, :] > cut, shape[None, :] >= cut)
+        rows, seg = np.nonzero(above[:, 1:] != above[:, :-1])
+        at = y[seg] + (cut[rows, 0] - shape[seg]) * (y[seg + 1] - y[seg]) / (shape[seg + 1] - shape[seg])
+        order = np.arange(len(rows)) - np.searchsorted(rows, rows)  # the k-th crossing of its row (rows come sorted)
+        width = max(int(np.bincount(rows).max()) if len(rows) else 0, 1)
+        points = np.full((count, width), lo)  # unused slots: a repeat of `lo`, 0 wide
+        points[rows, order] = at
+        extra.append(points)
+    grid = np.sort(np.concatenate([np.broadcast_to(y, (count, n))] + extra, axis=1), axis=1)
+    joined = np.zeros_like(grid)
+    for term, shape in shapes.items():
+        joined = np.maximum(joined, np.minimum(strength[term][:, None], np.interp(grid, y, shape)))
+    dx, x1, m1, m2 = np.diff(grid, axis=1), grid[:, :-1], joined[:, :-1], joined[:, 1:]
+    area = 0.5 * dx * (m1 + m2)
+    moment = dx * dx / 3.0 * (m2 + 0.5 * m1) + x1 * area  # each trapezoid's first moment about 0
+    total = area.sum(axis=1)
+    if np.any(total <= 0.0):
+        where = int(np.argmax(total <= 0.0))
+        raise NoRuleFires(f"no rule fires at SOC {inputs['soc'][where]:.3f}, demand {inputs['demand_power_kw'][where]:.1f} kW")
+    return moment.sum(axis=1) / total
 
 
 def _scikit_fuzzy_version() -> str:
@@ -248,11 +306,7 @@ class FuzzyStrategy:
         self.rule_base = parse_rules(text, source, p.soc_target, p.membership_scale, p.demand_scale, p.output_scale)
         try:
             self.surface = surface_for(self.rule_base)
-        except Exception as exc:
-            from skfuzzy.defuzzify.exceptions import DefuzzifyError  # scikit-fuzzy only when it ran
-            if not isinstance(exc, DefuzzifyError):
-                raise
-            # scikit-fuzzy: an input that no rule covers has no centroid
+        except NoRuleFires as exc:
             raise ParameterError("fuzzy.membership_scale",
                                  f"with these SOC terms some inputs fire no rule ({exc}); widen the terms "
                                  f"(a larger membership_scale) or cover them in {source}") from None
