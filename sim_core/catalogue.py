@@ -73,6 +73,7 @@ UNITS = {sig.name: sig.unit for sig in SIGNALS}
 
 _PLAIN = tuple((sig.name, sig.read) for sig in SIGNALS if sig.labels is None)
 _NAMED = tuple((sig.name, sig.read, {int(v): v.label for v in sig.labels}) for sig in SIGNALS if sig.labels is not None)
+LABELS = {name: labels for name, _, labels in _NAMED}  # a mode's or state's name by its logged number
 
 
 def live_values(sim) -> dict:

@@ -28,6 +28,7 @@ checked against their lists. Every answer carries the secure headers.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import functools
 import html
@@ -52,6 +53,7 @@ from sim_core.strategies import names as strategy_names, strategies
 
 from .api_types import MAX_UPLOAD_BYTES
 from .instruments import instruments_html
+from .replay import REPLAY_SPEEDS, Recording, Replay
 from ..io.library import CycleLibrary
 from ..live.realtime import RealtimeRunner, RunConfig
 from ..live.scheduling import helper_priority, use_fifo_scheduling
@@ -64,6 +66,10 @@ EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
+NO_RECORDING = "(no recorded run yet)"
+REPLAYABLE = ("finished", "stopped", "interrupted", "failed")  # a run whose journal is complete
+REPLAY_ACTIONS = ("Play", "Pause", "Live")
+RECORDINGS_LISTED = 50  # the newest runs offered for replay
 STUDY_LIST_S = 2.0
 INSTRUMENT_S = 0.1  # the power flow and gauges are redrawn at 10 Hz
 MAX_MESSAGE_BYTES = 2 * 1024 * 1024  # a browser's message: an upload part (512 KiB) with room to spare
@@ -361,6 +367,19 @@ class Dashboard:
             load.on_upload(self._load_params)
         with gui.add_folder("Logs"):
             self.log_links = gui.add_markdown(self._log_markdown())
+        with gui.add_folder("Replay a recorded run", expand_by_default=False):
+            # ControlDesk's measurement replay: the instruments and plots show a recording while
+            # the car goes on (only the driver chooses; the list grows as runs end)
+            self.replay: Replay | None = None
+            self.replay_in = gui.add_dropdown("Recorded run", self._recordings(), initial_value=self._recordings()[0])
+            self.replay_setting = [self.replay_in, self.replay_in.value, lambda v: v in self._recordings()]
+            self._run_setting(self.replay_setting)
+            self.replay_speed_in = gui.add_dropdown("Replay speed", REPLAY_SPEEDS, initial_value="1")
+            self.replay_speed_setting = [self.replay_speed_in, "1", lambda v: v in REPLAY_SPEEDS]
+            self._run_setting(self.replay_speed_setting, then=self._replay_speed)
+            self.replay_at_in = gui.add_slider("Replay at (s)", 0.0, 1.0, 0.1, 0.0)
+            self._replay_seek(self.replay_at_in)
+            self._replay_actions(gui.add_button_group("Replay", REPLAY_ACTIONS))
         with gui.add_folder("Studies", expand_by_default=False):
             # the options grow as calibrations finish (the refresh thread adds them; a chosen one stays)
             self.study_in = gui.add_dropdown("Calibration", self._calibrations(), initial_value=self._calibrations()[0])
@@ -402,7 +421,9 @@ class Dashboard:
             aspect=PLOT_ASPECT)
         return handle, [name for name, _, _ in series]
 
-    def _run_setting(self, setting: list) -> None:
+    def _run_setting(self, setting: list, then=None) -> None:
+        """`setting` = [handle, accepted value, check]: the driver's change is taken when it
+        passes the check (and `then(value)` called), any other is put back."""
         handle = setting[0]
 
         async def changed(event) -> None:
@@ -414,10 +435,82 @@ class Dashboard:
                 return
             if event.client is not None and self._allowed(event.client) and valid(value):
                 setting[1] = value
+                if then is not None:
+                    then(value)
             else:
                 handle.value = accepted  # a watcher's change (or an unknown name) is put back
 
         handle.on_update(changed)
+
+    # ----- replay -------------------------------------------------------------------------------
+
+    def _recordings(self) -> tuple[str, ...]:
+        """The newest recorded runs that can be replayed, as `id · cycle · strategy · driver`."""
+        store = getattr(self.runner, "store", None)
+        found = tuple(f"{r['id']} · {r['cycle'] or 'manual'} · {r['strategy']} · {r['driver']}"
+                      for r in (store.list() if store is not None else []) if r["status"] in REPLAYABLE)
+        return found[:RECORDINGS_LISTED] or (NO_RECORDING,)
+
+    def _replay_speed(self, value: str) -> None:
+        if self.replay is not None:
+            self.replay.set_speed(float(value))
+
+    def _replay_seek(self, handle) -> None:
+        accepted = [handle.value]
+
+        async def moved(event) -> None:
+            if handle.value == accepted[0] or event.client is None:
+                return
+            if self._allowed(event.client) and self.replay is not None:
+                accepted[0] = handle.value
+                self.replay.seek(float(handle.value))
+            else:
+                handle.value = accepted[0]
+
+        handle.on_update(moved)
+
+    def _replay_actions(self, group) -> None:
+        async def clicked(event) -> None:
+            client, action = event.client, group.value
+            if not self._allowed(client):
+                return
+            if action == "Live":
+                self.replay = None
+            elif action == "Pause":
+                if self.replay is not None:
+                    self.replay.play(False)
+            elif action == "Play":
+                chosen = self.replay_setting[1]  # the driver's choice, checked against the list
+                run_id = chosen.split(" ", 1)[0]
+                if chosen == NO_RECORDING:
+                    client.add_notification("Nothing to replay", "no run has been recorded yet", color="yellow")
+                elif self.replay is not None and self.replay.recording.run_id == run_id:
+                    self.replay.play(True)
+                else:
+                    try:
+                        recording = await asyncio.get_running_loop().run_in_executor(
+                            None, Recording.from_store, self.runner.store, run_id)
+                    except (KeyError, OSError, ValueError) as exc:
+                        client.add_notification("Cannot replay", f"run {run_id}: {exc}", color="red")
+                        return
+                    self.replay = Replay(recording, float(self.replay_speed_setting[1]))
+                    self.replay_at_in.max = max(recording.duration_s, 0.1)
+
+        group.on_click(clicked)
+
+    def _replayed(self, replay: Replay, live: dict) -> dict:
+        """What the instruments show during a replay: the recording at the cursor, with the
+        live car's state in words."""
+        at_s = replay.position_s()
+        recording = replay.recording
+        snap = recording.snapshot_at(at_s)
+        state = "playing" if replay.playing else "paused"
+        snap.update(status="replay", reason=(f"of run {recording.run_id} at {at_s:.1f} of {recording.duration_s:.1f} s "
+                                             f"({state}, {replay.speed:g}x); the car: {live['status']}"),
+                    run_id=recording.run_id, cycle=recording.summary.get("cycle"),
+                    strategy=recording.summary.get("strategy", "?"), driver=recording.summary.get("driver", "?"),
+                    time_scale="replay", replay_at_s=at_s)
+        return snap
 
     def _setting(self, handle):
         """What the next Start uses for this run setting (the last accepted value)."""
@@ -661,17 +754,24 @@ class Dashboard:
 
     def _refresh(self) -> None:
         snap = self.runner.snapshot()
-        self._show_instruments(snap)
+        replay = self.replay
+        shown = self._replayed(replay, snap) if replay is not None else snap
+        self._show_instruments(shown)
         self._show_pedals(snap)
         self._list_studies()
-        self._show_plots(snap)
+        self._show_plots(shown, replay)
 
-    def _show_plots(self, snap: dict) -> None:
+    def _show_plots(self, snap: dict, replay: Replay | None = None) -> None:
         """The plots, redrawn when they have a new point (one per window / PLOT_POINTS of
         simulated time: 0.2 s, 5 times a second at 1x) or a new run: a redraw in between would
-        send every browser the same picture again."""
-        newest, traces = self.runner.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
-        shown = (snap.get("run_id"), snap.get("cycle"), newest)
+        send every browser the same picture again. During a replay, the recording's."""
+        if replay is not None:
+            source = replay.recording
+            newest, traces = source.plot_traces(snap["replay_at_s"], PLOT_SIGNALS, self.window_s, PLOT_POINTS)
+        else:
+            source = self.runner
+            newest, traces = source.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
+        shown = (replay is not None, snap.get("run_id"), snap.get("cycle"), newest)
         if shown == self._plotted:
             return
         self._plotted = shown
@@ -680,7 +780,7 @@ class Dashboard:
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, traces["vehicle_speed_kmh"], left=np.nan)
         newest_s = float(traces["time_s"][-1]) if newest >= 0 else 0.0
-        self.speed_plot.data = (self._x, vehicle, *self.runner.cycle_preview(self._offsets, newest_s))
+        self.speed_plot.data = (self._x, vehicle, *source.cycle_preview(self._offsets, newest_s))
 
     def _show_instruments(self, snap: dict) -> None:
         """Each browser's gauges, power flow and displays, at 10 Hz; sent only when changed
@@ -699,10 +799,19 @@ class Dashboard:
                 pictures.content = self.instrument_text
 
     def _list_studies(self) -> None:
+        """The calibrations and recorded runs on offer, every STUDY_LIST_S (a chosen one stays)."""
         now = time.monotonic()
-        if self.studies is None or now - self._studies_listed_at < STUDY_LIST_S:
+        if now - self._studies_listed_at < STUDY_LIST_S:
             return
         self._studies_listed_at = now
+        recordings = self._recordings()
+        if tuple(self.replay_in.options) != recordings:
+            self.replay_in.options = recordings
+            if self.replay_setting[1] not in recordings:  # the placeholder gives way to the newest run
+                self.replay_setting[1] = recordings[0]
+                self.replay_in.value = recordings[0]
+        if self.studies is None:
+            return
         options = self._calibrations()
         if tuple(self.study_in.options) != options:
             self.study_in.options = options

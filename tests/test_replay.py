@@ -1,0 +1,93 @@
+"""A recorded run replayed in the instruments and plots: what it shows is the journal's rows."""
+
+import pytest
+from helpers import free_port, wait_until
+
+from shev_dash.io.export import read_journal
+from shev_dash.io.store import RunStore
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.server.dashboard import Dashboard
+from shev_dash.server.replay import Recording, Replay
+from shev_dash.server.security import AccessPolicy
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A finished PI run on ARTERIAL in a run store, and its journal's rows."""
+    store = RunStore(tmp_path_factory.mktemp("data"))
+    runner = RealtimeRunner(store=store)
+    run_id = runner.start(cycle="arterial", time_scale="max")
+    assert runner.wait(timeout=120) and runner.status == "finished"
+    runner.stop()
+    table = read_journal(store.journal(run_id))
+    return store, run_id, {name: table.column(name).to_numpy() for name in table.column_names}
+
+
+def test_the_recording_at_a_time_is_the_journals_row_then(recorded):
+    store, run_id, rows = recorded
+    recording = Recording.from_store(store, run_id)
+    k = int((rows["time_s"] <= 100.0).sum()) - 1  # the last row recorded by t = 100 s
+    snap = recording.snapshot_at(100.0)
+    assert snap["sim_time_s"] == rows["time_s"][k] <= 100.0 < rows["time_s"][k + 1]
+    for name in ("vehicle_speed_kmh", "soc", "apu_power_w", "battery_power_w", "engine_speed_rpm"):
+        assert snap[name] == rows[name][k], name
+    assert snap["mode"] in ("electric", "hybrid", "braking") and snap["engine_state"] in ("off", "cranking", "idle", "on")
+    newest, traces = recording.plot_traces(100.0, ("time_s", "soc"), 60.0, 300)
+    assert traces["time_s"][-1] <= 100.0 and traces["soc"][-1] == rows["soc"][rows["time_s"] == traces["time_s"][-1]][0]
+    speed, lower, upper = recording.cycle_preview([0.0, 5.0], 100.0)
+    assert speed[0] == pytest.approx(rows["cycle_speed_kmh"][k], abs=0.5) and lower[0] <= speed[0] <= upper[0]
+
+
+def test_the_drive_quality_at_the_end_is_the_runs_own(recorded):
+    """The replay judges the rows up to its cursor; at the end that is the run's summary."""
+    store, run_id, rows = recorded
+    recording = Recording.from_store(store, run_id)
+    own = store.get(run_id)["summary"]["drive_quality"]
+    halfway = recording.snapshot_at(recording.duration_s / 2)["drive_quality"]
+    assert halfway["distance_target_m"] < own["distance_target_m"] / 1.5
+    at_end = recording.snapshot_at(recording.duration_s)["drive_quality"]
+    for key in ("iwr_pct", "er_pct", "rmsse_kmh", "distance_driven_m", "tolerance_violations"):
+        assert at_end[key] == pytest.approx(own[key], rel=1e-9), key
+    assert recording.snapshot_at(10.0)["drive_quality"]["samples_10hz"] < halfway["samples_10hz"]  # back again: remade
+
+
+def test_the_cursor_runs_at_its_speed_pauses_seeks_and_stops_at_the_end(recorded):
+    store, run_id, _ = recorded
+    now = [0.0]
+    replay = Replay(Recording.from_store(store, run_id), speed=2.0, clock=lambda: now[0])
+    now[0] = 10.0
+    assert replay.position_s() == pytest.approx(20.0)
+    replay.play(False)
+    now[0] = 30.0
+    assert replay.position_s() == pytest.approx(20.0)
+    replay.seek(250.0)
+    replay.set_speed(10.0)
+    replay.play(True)
+    now[0] = 40.0  # 100 s of recording: past its end
+    assert replay.position_s() == pytest.approx(replay.recording.duration_s) and not replay.playing
+    replay.play(True)  # again, from the start
+    assert replay.position_s() == 0.0
+
+
+def test_the_dashboard_shows_the_replay_while_the_car_waits(recorded):
+    store, run_id, rows = recorded
+    runner = RealtimeRunner(store=store)
+    dash = Dashboard(runner, AccessPolicy("replay-token"), port=free_port())
+    try:
+        assert dash._recordings()[0].startswith(f"{run_id} · arterial")
+        now = [0.0]
+        dash.replay = Replay(Recording.from_store(store, run_id), clock=lambda: now[0])
+        dash.replay.seek(120.0)
+        dash.replay.play(False)
+        dash._instruments_at = 0.0
+        dash._refresh()
+        assert f"replay of run {run_id} at 120.0 of" in dash.instrument_text and "the car: ready" in dash.instrument_text
+        x, vehicle = dash.speed_plot.data[:2]
+        assert vehicle[x <= 0.0][-1] == pytest.approx(rows["vehicle_speed_kmh"][rows["time_s"] <= 120.0][-1], abs=0.05)
+        dash.replay = None  # Live
+        dash._instruments_at = 0.0
+        dash._refresh()
+        assert "replay of run" not in dash.instrument_text and wait_until(lambda: runner.status == "ready")
+    finally:
+        runner.stop()
+        dash.stop()
