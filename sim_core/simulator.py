@@ -11,7 +11,8 @@ Signal flow of one plant step (dt, default 1 ms), the block diagram read left to
 
 The simulator never sleeps or reads a clock; the real-time runner decides when to call
 `advance(steps)`. Every power is integrated to an energy in the block that produces it, and
-`energy_ledger()` closes the balance fuel + battery = road work + losses + stored change.
+`energy_ledger()` closes the balance fuel + battery (+ what a live change of the mass added,
+`retuned`) = road work + losses + stored change.
 
 The wiring is written once, as kernel functions (`sim_core.kernel`): `plant_step` (one plant
 step at a fixed command), `drive` (the whole vehicle with the built-in controller for many
@@ -259,6 +260,7 @@ class Simulator:
         self._controller_inside = inside
         self._bind_kernel()
         self.kinetic0_j = 0.0
+        self.retuned_j = 0.0  # stored energy that live parameter changes added (see prepare_params)
         self.stored0_j = self.battery.stored_energy_j(soc0)
         measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
                 self.generator.s, self.bus)
@@ -400,7 +402,11 @@ class Simulator:
         def apply() -> list[str]:
             self.params = new
             if "vehicle" in sections:
+                # a heavier car at the same speed holds more kinetic energy, which no flow paid
+                # for: the books take it as a source of its own, `retuned`
+                before_j = self.vehicle.kinetic_energy_j()
                 self.vehicle.configure(new.vehicle)
+                self.retuned_j += self.vehicle.kinetic_energy_j() - before_j
                 self.bus.accessory_power_w = new.vehicle.accessory_power_w
             if "driver" in sections:
                 self.driver.configure(new.driver)
@@ -414,8 +420,10 @@ class Simulator:
         return apply
 
     def energy_ledger(self) -> dict[str, float]:
-        """Energies in J since the start. Sources on the left of the balance, sinks on the
-        right; `residual` is what the books fail to explain."""
+        """Energies in J since the start. Sources on the left of the balance (fuel, the
+        battery's chemical energy out, and `retuned`: the kinetic energy live changes of the
+        car's mass added or took away at the speed they were made), sinks on the right;
+        `residual` is what the books fail to explain."""
         v, mot, gen, eng, bat = self.vehicle, self.motor, self.generator, self.engine, self.battery
         e = {
             "fuel": eng.fuel_j,
@@ -438,5 +446,6 @@ class Simulator:
             "traction_wheel_work": v.wheel_work_j,
         }
         e["battery_delta"] = -bat.chemical_j
-        e["residual"] = e["fuel"] + e["battery_out"] - sum(e[k] for k in LEDGER_SINKS)
+        e["retuned"] = self.retuned_j
+        e["residual"] = e["fuel"] + e["battery_out"] + e["retuned"] - sum(e[k] for k in LEDGER_SINKS)
         return e

@@ -260,6 +260,11 @@ def fig_sankey(run: RunData):
     sinks = {k.replace("_", " "): energy.get(k, 0.0) for k in LEDGER_SINKS}
     if energy.get("battery_out", 0.0) < 0.0:
         sinks["battery charged"] = -energy["battery_out"]
+    retuned = energy.get("retuned", 0.0)  # kinetic energy a live change of the mass added (or took)
+    if retuned > 0.0:
+        sources["live tuning"] = retuned
+    elif retuned < 0.0:
+        sinks["live tuning"] = -retuned
     total = sum(sources.values())
     if total <= 0.0:
         return None
