@@ -76,3 +76,53 @@ def test_arterial_matches_reference(reference_dir):
 def test_commuter_matches_reference_duration_and_distance(reference_dir):
     ours, ref = _compare(reference_dir, "commuter")
     assert max(ours.speed_kmh) == pytest.approx(max(ref.speed_kmh), abs=0.05)
+
+
+# The published figures of the standard schedules: EPA's (UDDS 1369 s and 7.45 mi, HWFET 765 s
+# and 10.26 mi, US06 600 s and 8.01 mi) and UNECE GTR 15's WLTC class 3b (1800 s, 23.266 km)
+@pytest.mark.parametrize("name, duration_s, distance_km, stops", [
+    ("udds", 1369.0, 7.45 * 1.609344, 17), ("hwfet", 765.0, 10.26 * 1.609344, 1),
+    ("us06", 600.0, 8.01 * 1.609344, 5), ("wltc3b", 1800.0, 23.266, 8)])
+def test_the_standard_schedules_are_built_in_with_their_published_figures(name, duration_s, distance_km, stops):
+    cycle = load_cycle(name)
+    assert cycle.duration_s == duration_s and cycle.summary()["stops"] == stops
+    assert cycle.distance_km() == pytest.approx(distance_km, rel=0.002)
+
+
+@pytest.mark.parametrize("name", ["udds", "hwfet"])
+def test_the_epa_schedules_match_advisors_second_by_second(reference_dir, name):
+    ours, ref = _compare(reference_dir, name)
+    assert max(abs(a - b) for a, b in zip(ours.speed_kmh, ref.speed_kmh)) < 0.01  # km/h: the files' rounding
+
+
+def test_fastsim_files_are_read_in_both_generations():
+    """FASTSim 2's headers (with a spreadsheet's byte-order mark and its road-type column) and
+    FASTSim 3's: speeds in m/s, grade a ratio."""
+    two = parse_cycle("\ufeffcycSecs,cycMps,cycGrade,cycRoadType\n0,0,0,0\n1,10,0.02,0\n2,20,-0.01,0\n", "f2")
+    three = parse_cycle("time_seconds,speed_meters_per_second,grade\n0,0,0\n1,10,0.02\n2,20,-0.01\n", "f3")
+    for cycle in (two, three):
+        assert cycle.speed_kmh == (0.0, 36.0, 72.0) and cycle.grade_pct == pytest.approx((0.0, 2.0, -1.0))
+    with pytest.raises(CycleError, match=r"row 3, column cycMps.*negative speed -1"):
+        parse_cycle("cycSecs,cycMps\n0,0\n1,-1\n", "bad", source="bad.csv")
+
+
+def test_an_epa_schedule_text_file_is_read_in_mph():
+    text = "EPA Highway Fuel Economy Test Driving Schedule\nTest Time, secs\tTarget Speed, mph\n0\t0.0\n1\t30.0\n2\t60.0\n"
+    cycle = parse_cycle(text, "hwfet")
+    assert cycle.time_s == (0.0, 1.0, 2.0) and cycle.speed_kmh == pytest.approx((0.0, 48.28032, 96.56064))
+    with pytest.raises(CycleError, match="row 4, column Target Speed, mph"):
+        parse_cycle(text.replace("\t30.0", "\tfast"), "hwfet", source="hwfet.txt")
+
+
+def test_an_advisor_mat_file_gives_its_grade_by_distance(tmp_path):
+    """cyc_mph [s, mph]; cyc_grade [m, ratio] holds each grade from its distance on: at
+    22.352 m/s (50 mph) the 2 % grade that starts at 100 m begins after 100 / 22.352 = 4.47 s."""
+    from scipy.io import savemat
+    t = [float(k) for k in range(11)]
+    savemat(tmp_path / "CYC_TEST.mat", {"cyc_mph": [[k, 50.0] for k in t], "cyc_grade": [[0.0, 0.0], [100.0, 0.02]]})
+    cycle = load_cycle(tmp_path / "CYC_TEST.mat")
+    assert cycle.speed_kmh == pytest.approx([50.0 * 1.609344] * 11)
+    assert cycle.grade_pct == pytest.approx([0.0] * 5 + [2.0] * 6)  # distances 0, 22.4, ..., 89.4 m, then 111.8 m
+    savemat(tmp_path / "CYC_BAD.mat", {"speed": [[0.0, 1.0]]})
+    with pytest.raises(CycleError, match="cyc_mph"):
+        load_cycle(tmp_path / "CYC_BAD.mat")
