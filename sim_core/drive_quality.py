@@ -24,8 +24,9 @@ EPA's tolerance, on the unsmoothed 10 Hz traces: the driven speed at time t must
 1 s of t (below). Each run of samples outside is one violation; EPA accepts a violation
 shorter than 1 s, so those of 1 s or more are counted apart.
 
-The car's own road load gives A, B and C: A = f m g (rolling resistance), B = 0 (the model
-has no linear term), C = rho Cd A_f / 2 (aerodynamic drag), and ETW is the car's test mass.
+The car's own road load gives A, B and C: A = f m g (rolling resistance), B = 0, C = rho Cd
+A_f / 2 (aerodynamic drag), each plus the car's coast-down term where it has one
+(`vehicle.road_load_*`), and ETW is the car's test mass.
 """
 
 from __future__ import annotations
@@ -59,9 +60,12 @@ class RoadLoad:
 
     @classmethod
     def of_vehicle(cls, vehicle) -> "RoadLoad":
-        """The car's own road load on the flat (module docstring): A = f m g, B = 0, C = rho Cd A_f / 2."""
-        return cls(a_n=vehicle.rolling_coefficient * vehicle.mass_kg * vehicle.gravity_mps2, b_n_per_mps=0.0,
-                   c_n_per_mps2=0.5 * vehicle.air_density_kg_m3 * vehicle.drag_coefficient * vehicle.frontal_area_m2,
+        """The car's own road load on the flat (module docstring): A = f m g + its coast-down A,
+        B = its coast-down B, C = rho Cd A_f / 2 + its coast-down C."""
+        return cls(a_n=vehicle.rolling_coefficient * vehicle.mass_kg * vehicle.gravity_mps2 + vehicle.road_load_a_n,
+                   b_n_per_mps=vehicle.road_load_b_n_per_mps,
+                   c_n_per_mps2=0.5 * vehicle.air_density_kg_m3 * vehicle.drag_coefficient * vehicle.frontal_area_m2
+                   + vehicle.road_load_c_n_per_mps2,
                    test_mass_kg=vehicle.mass_kg)
 
 

@@ -8,3 +8,4 @@ J_PER_KWH = 3.6e6                       # J in one kWh
 KELVIN_AT_0C = 273.15                   # K at 0 degC
 MPS_PER_MPH = 0.44704                   # m/s in one mph (exact, from 1 mile = 1609.344 m)
 KMH_PER_MPH = 1.609344                  # km/h in one mph
+N_PER_LBF = 4.4482216152605              # N in one pound-force (exact, from the pound and g_n)

@@ -123,3 +123,9 @@ def test_a_recorded_run_is_judged_against_its_cycle(tmp_path):
     assert q["samples_10hz"] == pytest.approx(291 * 10, abs=2)
     assert abs(q["dr_pct"]) < 0.5 and abs(q["iwr_pct"]) < 3.0 and q["rmsse_kmh"] < 1.0 and q["tolerance_violations"] == 0
     assert q["eer_pct"] == pytest.approx(100.0 * (1.0 - (1.0 + q["dr_pct"] / 100.0) / (1.0 + q["er_pct"] / 100.0)))
+
+
+def test_a_car_given_by_its_coast_down_coefficients_is_judged_with_them():
+    from sim_core.blocks.vehicle import VehicleParams, coastdown_params
+    road = RoadLoad.of_vehicle(VehicleParams(**coastdown_params(30.0, 0.2, 0.018)))
+    assert (road.a_n, road.b_n_per_mps, road.c_n_per_mps2) == pytest.approx((133.4466, 1.990078, 0.400651), rel=1e-5)

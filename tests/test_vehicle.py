@@ -2,7 +2,8 @@ import math
 
 import pytest
 
-from sim_core.blocks.vehicle import VehicleBody, VehicleParams, aero_drag_n, road_load_power_w, rotating_mass_kg
+from sim_core.blocks.vehicle import (VehicleBody, VehicleParams, aero_drag_n, coastdown_params, road_load_power_w,
+                                    rotating_mass_kg)
 
 
 def coast(params: VehicleParams, v0: float, seconds: float, dt: float = 0.001) -> VehicleBody:
@@ -39,6 +40,27 @@ def test_coast_down_without_aero_is_linear():
 def test_road_load_power_hand_calculation():
     # 20 m/s: aero 0.5*1.2*0.335*2.0*20^3 = 3216 W; rolling 0.009*1373*9.81*20 = 2424.4 W
     assert road_load_power_w(VehicleParams(), 20.0) == pytest.approx(3216.0 + 2424.4434, rel=1e-6)
+
+
+def test_a_car_given_by_its_coast_down_coefficients():
+    """EPA's Test Car List gives A = 30 lbf, B = 0.2 lbf/mph, C = 0.018 lbf/mph^2, by hand:
+    A = 133.447 N, B = 1.990 N/(m/s), C = 0.40065 N/(m/s)^2; at 20 m/s F = 133.447 + 39.80 +
+    160.26 = 333.51 N. A coasting car (no rotating inertia) decelerates at F / m, and the
+    rolling and aero books take A + B v and C v^2."""
+    coast = coastdown_params(30.0, 0.2, 0.018)
+    assert (coast["road_load_a_n"], coast["road_load_b_n_per_mps"], coast["road_load_c_n_per_mps2"]) == pytest.approx(
+        (133.4466, 1.990078, 0.400651), rel=1e-5)
+    p = VehicleParams(**coast, wheel_inertia_kg_m2=0.0)
+    force_n = 133.4466 + 1.990078 * 20.0 + 0.400651 * 400.0
+    assert road_load_power_w(p, 20.0) == pytest.approx(force_n * 20.0, rel=1e-5)
+    body = VehicleBody(p, motor_inertia_kg_m2=0.0)
+    body.speed_mps = 20.0
+    body.step(0.0, 0.0, 0.0, 0.001)
+    assert body.accel_mps2 == pytest.approx(-force_n / 1373.0, rel=1e-5)
+    assert body.rolling_force_n == pytest.approx(133.4466 + 1.990078 * 20.0, rel=1e-5)
+    assert body.aero_force_n == pytest.approx(0.400651 * 400.0, rel=1e-5)
+    # added to the physical terms: the default car with a 50 N A term needs 50 N x 20 m/s more
+    assert road_load_power_w(VehicleParams(road_load_a_n=50.0), 20.0) - road_load_power_w(VehicleParams(), 20.0) == pytest.approx(1000.0)
 
 
 def test_grade_adds_m_g_sin_theta_v():

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 from ..integrate import step_nonnegative
+from ..units import MPS_PER_MPH, N_PER_LBF
 from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
 from .block import Block
@@ -43,6 +44,13 @@ class VehicleParams:
     brake_force_max_n: float = spec(12000.0, "N", "friction brake force at full brake pedal (all wheels)", gt=0, le=500000)
     accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True, search=(0.0, 5000.0), label="accessories")
     grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True, search=(-10.0, 10.0), label="grade")
+    # A car's measured road load as a chassis dynamometer is set with it, F = A + B v + C v^2 (SAE
+    # J2263 coast-down; the EPA Test Car List gives them in lbf, lbf/mph, lbf/mph^2: see
+    # `coastdown_params`): each term adds to the physical ones above, so a car given by its
+    # coefficients alone has rolling_coefficient = drag_coefficient = 0
+    road_load_a_n: float = spec(0.0, "N", "coast-down term A, added to the rolling resistance (scaled by cos grade as it is)", ge=0, le=5000)
+    road_load_b_n_per_mps: float = spec(0.0, "N/(m/s)", "coast-down term B, the road load's part proportional to speed (may be negative, as fitted)", ge=-200, le=200)
+    road_load_c_n_per_mps2: float = spec(0.0, "N/(m/s)^2", "coast-down term C, added to the aerodynamic drag", ge=0, le=20)
 
 
 VEHICLE_STATE = RecordSpec("VehicleState", (
@@ -52,7 +60,8 @@ VEHICLE_STATE = RecordSpec("VehicleState", (
     "grade_seen_pct", "cos_grade", "sin_grade"))  # the last grade's angle, kept while the grade holds
 VEHICLE_CONSTANTS = RecordSpec("VehicleConstants", (
     "mass_kg", "equivalent_mass_kg", "overall_ratio", "wheel_radius_m", "gear_efficiency", "rolling_coefficient",
-    "air_density_kg_m3", "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct"))
+    "air_density_kg_m3", "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct",
+    "road_load_a_n", "road_load_b_n_per_mps", "road_load_c_n_per_mps2"))
 
 
 @kernel_function
@@ -67,8 +76,9 @@ def vehicle_step(s, k, motor_torque_nm, brake_force_cmd_n, grade_pct, dt_s):
     shaft_force = motor_torque_nm * k.overall_ratio / k.wheel_radius_m
     wheel_force = wheel_force_from_shaft_n(shaft_force, k.gear_efficiency)  # = wheel_force_n(T, ...)
     moving = v0 > 0.0
-    rolling = k.rolling_coefficient * mg * s.cos_grade if (moving or wheel_force > 0.0) else 0.0
-    aero = aero_drag_n(v0, k.air_density_kg_m3, k.drag_coefficient, k.frontal_area_m2)
+    rolling = (rolling_force_n(v0, mg, s.cos_grade, k.rolling_coefficient, k.road_load_a_n, k.road_load_b_n_per_mps)
+               if (moving or wheel_force > 0.0) else 0.0)
+    aero = drag_force_n(v0, k.air_density_kg_m3, k.drag_coefficient, k.frontal_area_m2, k.road_load_c_n_per_mps2)
     grade = mg * s.sin_grade
     brake = brake_force_cmd_n if brake_force_cmd_n > 0.0 else 0.0
     net = wheel_force - brake - rolling - aero - grade
@@ -111,7 +121,8 @@ class VehicleBody(Block):
         self.p = p
         k = self.k
         for name in ("mass_kg", "wheel_radius_m", "gear_efficiency", "rolling_coefficient", "air_density_kg_m3",
-                     "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct"):
+                     "drag_coefficient", "frontal_area_m2", "gravity_mps2", "grade_offset_pct", "road_load_a_n",
+                     "road_load_b_n_per_mps", "road_load_c_n_per_mps2"):
             setattr(k, name, getattr(p, name))
         k.overall_ratio = p.gear_ratio * p.final_drive_ratio
         k.equivalent_mass_kg = p.mass_kg + rotating_mass_kg(
@@ -152,6 +163,21 @@ def aero_drag_n(speed_mps: float, air_density_kg_m3: float, drag_coefficient: fl
 
 
 @kernel_function
+def rolling_force_n(speed_mps: float, weight_n: float, cos_grade: float, rolling_coefficient: float,
+                    road_load_a_n: float, road_load_b_n_per_mps: float) -> float:
+    """F_r = (f m g + A) cos th + B v: the tyres' rolling resistance (Guzzella & Sciarretta
+    eq. 2.8) with a coast-down's A and B terms (SAE J2263: F = A + B v + C v^2)."""
+    return (rolling_coefficient * weight_n + road_load_a_n) * cos_grade + road_load_b_n_per_mps * speed_mps
+
+
+@kernel_function
+def drag_force_n(speed_mps: float, air_density_kg_m3: float, drag_coefficient: float, frontal_area_m2: float,
+                 road_load_c_n_per_mps2: float) -> float:
+    """F_a = (0.5 rho Cd A + C) v^2: aerodynamic drag (eq. 2.5) with a coast-down's C term."""
+    return aero_drag_n(speed_mps, air_density_kg_m3, drag_coefficient, frontal_area_m2) + road_load_c_n_per_mps2 * speed_mps * speed_mps
+
+
+@kernel_function
 def wheel_force_from_shaft_n(shaft_force_n: float, gear_efficiency: float) -> float:
     """Gear losses always reduce the power that arrives: x eta when driving, / eta when braking."""
     return shaft_force_n * gear_efficiency if shaft_force_n >= 0.0 else shaft_force_n / gear_efficiency
@@ -172,9 +198,19 @@ def motor_torque_for_wheel_force_nm(force_n: float, overall_ratio: float, wheel_
 
 
 def road_load_power_w(p: VehicleParams, speed_mps: float, grade_pct: float = 0.0) -> float:
-    """Steady road-load power (f m g cos th + 0.5 rho Cd A v^2 + m g sin th) v at constant speed."""
+    """Steady road-load power (F_r + F_a + m g sin th) v at constant speed."""
     theta = math.atan(grade_pct / 100.0)
     mg = p.mass_kg * p.gravity_mps2
-    force = (p.rolling_coefficient * mg * math.cos(theta) + mg * math.sin(theta)
-             + aero_drag_n(speed_mps, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2))
+    force = (rolling_force_n(speed_mps, mg, math.cos(theta), p.rolling_coefficient, p.road_load_a_n, p.road_load_b_n_per_mps)
+             + mg * math.sin(theta)
+             + drag_force_n(speed_mps, p.air_density_kg_m3, p.drag_coefficient, p.frontal_area_m2, p.road_load_c_n_per_mps2))
     return force * speed_mps
+
+
+def coastdown_params(a_lbf: float, b_lbf_per_mph: float, c_lbf_per_mph2: float) -> dict[str, float]:
+    """The vehicle parameters for a car given by its coast-down coefficients in the EPA Test
+    Car List's units (target A lbf, B lbf/mph, C lbf/mph^2): the three terms in SI, and the
+    physical rolling and drag coefficients at 0 so that the coefficients alone are the road load."""
+    return {"road_load_a_n": a_lbf * N_PER_LBF, "road_load_b_n_per_mps": b_lbf_per_mph * N_PER_LBF / MPS_PER_MPH,
+            "road_load_c_n_per_mps2": c_lbf_per_mph2 * N_PER_LBF / MPS_PER_MPH ** 2,
+            "rolling_coefficient": 0.0, "drag_coefficient": 0.0}
