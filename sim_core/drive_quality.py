@@ -207,18 +207,20 @@ class DriveQuality:
     def _reading(self) -> dict:
         n = len(self.driven)
         violations, long_violations, outside_s = self._count_violations(self._checked, n, keep=False) if n else (0, 0, 0.0)
+        outside_s = float(outside_s)
         driven, target = self._sums_driven, self._sums_target
         samples = max(self._evaluated - EVALUATION_REACH, 0)
-        ce_d, d_d, asc_d, iw_d = driven
-        ce_t, d_t, asc_t, iw_t = target
+        ce_d, d_d, asc_d, iw_d = (float(x) for x in driven)
+        ce_t, d_t, asc_t, iw_t = (float(x) for x in target)
 
         def rating(d: float, t: float) -> float | None:
             return 100.0 * (d - t) / t if t > 0 else None
 
         er, dr = rating(ce_d, ce_t), rating(d_d, d_t)
+        # EER is distance per energy against the schedule's: none for a car that did no work
+        eer = 100.0 * (1.0 - (d_d / d_t) / (ce_d / ce_t)) if er is not None and dr is not None and ce_d > 0 else None
         return {
-            "er_pct": er, "dr_pct": dr,
-            "eer_pct": 100.0 * (1.0 - (1.0 + dr / 100.0) / (1.0 + er / 100.0)) if er is not None and dr is not None else None,
+            "er_pct": er, "dr_pct": dr, "eer_pct": eer,
             "ascr_pct": rating(asc_d, asc_t), "iwr_pct": rating(iw_d, iw_t),
             "rmsse_kmh": math.sqrt(self._squares / samples) * KMH_PER_MPS if samples else None,
             "cycle_energy_driven_j": ce_d, "cycle_energy_target_j": ce_t,

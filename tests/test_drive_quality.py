@@ -129,3 +129,12 @@ def test_a_car_given_by_its_coast_down_coefficients_is_judged_with_them():
     from sim_core.blocks.vehicle import VehicleParams, coastdown_params
     road = RoadLoad.of_vehicle(VehicleParams(**coastdown_params(30.0, 0.2, 0.018)))
     assert (road.a_n, road.b_n_per_mps, road.c_n_per_mps2) == pytest.approx((133.4466, 1.990078, 0.400651), rel=1e-5)
+
+
+def test_a_car_that_never_moves_has_no_energy_economy_rating():
+    """Standing still through a cycle: ER and DR -100 %, EER undefined (no work done), the
+    whole moving part outside the band."""
+    t = _times(120.0)
+    q = drive_quality(t, np.zeros(len(t)), _wave_mps(t), ROAD)
+    assert q["er_pct"] == pytest.approx(-100.0) and q["dr_pct"] == pytest.approx(-100.0) and q["eer_pct"] is None
+    assert q["tolerance_violations"] == 2 and q["tolerance_outside_s"] > 60.0  # one excursion per trip of the wave

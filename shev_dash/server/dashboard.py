@@ -243,7 +243,7 @@ class Dashboard:
         if self._feed_priority:
             self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self._feed_priority)
         self._stop = threading.Event()
-        self._plotted = None  # (run, newest point) the plots show
+        self._plotted = None  # (replaying, run, cycle, newest point) the plots show
         self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
         self._thread.start()
 
