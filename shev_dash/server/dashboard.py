@@ -399,8 +399,8 @@ class Dashboard:
                 data=(self._x, nan.copy(), nan.copy(), nan.copy(), nan.copy()),
                 series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
                         uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0)),
-                        uplot.Series(label="EPA band: 2 mph, 1 s", stroke="#b8b8b8", width=1),
-                        uplot.Series(label="", stroke="#b8b8b8", width=1)),
+                        uplot.Series(label="EPA band low", stroke="#b8b8b8", width=1),
+                        uplot.Series(label="high (2 mph, 1 s)", stroke="#b8b8b8", width=1)),
                 title="Speed: vehicle and cycle, in its tolerance band (ahead: the coming trace)",
                 scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
                 aspect=PLOT_ASPECT)
