@@ -304,3 +304,26 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
         assert page.locator("text.mode").get_attribute("data-mode") == "braking"
         browser.close()
     runner.stop("test over")
+
+
+def test_a_recorded_run_is_replayed_in_the_instruments_from_the_browser(service):
+    """The driver opens *Replay a recorded run* and plays the newest run (one of this module's):
+    the instruments say so; Freeze holds the cursor, Back to live returns to the car."""
+    runner, dash, _ = service
+    assert wait_until(lambda: dash._recordings()[0] != "(no recorded run yet)")
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+        page = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
+        page.goto(dash.token_url)
+        page.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        assert wait_until(lambda: dash.driver_id is not None)
+        page.get_by_text("Replay a recorded run").click()
+        page.get_by_role("button", name="Play recording").click()
+        assert wait_until(lambda: dash.replay is not None and dash.replay.recording.run_id == dash.replay_setting[1].split(" ")[0])
+        assert wait_until(lambda: "replay of run" in page.locator("body").inner_text(), timeout=10)
+        page.get_by_role("button", name="Freeze").click()
+        assert wait_until(lambda: not dash.replay.playing)
+        page.get_by_role("button", name="Back to live").click()
+        assert wait_until(lambda: dash.replay is None)
+        assert wait_until(lambda: "replay of run" not in page.locator("body").inner_text(), timeout=10)
+        browser.close()

@@ -68,7 +68,7 @@ NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
 NO_RECORDING = "(no recorded run yet)"
 REPLAYABLE = ("finished", "stopped", "interrupted", "failed")  # a run whose journal is complete
-REPLAY_ACTIONS = ("Play", "Pause", "Live")
+REPLAY_ACTIONS = ("Play recording", "Freeze", "Back to live")  # none named as a Run button
 RECORDINGS_LISTED = 50  # the newest runs offered for replay
 STUDY_LIST_S = 2.0
 INSTRUMENT_S = 0.1  # the power flow and gauges are redrawn at 10 Hz
@@ -474,12 +474,12 @@ class Dashboard:
             client, action = event.client, group.value
             if not self._allowed(client):
                 return
-            if action == "Live":
+            if action == "Back to live":
                 self.replay = None
-            elif action == "Pause":
+            elif action == "Freeze":
                 if self.replay is not None:
                     self.replay.play(False)
-            elif action == "Play":
+            elif action == "Play recording":
                 chosen = self.replay_setting[1]  # the driver's choice, checked against the list
                 run_id = chosen.split(" ", 1)[0]
                 if chosen == NO_RECORDING:
