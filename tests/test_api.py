@@ -643,7 +643,7 @@ def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
             ws.send_text('{"accelerator": 0.5, "brake": 0.0}')
         assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.5)
     assert sum(e["kind"] == "pedals" for e in runner.events) == 1  # 50 repeats, one change
-    assert runner.snapshot()["pedal_source"] == "drive page"
+    assert wait_until(lambda: runner.snapshot()["pedal_source"] == "drive page")  # published with the next frame
     with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Authorization": f"Bearer {TOKEN}"}) as ws:
         ws.send_bytes(b"\x00\x01binary")  # not a KeyError and a dropped socket: a close that says why
         with pytest.raises(WebSocketDisconnect) as closed:

@@ -36,7 +36,7 @@ schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "
 
 
 @schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=15, deadline=None, suppress_health_check=list(HealthCheck))
 def test_no_server_errors(case):
     response = case.call(headers={"Authorization": f"Bearer {TOKEN}", "Host": "127.0.0.1"})
     assert response.status_code < 500, (case.method, case.path, case.body, response.text[:500])

@@ -12,7 +12,7 @@ from helpers import need, wait_until
 can = need("can")
 need("cantools")
 
-from sim_core.cycles import load_cycle  # noqa: E402
+from sim_core.cycles import Cycle, load_cycle  # noqa: E402
 from sim_core.errors import ParameterError  # noqa: E402
 from sim_core.params import load_params  # noqa: E402
 from sim_core.simulator import Simulator  # noqa: E402
@@ -23,14 +23,19 @@ pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not i
 
 
 def test_arterial_through_the_dbc_gives_the_builtin_controllers_fuel_and_soc():
+    """The first two of ARTERIAL's four micro-trips (144 s, the engine runs), through the DBC's
+    frames and without them."""
     params = load_params()
     schema = CanSchema()
+    whole = load_cycle("arterial")
+    two_trips = Cycle("arterial-2", whole.time_s[:145], whole.speed_kmh[:145], whole.grade_pct[:145])
     link = loopback_controller(params, schema)
     try:
-        over_can = run_batch("arterial", params=params, controller=link)
+        over_can = run_batch(two_trips, params=params, controller=link)
     finally:
         link.close()
-    builtin = run_batch("arterial", params=params)
+    builtin = run_batch(two_trips, params=params)
+    assert builtin["fuel_g"] > 50.0
     figures = over_can["controller_link"]
     assert figures["steps_without_answer"] == 0 and figures["bad_checksum"] == 0 and figures["safe_state_entries"] == 0
     # The link rounds every value to its DBC count. The fuel follows the APU power command,

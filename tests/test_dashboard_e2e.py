@@ -78,9 +78,9 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service)
         assert wait_until(lambda: runner.status == "running")
         page.keyboard.press("Home")
         assert wait_until(lambda: runner.snapshot()["accel_pedal"] == 0.0, timeout=5)
-        page.wait_for_timeout(6000)
         notices = page.locator(".mantine-Notification-root")
-        assert notices.filter(has_text="WebGL").count() == 0 and notices.filter(has_text="You have control").count() == 0
+        assert wait_until(lambda: notices.filter(has_text="WebGL").count() == 0
+                          and notices.filter(has_text="You have control").count() == 0, timeout=10)
         browser.close()
     runner.stop("test over")
     runner.reset()

@@ -126,13 +126,16 @@ def tuning_groups(params) -> tuple[tuple[str, tuple[Slider, ...]], ...]:
     return (fixed[0], ("Strategy", strategy_rows), fixed[1], (REGEN_GROUP, regen_sliders(params)), *fixed[2:])
 
 
-# (snapshot key, label, format); units from the signal catalogue, else the last field
-DISPLAYS = (
+# (snapshot key, label, format); units from the signal catalogue, else the last field: the
+# car's displays, then (after the drive quality) the rig's
+CAR_DISPLAYS = (
     ("vehicle_speed_kmh", "Speed", "{:.1f}"), ("cycle_speed_kmh", "Cycle speed", "{:.1f}"),
     ("soc", "SOC", "{:.4f}"), ("battery_voltage_v", "Battery voltage", "{:.1f}"),
     ("battery_current_a", "Battery current", "{:.1f}"), ("fuel_g", "Fuel used", "{:.1f}"),
     ("fuel_l_per_100km", "Fuel so far", "{:.2f}", "L/100 km"), ("distance_km", "Distance", "{:.3f}"),
     ("mode", "Mode", "{}"), ("engine_reason", "Engine on because", "{}"),
+)
+RIG_DISPLAYS = (
     ("frame_turnaround_max_us", "Step turnaround (max in frame)", "{:.0f}", "us"),
     ("turnaround_max_us", "Step turnaround (max of run)", "{:.0f}", "us"), ("overruns", "Frame overruns", "{}", ""),
     ("dropped_steps", "Dropped steps", "{}", ""), ("drift_ms", "Drift (sim - wall)", "{:.2f}", "ms"),
@@ -177,6 +180,11 @@ def drive_quality_readings(quality: dict | None) -> list[tuple[str, str, str]]:
             ("EER · ASCR (J2951)", f"{pct('eer_pct')} · {pct('ascr_pct')}", "%"),
             ("RMS speed error (J2951)", _show(quality.get("rmsse_kmh"), "{:.2f}"), "km/h"),
             ("Outside 2 mph / 1 s (EPA)", outside, "")]
+
+
+def displays(snap: dict, rows) -> list[tuple[str, str, str]]:
+    """(label, value, unit) of each display row, read from the snapshot."""
+    return [(row[1], _show(snap.get(row[0]), row[2]), display_unit(row)) for row in rows]
 
 
 def display_unit(row: tuple) -> str:
@@ -789,8 +797,8 @@ class Dashboard:
         if now - self._instruments_at < INSTRUMENT_S:
             return
         self._instruments_at = now
-        readings = [(row[1], _show(snap.get(row[0]), row[2]), display_unit(row)) for row in DISPLAYS]
-        readings += drive_quality_readings(snap.get("drive_quality"))
+        readings = (displays(snap, CAR_DISPLAYS) + drive_quality_readings(snap.get("drive_quality"))
+                    + displays(snap, RIG_DISPLAYS))
         status = (f"{snap['status']} {snap['reason']} · t = {snap['sim_time_s']:.1f} s · strategy {snap['strategy']} · "
                   f"driver {snap['driver']} · scale {snap['time_scale']}")
         self.instrument_text = instruments_html(snap, status, readings)
