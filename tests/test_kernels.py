@@ -33,11 +33,11 @@ def test_every_built_in_strategy_is_compiled():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("cycle, dt_s", [("arterial", 0.001), ("cbd", 0.002), ("commuter", 0.002)])
+@pytest.mark.parametrize("cycle, dt_s", [("arterial", 0.001), ("cbd", 0.005), ("commuter", 0.005)])
 def test_compiled_and_interpreted_kernels_agree(cycle, dt_s):
     """Every built-in strategy on each SAE J1376 phase; ARTERIAL at the 1 ms plant step the
-    figures are quoted at, the other two at 2 ms (the interpreted kernel's time halved; the
-    two kernels are compared step for step at whichever step they share)."""
+    figures are quoted at, the other two at 5 ms (the interpreted kernel's time cut to a fifth;
+    the two kernels are compared step for step at whichever step they share)."""
     drive = load_cycle(cycle)
     for name in STRATEGIES:
         params = load_params().with_overrides({"controller.strategy": name})

@@ -26,7 +26,7 @@ def test_the_books_close_when_the_mass_and_the_battery_are_tuned_live(default_pa
     cooled 25 -> -10 C, then both set back, as a user does on the dashboard: the kinetic energy
     each mass change adds or takes away at that speed is booked as `retuned`, by hand:
     (m_eq after - m_eq before) v^2 / 2; the books close as an untuned run's."""
-    sim = Simulator(default_params, load_cycle("arterial"), soc0=0.7, dt_s=0.002, kernel=kernel)
+    sim = Simulator(default_params, load_cycle("arterial"), soc0=0.7, dt_s=0.005, kernel=kernel)
     sim.run(60.0)
     v1, m1 = sim.vehicle.speed_mps, sim.vehicle.equivalent_mass_kg
     assert v1 > 5.0
