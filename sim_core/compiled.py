@@ -52,12 +52,13 @@ def first_build_notice() -> str | None:
             f"15-30 s on 2 cores{where}")
 
 
-def say_first_build(stream) -> None:
+def say_first_build(stream) -> bool:
     """Print `first_build_notice` to `stream`, if there is one (a command-line tool's words:
-    the model prints nothing else)."""
+    the model prints nothing else); whether it did."""
     notice = first_build_notice()
     if notice:
         print(notice, file=stream, flush=True)
+    return bool(notice)
 
 
 def entry_point(dispatcher):

@@ -216,7 +216,11 @@ def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
     assert row["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
     assert row["gap_to_optimum_pct"] == pytest.approx(gap_to_optimum_pct(cli["fuel_g"], best["fuel_g"]), rel=1e-9)
     log = client.get(f"/api/runs/{job['run_id']}/log", params={"format": "csv"})
-    assert log.status_code == 200 and len(log.text.splitlines()) == pytest.approx(291 / 0.01, abs=2)
+    assert log.status_code == 200 and len(log.text.splitlines()) - 2 == pytest.approx(291 / 0.01, abs=2)  # names, units, rows
+    sample = client.get(f"/api/runs/{job['run_id']}/sample", params={"t": 100.0}).json()
+    assert sample["sample"]["time_s"] <= 100.0 < sample["sample"]["time_s"] + 0.01 + 1e-9  # the last row by t = 100 s
+    assert set(sample["sample"]) >= {"vehicle_speed_kmh", "soc", "cycle_speed_kmh"}
+    assert client.get(f"/api/runs/{job['run_id']}/sample", params={"t": -1}).status_code == 422
 
 
 def test_bad_batch_requests_are_refused_at_once(service):
@@ -542,7 +546,7 @@ def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
             if fmt == "parquet":
                 rows = pq.read_table(io.BytesIO(r.content)).num_rows
             elif fmt == "csv":
-                rows = r.content.count(b"\n") - 1
+                rows = r.content.count(b"\n") - 2  # the names and the units lines
             else:
                 rows = None
                 if not r.content.startswith(b"MDF     "):

@@ -18,8 +18,10 @@ def test_batch_log_formats_with_units_and_sidecar(tmp_path, suffix):
     n = side["samples"]
     assert n == pytest.approx(291 / 0.01, rel=0.01)
     names = [s["name"] for s in side["signals"]]  # every format: the same column names, units in the sidecar
-    if suffix == ".csv":
-        assert path.read_text().splitlines()[0].split(",") == names
+    if suffix == ".csv":  # the names, then each one's unit from the same catalogue
+        head = path.read_text().splitlines()[:3]
+        assert head[0].split(",") == names and head[1].split(",") == [s["unit"] for s in side["signals"]]
+        assert head[1].startswith("s,km/h,") and float(head[2].split(",")[0]) >= 0.0
     if suffix == ".parquet":
         import pyarrow.parquet as pq
         table = pq.read_table(path)

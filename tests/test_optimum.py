@@ -88,6 +88,8 @@ def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     assert main(["optimum", "--cycle", "cbd", "--soc-window", "0.5,0.9", "--soc-step", "0.001", "--out", str(schedule),
                  "--json"]) == 0  # a coarse grid: the replay path is under test, not the DP's precision
     figures = json.loads(capsys.readouterr().out)
+    took = figures["wall_time_s"]  # the wall time, with its parts: the optimum's includes its DP solve
+    assert took["optimum"] >= figures["solve_s"] > 0.0 and took["replay"] > 0.0 and took["total"] >= took["optimum"]
     assert figures["soc_final"] >= 0.7 and figures["stages"] == len(json.loads(schedule.read_text())["apu_power_w"])
     assert main(["run", "--cycle", "cbd", "--strategy", f"optimum:{schedule}", "--json"]) == 0
     replay = json.loads(capsys.readouterr().out)

@@ -251,8 +251,8 @@ def test_run_to_the_end_of_the_cycle_saves_the_log(store):
     for fmt in ("csv", "parquet", "mf4"):
         assert exported(store, run_id, fmt).stat().st_size > 1000
     lines = exported(store, run_id, "csv").read_text().splitlines()
-    assert len(lines) - 1 == pytest.approx(291 / 0.01, abs=2)  # every 10 ms sample, from the start
-    assert lines[1].startswith("0.001,")
+    assert len(lines) - 2 == pytest.approx(291 / 0.01, abs=2)  # every 10 ms sample, from the start
+    assert lines[1].startswith("s,km/h,") and lines[2].startswith("0.001,")  # the units line, then the rows
 
 
 def test_model_exception_stops_cleanly_with_log(store, monkeypatch):

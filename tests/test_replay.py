@@ -38,6 +38,18 @@ def test_the_recording_at_a_time_is_the_journals_row_then(recorded):
     assert speed[0] == pytest.approx(rows["cycle_speed_kmh"][k], abs=0.5) and lower[0] <= speed[0] <= upper[0]
 
 
+def test_a_sample_for_scripts_is_the_replays_row(recorded):
+    """`GET /api/runs/{id}/sample?t=` reads one row: the one the replay shows at that time."""
+    from shev_dash.io.export import sample_at
+    store, run_id, rows = recorded
+    one = sample_at(store.journal(run_id), 100.0)
+    shown = Recording.from_store(store, run_id).snapshot_at(100.0)
+    assert one["time_s"] == shown["sim_time_s"]
+    for name in ("vehicle_speed_kmh", "soc", "apu_power_w", "fuel_g"):
+        assert one[name] == shown[name], name
+    assert sample_at(store.journal(run_id), 0.0)["time_s"] == rows["time_s"][0]  # before the first row: the first
+
+
 def test_the_drive_quality_at_the_end_is_the_runs_own(recorded):
     """The replay judges the rows up to its cursor; at the end that is the run's summary."""
     store, run_id, rows = recorded

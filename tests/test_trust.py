@@ -207,7 +207,7 @@ def test_two_quick_ctrl_c_still_leave_a_whole_log(tmp_path, suffix):
     side = json.loads(Path(f"{log}.json").read_text())
     assert side["summary"]["interrupted"] and side["samples"] > 5000
     if suffix == ".csv":
-        assert len(log.read_text().splitlines()) == side["samples"] + 1
+        assert len(log.read_text().splitlines()) == side["samples"] + 2  # the names and the units lines
     else:
         from asammdf import MDF
         assert len(MDF(str(log)).get("soc").samples) == side["samples"]
@@ -305,7 +305,7 @@ def test_a_full_disk_all_the_way_on_a_real_small_disk(small_disk):
         for fmt in ("csv", "parquet", "mf4"):
             log = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
             assert log.status_code == 200 and len(log.content) > 1000, (fmt, log.status_code, log.text[:300])
-        csv_rows = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"}).text.count("\n") - 1
+        csv_rows = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"}).text.count("\n") - 2  # names, units
         assert csv_rows == rows
         report = client.get("/api/report", params={"runs": run_id})
         assert report.status_code == 200 and "<svg" in report.text, report.text[:300]
@@ -366,7 +366,7 @@ def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
 
     path = store.export_file(run_id, "csv", data_dir_full)
     try:
-        assert store.is_scratch(path) and path.read_text().count("\n") == 301
+        assert store.is_scratch(path) and path.read_text().count("\n") == 302  # names, units, 300 rows
     finally:
         import shutil
         shutil.rmtree(path.parent)  # as the download route does once it has opened it

@@ -130,6 +130,9 @@ def cmd_compare(a) -> int:
     chosen = tuple(a.strategies or names())
     from sim_core.compiled import say_first_build
     say_first_build(sys.stderr)  # standard output may be JSON
+    if a.optimum:
+        print(f"compare: also solving the DP optimum of the car on {a.cycle} for each strategy's gap "
+              f"(kept in the cache once solved; --no-optimum skips it)", file=sys.stderr, flush=True)
     with progress_bar(drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
         rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,

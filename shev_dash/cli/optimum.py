@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from sim_core.errors import InputError
@@ -39,12 +40,16 @@ def cmd_optimum(a) -> int:
         raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
     params = prepare_params(a.vehicle, a.overrides)
     cycle = load_cycle(a.cycle).repeated(a.repeat)
+    wall = {"start": time.perf_counter()}
     result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, cache=a.cache,
                      soc_window=window, soc_step=a.soc_step)
+    wall["optimum"] = time.perf_counter()
     replay = run_batch(cycle, params=params, soc0=a.soc0, controller=replay_controller(params, result))
+    wall["replay"] = time.perf_counter()
     # like for like: the DP from the same start to where the replay ended
     at_replay_end = optimum(params, cycle, soc0=a.soc0, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
                             step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
+    wall["end"] = time.perf_counter()
     if a.out:
         keep = {k: result[k] for k in ("step_s", "apu_power_w", "engine_on", "soc", "fuel_g", "cycle")}
         write_atomically(Path(a.out), json.dumps(keep).encode())
@@ -52,6 +57,8 @@ def cmd_optimum(a) -> int:
     figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
                                                  "engine_starts", "energy_balance_error_pct")}
     figures["replay"]["optimum_at_its_final_soc_g"] = at_replay_end["fuel_g"]
+    figures["wall_time_s"] = {"total": wall["end"] - wall["start"], "optimum": wall["optimum"] - wall["start"],
+                              "replay": wall["replay"] - wall["optimum"], "optimum_at_replay_end": wall["end"] - wall["replay"]}
     if a.json:
         print(json.dumps(figures, default=float))
         return 0
@@ -67,4 +74,8 @@ def cmd_optimum(a) -> int:
           f"{100.0 * (replay['fuel_g'] / at_replay_end['fuel_g'] - 1.0):+.2f} % on it")
     print("  (the replay is the forward car: the shaft runs up to each new level in a fraction of a second, the "
           "demand varies within each stage, the plant steps at 1 ms; the DP holds each stage's power at once)")
+    took = figures["wall_time_s"]
+    print(f"  wall time {took['total']:.1f} s: the optimum {took['optimum']:.1f} s (the demand run, the engine's "
+          f"start costs and the DP's {result['solve_s']:.1f} s of solve), the replay {took['replay']:.1f} s, the DP to "
+          f"the replay's SOC {took['optimum_at_replay_end']:.1f} s")
     return 0

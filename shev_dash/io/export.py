@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -172,12 +173,14 @@ def table_signals(table) -> list[dict]:
 
 
 def _write_csv(path: Path, table, meta: dict) -> None:
-    """The columns under the signals' own names, as in Parquet and MF4 (each name carries its
-    unit: `vehicle_speed_kmh`; the sidecar lists units and descriptions), so a script reads
-    any of the three formats with the same names."""
+    """The columns under the signals' own names, as in Parquet and MF4, so a script reads any
+    of the three formats with the same names; the second line gives each column's unit, from
+    the same catalogue as Parquet's field metadata and MF4's channel units (pandas:
+    `read_csv(path, skiprows=[1])`)."""
     import pyarrow.csv as pacsv
     with open(path, "wb") as f:
         f.write((",".join(table.column_names) + "\n").encode())  # pyarrow would quote each name
+        f.write((",".join(s["unit"] for s in table_signals(table)) + "\n").encode())
         pacsv.write_csv(table, f, write_options=pacsv.WriteOptions(include_header=False, quoting_style="none"))
 
 
@@ -238,6 +241,21 @@ def write_log(path: str | Path, journal: Path, summary: dict | None = None, even
     export_table(table, fmt, path, {k: meta[k] for k in ("software", "raster_s", "samples")})
     write_text_atomic(path.with_name(path.name + ".json"), json.dumps(meta, indent=1, default=str))
     return path
+
+
+def sample_at(journal: Path, at_s: float) -> dict:
+    """The journal's last row recorded by `at_s` (the first row before the run's start),
+    every signal by name (NaN as None): what a replay shows at that moment. The journal is
+    memory-mapped; only the time column and one row are read."""
+    table = read_journal(journal)
+    if not table.num_rows:
+        raise FileNotFoundError(journal)
+    row = max(int(np.searchsorted(table.column("time_s").to_numpy(), at_s, side="right")) - 1, 0)
+
+    def finite(value):
+        return None if isinstance(value, float) and not math.isfinite(value) else value
+
+    return {name: finite(table.column(name)[row].as_py()) for name in table.column_names}
 
 
 def trace_json(journal: Path, names: list[str], points: int, run_id: str) -> bytes | tuple[str, str]:

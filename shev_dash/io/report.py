@@ -109,12 +109,15 @@ def from_log(path: str | Path) -> RunData:
             return _from_table(pq.read_table(path), path.name, side.get("summary") or {}, side.get("params"))
         if suffix == ".csv":
             import pyarrow.csv as pacsv
-            table = pacsv.read_csv(path)
-            columns, units = {}, {s["name"]: s["unit"] for s in side.get("signals") or ()}
-            for header in table.column_names:
-                name, _, unit = header.partition(" [")  # logs of 0.x wrote `name [unit]`
-                columns[name] = table.column(header).to_numpy()
-                units[name] = unit.rstrip("]") if unit else units.get(name, "")
+            with open(path) as f:
+                header, second = f.readline(), f.readline()
+            old_style = " [" in header  # logs of 0.x wrote `name [unit]` and no units line
+            table = pacsv.read_csv(path, read_options=pacsv.ReadOptions(skip_rows_after_names=0 if old_style else 1))
+            columns, units = {}, {}
+            for name, unit in zip(table.column_names, second.rstrip("\n").split(",")):
+                plain, _, bracketed = name.partition(" [")
+                columns[plain] = table.column(name).to_numpy()
+                units[plain] = bracketed.rstrip("]") if old_style else unit
             return RunData(path.name, columns, units, side.get("summary") or {}, side.get("params"))
         if suffix == ".mf4":
             from asammdf import MDF

@@ -49,7 +49,7 @@ from .. import __version__
 from .api_studies import study_routes
 from .api_types import (CYCLE_PATTERN, DT_CHOICES, MAX_BATCH_SIM_S, MAX_UPLOAD_BYTES, CycleName, DriverMode, SocValue, StrategyName,
                         Strict, field_error, finite)
-from ..io.export import MEDIA_TYPES, export_journal, trace_json
+from ..io.export import MEDIA_TYPES, export_journal, sample_at, trace_json
 from ..studies.batch_jobs import BatchJobs, QueueFull
 from ..io.library import CycleLibrary
 from ..io.report import ReportError, run_report_html
@@ -515,6 +515,16 @@ def _history_routes(svc: Service) -> APIRouter:
                 while len(traces) > TRACE_CACHE:
                     traces.popitem(last=False)
         return Response(body, media_type="application/json")
+
+    @router.get("/api/runs/{run_id}/sample")
+    def run_sample(run_id: str, t: float = Query(..., ge=0.0, le=1e7, description="simulated time, s")) -> dict:
+        """One recorded sample: every signal at the last row recorded by time `t` (a replay's
+        cursor, for scripts)."""
+        svc.run_or_404(run_id)
+        try:
+            return {"run_id": run_id, "t": t, "sample": readers.call(sample_at, store.journal(run_id), t)}
+        except FileNotFoundError:
+            raise no_log(run_id) from None
 
     @router.delete("/api/runs/{run_id}")
     def delete_run(run_id: str) -> dict:

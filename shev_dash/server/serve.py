@@ -8,6 +8,7 @@ import contextlib
 import os
 import socket
 import sys
+import time
 from pathlib import Path
 
 from sim_core.errors import InputError
@@ -86,10 +87,13 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from ..hil.can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
     from sim_core.compiled import say_first_build
-    say_first_build(sys.stdout)
+    compiling = say_first_build(sys.stdout)
+    built_from = time.perf_counter()
     # the loop (and an external controller's link) in a process of its own: the board
     runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=controller,
                          can=can)
+    if compiling:
+        print(f"the model compiled in {time.perf_counter() - built_from:.1f} s; the next start loads it", flush=True)
     pedal_box = None
     if pedals == "can":
         pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
