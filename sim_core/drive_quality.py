@@ -133,12 +133,16 @@ class DriveQuality:
         self._run = 0  # samples in the violation running at `_checked`
         self._figures: dict | None = None  # the last reading, until more rows come
 
-    def block_reader(self, index: dict[str, int]):
-        """A recorder's watcher (`History(watchers=...)`): each block of rows, by the columns of
-        `index`, goes to `add_rows`."""
+    @classmethod
+    def watching(cls, history, vehicle) -> "DriveQuality":
+        """The account of a run recorded by `history` (a `History`), on `vehicle`'s road load:
+        each block the recorder hands over goes to `add_rows`."""
+        quality = cls(RoadLoad.of_vehicle(vehicle))
+        index = history.index
         time_col, driven_col, target_col = index["time_s"], index["vehicle_speed_kmh"], index["cycle_speed_kmh"]
-        return lambda block: self.add_rows(block[:, time_col], block[:, driven_col] / KMH_PER_MPS,
-                                           block[:, target_col] / KMH_PER_MPS)
+        history.watchers += (lambda block: quality.add_rows(block[:, time_col], block[:, driven_col] / KMH_PER_MPS,
+                                                            block[:, target_col] / KMH_PER_MPS),)
+        return quality
 
     def add_rows(self, time_s, driven_mps, target_mps) -> None:
         """Rows of the trace (time in s, both speeds in m/s), in time order. Rows without a

@@ -32,11 +32,12 @@ class History:
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
                  block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
-                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None, watchers: tuple[Callable, ...] = ()):
+                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None):
         """`ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
         far, written after each row) let another process read the live window: e.g. arrays
         over shared memory (see `ring_tail`). Each of `watchers` is given every block as it is
-        handed over, before the sink (e.g. the run's drive-quality account)."""
+        handed over, before the sink (e.g. the run's drive-quality account,
+        `DriveQuality.watching`)."""
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
@@ -47,7 +48,7 @@ class History:
         self.block_rows = block_rows
         self.window_rows = window_rows
         self.sink = sink
-        self.watchers = tuple(watchers)
+        self.watchers: tuple[Callable, ...] = ()
         self.blocks: list[np.ndarray] = []  # full blocks, kept only without a sink
         self.rows = 0  # rows recorded so far
         self._block = np.empty((block_rows, len(self.signals)))

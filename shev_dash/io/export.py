@@ -243,6 +243,11 @@ def write_log(path: str | Path, journal: Path, summary: dict | None = None, even
     return path
 
 
+def last_row_by(time_s: np.ndarray, at_s: float) -> int:
+    """The index of the last row recorded by `at_s` (the first row for a time before it)."""
+    return max(int(np.searchsorted(time_s, at_s, side="right")) - 1, 0)
+
+
 def sample_at(journal: Path, at_s: float) -> dict:
     """The journal's last row recorded by `at_s` (the first row before the run's start),
     every signal by name (NaN as None): what a replay shows at that moment. The journal is
@@ -250,7 +255,7 @@ def sample_at(journal: Path, at_s: float) -> dict:
     table = read_journal(journal)
     if not table.num_rows:
         raise FileNotFoundError(journal)
-    row = max(int(np.searchsorted(table.column("time_s").to_numpy(), at_s, side="right")) - 1, 0)
+    row = last_row_by(table.column("time_s").to_numpy(), at_s)
 
     def finite(value):
         return None if isinstance(value, float) and not math.isfinite(value) else value

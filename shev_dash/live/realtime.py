@@ -34,7 +34,7 @@ from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.blocks.battery import check_soc
 from sim_core.catalogue import Signal, live_values
-from sim_core.drive_quality import SAMPLE_S, DriveQuality, RoadLoad, tolerance_band_kmh
+from sim_core.drive_quality import SAMPLE_S, DriveQuality, tolerance_band_kmh
 from sim_core.history import History
 from sim_core.params import Params, field_of, load_params
 from sim_core.simulator import DRIVER_MODES, Simulator
@@ -177,9 +177,7 @@ class RealtimeRunner:
                           ring=page.ring if page is not None else None, rows_out=page.rows if page is not None else None)
         # a followed cycle is judged as the trace is recorded (SAE J2951), on the car's road
         # load at the start: a live change of mass changes the car, not the yardstick
-        self.drive_quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle)) if cycle is not None else None
-        if self.drive_quality is not None:
-            history.watchers = (self.drive_quality.block_reader(history.index),)
+        self.drive_quality = DriveQuality.watching(history, params.vehicle) if cycle is not None else None
         if self.controller is not None:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)

@@ -182,6 +182,17 @@ def drive_quality_readings(quality: dict | None) -> list[tuple[str, str, str]]:
             ("Outside 2 mph / 1 s (EPA)", outside, "")]
 
 
+def _offer(setting: list, options: tuple[str, ...]) -> None:
+    """A dropdown setting ([handle, accepted value, check]) given its newest options; a chosen
+    one stays, the placeholder (or a vanished choice) gives way to the first."""
+    handle = setting[0]
+    if tuple(handle.options) != options:
+        handle.options = options
+        if setting[1] not in options:
+            setting[1] = options[0]
+            handle.value = options[0]
+
+
 def displays(snap: dict, rows) -> list[tuple[str, str, str]]:
     """(label, value, unit) of each display row, read from the snapshot."""
     return [(row[1], _show(snap.get(row[0]), row[2]), display_unit(row)) for row in rows]
@@ -386,7 +397,8 @@ class Dashboard:
             self.replay_speed_setting = [self.replay_speed_in, "1", lambda v: v in REPLAY_SPEEDS]
             self._run_setting(self.replay_speed_setting, then=self._replay_speed)
             self.replay_at_in = gui.add_slider("Replay at (s)", 0.0, 1.0, 0.1, 0.0)
-            self._replay_seek(self.replay_at_in)
+            self._run_setting([self.replay_at_in, 0.0, lambda v: self.replay is not None],
+                              then=lambda v: self.replay.seek(float(v)))
             self._replay_actions(gui.add_button_group("Replay", REPLAY_ACTIONS))
         with gui.add_folder("Studies", expand_by_default=False):
             # the options grow as calibrations finish (the refresh thread adds them; a chosen one stays)
@@ -462,20 +474,6 @@ class Dashboard:
     def _replay_speed(self, value: str) -> None:
         if self.replay is not None:
             self.replay.set_speed(float(value))
-
-    def _replay_seek(self, handle) -> None:
-        accepted = [handle.value]
-
-        async def moved(event) -> None:
-            if handle.value == accepted[0] or event.client is None:
-                return
-            if self._allowed(event.client) and self.replay is not None:
-                accepted[0] = handle.value
-                self.replay.seek(float(handle.value))
-            else:
-                handle.value = accepted[0]
-
-        handle.on_update(moved)
 
     def _replay_actions(self, group) -> None:
         async def clicked(event) -> None:
@@ -812,20 +810,9 @@ class Dashboard:
         if now - self._studies_listed_at < STUDY_LIST_S:
             return
         self._studies_listed_at = now
-        recordings = self._recordings()
-        if tuple(self.replay_in.options) != recordings:
-            self.replay_in.options = recordings
-            if self.replay_setting[1] not in recordings:  # the placeholder gives way to the newest run
-                self.replay_setting[1] = recordings[0]
-                self.replay_in.value = recordings[0]
-        if self.studies is None:
-            return
-        options = self._calibrations()
-        if tuple(self.study_in.options) != options:
-            self.study_in.options = options
-            if self.study_setting[1] not in options:  # the placeholder gives way to the first calibration
-                self.study_setting[1] = options[0]
-                self.study_in.value = options[0]
+        _offer(self.replay_setting, self._recordings())
+        if self.studies is not None:
+            _offer(self.study_setting, self._calibrations())
 
     def _show_pedals(self, snap: dict) -> None:
         """Pedal sliders show what drives the car: read-only with the PI driver's (or another

@@ -19,7 +19,7 @@ from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.params import params_from_dict
 from sim_core.units import KMH_PER_MPS
 
-from ..io.export import read_journal
+from ..io.export import last_row_by, read_journal
 from ..live.realtime import preview_speeds, thinned_tails
 
 REPLAY_SPEEDS = ("0.5", "1", "2", "5", "10")
@@ -66,7 +66,7 @@ class Recording:
     def snapshot_at(self, at_s: float) -> dict:
         """The signals as the live snapshot names them (modes and states by name), at the last
         row recorded by `at_s`, with the drive quality so far."""
-        row = max(self.rows_at(at_s) - 1, 0)
+        row = last_row_by(self.time_s, at_s)
         snap = {}
         for name, values in self.columns.items():
             value = float(values[row])

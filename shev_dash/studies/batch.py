@@ -16,7 +16,7 @@ from typing import Callable, Iterable
 
 from sim_core.cycles import Cycle, load_cycle
 from sim_core.errors import InputError, ParameterError
-from sim_core.drive_quality import DriveQuality, RoadLoad
+from sim_core.drive_quality import DriveQuality
 from sim_core.history import History
 from sim_core.params import Params, load_params, parse_override
 from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
@@ -68,8 +68,7 @@ def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s
         history = History(params.controller.step_s, raster_s, block_rows=BATCH_BLOCK_ROWS, window_rows=1)
         journal = Journal(target, history.signals, history.raster_s)
         history.sink = journal.append
-        quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle))  # the trace is judged where it is recorded
-        history.watchers = (quality.block_reader(history.index),)
+        quality = DriveQuality.watching(history, params.vehicle)  # the trace is judged where it is recorded
     else:
         history = quality = None
     sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel, controller=controller)
