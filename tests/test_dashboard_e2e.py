@@ -302,6 +302,11 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
         assert wait_until(lambda: flow(page, "bus>motor") == "regenerating" and flow(page, "battery>bus") == "charge"), \
             (flow(page, "bus>motor"), flow(page, "battery>bus"), runner.snapshot()["mode"])
         assert page.locator("text.mode").get_attribute("data-mode") == "braking"
+        # the panel arrives as keyframes and deltas: the page rebuilds what the server drew, once
+        drawn = re.compile(r'data-gauge="speed" data-value="([^"]*)"')
+        assert wait_until(lambda: page.locator("svg.gauge[data-gauge=speed]").get_attribute("data-value")
+                          == drawn.search(dash.instrument_text).group(1))
+        assert page.locator("svg.power-flow").count() == 1 and page.locator(".shev-panel-shown").count() == 1
         browser.close()
     runner.stop("test over")
 

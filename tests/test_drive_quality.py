@@ -76,6 +76,26 @@ def test_tolerance_excursions_are_counted_and_those_of_a_second_apart():
     assert q["tolerance_outside_s"] == pytest.approx(2.5)
 
 
+def test_a_trace_2_s_late_is_outside_the_band_where_the_hand_count_says():
+    """A trip (rest, 1 m/s^2 to 10 m/s at t = 10..20 s, cruise, 1 m/s^2 down at t = 40..50 s)
+    driven 2 s late. On the ramp up the band's lower edge is the schedule 1 s before, less
+    2 mph: (t - 11) - 0.894, above the late trace's t - 12 from t = 11.894 s (where the edge
+    passes 0) to t = 21.106 s (where the trace reaches 10 - 0.894): samples 11.9 .. 21.1 s,
+    93 of them. On the way down the upper edge is (51 - t) + 0.894 under the late 52 - t, from
+    41.894 s to 51.106 s: 93 samples again. Two violations, both over a second, 18.6 s outside."""
+    t = _times(70.0)
+    knots_s, knots_mps = [0.0, 10.0, 20.0, 40.0, 50.0, 70.0], [0.0, 0.0, 10.0, 10.0, 0.0, 0.0]
+    target = np.interp(t, knots_s, knots_mps)
+    late = np.interp(t - 2.0, knots_s, knots_mps)
+    q = drive_quality(t, late, target, ROAD)
+    assert (q["tolerance_violations"], q["tolerance_violations_1s"]) == (2, 2)
+    assert q["tolerance_outside_s"] == pytest.approx(18.6)
+    early = drive_quality(t, np.interp(t + 2.0, knots_s, knots_mps), target, ROAD)  # 2 s early: the mirror image
+    assert (early["tolerance_violations"], early["tolerance_outside_s"]) == (2, pytest.approx(18.6))
+    within = drive_quality(t, np.interp(t - 0.5, knots_s, knots_mps), target, ROAD)  # half a second late: inside
+    assert within["tolerance_violations"] == 0
+
+
 def test_the_band_takes_the_schedules_extremes_within_a_second():
     schedule = np.r_[np.zeros(20), np.full(20, 36.0)]  # a step from 0 to 36 km/h at sample 20 (t = 2 s)
     lower, upper = tolerance_band_kmh(schedule)

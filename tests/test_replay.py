@@ -1,9 +1,10 @@
 """A recorded run replayed in the instruments and plots: what it shows is the journal's rows."""
 
+import numpy as np
 import pytest
 from helpers import free_port, wait_until
 
-from shev_dash.io.export import read_journal
+from shev_dash.io.export import MappedJournal, read_journal
 from shev_dash.io.store import RunStore
 from shev_dash.live.realtime import RealtimeRunner
 from shev_dash.server.dashboard import Dashboard
@@ -36,6 +37,27 @@ def test_the_recording_at_a_time_is_the_journals_row_then(recorded):
     assert traces["time_s"][-1] <= 100.0 and traces["soc"][-1] == rows["soc"][rows["time_s"] == traces["time_s"][-1]][0]
     speed, lower, upper = recording.cycle_preview([0.0, 5.0], 100.0)
     assert speed[0] == pytest.approx(rows["cycle_speed_kmh"][k], abs=0.5) and lower[0] <= speed[0] <= upper[0]
+
+
+def test_the_journal_read_in_place_gives_its_rows_across_batches_and_ends_where_it_was_cut(recorded, tmp_path):
+    """`MappedJournal` holds only the columns asked for and decodes the batches a range spans:
+    the same rows as the whole table, across batch edges, clipped at the ends; a journal cut
+    mid-batch (a crash) ends at its last whole batch, as `read_journal` reads it."""
+    store, run_id, rows = recorded
+    mapped = MappedJournal(store.journal(run_id), held=("time_s", "soc"))
+    assert mapped.num_rows == len(rows["time_s"]) and set(mapped.held) == {"time_s", "soc"}
+    np.testing.assert_array_equal(mapped.held["soc"], rows["soc"])
+    part = mapped.rows(("vehicle_speed_kmh", "mode"), 95, 305)  # the writer's batches are 1 s: 100 rows
+    for name in ("vehicle_speed_kmh", "mode"):
+        np.testing.assert_array_equal(part[name], rows[name][95:305])
+    assert len(mapped.rows(("soc",), mapped.num_rows - 3, mapped.num_rows + 50)["soc"]) == 3
+    assert len(mapped.rows(("soc",), 10, 10)["soc"]) == 0
+    journal = store.journal(run_id).read_bytes()
+    cut = tmp_path / "cut.arrows"
+    cut.write_bytes(journal[: len(journal) * 2 // 3])
+    whole_batches = read_journal(cut).num_rows
+    assert 0 < whole_batches < mapped.num_rows and MappedJournal(cut).num_rows == whole_batches
+    np.testing.assert_array_equal(MappedJournal(cut).held["time_s"], rows["time_s"][:whole_batches])
 
 
 def test_a_sample_for_scripts_is_the_replays_row(recorded):

@@ -3,6 +3,10 @@
 //   focus is not on another control: the first press counts, no click on the slider first.
 // - The dashboard draws no 3-D scene, so viser's "Software WebGL rendering detected" notice is
 //   moot: it is closed when it shows (in its first 30 s), and nothing else is touched.
+// - The instrument panel arrives as keyframes and deltas (instruments.py's PanelStream), each an
+//   inert <template> in an HTML element of its own; it is rebuilt here and shown in one element
+//   beside the keyframe's, changed in place (text and attributes only), so the browser repaints
+//   what moved, not the whole panel.
 (() => {
   const PEDAL_KEYS = new Set(["ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight", "Home", "End", "PageUp", "PageDown"]);
 
@@ -30,6 +34,59 @@
     thumb.focus();
     thumb.dispatchEvent(new KeyboardEvent("keydown", {key: event.key, code: event.code, bubbles: true, cancelable: true}));
   }, true);
+
+  const NUMBER = /(-?[0-9]+(?:\.[0-9]+)?)/;  // instruments.py's NUMBER
+  let keyframe = null;  // {key, parts} of the last keyframe
+  let shown = null;  // the panel as shown, beside viser's keyframe element
+
+  function morph(into, wanted) {
+    const have = [...into.childNodes], want = [...wanted.childNodes];
+    want.forEach((node, i) => {
+      const old = have[i];
+      if (!old) into.appendChild(node);
+      else if (old.nodeType !== node.nodeType || old.nodeName !== node.nodeName) into.replaceChild(node, old);
+      else if (node.nodeType === Node.TEXT_NODE) { if (old.nodeValue !== node.nodeValue) old.nodeValue = node.nodeValue; }
+      else if (node.nodeType === Node.ELEMENT_NODE) {
+        for (const {name, value} of node.attributes) if (old.getAttribute(name) !== value) old.setAttribute(name, value);
+        for (const {name} of [...old.attributes]) if (!node.hasAttribute(name)) old.removeAttribute(name);
+        morph(old, node);
+      }
+    });
+    for (let i = have.length - 1; i >= want.length; i--) have[i].remove();
+  }
+
+  function show(numbers) {
+    const parts = keyframe.parts.slice();
+    for (const [i, number] of Object.entries(numbers)) parts[2 * Number(i) + 1] = number;
+    const wanted = document.createElement("template");
+    wanted.innerHTML = parts.join("");
+    morph(shown, wanted.content);
+  }
+
+  function received(message) {
+    if (message.classList.contains("shev-panel-keyframe")) {
+      keyframe = {key: message.dataset.key, parts: message.dataset.html.split(NUMBER)};
+      if (!shown || !shown.isConnected) {
+        shown = document.createElement("div");
+        shown.className = "shev-panel-shown";
+        message.parentElement.after(shown);
+      }
+      show({});
+    } else if (keyframe && shown && keyframe.key === message.dataset.key) {
+      show(JSON.parse(message.dataset.numbers));
+    }  // a delta ahead of its keyframe: the keyframe follows it
+  }
+
+  const PANEL_MESSAGES = "template.shev-panel-keyframe, template.shev-panel-delta";
+  new MutationObserver((changes) => {
+    for (const change of changes) {
+      for (const node of change.addedNodes) {  // a new message, or a new element holding one
+        if (node.nodeType !== Node.ELEMENT_NODE) continue;
+        if (node.matches(PANEL_MESSAGES)) received(node);
+        else node.querySelectorAll(PANEL_MESSAGES).forEach(received);
+      }
+    }
+  }).observe(document.body, {childList: true, subtree: true});
 
   const notices = setInterval(() => {
     for (const notice of document.querySelectorAll(".mantine-Notification-root")) {

@@ -248,19 +248,82 @@ def last_row_by(time_s: np.ndarray, at_s: float) -> int:
     return max(int(np.searchsorted(time_s, at_s, side="right")) - 1, 0)
 
 
+class MappedJournal:
+    """A journal read in place, a batch at a time, for a cursor over a run of any length:
+    opening it reads only the `held` columns of every whole batch (the time, so rows can be
+    found by time; anything else asked for), and `rows` decodes only the batches a row range
+    spans, from the memory map. Nothing else of the run is held, so an hour-long journal
+    costs its held columns (8 bytes a row each) and no more. A batch cut short (a crash
+    mid-write) ends the journal, as in `read_journal`."""
+
+    def __init__(self, path: Path, held: tuple[str, ...] = ("time_s",)):
+        import pyarrow as pa
+        self._pa = pa
+        self._source = pa.memory_map(str(path))
+        try:
+            self.schema = pa.ipc.open_stream(self._source).schema
+        except pa.ArrowInvalid:  # cut short before the schema was whole: nothing recorded
+            raise FileNotFoundError(path) from None
+        self.names = tuple(self.schema.names)
+        held = tuple(name for name in held if name in self.names)
+        self._source.seek(0)
+        options = pa.ipc.IpcReadOptions(included_fields=[self.names.index(name) for name in held])
+        reader = pa.ipc.open_stream(self._source, options=options)
+        offsets, counts, parts = [], [], {name: [] for name in held}
+        while True:
+            at = self._source.tell()
+            try:
+                batch = reader.read_next_batch()
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, OSError):
+                break
+            offsets.append(at)
+            counts.append(batch.num_rows)
+            for name in held:
+                parts[name].append(batch.column(name).to_numpy().astype(float))
+        self._offsets = offsets
+        self._first_rows = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
+        self.num_rows = int(self._first_rows[-1])
+        self.held = {name: np.concatenate(parts[name]) if parts[name] else np.empty(0) for name in held}
+
+    def rows(self, names, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Rows start..stop (clipped to the journal) of each signal in `names`, in floats."""
+        start, stop = max(0, start), min(stop, self.num_rows)
+        out = {name: [] for name in names}
+        if stop > start:
+            first = int(np.searchsorted(self._first_rows, start, side="right")) - 1
+            last = int(np.searchsorted(self._first_rows, stop, side="left"))
+            for k in range(first, last):
+                self._source.seek(self._offsets[k])
+                message = self._pa.ipc.MessageReader.open_stream(self._source).read_next_message()
+                batch = self._pa.ipc.read_record_batch(message, self.schema)
+                lo = max(start - int(self._first_rows[k]), 0)
+                hi = min(stop - int(self._first_rows[k]), batch.num_rows)
+                for name in names:
+                    out[name].append(batch.column(name).to_numpy()[lo:hi])
+        return {name: np.concatenate(parts).astype(float) if parts else np.empty(0) for name, parts in out.items()}
+
+
 def sample_at(journal: Path, at_s: float) -> dict:
     """The journal's last row recorded by `at_s` (the first row before the run's start),
     every signal by name (NaN as None): what a replay shows at that moment. The journal is
-    memory-mapped; only the time column and one row are read."""
-    table = read_journal(journal)
-    if not table.num_rows:
+    read in place (`MappedJournal`): the time column and the one batch holding the row."""
+    import pyarrow as pa
+    mapped = MappedJournal(journal)
+    if not mapped.num_rows:
         raise FileNotFoundError(journal)
-    row = last_row_by(table.column("time_s").to_numpy(), at_s)
+    row = last_row_by(mapped.held["time_s"], at_s)
+    values = mapped.rows(mapped.names, row, row + 1)
+    kinds = {field.name: field.type for field in mapped.schema}
 
-    def finite(value):
-        return None if isinstance(value, float) and not math.isfinite(value) else value
+    def plain(name: str):
+        value = values[name][0].item()
+        if not math.isfinite(value):
+            return None
+        return int(value) if pa.types.is_integer(kinds[name]) else value
 
-    return {name: finite(table.column(name)[row].as_py()) for name in table.column_names}
+    return {name: plain(name) for name in mapped.names}
 
 
 def trace_json(journal: Path, names: list[str], points: int, run_id: str) -> bytes | tuple[str, str]:

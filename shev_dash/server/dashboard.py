@@ -52,7 +52,7 @@ from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
 from .api_types import MAX_UPLOAD_BYTES
-from .instruments import instruments_html
+from .instruments import PanelStream, instruments_html
 from .replay import REPLAY_SPEEDS, Recording, Replay
 from ..io.library import CycleLibrary
 from ..live.realtime import RealtimeRunner, RunConfig
@@ -239,8 +239,10 @@ class Dashboard:
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
-        self.instrument_handles: dict[int, object] = {}  # per browser: its instrument panel's HTML
-        self.instrument_text = instruments_html({}, "", ())
+        self.instrument_handles: dict[int, tuple] = {}  # per browser: its panel's keyframe and delta elements
+        self.instrument_text = instruments_html({}, "", ())  # what the panel shows, whole
+        self.panel_stream = PanelStream()  # what its browsers are sent
+        self.panel_stream.update(self.instrument_text, time.monotonic())
         self._instruments_at = 0.0
         self._pedals_shown_at = 0.0
         self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
@@ -584,7 +586,7 @@ class Dashboard:
         brake_panel.dock_below(accel_panel)
         instruments = gui.add_panel()
         with instruments.add_tab("Instruments"):
-            pictures = gui.add_html(self.instrument_text)
+            pictures = (gui.add_html(self.panel_stream.keyframe), gui.add_html(self.panel_stream.delta))
         # over the canvas this browser has left between the docked columns (its size is known
         # from the first camera message, which comes before the connection counts), where the
         # eye goes first; it covers only the empty 3-D view
@@ -789,8 +791,8 @@ class Dashboard:
         self.speed_plot.data = (self._x, vehicle, *source.cycle_preview(self._offsets, newest_s))
 
     def _show_instruments(self, snap: dict) -> None:
-        """Each browser's gauges, power flow and displays, at 10 Hz; sent only when changed
-        (every update is a message to that browser)."""
+        """Each browser's gauges, power flow and displays, at 10 Hz, as the panel stream's
+        keyframes and deltas; sent only when changed (every update is a message to that browser)."""
         now = time.monotonic()
         if now - self._instruments_at < INSTRUMENT_S:
             return
@@ -800,9 +802,11 @@ class Dashboard:
         status = (f"{snap['status']} {snap['reason']} · t = {snap['sim_time_s']:.1f} s · strategy {snap['strategy']} · "
                   f"driver {snap['driver']} · scale {snap['time_scale']}")
         self.instrument_text = instruments_html(snap, status, readings)
+        messages = self.panel_stream.update(self.instrument_text, now)
         for pictures in list(self.instrument_handles.values()):
-            if pictures.content != self.instrument_text:
-                pictures.content = self.instrument_text
+            for element, message in zip(pictures, messages):
+                if element.content != message:
+                    element.content = message
 
     def _list_studies(self) -> None:
         """The calibrations and recorded runs on offer, every STUDY_LIST_S (a chosen one stays)."""

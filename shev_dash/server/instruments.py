@@ -17,7 +17,9 @@ A power under `IDLE_W` in size is drawn as an idle (thin, dashed) link.
 from __future__ import annotations
 
 import html
+import json
 import math
+import re
 
 from sim_core.units import RPM_PER_RADPS
 
@@ -176,3 +178,43 @@ def instruments_html(snap: dict, status: str, readings) -> str:
     pictures = f'<div style="flex:1 1 380px;max-width:560px">{gauges}{power_flow_svg(snap)}</div>'
     return (f'<div class="instruments" style="display:flex;flex-wrap:wrap;gap:8px;align-items:flex-start">'
             f'{pictures}{readings_table(status, readings)}</div>')
+
+
+NUMBER = re.compile(r"(-?[0-9]+(?:\.[0-9]+)?)")  # web/dashboard.js splits with the same pattern
+KEYFRAME_S = 2.0
+
+
+class PanelStream:
+    """The instrument panel as its browsers receive it, lighter than the whole HTML ten times a
+    second (11 kB each: what the browser re-parsed, re-laid out and repainted whole). Split at
+    its numbers, the panel is markup and numbers: a keyframe carries the whole HTML when the
+    markup changes (a link changes direction, the mode its name) or KEYFRAME_S has passed; a
+    delta carries, by position, the numbers that differ from the keyframe's. Each is complete
+    against its keyframe, so a lost delta loses nothing. They go in two HTML elements of
+    their own because viser drops an update not yet sent when a newer one of the same element
+    comes (a slow connection): a delta must never take a keyframe's place. Both are inert
+    <template>s; web/dashboard.js rebuilds the HTML and changes the shown panel in place, so
+    the browser repaints only what moved."""
+
+    def __init__(self, keyframe_s: float = KEYFRAME_S):
+        self.keyframe_s = keyframe_s
+        self.key = 0
+        self.keyframe = ""
+        self.delta = ""
+        self._markup: list[str] = []
+        self._numbers: list[str] = []
+        self._keyframe_at = -math.inf
+
+    def update(self, panel_html: str, now_s: float) -> tuple[str, str]:
+        """The keyframe and the delta that show `panel_html` at monotonic time `now_s`."""
+        parts = NUMBER.split(panel_html)
+        markup, numbers = parts[0::2], parts[1::2]
+        if markup != self._markup or now_s - self._keyframe_at >= self.keyframe_s:
+            self.key += 1
+            self._markup, self._numbers, self._keyframe_at = markup, numbers, now_s
+            self.keyframe = (f'<template class="shev-panel-keyframe" data-key="{self.key}" '
+                             f'data-html="{html.escape(panel_html, quote=True)}"></template>')
+        changed = {i: new for i, (new, old) in enumerate(zip(numbers, self._numbers)) if new != old}
+        self.delta = (f'<template class="shev-panel-delta" data-key="{self.key}" '
+                      f'data-numbers="{html.escape(json.dumps(changed, separators=(",", ":")), quote=True)}"></template>')
+        return self.keyframe, self.delta

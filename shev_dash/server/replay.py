@@ -19,7 +19,7 @@ from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.params import params_from_dict
 from sim_core.units import KMH_PER_MPS
 
-from ..io.export import last_row_by, read_journal
+from ..io.export import MappedJournal, last_row_by
 from ..live.realtime import preview_speeds, thinned_tails
 
 REPLAY_SPEEDS = ("0.5", "1", "2", "5", "10")
@@ -33,20 +33,22 @@ class _Schedule:
 
 
 class Recording:
-    """One recorded run's rows by signal, and what the instruments show at a time in it."""
+    """One recorded run, read from its journal in place as the cursor needs it (`MappedJournal`):
+    the time and the cycle's speed are held (8 bytes a row each: 2.9 MB each for an hour at
+    100 Hz), every other signal is read a row or a plot window at a time, so a long run is
+    never loaded whole."""
 
-    def __init__(self, run_id: str, columns: dict[str, np.ndarray], summary: dict, params: dict | None):
+    def __init__(self, run_id: str, journal: MappedJournal, summary: dict, params: dict | None):
         self.run_id = run_id
-        self.columns = columns
-        self.time_s = columns["time_s"]
+        self.journal = journal
+        self.time_s = journal.held["time_s"]
         if not len(self.time_s):
             raise ValueError(f"run {run_id} recorded no rows")
         self.summary = summary or {}
         self.duration_s = float(self.time_s[-1])
-        self.raster_s = float(np.median(np.diff(self.time_s))) if len(self.time_s) > 1 else 0.01
-        cycle = columns.get("cycle_speed_kmh")
-        self.followed = cycle is not None and self.summary.get("cycle") is not None
-        self._schedule = _Schedule(self.time_s, cycle / KMH_PER_MPS) if self.followed else None
+        self.raster_s = float(np.median(np.diff(self.time_s[:1000]))) if len(self.time_s) > 1 else 0.01
+        self.followed = "cycle_speed_kmh" in journal.held and self.summary.get("cycle") is not None
+        self._schedule = _Schedule(self.time_s, journal.held["cycle_speed_kmh"] / KMH_PER_MPS) if self.followed else None
         vehicle = params_from_dict(params).vehicle if params else None
         self._road = RoadLoad.of_vehicle(vehicle) if vehicle is not None else None
         self._quality: tuple[int, DriveQuality] | None = None
@@ -55,9 +57,8 @@ class Recording:
     def from_store(cls, store, run_id: str) -> "Recording":
         """The run `run_id` of `store` (KeyError if unknown, FileNotFoundError without rows)."""
         row = store.get(run_id)
-        table = read_journal(store.journal(run_id))
-        columns = {name: table.column(name).to_numpy().astype(float) for name in table.column_names}
-        return cls(run_id, columns, row.get("summary") or {"cycle": row.get("cycle")}, row.get("params"))
+        journal = MappedJournal(store.journal(run_id), held=("time_s", "cycle_speed_kmh"))
+        return cls(run_id, journal, row.get("summary") or {"cycle": row.get("cycle")}, row.get("params"))
 
     def rows_at(self, at_s: float) -> int:
         """How many rows were recorded by `at_s`."""
@@ -68,8 +69,8 @@ class Recording:
         row recorded by `at_s`, with the drive quality so far."""
         row = last_row_by(self.time_s, at_s)
         snap = {}
-        for name, values in self.columns.items():
-            value = float(values[row])
+        for name, values in self.journal.rows(self.journal.names, row, row + 1).items():
+            value = float(values[0])
             snap[name] = LABELS[name].get(int(value), value) if name in LABELS else value
         snap["sim_time_s"] = float(self.time_s[row])
         snap["drive_quality"] = self.quality_at(row + 1)
@@ -84,16 +85,23 @@ class Recording:
         if quality is None or rows < done:
             done, quality = 0, DriveQuality(self._road)
         if rows > done:
-            quality.add_rows(self.time_s[done:rows], self.columns["vehicle_speed_kmh"][done:rows] / KMH_PER_MPS,
-                             self.columns["cycle_speed_kmh"][done:rows] / KMH_PER_MPS)
+            speed_kmh = self.journal.rows(("vehicle_speed_kmh",), done, rows)["vehicle_speed_kmh"]
+            quality.add_rows(self.time_s[done:rows], speed_kmh / KMH_PER_MPS,
+                             self.journal.held["cycle_speed_kmh"][done:rows] / KMH_PER_MPS)
         self._quality = (rows, quality)
         return quality.figures()
 
     def plot_traces(self, at_s: float, names, window_s: float, points: int) -> tuple[int, dict]:
-        """The oscilloscope's traces ending at `at_s` (see `thinned_tails`)."""
-        columns = self.columns
-        return thinned_tails(lambda name, count, end: columns[name][max(0, end - count):end], names,
-                             int(window_s / self.raster_s), points, self.rows_at(at_s))
+        """The oscilloscope's traces ending at `at_s` (see `thinned_tails`): the window's
+        batches are read once for every signal."""
+        window: dict[str, np.ndarray] = {}
+
+        def tail(name: str, count: int, end: int) -> np.ndarray:
+            if not window:
+                window.update(self.journal.rows(names, end - count, end))
+            return window[name]
+
+        return thinned_tails(tail, names, int(window_s / self.raster_s), points, self.rows_at(at_s))
 
     def cycle_preview(self, offsets_s, at_s: float) -> tuple:
         """The recorded cycle speed around `at_s`, with its tolerance band (`preview_speeds`)."""
