@@ -268,10 +268,15 @@ def test_pages_served(service):
 
 def test_the_web_pages_put_no_server_string_into_markup():
     """Run, study and signal fields (statuses, reasons, names) are written as text, never as
-    HTML: no `innerHTML` in any page script."""
+    HTML: no `innerHTML` in any page script. The one exception is the dashboard's instrument
+    panel, markup the server draws (instruments.py escapes every string in it:
+    tests/test_instruments.py), which viser's HTML element inserted as markup before
+    web/dashboard.js rebuilt it from keyframes and deltas: one parse, of that template only."""
     from shev_dash.server.api import web_dir
     for script in web_dir().glob("*.js"):
-        assert "innerHTML" not in script.read_text(), script.name
+        text = script.read_text()
+        allowed = ['wanted.innerHTML = parts.join("");'] if script.name == "dashboard.js" else []
+        assert text.count("innerHTML") == sum(text.count(line) for line in allowed) == len(allowed), script.name
 
 
 def test_every_read_needs_a_token_and_a_browser_without_one_is_told_how_to_get_in(tmp_path):
@@ -654,6 +659,42 @@ def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
             ws.receive_json()
     assert closed.value.code == 1003 and "JSON text" in closed.value.reason
     assert runner.sim.manual_pedals.accel_pedal == 0.5 and runner.status == "running"  # the last good values hold
+
+
+def test_the_pedal_websocket_takes_the_dashboards_own_pages_and_no_other_origin(tmp_path):
+    """The dashboard's sliders go straight to the pedal socket: its origin (its port, a
+    loopback name) is the one other origin taken there, with the token still asked; another
+    port, another host or a path-bearing origin is refused, and no other endpoint takes it."""
+    from starlette.websockets import WebSocketDisconnect
+    store = RunStore(tmp_path / "data")
+    runner = RealtimeRunner(store=store)
+    policy = AccessPolicy(TOKEN)
+    assert not policy.dashboard_origin_ok("http://127.0.0.1:8080")  # no dashboard serves yet
+    policy.dashboard_port = 8080
+    assert policy.dashboard_origin_ok("http://127.0.0.1:8080") and policy.dashboard_origin_ok("http://localhost:8080")
+    for other in ("http://127.0.0.1:8081", "http://evil.example:8080", "http://127.0.0.1:8080/x", "file://x:8080",
+                  "http://127.0.0.1:notaport", None):
+        assert not policy.dashboard_origin_ok(other), other
+    LOOPBACK = {"Host": "127.0.0.1:8000"}
+    with TestClient(create_app(runner, store, policy), base_url=BASE) as client:
+        runner.start(cycle=None, driver="manual", time_scale=1.0)
+        dashboard_page = {**LOOPBACK, "Origin": "http://127.0.0.1:8080"}
+        with pytest.raises(WebSocketDisconnect) as refused:  # the dashboard's origin still needs the token
+            with client.websocket_connect("/api/pedals/ws", headers=dashboard_page):
+                pass
+        assert refused.value.code == 1008
+        with client.websocket_connect("/api/pedals/ws", headers={**dashboard_page, "Authorization": f"Bearer {TOKEN}"}) as ws:
+            ws.send_text('{"accelerator": 0.3, "brake": 0.0}')
+            assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.3)
+        assert runner.pedal_source[0] == "dashboard sliders, direct"
+        with pytest.raises(WebSocketDisconnect):
+            with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Origin": "http://127.0.0.1:8081",
+                                                                      "Authorization": f"Bearer {TOKEN}"}):
+                pass
+        refused_put = client.put("/api/pedals", json={"accelerator": 0.1, "brake": 0.0},
+                                 headers={**dashboard_page, "Authorization": f"Bearer {TOKEN}"})
+        assert refused_put.status_code == 403  # only the socket takes the dashboard's pages
+        runner.stop("test over")
 
 
 def wait_for_study(client, study_id, timeout=180.0):

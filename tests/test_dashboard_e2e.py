@@ -72,6 +72,8 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service)
         for _ in range(10):
             page.keyboard.press("ArrowRight")
         assert wait_until(lambda: runner.snapshot()["accel_pedal"] == pytest.approx(0.1, abs=0.011), timeout=5)
+        # the page sent them straight to the API's pedal socket, not only by viser's path
+        assert runner.pedal_source[0] == "dashboard sliders, direct"
         page.get_by_role("button", name="Pause").click()
         assert wait_until(lambda: runner.status == "paused")
         page.get_by_role("button", name="Resume").click()  # the focus on a button: the keys still drive

@@ -59,3 +59,12 @@ def test_a_new_markup_or_the_keyframe_interval_makes_a_new_keyframe():
     assert stream.update(braking, now_s=1.0)[0] == keyframe
     later, _ = stream.update(braking, now_s=2.2)  # a page that missed one catches up
     assert later != keyframe and attribute(later, "html") == braking and attribute(later, "key") == "3"
+
+
+def test_every_string_in_the_panel_is_escaped():
+    """The panel is markup the server draws: a hostile status, reading, mode or engine state
+    arrives as text (web/dashboard.js parses the panel, so nothing in it may be markup)."""
+    hostile = '<img src=x onerror="alert(1)">'
+    panel = instruments_html(dict(DRIVING, mode=hostile, engine_state=hostile), f"stopped {hostile}",
+                             [(hostile, hostile, hostile)])
+    assert "<img" not in panel and "onerror=\"" not in panel and panel.count("&lt;img") == 9  # mode 2, engine 3, status 1, the reading 3

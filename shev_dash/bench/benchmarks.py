@@ -441,7 +441,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                     probe.bind(("127.0.0.1", 0))
                     port = probe.getsockname()[1]
                 with api_in_thread(create_app(runner, runner.store, policy, library=runner.cycles), port), \
-                        open_browsers(runner, count) as opened:
+                        open_browsers(runner, count, policy=policy, api_url=f"http://127.0.0.1:{port}") as opened:
                     base = f"http://127.0.0.1:{port}"
                     auth = {"Authorization": f"Bearer {policy.token}"}
                     runner.start(cycle=None, driver="manual", time_scale=1.0)
@@ -497,7 +497,8 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
 
 def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     """The first browser takes control and moves the Accelerator slider by key presses (one
-    step, 0.01, right and back); each timed from the press to the first frame carrying it."""
+    step, 0.01, right and back); each timed from the press to the first frame carrying it (the
+    page sends it by both paths, viser's and the API's pedal socket: whichever comes first)."""
     page, dash = opened.pages[0], opened.dashboard
     page.get_by_role("button", name="Take control").click()
     deadline = time.monotonic() + 20.0

@@ -55,9 +55,11 @@ class SentToBrowsers:
 
 
 @contextlib.contextmanager
-def open_browsers(runner, count: int, refresh_hz: float = 20.0):
+def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api_url: str | None = None):
     """`count` headless Chromium pages on a dashboard of `runner` (plots at `refresh_hz`), each
-    arriving with the token as a user would; yields them with the dashboard."""
+    arriving with the token as a user would; yields them with the dashboard. With the API's
+    `policy` and `api_url`, the dashboard is wired to that API as `serve` wires it (its
+    sliders' direct path included)."""
     if not count:
         yield OpenBrowsers()
         return
@@ -68,7 +70,7 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0):
     from ..server.dashboard import Dashboard
     from ..server.security import AccessPolicy, new_token
     with sync_playwright() as p, SentToBrowsers().counting() as sent:
-        dash = Dashboard(runner, AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz)
+        dash = Dashboard(runner, policy or AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz, api_url=api_url)
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         try:
             pages = []

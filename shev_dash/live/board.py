@@ -42,14 +42,13 @@ from sim_core.errors import InputError
 from sim_core.history import ring_tail
 from sim_core.params import Params
 
-from .realtime import RunConfig, checked_pedals, preview_speeds, realtime_signals, thinned_tails
+from .realtime import API_PEDALS, PEDAL_SOURCES, RunConfig, checked_pedals, preview_speeds, realtime_signals, thinned_tails
 from .scheduling import DEFAULT_RT_PRIORITY
 
 WINDOW_ROWS = 15_000  # the recorder's live window (150 s at the 10 ms raster)
 SNAPSHOT_BYTES = 1 << 18
 HEADER = 8  # int64 cells: snapshot sequence, snapshot length, ring rows, pedal sequence
 FIGURES_EVERY_S = 0.25  # the real-time figures in the snapshot are this fresh
-PEDAL_SOURCES = ("api", "dashboard sliders", "drive page", "CAN pedal box")
 START_TIMEOUT_S = 120.0  # a first start compiles nothing (cached), but a loaded machine is slow
 ACTIVE = ("running", "paused")
 
@@ -402,7 +401,7 @@ class BoardRunner:
             time.sleep(0.01)
         return True
 
-    def set_pedals(self, accelerator, brake, source: str = "api") -> None:
+    def set_pedals(self, accelerator, brake, source: str = API_PEDALS) -> None:
         accel, brk = checked_pedals(self.config.driver, accelerator, brake)
         self.pedal_source = (source, time.monotonic())
         if self.status in ACTIVE:  # the loop takes them at its next frame, no round trip

@@ -50,6 +50,10 @@ from ..io.store import RunStore
 TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
 RECENT_EVENTS = 200  # kept in memory for the API and the dashboard; all of them go to the log
 COMMAND_WAIT_S = 2.0  # how long a caller waits for the simulation thread to apply its command
+# who moves the pedals (`set_pedals`'s source): a script, the dashboard's sliders by viser's
+# path or straight to the API's pedal socket (the same sliders, sooner), the /drive page, CAN
+PEDAL_SOURCES = ("api", "dashboard sliders", "drive page", "CAN pedal box", "dashboard sliders, direct")
+API_PEDALS, DASHBOARD_PEDALS, DRIVE_PAGE_PEDALS, CAN_PEDALS, DASHBOARD_DIRECT = PEDAL_SOURCES
 
 
 @dataclass(frozen=True)
@@ -262,7 +266,7 @@ class RealtimeRunner:
 
     # ----- inputs from any thread -----------------------------------------------------------
 
-    def set_pedals(self, accelerator: Any, brake: Any, source: str = "api") -> None:
+    def set_pedals(self, accelerator: Any, brake: Any, source: str = API_PEDALS) -> None:
         """Manual pedals; `source` says who moved them (the dashboard's sliders, the /drive
         page, a script), so every display can show what drives the car."""
         accel, brk = checked_pedals(self.config.driver, accelerator, brake)

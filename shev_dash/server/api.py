@@ -53,7 +53,7 @@ from ..io.export import MEDIA_TYPES, export_journal, sample_at, trace_json
 from ..studies.batch_jobs import BatchJobs, QueueFull
 from ..io.library import CycleLibrary
 from ..io.report import ReportError, run_report_html
-from ..live.realtime import TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
+from ..live.realtime import DASHBOARD_DIRECT, DRIVE_PAGE_PEDALS, TIME_SCALE_MAX, TIME_SCALE_MIN, RealtimeRunner, RunConfig
 from .security import SECURITY_HEADERS, AccessPolicy, how_to_get_in_page, script_hash_policy
 from ..extras import MissingExtra
 from ..io.store import DiskFull, RunStore, check_run_id
@@ -360,11 +360,13 @@ def _control_routes(svc: Service) -> APIRouter:
         Origin and the token (the page's cookie), else the handshake is refused. A bad message
         is answered with the field at fault; the pedals keep their last good values. A binary
         frame closes the socket with 1003 (unsupported data) and the reason."""
-        host = ws.headers.get("host")
-        if not (policy.host_ok(host) and policy.origin_ok(ws.headers.get("origin"), host)
+        host, origin = ws.headers.get("host"), ws.headers.get("origin")
+        from_dashboard = policy.dashboard_origin_ok(origin)  # its sliders' direct path (web/dashboard.js)
+        if not (policy.host_ok(host) and (policy.origin_ok(origin, host) or from_dashboard)
                 and policy.token_ok(policy.given_token(ws.headers, ws.url.query))):
             await ws.close(code=1008)
             return
+        source = DASHBOARD_DIRECT if from_dashboard else DRIVE_PAGE_PEDALS
         await ws.accept()
         try:
             while True:
@@ -377,7 +379,7 @@ def _control_routes(svc: Service) -> APIRouter:
                     return
                 try:
                     req = Pedals.model_validate_json(text)
-                    runner.set_pedals(req.accelerator, req.brake, source="drive page")
+                    runner.set_pedals(req.accelerator, req.brake, source=source)
                 except ValidationError as exc:
                     first = exc.errors()[0]
                     await ws.send_json({"error": f"{'.'.join(str(x) for x in first['loc']) or 'message'}: {first['msg']}"})

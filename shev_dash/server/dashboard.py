@@ -33,10 +33,12 @@ import dataclasses
 import functools
 import html
 import http
+import json
 import math
 import threading
 import time
 import weakref
+from urllib.parse import urlsplit
 
 import numpy as np
 import viser
@@ -55,14 +57,14 @@ from .api_types import MAX_UPLOAD_BYTES
 from .instruments import PanelStream, instruments_html
 from .replay import REPLAY_SPEEDS, Recording, Replay
 from ..io.library import CycleLibrary
-from ..live.realtime import RealtimeRunner, RunConfig
+from ..live.realtime import DASHBOARD_DIRECT, DASHBOARD_PEDALS, RealtimeRunner, RunConfig
 from ..live.scheduling import helper_priority, use_fifo_scheduling
 from .security import SECURITY_HEADERS, VISER_PAGE_POLICY, AccessPolicy, gated_websocket_server, how_to_get_in_page
 
 PLOT_POINTS = 300
-DASHBOARD_PEDALS = "dashboard sliders"
 PEDAL_DISPLAY_S = 0.1  # the sliders follow what drives at 10 Hz (each change is a message to every browser)
 EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
+OWN_PEDALS = ("", DASHBOARD_PEDALS, DASHBOARD_DIRECT)  # the sliders' own moves, by either path
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
@@ -146,19 +148,22 @@ RIG_DISPLAYS = (
 
 
 @functools.cache
-def _page_with_helpers(page: bytes) -> bytes:
+def _page_with_helpers(page: bytes, api_port: int | None) -> bytes:
     from .api import web_dir
     script = (web_dir() / "dashboard.js").read_text()
-    return page.replace(b"</body>", f"<script>{script}</script></body>".encode(), 1)
+    config = json.dumps({"apiPort": api_port})
+    return page.replace(b"</body>", f"<script>window.SHEV_DASH = {config};\n{script}</script></body>".encode(), 1)
 
 
-def with_page_helpers(response):
+def with_page_helpers(response, api_port: int | None = None):
     """viser's page with the rig's helpers (web/dashboard.js: the arrow keys drive the
-    accelerator from the first press; the moot software-WebGL notice closed), sent whole
-    and uncompressed (0.8 MB, once per page load)."""
+    accelerator from the first press; the pedal sliders also reach the car straight through
+    the API's pedal socket on `api_port`; the moot software-WebGL notice closed; the
+    instrument panel rebuilt from its keyframes and deltas), sent whole and uncompressed
+    (0.8 MB, once per page load)."""
     import gzip
     page = gzip.decompress(response.body) if response.headers.get("Content-Encoding") == "gzip" else response.body
-    body = _page_with_helpers(bytes(page))
+    body = _page_with_helpers(bytes(page), api_port)
     headers = websockets.datastructures.Headers(
         [(k, v) for k, v in response.headers.raw_items() if k.lower() not in ("content-length", "content-encoding")])
     headers["Content-Length"] = str(len(body))
@@ -250,6 +255,10 @@ class Dashboard:
             self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
         self.port = self.server.get_port()
         self.host = host
+        # this dashboard's pages may send their sliders to the API's pedal socket (its one
+        # other origin there), which reaches the car without viser's round trip
+        policy.dashboard_port = self.port
+        self._api_port = urlsplit(api_url).port if api_url else None
         self.server.gui.configure_theme(show_share_button=False, control_width="large",
                                         show_logo=False)
         self._build_global()
@@ -305,7 +314,7 @@ class Dashboard:
             else:
                 response = viser_hook(connection, request) if viser_hook is not None else None
                 if response is not None and path in ("/", "/index.html") and response.status_code == http.HTTPStatus.OK:
-                    response = with_page_helpers(response)
+                    response = with_page_helpers(response, self._api_port)
             if response is None:
                 return None
             if "token=" in query and policy.may_watch(given):
@@ -602,6 +611,9 @@ class Dashboard:
         async def pedal_moved(event) -> None:
             if self.driver_id != client.client_id or accel.disabled:  # read-only: showing what drives
                 return
+            source, when = self.runner.pedal_source
+            if source == DASHBOARD_DIRECT and time.monotonic() - when < EXTERNAL_PEDALS_HOLD_S:
+                return  # the page sends its sliders straight to the API; viser's copy comes later, maybe older
             self._guarded(client, lambda: self.runner.set_pedals(float(accel.value), float(brake.value), source=DASHBOARD_PEDALS))
 
         async def take_control(event) -> None:
@@ -826,8 +838,7 @@ class Dashboard:
             return
         self._pedals_shown_at = now
         source, when = self.runner.pedal_source
-        external = snap["driver"] == "pi" or (source not in ("", DASHBOARD_PEDALS)
-                                              and now - when < EXTERNAL_PEDALS_HOLD_S)
+        external = snap["driver"] == "pi" or (source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S)
         shown = (round(float(snap["accel_pedal"]), 2), round(float(snap["brake_pedal"]), 2))
         for client_id, handles in list(self.pedal_handles.items()):
             own = client_id == self.driver_id and not external
@@ -836,7 +847,7 @@ class Dashboard:
                     handle.disabled = not own
                 # the driver's own sliders follow only what another input left behind (a script's
                 # one-off setting); while the driver moves them, they are theirs
-                if (not own or source not in ("", DASHBOARD_PEDALS)) and handle.value != value:
+                if (not own or source not in OWN_PEDALS) and handle.value != value:
                     handle.value = value
 
     def stop(self) -> None:

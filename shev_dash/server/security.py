@@ -102,6 +102,7 @@ class AccessPolicy:
         self.view_token = view_token
         self.loopback_only = is_loopback(bind_host)
         self.cookie_name = f"shev_dash_token_{cookie_scope}" if cookie_scope != "" else "shev_dash_token"
+        self.dashboard_port: int | None = None  # the dashboard's, once it serves (`dashboard_origin_ok`)
 
     def host_ok(self, host_header: str | None) -> bool:
         if not host_header:
@@ -117,6 +118,20 @@ class AccessPolicy:
             return True
         parts = urlsplit(origin)
         return parts.scheme in ("http", "https") and bool(host_header) and parts.netloc.lower() == host_header.strip().lower()
+
+    def dashboard_origin_ok(self, origin: str | None) -> bool:
+        """A page of this rig's own dashboard (its port, a host name this policy serves): the
+        one other origin the API's pedal socket takes, so the dashboard's sliders reach the car
+        without viser's round trip. Never for any other endpoint."""
+        if origin is None or self.dashboard_port is None:
+            return False
+        parts = urlsplit(origin)
+        try:
+            port = parts.port
+        except ValueError:
+            return False
+        return (parts.scheme in ("http", "https") and port == self.dashboard_port
+                and parts.path in ("", "/") and self.host_ok(parts.netloc))
 
     def refusal(self, host_header: str | None, origin: str | None) -> tuple[int, str, str] | None:
         """(status, field, message) for a request whose Host or Origin may not pass, else None:

@@ -67,6 +67,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from ..studies.batch_jobs import BatchJobs
     from ..io.library import CycleLibrary
     from ..live.board import BoardRunner
+    from ..live.realtime import CAN_PEDALS
     from ..live.scheduling import probe_fifo_scheduling
     from ..studies.cluster import ClusterSpec
     from ..extras import require
@@ -97,7 +98,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     pedal_box = None
     if pedals == "can":
         pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
-                                  lambda accel, brake: runner.set_pedals(accel, brake, source="CAN pedal box"),
+                                  lambda accel, brake: runner.set_pedals(accel, brake, source=CAN_PEDALS),
                                   CanSchema(can.get("dbc"), can.get("mapping")))
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
