@@ -30,7 +30,7 @@ import numpy as np
 from .blocks.battery import Battery, battery_refresh_limits, battery_step, infeasible_power_text
 from .blocks.controller import VehicleController, controller_update
 from .blocks.driver import PIDriver, pi_driver_update
-from .blocks.engine import _CRANKING, _OFF, Engine, engine_book, engine_update, is_firing
+from .blocks.engine import ENGINE_CRANKING, ENGINE_OFF, Engine, engine_book, engine_update, is_firing
 from .blocks.generator import GeneratorShaft, generator_load_torque, shaft_step
 from .blocks.motor import Motor, max_torque_nm, motor_deliver, motor_limit_torque
 from .blocks.vehicle import VehicleBody, vehicle_step
@@ -86,12 +86,12 @@ def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, gr
     # APU: engine state and torque, generator load from its speed loop, shaft dynamics.
     # Off and at rest it does nothing at all (every torque, power and energy is zero).
     w_shaft = gen.speed_radps
-    if cmd.eng_on or w_shaft > 0.0 or eng.state != _OFF:
+    if cmd.eng_on or w_shaft > 0.0 or eng.state != ENGINE_OFF:
         engine_torque = engine_update(eng, ke, tables, cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
         state = int(eng.state)
         gen_room_w = bat.charge_limit_w + motor_w + acc_w
         load, gen_eff = generator_load_torque(gen, kg, tables, engine_torque, is_firing(state),
-                                              state == _CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
+                                              state == ENGINE_CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
         engine_torque = shaft_step(gen, kg, engine_torque, load, gen_eff, dt_s)
         engine_book(eng, ke, engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt_s)
 

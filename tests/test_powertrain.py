@@ -5,7 +5,8 @@ import math
 import pytest
 
 from sim_core.blocks.driver import DriverParams, PIDriver
-from sim_core.blocks.engine import (CRANKING, IDLE, OFF, ON, Engine, EngineParams, friction_torque_nm,
+from sim_core.signals import EngineState
+from sim_core.blocks.engine import (Engine, EngineParams, friction_torque_nm,
                                     full_load_torque_nm, willans_fuel_rate_g_per_s)
 from sim_core.blocks.generator import GeneratorParams, GeneratorShaft, electrical_power_w
 from sim_core.blocks.motor import Motor, MotorParams, loss_from_efficiency_w, loss_model_w, max_torque_nm
@@ -38,13 +39,13 @@ def test_willans_fuel_rises_with_torque_and_cuts_when_motored():
 
 def test_engine_states_and_fuel_cut():
     eng = Engine(EngineParams())
-    assert eng.update(False, 0.0, 0.0) < 0.0 and eng.state == OFF and eng.fuel_rate_g_per_s == 0.0
+    assert eng.update(False, 0.0, 0.0) < 0.0 and eng.state == EngineState.OFF and eng.fuel_rate_g_per_s == 0.0
     eng.update(True, 50.0, 20.0)
-    assert eng.state == CRANKING and eng.fuel_rate_g_per_s == 0.0 and eng.starts == 1
+    assert eng.state == EngineState.CRANKING and eng.fuel_rate_g_per_s == 0.0 and eng.starts == 1
     torque = eng.update(True, 50.0, 300.0)
-    assert eng.state == ON and torque == pytest.approx(50.0) and eng.fuel_rate_g_per_s > 0.0
+    assert eng.state == EngineState.ON and torque == pytest.approx(50.0) and eng.fuel_rate_g_per_s > 0.0
     eng.update(True, 0.0, 300.0)
-    assert eng.state == IDLE
+    assert eng.state == EngineState.IDLE
     assert eng.update(True, 500.0, 300.0) == pytest.approx(eng.max_torque_nm(300.0))
     assert 0.99 < eng.throttle <= 1.0
 

@@ -30,7 +30,9 @@ from .block import Block
 from ..signals import EngineState
 from ..units import RPM_PER_RADPS
 
-OFF, CRANKING, IDLE, ON = EngineState.OFF, EngineState.CRANKING, EngineState.IDLE, EngineState.ON
+# The states' codes as the kernel compares them (numba takes plain ints as constants, not an
+# IntEnum against a record's float); `EngineState` names them at the edges.
+ENGINE_OFF, ENGINE_CRANKING, ENGINE_IDLE, ENGINE_ON = (int(state) for state in EngineState)
 
 
 @dataclass(frozen=True)
@@ -118,13 +120,12 @@ ENGINE_STATE = RecordSpec("EngineRecord", ("state", "torque_nm", "fuel_rate_g_pe
 # closed_throttle, full_load: offsets of the end curves over speed (one axis); fuel_map: of the fuel map
 ENGINE_CONSTANTS = RecordSpec("EngineConstants", ("idle_speed_radps", "fuel_lhv_j_per_g", "closed_throttle",
                                                   "full_load", "fuel_map"))
-_OFF, _CRANKING, _IDLE, _ON = int(OFF), int(CRANKING), int(IDLE), int(ON)  # plain ints: constants when compiled
 
 
 @kernel_function
 def is_firing(state):
     """Whether an engine in state `state` (a code) burns fuel and makes torque: on or idling."""
-    return state == _ON or state == _IDLE
+    return state == ENGINE_ON or state == ENGINE_IDLE
 
 
 @kernel_function
@@ -133,16 +134,16 @@ def engine_update(s, k, tables, on_request, torque_cmd_nm, speed_radps):
     this speed; sets the fuel rate (cut when off or motored)."""
     state = int(s.state)
     if not on_request:
-        state = _OFF
-    elif state == _OFF:
-        state = _CRANKING
+        state = ENGINE_OFF
+    elif state == ENGINE_OFF:
+        state = ENGINE_CRANKING
         s.starts += 1.0
-    if state == _CRANKING and speed_radps >= k.idle_speed_radps:
-        state = _ON
+    if state == ENGINE_CRANKING and speed_radps >= k.idle_speed_radps:
+        state = ENGINE_ON
     if is_firing(state):
-        state = _IDLE if torque_cmd_nm <= 0.0 else _ON
+        state = ENGINE_IDLE if torque_cmd_nm <= 0.0 else ENGINE_ON
         if speed_radps < 0.5 * k.idle_speed_radps:
-            state = _CRANKING  # stalled: the generator has to crank it again
+            state = ENGINE_CRANKING  # stalled: the generator has to crank it again
     s.state = state
     firing = is_firing(state)
     # The ECU inverts the torque map at this speed; the map rises with the command, so
@@ -210,7 +211,7 @@ class Engine(Block):
     @property
     def throttle(self) -> float:
         """The command that gives the present torque (for display; the ECU's inverse map)."""
-        return self.throttle_for_torque(self.torque_nm, self.speed_seen_radps) if self.state in (ON, IDLE) else 0.0
+        return self.throttle_for_torque(self.torque_nm, self.speed_seen_radps) if is_firing(self.state) else 0.0
 
     def throttle_for_torque(self, torque_nm: float, speed_radps: float) -> float:
         """Invert the torque map at this speed (it rises with the command): the throttle in
