@@ -144,7 +144,7 @@ def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
         runner.start(cycle="arterial", time_scale=10.0)
         assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
         dash._refresh()
-        speed, cycle = dash.speed_plot.data[1], dash.speed_plot.data[2]
+        speed, cycle = dash.speed_data[1], dash.speed_data[2]
         assert any(v > 10.0 for v in speed if not math.isnan(v))  # the past window, from the ring
         assert sum(not math.isnan(v) for v in cycle) > len(cycle) / 2  # the trace ahead, from the cycle
         assert "km/h" in dash.instrument_text and "running" in dash.instrument_text

@@ -84,7 +84,9 @@ PLOT_COLUMN_W = 320
 INSTRUMENTS_W = (380, 1000)  # narrowest and widest instrument panel
 INSTRUMENTS_MARGIN = 4
 RUN_ACTIONS = ("Start", "Pause", "Resume", "Stop", "Reset")
-PLOT_ASPECT = 2.1  # three plots and their legends to a column of 768 px
+PLOT_COLUMN_HEAD_H = 70  # a plot column's tab and margins
+PLOT_FRAME_H = 95  # a plot's title, axis labels and legend beside its canvas
+PLOT_MIN_H = 110
 
 # (title, y range, [(signal, label, colour)])
 PLOTS = (
@@ -241,6 +243,11 @@ class Dashboard:
         self._x = np.linspace(-window_s, preview_s, PLOT_POINTS)
         self._past = self._x <= 0.0
         self._offsets = self._x.tolist()
+        # what the plots show, for every browser (each has its own plots: `_add_plots`)
+        nan = np.full(PLOT_POINTS, np.nan)
+        self.speed_data = (self._x, nan, nan, nan, nan)  # vehicle, cycle, tolerance band low, high
+        self.scope_data = {name: nan for name in PLOT_SIGNALS}
+        self.plot_handles: dict[int, tuple] = {}  # per browser: its speed plot, its scope plots
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
@@ -423,10 +430,22 @@ class Dashboard:
 
         gui.main_panel.dock_left()
         gui.main_panel.set_width(CONTROLS_W)
+
+    def _add_plots(self, client: viser.ClientHandle, window_h: int) -> None:
+        """This browser's oscilloscope plots, in two columns docked right, as tall as its window
+        gives them (each browser its own: viser's elements have one size for all who see them):
+        each plot takes its share of its column's height, less its title and legend."""
+        gui = client.gui
+        room_h = window_h - PLOT_COLUMN_HEAD_H
+
+        def height(plots_in_column: int) -> int:
+            return int(max(room_h / plots_in_column - PLOT_FRAME_H, PLOT_MIN_H))
+
         nan = np.full(PLOT_POINTS, np.nan)
         columns = (gui.add_panel(), gui.add_panel())
+        in_first, in_second = 1 + len(PLOTS[:2]), len(PLOTS[2:])  # the speed plot over the first two
         with columns[0].add_tab("Speed, powers, SOC"):
-            self.speed_plot = gui.add_uplot(
+            speed = gui.add_uplot(
                 data=(self._x, nan.copy(), nan.copy(), nan.copy(), nan.copy()),
                 series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
                         uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0)),
@@ -434,22 +453,24 @@ class Dashboard:
                         uplot.Series(label="high (2 mph, 1 s)", stroke="#b8b8b8", width=1)),
                 title="Speed: vehicle and cycle, in its tolerance band (ahead: the coming trace)",
                 scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
-                aspect=PLOT_ASPECT)
-            self.plots = [self._scope_plot(gui, *plot) for plot in PLOTS[:2]]
+                height=height(in_first))
+            scopes = [self._scope_plot(gui, *plot, height=height(in_first)) for plot in PLOTS[:2]]
         with columns[1].add_tab("Engine, pedals, mode"):
-            self.plots += [self._scope_plot(gui, *plot) for plot in PLOTS[2:]]
+            scopes += [self._scope_plot(gui, *plot, height=height(in_second)) for plot in PLOTS[2:]]
         for column in reversed(columns):  # the first docked sits at the edge: speed reads first, left
             column.dock_right()
             column.set_width(PLOT_COLUMN_W)
+        self.plot_handles[client.client_id] = (speed, scopes)
+        self._draw_plots(speed, scopes)  # what the others show now
 
-    def _scope_plot(self, gui, title: str, yrange: tuple, series: list) -> tuple:
+    def _scope_plot(self, gui, title: str, yrange: tuple, series: list, height: int) -> tuple:
         """An oscilloscope plot of the last window: (handle, its signals)."""
         nan = np.full(PLOT_POINTS, np.nan)
         handle = gui.add_uplot(
             data=(self._xs,) + tuple(nan.copy() for _ in series),
             series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
             title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
-            aspect=PLOT_ASPECT)
+            height=height)
         return handle, [name for name, _, _ in series]
 
     def _run_setting(self, setting: list, then=None) -> None:
@@ -601,6 +622,7 @@ class Dashboard:
         # eye goes first; it covers only the empty 3-D view
         window_w = client.camera.image_width or 1366
         window_h = client.camera.image_height or 768
+        self._add_plots(client, window_h)
         canvas_w = window_w - CONTROLS_W - 2 * PLOT_COLUMN_W
         instruments.float(x=INSTRUMENTS_MARGIN, y=INSTRUMENTS_MARGIN,
                           width=float(min(max(canvas_w - 2 * INSTRUMENTS_MARGIN, INSTRUMENTS_W[0]), INSTRUMENTS_W[1])),
@@ -649,6 +671,7 @@ class Dashboard:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.pedal_handles.pop(client.client_id, None)
         self.instrument_handles.pop(client.client_id, None)
+        self.plot_handles.pop(client.client_id, None)
         self.authorised.discard(client.client_id)
         if self.driver_id == client.client_id:
             self.driver_id = None
@@ -795,12 +818,19 @@ class Dashboard:
         if shown == self._plotted:
             return
         self._plotted = shown
-        for handle, series in self.plots:
-            handle.data = (self._xs,) + tuple(traces[n] * SCALE.get(n, 1.0) for n in series)
+        self.scope_data = {n: traces[n] * SCALE.get(n, 1.0) for n in PLOT_SIGNALS}
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, traces["vehicle_speed_kmh"], left=np.nan)
         newest_s = float(traces["time_s"][-1]) if newest >= 0 else 0.0
-        self.speed_plot.data = (self._x, vehicle, *source.cycle_preview(self._offsets, newest_s))
+        self.speed_data = (self._x, vehicle, *source.cycle_preview(self._offsets, newest_s))
+        for speed, scopes in list(self.plot_handles.values()):
+            self._draw_plots(speed, scopes)
+
+    def _draw_plots(self, speed, scopes) -> None:
+        """One browser's plots showing `speed_data` and `scope_data` (the same for every browser)."""
+        for handle, series in scopes:
+            handle.data = (self._xs,) + tuple(self.scope_data[n] for n in series)
+        speed.data = self.speed_data
 
     def _show_instruments(self, snap: dict) -> None:
         """Each browser's gauges, power flow and displays, at 10 Hz, as the panel stream's
