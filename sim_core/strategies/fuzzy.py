@@ -225,9 +225,9 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     rules'. As scikit-fuzzy does (`find_memberships`), the output universe gains the points
     where each term's sampled shape crosses its strength, each term is cut there, the cuts are
     joined by maximum, and the result is the centroid of that piecewise-linear shape, segment
-    by segment as `defuzz.centroid` takes them. scikit-fuzzy's own takes about 9 s for the
-    14,241 points of a surface, this a fraction of a second (tests/test_strategies.py holds
-    the two together point by point)."""
+    by segment as `defuzz.centroid` takes them, once for each distinct set of strengths.
+    scikit-fuzzy's own takes about 9 s for the 14,241 points of a surface, this a few tens of
+    milliseconds (tests/test_strategies.py holds the two together point by point)."""
     import skfuzzy as fuzz
     inputs = {"soc": np.atleast_1d(np.asarray(soc, dtype=float)), "demand_power_kw": np.atleast_1d(np.asarray(demand_kw, dtype=float))}
     memberships = {}
@@ -241,11 +241,17 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     for (soc_term, demand_term), out_term in rule_base["rules"].items():
         fired = np.fmin(memberships["soc"][soc_term], memberships["demand_power_kw"][demand_term])
         strength[out_term] = np.fmax(strength[out_term], fired) if out_term in strength else fired
+    # The output depends on the inputs only through the terms' strengths, and a grid has few
+    # distinct ones (476 of the 14,241 points of the default rules' surface): each is inferred once.
+    terms = sorted(strength)
+    distinct, each = np.unique(np.stack([strength[t] for t in terms], axis=1), axis=0, return_inverse=True)
+    each = each.ravel()
+    strength = {t: distinct[:, i] for i, t in enumerate(terms)}
     lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
     y = np.linspace(lo, hi, n)
     shapes = {term: getattr(fuzz, kind)(y, pts) for term, (kind, pts) in rule_base["variables"][OUTPUT]["terms"].items()
               if term in strength}
-    count = len(inputs["soc"])
+    count = len(distinct)
     # the points where each term's shape crosses its strength (`_interp_universe_fast`)
     extra = []
     for term, shape in shapes.items():
@@ -267,9 +273,9 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     moment = dx * dx / 3.0 * (m2 + 0.5 * m1) + x1 * area  # each trapezoid's first moment about 0
     total = area.sum(axis=1)
     if np.any(total <= 0.0):
-        where = int(np.argmax(total <= 0.0))
+        where = int(np.argmax((total <= 0.0)[each]))  # the first input whose strengths fire nothing
         raise NoRuleFires(f"no rule fires at SOC {inputs['soc'][where]:.3f}, demand {inputs['demand_power_kw'][where]:.1f} kW")
-    return moment.sum(axis=1) / total
+    return (moment.sum(axis=1) / total)[each]
 
 
 def _scikit_fuzzy_version() -> str:
