@@ -256,6 +256,11 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
     runner, dash, _ = service
     if runner.status in ("running", "paused"):
         runner.stop("next test")
+    # the pedals as the driver has them in manual driving (live sliders), whatever ran before:
+    # under the PI driver (a fresh runner's mode) they are read-only, and the page then offers
+    # no slider by its role to hit-test (the test failed when run alone)
+    runner.start(cycle=None, driver="manual", time_scale=1.0)
+    runner.stop("the layout first")
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
