@@ -24,14 +24,19 @@
   }
 
   const disabled = (thumb) => thumb.getAttribute("aria-disabled") === "true" || !!thumb.closest("[data-disabled]");
+  const pedals = {Accelerator: null, Brake: null};
+  function findPedals() {
+    for (const name in pedals) if (!pedals[name] || !pedals[name].isConnected) pedals[name] = pedalThumb(name);
+    return pedals.Accelerator && pedals.Brake && !disabled(pedals.Accelerator);  // whether this browser drives
+  }
 
   document.addEventListener("keydown", (event) => {
     if (!PEDAL_KEYS.has(event.key) || event.altKey || event.ctrlKey || event.metaKey) return;
     const focused = document.activeElement;
     if (focused && focused !== document.body &&
         focused.closest("input, textarea, select, [role=slider], [role=tab], [role=listbox], [role=option], [contenteditable]")) return;
-    const thumb = pedalThumb("Accelerator");
-    if (!thumb || disabled(thumb)) return;
+    if (!findPedals()) return;
+    const thumb = pedals.Accelerator;
     event.preventDefault();
     event.stopPropagation();
     thumb.focus();
@@ -43,11 +48,6 @@
   // viser's own path takes 50-150 ms to reach the car, the socket a few ms. viser's copy of the
   // same move follows and is set aside while the direct one is fresh (dashboard.py).
   const apiPort = (window.SHEV_DASH || {}).apiPort;
-  const pedals = {Accelerator: null, Brake: null};
-  function findPedals() {
-    for (const name in pedals) if (!pedals[name] || !pedals[name].isConnected) pedals[name] = pedalThumb(name);
-    return pedals.Accelerator && pedals.Brake && !disabled(pedals.Accelerator);  // whether this browser drives
-  }
   let pedalSocket = null;
   if (apiPort) {
     setInterval(() => {  // open while this browser drives (a watcher's page never asks)

@@ -149,15 +149,20 @@ def read_journal(path: Path):
         reader = pa.ipc.open_stream(source)
     except pa.ArrowInvalid:  # cut short before the schema was whole: nothing recorded
         raise FileNotFoundError(path) from None
-    batches = []
+    return pa.Table.from_batches([batch for _, batch in _whole_batches(source, reader)], schema=reader.schema)
+
+
+def _whole_batches(source, reader):
+    """(offset in `source`, batch) of each whole batch `reader` reads, ending at the first one
+    cut short (a crash mid-write)."""
+    import pyarrow as pa
     while True:
+        at = source.tell()
         try:
-            batches.append(reader.read_next_batch())
-        except StopIteration:
-            break
-        except (pa.ArrowInvalid, OSError):
-            break
-    return pa.Table.from_batches(batches, schema=reader.schema)
+            batch = reader.read_next_batch()
+        except (StopIteration, pa.ArrowInvalid, OSError):
+            return
+        yield at, batch
 
 
 def table_meta(table) -> dict:
@@ -270,14 +275,7 @@ class MappedJournal:
         options = pa.ipc.IpcReadOptions(included_fields=[self.names.index(name) for name in held])
         reader = pa.ipc.open_stream(self._source, options=options)
         offsets, counts, parts = [], [], {name: [] for name in held}
-        while True:
-            at = self._source.tell()
-            try:
-                batch = reader.read_next_batch()
-            except StopIteration:
-                break
-            except (pa.ArrowInvalid, OSError):
-                break
+        for at, batch in _whole_batches(self._source, reader):
             offsets.append(at)
             counts.append(batch.num_rows)
             for name in held:
