@@ -322,3 +322,19 @@ def test_a_calibrations_best_set_is_offered_and_loaded_by_the_driver_only(tmp_pa
     finally:
         runner.stop()
         d.stop()
+
+
+def test_the_pedal_line_says_who_holds_the_pedals_and_how_to_take_them():
+    from shev_dash.server.dashboard import pedal_hint
+
+    # a fresh serve: the PI driver, no run; the keys do nothing until manual and Start
+    assert "Driver mode" in pedal_hint(True, "pi", "ready", None) and "Start" in pedal_hint(True, "pi", "ready", None)
+    assert "Take control" in pedal_hint(False, "manual", "running", None)
+    assert "Press **Start**" in pedal_hint(True, "manual", "ready", None)
+    assert "Press **Start**" in pedal_hint(True, "assist", "finished", None)
+    assert "api holds" in pedal_hint(True, "manual", "running", "api")
+    assert "You hold the pedals" in pedal_hint(True, "manual", "paused", None)
+    texts = {pedal_hint(*case) for case in ((False, "pi", "ready", None), (True, "pi", "ready", None),
+                                          (True, "manual", "ready", None), (True, "manual", "running", "api"),
+                                          (True, "manual", "running", None))}
+    assert len(texts) == 5

@@ -67,6 +67,8 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service)
         page.goto(dash.token_url)
         page.get_by_role("button", name="Take control").wait_for(timeout=30000)
         assert wait_until(lambda: dash.driver_id is not None and not any(h.disabled for h in dash.pedal_handles[dash.driver_id]))
+        # the line under Take control says this browser holds the pedals, and how to move them
+        assert wait_until(lambda: "You hold the pedals" in page.locator("body").inner_text(), timeout=5)
         page.wait_for_timeout(500)
         assert page.evaluate("document.activeElement === document.body")  # nothing focused
         for _ in range(10):

@@ -172,6 +172,20 @@ def with_page_helpers(response, api_port: int | None = None):
     return dataclasses.replace(response, headers=headers, body=body)
 
 
+def pedal_hint(driving: bool, driver_mode: str, status: str, holder: str | None) -> str:
+    """The line by a browser's pedals: who holds them and how this browser can take them (a
+    fresh `serve` starts with the PI driver and no run, where the arrow keys do nothing)."""
+    if not driving:
+        return "Watching: the pedals are read-only here. To drive, enter the token and press **Take control**."
+    if driver_mode == "pi":
+        return "The PI driver holds the pedals. To drive by hand: **Driver mode** manual (or assist), then **Start**."
+    if status not in ("running", "paused"):
+        return "Press **Start**: the pedals act once the run is going (arrow keys or drag; Home releases)."
+    if holder is not None:
+        return f"The {holder} holds the pedals now; they return to these sliders when it stops sending."
+    return "You hold the pedals: the arrow keys move the accelerator, or drag either slider; Home releases."
+
+
 def drive_quality_readings(quality: dict | None) -> list[tuple[str, str, str]]:
     """The drive-quality displays (label, value, unit) of a followed cycle: SAE J2951's
     ratings so far and the excursions beyond EPA's tolerance."""
@@ -251,6 +265,7 @@ class Dashboard:
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
+        self.pedal_hints: dict = {}  # per browser: the line saying who holds its pedals
         self.instrument_handles: dict[int, tuple] = {}  # per browser: its panel's keyframe and delta elements
         self.instrument_text = instruments_html({}, "", ())  # what the panel shows, whole
         self.panel_stream = PanelStream()  # what its browsers are sent
@@ -604,6 +619,7 @@ class Dashboard:
             token = gui.add_text("Token", "", hint="printed by shev-dash serve (or open the URL it printed)")
             take = gui.add_button("Take control")
             release = gui.add_button("Release all pedals")
+            hint = gui.add_markdown("")
         accel_panel = gui.add_panel()
         with accel_panel.add_tab("Accelerator"):
             accel = gui.add_slider("Accelerator", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
@@ -629,6 +645,7 @@ class Dashboard:
                           height=float(max(window_h - 2 * INSTRUMENTS_MARGIN, 300)))
         self.instrument_handles[client.client_id] = pictures
         self.pedal_handles[client.client_id] = (accel, brake)
+        self.pedal_hints[client.client_id] = hint
 
         async def pedal_moved(event) -> None:
             if self.driver_id != client.client_id or accel.disabled:  # read-only: showing what drives
@@ -670,6 +687,7 @@ class Dashboard:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self.pedal_handles.pop(client.client_id, None)
+        self.pedal_hints.pop(client.client_id, None)
         self.instrument_handles.pop(client.client_id, None)
         self.plot_handles.pop(client.client_id, None)
         self.authorised.discard(client.client_id)
@@ -870,6 +888,11 @@ class Dashboard:
         source, when = self.runner.pedal_source
         external = snap["driver"] == "pi" or (source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S)
         shown = (round(float(snap["accel_pedal"]), 2), round(float(snap["brake_pedal"]), 2))
+        holder = source if source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S else None
+        for client_id, hint in list(self.pedal_hints.items()):
+            text = pedal_hint(client_id == self.driver_id, snap["driver"], snap["status"], holder)
+            if hint.content != text:  # viser sends every change: only real changes
+                hint.content = text
         for client_id, handles in list(self.pedal_handles.items()):
             own = client_id == self.driver_id and not external
             for handle, value in zip(handles, shown):
