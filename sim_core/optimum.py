@@ -17,6 +17,10 @@ The problem:
   model at each level (`start_fuel_g`: cranking, idle and the run-up burn fuel and deliver
   less than the level for a few seconds).
 - Terminal: SOC at the end >= `soc_final`.
+- Heat: none. The pack is held at `battery.temperature_c` and the engine warm (the forward
+  model's thermal states are not DP states); compare a run with the optimum of its own mean
+  pack temperature (`shev_dash.studies.batch.optimum_figures` does), and expect a cold start's
+  gap to include its warm-up.
 
 Infeasible states have an infinite cost. Interpolating the cost-to-go next to them would
 spread that infinity into feasible SOC (the leak DPM's boundary line avoids): here the cost-to-go
@@ -432,6 +436,12 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
     result["cycle"] = cycle.name
     _keep(path, result)
     return {**result, "cached": False}
+
+
+def held_car(params: Params, pack_c: float) -> Params:
+    """The car for the optimum of a run whose pack averaged `pack_c`: the pack held there (to
+    0.01 K, so runs alike share a cached optimum), the engine warm (module docstring: Heat)."""
+    return params.with_overrides({"battery.temperature_c": round(pack_c, 2), "environment.start": "warm"})
 
 
 def optimum_car(params: Params) -> Params:

@@ -23,6 +23,7 @@ from .blocks.driver import DriverParams
 from .blocks.engine import EngineParams
 from .blocks.generator import GeneratorParams
 from .blocks.motor import MotorParams
+from .blocks.thermal import EnvironmentParams
 from .blocks.vehicle import VehicleParams
 from .errors import ParameterError
 from .paramspec import build_record, coerce_field, record_to_dict
@@ -38,6 +39,7 @@ BLOCK_SECTIONS: dict[str, type] = {
     "motor": MotorParams,
     "battery": BatteryParams,
     "controller": ControllerParams,
+    "environment": EnvironmentParams,
 }
 
 
@@ -84,6 +86,7 @@ class Params:
     motor: MotorParams = field(default_factory=MotorParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
+    environment: EnvironmentParams = field(default_factory=EnvironmentParams)
     strategy_sections: Mapping[str, Any] = field(default_factory=dict)
     base_dir: str = "."
 

@@ -89,7 +89,7 @@ class PlantMeasurement:
 
     __slots__ = ("veh_spd_mps", "mot_spd_radps", "mot_trq_max_nm", "mot_trq_min_nm", "batt_soc",
                  "batt_volt_v", "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "eng_state", "eng_spd_radps",
-                 "gen_pwr_w", "acc_pwr_w")
+                 "gen_pwr_w", "acc_pwr_w", "batt_temp_c", "eng_clnt_temp_c", "amb_temp_c")
 
     def __init__(self) -> None:
         for name in self.__slots__:

@@ -27,12 +27,13 @@ from typing import Callable
 
 import numpy as np
 
-from .blocks.battery import Battery, battery_refresh_limits, battery_step, infeasible_power_text
+from .blocks.battery import Battery, battery_fan_power_w, battery_refresh_limits, battery_step, infeasible_power_text
 from .blocks.controller import VehicleController, controller_update
 from .blocks.driver import PIDriver, pi_driver_update
-from .blocks.engine import ENGINE_CRANKING, ENGINE_OFF, Engine, engine_book, engine_update, is_firing
+from .blocks.engine import ENGINE_CRANKING, ENGINE_OFF, Engine, engine_book, engine_heat_step, engine_update, is_firing
 from .blocks.generator import GeneratorShaft, generator_load_torque, shaft_step
 from .blocks.motor import Motor, max_torque_nm, motor_deliver, motor_limit_torque
+from .blocks.thermal import start_temperatures_c
 from .blocks.vehicle import VehicleBody, vehicle_step
 from .cycles import Cycle
 from .errors import ModelError, ParameterError
@@ -45,12 +46,19 @@ from .units import KMH_PER_MPS
 DRIVER_MODES = ("pi", "manual", "assist")
 KERNELS = ("compiled", "python")
 DEFAULT_KERNEL = "compiled"
-PLANT_SECTIONS = {"vehicle", "driver", "battery"}
+PLANT_SECTIONS = {"vehicle", "driver", "battery", "environment"}
 PLANT_STEP_MIN_S, PLANT_STEP_MAX_S = 1e-5, 0.1
-# where the energy from fuel and battery goes (`energy_ledger`): road loads, losses, stored change
-LEDGER_SINKS = ("aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss", "generator_loss",
-                "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
-                "shaft_kinetic_delta")  # parameter sections the plant and driver read
+# where the energy from fuel and battery goes (`energy_ledger`): road loads, losses, stored
+# change; the engine's and the pack's losses by where their heat went (to the air, out of the
+# exhaust, still held), each booked where it happened
+LEDGER_SINKS = ("aero", "rolling", "grade", "friction_brake", "accessories", "engine_exhaust_heat",
+                "engine_heat_to_air", "engine_heat_stored_delta", "generator_loss", "shaft_damping", "motor_loss",
+                "gear_loss", "battery_heat_to_air", "battery_heat_stored_delta", "vehicle_kinetic_delta",
+                "shaft_kinetic_delta")
+LEDGER_SOURCES = ("fuel", "battery_out", "retuned")
+# every item of `energy_ledger` but the residual: sources, sinks, and totals and flows for display
+LEDGER_ITEMS = LEDGER_SOURCES + LEDGER_SINKS + ("engine_loss", "battery_loss", "regen", "apu_electrical",
+                                                "traction_wheel_work", "battery_delta")
 
 
 def check_plant_step(dt_s, name: str = "dt_s") -> float:
@@ -68,7 +76,7 @@ BUS = RecordSpec("BusRecord", ("accessory_power_w", "motor_per_wheel_speed", "ac
 def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s):
     """One plant step of the block diagram (module docstring) at a fixed command; False when
     the battery cannot deliver what the bus needs (nothing of the battery changed then)."""
-    acc_w = bus.accessory_power_w
+    acc_w = bus.accessory_power_w + battery_fan_power_w(bat, kb)
 
     # Motor torque within the envelope and what the bus can supply or absorb now.
     v0 = veh.speed_mps
@@ -84,8 +92,9 @@ def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, gr
     motor_w = motor_deliver(mot, torque, motor_loss_w, w0, w_mean, dt_s)
 
     # APU: engine state and torque, generator load from its speed loop, shaft dynamics.
-    # Off and at rest it does nothing at all (every torque, power and energy is zero).
+    # Off and at rest it does nothing at all (every torque, power and energy is zero) but cool.
     w_shaft = gen.speed_radps
+    coolant_heat_w = 0.0
     if cmd.eng_on or w_shaft > 0.0 or eng.state != ENGINE_OFF:
         engine_torque = engine_update(eng, ke, tables, cmd.eng_on, cmd.eng_trq_cmd_nm, w_shaft)
         state = int(eng.state)
@@ -93,7 +102,8 @@ def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, gr
         load, gen_eff = generator_load_torque(gen, kg, tables, engine_torque, is_firing(state),
                                               state == ENGINE_CRANKING, cmd.gen_spd_cmd_radps, gen_room_w)
         engine_torque = shaft_step(gen, kg, engine_torque, load, gen_eff, dt_s)
-        engine_book(eng, ke, engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt_s)
+        coolant_heat_w = engine_book(eng, ke, engine_torque, 0.5 * (w_shaft + gen.speed_radps), dt_s)
+    engine_heat_step(eng, ke, coolant_heat_w, dt_s)
 
     # DC bus: the battery supplies whatever the motor and accessories need beyond the APU.
     battery_w = motor_w + acc_w - gen.electrical_power_w
@@ -118,7 +128,8 @@ def plant_steps(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, g
 CLOCK = RecordSpec("Clock", ("step_count", "time_s", "cycle_speed_mps", "grade_pct"))
 CLOCK_CONSTANTS = RecordSpec("ClockConstants", ("dt_s", "control_step_s", "steps_per_control", "end_step",
                                                 "speed_table", "grade_table", "pi_driver"))  # end_step < 0: no cycle
-RUN_STATS = RecordSpec("RunStats", ("samples", "speed_error_sq_sum", "speed_error_max_kmh", "soc_min", "soc_max"))
+RUN_STATS = RecordSpec("RunStats", ("samples", "speed_error_sq_sum", "speed_error_max_kmh", "soc_min", "soc_max",
+                                    "control_steps", "pack_temperature_sum_c"))
 # why `drive` returned
 DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED = 0, 1, 2, 3
 
@@ -140,6 +151,9 @@ def measure(m, veh, mot_k, bat, bat_k, eng, gen, bus):
     m.eng_spd_radps = gen.speed_radps
     m.gen_pwr_w = gen.electrical_power_w
     m.acc_pwr_w = bus.accessory_power_w
+    m.batt_temp_c = bat.temperature_c
+    m.eng_clnt_temp_c = eng.coolant_c
+    m.amb_temp_c = bat_k.ambient_c
 
 
 @kernel_function
@@ -156,10 +170,13 @@ def sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual):
 
 
 @kernel_function
-def count_stats(stats, clock, ck, soc, speed_mps):
-    """SOC extremes, and the speed error against the cycle (RMS and maximum, in km/h)."""
+def count_stats(stats, clock, ck, soc, speed_mps, pack_c):
+    """SOC extremes, the pack's mean temperature, and the speed error against the cycle (RMS
+    and maximum, in km/h)."""
     stats.soc_min = min(stats.soc_min, soc)
     stats.soc_max = max(stats.soc_max, soc)
+    stats.control_steps += 1.0
+    stats.pack_temperature_sum_c += pack_c
     if ck.end_step >= 0.0:
         err_kmh = (clock.cycle_speed_mps - speed_mps) * KMH_PER_MPS
         stats.samples += 1.0
@@ -187,7 +204,7 @@ def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables,
             controller_update(c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
                               fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k,
                               pedals, meas, cmd, diag, u, clock.time_s)
-            count_stats(stats, clock, ck, bat.soc, veh.speed_mps)
+            count_stats(stats, clock, ck, bat.soc, veh.speed_mps, bat.temperature_c)
         if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, clock.grade_pct, ck.dt_s):
             return n, BATTERY_FAILED
         clock.step_count += 1.0
@@ -231,10 +248,15 @@ class Simulator:
         p = self.params
         compiled = self.kernel == "compiled"
         bank = TableBank()  # every table of the plant and the cycle, in one bank
-        self.engine = Engine(p.engine, p.map_data("engine"), compiled, bank)
+        ambient_c = p.environment.ambient_c
+        self.engine = Engine(p.engine, p.map_data("engine"), compiled, bank, ambient_c)
         self.generator = GeneratorShaft(p.generator, p.engine.inertia_kg_m2, p.map_data("generator"), compiled, bank)
         self.motor = Motor(p.motor, p.map_data("motor"), compiled, bank)
-        self.battery = Battery(p.battery, soc0, p.map_data("battery"), compiled, bank)
+        self.battery = Battery(p.battery, soc0, p.map_data("battery"), compiled, bank, ambient_c)
+        pack_c, coolant_c = start_temperatures_c(p.environment, p.battery.temperature_c, p.engine.thermostat_c)
+        self.battery.set_temperature(pack_c)
+        self.engine.set_coolant(coolant_c)
+        self.pack0_c, self.coolant0_c = pack_c, coolant_c  # where the ledger's stored heat counts from
         self.vehicle = VehicleBody(p.vehicle, p.motor.inertia_kg_m2, compiled, bank)
         self.driver = PIDriver(p.driver, compiled)
         self.bank = bank
@@ -360,7 +382,7 @@ class Simulator:
             sense_and_drive(self.clock, ck, self.bank.values, self.vehicle.s, self.driver.s, self.driver.k,
                             self.pedals, self.manual_pedals)
             COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
-            count_stats(self.stats, self.clock, ck, self.battery.soc, self.vehicle.speed_mps)
+            count_stats(self.stats, self.clock, ck, self.battery.soc, self.vehicle.speed_mps, self.battery.temperature_c)
         chunk = 1 if phase == 0 and self.history is not None else min(per - phase, steps)
         if end >= 0:
             chunk = min(chunk, end - self.step_count)
@@ -399,6 +421,8 @@ class Simulator:
             raise ParameterError(controller_keys[0], "the controller in use takes no live parameter changes")
         apply_controller = retune_controller(new, sections) if retune_controller and sections - {"driver"} else None
 
+        old = self.params
+
         def apply() -> list[str]:
             self.params = new
             if "vehicle" in sections:
@@ -412,6 +436,14 @@ class Simulator:
                 self.driver.configure(new.driver)
             if "battery" in sections:
                 self.battery.configure(new.battery)
+                if new.battery.temperature_c != old.battery.temperature_c:
+                    # the pack placed at the new temperature holds heat no flow brought
+                    before_j = self.battery.heat_stored_j(self.pack0_c)
+                    self.battery.set_temperature(new.battery.temperature_c)
+                    self.retuned_j += self.battery.heat_stored_j(self.pack0_c) - before_j
+            if "environment" in sections:
+                self.battery.set_ambient(new.environment.ambient_c)
+                self.engine.set_ambient(new.environment.ambient_c)
             if apply_controller is not None:
                 apply_controller()
             self._bind_kernel()
@@ -421,31 +453,40 @@ class Simulator:
 
     def energy_ledger(self) -> dict[str, float]:
         """Energies in J since the start. Sources on the left of the balance (fuel, the
-        battery's chemical energy out, and `retuned`: the kinetic energy live changes of the
-        car's mass added or took away at the speed they were made), sinks on the right;
-        `residual` is what the books fail to explain."""
+        battery's chemical energy out, and `retuned`: what live parameter changes put in or
+        took out, the kinetic energy of a changed mass at its speed and the heat of a pack
+        placed at a new temperature), sinks on the right (`LEDGER_SINKS`); `residual` is what
+        the books fail to explain. The engine's and the pack's losses are split by where their
+        heat went, each part booked as it happened: the balance closes only if the heat that
+        left and the heat still held add up to the losses that made it."""
         v, mot, gen, eng, bat = self.vehicle, self.motor, self.generator, self.engine, self.battery
+        battery_loss_j = bat.ohmic_loss_j + bat.coulombic_loss_j
         e = {
             "fuel": eng.fuel_j,
             "battery_out": bat.chemical_j,
+            "retuned": self.retuned_j,
             "aero": v.aero_j,
             "rolling": v.rolling_j,
             "grade": v.grade_j,
             "friction_brake": v.friction_brake_j,
             "accessories": self.bus.accessory_j,
-            "engine_loss": eng.fuel_j - eng.brake_work_j,
+            "engine_exhaust_heat": eng.fuel_j - eng.brake_work_j - eng.coolant_heat_j,
+            "engine_heat_to_air": eng.heat_to_air_j,
+            "engine_heat_stored_delta": eng.heat_stored_j(self.coolant0_c),
             "generator_loss": gen.loss_j,
             "shaft_damping": gen.damping_j,
             "motor_loss": mot.loss_j,
             "gear_loss": v.gear_loss_j,
-            "battery_loss": bat.ohmic_loss_j + bat.coulombic_loss_j,
+            "battery_heat_to_air": bat.heat_to_air_j,
+            "battery_heat_stored_delta": bat.heat_stored_j(self.pack0_c),
             "vehicle_kinetic_delta": v.kinetic_energy_j() - self.kinetic0_j,
             "shaft_kinetic_delta": gen.kinetic_energy_j(),
+            "engine_loss": eng.fuel_j - eng.brake_work_j,
+            "battery_loss": battery_loss_j,
             "regen": mot.regen_j,
             "apu_electrical": gen.electrical_j,
             "traction_wheel_work": v.wheel_work_j,
+            "battery_delta": -bat.chemical_j,
         }
-        e["battery_delta"] = -bat.chemical_j
-        e["retuned"] = self.retuned_j
-        e["residual"] = e["fuel"] + e["battery_out"] + e["retuned"] - sum(e[k] for k in LEDGER_SINKS)
+        e["residual"] = sum(e[k] for k in LEDGER_SOURCES) - sum(e[k] for k in LEDGER_SINKS)
         return e

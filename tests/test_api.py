@@ -131,6 +131,20 @@ def test_second_start_is_a_conflict(service):
     assert r.status_code == 409 and field_of(r) == ["run"]
 
 
+def test_a_run_starts_cold_in_the_air_it_is_given_and_the_air_tunes_live(service):
+    client, runner, _ = service
+    r = client.post("/api/run", json={"time_scale": 1, "start": "cold", "ambient_c": -7})
+    assert r.status_code == 200, r.json()
+    assert runner.params.environment.start == "cold" and runner.params.environment.ambient_c == -7.0
+    state = client.get("/api/state").json()
+    assert state["engine_coolant_c"] == pytest.approx(-7.0, abs=0.5) and state["ambient_c"] == -7.0
+    assert client.patch("/api/params", json={"environment.ambient_c": 5}).json() == {"applied": ["environment.ambient_c"]}
+    assert client.get("/api/state").json()["ambient_c"] == 5.0
+    for body, field in (({"start": "tepid"}, "start"), ({"ambient_c": 90}, "ambient_c")):
+        r = client.post("/api/batch", json=body)
+        assert r.status_code == 422 and field in field_of(r), (body, r.json())
+
+
 def test_params_get_and_patch(service):
     client, runner, _ = service
     got = client.get("/api/params").json()
@@ -209,9 +223,10 @@ def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
     # the history row has the run's gap to the DP optimum of the car on the cycle from the
     # same start to the same final SOC
     from sim_core.cycles import load_cycle
-    from sim_core.optimum import gap_to_optimum_pct, optimum
+    from sim_core.optimum import gap_to_optimum_pct, held_car, optimum
     from sim_core.params import load_params
-    best = optimum(load_params(), load_cycle("arterial"), soc0=0.5, soc_final=cli["soc_final"])
+    best = optimum(held_car(load_params(), cli["battery_temperature_mean_c"]), load_cycle("arterial"), soc0=0.5,
+                   soc_final=cli["soc_final"])
     assert job["summary"]["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
     assert row["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
     assert row["gap_to_optimum_pct"] == pytest.approx(gap_to_optimum_pct(cli["fuel_g"], best["fuel_g"]), rel=1e-9)

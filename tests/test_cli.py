@@ -187,3 +187,14 @@ def test_bad_study_arguments_are_named(capsys, tmp_path, monkeypatch, args, mess
     assert main(args) == 2
     err = capsys.readouterr().err
     assert message in err, err
+
+
+def test_the_air_and_the_start_are_options_checked_as_their_parameters(capsys):
+    from shev_dash.cli.options import override_of
+    assert override_of("environment.start")("cold") == "environment.start=cold"
+    with pytest.raises(Exception, match="environment.ambient_c: must be <= 50"):
+        override_of("environment.ambient_c")("90")
+    with pytest.raises(SystemExit) as stopped:
+        main(["run", "--cycle", "arterial", "--start", "tepid"])
+    assert stopped.value.code == 2
+    assert "environment.start: must be one of warm, cold" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, optimum, replay_controller, solve
+from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, held_car, optimum, replay_controller, solve
 from sim_core.params import load_params
 
 REPLAY_TOLERANCE = 0.005  # the replay's figure against the DP's (measured: +0.36 % on ARTERIAL)
@@ -72,10 +72,11 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # every built-in strategy: the optimum from the same start to the same final SOC burns no
     # more than it does (the thermostat's engine stays off: both burn nothing); and at the
     # start's SOC (fuel corrected for the change of stored energy) the optimum's replay is no
-    # worse, within the replay's tolerance
+    # worse, within the replay's tolerance; each optimum with the pack held at the run's mean
+    # temperature (a run warms its pack a little: at 25 C the DP's battery would be worse)
     for strategy in ("fuzzy", "ecms", "power-follower", "thermostat"):
         run = run_batch("arterial", params=params.with_overrides({"controller.strategy": strategy}))
-        at_its_end = optimum(params, arterial, soc_final=run["soc_final"])
+        at_its_end = optimum(held_car(params, run["battery_temperature_mean_c"]), arterial, soc_final=run["soc_final"])
         assert at_its_end["fuel_g"] <= run["fuel_g"] and at_its_end["soc_final"] >= run["soc_final"], strategy
         assert replay["fuel_corrected_g"] <= run["fuel_corrected_g"] * (1 + REPLAY_TOLERANCE), strategy
 

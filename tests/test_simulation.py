@@ -24,19 +24,23 @@ def test_energy_balance_on_arterial(arterial_run):
 def test_the_books_close_when_the_mass_and_the_battery_are_tuned_live(default_params, kernel):
     """A PI run on ARTERIAL with the mass tuned 1373 -> 2500 kg at speed and the battery
     cooled 25 -> -10 C, then both set back, as a user does on the dashboard: the kinetic energy
-    each mass change adds or takes away at that speed is booked as `retuned`, by hand:
-    (m_eq after - m_eq before) v^2 / 2; the books close as an untuned run's."""
+    each mass change adds or takes away at that speed, and the heat the pack is given or
+    loses by being placed at the new temperature, are booked as `retuned`, by hand:
+    (m_eq after - m_eq before) v^2 / 2 + C_pack (T_new - T_then); the books close as an
+    untuned run's."""
     sim = Simulator(default_params, load_cycle("arterial"), soc0=0.7, dt_s=0.005, kernel=kernel)
+    c_pack = default_params.battery.heat_capacity_j_per_k_per_module * default_params.battery.module_count
     sim.run(60.0)
-    v1, m1 = sim.vehicle.speed_mps, sim.vehicle.equivalent_mass_kg
-    assert v1 > 5.0
+    v1, m1, t1 = sim.vehicle.speed_mps, sim.vehicle.equivalent_mass_kg, sim.battery.temperature_c
+    assert v1 > 5.0 and t1 > 25.0  # the pack has warmed a little from its losses
     sim.prepare_params(sim.params.with_overrides({"vehicle.mass_kg": 2500.0, "battery.temperature_c": -10.0}))()
-    added_j = 0.5 * (sim.vehicle.equivalent_mass_kg - m1) * v1 * v1
+    assert sim.battery.temperature_c == -10.0
+    added_j = 0.5 * (sim.vehicle.equivalent_mass_kg - m1) * v1 * v1 + c_pack * (-10.0 - t1)
     assert sim.vehicle.equivalent_mass_kg - m1 == pytest.approx(2500.0 - 1373.0)  # the rotating parts stay
     sim.run(150.0)
-    v2, m2 = sim.vehicle.speed_mps, sim.vehicle.equivalent_mass_kg
+    v2, m2, t2 = sim.vehicle.speed_mps, sim.vehicle.equivalent_mass_kg, sim.battery.temperature_c
     sim.prepare_params(sim.params.with_overrides({"vehicle.mass_kg": 1373.0, "battery.temperature_c": 25.0}))()
-    added_j += 0.5 * (sim.vehicle.equivalent_mass_kg - m2) * v2 * v2
+    added_j += 0.5 * (sim.vehicle.equivalent_mass_kg - m2) * v2 * v2 + c_pack * (25.0 - t2)
     sim.run()
     e = sim.energy_ledger()
     assert e["retuned"] == pytest.approx(added_j, rel=1e-12) and abs(e["retuned"]) > 1e4  # not a rounding

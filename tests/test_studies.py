@@ -132,14 +132,15 @@ def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails
 
 
 def test_a_sweep_with_the_optimum_gives_each_point_its_gap(client, arterial, tmp_path):
-    from sim_core.optimum import optimum
+    from sim_core.optimum import held_car, optimum
     out = tmp_path / "gap.parquet"
     charge = parse_variation("power_follower.charge_power_w=2000,8000")
     result = run_sweep(client, load_params(), arterial, [charge], ["power-follower"], out, dt_s=0.01, optimum=True)
     assert result["ran"] == 2 and result["failed"] == 0
     rows = StudyTable(out).rows
     for row in rows:  # each point against the optimum to its own final SOC: above it
-        best_possible = optimum(load_params(), arterial, soc_final=row["soc_final"])["fuel_g"]
+        held = held_car(load_params(), row["battery_temperature_mean_c"])  # the pack at the run's mean temperature
+        best_possible = optimum(held, arterial, soc_final=row["soc_final"])["fuel_g"]
         assert row["optimum_fuel_g"] == pytest.approx(best_possible, rel=1e-12)
         assert row["gap_to_optimum_pct"] == pytest.approx(100.0 * (row["fuel_g"] / best_possible - 1.0))
         assert row["gap_to_optimum_pct"] > 0.0
@@ -179,10 +180,11 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
     assert first["best_value"] < first["baseline_value"], first
     # how much of the gap to the DP optimum the calibration closed: the baseline against the
     # optimum to its own final SOC, the best trial against the optimum to its own
-    from sim_core.optimum import optimum
+    from sim_core.optimum import held_car, optimum
     baseline = run_batch(arterial, params=params.with_overrides({"controller.strategy": "power-follower"}), repeat=2,
                          dt_s=0.01)
-    base_possible = optimum(params, arterial.repeated(2), soc_final=baseline["soc_final"])["fuel_g"]
+    base_possible = optimum(held_car(params, baseline["battery_temperature_mean_c"]), arterial.repeated(2),
+                            soc_final=baseline["soc_final"])["fuel_g"]
     assert first["baseline_optimum_fuel_g"] == pytest.approx(base_possible, rel=1e-12)
     assert first["baseline_gap_pct"] == pytest.approx(100.0 * (baseline["fuel_g"] / base_possible - 1.0))
     assert first["best_gap_pct"] is not None and first["best_optimum_fuel_g"] > 0.0

@@ -70,10 +70,29 @@ def strategy_name(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def override_of(key: str):
+    """An argparse type: the text as the `--set` override of parameter `key`, checked as the
+    parameter's own declaration checks it."""
+    def parse(text: str) -> str:
+        from sim_core.params import parse_override
+        try:
+            parse_override(f"{key}={text}")
+        except InputError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return f"{key}={text}"
+    return parse
+
+
 def vehicle_options(p, set_help: str = "override one parameter (repeatable)") -> None:
-    """The car: a vehicle file and `--set` overrides."""
+    """The car: a vehicle file, `--set` overrides, and the air and the start it meets (the
+    `environment` parameters, by name)."""
     p.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE", help=set_help)
+    p.add_argument("--ambient-c", dest="overrides", action="append", type=override_of("environment.ambient_c"),
+                   metavar="T", help="air temperature in degC (environment.ambient_c, default 25)")
+    p.add_argument("--start", dest="overrides", action="append", type=override_of("environment.start"),
+                   metavar="cold|warm", help="warm (default): the engine at its thermostat; cold: engine and pack "
+                                             "soaked at the ambient temperature (environment.start)")
 
 
 def cycle_options(p, dt: bool = True) -> None:

@@ -3,7 +3,7 @@ frames), so a real ECU or a pedal box can take their place, as the DS1103's I/O 
 
 The frames are those of a DBC file (`shev_dash/hil/data/shev_dash.dbc` by default, or a user's own
 with a mapping file that names its messages and signals). Every controller step the plant
-sends its measurement (PLANT_MEAS_1..4) and the pedals (DRIVER_PEDALS) with one rolling
+sends its measurement (PLANT_MEAS_1..5) and the pedals (DRIVER_PEDALS) with one rolling
 counter; the controller answers with CTRL_CMD_1, CTRL_CMD_2 and CTRL_DIAG carrying the same
 counter. Each frame has a checksum in its last byte (the DBC's comment says how it is made).
 
@@ -41,12 +41,13 @@ FRAMES = {
     "PLANT_MEAS_2": ("mot_trq_max_nm", "mot_trq_min_nm", "batt_volt_v"),
     "PLANT_MEAS_3": ("batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "eng_spd_radps", "eng_state"),
     "PLANT_MEAS_4": ("gen_pwr_w", "acc_pwr_w"),
+    "PLANT_MEAS_5": ("batt_temp_c", "eng_clnt_temp_c", "amb_temp_c"),
     "DRIVER_PEDALS": ("accel_pedal", "brake_pedal"),
     "CTRL_CMD_1": ("apu_pwr_cmd_w", "mot_trq_cmd_nm", "brk_frc_cmd_n", "eng_on"),
     "CTRL_CMD_2": ("eng_trq_cmd_nm", "gen_spd_cmd_radps"),
     "CTRL_DIAG": ("dem_pwr_w", "apu_pwr_req_w", "dem_trq_nm", "mode", "engine_reason"),
 }
-MEASUREMENT_FRAMES = ("PLANT_MEAS_1", "PLANT_MEAS_2", "PLANT_MEAS_3", "PLANT_MEAS_4")
+MEASUREMENT_FRAMES = ("PLANT_MEAS_1", "PLANT_MEAS_2", "PLANT_MEAS_3", "PLANT_MEAS_4", "PLANT_MEAS_5")
 COMMAND_FRAMES = ("CTRL_CMD_1", "CTRL_CMD_2")
 EVENTS_KEPT = 1000
 

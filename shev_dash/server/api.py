@@ -40,6 +40,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, create_model
 
+from sim_core.blocks.thermal import STARTS
 from sim_core.errors import InputError
 from sim_core.params import SECTIONS, refuse_paths
 from sim_core.paramspec import describe
@@ -89,11 +90,18 @@ def web_dir() -> Path:
     return Path(next(iter(pages.__path__)))
 
 
+AmbientC = Annotated[float, Field(ge=-40.0, le=50.0, allow_inf_nan=False, description="air temperature, degC")]
+Start = Annotated[Literal[STARTS], Field(description="warm: the engine at its thermostat; cold: engine and pack "  # type: ignore[valid-type]
+                                                       "soaked at the ambient temperature")]
+
+
 class RunRequest(Strict):
     cycle: CycleName | None = Field("arterial", description="null for manual driving without a cycle")
     strategy: StrategyName | None = None
     driver: DriverMode = "pi"
     soc0: SocValue = 0.7
+    ambient_c: AmbientC | None = Field(None, description="environment.ambient_c for this run and after (default: as set)")
+    start: Start | None = Field(None, description="environment.start for this run and after (default: as set)")
     time_scale: TimeScaleValue = Field(1.0, description=f"{TIME_SCALE_MIN} to {TIME_SCALE_MAX}, or 'max' for as fast as possible")
 
 
@@ -112,10 +120,18 @@ class BatchRequest(Strict):
     soc0: SocValue = 0.7
     dt_s: Literal[DT_CHOICES] = 0.001  # type: ignore[valid-type]
     repeat: int = Field(1, ge=1, le=50)
+    ambient_c: AmbientC | None = Field(None, description="environment.ambient_c (default: the server's)")
+    start: Start | None = Field(None, description="environment.start (default: the server's)")
     overrides: dict[Annotated[str, Field(pattern=r"^[a-z_]+\.[a-z0-9_]+$")], float | bool | list[float] | StrategyName] = Field(
         default_factory=dict, description="section.key: value, as `shev-dash run --set` (no file paths)")
     optimum: bool = Field(True, description="also the DP optimum of the car on the cycle and the run's gap to it "
                                             "(cycles up to 3000 s; solved once per car, cycle and final SOC, then cached)")
+
+
+def environment_overrides(req) -> dict:
+    """A request's ambient temperature and start as the `environment` parameters they set."""
+    return {f"environment.{key}": value for key, value in (("ambient_c", req.ambient_c), ("start", req.start))
+            if value is not None}
 
 
 def live_params_model() -> type[BaseModel]:
@@ -334,6 +350,10 @@ def _control_routes(svc: Service) -> APIRouter:
         req = req or RunRequest()
         if req.cycle is not None:
             library.path(req.cycle)
+        environment = environment_overrides(req)
+        if environment and runner.status not in ("running", "paused"):
+            # the air and the start are the car's parameters: they stay for the runs that follow
+            runner.load_params(runner.params.with_overrides(environment))
         run_id = runner.start(RunConfig(cycle=req.cycle, strategy=req.strategy, driver=req.driver, soc0=req.soc0,
                                         time_scale=req.time_scale))
         return {"run_id": run_id, "status": runner.status}
@@ -548,7 +568,7 @@ def _batch_routes(svc: Service) -> APIRouter:
         duration = library.load(req.cycle).duration_s * req.repeat
         if duration > MAX_BATCH_SIM_S:
             raise InputError("repeat", f"the batch would simulate {duration:.0f} s; the limit is {MAX_BATCH_SIM_S} s")
-        overrides = dict(req.overrides)
+        overrides = dict(req.overrides) | environment_overrides(req)
         refuse_paths(overrides)
         base = runner.base_params
         if req.strategy is not None:

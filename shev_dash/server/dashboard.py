@@ -50,6 +50,7 @@ from sim_core.params import dump_toml, field_of, params_from_dict, refuse_paths
 from sim_core.paramspec import Slider, slider
 from sim_core.simulator import DRIVER_MODES
 from sim_core.blocks.battery import check_soc
+from sim_core.blocks.thermal import STARTS
 from sim_core.catalogue import UNITS
 from sim_core.strategies import names as strategy_names, strategies
 
@@ -112,6 +113,7 @@ TUNING = (
     ("Driver", ("driver.kp_per_mps", "driver.ki_per_m")),
     ("Vehicle", ("vehicle.mass_kg", "vehicle.drag_coefficient", "vehicle.grade_offset_pct", "vehicle.accessory_power_w")),
     ("Battery and APU", ("battery.temperature_c", "controller.apu_power_max_w", "controller.regen_soc_max")),
+    ("Air", ("environment.ambient_c",)),
 )
 REGEN_GROUP = "Regen share alpha(v)"
 
@@ -138,6 +140,7 @@ CAR_DISPLAYS = (
     ("battery_current_a", "Battery current", "{:.1f}"), ("fuel_g", "Fuel used", "{:.1f}"),
     ("fuel_l_per_100km", "Fuel so far", "{:.2f}", "L/100 km"), ("distance_km", "Distance", "{:.3f}"),
     ("mode", "Mode", "{}"), ("engine_reason", "Engine on because", "{}"),
+    ("battery_temperature_c", "Battery temperature", "{:.1f}", "°C"), ("engine_coolant_c", "Engine coolant", "{:.1f}", "°C"),
 )
 RIG_DISPLAYS = (
     ("frame_turnaround_max_us", "Step turnaround (max in frame)", "{:.0f}", "us"),
@@ -394,6 +397,9 @@ class Dashboard:
             self.cycle_in = gui.add_dropdown("Cycle", (NO_CYCLE,) + self._cycle_names(), initial_value=cfg.cycle or NO_CYCLE)
             self.strategy_in = gui.add_dropdown("Strategy", strategy_names(), initial_value=self.runner.params.controller.strategy)
             self.soc_in = gui.add_number("Initial SOC", cfg.soc0, min=0.0, max=1.0, step=0.01)
+            start = self.runner.params.environment.start
+            self.start_in = gui.add_dropdown("Start", STARTS, initial_value=start,
+                                             hint="warm: the engine at its thermostat; cold: engine and pack at the air's temperature")
             self.scale_in = gui.add_dropdown("Time scale", TIME_SCALES, initial_value="1")
             # what the next Start uses: only the driver changes it, each value checked against its list
             # handle -> [accepted value, check]; handles are not hashable, so keyed by label
@@ -402,6 +408,7 @@ class Dashboard:
                 (self.cycle_in, cfg.cycle or NO_CYCLE, lambda v: v == NO_CYCLE or v in self._cycle_names()),
                 (self.strategy_in, self.runner.params.controller.strategy, lambda v: v in strategy_names()),
                 (self.soc_in, cfg.soc0, _is_soc),
+                (self.start_in, start, lambda v: v in STARTS),
                 (self.scale_in, "1", lambda v: v in TIME_SCALES))}
             for setting in self.run_settings.values():
                 self._run_setting(setting)
@@ -716,6 +723,9 @@ class Dashboard:
     def _start(self) -> None:
         cycle = self._setting(self.cycle_in)
         scale = self._setting(self.scale_in)
+        start = self._setting(self.start_in)
+        if start != self.runner.params.environment.start:  # the start is the car's state, not the run's settings
+            self.runner.load_params(self.runner.params.with_overrides({"environment.start": start}))
         self.runner.start(RunConfig(cycle=None if cycle == NO_CYCLE else cycle, strategy=self._setting(self.strategy_in),
                                     driver=self._setting(self.mode_in), soc0=float(self._setting(self.soc_in)),
                                     time_scale="max" if scale == "max" else float(scale)))

@@ -139,13 +139,15 @@ def optimum_figures(params: Params, drive: Cycle, summary: dict, max_duration_s:
     """The DP optimum of the car on the driven cycle from the run's start SOC to (at least) its
     final SOC (`sim_core.optimum`, cached), and the run's gap to it: fuel against fuel, no
     correction for a change of stored energy; with the reason instead when there is none (the
-    run ended outside the DP's SOC window, no schedule, a cycle too long)."""
-    from sim_core.optimum import gap_to_optimum_pct, optimum
+    run ended outside the DP's SOC window, no schedule, a cycle too long). The DP holds the
+    pack at one temperature: the run's mean (to 0.01 K), so a pack the run warmed is not a
+    better battery than the optimum's."""
+    from sim_core.optimum import gap_to_optimum_pct, held_car, optimum
     if drive.duration_s > max_duration_s:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None,
                 "optimum_error": f"the cycle lasts {drive.duration_s:.0f} s; the optimum is solved up to {max_duration_s:.0f} s"}
     try:
-        best = optimum(params, drive, soc0=summary["soc_initial"], soc_final=summary["soc_final"])
+        best = optimum(held_car(params, summary["battery_temperature_mean_c"]), drive, soc0=summary["soc_initial"], soc_final=summary["soc_final"])
     except InputError as exc:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None, "optimum_error": str(exc)}
     return {"optimum_fuel_g": best["fuel_g"], "gap_to_optimum_pct": gap_to_optimum_pct(summary["fuel_g"], best["fuel_g"])}

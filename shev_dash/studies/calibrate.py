@@ -116,8 +116,8 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
                                                    constraints)
         if error:
             raise InputError("strategy", f"the baseline run failed: {error}")
-        baseline = {"value": value, "constraints": violations, "fuel_g": figures.get("fuel_g"),
-                    "soc_final": figures.get("soc_final")}
+        baseline = {"value": value, "constraints": violations,
+                    **{key: figures.get(key) for key in ("fuel_g", "soc_final", "battery_temperature_mean_c")}}
         study.set_user_attr("baseline", baseline)
         defaults = {d.key: getattr(getattr(base, d.key.split(".")[0]), d.key.split(".")[1]) for d in dims}
         if all(d.low <= defaults[d.key] <= d.high for d in dims):
@@ -174,7 +174,7 @@ def _gap_closed(client, base_task: dict, baseline: dict, best) -> dict:
     cluster, cached), and the share of the baseline's gap the calibration closed."""
     runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
     runs = {name: {**run, "soc_initial": base_task["soc0"]} for name, run in runs.items()
-            if run.get("fuel_g") is not None and run.get("soc_final") is not None}
+            if all(run.get(key) is not None for key in ("fuel_g", "soc_final", "battery_temperature_mean_c"))}
     solves = {name: client.submit(optimum_figures_of, base_task, run, pure=False) for name, run in runs.items()}
     out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}
     for name, future in solves.items():

@@ -23,29 +23,27 @@ from typing import Callable, Iterable
 
 from sim_core.cache import write_atomically
 from sim_core.errors import InputError, ParameterError
+from sim_core.simulator import LEDGER_ITEMS
 
 from .design import Variation, design_points, point_id
 
 SAVE_EVERY_S = 5.0
 FIGURES = ("fuel_g", "fuel_l_per_100km", "fuel_corrected_g", "fuel_corrected_l_per_100km", "distance_km",
            "soc_initial", "soc_final", "soc_min", "soc_max", "speed_error_rms_kmh", "speed_error_max_kmh",
-           "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "energy_balance_error_pct", "sim_time_s",
-           "wall_time_s")
+           "engine_starts", "apu_energy_kwh", "regen_energy_kwh", "energy_balance_error_pct", "battery_temperature_mean_c",
+           "battery_temperature_final_c", "engine_coolant_final_c", "sim_time_s", "wall_time_s")
 OPTIMUM_FIGURES = ("optimum_fuel_g", "gap_to_optimum_pct", "optimum_error")
-LEDGER = ("fuel", "battery_out", "aero", "rolling", "grade", "friction_brake", "accessories", "engine_loss",
-          "generator_loss", "shaft_damping", "motor_loss", "gear_loss", "battery_loss", "vehicle_kinetic_delta",
-          "shaft_kinetic_delta", "regen", "apu_electrical", "traction_wheel_work", "battery_delta")
 
 
 def figure_keys() -> set[str]:
     """The names a row's figures go by (what constraints and objectives may use)."""
-    return set(FIGURES) | {f"energy_kwh.{k}" for k in LEDGER} | {"soc_swing"}
+    return set(FIGURES) | {f"energy_kwh.{k}" for k in LEDGER_ITEMS} | {"soc_swing"}
 
 
 def figures_of(summary: dict) -> dict:
     """A run summary's numbers, flat: the ledger as `energy_kwh.<item>`, and the SOC swing."""
     out = {key: summary.get(key) for key in FIGURES}
-    out.update((f"energy_kwh.{k}", summary["energy_kwh"].get(k)) for k in LEDGER)
+    out.update((f"energy_kwh.{k}", summary["energy_kwh"].get(k)) for k in LEDGER_ITEMS)
     out["soc_swing"] = summary["soc_max"] - summary["soc_min"]
     return out
 

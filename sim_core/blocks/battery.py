@@ -4,7 +4,10 @@ Effects modelled: open-circuit voltage and internal resistance as 2-D maps over 
 temperature), separate resistances for charge and discharge; terminal current from the
 power demand; discharge power limited by the minimum terminal voltage (and the matched-load
 point Voc/2), charge power by the maximum terminal voltage; coulombic efficiency on charge;
-SOC by charge counting. The pack temperature is a parameter (no thermal model).
+SOC by charge counting; the pack's temperature as a lumped thermal mass heated by the ohmic
+and coulombic losses and cooled to the air by natural convection, or by a fan above a set
+temperature (ADVISOR's `ess_therm`; `blocks.thermal`). Voc and both resistances follow the
+temperature through their 2-D maps, and so do the power limits.
 
 Source: the Rint model as in ADVISOR's `ess_rint` and Guzzella & Sciarretta, *Vehicle
 Propulsion Systems*, 3rd ed., sec. 4.5: P = Voc I - R I^2 (positive = discharge), so
@@ -15,6 +18,12 @@ The default maps come from a parametric model calibrated to a 12 V lead-acid mod
 Voc between its empty and full voltages, a straight line plus a parabolic bow at mid SOC;
 discharge resistance rising exponentially towards empty, charge resistance towards full; both scaled with temperature by an Arrhenius
 factor exp(B (1/T - 1/T_ref)). Measured maps load from a file (`map_file`).
+
+The default pack's thermal figures are ADVISOR's ESS_PB25 module (11 kg, c_p 660 J/(kg K):
+7.26 kJ/K a module, 181.5 kJ/K for the pack; the fan on above `ess_set_tmp` 35 C). Its
+conductances are estimates for the module's 0.145 m^2 case (166 x 175 x 125 mm): free
+convection h about 5 W/(m^2 K), the fan's air about 20 W/(m^2 K) (Incropera & DeWitt, table
+1.1: free convection of gases 2-25, forced 25-250), so 0.73 and 2.9 W/K a module.
 """
 
 from __future__ import annotations
@@ -23,12 +32,12 @@ import math
 from dataclasses import dataclass
 
 from ..errors import ParameterError
-from ..kernel import RecordSpec, field_property, kernel_function, locate1, value_at1
-from ..maps import Table1D, Table2D
+from ..kernel import RecordSpec, field_property, kernel_function, locate2, value_at2
+from ..maps import Table2D
 from ..paramspec import spec
 from .block import Block
 from ..units import KELVIN_AT_0C
-
+from .thermal import heat_to_air_w, lumped_temperature_after
 
 
 @dataclass(frozen=True)
@@ -48,7 +57,17 @@ class BatteryParams:
     resistance_activation_k: float = spec(1500.0, "K", "Arrhenius constant B of the resistance-temperature law", ge=0, le=20000)
     voltage_min_v_per_module: float = spec(9.5, "V", "minimum terminal voltage per module", gt=0, le=1000)
     voltage_max_v_per_module: float = spec(16.5, "V", "maximum terminal voltage per module", gt=0, le=1000)
-    temperature_c: float = spec(25.0, "degC", "pack temperature (tunable live)", ge=-40, le=70, live=True, search=(-20.0, 50.0), label="battery temperature")
+    temperature_c: float = spec(25.0, "degC", "pack temperature at a warm start (tunable live: sets the pack's temperature now)",
+                                ge=-40, le=70, live=True, search=(-20.0, 50.0), label="battery temperature")
+    heat_capacity_j_per_k_per_module: float = spec(7260.0, "J/K", "heat capacity of one module (mass times c_p)", gt=0, le=1e6)
+    conductance_natural_w_per_k_per_module: float = spec(0.73, "W/K", "heat conductance of one module to the air, fan off",
+                                                         ge=0, le=1000)
+    conductance_fan_w_per_k_per_module: float = spec(2.9, "W/K", "heat conductance of one module to the air, fan on",
+                                                     ge=0, le=1000)
+    fan_on_c: float = spec(35.0, "degC", "pack temperature above which the cooling fan runs", ge=-40, le=100)
+    fan_hysteresis_k: float = spec(2.0, "K", "the fan stops this far below fan_on_c", ge=0, le=50)
+    fan_power_w: float = spec(25.0, "W", "electrical power of the running fan (a load on the bus, with the accessories)",
+                              ge=0, le=10000)
     map_file: str = spec("", "path", "optional measured maps (JSON: soc, temperature_c, ocv_v, r_discharge_ohm, r_charge_ohm per module)")
 
     def check(self, section: str) -> None:
@@ -132,19 +151,23 @@ def check_soc(value, name: str = "soc0") -> float:
 
 BATTERY_STATE = RecordSpec("BatteryState", (
     "soc", "current_a", "voltage_v", "power_w", "ocv_v", "r_discharge_ohm", "r_charge_ohm",
-    "discharge_limit_w", "charge_limit_w", "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j"))
-# ocv, r_discharge and r_charge: offsets of the pack's curves over SOC at its temperature (one axis)
+    "discharge_limit_w", "charge_limit_w", "terminal_j", "chemical_j", "ohmic_loss_j", "coulombic_loss_j",
+    "temperature_c", "fan_on", "heat_to_air_j"))
+# ocv, r_discharge and r_charge: offsets of the pack's maps over (SOC, temperature), sharing their axes
 BATTERY_CONSTANTS = RecordSpec("BatteryConstants", ("capacity_c", "v_min_v", "v_max_v", "coulombic_efficiency",
-                                                    "ocv", "r_discharge", "r_charge"))
+                                                    "ocv", "r_discharge", "r_charge", "heat_capacity_j_per_k",
+                                                    "conductance_natural_w_per_k", "conductance_fan_w_per_k",
+                                                    "fan_on_c", "fan_off_c", "fan_power_w", "ambient_c"))
 
 
 @kernel_function
 def battery_state_maps(s, k, tables):
-    """Voc and both resistances at the present SOC (one axis lookup serves all three)."""
-    i, f = locate1(tables, int(k.ocv), s.soc)
-    s.ocv_v = value_at1(tables, int(k.ocv), i, f)
-    s.r_discharge_ohm = value_at1(tables, int(k.r_discharge), i, f)
-    s.r_charge_ohm = value_at1(tables, int(k.r_charge), i, f)
+    """Voc and both resistances at the present SOC and temperature (one location on the
+    shared axes serves all three maps)."""
+    i, fx, j, fy = locate2(tables, int(k.ocv), s.soc, s.temperature_c)
+    s.ocv_v = value_at2(tables, int(k.ocv), i, fx, j, fy)
+    s.r_discharge_ohm = value_at2(tables, int(k.r_discharge), i, fx, j, fy)
+    s.r_charge_ohm = value_at2(tables, int(k.r_charge), i, fx, j, fy)
 
 
 @kernel_function
@@ -157,8 +180,29 @@ def battery_refresh_limits(s, k):
 
 
 @kernel_function
+def battery_fan_power_w(s, k):
+    """What the pack's cooling fan draws from the bus now."""
+    return k.fan_power_w if s.fan_on else 0.0
+
+
+@kernel_function
+def battery_heat_step(s, k, loss_w, dt_s):
+    """The pack's temperature over one step (ADVISOR ess_therm, lumped): C dT/dt = Q_loss -
+    G (T - T_air), G the fan's while it runs (on above fan_on_c, off below fan_off_c), natural
+    convection's otherwise; books the heat that left."""
+    if s.temperature_c > k.fan_on_c:
+        s.fan_on = 1.0
+    elif s.temperature_c < k.fan_off_c:
+        s.fan_on = 0.0
+    g = k.conductance_fan_w_per_k if s.fan_on else k.conductance_natural_w_per_k
+    to_air_w = heat_to_air_w(g, s.temperature_c, k.ambient_c)
+    s.heat_to_air_j += to_air_w * dt_s
+    s.temperature_c = lumped_temperature_after(s.temperature_c, loss_w - to_air_w, k.heat_capacity_j_per_k, dt_s)
+
+
+@kernel_function
 def battery_step(s, k, tables, power_w, dt_s):
-    """One step at a terminal power (> 0 discharge): Rint current, charge counting, books.
+    """One step at a terminal power (> 0 discharge): Rint current, charge counting, heat, books.
     Returns False (and changes nothing) when no current delivers the power."""
     ocv = s.ocv_v
     r = s.r_discharge_ohm if power_w >= 0.0 else s.r_charge_ohm
@@ -173,71 +217,96 @@ def battery_step(s, k, tables, power_w, dt_s):
     s.voltage_v = ocv - r * current
     s.terminal_j += power_w * dt_s
     s.chemical_j += chemical_power_w(ocv, current, eta) * dt_s
-    s.ohmic_loss_j += r * current * current * dt_s
+    loss_w = r * current * current
+    s.ohmic_loss_j += loss_w * dt_s
     if current < 0.0:
-        s.coulombic_loss_j -= ocv * current * (1.0 - eta) * dt_s
+        coulombic_w = -ocv * current * (1.0 - eta)
+        s.coulombic_loss_j += coulombic_w * dt_s
+        loss_w += coulombic_w
+    battery_heat_step(s, k, loss_w, dt_s)
     battery_state_maps(s, k, tables)
     return True
 
 
 class Battery(Block):
-    """Inputs: terminal power demand (W, positive = discharge). Outputs: current, voltage, SOC,
-    the power limits (refreshed by `refresh_limits`) and energy accumulators for the ledger."""
+    """Inputs: terminal power demand (W, positive = discharge), the air's temperature.
+    Outputs: current, voltage, SOC, the power limits (refreshed by `refresh_limits`), the
+    pack's temperature and energy accumulators for the ledger."""
 
     state_spec, constants_spec = BATTERY_STATE, BATTERY_CONSTANTS
 
     def __init__(self, p: BatteryParams, soc: float, map_data: dict | None = None, compiled: bool = False,
-                 bank=None):
+                 bank=None, ambient_c: float = 25.0):
+        """The pack starts at `p.temperature_c` (`set_temperature` places it elsewhere)."""
         super().__init__(compiled, bank)
         self.maps = map_data or module_maps(p)
+        n = p.module_count
+        self.pack_maps = {key: Table2D(self.maps["soc"], self.maps["temperature_c"],
+                                       [[n * v for v in row] for row in self.maps[key]], name=f"battery.{key}")
+                          for key in ("ocv_v", "r_discharge_ohm", "r_charge_ohm")}
+        k = self.k
+        k.ocv, k.r_discharge, k.r_charge = (self.pack_maps[key].add_to(self.bank)
+                                            for key in ("ocv_v", "r_discharge_ohm", "r_charge_ohm"))
         self.s.soc = check_soc(soc)
-        self._ocv = None
+        self.s.temperature_c = p.temperature_c
+        self.k.ambient_c = ambient_c
         self.configure(p)
 
     def configure(self, p: BatteryParams) -> None:
-        """Apply parameters (also live): slice the 2-D maps at the pack temperature once."""
+        """Apply parameters (also live; a changed `temperature_c` is placed by the caller with
+        `set_temperature`, which knows what the ledger must book)."""
         self.p = p
         n = p.module_count
-        soc_axis = self.maps["soc"]
-        temps = self.maps["temperature_c"]
-        k, first = self.k, self._ocv is None
-        for key, field in (("ocv_v", "ocv"), ("r_discharge_ohm", "r_discharge"), ("r_charge_ohm", "r_charge")):
-            table = Table2D(soc_axis, temps, self.maps[key], name=f"battery.{key}")
-            curve = Table1D(soc_axis, [n * table(s, p.temperature_c) for s in soc_axis], name=f"battery.{key}")
-            if first:
-                setattr(k, field, curve.add_to(self.bank))
-            else:
-                self.bank.put1(int(getattr(k, field)), curve.ys)
-            if key == "ocv_v":
-                self._ocv = curve
+        k = self.k
         k.capacity_c = p.capacity_ah * 3600.0
         k.v_min_v = p.voltage_min_v_per_module * n
         k.v_max_v = p.voltage_max_v_per_module * n
         k.coulombic_efficiency = p.coulombic_efficiency
+        k.heat_capacity_j_per_k = p.heat_capacity_j_per_k_per_module * n
+        k.conductance_natural_w_per_k = p.conductance_natural_w_per_k_per_module * n
+        k.conductance_fan_w_per_k = p.conductance_fan_w_per_k_per_module * n
+        k.fan_on_c, k.fan_off_c = p.fan_on_c, p.fan_on_c - p.fan_hysteresis_k
+        k.fan_power_w = p.fan_power_w
         battery_state_maps(self.s, k, self.tables)
         battery_refresh_limits(self.s, k)
 
     capacity_c = field_property("k", "capacity_c")
+    heat_capacity_j_per_k = field_property("k", "heat_capacity_j_per_k")
 
     def set_soc(self, soc: float) -> None:
         """Place the model at a SOC (a controller's own copy follows the measured SOC)."""
         self.s.soc = soc
         battery_state_maps(self.s, self.k, self.tables)
 
+    def set_temperature(self, temperature_c: float) -> None:
+        """Place the pack at a temperature (a start, a live change, a controller's copy)."""
+        self.s.temperature_c = temperature_c
+        battery_state_maps(self.s, self.k, self.tables)
+        battery_refresh_limits(self.s, self.k)
+
+    def set_ambient(self, ambient_c: float) -> None:
+        self.k.ambient_c = ambient_c
+
     def refresh_limits(self) -> None:
         battery_refresh_limits(self.s, self.k)
 
     def stored_energy_j(self, soc: float) -> float:
-        """Chemical energy from empty, Q * integral_0^SOC Voc(s) ds (exact for piecewise-linear Voc)."""
-        xs, ys = self._ocv.xs, self._ocv.ys
+        """Chemical energy from empty at the present temperature, Q * integral_0^SOC Voc(s) ds
+        (exact for Voc piecewise linear in SOC)."""
+        t = self.temperature_c
+        ocv = self.pack_maps["ocv_v"]
+        xs = ocv.xs
         total = 0.0
         for i in range(len(xs) - 1):
             a, b = xs[i], min(xs[i + 1], soc)
             if b <= a:
                 break
-            va, vb = ys[i], self._ocv(b)
-            total += 0.5 * (va + vb) * (b - a)
+            total += 0.5 * (ocv(a, t) + ocv(b, t)) * (b - a)
         return total * self.capacity_c
+
+    def heat_stored_j(self, since_c: float) -> float:
+        """Heat the pack holds above its temperature `since_c`: C (T - T_since)."""
+        return self.heat_capacity_j_per_k * (self.temperature_c - since_c)
 
     def step(self, power_w: float, dt_s: float) -> None:
         if not battery_step(self.s, self.k, self.tables, power_w, dt_s):

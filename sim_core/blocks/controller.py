@@ -126,6 +126,7 @@ def controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
     u.apu_power_max_w = k.apu_power_max_w
     u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
     u.apu_power_w, u.engine_running = m.gen_pwr_w, is_firing(int(m.eng_state))
+    u.battery_temperature_c, u.engine_coolant_c, u.ambient_c = m.batt_temp_c, m.eng_clnt_temp_c, m.amb_temp_c
 
 
 @kernel_function

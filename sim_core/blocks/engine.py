@@ -3,8 +3,11 @@
 Effects modelled: steady torque from a 2-D map over (throttle command, speed) between the
 closed-throttle (motoring) curve and the full-load curve; fuel rate from a 2-D map over
 (torque, speed), fuel cut when the engine is off or motored; states off / cranking / idle /
-on. The shaft (engine + generator inertia) is integrated by the generator block, where the
-shaft equation J dw/dt = T_e - T_L - c w lives.
+on; the coolant's temperature as one lumped thermal mass (`blocks.thermal`) heated by the
+coolant's share of the waste heat, cooled to the air and, above the thermostat, through the
+radiator; a cold engine burns more fuel at the same torque and speed. The shaft (engine +
+generator inertia) is integrated by the generator block, where the shaft equation
+J dw/dt = T_e - T_L - c w lives.
 
 Default maps come from physically based models calibrated to the headline figures of a
 1.0 L, 41 kW SI engine:
@@ -15,6 +18,21 @@ Default maps come from physically based models calibrated to the headline figure
 - fuel by the Willans line (Guzzella & Onder, *Introduction to Modeling and Control of IC
   Engine Systems*, 2nd ed., sec. 2.2): P_fuel = (T_e + T_fric) w / eta_ind, with
   eta_ind falling at low speed (heat loss) and full-load enrichment above a torque share.
+
+Warm-up (ADVISOR 2002's `fc_thermal` lumped to one node, as FASTSim 3's `FuelConverterThermal`):
+C dT/dt = s (P_fuel - P_brake) - G_air (T - T_air) - G_rad x (T - T_air), with the coolant's share
+s of the waste heat (Heywood 1988, sec. 12.1: 17-26 % of the fuel's energy goes to an SI
+engine's coolant, about 0.35 of what is not brake work) and the radiator opening x from 0 at
+the thermostat to 1 a band above it (FASTSim's thermostat: 5 K). The cold engine's fuel is
+ADVISOR's correction `fc_fuel_map_c2h` (cold map over hot) taken as one ratio at its
+`fc_cold_tmp` of 20 C, falling linearly in coolant temperature to 1 at the thermostat (and
+rising on below 20 C). ADVISOR ships this engine's cold maps empty, so the ratio is an
+estimate: friction about twice the warm engine's at 20 C adds about a fifth to the indicated
+work at the APU's operating points (Heywood's fmep, eq. 13.15: 15 Nm of friction under
+about 68 Nm of brake torque at 20 kW). Set `cold_fuel_ratio` from your engine's cold test.
+The default thermal mass: ADVISOR's base engine mass for 41 kW (1.8 kg/kW, 74 kg) at 0.5
+kJ/(kg K) with 4 kg of coolant at 3.6 kJ/(kg K), about 51 kJ/K; the thermostat is this
+engine file's `fc_tstat` of 96 C.
 """
 
 from __future__ import annotations
@@ -29,6 +47,7 @@ from ..paramspec import spec
 from .block import Block
 from ..signals import EngineState
 from ..units import RPM_PER_RADPS
+from .thermal import heat_to_air_w, lumped_temperature_after
 
 # The states' codes as the kernel compares them (numba takes plain ints as constants, not an
 # IntEnum against a record's float); `EngineState` names them at the edges.
@@ -53,8 +72,23 @@ class EngineParams:
     fuel_lhv_j_per_g: float = spec(42600.0, "J/g", "fuel lower heating value (gasoline)", gt=0, le=150000)
     fuel_density_g_per_l: float = spec(749.0, "g/L", "fuel density (gasoline)", gt=0, le=2000)
     map_file: str = spec("", "path", "optional measured maps (JSON: speed_radps, torque_nm, fuel_g_per_s, max_torque_nm)")
+    thermostat_c: float = spec(96.0, "degC", "coolant temperature at which the thermostat opens (a warm engine's)",
+                               ge=40, le=130)
+    thermostat_band_k: float = spec(5.0, "K", "the thermostat is fully open this far above thermostat_c", gt=0, le=50)
+    heat_capacity_j_per_k: float = spec(51000.0, "J/K", "heat capacity of the engine and its coolant", gt=0, le=1e7)
+    coolant_heat_share: float = spec(0.35, "-", "share of the waste heat (fuel energy less brake work) the coolant takes",
+                                     ge=0, le=1)
+    conductance_to_air_w_per_k: float = spec(20.0, "W/K", "heat conductance of the engine to the air, radiator shut",
+                                             ge=0, le=10000)
+    radiator_conductance_w_per_k: float = spec(1000.0, "W/K", "heat conductance of the radiator, fully open",
+                                               ge=0, le=100000)
+    cold_fuel_ratio: float = spec(1.2, "-", "fuel rate of the engine at cold_reference_c over the warm engine's "
+                                            "at the same torque and speed", ge=1, le=5)
+    cold_reference_c: float = spec(20.0, "degC", "coolant temperature at which cold_fuel_ratio holds", ge=-40, le=80)
 
     def check(self, section: str) -> None:
+        if self.cold_reference_c >= self.thermostat_c:
+            raise ParameterError(f"{section}.cold_reference_c", "must be below thermostat_c")
         if len(self.friction_mep_kpa) != 3:
             raise ParameterError(f"{section}.friction_mep_kpa", "needs three coefficients [a, b, c]")
         if self.speed_at_torque_peak_radps >= self.speed_at_power_max_radps:
@@ -116,10 +150,41 @@ def default_maps(p: EngineParams) -> dict:
 
 
 ENGINE_STATE = RecordSpec("EngineRecord", ("state", "torque_nm", "fuel_rate_g_per_s", "fuel_g", "fuel_j",
-                                           "brake_work_j", "starts", "speed_seen_radps"))
+                                           "brake_work_j", "starts", "speed_seen_radps", "coolant_c",
+                                           "coolant_heat_j", "heat_to_air_j"))
 # closed_throttle, full_load: offsets of the end curves over speed (one axis); fuel_map: of the fuel map
 ENGINE_CONSTANTS = RecordSpec("EngineConstants", ("idle_speed_radps", "fuel_lhv_j_per_g", "closed_throttle",
-                                                  "full_load", "fuel_map"))
+                                                  "full_load", "fuel_map", "thermostat_c", "thermostat_band_k",
+                                                  "heat_capacity_j_per_k", "coolant_heat_share",
+                                                  "conductance_to_air_w_per_k", "radiator_conductance_w_per_k",
+                                                  "cold_fuel_ratio", "cold_reference_c", "ambient_c"))
+
+
+@kernel_function
+def cold_fuel_factor(coolant_c, thermostat_c, cold_reference_c, cold_fuel_ratio):
+    """ADVISOR's cold-engine fuel correction (module docstring): 1 at and above the
+    thermostat, `cold_fuel_ratio` at `cold_reference_c`, linear in coolant temperature."""
+    if coolant_c >= thermostat_c:
+        return 1.0
+    return 1.0 + (cold_fuel_ratio - 1.0) * (thermostat_c - coolant_c) / (thermostat_c - cold_reference_c)
+
+
+@kernel_function
+def radiator_opening(coolant_c, thermostat_c, band_k):
+    """The thermostat's opening 0..1: shut below thermostat_c, open in proportion over the band."""
+    x = (coolant_c - thermostat_c) / band_k
+    return 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else x
+
+
+@kernel_function
+def engine_heat_step(s, k, coolant_heat_w, dt_s):
+    """The coolant's temperature over one step (module docstring): the heat in, less what the
+    block gives the air and the radiator rejects; books the heat that left."""
+    g = k.conductance_to_air_w_per_k + k.radiator_conductance_w_per_k * radiator_opening(s.coolant_c, k.thermostat_c,
+                                                                                        k.thermostat_band_k)
+    to_air_w = heat_to_air_w(g, s.coolant_c, k.ambient_c)
+    s.heat_to_air_j += to_air_w * dt_s
+    s.coolant_c = lumped_temperature_after(s.coolant_c, coolant_heat_w - to_air_w, k.heat_capacity_j_per_k, dt_s)
 
 
 @kernel_function
@@ -158,18 +223,28 @@ def engine_update(s, k, tables, on_request, torque_cmd_nm, speed_radps):
     s.speed_seen_radps = speed_radps
     s.torque_nm = torque
     # overrun (negative torque) cuts the fuel, as an engine ECU does
-    s.fuel_rate_g_per_s = lookup2(tables, int(k.fuel_map), speed_radps, torque) if firing and torque >= 0.0 else 0.0
+    if firing and torque >= 0.0:
+        s.fuel_rate_g_per_s = lookup2(tables, int(k.fuel_map), speed_radps, torque) * cold_fuel_factor(
+            s.coolant_c, k.thermostat_c, k.cold_reference_c, k.cold_fuel_ratio)
+    else:
+        s.fuel_rate_g_per_s = 0.0
     return torque
 
 
 @kernel_function
 def engine_book(s, k, torque_nm, speed_mean_radps, dt_s):
-    """Book fuel and shaft work for the step (torque may be the holding torque at rest)."""
+    """Book fuel and shaft work for the step (torque may be the holding torque at rest);
+    returns the heat the coolant takes in this step, W: its share of the fuel power less the
+    brake power (a motored engine's friction included)."""
     s.torque_nm = torque_nm
     fuel = s.fuel_rate_g_per_s * dt_s
     s.fuel_g += fuel
     s.fuel_j += fuel * k.fuel_lhv_j_per_g
-    s.brake_work_j += torque_nm * speed_mean_radps * dt_s
+    brake_w = torque_nm * speed_mean_radps
+    s.brake_work_j += brake_w * dt_s
+    coolant_heat_w = k.coolant_heat_share * (s.fuel_rate_g_per_s * k.fuel_lhv_j_per_g - brake_w)
+    s.coolant_heat_j += coolant_heat_w * dt_s
+    return coolant_heat_w
 
 
 class Engine(Block):
@@ -179,7 +254,9 @@ class Engine(Block):
     state_spec, constants_spec = ENGINE_STATE, ENGINE_CONSTANTS
     COMMANDS = tuple(i / 10 for i in range(11))
 
-    def __init__(self, p: EngineParams, map_data: dict | None = None, compiled: bool = False, bank=None):
+    def __init__(self, p: EngineParams, map_data: dict | None = None, compiled: bool = False, bank=None,
+                 ambient_c: float = 25.0):
+        """The coolant starts at the thermostat (a warm engine; `set_coolant` places it elsewhere)."""
         super().__init__(compiled, bank)
         self.p = p
         self.maps = map_data or default_maps(p)
@@ -198,12 +275,31 @@ class Engine(Block):
         k.closed_throttle = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle").add_to(self.bank)
         k.full_load = self._max_curve.add_to(self.bank)
         k.fuel_map = self.fuel_map.add_to(self.bank)
+        for name in ("thermostat_c", "thermostat_band_k", "heat_capacity_j_per_k", "coolant_heat_share",
+                     "conductance_to_air_w_per_k", "radiator_conductance_w_per_k", "cold_fuel_ratio", "cold_reference_c"):
+            setattr(k, name, getattr(p, name))
+        k.ambient_c = ambient_c
+        self.s.coolant_c = p.thermostat_c
 
     @property
     def state(self) -> EngineState:
         return EngineState(int(self.s.state))
 
     starts = field_property("s", "starts", int)
+    heat_capacity_j_per_k = field_property("k", "heat_capacity_j_per_k")
+
+    def set_coolant(self, temperature_c: float) -> None:
+        self.s.coolant_c = temperature_c
+
+    def set_ambient(self, ambient_c: float) -> None:
+        self.k.ambient_c = ambient_c
+
+    def heat_stored_j(self, since_c: float) -> float:
+        """Heat the engine and its coolant hold above `since_c`: C (T - T_since)."""
+        return self.heat_capacity_j_per_k * (self.coolant_c - since_c)
+
+    def heat_step(self, coolant_heat_w: float, dt_s: float) -> None:
+        engine_heat_step(self.s, self.k, coolant_heat_w, dt_s)
 
     def max_torque_nm(self, speed_radps: float) -> float:
         return self._max_curve(speed_radps)
@@ -229,8 +325,8 @@ class Engine(Block):
     def update(self, on_request: bool, torque_cmd_nm: float, speed_radps: float) -> float:
         return engine_update(self.s, self.k, self.tables, on_request, torque_cmd_nm, speed_radps)
 
-    def book(self, torque_nm: float, speed_mean_radps: float, dt_s: float) -> None:
-        engine_book(self.s, self.k, torque_nm, speed_mean_radps, dt_s)
+    def book(self, torque_nm: float, speed_mean_radps: float, dt_s: float) -> float:
+        return engine_book(self.s, self.k, torque_nm, speed_mean_radps, dt_s)
 
     def efficiency(self, torque_nm: float, speed_radps: float) -> float:
         fuel = self.fuel_map(speed_radps, torque_nm)

@@ -16,7 +16,8 @@ class StrategyInputs:
     """Signals a strategy may use, refreshed by the controller every control step."""
 
     __slots__ = ("time_s", "dt_s", "soc", "demand_power_w", "speed_mps", "apu_power_max_w",
-                 "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "apu_power_w", "engine_running")
+                 "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "apu_power_w", "engine_running",
+                 "battery_temperature_c", "engine_coolant_c", "ambient_c")
 
     def __init__(self) -> None:
         for name in self.__slots__:

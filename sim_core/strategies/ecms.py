@@ -49,10 +49,12 @@ def battery_chemical_power_w(bs, bk, terminal_w):
 @kernel_function
 def ecms_apu_power_w(s, k, bs, bk, tables, u):
     """The candidate that minimises fuel power + s P_chem (+ the running cost), with s
-    adapted to the SOC error; `bs`, `bk`: the controller's battery model, placed at u.soc."""
+    adapted to the SOC error; `bs`, `bk`: the controller's battery model, placed at the
+    measured SOC and pack temperature."""
     equivalence = k.equivalence_factor + k.soc_gain * (k.soc_target - u.soc)
     s.equivalence = equivalence
     bs.soc = u.soc
+    bs.temperature_c = u.battery_temperature_c
     battery_state_maps(bs, bk, tables)
     at = int(k.candidates)
     n = int(tables[at])
