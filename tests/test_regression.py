@@ -4,7 +4,8 @@ changes on purpose, update the pin and say why in the commit.
 Pinned 2026-12-18 (`shev-dash run --cycle arterial --json`, default vehicle, fuzzy, 1 ms, a warm
 start at 25 C), after the engine and the pack became thermal masses: the warm engine cools a
 little below its thermostat while it is off (its fuel up to 0.08 % more when it restarts) and
-the pack warms 0.39 K from its losses (its resistance a little lower): 0.0034 % more fuel (it
+the pack warms 0.39 K from its losses (its resistance a little lower, read off maps every 5 K):
+0.0033 % more fuel (it
 was 155.13048494598112 g, SOC 0.7060779361312225; before 2026-12-15, when the operating line
 came to pay for the shaft's damping, 154.53080250096997 g).
 """
@@ -13,7 +14,7 @@ import pytest
 
 from shev_dash.studies.batch import run_batch
 
-ARTERIAL_FUZZY = {"fuel_g": 155.1357314956462, "soc_final": 0.706079886675428, "distance_km": 3.2013486055560874}
+ARTERIAL_FUZZY = {"fuel_g": 155.13554810686816, "soc_final": 0.7060802275075254, "distance_km": 3.2013486055560874}
 
 
 def test_arterial_summary_is_unchanged():

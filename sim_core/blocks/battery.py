@@ -80,7 +80,10 @@ class BatteryParams:
 
 
 MAP_SOC = tuple(i / 20 for i in range(21))
-MAP_TEMPERATURES_C = (-20.0, 0.0, 25.0, 45.0)
+# every 5 K over the temperatures a pack may have (battery.temperature_c's bounds): the pack's
+# temperature is a state, looked up every plant step, and an evenly spaced axis is located
+# arithmetically (`kernel.locate`); 25 C, where the resistances are given, is a grid point
+MAP_TEMPERATURES_C = tuple(-40.0 + 5.0 * i for i in range(23))
 
 
 def arrhenius_factor(p: BatteryParams, temperature_c: float) -> float:
