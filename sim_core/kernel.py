@@ -199,21 +199,21 @@ def lookup1(bank, at, x):
 
 @kernel_function
 def locate2(bank, at, x, y):
-    """Cells and fractions (i, fx, j, fy) of (x, y) on the grid of the 2-D table at `at`:
-    tables on the same grid share one `locate2`."""
+    """Where (x, y) lies on the grid of the 2-D table at `at`: (cell, ny, fx, fy), `cell` the
+    offset of its corner value from the table's start; tables on the same grid share one
+    `locate2` (the same cell and fractions in each)."""
     nx = int(bank[at])
+    ny = int(bank[at + 1])
     x_axis = at + 4
     i, fx = locate(bank, x_axis, nx, bank[at + 2], x)
-    j, fy = locate(bank, x_axis + nx, int(bank[at + 1]), bank[at + 3], y)
-    return i, fx, j, fy
+    j, fy = locate(bank, x_axis + nx, ny, bank[at + 3], y)
+    return 4 + nx + ny + i * ny + j, ny, fx, fy
 
 
 @kernel_function
-def value_at2(bank, at, i, fx, j, fy):
+def value_at2(bank, at, cell, ny, fx, fy):
     """The 2-D table at `at` at a located cell, by bilinear interpolation."""
-    nx = int(bank[at])
-    ny = int(bank[at + 1])
-    r0 = at + 4 + nx + ny + i * ny + j
+    r0 = at + cell
     r1 = r0 + ny
     a = bank[r0] + fy * (bank[r0 + 1] - bank[r0])
     b = bank[r1] + fy * (bank[r1 + 1] - bank[r1])
@@ -223,5 +223,5 @@ def value_at2(bank, at, i, fx, j, fy):
 @kernel_function
 def lookup2(bank, at, x, y):
     """z(x, y) by bilinear interpolation on the grid, clamped at the edges."""
-    i, fx, j, fy = locate2(bank, at, x, y)
-    return value_at2(bank, at, i, fx, j, fy)
+    cell, ny, fx, fy = locate2(bank, at, x, y)
+    return value_at2(bank, at, cell, ny, fx, fy)

@@ -167,10 +167,10 @@ BATTERY_CONSTANTS = RecordSpec("BatteryConstants", ("capacity_c", "v_min_v", "v_
 def battery_state_maps(s, k, tables):
     """Voc and both resistances at the present SOC and temperature (one location on the
     shared axes serves all three maps)."""
-    i, fx, j, fy = locate2(tables, int(k.ocv), s.soc, s.temperature_c)
-    s.ocv_v = value_at2(tables, int(k.ocv), i, fx, j, fy)
-    s.r_discharge_ohm = value_at2(tables, int(k.r_discharge), i, fx, j, fy)
-    s.r_charge_ohm = value_at2(tables, int(k.r_charge), i, fx, j, fy)
+    cell, ny, fx, fy = locate2(tables, int(k.ocv), s.soc, s.temperature_c)
+    s.ocv_v = value_at2(tables, int(k.ocv), cell, ny, fx, fy)
+    s.r_discharge_ohm = value_at2(tables, int(k.r_discharge), cell, ny, fx, fy)
+    s.r_charge_ohm = value_at2(tables, int(k.r_charge), cell, ny, fx, fy)
 
 
 @kernel_function
