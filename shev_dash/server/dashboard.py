@@ -100,7 +100,8 @@ PLOTS = (
     ("Pedals and mode", (-0.05, 2.1), [("accel_pedal", "accelerator", "#2ca02c"), ("brake_pedal", "brake", "#d62728"),
                                        ("mode", "mode 0 el / 1 hyb / 2 brk", "#000000")]),
 )
-PLOT_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series) + ("vehicle_speed_kmh", "time_s")
+SCOPE_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series)
+PLOT_SIGNALS = SCOPE_SIGNALS + ("vehicle_speed_kmh", "time_s")  # the speed plot's and the time axis too
 
 
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
@@ -263,7 +264,7 @@ class Dashboard:
         # what the plots show, for every browser (each has its own plots: `_add_plots`)
         nan = np.full(PLOT_POINTS, np.nan)
         self.speed_data = (self._x, nan, nan, nan, nan)  # vehicle, cycle, tolerance band low, high
-        self.scope_data = {name: nan for name in PLOT_SIGNALS}
+        self.scope_data = {name: nan for name in SCOPE_SIGNALS}
         self.plot_handles: dict[int, tuple] = {}  # per browser: its speed plot, its scope plots
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
@@ -846,7 +847,7 @@ class Dashboard:
         if shown == self._plotted:
             return
         self._plotted = shown
-        self.scope_data = {n: traces[n] * SCALE.get(n, 1.0) for n in PLOT_SIGNALS}
+        self.scope_data = {n: traces[n] * SCALE.get(n, 1.0) for n in SCOPE_SIGNALS}
         vehicle = np.full(PLOT_POINTS, np.nan)
         vehicle[self._past] = np.interp(self._x[self._past], self._xs, traces["vehicle_speed_kmh"], left=np.nan)
         newest_s = float(traces["time_s"][-1]) if newest >= 0 else 0.0
