@@ -16,7 +16,9 @@ The simulator never sleeps or reads a clock; the real-time runner decides when t
 
 The wiring is written once, as kernel functions (`sim_core.kernel`): `plant_step` (one plant
 step at a fixed command), `drive` (the whole vehicle with the built-in controller for many
-steps) and the sensor, driver and statistics functions it calls. The interpreted kernel
+steps) and what it calls at each control period (`open_control_period`: sensors, cycle and
+driver; the controller; `count_stats`) and after each step (`advance_clock`). A controller
+outside the kernel is called between the same functions (`Simulator._advance_outside`). The interpreted kernel
 calls them as they are; `sim_core.compiled` runs them compiled by numba.
 """
 
@@ -157,8 +159,17 @@ def measure(m, veh, mot_k, bat, bat_k, eng, gen, bus):
 
 
 @kernel_function
-def sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual):
-    """The cycle's speed and grade now, and the pedals: the PI driver's, or the manual ones."""
+def cycle_ended(clock, ck):
+    """Whether the cycle (if there is one) has been driven to its end."""
+    return ck.end_step >= 0.0 and clock.step_count >= ck.end_step
+
+
+@kernel_function
+def open_control_period(clock, ck, tables, meas, veh, mot_k, bat, bat_k, eng, gen, bus, driver_s, driver_k, pedals,
+                        manual):
+    """What a control period starts with, before the controller: the plant's sensors, the
+    cycle's speed and grade now, and the pedals (the PI driver's, or the manual ones)."""
+    measure(meas, veh, mot_k, bat, bat_k, eng, gen, bus)
     if ck.end_step >= 0.0:
         clock.cycle_speed_mps = lookup1(tables, int(ck.speed_table), clock.time_s)
         clock.grade_pct = lookup1(tables, int(ck.grade_table), clock.time_s)
@@ -167,6 +178,13 @@ def sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual):
                                                                   veh.speed_mps, ck.control_step_s)
     else:
         pedals.accel_pedal, pedals.brake_pedal = manual.accel_pedal, manual.brake_pedal
+
+
+@kernel_function
+def advance_clock(clock, ck, steps):
+    """The clock after `steps` plant steps (time counted in whole steps: no drift of sums)."""
+    clock.step_count += steps
+    clock.time_s = clock.step_count * ck.dt_s
 
 
 @kernel_function
@@ -195,20 +213,19 @@ def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables,
     control period when `stop_to_sample`, END_OF_CYCLE or BATTERY_FAILED)."""
     per = int(ck.steps_per_control)
     for n in range(steps):
-        if ck.end_step >= 0.0 and clock.step_count >= ck.end_step:
+        if cycle_ended(clock, ck):
             return n, END_OF_CYCLE
         control = int(clock.step_count) % per == 0
         if control:
-            measure(meas, veh, km, bat, kb, eng, gen, bus)
-            sense_and_drive(clock, ck, tables, veh, driver_s, driver_k, pedals, manual)
+            open_control_period(clock, ck, tables, meas, veh, km, bat, kb, eng, gen, bus, driver_s, driver_k, pedals,
+                                manual)
             controller_update(c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
                               fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k,
                               pedals, meas, cmd, diag, u, clock.time_s)
             count_stats(stats, clock, ck, bat.soc, veh.speed_mps, bat.temperature_c)
         if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, clock.grade_pct, ck.dt_s):
             return n, BATTERY_FAILED
-        clock.step_count += 1.0
-        clock.time_s = clock.step_count * ck.dt_s
+        advance_clock(clock, ck, 1.0)
         if control and stop_to_sample:
             return n + 1, SAMPLE
     return steps, DONE
@@ -372,23 +389,21 @@ class Simulator:
     def _advance_outside(self, steps: int) -> tuple[int, int]:
         """Another controller: called here in Python at each control period, the plant steps
         between it are the kernel's."""
-        ck, per = self.clock_k, self.steps_per_control
-        end = int(ck.end_step)
-        if end >= 0 and self.step_count >= end:
+        clock, ck, per = self.clock, self.clock_k, self.steps_per_control
+        if cycle_ended(clock, ck):
             return 0, END_OF_CYCLE
         phase = self.step_count % per
         if phase == 0:
-            self.measurement()
-            sense_and_drive(self.clock, ck, self.bank.values, self.vehicle.s, self.driver.s, self.driver.k,
-                            self.pedals, self.manual_pedals)
+            open_control_period(clock, ck, self.bank.values, self.meas, self.vehicle.s, self.motor.k, self.battery.s,
+                                self.battery.k, self.engine.s, self.generator.s, self.bus, self.driver.s, self.driver.k,
+                                self.pedals, self.manual_pedals)
             COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
-            count_stats(self.stats, self.clock, ck, self.battery.soc, self.vehicle.speed_mps, self.battery.temperature_c)
+            count_stats(self.stats, clock, ck, self.battery.soc, self.vehicle.speed_mps, self.battery.temperature_c)
         chunk = 1 if phase == 0 and self.history is not None else min(per - phase, steps)
-        if end >= 0:
-            chunk = min(chunk, end - self.step_count)
-        ran = self._plant_steps(*self._kernel_args, self.clock.grade_pct, self.dt_s, chunk)
-        self.clock.step_count += ran
-        self.clock.time_s = self.step_count * self.dt_s
+        if ck.end_step >= 0.0:
+            chunk = min(chunk, int(ck.end_step) - self.step_count)
+        ran = self._plant_steps(*self._kernel_args, clock.grade_pct, self.dt_s, chunk)
+        advance_clock(clock, ck, float(ran))
         if ran < chunk:
             return ran, BATTERY_FAILED
         return ran, SAMPLE if phase == 0 and self.history is not None else DONE
