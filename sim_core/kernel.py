@@ -20,6 +20,7 @@ Integer codes (engine state, working mode) are floats in the records, as they ar
 
 from __future__ import annotations
 
+import contextlib
 from typing import Sequence
 
 import numpy as np
@@ -116,23 +117,60 @@ def uniform_inverse_step(axis: Sequence[float]) -> float:
 
 
 class TableBank:
-    """Collects the tables of one model into one flat list; `add1`/`add2` return offsets."""
+    """Collects the tables of one model into one flat list; `add1`/`add2` return offsets.
+
+    A table replaced for good (a strategy rebuilt live, a new regen table) is `release`d: the
+    next table of the same length takes its place instead of growing the bank, so a slider
+    dragged for minutes keeps the bank (and the copy the compiled kernel is given at each
+    change) the size it was. A released place is written only by a later `add`: a table
+    is released once nothing reads it (the kernel has the one that replaced it)."""
 
     def __init__(self) -> None:
         self.values: list[float] = []
+        self._lengths: dict[int, int] = {}  # offset -> length of each table
+        self._free: dict[int, list[int]] = {}  # length -> offsets of released tables
+        self._collected: list[int] | None = None
 
     def add1(self, xs: Sequence[float], ys: Sequence[float]) -> int:
-        at = len(self.values)
-        self.values += [float(len(xs)), uniform_inverse_step(xs), *map(float, xs), *map(float, ys)]
-        return at
+        return self._place([float(len(xs)), uniform_inverse_step(xs), *map(float, xs), *map(float, ys)])
 
     def add2(self, xs: Sequence[float], ys: Sequence[float], z: Sequence[Sequence[float]]) -> int:
-        at = len(self.values)
-        self.values += [float(len(xs)), float(len(ys)), uniform_inverse_step(xs), uniform_inverse_step(ys),
-                        *map(float, xs), *map(float, ys)]
+        table = [float(len(xs)), float(len(ys)), uniform_inverse_step(xs), uniform_inverse_step(ys),
+                 *map(float, xs), *map(float, ys)]
         for row in z:
-            self.values += map(float, row)
+            table += map(float, row)
+        return self._place(table)
+
+    def _place(self, table: list[float]) -> int:
+        free = self._free.get(len(table))
+        if free:
+            at = free.pop()
+            self.values[at:at + len(table)] = table
+        else:
+            at = len(self.values)
+            self.values += table
+        self._lengths[at] = len(table)
+        if self._collected is not None:
+            self._collected.append(at)
         return at
+
+    @contextlib.contextmanager
+    def collecting(self):
+        """Yields the list of offsets of the tables added inside the block (what a strategy
+        built there owns, to `release` when it is replaced)."""
+        outer, self._collected = self._collected, []
+        try:
+            yield self._collected
+        finally:
+            if outer is not None:
+                outer.extend(self._collected)
+            self._collected = outer
+
+    def release(self, offsets: Sequence[int]) -> None:
+        """The tables at `offsets` are no longer read: a later table of the same length may
+        take their place."""
+        for at in offsets:
+            self._free.setdefault(self._lengths[at], []).append(at)
 
     def put1(self, at: int, ys: Sequence[float]) -> None:
         """New values for the 1-D table at `at` (same axis): a live parameter change."""

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
+
 from .errors import ParameterError
 from .kernel import TableBank, locate, lookup1, lookup2
 
@@ -27,6 +29,9 @@ def _check_axis(name: str, axis: Sequence[float]) -> list[float]:
 
 
 def _check_values(name: str, values: Sequence[float], n: int) -> list[float]:
+    if isinstance(values, np.ndarray):  # a computed map (a fuzzy surface): checked whole, then listed
+        if values.ndim == 1 and len(values) == n and np.isfinite(values).all():
+            return values.tolist()
     out = [float(v) for v in values]
     if len(out) != n:
         raise ParameterError(name, f"has {len(out)} values, the axis has {n}")

@@ -171,3 +171,32 @@ def test_mode_hysteresis(default_params):
     assert c.engine_on
     switch_engine(c.c, c.k, c.diagnostics, 40.0, 0.0, 0.25)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.LOW_SOC
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "python"])
+def test_live_retunes_reuse_the_tables_they_replace_and_the_kernel_reads_the_new_ones(kernel):
+    """A fuzzy slider dragged (a new surface each move) or the regen table retuned again and
+    again: the controller's bank keeps its size (each new table takes the replaced one's
+    place), and the kernel drives with the newest."""
+    from sim_core.cycles import load_cycle
+    from sim_core.params import Params
+    from sim_core.simulator import Simulator
+    sim = Simulator(Params(), load_cycle("arterial"), dt_s=0.005, kernel=kernel)
+    sim.run(30.0)
+    bank = sim.controller.bank
+    sizes = []
+    for i in range(6):
+        scale = 1.0 + 0.05 * (i + 1)
+        regen = [0.0, 0.5 - 0.02 * i, 0.8, 0.8]
+        sim.prepare_params(sim.params.with_overrides({"fuzzy.membership_scale": scale,
+                                                      "controller.regen_fraction": regen}))()
+        sizes.append(len(bank.values))
+        sim.run(sim.time_s + 5.0)
+    assert len(set(sizes[1:])) == 1 and sizes[1] - sizes[0] <= 0, sizes  # bounded: at most two surfaces alive
+    fuzzy = sim.controller.strategy
+    fresh = FuzzyStrategy(FuzzyParams(membership_scale=1.3))
+    u = StrategyInputs()
+    u.soc, u.demand_power_w = 0.55, 12000.0
+    assert fuzzy.apu_power_w(u) == pytest.approx(fresh.apu_power_w(u), rel=1e-12)  # the newest surface is read
+    regen_at = int(sim.controller.k.regen_share)
+    assert bank.values[regen_at + 2 + 4 + 1] == pytest.approx(0.5 - 0.02 * 5)  # the newest regen table

@@ -201,15 +201,21 @@ class VehicleController:
         self.diagnostics = DIAGNOSTICS.new(compiled) if compiled else ControlDiagnostics()
         self.inputs = STRATEGY_INPUTS.new(compiled) if compiled else StrategyInputs()
         self._regen_table = None
+        self._strategy_tables: list[int] = []
         self.configure(params)
-        self._use_strategy(strategy if strategy is not None else self._build_strategy(params))
+        self._use_strategy(*(self._build_strategy(params) if strategy is None else (strategy, [])))
 
-    def _build_strategy(self, params):
-        return build_strategy(params.controller.strategy,
-                              StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
+    def _build_strategy(self, params) -> tuple:
+        """(the strategy `params` name, the offsets of the tables it added to the bank)."""
+        with self.bank.collecting() as tables:
+            strategy = build_strategy(params.controller.strategy,
+                                      StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
+        return strategy, tables
 
-    def _use_strategy(self, strategy) -> None:
-        self.strategy = strategy
+    def _use_strategy(self, strategy, tables: list[int]) -> None:
+        """Drive with `strategy` from now on; the tables of the one it replaces are released."""
+        self.bank.release(self._strategy_tables)
+        self.strategy, self._strategy_tables = strategy, tables
         code = getattr(strategy, "kernel_code", None)
         self.k.strategy_code = PYTHON_STRATEGY if code is None else code
         self.strategy_records = strategy_records(strategy, self.compiled)
@@ -240,7 +246,9 @@ class VehicleController:
         k.overall_ratio = v.gear_ratio * v.final_drive_ratio
         k.accessory_power_w = v.accessory_power_w
         regen = (tuple(p.regen_speed_kmh), tuple(p.regen_fraction))
-        if regen != self._regen_table:  # a new table joins the bank (its length may differ)
+        if regen != self._regen_table:  # a new table (its length may differ) takes the old one's place if it can
+            if self._regen_table is not None:
+                self.bank.release([int(k.regen_share)])
             self._regen_table = regen
             k.regen_share = Table1D([s / KMH_PER_MPS for s in p.regen_speed_kmh], p.regen_fraction,
                                     name="controller.regen").add_to(self.bank)
@@ -251,14 +259,14 @@ class VehicleController:
         section = get_strategy(new.controller.strategy).section
         strategy_changed = bool(section) and section in sections
         retune = getattr(self.strategy, "retune", None)
-        rebuilt = self._build_strategy(new) if strategy_changed and retune is None else None
+        rebuilt = self._build_strategy(new) if strategy_changed and retune is None else None  # (strategy, tables)
 
         def apply() -> None:
             if "battery" in sections:
                 self.battery_model.configure(new.battery)
             self.configure(new)
             if rebuilt is not None:
-                self._use_strategy(rebuilt)
+                self._use_strategy(*rebuilt)
             elif strategy_changed:
                 retune(getattr(new, section))
 

@@ -187,8 +187,7 @@ def _surface_cached(key: str) -> Table2D:
     if path is not None and path.exists():
         try:
             with np.load(path) as saved:
-                return Table2D(saved["soc"].tolist(), saved["demand_kw"].tolist(), saved["apu_kw"].tolist(),
-                               name="fuzzy.surface")
+                return Table2D(saved["soc"].tolist(), saved["demand_kw"].tolist(), saved["apu_kw"], name="fuzzy.surface")
         except (OSError, ValueError, KeyError):
             pass  # unreadable: made again below and written over
     soc_axis, demand_axis, out = _infer_surface(key)
@@ -199,7 +198,7 @@ def _surface_cached(key: str) -> Table2D:
             write_atomically(path, buffer.getvalue())
         except OSError:
             pass  # a full or read-only disk costs only the next start's time
-    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out.tolist(), name="fuzzy.surface")
+    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out, name="fuzzy.surface")
 
 
 def _infer_surface(key: str):
@@ -211,6 +210,19 @@ def _infer_surface(key: str):
     demand_axis = np.linspace(lo, hi, int(round(hi - lo)) + 1)
     s, d = np.meshgrid(soc_axis, demand_axis, indexing="ij")
     return soc_axis, demand_axis, mamdani(rule_base, s.ravel(), d.ravel()).reshape(s.shape)
+
+
+def distinct_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the distinct rows in lexicographic order, the index of each row's among them): what
+    `np.unique(rows, axis=0, return_inverse=True)` gives, by one `lexsort` of the columns
+    (numpy's axis-0 unique sorts the rows as structured values: 20 ms here, against 1)."""
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    starts = np.ones(len(rows), dtype=bool)
+    starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    each = np.empty(len(rows), dtype=np.intp)
+    each[order] = np.cumsum(starts) - 1
+    return ordered[starts], each
 
 
 class NoRuleFires(ValueError):
@@ -244,8 +256,7 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     # The output depends on the inputs only through the terms' strengths, and a grid has few
     # distinct ones (476 of the 14,241 points of the default rules' surface): each is inferred once.
     terms = sorted(strength)
-    distinct, each = np.unique(np.stack([strength[t] for t in terms], axis=1), axis=0, return_inverse=True)
-    each = each.ravel()
+    distinct, each = distinct_rows(np.stack([strength[t] for t in terms], axis=1))
     strength = {t: distinct[:, i] for i, t in enumerate(terms)}
     lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
     y = np.linspace(lo, hi, n)
