@@ -338,3 +338,28 @@ def test_the_pedal_line_says_who_holds_the_pedals_and_how_to_take_them():
                                           (True, "manual", "ready", None), (True, "manual", "running", "api"),
                                           (True, "manual", "running", None))}
     assert len(texts) == 5
+
+
+def test_the_driver_chooses_a_cold_start_and_the_next_run_starts_cold(dash):
+    import asyncio
+    watcher, driver = Client(1), Client(2)
+    dash.driver_id = 2
+
+    def change(handle, value, client):
+        handle._impl.value = value
+        for cb in _callbacks(handle):
+            asyncio.run(cb(Event(client)))
+
+    change(dash.start_in, "cold", watcher)
+    assert dash._setting(dash.start_in) == "warm"  # a watcher's choice is put back
+    change(dash.start_in, "lukewarm", driver)
+    assert dash._setting(dash.start_in) == "warm"  # not on the list
+    change(dash.start_in, "cold", driver)
+    change(dash.cycle_in, "arterial", driver)
+    dash._start()
+    try:
+        assert dash.runner.params.environment.start == "cold"
+        assert wait_until(lambda: dash.runner.snapshot()["engine_coolant_c"] < 30.0)  # soaked at 25 C, not at 96
+    finally:
+        dash.runner.stop("test over")
+    assert "environment.ambient_c" in dash.tuners  # the air is tuned live, under Air
