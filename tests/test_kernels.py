@@ -2,6 +2,7 @@
 the same live changes; and a strategy written in Python still drives a compiled plant."""
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -9,6 +10,8 @@ from sim_core.cycles import load_cycle
 from sim_core.params import load_params
 from sim_core.simulator import Simulator
 from sim_core.strategies import names
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 STRATEGIES = ("fuzzy", "thermostat", "power-follower", "ecms")
 
@@ -73,7 +76,7 @@ def test_a_python_strategy_drives_the_compiled_plant():
     from sim_core.strategies import registry
     saved = dict(registry._REGISTRY)
     try:
-        registry.load_file("examples/strategies/soc_hold.py:SocHold")
+        registry.load_file(f"{EXAMPLES}/strategies/soc_hold.py:SocHold")  # wherever pytest is run from
         params = load_params().with_overrides({"controller.strategy": "soc-hold"})
         sims = {k: finish(params, load_cycle("arterial"), k) for k in ("compiled", "python")}
     finally:

@@ -87,7 +87,8 @@ def test_a_written_schedule_replays_from_the_command_line(tmp_path, capsys):
     from shev_dash.cli import main
     schedule = tmp_path / "schedule.json"
     assert main(["optimum", "--cycle", "cbd", "--soc-window", "0.5,0.9", "--soc-step", "0.001", "--out", str(schedule),
-                 "--json"]) == 0  # a coarse grid: the replay path is under test, not the DP's precision
+                 "--json", "--no-cache"]) == 0  # a coarse grid: the replay path is under test, not the DP's precision
+    # (--no-cache: solved here, whatever an earlier run left in the cache, so its parts can be timed)
     figures = json.loads(capsys.readouterr().out)
     took = figures["wall_time_s"]  # the wall time, with its parts: the optimum's includes its DP solve
     assert took["optimum"] >= figures["solve_s"] > 0.0 and took["replay"] > 0.0 and took["total"] >= took["optimum"]
