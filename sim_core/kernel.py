@@ -172,13 +172,6 @@ class TableBank:
         for at in offsets:
             self._free.setdefault(self._lengths[at], []).append(at)
 
-    def put1(self, at: int, ys: Sequence[float]) -> None:
-        """New values for the 1-D table at `at` (same axis): a live parameter change."""
-        n = int(self.values[at])
-        if len(ys) != n:
-            raise ValueError(f"table at {at} has {n} values, got {len(ys)}")
-        self.values[at + 2 + n:at + 2 + 2 * n] = map(float, ys)
-
     def array(self) -> np.ndarray:
         return np.array(self.values, dtype=np.float64)
 

@@ -436,8 +436,6 @@ class Simulator:
             raise ParameterError(controller_keys[0], "the controller in use takes no live parameter changes")
         apply_controller = retune_controller(new, sections) if retune_controller and sections - {"driver"} else None
 
-        old = self.params
-
         def apply() -> list[str]:
             self.params = new
             if "vehicle" in sections:
@@ -451,7 +449,7 @@ class Simulator:
                 self.driver.configure(new.driver)
             if "battery" in sections:
                 self.battery.configure(new.battery)
-                if new.battery.temperature_c != old.battery.temperature_c:
+                if ("battery", "temperature_c") in changed:
                     # the pack placed at the new temperature holds heat no flow brought
                     before_j = self.battery.heat_stored_j(self.pack0_c)
                     self.battery.set_temperature(new.battery.temperature_c)
@@ -475,7 +473,6 @@ class Simulator:
         heat went, each part booked as it happened: the balance closes only if the heat that
         left and the heat still held add up to the losses that made it."""
         v, mot, gen, eng, bat = self.vehicle, self.motor, self.generator, self.engine, self.battery
-        battery_loss_j = bat.ohmic_loss_j + bat.coulombic_loss_j
         e = {
             "fuel": eng.fuel_j,
             "battery_out": bat.chemical_j,
@@ -497,7 +494,7 @@ class Simulator:
             "vehicle_kinetic_delta": v.kinetic_energy_j() - self.kinetic0_j,
             "shaft_kinetic_delta": gen.kinetic_energy_j(),
             "engine_loss": eng.fuel_j - eng.brake_work_j,
-            "battery_loss": battery_loss_j,
+            "battery_loss": bat.ohmic_loss_j + bat.coulombic_loss_j,
             "regen": mot.regen_j,
             "apu_electrical": gen.electrical_j,
             "traction_wheel_work": v.wheel_work_j,

@@ -897,9 +897,9 @@ class Dashboard:
             return
         self._pedals_shown_at = now
         source, when = self.runner.pedal_source
-        external = snap["driver"] == "pi" or (source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S)
+        holder = source if source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S else None  # another input's
+        external = snap["driver"] == "pi" or holder is not None
         shown = (round(float(snap["accel_pedal"]), 2), round(float(snap["brake_pedal"]), 2))
-        holder = source if source not in OWN_PEDALS and now - when < EXTERNAL_PEDALS_HOLD_S else None
         for client_id, hint in list(self.pedal_hints.items()):
             text = pedal_hint(client_id == self.driver_id, snap["driver"], snap["status"], holder)
             if hint.content != text:  # viser sends every change: only real changes

@@ -135,6 +135,9 @@ def _finish_log(history: History, journal, log_path, summary: dict, events: list
                 journal.path.unlink()
 
 
+OPTIMUM_INPUTS = ("fuel_g", "soc_final", "battery_temperature_mean_c")  # what `optimum_figures` reads of a run beside its start
+
+
 def optimum_figures(params: Params, drive: Cycle, summary: dict, max_duration_s: float = OPTIMUM_MAX_S) -> dict:
     """The DP optimum of the car on the driven cycle from the run's start SOC to (at least) its
     final SOC (`sim_core.optimum`, cached), and the run's gap to it: fuel against fuel, no

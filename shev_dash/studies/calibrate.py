@@ -24,6 +24,7 @@ from sim_core.errors import InputError, ParameterError
 from sim_core.params import Params, SECTIONS, field_of
 from sim_core.paramspec import coerce_field
 
+from .batch import OPTIMUM_INPUTS
 from .design import Constraint
 from .sweep import make_tasks, optimum_figures_of, run_point, run_setting
 
@@ -117,7 +118,7 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
         if error:
             raise InputError("strategy", f"the baseline run failed: {error}")
         baseline = {"value": value, "constraints": violations,
-                    **{key: figures.get(key) for key in ("fuel_g", "soc_final", "battery_temperature_mean_c")}}
+                    **{key: figures.get(key) for key in OPTIMUM_INPUTS}}
         study.set_user_attr("baseline", baseline)
         defaults = {d.key: getattr(getattr(base, d.key.split(".")[0]), d.key.split(".")[1]) for d in dims}
         if all(d.low <= defaults[d.key] <= d.high for d in dims):
@@ -174,7 +175,7 @@ def _gap_closed(client, base_task: dict, baseline: dict, best) -> dict:
     cluster, cached), and the share of the baseline's gap the calibration closed."""
     runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
     runs = {name: {**run, "soc_initial": base_task["soc0"]} for name, run in runs.items()
-            if all(run.get(key) is not None for key in ("fuel_g", "soc_final", "battery_temperature_mean_c"))}
+            if all(run.get(key) is not None for key in OPTIMUM_INPUTS)}
     solves = {name: client.submit(optimum_figures_of, base_task, run, pure=False) for name, run in runs.items()}
     out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}
     for name, future in solves.items():
