@@ -144,9 +144,10 @@ def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
         runner.start(cycle="arterial", time_scale=10.0)
         assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
         dash._refresh()
-        speed, cycle = dash.speed_data[1], dash.speed_data[2]
-        assert any(v > 10.0 for v in speed if not math.isnan(v))  # the past window, from the ring
-        assert sum(not math.isnan(v) for v in cycle) > len(cycle) / 2  # the trace ahead, from the cycle
+        window = dash.plot_feed.window
+        assert any(v > 10.0 for v in window.traces["vehicle_speed_kmh"])  # the past window, from the ring
+        ahead = window.cycle_time_s > window.time_s[-1]
+        assert ahead.sum() >= 39 and not any(math.isnan(v) for v in window.cycle_kmh[ahead])  # the trace ahead, from the cycle
         assert "km/h" in dash.instrument_text and "running" in dash.instrument_text
         assert dash._feed_priority == 0  # its threads share no lock with the loop
     finally:

@@ -80,13 +80,14 @@ def test_refresh_shows_the_figures(dash):
     dash._refresh()
     assert "Speed" in dash.instrument_text and "km/h" in dash.instrument_text
     assert wait_until(lambda: "finished" in dash.instrument_text, timeout=10)  # the 10 Hz instrument refresh shows it
-    x, vehicle, cycle, lower, upper = dash.speed_data  # with EPA's band around the cycle
-    assert all(len(col) == len(x) for col in (vehicle, cycle, lower, upper))
+    window = dash.plot_feed.window  # the last minute, with EPA's band around the cycle
+    assert len(window.time_s) == 1200 and window.time_s[-1] == pytest.approx(dash.runner.sim.time_s, abs=0.05)
+    cycle, lower, upper = window.cycle_kmh, window.cycle_low_kmh, window.cycle_high_kmh
     shown = np.isfinite(cycle)
     assert shown.sum() > 100 and np.all(lower[shown] <= cycle[shown]) and np.all(cycle[shown] < upper[shown])
     assert "RMS speed error (J2951)" in dash.instrument_text and "Outside 2 mph / 1 s (EPA)" in dash.instrument_text
-    dash._refresh()  # nothing new since: the same picture is not sent again
-    assert dash.speed_data[1] is vehicle
+    dash._refresh()  # nothing new since: the same picture is not published again
+    assert dash.plot_feed.window is window
     assert dash.log_links.content == "No run started yet.\n\nPast runs: [run history](http://127.0.0.1:9/)"  # no store: no log
 
 

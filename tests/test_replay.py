@@ -116,8 +116,9 @@ def test_the_dashboard_shows_the_replay_while_the_car_waits(recorded):
         dash._instruments_at = 0.0
         dash._refresh()
         assert f"replay of run {run_id} at 120.0 of" in dash.instrument_text and "the car: ready" in dash.instrument_text
-        x, vehicle = dash.speed_data[:2]
-        assert vehicle[x <= 0.0][-1] == pytest.approx(rows["vehicle_speed_kmh"][rows["time_s"] <= 120.0][-1], abs=0.05)
+        window = dash.plot_feed.window
+        assert window.time_s[-1] == pytest.approx(120.0, abs=0.05)
+        assert window.traces["vehicle_speed_kmh"][-1] == pytest.approx(rows["vehicle_speed_kmh"][rows["time_s"] <= 120.0][-1], abs=0.05)
         dash.replay = None  # Live
         dash._instruments_at = 0.0
         dash._refresh()

@@ -8,6 +8,9 @@
 //   inert <template> in an HTML element of its own; it is rebuilt here and shown in one element
 //   beside the keyframe's, changed in place (text and attributes only), so the browser repaints
 //   what moved, not the whole panel.
+// - The plots come on a socket of their own (plotstream.py: a keyframe, then only new points)
+//   and are drawn here with the vendored uPlot into the places the dashboard leaves for them
+//   (`div.shev-plot`), oscilloscope style: the newest point at x = 0.
 (() => {
   const PEDAL_KEYS = new Set(["ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight", "Home", "End", "PageUp", "PageDown"]);
 
@@ -134,4 +137,109 @@
     }
   }, 250);
   setTimeout(() => clearInterval(notices), 30000);
+
+  // ----- the plots ---------------------------------------------------------------------------
+  const plots = {layout: null, t: [], series: {}, cycle: {t: [], v: [], lo: [], hi: []}, drawn: new Map(), dirty: false};
+
+  function decode(buffer) {  // plotstream.py's wire format
+    const view = new DataView(buffer);
+    const length = view.getUint32(0, true);
+    const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, length)));
+    let at = 4 + length;
+    const take = (Kind, n) => {  // copied out: a float64 column after float32 ones may start unaligned
+      const out = Array.from(new Kind(buffer.slice(at, at + n * Kind.BYTES_PER_ELEMENT)));
+      at += n * Kind.BYTES_PER_ELEMENT;
+      return out;
+    };
+    const n = header.points, m = header.cycle_points;
+    const message = {header, t: take(Float64Array, n), series: {}, cycle: {}};
+    for (const name of header.signals) message.series[name] = take(Float32Array, n);
+    message.cycle.t = take(Float64Array, m);
+    for (const key of ["v", "lo", "hi"]) message.cycle[key] = take(Float32Array, m);
+    return message;
+  }
+
+  function receivedPoints(message) {
+    const {header} = message;
+    if (header.kind === "keyframe") {
+      plots.layout = header.layout;
+      plots.t = message.t;
+      plots.series = message.series;
+      plots.cycle = message.cycle;
+    } else if (plots.layout) {
+      plots.t.push(...message.t);
+      for (const name of header.signals) plots.series[name].push(...message.series[name]);
+      for (const key of ["t", "v", "lo", "hi"]) plots.cycle[key].push(...message.cycle[key]);
+    } else return;  // a delta before any keyframe cannot happen: the socket starts with one
+    const newest = plots.t.length ? plots.t[plots.t.length - 1] : 0;
+    const oldest = newest - plots.layout.window_s;
+    const drop = plots.t.findIndex((t) => t >= oldest);
+    if (drop > 0) {
+      plots.t.splice(0, drop);
+      for (const name in plots.series) plots.series[name].splice(0, drop);
+    }
+    const dropCycle = plots.cycle.t.findIndex((t) => t >= oldest);
+    if (dropCycle > 0) for (const key in plots.cycle) plots.cycle[key].splice(0, dropCycle);
+    if (!plots.dirty) {
+      plots.dirty = true;
+      requestAnimationFrame(drawPlots);
+    }
+  }
+
+  const gap = (v) => (Number.isFinite(v) ? v : null);
+
+  function plotData(spec) {  // x relative to the newest point, as an oscilloscope shows it
+    const newest = plots.t.length ? plots.t[plots.t.length - 1] : 0;
+    const x = plots.t.map((t) => t - newest);
+    const own = spec.series.filter((s) => !s.signal.startsWith("cycle"));
+    const points = [x, ...own.map((s) => plots.series[s.signal].map(gap))];
+    if (!spec.ahead) return points;
+    const cycle = [plots.cycle.t.map((t) => t - newest), plots.cycle.v.map(gap), plots.cycle.lo.map(gap), plots.cycle.hi.map(gap)];
+    return uPlot.join([points, cycle]);  // one x for both: each series null where it has no point
+  }
+
+  function mountPlot(place) {
+    const spec = plots.layout.plots[Number(place.dataset.plot)];
+    const {window_s: windowS, preview_s: previewS} = plots.layout;
+    const options = {
+      title: spec.title, width: Math.max(place.clientWidth, 200), height: Number(place.dataset.height),
+      scales: {x: {time: false, range: [-windowS, spec.ahead ? previewS : 0]}, y: {range: spec.range}},
+      axes: [{size: 30}, {size: 50}],
+      series: [{label: "t (s)"}, ...spec.series.map((s) => ({
+        label: s.label, stroke: s.stroke, width: s.signal === "vehicle_speed_kmh" ? 2 : s.signal.startsWith("cycle_") ? 1 : 1.5,
+        dash: s.signal === "cycle" ? [6, 4] : undefined, spanGaps: true, points: {show: false}}))],
+    };
+    place.replaceChildren();
+    const chart = new uPlot(options, plotData(spec), place);
+    plots.drawn.set(place, chart);
+    new ResizeObserver(() => chart.setSize({width: Math.max(place.clientWidth, 200), height: Number(place.dataset.height)})).observe(place);
+  }
+
+  function drawPlots() {
+    plots.dirty = false;
+    if (!plots.layout) return;
+    for (const [place, chart] of plots.drawn) if (!place.isConnected) { chart.destroy(); plots.drawn.delete(place); }
+    for (const place of document.querySelectorAll("div.shev-plot")) {
+      const chart = plots.drawn.get(place);
+      if (!chart) mountPlot(place);
+      else chart.setData(plotData(plots.layout.plots[Number(place.dataset.plot)]));
+    }
+  }
+
+  new MutationObserver((changes) => {  // a plot's place shown (again): draw into it at once
+    if (plots.layout && !plots.dirty && changes.some((change) => [...change.addedNodes].some((node) =>
+        node.nodeType === Node.ELEMENT_NODE && (node.matches("div.shev-plot") || node.querySelector("div.shev-plot"))))) {
+      plots.dirty = true;
+      requestAnimationFrame(drawPlots);
+    }
+  }).observe(document.body, {childList: true, subtree: true});
+
+  const plotSocket = (window.SHEV_DASH || {}).plotSocket;
+  function openPlots() {
+    const socket = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${plotSocket}`);
+    socket.binaryType = "arraybuffer";
+    socket.onmessage = (event) => receivedPoints(decode(event.data));
+    socket.onclose = () => setTimeout(openPlots, 1000);  // the server restarted, or the network dropped: again
+  }
+  if (plotSocket) openPlots();
 })();

@@ -161,6 +161,7 @@ class RealtimeRunner:
         self._controller_events_seen = 0
         self.page = page
         self._steal_mark = cpu_ticks()
+        self.recording_number = 0  # which recording the live window holds: one more at every prepared run
         self._prepare(self.config)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
@@ -188,6 +189,7 @@ class RealtimeRunner:
         self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history,
                              controller=self.controller)
         self.history = history
+        self.recording_number += 1
         self.config = config
         self.time_scale = check_time_scale(config.time_scale)
         self.events.clear()
@@ -461,7 +463,7 @@ class RealtimeRunner:
         m = self.metrics
         snapshot = live_values(sim)
         snapshot.update({
-            "status": self.status, "reason": self.reason, "run_id": self.run_id,
+            "status": self.status, "reason": self.reason, "run_id": self.run_id, "recording": self.recording_number,
             "cycle": self.config.cycle, "strategy": sim.params.controller.strategy, "driver": self.config.driver,
             "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
             "sim_time_s": sim.time_s, "steps": sim.step_count, "frame_ms": self.frame_s * 1000.0,

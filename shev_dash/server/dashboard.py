@@ -4,8 +4,10 @@ numeric displays, parameter tuning and log downloads.
 Design choices forced by viser 1.1.1 (measured, see the project notes):
 - each pedal slider sits in its own panel: inputs in one panel share one throttled sender
   that drops updates, which lost the accelerator's last value when the brake moved soon after;
-- plots are uplot, oscilloscope style: x fixed at [-window, 0] (plus a preview of the
-  coming cycle trace), fixed y ranges, only the y arrays are updated;
+- the plots are not viser's: its uPlot element resends every array whole at each update, so
+  each browser's plots get only their new points on a socket of their own (`plotstream`) and
+  are drawn by the vendored uPlot in web/dashboard.js, oscilloscope style: x fixed at
+  [-window, 0] (plus a preview of the coming cycle trace), fixed y ranges;
 - callbacks are `async` and only hand values to the runner (they run on viser's loop);
 - widgets a user edits are never written by the refresh thread (one writer per handle);
 - logs download over HTTP from the API, not through the websocket (large files would
@@ -42,7 +44,6 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import viser
-import viser.uplot as uplot
 import websockets.datastructures
 
 from sim_core.errors import InputError
@@ -56,13 +57,15 @@ from sim_core.strategies import names as strategy_names, strategies
 
 from .api_types import MAX_UPLOAD_BYTES
 from .instruments import PanelStream, instruments_html
+from .plotstream import PlotFeed, PlotWindow, cycle_grid_s, stream_plots
 from .replay import REPLAY_SPEEDS, Recording, Replay
 from ..io.library import CycleLibrary
 from ..live.realtime import DASHBOARD_DIRECT, DASHBOARD_PEDALS, RealtimeRunner, RunConfig
 from ..live.scheduling import helper_priority, use_fifo_scheduling
 from .security import SECURITY_HEADERS, VISER_PAGE_POLICY, AccessPolicy, gated_websocket_server, how_to_get_in_page
 
-PLOT_POINTS = 300
+PLOT_POINTS = 1200  # a point every 0.05 s of the 60 s window: 20 new points a second at 1x
+PLOT_SOCKET = "/shev-dash/plots"  # the plots' own socket on the dashboard's port (plotstream)
 PEDAL_DISPLAY_S = 0.1  # the sliders follow what drives at 10 Hz (each change is a message to every browser)
 EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
 OWN_PEDALS = ("", DASHBOARD_PEDALS, DASHBOARD_DIRECT)  # the sliders' own moves, by either path
@@ -101,7 +104,11 @@ PLOTS = (
                                        ("mode", "mode 0 el / 1 hyb / 2 brk", "#000000")]),
 )
 SCOPE_SIGNALS = tuple(name for _, _, series in PLOTS for name, _, _ in series)
-PLOT_SIGNALS = SCOPE_SIGNALS + ("vehicle_speed_kmh", "time_s")  # the speed plot's and the time axis too
+STREAMED_SIGNALS = SCOPE_SIGNALS + ("vehicle_speed_kmh",)  # the speed plot's too
+PLOT_SIGNALS = STREAMED_SIGNALS + ("time_s",)  # and the time axis
+SPEED_PLOT = ("Speed: vehicle and cycle, in its tolerance band (ahead: the coming trace)", (0.0, 100.0),
+              [("vehicle_speed_kmh", "vehicle km/h", "#1f77b4"), ("cycle", "cycle km/h", "#ff7f0e"),
+               ("cycle_low", "EPA band low", "#b8b8b8"), ("cycle_high", "high (2 mph, 1 s)", "#b8b8b8")])
 
 
 SCALE = {"demand_power_w": 1e-3, "apu_power_w": 1e-3, "battery_power_w": 1e-3, "motor_power_w": 1e-3,
@@ -117,6 +124,16 @@ TUNING = (
     ("Air", ("environment.ambient_c",)),
 )
 REGEN_GROUP = "Regen share alpha(v)"
+
+
+def plot_layout(window_s: float, preview_s: float) -> dict:
+    """What web/dashboard.js draws, sent with every keyframe: the speed plot (with the cycle's
+    trace ahead) and the scope plots, each with its title, y range and series."""
+    def plot(title, yrange, series, ahead=False):
+        return {"title": title, "range": list(yrange), "ahead": ahead,
+                "series": [{"signal": name, "label": label, "stroke": colour} for name, label, colour in series]}
+    return {"window_s": window_s, "preview_s": preview_s,
+            "plots": [plot(*SPEED_PLOT, ahead=True)] + [plot(*spec) for spec in PLOTS]}
 
 
 def regen_sliders(params) -> tuple[Slider, ...]:
@@ -156,17 +173,20 @@ RIG_DISPLAYS = (
 @functools.cache
 def _page_with_helpers(page: bytes, api_port: int | None) -> bytes:
     from .api import web_dir
-    script = (web_dir() / "dashboard.js").read_text()
-    config = json.dumps({"apiPort": api_port})
-    return page.replace(b"</body>", f"<script>window.SHEV_DASH = {config};\n{script}</script></body>".encode(), 1)
+    web = web_dir()
+    uplot_js, uplot_css = (web / "vendor" / "uplot" / "uPlot.iife.min.js").read_text(), (web / "vendor" / "uplot" / "uPlot.min.css").read_text()
+    script = (web / "dashboard.js").read_text()
+    config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET})
+    return page.replace(b"</body>", (f"<style>{uplot_css}</style><script>{uplot_js}</script>"
+                                      f"<script>window.SHEV_DASH = {config};\n{script}</script></body>").encode(), 1)
 
 
 def with_page_helpers(response, api_port: int | None = None):
     """viser's page with the rig's helpers (web/dashboard.js: the arrow keys drive the
     accelerator from the first press; the pedal sliders also reach the car straight through
     the API's pedal socket on `api_port`; the moot software-WebGL notice closed; the
-    instrument panel rebuilt from its keyframes and deltas), sent whole and uncompressed
-    (0.8 MB, once per page load)."""
+    instrument panel rebuilt from its keyframes and deltas; the plots drawn from their own
+    socket, with the vendored uPlot), sent whole and uncompressed (0.9 MB, once per page load)."""
     import gzip
     page = gzip.decompress(response.body) if response.headers.get("Content-Encoding") == "gzip" else response.body
     body = _page_with_helpers(bytes(page), api_port)
@@ -256,16 +276,8 @@ class Dashboard:
         self.refresh_s = 1.0 / refresh_hz
         self.window_s = window_s
         self.preview_s = preview_s
-        # the oscilloscope grids never change: the past window, and the speed plot with its preview
-        self._xs = np.linspace(-window_s, 0.0, PLOT_POINTS)
-        self._x = np.linspace(-window_s, preview_s, PLOT_POINTS)
-        self._past = self._x <= 0.0
-        self._offsets = self._x.tolist()
-        # what the plots show, for every browser (each has its own plots: `_add_plots`)
-        nan = np.full(PLOT_POINTS, np.nan)
-        self.speed_data = (self._x, nan, nan, nan, nan)  # vehicle, cycle, tolerance band low, high
-        self.scope_data = {name: nan for name in SCOPE_SIGNALS}
-        self.plot_handles: dict[int, tuple] = {}  # per browser: its speed plot, its scope plots
+        # what the plots show, the same for every browser (each its own sizes: `_add_plots`)
+        self.plot_feed = PlotFeed(STREAMED_SIGNALS, plot_layout(window_s, preview_s))
         self.driver_id: int | None = None
         self.authorised: set[int] = set()
         self.pedal_handles: dict[int, tuple] = {}
@@ -277,7 +289,8 @@ class Dashboard:
         self._instruments_at = 0.0
         self._pedals_shown_at = 0.0
         self._token_connections: weakref.WeakSet = weakref.WeakSet()  # handshakes that carried the token
-        with gated_websocket_server(self._gate, MAX_MESSAGE_BYTES):
+        plot_socket = functools.partial(stream_plots, feed=self.plot_feed)
+        with gated_websocket_server(self._gate, MAX_MESSAGE_BYTES, routes={PLOT_SOCKET: plot_socket}):
             self.server = viser.ViserServer(host=host, port=port, label="shev-dash", verbose=False)
         self.port = self.server.get_port()
         self.host = host
@@ -299,7 +312,6 @@ class Dashboard:
         if self._feed_priority:
             self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self._feed_priority)
         self._stop = threading.Event()
-        self._plotted = None  # (replaying, run, cycle, newest point) the plots show
         self._thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
         self._thread.start()
 
@@ -457,44 +469,28 @@ class Dashboard:
     def _add_plots(self, client: viser.ClientHandle, window_h: int) -> None:
         """This browser's oscilloscope plots, in two columns docked right, as tall as its window
         gives them (each browser its own: viser's elements have one size for all who see them):
-        each plot takes its share of its column's height, less its title and legend."""
+        each plot takes its share of its column's height, less its title and legend. Each is a
+        place web/dashboard.js draws the plot `data-plot` of the layout into."""
         gui = client.gui
         room_h = window_h - PLOT_COLUMN_HEAD_H
 
         def height(plots_in_column: int) -> int:
             return int(max(room_h / plots_in_column - PLOT_FRAME_H, PLOT_MIN_H))
 
-        nan = np.full(PLOT_POINTS, np.nan)
+        def place(k: int, plots_in_column: int) -> None:
+            gui.add_html(f'<div class="shev-plot" data-plot="{k}" data-height="{height(plots_in_column)}"></div>')
+
         columns = (gui.add_panel(), gui.add_panel())
         in_first, in_second = 1 + len(PLOTS[:2]), len(PLOTS[2:])  # the speed plot over the first two
         with columns[0].add_tab("Speed, powers, SOC"):
-            speed = gui.add_uplot(
-                data=(self._x, nan.copy(), nan.copy(), nan.copy(), nan.copy()),
-                series=(uplot.Series(label="t (s)"), uplot.Series(label="vehicle km/h", stroke="#1f77b4", width=2),
-                        uplot.Series(label="cycle km/h", stroke="#ff7f0e", dash=(6.0, 4.0)),
-                        uplot.Series(label="EPA band low", stroke="#b8b8b8", width=1),
-                        uplot.Series(label="high (2 mph, 1 s)", stroke="#b8b8b8", width=1)),
-                title="Speed: vehicle and cycle, in its tolerance band (ahead: the coming trace)",
-                scales={"x": uplot.Scale(time=False, range=(-self.window_s, self.preview_s)), "y": uplot.Scale(range=(0.0, 100.0))},
-                height=height(in_first))
-            scopes = [self._scope_plot(gui, *plot, height=height(in_first)) for plot in PLOTS[:2]]
+            for k in range(in_first):
+                place(k, in_first)
         with columns[1].add_tab("Engine, pedals, mode"):
-            scopes += [self._scope_plot(gui, *plot, height=height(in_second)) for plot in PLOTS[2:]]
+            for k in range(in_first, in_first + in_second):
+                place(k, in_second)
         for column in reversed(columns):  # the first docked sits at the edge: speed reads first, left
             column.dock_right()
             column.set_width(PLOT_COLUMN_W)
-        self.plot_handles[client.client_id] = (speed, scopes)
-        self._draw_plots(speed, scopes)  # what the others show now
-
-    def _scope_plot(self, gui, title: str, yrange: tuple, series: list, height: int) -> tuple:
-        """An oscilloscope plot of the last window: (handle, its signals)."""
-        nan = np.full(PLOT_POINTS, np.nan)
-        handle = gui.add_uplot(
-            data=(self._xs,) + tuple(nan.copy() for _ in series),
-            series=(uplot.Series(label="t (s)"),) + tuple(uplot.Series(label=lab, stroke=col, width=1.5) for _, lab, col in series),
-            title=title, scales={"x": uplot.Scale(time=False, range=(-self.window_s, 0.0)), "y": uplot.Scale(range=yrange)},
-            height=height)
-        return handle, [name for name, _, _ in series]
 
     def _run_setting(self, setting: list, then=None) -> None:
         """`setting` = [handle, accepted value, check]: the driver's change is taken when it
@@ -697,7 +693,6 @@ class Dashboard:
         self.pedal_handles.pop(client.client_id, None)
         self.pedal_hints.pop(client.client_id, None)
         self.instrument_handles.pop(client.client_id, None)
-        self.plot_handles.pop(client.client_id, None)
         self.authorised.discard(client.client_id)
         if self.driver_id == client.client_id:
             self.driver_id = None
@@ -834,32 +829,27 @@ class Dashboard:
         self._show_plots(shown, replay)
 
     def _show_plots(self, snap: dict, replay: Replay | None = None) -> None:
-        """The plots, redrawn when they have a new point (one per window / PLOT_POINTS of
-        simulated time: 0.2 s, 5 times a second at 1x) or a new run: a redraw in between would
-        send every browser the same picture again. During a replay, the recording's."""
+        """The plots' window, published to every browser's plot socket when it has a new point
+        (one per window / PLOT_POINTS of simulated time) or a new picture. During a replay, the
+        recording's."""
         if replay is not None:
-            source = replay.recording
-            newest, traces = source.plot_traces(snap["replay_at_s"], PLOT_SIGNALS, self.window_s, PLOT_POINTS)
+            source, at_s = replay.recording, snap["replay_at_s"]
+            newest, traces = source.plot_traces(at_s, PLOT_SIGNALS, self.window_s, PLOT_POINTS)
         else:
             source = self.runner
             newest, traces = source.plot_traces(PLOT_SIGNALS, self.window_s, PLOT_POINTS)
-        shown = (replay is not None, snap.get("run_id"), snap.get("cycle"), newest)
-        if shown == self._plotted:
+        picture = ("replay", replay.recording.run_id) if replay is not None else ("live", snap.get("recording"), snap.get("cycle"))
+        shown = self.plot_feed.window
+        if (picture, newest) == (shown.picture, shown.newest):
             return
-        self._plotted = shown
-        self.scope_data = {n: traces[n] * SCALE.get(n, 1.0) for n in SCOPE_SIGNALS}
-        vehicle = np.full(PLOT_POINTS, np.nan)
-        vehicle[self._past] = np.interp(self._x[self._past], self._xs, traces["vehicle_speed_kmh"], left=np.nan)
-        newest_s = float(traces["time_s"][-1]) if newest >= 0 else 0.0
-        self.speed_data = (self._x, vehicle, *source.cycle_preview(self._offsets, newest_s))
-        for speed, scopes in list(self.plot_handles.values()):
-            self._draw_plots(speed, scopes)
-
-    def _draw_plots(self, speed, scopes) -> None:
-        """One browser's plots showing `speed_data` and `scope_data` (the same for every browser)."""
-        for handle, series in scopes:
-            handle.data = (self._xs,) + tuple(self.scope_data[n] for n in series)
-        speed.data = self.speed_data
+        recorded = np.isfinite(traces["time_s"])
+        time_s = traces["time_s"][recorded]
+        newest_s = float(time_s[-1]) if len(time_s) else 0.0
+        cycle_s = cycle_grid_s(newest_s - self.window_s, newest_s + self.preview_s)
+        cycle = source.cycle_preview(cycle_s, 0.0)
+        self.plot_feed.publish(PlotWindow(
+            picture, newest, time_s, {n: traces[n][recorded] * SCALE.get(n, 1.0) for n in STREAMED_SIGNALS},
+            cycle_s, *cycle))
 
     def _show_instruments(self, snap: dict) -> None:
         """Each browser's gauges, power flow and displays, at 10 Hz, as the panel stream's

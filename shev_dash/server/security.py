@@ -211,20 +211,28 @@ _PATCH_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def gated_websocket_server(gate, max_message_bytes: int):
+def gated_websocket_server(gate, max_message_bytes: int, routes: dict | None = None):
     """viser 1.1 serves its page and its websocket through `websockets.asyncio.server.serve`,
     with a `process_request` hook of its own, and has no option to check an Origin, a Host or
     a token. While a ViserServer is constructed (its constructor returns once the server is
     bound), `serve` is wrapped so that `gate(viser_hook)` sees every request first, and a
     client's message may have `max_message_bytes` (viser allows 50 MiB, for renders sent back
-    by the browser; an upload comes in parts of 512 KiB)."""
+    by the browser; an upload comes in parts of 512 KiB). A websocket whose path is in
+    `routes` (path -> coroutine of the connection) is served by that coroutine, not by viser,
+    once the same gate has let it in."""
     import websockets.asyncio.server as ws_server
+    routes = routes or {}
     with _PATCH_LOCK:
         original = ws_server.serve
 
-        def serve(*args, process_request=None, **kwargs):
+        def serve(handler, *args, process_request=None, **kwargs):
             kwargs["max_size"] = max_message_bytes
-            return original(*args, process_request=gate(process_request), **kwargs)
+
+            async def routed(connection):
+                own = routes.get(connection.request.path.partition("?")[0])
+                return await (own or handler)(connection)
+
+            return original(routed, *args, process_request=gate(process_request), **kwargs)
 
         ws_server.serve = serve
         try:
