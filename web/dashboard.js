@@ -75,9 +75,29 @@
                                      brake: Number(brake.getAttribute("aria-valuenow"))}));
   }).observe(document.body, {attributes: true, attributeFilter: ["aria-valuenow"], subtree: true});
 
+  // One display clock: the panel's numbers and the plots' points arrive apart (10 and 20 times
+  // a second), and each change is a frame for the browser to lay out, paint and composite (in
+  // software where there is no GPU); they are applied together, in at most 20 frames a second.
+  const DISPLAY_MS = 50;
+  const pending = new Set();  // what brings the display up to date, each once a frame
+  let frameAt = -Infinity, frameAsked = false;
+  function redraw(update) {
+    pending.add(update);
+    if (frameAsked) return;
+    frameAsked = true;
+    setTimeout(() => requestAnimationFrame(() => {
+      frameAsked = false;
+      frameAt = performance.now();
+      const updates = [...pending];
+      pending.clear();
+      for (const update of updates) update();
+    }), Math.max(0, DISPLAY_MS - (performance.now() - frameAt)));
+  }
+
   const NUMBER = /(-?[0-9]+(?:\.[0-9]+)?)/;  // instruments.py's NUMBER
   let keyframe = null;  // {key, parts} of the last keyframe
   let shown = null;  // the panel as shown, beside viser's keyframe element
+  let numbers = {};  // the newest delta's, by position in the keyframe
 
   function morph(into, wanted) {
     const have = [...into.childNodes], want = [...wanted.childNodes];
@@ -95,7 +115,7 @@
     for (let i = have.length - 1; i >= want.length; i--) have[i].remove();
   }
 
-  function show(numbers) {
+  function showPanel() {
     const parts = keyframe.parts.slice();
     for (const [i, number] of Object.entries(numbers)) parts[2 * Number(i) + 1] = number;
     const wanted = document.createElement("template");
@@ -111,9 +131,11 @@
         shown.className = "shev-panel-shown";
         message.parentElement.after(shown);
       }
-      show({});
+      numbers = {};
+      redraw(showPanel);
     } else if (keyframe && shown && keyframe.key === message.dataset.key) {
-      show(JSON.parse(message.dataset.numbers));
+      numbers = JSON.parse(message.dataset.numbers);
+      redraw(showPanel);
     }  // a delta ahead of its keyframe: the keyframe follows it
   }
 
@@ -139,7 +161,7 @@
   setTimeout(() => clearInterval(notices), 30000);
 
   // ----- the plots ---------------------------------------------------------------------------
-  const plots = {layout: null, t: [], series: {}, cycle: {t: [], v: [], lo: [], hi: []}, drawn: new Map(), dirty: false};
+  const plots = {layout: null, t: [], series: {}, cycle: {t: [], v: [], lo: [], hi: []}, drawn: new Map()};
 
   function decode(buffer) {  // plotstream.py's wire format
     const view = new DataView(buffer);
@@ -180,10 +202,7 @@
     }
     const dropCycle = plots.cycle.t.findIndex((t) => t >= oldest);
     if (dropCycle > 0) for (const key in plots.cycle) plots.cycle[key].splice(0, dropCycle);
-    if (!plots.dirty) {
-      plots.dirty = true;
-      requestAnimationFrame(drawPlots);
-    }
+    redraw(drawPlots);
   }
 
   const gap = (v) => (Number.isFinite(v) ? v : null);
@@ -202,6 +221,7 @@
     const spec = plots.layout.plots[Number(place.dataset.plot)];
     const {window_s: windowS, preview_s: previewS} = plots.layout;
     const options = {
+      legend: {live: false},  // the numbers are the panel's: a live legend is a layout each frame
       title: spec.title, width: Math.max(place.clientWidth, 200), height: Number(place.dataset.height),
       scales: {x: {time: false, range: [-windowS, spec.ahead ? previewS : 0]}, y: {range: spec.range}},
       axes: [{size: 30}, {size: 50}],
@@ -216,7 +236,6 @@
   }
 
   function drawPlots() {
-    plots.dirty = false;
     if (!plots.layout) return;
     for (const [place, chart] of plots.drawn) if (!place.isConnected) { chart.destroy(); plots.drawn.delete(place); }
     for (const place of document.querySelectorAll("div.shev-plot")) {
@@ -227,10 +246,9 @@
   }
 
   new MutationObserver((changes) => {  // a plot's place shown (again): draw into it at once
-    if (plots.layout && !plots.dirty && changes.some((change) => [...change.addedNodes].some((node) =>
+    if (plots.layout && changes.some((change) => [...change.addedNodes].some((node) =>
         node.nodeType === Node.ELEMENT_NODE && (node.matches("div.shev-plot") || node.querySelector("div.shev-plot"))))) {
-      plots.dirty = true;
-      requestAnimationFrame(drawPlots);
+      redraw(drawPlots);
     }
   }).observe(document.body, {childList: true, subtree: true});
 

@@ -174,7 +174,8 @@ RIG_DISPLAYS = (
 def _page_with_helpers(page: bytes, api_port: int | None) -> bytes:
     from .api import web_dir
     web = web_dir()
-    uplot_js, uplot_css = (web / "vendor" / "uplot" / "uPlot.iife.min.js").read_text(), (web / "vendor" / "uplot" / "uPlot.min.css").read_text()
+    uplot = web / "vendor" / "uplot"
+    uplot_js, uplot_css = (uplot / "uPlot.iife.min.js").read_text(), (uplot / "uPlot.min.css").read_text()
     script = (web / "dashboard.js").read_text()
     config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET})
     return page.replace(b"</body>", (f"<style>{uplot_css}</style><script>{uplot_js}</script>"
