@@ -61,12 +61,19 @@ def load_rule_text(params: FuzzyParams, base_dir: str = ".") -> tuple[str, str]:
         raise ParameterError("fuzzy.rule_file", f"cannot read {path}: {exc}") from None
 
 
+@functools.lru_cache(maxsize=8)
+def _parsed_toml(text: str) -> dict:
+    """A rule file's TOML, parsed once per text: a live retune of the membership scale reads
+    the same file again (2 ms a parse). Read only: `parse_rules` builds its own result."""
+    return tomllib.loads(text)
+
+
 def parse_rules(text: str, source: str, soc_target: float, membership_scale: float,
                 demand_scale: float = 1.0, output_scale: float = 1.0) -> dict:
     """Validate a rule base and resolve SOC terms to absolute SOC; stretch the demand and
     output variables (universe and terms) by their scales. Errors name the entry."""
     try:
-        data = tomllib.loads(text)
+        data = _parsed_toml(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"fuzzy.rule_file ({source})", f"not valid TOML: {exc}") from None
     variables = {}
@@ -208,8 +215,7 @@ def _infer_surface(key: str):
     soc_axis = np.linspace(*rule_base["variables"]["soc"]["universe"][:2], SURFACE_SOC_POINTS)
     lo, hi, _ = rule_base["variables"]["demand_power_kw"]["universe"]
     demand_axis = np.linspace(lo, hi, int(round(hi - lo)) + 1)
-    s, d = np.meshgrid(soc_axis, demand_axis, indexing="ij")
-    return soc_axis, demand_axis, mamdani(rule_base, s.ravel(), d.ravel()).reshape(s.shape)
+    return soc_axis, demand_axis, mamdani(rule_base, soc_axis[:, None], demand_axis[None, :])  # the grid, by broadcasting
 
 
 def distinct_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -238,10 +244,14 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     where each term's sampled shape crosses its strength, each term is cut there, the cuts are
     joined by maximum, and the result is the centroid of that piecewise-linear shape, segment
     by segment as `defuzz.centroid` takes them, once for each distinct set of strengths.
-    scikit-fuzzy's own takes about 9 s for the 14,241 points of a surface, this a few tens of
-    milliseconds (tests/test_strategies.py holds the two together point by point)."""
+    The two inputs broadcast against each other, and each is interpolated on its own: a grid
+    (a column of SOC against a row of demand) costs its axes' memberships, not its points'.
+    The result has the broadcast shape. scikit-fuzzy's own takes about 9 s for the 14,241
+    points of a surface, this about 7 ms (tests/test_strategies.py holds the two together
+    point by point)."""
     import skfuzzy as fuzz
     inputs = {"soc": np.atleast_1d(np.asarray(soc, dtype=float)), "demand_power_kw": np.atleast_1d(np.asarray(demand_kw, dtype=float))}
+    input_shape = np.broadcast_shapes(*(x.shape for x in inputs.values()))
     memberships = {}
     for name, x in inputs.items():
         lo, hi, n = rule_base["variables"][name]["universe"]
@@ -256,7 +266,7 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     # The output depends on the inputs only through the terms' strengths, and a grid has few
     # distinct ones (476 of the 14,241 points of the default rules' surface): each is inferred once.
     terms = sorted(strength)
-    distinct, each = distinct_rows(np.stack([strength[t] for t in terms], axis=1))
+    distinct, each = distinct_rows(np.stack([np.broadcast_to(strength[t], input_shape).ravel() for t in terms], axis=1))
     strength = {t: distinct[:, i] for i, t in enumerate(terms)}
     lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
     y = np.linspace(lo, hi, n)
@@ -285,8 +295,9 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     total = area.sum(axis=1)
     if np.any(total <= 0.0):
         where = int(np.argmax((total <= 0.0)[each]))  # the first input whose strengths fire nothing
-        raise NoRuleFires(f"no rule fires at SOC {inputs['soc'][where]:.3f}, demand {inputs['demand_power_kw'][where]:.1f} kW")
-    return (moment.sum(axis=1) / total)[each]
+        soc_at, demand_at = (np.broadcast_to(x, input_shape).ravel()[where] for x in inputs.values())
+        raise NoRuleFires(f"no rule fires at SOC {soc_at:.3f}, demand {demand_at:.1f} kW")
+    return (moment.sum(axis=1) / total)[each].reshape(input_shape)
 
 
 def _scikit_fuzzy_version() -> str:
