@@ -35,7 +35,10 @@ def _python_loop_us() -> float:
     return statistics.median(samples)
 
 
-BUILT_IN_STRATEGIES = ("fuzzy", "thermostat", "power-follower", "ecms")
+def built_in_strategies() -> tuple[str, ...]:
+    """The strategies shev-dash brings (the registry's, not a user's or a package's)."""
+    from sim_core.strategies import strategies
+    return tuple(info.name for info in strategies() if info.origin == "built in")
 
 
 def _median_run(params, drive, dt_s: float, kernel: str, runs: int) -> dict:
@@ -123,7 +126,7 @@ def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
     results = []
     for kernel in kernels:
         for dt_s in dts:
-            for strategy in BUILT_IN_STRATEGIES:
+            for strategy in built_in_strategies():
                 r = _median_run(params.with_overrides({"controller.strategy": strategy}), drive, dt_s, kernel,
                                 runs if kernel == "compiled" else max(1, min(runs, 3)))
                 results.append({"kernel": kernel, "dt_s": dt_s, "strategy": strategy, **r})
@@ -379,7 +382,8 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
     from ..studies.design import parse_variation
     from ..studies.cluster import ClusterSpec, cluster_client
     from ..studies.sweep import StudyTable, run_sweep
-    per_strategy = max(1, points // len(BUILT_IN_STRATEGIES))
+    built_in = built_in_strategies()
+    per_strategy = max(1, points // len(built_in))
     mass = parse_variation(f"vehicle.mass_kg=1100:1700:{per_strategy}")
     started = time.perf_counter()
     with cluster_client(ClusterSpec(workers=workers or os.cpu_count())) as client, tempfile.TemporaryDirectory() as folder:
@@ -388,7 +392,7 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
         out = Path(folder) / "bench.parquet"
         client.run(lambda: __import__("shev_dash.studies.sweep"))  # the import is start-up, not a point's cost
         t0 = time.perf_counter()
-        result = run_sweep(client, load_params(), load_cycle(cycle), [mass], list(BUILT_IN_STRATEGIES), out,
+        result = run_sweep(client, load_params(), load_cycle(cycle), [mass], list(built_in), out,
                            repeat=repeat, dt_s=dt_s)
         wall_s = time.perf_counter() - t0
         rows = StudyTable(out).rows
@@ -400,7 +404,7 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
     if as_json:
         print(json.dumps(figures))
         return 0
-    print(f"sweep benchmark: {figures['points']} points ({len(BUILT_IN_STRATEGIES)} strategies x {per_strategy} masses), "
+    print(f"sweep benchmark: {figures['points']} points ({len(built_in)} strategies x {per_strategy} masses), "
           f"{cycle} x{repeat} at {dt_s * 1000:g} ms, {nworkers} Dask workers (private TLS cluster, started in {up_s:.1f} s)")
     print(f"  {figures['points_per_minute']:.0f} points per minute ({wall_s:.1f} s in all, {result['failed']} failed); "
           f"a point takes a worker {per_point:.2f} s (median), the slowest {figures['first_point_s']:.2f} s "
