@@ -140,14 +140,18 @@
   }
 
   const PANEL_MESSAGES = "template.shev-panel-keyframe, template.shev-panel-delta";
+  const PLOT_PLACES = "div.shev-plot";
   new MutationObserver((changes) => {
+    let placed = false;
     for (const change of changes) {
-      for (const node of change.addedNodes) {  // a new message, or a new element holding one
+      for (const node of change.addedNodes) {  // a new panel message, or a new element holding one
         if (node.nodeType !== Node.ELEMENT_NODE) continue;
         if (node.matches(PANEL_MESSAGES)) received(node);
         else node.querySelectorAll(PANEL_MESSAGES).forEach(received);
+        placed ||= node.matches(PLOT_PLACES) || node.querySelector(PLOT_PLACES) !== null;
       }
     }
+    if (placed && plots.layout) redraw(drawPlots);  // a plot's place shown (again): draw into it at once
   }).observe(document.body, {childList: true, subtree: true});
 
   const notices = setInterval(() => {
@@ -162,6 +166,10 @@
 
   // ----- the plots ---------------------------------------------------------------------------
   const plots = {layout: null, t: [], series: {}, cycle: {t: [], v: [], lo: [], hi: []}, drawn: new Map()};
+  const placeWidth = (place) => Math.max(place.clientWidth, 200);
+  const resized = new ResizeObserver((entries) => {
+    for (const {target} of entries) plots.drawn.get(target)?.setSize({width: placeWidth(target), height: Number(target.dataset.height)});
+  });
 
   function decode(buffer) {  // plotstream.py's wire format
     const view = new DataView(buffer);
@@ -207,9 +215,12 @@
 
   const gap = (v) => (Number.isFinite(v) ? v : null);
 
-  function plotData(spec) {  // x relative to the newest point, as an oscilloscope shows it
+  function relativeTimes() {  // x relative to the newest point, as an oscilloscope shows it
     const newest = plots.t.length ? plots.t[plots.t.length - 1] : 0;
-    const x = plots.t.map((t) => t - newest);
+    return {newest, x: plots.t.map((t) => t - newest)};
+  }
+
+  function plotData(spec, {newest, x}) {
     const own = spec.series.filter((s) => !s.signal.startsWith("cycle"));
     const points = [x, ...own.map((s) => plots.series[s.signal].map(gap))];
     if (!spec.ahead) return points;
@@ -217,12 +228,12 @@
     return uPlot.join([points, cycle]);  // one x for both: each series null where it has no point
   }
 
-  function mountPlot(place) {
+  function mountPlot(place, times) {
     const spec = plots.layout.plots[Number(place.dataset.plot)];
     const {window_s: windowS, preview_s: previewS} = plots.layout;
     const options = {
       legend: {live: false},  // the numbers are the panel's: a live legend is a layout each frame
-      title: spec.title, width: Math.max(place.clientWidth, 200), height: Number(place.dataset.height),
+      title: spec.title, width: placeWidth(place), height: Number(place.dataset.height),
       scales: {x: {time: false, range: [-windowS, spec.ahead ? previewS : 0]}, y: {range: spec.range}},
       axes: [{size: 30}, {size: 50}],
       series: [{label: "t (s)"}, ...spec.series.map((s) => ({
@@ -230,27 +241,26 @@
         dash: s.signal === "cycle" ? [6, 4] : undefined, spanGaps: true, points: {show: false}}))],
     };
     place.replaceChildren();
-    const chart = new uPlot(options, plotData(spec), place);
-    plots.drawn.set(place, chart);
-    new ResizeObserver(() => chart.setSize({width: Math.max(place.clientWidth, 200), height: Number(place.dataset.height)})).observe(place);
+    plots.drawn.set(place, new uPlot(options, plotData(spec, times), place));
+    resized.observe(place);
   }
 
   function drawPlots() {
     if (!plots.layout) return;
-    for (const [place, chart] of plots.drawn) if (!place.isConnected) { chart.destroy(); plots.drawn.delete(place); }
-    for (const place of document.querySelectorAll("div.shev-plot")) {
+    for (const [place, chart] of plots.drawn) {
+      if (!place.isConnected) {
+        resized.unobserve(place);
+        chart.destroy();
+        plots.drawn.delete(place);
+      }
+    }
+    const times = relativeTimes();  // one x for every plot
+    for (const place of document.querySelectorAll(PLOT_PLACES)) {
       const chart = plots.drawn.get(place);
-      if (!chart) mountPlot(place);
-      else chart.setData(plotData(plots.layout.plots[Number(place.dataset.plot)]));
+      if (!chart) mountPlot(place, times);
+      else chart.setData(plotData(plots.layout.plots[Number(place.dataset.plot)], times));
     }
   }
-
-  new MutationObserver((changes) => {  // a plot's place shown (again): draw into it at once
-    if (plots.layout && changes.some((change) => [...change.addedNodes].some((node) =>
-        node.nodeType === Node.ELEMENT_NODE && (node.matches("div.shev-plot") || node.querySelector("div.shev-plot"))))) {
-      redraw(drawPlots);
-    }
-  }).observe(document.body, {childList: true, subtree: true});
 
   const plotSocket = (window.SHEV_DASH || {}).plotSocket;
   function openPlots() {
