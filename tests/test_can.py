@@ -72,6 +72,13 @@ class Flaky(ReferenceController):
         self.real_send(message)
 
 
+# How long the plant waits for an answer that does come. A quiet machine answers within 5 ms;
+# a loaded CI machine once took more than 20 ms, which the link rightly counted as silence.
+ANSWER_WAIT_S = 1.0
+# Within a window where the far end is silent by design, each step waits only this long.
+SILENCE_WAIT_S = 0.02
+
+
 def flaky_link(params, **kinds):
     channel = f"test-{uuid.uuid4().hex[:8]}"
     plant_bus, controller_bus = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
@@ -85,7 +92,8 @@ def flaky_link(params, **kinds):
         thread.join(2)
         controller_bus.shutdown()
 
-    return CanController(plant_bus, step_s=params.controller.step_s, reply_timeout_s=0.02, hold_s=0.05, on_close=close)
+    return CanController(plant_bus, step_s=params.controller.step_s, reply_timeout_s=ANSWER_WAIT_S, hold_s=0.05,
+                         on_close=close)
 
 
 def test_a_silent_controller_is_held_then_the_car_is_made_safe_then_it_recovers():
@@ -96,6 +104,7 @@ def test_a_silent_controller_is_held_then_the_car_is_made_safe_then_it_recovers(
         sim.run(24.99)
         speed_before = sim.vehicle.speed_mps
         assert speed_before > 5.0 and not link.events
+        link.reply_timeout_s = SILENCE_WAIT_S
         sim.run(25.03)  # within the 50 ms hold: the last command stands
         assert link.events[-1]["what"] == "holding" and not link.figures()["in_safe_state"]
         sim.run(26.9)
@@ -105,6 +114,8 @@ def test_a_silent_controller_is_held_then_the_car_is_made_safe_then_it_recovers(
         assert link.cmd.brk_frc_cmd_n == link.safe_brake_force_n
         assert sim.vehicle.speed_mps < speed_before - 1.0  # braking, not coasting on
         assert sim.motor.torque_nm == 0.0 and sim.generator.electrical_power_w <= 0.0
+        sim.run(26.98)
+        link.reply_timeout_s = ANSWER_WAIT_S  # before the first step answered again (27.00 s)
         sim.run(40.0)
     finally:
         link.close()
