@@ -112,7 +112,7 @@ def test_bench_realtime_prints_its_figures(capsys):
     assert out["overruns"] >= 0 and out["late_wakeups"] >= 0 and 0.0 < out["cpu_pct"] < 100.0 * os.cpu_count()
     # served with a run store, the log streams: one block per second of rows (plus the last one)
     assert out["log_writes"] == pytest.approx(out["sim_time_s"], abs=1.01) and out["log_bytes"] > 0
-    assert out["scheduling"].startswith("SCHED_FIFO 10" if fifo_allowed(10) else "normal")
+    assert out["scheduling"].startswith("SCHED_FIFO 10" if fifo_allowed(10) else ("normal", "SCHED_RR 10 through rtkit"))
     assert main(["bench", "realtime", "--seconds", "0.5", "--json", "--rt-priority", "0"]) == 0
     normal = "normal, 0.1 ms EEVDF slice" if kernel_takes_slices() else "normal"
     assert json.loads(capsys.readouterr().out)["scheduling"] == f"{normal} (real-time priority off)"

@@ -317,9 +317,13 @@ def test_paced_thread_runs_in_the_fifo_class_where_allowed():
     r.stop()
     if fifo_allowed(12):
         assert scheduling == "SCHED_FIFO 12" and policy == os.SCHED_FIFO
+    elif scheduling.startswith("SCHED_RR"):  # a normal user on a desktop: rtkit gave it, and the words say so
+        assert scheduling == "SCHED_RR 12 through rtkit (SCHED_FIFO refused: Operation not permitted)"
+        assert policy == os.SCHED_RR | os.SCHED_RESET_ON_FORK
     else:  # refused, and it says why and how to get it
-        assert "(SCHED_FIFO refused: " in scheduling and "rtprio 12" in scheduling and policy == os.SCHED_OTHER
-    assert fast_policy == os.SCHED_OTHER
+        assert "(SCHED_FIFO refused: " in scheduling and "rtkit" in scheduling and "rtprio 12" in scheduling
+        assert policy == os.SCHED_OTHER
+    assert fast_policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER  # the flag rtkit set stays: only CAP_SYS_NICE clears it
     assert r.summary()["realtime"]["scheduling"] == "normal (time scale max)"
     assert [e for e in r.events if e["kind"] == "scheduling"]
 
@@ -333,8 +337,9 @@ def test_probe_tells_what_a_run_will_get_without_changing_the_caller():
     got = probe_fifo_scheduling(7)
     if fifo_allowed(7):
         assert got == "SCHED_FIFO 7"
-    else:
-        assert got.startswith(f"{normal} (SCHED_FIFO refused: ")
+    else:  # rtkit's SCHED_RR on a desktop, else normal scheduling with the reasons
+        assert got == "SCHED_RR 7 through rtkit (SCHED_FIFO refused: Operation not permitted)" or \
+            got.startswith(f"{normal} (SCHED_FIFO refused: ")
     assert os.sched_getscheduler(0) == os.SCHED_OTHER and current_slice_ns() == slice_before
     assert probe_fifo_scheduling(0) == f"{normal} (real-time priority off)"
 
@@ -391,7 +396,7 @@ def test_thread_that_keeps_overrunning_gives_up_the_real_time_class(monkeypatch)
 
     monkeypatch.setattr(r.sim, "advance", slow_advance)
     assert wait_until(lambda: r.metrics.scheduling != "normal")
-    assert r.metrics.scheduling.startswith("SCHED_FIFO 10" if fifo_allowed(10) else "normal")
+    assert r.metrics.scheduling.startswith("SCHED_FIFO 10" if fifo_allowed(10) else ("normal", "SCHED_RR 10 through rtkit"))
     assert wait_until(lambda: r.metrics.scheduling == "normal (frames overran for 1 s)", timeout=30)
     r.stop()
     assert r.metrics.late_wakeups > 0 and r.metrics.dropped_steps > 0
@@ -419,3 +424,112 @@ def test_store_rejects_bad_ids(store):
         store.folder("../../etc")
     with pytest.raises(KeyError):
         store.get("20260101-000000-000")
+
+
+def test_frames_that_never_sleep_still_block_often_enough_for_rtkit():
+    """A thread rtkit promoted is killed after 200 ms without blocking (RLIMIT_RTTIME): a
+    frame of 100 control periods of 30 ms each (3 s without time to sleep) naps at least every
+    50 ms, and a frame with time to spare takes no nap."""
+    from shev_dash.live.pacing import LONGEST_RUN_WITHOUT_SLEEP_S, NAP_S, Metrics, Pacer
+
+    clock = FakeClock()
+    blocked_at = []
+
+    def sleep(seconds):
+        blocked_at.append((clock.now, seconds))
+        clock.now += seconds
+
+    class SlowModel:
+        steps_per_control, step_count, finished = 10, 0, False
+
+        def advance(self, steps, period_s=0.030):
+            clock.now += period_s * steps / 10
+            self.step_count += steps
+            return steps
+
+    pacer = Pacer(Metrics(), 0.01, 10.0, clock, sleep)
+    pacer.start(0.0)
+    model = SlowModel()
+    pacer.begin_frame(True)
+    start = clock.now
+    pacer.run_steps(model, 1000)
+    marks = [start] + [at for at, _ in blocked_at] + [clock.now]
+    assert all(seconds == NAP_S for _, seconds in blocked_at) and len(blocked_at) >= 40
+    assert max(b - a for a, b in zip(marks, marks[1:])) <= LONGEST_RUN_WITHOUT_SLEEP_S + 0.030 + 1e-9
+    pacer.wait_for_next_frame(1.0, clock.now)
+    blocked_at.clear()
+    pacer.begin_frame(True)
+    model.advance = lambda steps: SlowModel.advance(model, steps, period_s=0.001)
+    pacer.run_steps(model, 10)
+    assert not blocked_at  # 1 ms of work, 1 ms after a sleep: no nap
+
+
+def test_rtkit_is_asked_on_its_own_terms_and_its_answers_are_told(monkeypatch):
+    """The D-Bus exchange with rtkit (org.freedesktop.RealtimeKit1): its ceiling and its
+    RLIMIT_RTTIME are read first, the limit is set before the call, the priority is lowered
+    to the ceiling; a refusal, a missing daemon and a missing bus are each named."""
+    import resource
+    from jeepney import new_error, new_method_return
+    from shev_dash.live import rtkit
+
+    limits = {"rttime": (resource.RLIM_INFINITY, resource.RLIM_INFINITY)}
+    monkeypatch.setattr(rtkit.resource, "getrlimit", lambda which: limits["rttime"])
+    monkeypatch.setattr(rtkit.resource, "setrlimit", lambda which, value: limits.update(rttime=value))
+
+    class FakeBus:
+        def __init__(self, refuse=None):
+            self.refuse, self.calls = refuse, []
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def send_and_get_reply(self, message, timeout):
+            fields = message.header.fields
+            assert fields[6] == "org.freedesktop.RealtimeKit1" and fields[1] == "/org/freedesktop/RealtimeKit1"
+            self.calls.append((fields[3], message.body, limits["rttime"]))
+            if fields[3] == "Get":
+                value = {"MaxRealtimePriority": ("i", 20), "RTTimeUSecMax": ("x", 200_000)}[message.body[1]]
+                return new_method_return(message, "v", (value,))
+            if self.refuse:
+                return new_error(message, self.refuse, "s", ("Operation not permitted",))
+            return new_method_return(message)
+
+    bus = FakeBus()
+    assert rtkit.make_thread_realtime(30, thread_id=4242, connect=lambda: bus) == (20, "")
+    member, body, limit_then = bus.calls[-1]
+    assert member == "MakeThreadRealtime" and body == (4242, 20) and limit_then == (200_000, 200_000)
+    assert [c[0] for c in bus.calls[:-1]] == ["Get", "Get"]
+
+    got, why = rtkit.make_thread_realtime(10, connect=lambda: FakeBus("org.freedesktop.DBus.Error.AccessDenied"))
+    assert got == 0 and why == "rtkit refused: org.freedesktop.DBus.Error.AccessDenied: Operation not permitted"
+    got, why = rtkit.make_thread_realtime(10, connect=lambda: FakeBus("org.freedesktop.DBus.Error.ServiceUnknown"))
+    assert (got, why) == (0, "rtkit is not running")
+
+    def no_bus():
+        raise FileNotFoundError(2, "No such file or directory")
+
+    got, why = rtkit.make_thread_realtime(10, connect=no_bus)
+    assert got == 0 and why.startswith("rtkit not reachable: no system bus")
+
+
+def test_a_normal_user_is_told_what_rtkit_gave_or_why_not(monkeypatch):
+    """Where SCHED_FIFO is refused the paced thread's words say what rtkit gave, or why it
+    gave nothing beside the administrator's rtprio line."""
+    from shev_dash.live import scheduling
+
+    def refuse_fifo(pid, policy, param):
+        if policy == os.SCHED_FIFO:
+            raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(scheduling.os, "sched_setscheduler", refuse_fifo)
+    monkeypatch.setattr(scheduling, "make_thread_realtime", lambda priority: (priority, ""))
+    assert scheduling.use_fifo_scheduling(10, through_rtkit=True) == \
+        "SCHED_RR 10 through rtkit (SCHED_FIFO refused: Operation not permitted)"
+    monkeypatch.setattr(scheduling, "make_thread_realtime", lambda priority: (0, "rtkit is not running"))
+    words = scheduling.use_fifo_scheduling(10, through_rtkit=True)
+    assert words.startswith("normal (SCHED_FIFO refused: Operation not permitted; rtkit is not running; ")
+    assert "rtprio 10" in words
+    assert "rtkit" not in scheduling.use_fifo_scheduling(10)  # a helper thread does not ask rtkit

@@ -23,6 +23,12 @@ from .stalls import Stall, StallLog, ThreadCensus, ThreadCounters
 
 AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
+# A real-time thread that rtkit promoted is killed by the kernel after 200 ms without blocking
+# (its RLIMIT_RTTIME, `rtkit.py`): frames that leave no time to sleep nap this long at least
+# this often. A nap of 1 us does not block (the timer expires before the thread is put to
+# sleep); 0.1 ms does.
+LONGEST_RUN_WITHOUT_SLEEP_S = 0.05
+NAP_S = 1e-4
 
 
 class Metrics:
@@ -77,7 +83,7 @@ class Pacer:
     frame. It never reads the model, only its simulation time."""
 
     __slots__ = ("metrics", "frame_s", "max_lag_s", "clock", "sleep", "wall0", "sim0", "due", "next_frame",
-                 "frame_start", "work_s", "busy_since", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage",
+                 "frame_start", "work_s", "busy_since", "slept_at", "_cpu0", "_cpu_wall0", "_late_ms", "_frame_cpu", "_frame_usage",
                  "_counters", "_census", "_frame_threads", "_thread_id")
 
     def __init__(self, metrics: Metrics, frame_s: float, max_lag_s: float, clock, sleep):
@@ -87,6 +93,7 @@ class Pacer:
         self.clock, self.sleep = clock, sleep
         self.work_s = 0.0  # running average of a frame's work (wall time), the steps' own lead
         self.busy_since = None  # when the frames stopped leaving time to sleep
+        self.slept_at = clock()  # when the thread last blocked
         self.wall0 = self.sim0 = 0.0
         self.due = self.next_frame = self.frame_start = 0.0
         self._cpu0 = self._cpu_wall0 = 0.0
@@ -109,7 +116,7 @@ class Pacer:
         self._thread_id = threading.get_native_id()
         self._mark_frame_end()
         self.anchor(sim_time_s)
-        self.due = self.clock()
+        self.slept_at = self.due = self.clock()
         self.next_frame = self.due + self.frame_s
         self._cpu0, self._cpu_wall0 = time.thread_time(), self.clock()
 
@@ -154,7 +161,8 @@ class Pacer:
             chunk = min(left, per - sim.step_count % per)
             t0 = clock()
             ran = sim.advance(chunk)
-            took = (clock() - t0) / ran if ran else 0.0
+            t1 = clock()
+            took = (t1 - t0) / ran if ran else 0.0
             for _ in range(ran):
                 ring[m._next % window] = took
                 m._next += 1
@@ -163,6 +171,9 @@ class Pacer:
             left -= chunk
             if sim.finished or ran < chunk:
                 break
+            if t1 - self.slept_at >= LONGEST_RUN_WITHOUT_SLEEP_S:
+                self.sleep(NAP_S)
+                self.slept_at = clock()
         now = clock()
         if steps:
             self.work_s += 0.1 * ((now - self.frame_start) - self.work_s)
@@ -228,6 +239,7 @@ class Pacer:
         if delay > 0:
             self.sleep(delay)
             self.busy_since = None
+            self.slept_at = clock()
         else:
             self.metrics.late_wakeups += 1
             self.busy_since = self.busy_since or now

@@ -10,7 +10,12 @@ share its interpreter lock in short bursts (the log writer, the dashboard's feed
 priority below it (`helper_priority`): left in normal scheduling, they were measured waiting
 up to 25 ms for a core while holding that lock, and the simulation thread with them.
 
-Where SCHED_FIFO is refused or switched off (a normal user), the thread stays in normal
+Where SCHED_FIFO is refused (a normal user), the simulation thread asks RealtimeKit, the
+desktop's real-time broker, for SCHED_RR at the same priority (`rtkit.py`), as audio servers
+do for a normal user's session; only the simulation thread, whose frames block often enough
+for rtkit's terms (the helpers' bursts are not bounded).
+
+Where that is refused too or it is switched off, the thread stays in normal
 scheduling with the shortest time slice Linux's EEVDF scheduler takes (0.1 ms, through
 `sched_setattr`'s `sched_runtime`, kernel 6.12 and later; any user may ask for it). EEVDF
 orders runnable tasks by virtual deadline, vruntime + slice: a task that sleeps most of its
@@ -28,6 +33,7 @@ import threading
 from typing import Callable
 
 from .pacing import AS_FAST_AS_POSSIBLE
+from .rtkit import make_thread_realtime
 
 DEFAULT_RT_PRIORITY = 10
 SCHEDULING_OFF = "normal (real-time priority off)"
@@ -35,15 +41,22 @@ SHORT_SLICE_NS = 100_000  # EEVDF's lowest accepted slice (kernel/sched/syscalls
 BUSY_S_BEFORE_DEMOTION = 1.0  # frames without a sleep for this long: give the core back
 
 
-def use_fifo_scheduling(priority: int) -> str:
+def use_fifo_scheduling(priority: int, through_rtkit: bool = False) -> str:
     """Move the calling thread into SCHED_FIFO at `priority` (Linux scheduling is per
-    thread); returns what it got, in words, for the figures."""
+    thread), or where that is refused and `through_rtkit`, into SCHED_RR through rtkit;
+    returns what it got, in words, for the figures."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except AttributeError:
         return "normal (this system has no SCHED_FIFO)"
     except OSError as exc:
-        return f"normal (SCHED_FIFO refused: {exc.strerror}; {how_to_grant(priority)})"
+        refused = f"SCHED_FIFO refused: {exc.strerror}"
+        if not through_rtkit:
+            return f"normal ({refused}; {how_to_grant(priority)})"
+        got, why_not = make_thread_realtime(priority)
+        if got:
+            return f"SCHED_RR {got} through rtkit ({refused})"
+        return f"normal ({refused}; {why_not}; {how_to_grant(priority)})"
     return f"SCHED_FIFO {priority}"
 
 
@@ -58,19 +71,21 @@ def how_to_grant(priority: int) -> str:
             f"/etc/security/limits.d/shev-dash.conf (then log in again), or CAP_SYS_NICE")
 
 
-def use_paced_scheduling(priority: int) -> str:
-    """What a paced simulation thread asks for: SCHED_FIFO at `priority` where allowed, else
-    normal scheduling with the short EEVDF slice; returns what it got, and why, in words."""
-    fifo = use_fifo_scheduling(priority) if priority else SCHEDULING_OFF
-    if fifo.startswith("SCHED_FIFO"):
-        return fifo
-    return use_normal_scheduling(SHORT_SLICE_NS) + fifo[len("normal"):]
+def use_paced_scheduling(priority: int, through_rtkit: bool = False) -> str:
+    """What a paced thread asks for: SCHED_FIFO at `priority` where allowed (or SCHED_RR
+    through rtkit, when `through_rtkit`), else normal scheduling with the short EEVDF slice;
+    returns what it got, and why, in words."""
+    got = use_fifo_scheduling(priority, through_rtkit) if priority else SCHEDULING_OFF
+    if got.startswith("SCHED_"):
+        return got
+    return use_normal_scheduling(SHORT_SLICE_NS) + got[len("normal"):]
 
 
 def probe_fifo_scheduling(priority: int) -> str:
     """What a paced run's thread will get, tried in a throwaway thread (for the start-up lines)."""
     got: list[str] = []
-    probe = threading.Thread(target=lambda: got.append(use_paced_scheduling(priority)), name="shev-fifo-probe")
+    probe = threading.Thread(target=lambda: got.append(use_paced_scheduling(priority, through_rtkit=True)),
+                             name="shev-fifo-probe")
     probe.start()
     probe.join()
     return got[0]
@@ -91,6 +106,7 @@ class _SchedAttr(ctypes.Structure):
                 ("sched_util_max", ctypes.c_uint32)]
 
 
+SCHED_FLAG_RESET_ON_FORK = 0x01  # include/uapi/linux/sched.h
 _SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}  # (sched_setattr, sched_getattr)
 
 
@@ -111,11 +127,14 @@ def use_normal_scheduling(slice_ns: int = 0) -> str:
         if hasattr(os, "sched_setscheduler"):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return "normal"
+    # A thread rtkit promoted carries SCHED_RESET_ON_FORK, which only CAP_SYS_NICE may clear.
+    keep = os.sched_getscheduler(0) & os.SCHED_RESET_ON_FORK
     attr = _SchedAttr(size=ctypes.sizeof(_SchedAttr), sched_policy=os.SCHED_OTHER,
+                      sched_flags=SCHED_FLAG_RESET_ON_FORK if keep else 0,
                       sched_nice=os.getpriority(os.PRIO_PROCESS, 0), sched_runtime=slice_ns)
     if _libc().syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
         error = os.strerror(ctypes.get_errno())
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(0, os.SCHED_OTHER | keep, os.sched_param(0))
         return f"normal (a {slice_ns / 1e6:g} ms slice refused: {error})" if slice_ns else "normal"
     got = current_slice_ns()
     return f"normal, {got / 1e6:g} ms EEVDF slice" if slice_ns and got else "normal"
@@ -154,7 +173,7 @@ class SchedulingPolicy:
         if paced == self.paced:
             return
         if paced:
-            self.metrics.scheduling = use_paced_scheduling(self.rt_priority)
+            self.metrics.scheduling = use_paced_scheduling(self.rt_priority, through_rtkit=True)
         else:
             why_not = "time scale max" if time_scale == AS_FAST_AS_POSSIBLE else f"frames overran for {BUSY_S_BEFORE_DEMOTION:g} s"
             self.metrics.scheduling = f"{use_normal_scheduling()} ({why_not})"
