@@ -17,6 +17,9 @@ from .kernel import TableBank, locate, lookup1, lookup2
 
 
 def _check_axis(name: str, axis: Sequence[float]) -> list[float]:
+    if isinstance(axis, np.ndarray) and axis.ndim == 1 and len(axis) >= 2 and np.isfinite(axis).all() \
+            and (np.diff(axis) > 0).all():  # a computed axis (a fuzzy surface's): checked whole
+        return axis.tolist()
     values = [float(v) for v in axis]
     if len(values) < 2:
         raise ParameterError(name, "an axis needs at least 2 points")
@@ -72,7 +75,10 @@ class Table2D:
         self.ys = _check_axis(f"{name}.y", ys)
         if len(z) != len(self.xs):
             raise ParameterError(f"{name}.z", f"has {len(z)} rows, the x axis has {len(self.xs)}")
-        self.z = [_check_values(f"{name}.z[{i}]", row, len(self.ys)) for i, row in enumerate(z)]
+        if isinstance(z, np.ndarray) and z.shape == (len(self.xs), len(self.ys)) and np.isfinite(z).all():
+            self.z = z.tolist()  # a computed map: checked whole
+        else:
+            self.z = [_check_values(f"{name}.z[{i}]", row, len(self.ys)) for i, row in enumerate(z)]
         bank = TableBank()
         bank.add2(self.xs, self.ys, self.z)
         self.bank = bank.values

@@ -455,7 +455,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                     slider_ms = _slider_latency(runner, opened, rng, samples // 2) if count else []
                     with httpx.Client(base_url=base, headers=auth) as client, \
                             connect(f"ws://127.0.0.1:{port}/api/pedals/ws", additional_headers=auth) as ws:
-                        http_ms, ws_ms, param_ms = [], [], []
+                        http_ms, ws_ms, param_ms, fuzzy_ms = [], [], [], []
                         for k in range(samples):
                             value = round(0.1 + 0.001 * k, 3)
                             time.sleep(rng.uniform(0.0, 0.02))  # any phase of the frame
@@ -466,30 +466,35 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                                 ws.send(json.dumps({"accelerator": value, "brake": 0.0}))
                             (http_ms if k % 2 else ws_ms).append(_until_frame(runner, "accel_pedal", value, t0))
                         for k in range(max(10, samples // 10)):
-                            mass = 1300.0 + k
-                            time.sleep(rng.uniform(0.0, 0.02))
-                            t0 = time.perf_counter()
-                            client.patch("/api/params", json={"vehicle.mass_kg": mass}).raise_for_status()
-                            param_ms.append((time.perf_counter() - t0) * 1000.0)
+                            for changes, times in (({"vehicle.mass_kg": 1300.0 + k}, param_ms),
+                                                   ({"fuzzy.membership_scale": round(1.2 + 0.01 * k, 2)}, fuzzy_ms)):
+                                time.sleep(rng.uniform(0.0, 0.02))
+                                t0 = time.perf_counter()
+                                client.patch("/api/params", json=changes).raise_for_status()
+                                times.append((time.perf_counter() - t0) * 1000.0)
                     wall = time.monotonic() - wall0
                     cpu = [100.0 * (sum(p.cpu_times()[:2]) - sum(c[:2])) / wall for p, c in zip(processes, cpu0)]
                     figures = runner.realtime_figures()
                     runner.stop("benchmark done")
             row = {"loop": loop, "browsers": count, "samples": samples,
                    "http_pedal_to_frame_ms": _percentiles(http_ms), "ws_pedal_to_frame_ms": _percentiles(ws_ms),
-                   "param_applied_ms": _percentiles(param_ms),
-                   "slider_to_frame_ms": _percentiles(slider_ms) if slider_ms else None,
+                   "param_applied_ms": _percentiles(param_ms), "fuzzy_retune_applied_ms": _percentiles(fuzzy_ms),
+                   "slider_to_frame_ms": _percentiles([press for press, _ in slider_ms]) if slider_ms else None,
+                   "key_event_to_frame_ms": _percentiles([event for _, event in slider_ms]) if slider_ms else None,
                    "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
                    "dropped_steps": figures["dropped_steps"], "wake_late_max_ms": round(figures["wake_late_max_ms"], 2),
                    "scheduling": figures["scheduling"], "cpu_pct": {"server": round(cpu[0], 1),
                                                                     "board": round(cpu[1], 1) if len(cpu) > 1 else None}}
             rows.append(row)
             if not as_json:
-                h, w, q = row["http_pedal_to_frame_ms"], row["ws_pedal_to_frame_ms"], row["param_applied_ms"]
+                h, w, q, f = (row[k] for k in ("http_pedal_to_frame_ms", "ws_pedal_to_frame_ms", "param_applied_ms",
+                                               "fuzzy_retune_applied_ms"))
                 print(f"{loop:6s} {count} browsers: pedal to frame HTTP p50 {h['p50']:.1f} p99 {h['p99']:.1f} ms, "
                       f"websocket p50 {w['p50']:.1f} p99 {w['p99']:.1f} ms; parameter applied p50 {q['p50']:.1f} "
-                      f"p99 {q['p99']:.1f} ms; "
-                      + (f"dashboard slider p50 {row['slider_to_frame_ms']['p50']:.1f} p99 {row['slider_to_frame_ms']['p99']:.1f} ms; "
+                      f"p99 {q['p99']:.1f} ms, a fuzzy retune p50 {f['p50']:.1f} p99 {f['p99']:.1f} ms; "
+                      + (f"dashboard key press to frame p50 {row['slider_to_frame_ms']['p50']:.1f} "
+                         f"p99 {row['slider_to_frame_ms']['p99']:.1f} ms (from the browser's event: "
+                         f"p50 {row['key_event_to_frame_ms']['p50']:.1f} p99 {row['key_event_to_frame_ms']['p99']:.1f} ms); "
                          if slider_ms else "")
                       + f"drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
                       f"latest frame start {row['wake_late_max_ms']} ms; CPU server {row['cpu_pct']['server']} % "
@@ -499,10 +504,12 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
     return 0
 
 
-def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
+def _slider_latency(runner, opened, rng, samples: int) -> list[tuple[float, float]]:
     """The first browser takes control and moves the Accelerator slider by key presses (one
-    step, 0.01, right and back); each timed from the press to the first frame carrying it (the
-    page sends it by both paths, viser's and the API's pedal socket: whichever comes first)."""
+    step, 0.01, right and back); each timed to the first frame carrying it (the page sends it
+    by both paths, viser's and the API's pedal socket: whichever comes first) from the script's
+    press and from the browser's keydown event (its timestamp, on the wall clock: what the
+    press costs the script before the page sees it is left out)."""
     page, dash = opened.pages[0], opened.dashboard
     page.get_by_role("button", name="Take control").click()
     deadline = time.monotonic() + 20.0
@@ -512,6 +519,7 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     page.wait_for_timeout(500)  # the browser has the enabled slider too
     accelerator = slider_after(page, "Accelerator")
     accelerator.focus()
+    page.evaluate("document.addEventListener('keydown', (e) => { window.shevKeyAt = performance.timeOrigin + e.timeStamp; }, true)")
     page.keyboard.press("Home")
     _until_frame(runner, "accel_pedal", 0.0, time.perf_counter())
     out = []
@@ -519,7 +527,9 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
         time.sleep(rng.uniform(0.06, 0.1))  # past viser's 50 ms input throttle: each press its own message
         t0 = time.perf_counter()
         page.keyboard.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
-        out.append(_until_frame(runner, "accel_pedal", 0.01 if k % 2 == 0 else 0.0, t0))
+        from_press = _until_frame(runner, "accel_pedal", 0.01 if k % 2 == 0 else 0.0, t0)
+        seen_at_ms = time.time() * 1000.0 - (time.perf_counter() - t0 - from_press / 1000.0) * 1000.0
+        out.append((from_press, seen_at_ms - page.evaluate("window.shevKeyAt")))
     return out
 
 

@@ -6,14 +6,13 @@ Mamdani inference (min AND, max aggregation, centroid) is exact in scikit-fuzzy 
 about 8 ms a call, so the strategy evaluates a surface precomputed over the whole input
 grid and interpolates it bilinearly (well under a microsecond). The surface is scikit-fuzzy's
 inference done for the whole grid at once in numpy (`mamdani`, held to scikit-fuzzy's own by
-test): a tenth of a second, so a live change of the rules' memberships, SOC target or scales
-is in force within the next few control steps; it is cached by content.
+test, the centroids compiled): about 4 ms, so a live change of the rules' memberships, SOC
+target or scales is in force at the loop's next frame; it is kept in memory by content.
 """
 
 from __future__ import annotations
 
 import functools
-import io
 import json
 import math
 import tomllib
@@ -22,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
-from ..cache import cache_dir, digest, write_atomically
 from ..errors import ParameterError
 from ..kernel import RecordSpec, TableBank, kernel_function, lookup2
 from ..maps import Table2D
@@ -187,25 +186,10 @@ SURFACE_SOC_POINTS = 101
 
 @functools.lru_cache(maxsize=16)
 def _surface_cached(key: str) -> Table2D:
-    """The surface for a rule base (`key`: its JSON), from the disk cache when it was made
-    before (the inference takes seconds; the file, a few milliseconds)."""
-    folder = cache_dir("fuzzy")
-    path = folder / f"{digest(key, _scikit_fuzzy_version(), str(SURFACE_SOC_POINTS))}.npz" if folder else None
-    if path is not None and path.exists():
-        try:
-            with np.load(path) as saved:
-                return Table2D(saved["soc"].tolist(), saved["demand_kw"].tolist(), saved["apu_kw"], name="fuzzy.surface")
-        except (OSError, ValueError, KeyError):
-            pass  # unreadable: made again below and written over
+    """The surface for a rule base (`key`: its JSON), inferred once per process (a few
+    milliseconds: a live retune waits for it)."""
     soc_axis, demand_axis, out = _infer_surface(key)
-    if path is not None:
-        buffer = io.BytesIO()
-        np.savez(buffer, soc=soc_axis, demand_kw=demand_axis, apu_kw=out)
-        try:
-            write_atomically(path, buffer.getvalue())
-        except OSError:
-            pass  # a full or read-only disk costs only the next start's time
-    return Table2D(soc_axis.tolist(), demand_axis.tolist(), out, name="fuzzy.surface")
+    return Table2D(soc_axis, demand_axis, out, name="fuzzy.surface")
 
 
 def _infer_surface(key: str):
@@ -235,6 +219,16 @@ class NoRuleFires(ValueError):
     """An input of the grid that no rule covers: its output has no centroid."""
 
 
+@functools.lru_cache(maxsize=256)
+def sampled_membership(shape: str, points: tuple, lo: float, hi: float, n: int) -> np.ndarray:
+    """A term's membership (scikit-fuzzy's `trimf` or `trapmf`) sampled on its universe, made
+    once: a live retune changes one variable's terms, and the others' are the same arrays."""
+    import skfuzzy as fuzz
+    sampled = getattr(fuzz, shape)(np.linspace(lo, hi, n), list(points))
+    sampled.setflags(write=False)
+    return sampled
+
+
 def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     """scikit-fuzzy's Mamdani inference (`evaluate_exact`) for many inputs at once: its steps on
     its discrete universes, as numpy arrays over all the inputs. Each input is clipped to its
@@ -247,9 +241,8 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     The two inputs broadcast against each other, and each is interpolated on its own: a grid
     (a column of SOC against a row of demand) costs its axes' memberships, not its points'.
     The result has the broadcast shape. scikit-fuzzy's own takes about 9 s for the 14,241
-    points of a surface, this about 7 ms (tests/test_strategies.py holds the two together
+    points of a surface, this about 4 ms (tests/test_strategies.py holds the two together
     point by point)."""
-    import skfuzzy as fuzz
     inputs = {"soc": np.atleast_1d(np.asarray(soc, dtype=float)), "demand_power_kw": np.atleast_1d(np.asarray(demand_kw, dtype=float))}
     input_shape = np.broadcast_shapes(*(x.shape for x in inputs.values()))
     memberships = {}
@@ -257,7 +250,7 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
         lo, hi, n = rule_base["variables"][name]["universe"]
         universe = np.linspace(lo, hi, n)
         x = np.clip(x, lo, hi)
-        memberships[name] = {term: np.interp(x, universe, getattr(fuzz, shape)(universe, pts))
+        memberships[name] = {term: np.interp(x, universe, sampled_membership(shape, tuple(pts), lo, hi, n))
                              for term, (shape, pts) in rule_base["variables"][name]["terms"].items()}
     strength = {}
     for (soc_term, demand_term), out_term in rule_base["rules"].items():
@@ -267,45 +260,71 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     # distinct ones (476 of the 14,241 points of the default rules' surface): each is inferred once.
     terms = sorted(strength)
     distinct, each = distinct_rows(np.stack([np.broadcast_to(strength[t], input_shape).ravel() for t in terms], axis=1))
-    strength = {t: distinct[:, i] for i, t in enumerate(terms)}
     lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
     y = np.linspace(lo, hi, n)
-    shapes = {term: getattr(fuzz, kind)(y, pts) for term, (kind, pts) in rule_base["variables"][OUTPUT]["terms"].items()
-              if term in strength}
-    count = len(distinct)
-    # the points where each term's shape crosses its strength (`_interp_universe_fast`)
-    extra = []
-    for term, shape in shapes.items():
-        cut = strength[term][:, None]
-        above = np.where(cut == 0.0, shape[None, :] > cut, shape[None, :] >= cut)
-        rows, seg = np.nonzero(above[:, 1:] != above[:, :-1])
-        at = y[seg] + (cut[rows, 0] - shape[seg]) * (y[seg + 1] - y[seg]) / (shape[seg + 1] - shape[seg])
-        order = np.arange(len(rows)) - np.searchsorted(rows, rows)  # the k-th crossing of its row (rows come sorted)
-        width = max(int(np.bincount(rows).max()) if len(rows) else 0, 1)
-        points = np.full((count, width), lo)  # unused slots: a repeat of `lo`, 0 wide
-        points[rows, order] = at
-        extra.append(points)
-    grid = np.sort(np.concatenate([np.broadcast_to(y, (count, n))] + extra, axis=1), axis=1)
-    joined = np.zeros_like(grid)
-    for term, shape in shapes.items():
-        joined = np.maximum(joined, np.minimum(strength[term][:, None], np.interp(grid, y, shape)))
-    dx, x1, m1, m2 = np.diff(grid, axis=1), grid[:, :-1], joined[:, :-1], joined[:, 1:]
-    area = 0.5 * dx * (m1 + m2)
-    moment = dx * dx / 3.0 * (m2 + 0.5 * m1) + x1 * area  # each trapezoid's first moment about 0
-    total = area.sum(axis=1)
-    if np.any(total <= 0.0):
-        where = int(np.argmax((total <= 0.0)[each]))  # the first input whose strengths fire nothing
+    shapes = np.array([sampled_membership(kind, tuple(pts), lo, hi, n)
+                       for kind, pts in (rule_base["variables"][OUTPUT]["terms"][t] for t in terms)])
+    centroid = clipped_centroids(np.ascontiguousarray(distinct), y, shapes)
+    if np.isnan(centroid).any():
+        where = int(np.argmax(np.isnan(centroid)[each]))  # the first input whose strengths fire nothing
         soc_at, demand_at = (np.broadcast_to(x, input_shape).ravel()[where] for x in inputs.values())
         raise NoRuleFires(f"no rule fires at SOC {soc_at:.3f}, demand {demand_at:.1f} kW")
-    return (moment.sum(axis=1) / total)[each].reshape(input_shape)
+    return centroid[each].reshape(input_shape)
 
 
-def _scikit_fuzzy_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("scikit-fuzzy")
-    except PackageNotFoundError:
-        return "unknown"
+@njit(cache=True, error_model="numpy")
+def clipped_centroids(strengths, y, shapes):
+    """For each row of term strengths (rows x terms), the centroid of the output terms' shapes
+    (terms x points, sampled on the universe `y`) each clipped at its strength and joined by
+    maximum: scikit-fuzzy's `defuzz.centroid` of its aggregate. As scikit-fuzzy does
+    (`_interp_universe_fast`, `find_memberships`), the universe gains the points where a
+    term's sampled shape crosses its strength, the aggregate is taken at every point
+    (linear in the shapes between samples) and the centroid is that of the piecewise-linear
+    curve through them, trapezoid by trapezoid. NaN where no term has strength (no centroid).
+    Compiled (numba): a surface's 500 rows take about a millisecond."""
+    rows, terms = strengths.shape
+    out = np.empty(rows)
+    xs = np.empty(terms + 2)
+    for r in range(rows):
+        area = 0.0
+        moment = 0.0
+        for j in range(len(y) - 1):
+            x0, x1 = y[j], y[j + 1]
+            width = x1 - x0
+            k = 0
+            xs[k] = x0
+            k += 1
+            for t in range(terms):
+                cut, a, b = strengths[r, t], shapes[t, j], shapes[t, j + 1]
+                above_a = a > cut if cut == 0.0 else a >= cut
+                above_b = b > cut if cut == 0.0 else b >= cut
+                if above_a != above_b:  # the shape crosses its strength in this segment
+                    at = x0 + (cut - a) * width / (b - a)
+                    i = k
+                    while i > 1 and xs[i - 1] > at:  # kept in order: at most `terms` points a segment
+                        xs[i] = xs[i - 1]
+                        i -= 1
+                    xs[i] = at
+                    k += 1
+            xs[k] = x1
+            k += 1
+            m_prev = 0.0
+            for i in range(k):
+                f = (xs[i] - x0) / width
+                m = 0.0
+                for t in range(terms):
+                    shape = shapes[t, j + 1] if i == k - 1 else shapes[t, j] + f * (shapes[t, j + 1] - shapes[t, j])
+                    clipped = min(strengths[r, t], shape)
+                    if clipped > m:
+                        m = clipped
+                if i:
+                    dx, xa = xs[i] - xs[i - 1], xs[i - 1]
+                    piece = 0.5 * dx * (m_prev + m)
+                    area += piece
+                    moment += dx * dx / 3.0 * (m + 0.5 * m_prev) + xa * piece  # the trapezoid's first moment about 0
+                m_prev = m
+        out[r] = moment / area if area > 0.0 else np.nan
+    return out
 
 
 def surface_for(rule_base: dict) -> Table2D:
