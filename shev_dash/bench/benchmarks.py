@@ -420,9 +420,9 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                   rt_priority: int = DEFAULT_RT_PRIORITY, loops: tuple[str, ...] = ("thread", "board")) -> int:
     """Input to plant, as the API serves it: a pedal change by HTTP (PUT /api/pedals) and by the
     /drive page's websocket, and a parameter change (PATCH /api/params), each timed from the
-    request to the first published frame that carries it (polled every 0.2 ms); with browsers
-    open, also the dashboard's Accelerator slider moved by a key press in the first of them
-    (timed from the press); with 0, 2 and 5 dashboard browsers open; the loop as a thread of
+    request to the frame that takes it (the loop stamps the wall time it takes new pedals); with
+    browsers open, also the dashboard's Accelerator slider moved by a key press in the first
+    of them (timed from the browser's keydown event); with 0, 2 and 5 dashboard browsers open; the loop as a thread of
     the server (before the board) and on the board, alternated in one run. Beside them the
     drift and dropped steps of each segment and the CPU of each process (% of one core)."""
     import random
@@ -459,12 +459,12 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                         for k in range(samples):
                             value = round(0.1 + 0.001 * k, 3)
                             time.sleep(rng.uniform(0.0, 0.02))  # any phase of the frame
-                            t0 = time.perf_counter()
+                            sent_at = time.time()
                             if k % 2:
                                 client.put("/api/pedals", json={"accelerator": value, "brake": 0.0}).raise_for_status()
                             else:
                                 ws.send(json.dumps({"accelerator": value, "brake": 0.0}))
-                            (http_ms if k % 2 else ws_ms).append(_until_frame(runner, "accel_pedal", value, t0))
+                            (http_ms if k % 2 else ws_ms).append(_until_taken(runner, value, sent_at))
                         for k in range(max(10, samples // 10)):
                             for changes, times in (({"vehicle.mass_kg": 1300.0 + k}, param_ms),
                                                    ({"fuzzy.membership_scale": round(1.2 + 0.01 * k, 2)}, fuzzy_ms)):
@@ -479,8 +479,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
             row = {"loop": loop, "browsers": count, "samples": samples,
                    "http_pedal_to_frame_ms": _percentiles(http_ms), "ws_pedal_to_frame_ms": _percentiles(ws_ms),
                    "param_applied_ms": _percentiles(param_ms), "fuzzy_retune_applied_ms": _percentiles(fuzzy_ms),
-                   "slider_to_frame_ms": _percentiles([press for press, _ in slider_ms]) if slider_ms else None,
-                   "key_event_to_frame_ms": _percentiles([event for _, event in slider_ms]) if slider_ms else None,
+                   "key_event_to_frame_ms": _percentiles(slider_ms) if slider_ms else None,
                    "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
                    "dropped_steps": figures["dropped_steps"], "wake_late_max_ms": round(figures["wake_late_max_ms"], 2),
                    "scheduling": figures["scheduling"], "cpu_pct": {"server": round(cpu[0], 1),
@@ -492,10 +491,8 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                 print(f"{loop:6s} {count} browsers: pedal to frame HTTP p50 {h['p50']:.1f} p99 {h['p99']:.1f} ms, "
                       f"websocket p50 {w['p50']:.1f} p99 {w['p99']:.1f} ms; parameter applied p50 {q['p50']:.1f} "
                       f"p99 {q['p99']:.1f} ms, a fuzzy retune p50 {f['p50']:.1f} p99 {f['p99']:.1f} ms; "
-                      + (f"dashboard key press to frame p50 {row['slider_to_frame_ms']['p50']:.1f} "
-                         f"p99 {row['slider_to_frame_ms']['p99']:.1f} ms (from the browser's event: "
-                         f"p50 {row['key_event_to_frame_ms']['p50']:.1f} p99 {row['key_event_to_frame_ms']['p99']:.1f} ms); "
-                         if slider_ms else "")
+                      + (f"dashboard key press (the browser's event) to frame p50 {row['key_event_to_frame_ms']['p50']:.1f} "
+                         f"p99 {row['key_event_to_frame_ms']['p99']:.1f} ms; " if slider_ms else "")
                       + f"drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
                       f"latest frame start {row['wake_late_max_ms']} ms; CPU server {row['cpu_pct']['server']} % "
                       f"board {row['cpu_pct']['board']} %; {row['scheduling']}", flush=True)
@@ -504,12 +501,11 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
     return 0
 
 
-def _slider_latency(runner, opened, rng, samples: int) -> list[tuple[float, float]]:
+def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     """The first browser takes control and moves the Accelerator slider by key presses (one
-    step, 0.01, right and back); each timed to the first frame carrying it (the page sends it
-    by both paths, viser's and the API's pedal socket: whichever comes first) from the script's
-    press and from the browser's keydown event (its timestamp, on the wall clock: what the
-    press costs the script before the page sees it is left out)."""
+    step, 0.01, right and back); each timed from the browser's keydown event (its timestamp,
+    on the wall clock) to the frame that took it (the page sends it by both paths, viser's
+    and the API's pedal socket: whichever comes first)."""
     page, dash = opened.pages[0], opened.dashboard
     page.get_by_role("button", name="Take control").click()
     deadline = time.monotonic() + 20.0
@@ -521,25 +517,26 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[tuple[float, floa
     accelerator.focus()
     page.evaluate("document.addEventListener('keydown', (e) => { window.shevKeyAt = performance.timeOrigin + e.timeStamp; }, true)")
     page.keyboard.press("Home")
-    _until_frame(runner, "accel_pedal", 0.0, time.perf_counter())
+    released_by = time.time() + 5.0
+    while runner.snapshot().get("accel_pedal") != 0.0 and time.time() < released_by:
+        time.sleep(0.001)
     out = []
     for k in range(samples):
         time.sleep(rng.uniform(0.06, 0.1))  # past viser's 50 ms input throttle: each press its own message
-        t0 = time.perf_counter()
         page.keyboard.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
-        from_press = _until_frame(runner, "accel_pedal", 0.01 if k % 2 == 0 else 0.0, t0)
-        seen_at_ms = time.time() * 1000.0 - (time.perf_counter() - t0 - from_press / 1000.0) * 1000.0
-        out.append((from_press, seen_at_ms - page.evaluate("window.shevKeyAt")))
+        out.append(_until_taken(runner, 0.01 if k % 2 == 0 else 0.0, page.evaluate("window.shevKeyAt") / 1000.0))
     return out
 
 
-def _until_frame(runner, key: str, value: float, t0: float, timeout_s: float = 5.0) -> float:
-    """Milliseconds from `t0` until a published frame has `key` == `value`."""
-    while runner.snapshot().get(key) != value:
-        if time.perf_counter() - t0 > timeout_s:
-            raise RuntimeError(f"{key} never reached {value} within {timeout_s} s")
+def _until_taken(runner, accelerator: float, since: float, timeout_s: float = 5.0) -> float:
+    """Milliseconds from `since` (time.time()) until the frame that took the accelerator
+    `accelerator`: the loop stamps when it takes new pedals (`pedals_wall_time`), so a poller
+    that waits for the interpreter lock (the parent also serves viser) adds nothing."""
+    while (snap := runner.snapshot()).get("accel_pedal") != accelerator or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
+        if time.time() - since > timeout_s:
+            raise RuntimeError(f"the accelerator never reached {accelerator} within {timeout_s} s")
         time.sleep(0.0002)
-    return (time.perf_counter() - t0) * 1000.0
+    return (snap["pedals_wall_time"] - since) * 1000.0
 
 
 def _percentiles(values: list[float]) -> dict:

@@ -156,6 +156,7 @@ class RealtimeRunner:
         self.run_id: str | None = None
         self.events: deque = deque(maxlen=RECENT_EVENTS)
         self.pedal_source: tuple[str, float] = ("", 0.0)  # who last moved the pedals, and when (monotonic)
+        self.pedals_wall_time = None  # when the loop took the present pedals (time.time()): input-to-plant figures
         self._unlogged: list[dict] = []
         self.controller = controller
         self._controller_events_seen = 0
@@ -325,6 +326,7 @@ class RealtimeRunner:
             if (held.accel_pedal, held.brake_pedal) != value:  # a pedal device repeats itself at 50 Hz: log changes
                 sim.set_pedals(*value)
                 self._event("pedals", {"accelerator": value[0], "brake": value[1]})
+                self.pedals_wall_time = self.events[-1]["wall_time"]
         elif kind == "params":
             values = {k: _get(sim.params, k) for k in value()}
             self.base_params = self.base_params.with_overrides(values)
@@ -474,6 +476,7 @@ class RealtimeRunner:
             "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
             "scheduling": m.scheduling,
             "pedal_source": "PI driver" if self.config.driver == "pi" else self.pedal_source[0] or None,
+            "pedals_wall_time": self.pedals_wall_time,
             "controller_link": getattr(self.controller, "state", None),
             "drive_quality": self.drive_quality.figures() if self.drive_quality is not None else None,
         })
