@@ -34,14 +34,19 @@
   }
 
   document.addEventListener("keydown", (event) => {
-    if (!PEDAL_KEYS.has(event.key) || event.altKey || event.ctrlKey || event.metaKey) return;
+    if (!event.isTrusted || !PEDAL_KEYS.has(event.key) || event.altKey || event.ctrlKey || event.metaKey) return;  // not our own copy below
     const focused = document.activeElement;
+    if (focused && findPedals() && (focused === pedals.Accelerator || focused === pedals.Brake)) {
+      sendKeyMove(focused, event.key);  // the slider handles the key itself; its value goes ahead
+      return;
+    }
     if (focused && focused !== document.body &&
         focused.closest("input, textarea, select, [role=slider], [role=tab], [role=listbox], [role=option], [contenteditable]")) return;
     if (!findPedals()) return;
     const thumb = pedals.Accelerator;
     event.preventDefault();
     event.stopPropagation();
+    sendKeyMove(thumb, event.key);
     thumb.focus();
     thumb.dispatchEvent(new KeyboardEvent("keydown", {key: event.key, code: event.code, bubbles: true, cancelable: true}));
   }, true);
@@ -60,6 +65,33 @@
       }
     }, 200);
   }
+  // A key's move is sent at the key press, before the slider has drawn it (10-15 ms on a busy
+  // page): the value the slider will take (Mantine's: one step, kept within the range and
+  // rounded to the step's decimals), for the keys it takes; the slider's own change follows
+  // with the same value and is not sent again.
+  const STEP = (window.SHEV_DASH || {}).pedalStep || 0.01;
+  const DECIMALS = (String(STEP).split(".")[1] || "").length;
+  const KEY_MOVES = {ArrowUp: 1, ArrowRight: 1, ArrowDown: -1, ArrowLeft: -1};
+  let echo = null;  // what a key press sent, until the slider's own change brings the same
+  function sendPedals(accelerator, brake, fromKey) {
+    const text = JSON.stringify({accelerator, brake});
+    if (!fromKey && text === echo) { echo = null; return; }
+    if (!pedalSocket || pedalSocket.readyState !== WebSocket.OPEN) return;
+    pedalSocket.send(text);
+    echo = fromKey ? text : null;
+  }
+  function sendKeyMove(thumb, key) {
+    const value = (t) => Number(t.getAttribute("aria-valuenow"));
+    const low = Number(thumb.getAttribute("aria-valuemin")), high = Number(thumb.getAttribute("aria-valuemax"));
+    let next;
+    if (key in KEY_MOVES) next = Number(Math.min(Math.max(value(thumb) + KEY_MOVES[key] * STEP, low), high).toFixed(DECIMALS));
+    else if (key === "Home") next = low;
+    else if (key === "End") next = high;
+    else return;
+    userMovedAt = performance.now();
+    const isAccelerator = thumb === pedals.Accelerator;
+    sendPedals(isAccelerator ? next : value(pedals.Accelerator), isAccelerator ? value(pedals.Brake) : next, true);
+  }
   let userMovedAt = -Infinity;  // only the user's moves are sent, not the server's display of another driver's
   for (const type of ["keydown", "pointerdown", "pointermove"]) {
     document.addEventListener(type, (event) => {
@@ -71,8 +103,7 @@
     if (!findPedals()) return;
     const {Accelerator: accelerator, Brake: brake} = pedals;
     if (!changes.some((change) => change.target === accelerator || change.target === brake)) return;
-    pedalSocket.send(JSON.stringify({accelerator: Number(accelerator.getAttribute("aria-valuenow")),
-                                     brake: Number(brake.getAttribute("aria-valuenow"))}));
+    sendPedals(Number(accelerator.getAttribute("aria-valuenow")), Number(brake.getAttribute("aria-valuenow")));
   }).observe(document.body, {attributes: true, attributeFilter: ["aria-valuenow"], subtree: true});
 
   // One display clock: the panel's numbers and the plots' points arrive apart (10 and 20 times

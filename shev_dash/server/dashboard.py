@@ -69,6 +69,7 @@ PLOT_SOCKET = "/shev-dash/plots"  # the plots' own socket on the dashboard's por
 PEDAL_DISPLAY_S = 0.1  # the sliders follow what drives at 10 Hz (each change is a message to every browser)
 EXTERNAL_PEDALS_HOLD_S = 0.5  # pedals from elsewhere (the /drive page, a script) own the sliders this long
 OWN_PEDALS = ("", DASHBOARD_PEDALS, DASHBOARD_DIRECT)  # the sliders' own moves, by either path
+PEDAL_STEP = 0.01  # one key press on a pedal slider (web/dashboard.js sends the same step straight away)
 TIME_SCALES = ("0.1", "0.25", "0.5", "1", "2", "5", "10", "max")
 NO_CYCLE = "(none)"
 NO_STUDY = "(no calibration yet)"
@@ -177,7 +178,7 @@ def _page_with_helpers(page: bytes, api_port: int | None) -> bytes:
     uplot = web / "vendor" / "uplot"
     uplot_js, uplot_css = (uplot / "uPlot.iife.min.js").read_text(), (uplot / "uPlot.min.css").read_text()
     script = (web / "dashboard.js").read_text()
-    config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET})
+    config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET, "pedalStep": PEDAL_STEP})
     return page.replace(b"</body>", (f"<style>{uplot_css}</style><script>{uplot_js}</script>"
                                       f"<script>window.SHEV_DASH = {config};\n{script}</script></body>").encode(), 1)
 
@@ -627,10 +628,10 @@ class Dashboard:
             hint = gui.add_markdown("")
         accel_panel = gui.add_panel()
         with accel_panel.add_tab("Accelerator"):
-            accel = gui.add_slider("Accelerator", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
+            accel = gui.add_slider("Accelerator", 0.0, 1.0, PEDAL_STEP, 0.0, hint="arrow keys move it; Home releases")
         brake_panel = gui.add_panel()
         with brake_panel.add_tab("Brake"):
-            brake = gui.add_slider("Brake", 0.0, 1.0, 0.01, 0.0, hint="arrow keys move it; Home releases")
+            brake = gui.add_slider("Brake", 0.0, 1.0, PEDAL_STEP, 0.0, hint="arrow keys move it; Home releases")
         # below the run settings, each in its own panel (one throttled sender per panel)
         control_panel.dock_below(gui.main_panel)
         accel_panel.dock_below(control_panel)
