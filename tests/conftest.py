@@ -30,3 +30,20 @@ def arterial_run(default_params):
     sim = Simulator(default_params, load_cycle("arterial"), soc0=0.35, history=History(default_params.controller.step_s))
     sim.run()
     return sim
+
+
+MEASURED: list[str] = []  # figures tests measure as they go: printed at the end, never asserted as timings
+
+
+@pytest.fixture
+def report_figure(request):
+    """`report_figure(text)`: a measured figure for the run's summary (timings are noisy on
+    shared machines: a test reports them, the benchmarks judge them)."""
+    return lambda text: MEASURED.append(f"{request.node.name}: {text}")
+
+
+def pytest_terminal_summary(terminalreporter):
+    if MEASURED:
+        terminalreporter.section("figures the tests measured")
+        for line in MEASURED:
+            terminalreporter.write_line(line)

@@ -15,7 +15,8 @@ from helpers import free_port, need, need_chromium, served, wait_until
 CHROMIUM = need_chromium()
 playwright_api = need("playwright.sync_api")
 
-from shev_dash.bench.browsers import LAUNCH_ARGS, close_webgl_notice, slider_after  # noqa: E402
+from shev_dash.bench.browsers import (LAUNCH_ARGS, STAMP_KEY_EVENTS, close_webgl_notice,  # noqa: E402
+                                      key_press_to_plant_ms, slider_after)
 
 pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
@@ -53,10 +54,11 @@ def choose(page, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).click()
 
 
-def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service):
+def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service, report_figure):
     """As a new user arrives: nothing clicked, the arrow keys move the accelerator at once;
     viser's software-WebGL notice (the dashboard has no 3-D scene) and "You have control" go
-    by themselves."""
+    by themselves. Reports how long a key press takes from the browser's event to the frame
+    that takes it (`bench latency` gives the figure with browsers watching)."""
     runner, dash, _ = service
     runner.stop("next test")
     runner.reset()
@@ -76,6 +78,14 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service)
         assert wait_until(lambda: runner.snapshot()["accel_pedal"] == pytest.approx(0.1, abs=0.011), timeout=5)
         # the page sent them straight to the API's pedal socket, not only by viser's path
         assert runner.pedal_source[0] == "dashboard sliders, direct"
+        page.evaluate(STAMP_KEY_EVENTS)
+        to_plant_ms = []
+        for key, value in [("ArrowRight", 0.11), ("ArrowLeft", 0.1)] * 10:
+            page.wait_for_timeout(80)  # past viser's input throttle: each press its own message
+            to_plant_ms.append(key_press_to_plant_ms(page, runner, key, value))
+        to_plant_ms.sort()
+        assert 0.0 < to_plant_ms[0] and to_plant_ms[-1] < 5000.0  # each stamped at the frame that took it, after its event
+        report_figure(f"a key press to the plant, one browser: p50 {to_plant_ms[10]:.1f} ms, worst of 20 {to_plant_ms[-1]:.1f} ms")
         page.get_by_role("button", name="Pause").click()
         assert wait_until(lambda: runner.status == "paused")
         page.get_by_role("button", name="Resume").click()  # the focus on a button: the keys still drive

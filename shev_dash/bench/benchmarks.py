@@ -19,7 +19,7 @@ from sim_core.simulator import Simulator
 from sim_core.units import KMH_PER_MPS
 
 from ..live.scheduling import DEFAULT_RT_PRIORITY
-from .browsers import open_browsers, slider_after
+from .browsers import STAMP_KEY_EVENTS, key_press_to_plant_ms, open_browsers, slider_after, until_taken
 
 
 def _python_loop_us() -> float:
@@ -464,7 +464,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                                 client.put("/api/pedals", json={"accelerator": value, "brake": 0.0}).raise_for_status()
                             else:
                                 ws.send(json.dumps({"accelerator": value, "brake": 0.0}))
-                            (http_ms if k % 2 else ws_ms).append(_until_taken(runner, value, sent_at))
+                            (http_ms if k % 2 else ws_ms).append(until_taken(runner, value, sent_at))
                         for k in range(max(10, samples // 10)):
                             for changes, times in (({"vehicle.mass_kg": 1300.0 + k}, param_ms),
                                                    ({"fuzzy.membership_scale": round(1.2 + 0.01 * k, 2)}, fuzzy_ms)):
@@ -515,7 +515,7 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     page.wait_for_timeout(500)  # the browser has the enabled slider too
     accelerator = slider_after(page, "Accelerator")
     accelerator.focus()
-    page.evaluate("document.addEventListener('keydown', (e) => { window.shevKeyAt = performance.timeOrigin + e.timeStamp; }, true)")
+    page.evaluate(STAMP_KEY_EVENTS)
     page.keyboard.press("Home")
     released_by = time.time() + 5.0
     while runner.snapshot().get("accel_pedal") != 0.0 and time.time() < released_by:
@@ -523,20 +523,8 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     out = []
     for k in range(samples):
         time.sleep(rng.uniform(0.06, 0.1))  # past viser's 50 ms input throttle: each press its own message
-        page.keyboard.press("ArrowRight" if k % 2 == 0 else "ArrowLeft")
-        out.append(_until_taken(runner, 0.01 if k % 2 == 0 else 0.0, page.evaluate("window.shevKeyAt") / 1000.0))
+        out.append(key_press_to_plant_ms(page, runner, "ArrowRight" if k % 2 == 0 else "ArrowLeft", 0.01 if k % 2 == 0 else 0.0))
     return out
-
-
-def _until_taken(runner, accelerator: float, since: float, timeout_s: float = 5.0) -> float:
-    """Milliseconds from `since` (time.time()) until the frame that took the accelerator
-    `accelerator`: the loop stamps when it takes new pedals (`pedals_wall_time`), so a poller
-    that waits for the interpreter lock (the parent also serves viser) adds nothing."""
-    while (snap := runner.snapshot()).get("accel_pedal") != accelerator or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
-        if time.time() - since > timeout_s:
-            raise RuntimeError(f"the accelerator never reached {accelerator} within {timeout_s} s")
-        time.sleep(0.0002)
-    return (snap["pedals_wall_time"] - since) * 1000.0
 
 
 def _percentiles(values: list[float]) -> dict:

@@ -87,6 +87,28 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api
             dash.stop()
 
 
+# Run in a page: each keydown's own timestamp, on the wall clock (ms), in window.shevKeyAt
+STAMP_KEY_EVENTS = "document.addEventListener('keydown', (e) => { window.shevKeyAt = performance.timeOrigin + e.timeStamp; }, true)"
+
+
+def key_press_to_plant_ms(page, runner, key: str, accelerator: float) -> float:
+    """Press `key` in `page` (whose keydown events are stamped: STAMP_KEY_EVENTS) and wait for
+    the frame that takes the accelerator `accelerator`; milliseconds from the browser's event."""
+    page.keyboard.press(key)
+    return until_taken(runner, accelerator, page.evaluate("window.shevKeyAt") / 1000.0)
+
+
+def until_taken(runner, accelerator: float, since: float, timeout_s: float = 5.0) -> float:
+    """Milliseconds from `since` (time.time()) until the frame that took the accelerator
+    `accelerator`: the loop stamps when it takes new pedals (`pedals_wall_time`), so a poller
+    that waits for the interpreter lock (the parent also serves viser) adds nothing."""
+    while (snap := runner.snapshot()).get("accel_pedal") != accelerator or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
+        if time.time() - since > timeout_s:
+            raise RuntimeError(f"the accelerator never reached {accelerator} within {timeout_s} s")
+        time.sleep(0.0002)
+    return (snap["pedals_wall_time"] - since) * 1000.0
+
+
 def slider_after(page, label: str):
     """The slider on its label's row (viser's slider thumbs carry no accessible name, and the
     panels' order in the page is not their order on the screen)."""
