@@ -467,7 +467,8 @@ def test_frames_that_never_sleep_still_block_often_enough_for_rtkit():
 def test_rtkit_is_asked_on_its_own_terms_and_its_answers_are_told(monkeypatch):
     """The D-Bus exchange with rtkit (org.freedesktop.RealtimeKit1): its ceiling and its
     RLIMIT_RTTIME are read first, the limit is set before the call, the priority is lowered
-    to the ceiling; a refusal, a missing daemon and a missing bus are each named."""
+    to the ceiling; a refusal, a missing daemon, a bus that does not answer and a missing bus
+    are each named."""
     import resource
     from jeepney import new_error, new_method_return
     from shev_dash.live import rtkit
@@ -507,6 +508,14 @@ def test_rtkit_is_asked_on_its_own_terms_and_its_answers_are_told(monkeypatch):
     assert got == 0 and why == "rtkit refused: org.freedesktop.DBus.Error.AccessDenied: Operation not permitted"
     got, why = rtkit.make_thread_realtime(10, connect=lambda: FakeBus("org.freedesktop.DBus.Error.ServiceUnknown"))
     assert (got, why) == (0, "rtkit is not running")
+
+    class SilentBus(FakeBus):
+        def send_and_get_reply(self, message, timeout):
+            assert timeout <= rtkit.ANSWER_TIMEOUT_S  # a bus that never answers holds the loop this long at most
+            raise TimeoutError("no reply")
+
+    got, why = rtkit.make_thread_realtime(10, connect=SilentBus)
+    assert got == 0 and why == "rtkit did not answer: TimeoutError: no reply"
 
     def no_bus():
         raise FileNotFoundError(2, "No such file or directory")

@@ -21,19 +21,22 @@ import threading
 
 RTKIT = dict(object_path="/org/freedesktop/RealtimeKit1", bus_name="org.freedesktop.RealtimeKit1")
 INTERFACE = "org.freedesktop.RealtimeKit1"
+# The loop asks at the start of a paced run, in its own thread: 3-4 ms here (25 ms when the bus
+# first starts rtkit). A bus that does not answer costs at most this per step of the exchange.
+ANSWER_TIMEOUT_S = 0.25
 
 
 def open_system_bus():
     """A blocking jeepney connection to the system bus."""
     from jeepney.io.blocking import open_dbus_connection
-    return open_dbus_connection(bus="SYSTEM")
+    return open_dbus_connection(bus="SYSTEM", auth_timeout=ANSWER_TIMEOUT_S)
 
 
 def _call(connection, interface: str, member: str, signature: str, body: tuple):
     """One method call to rtkit; its reply's body, or RuntimeError with the error's name and text."""
     from jeepney import DBusAddress, MessageType, new_method_call
     reply = connection.send_and_get_reply(new_method_call(DBusAddress(**RTKIT, interface=interface), member, signature, body),
-                                          timeout=2.0)
+                                          timeout=ANSWER_TIMEOUT_S)
     if reply.header.message_type == MessageType.error:
         name = reply.header.fields.get(4, "error")  # HeaderFields.error_name
         raise RuntimeError(f"{name}: {reply.body[0] if reply.body else ''}".rstrip(": "))
