@@ -19,7 +19,8 @@ from sim_core.simulator import Simulator
 from sim_core.units import KMH_PER_MPS
 
 from ..live.scheduling import DEFAULT_RT_PRIORITY
-from .browsers import STAMP_KEY_EVENTS, key_press_to_plant_ms, open_browsers, slider_after, until_taken
+from .browsers import (STAMP_DRAGS, STAMP_KEY_EVENTS, drag_to_plant_ms, key_press_to_plant_ms, open_browsers,
+                       slider_after, until_taken)
 
 
 def _python_loop_us() -> float:
@@ -452,7 +453,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                     processes = [psutil.Process()] + ([psutil.Process(runner.process.pid)] if loop == "board" else [])
                     cpu0, wall0 = [p.cpu_times() for p in processes], time.monotonic()
                     rng = random.Random(count)
-                    slider_ms = _slider_latency(runner, opened, rng, samples // 2) if count else []
+                    key_ms, drag_ms = _slider_latency(runner, opened, rng, samples // 2) if count else ([], [])
                     with httpx.Client(base_url=base, headers=auth) as client, \
                             connect(f"ws://127.0.0.1:{port}/api/pedals/ws", additional_headers=auth) as ws:
                         http_ms, ws_ms, param_ms, fuzzy_ms = [], [], [], []
@@ -479,7 +480,8 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
             row = {"loop": loop, "browsers": count, "samples": samples,
                    "http_pedal_to_frame_ms": _percentiles(http_ms), "ws_pedal_to_frame_ms": _percentiles(ws_ms),
                    "param_applied_ms": _percentiles(param_ms), "fuzzy_retune_applied_ms": _percentiles(fuzzy_ms),
-                   "key_event_to_frame_ms": _percentiles(slider_ms) if slider_ms else None,
+                   "key_event_to_frame_ms": _percentiles(key_ms) if key_ms else None,
+                   "drag_event_to_frame_ms": _percentiles(drag_ms) if drag_ms else None,
                    "drift_max_ms": round(abs(figures["drift_max_ms"]), 2),
                    "dropped_steps": figures["dropped_steps"], "wake_late_max_ms": round(figures["wake_late_max_ms"], 2),
                    "scheduling": figures["scheduling"], "cpu_pct": {"server": round(cpu[0], 1),
@@ -491,8 +493,10 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                 print(f"{loop:6s} {count} browsers: pedal to frame HTTP p50 {h['p50']:.1f} p99 {h['p99']:.1f} ms, "
                       f"websocket p50 {w['p50']:.1f} p99 {w['p99']:.1f} ms; parameter applied p50 {q['p50']:.1f} "
                       f"p99 {q['p99']:.1f} ms, a fuzzy retune p50 {f['p50']:.1f} p99 {f['p99']:.1f} ms; "
-                      + (f"dashboard key press (the browser's event) to frame p50 {row['key_event_to_frame_ms']['p50']:.1f} "
-                         f"p99 {row['key_event_to_frame_ms']['p99']:.1f} ms; " if slider_ms else "")
+                      + (f"dashboard slider, from the browser's event to the frame: key press p50 "
+                         f"{row['key_event_to_frame_ms']['p50']:.1f} p99 {row['key_event_to_frame_ms']['p99']:.1f} ms, "
+                         f"drag p50 {row['drag_event_to_frame_ms']['p50']:.1f} p99 {row['drag_event_to_frame_ms']['p99']:.1f} ms; "
+                         if key_ms else "")
                       + f"drift max {row['drift_max_ms']} ms, dropped {row['dropped_steps']}, "
                       f"latest frame start {row['wake_late_max_ms']} ms; CPU server {row['cpu_pct']['server']} % "
                       f"board {row['cpu_pct']['board']} %; {row['scheduling']}", flush=True)
@@ -501,11 +505,11 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
     return 0
 
 
-def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
+def _slider_latency(runner, opened, rng, samples: int) -> tuple[list[float], list[float]]:
     """The first browser takes control and moves the Accelerator slider by key presses (one
-    step, 0.01, right and back); each timed from the browser's keydown event (its timestamp,
-    on the wall clock) to the frame that took it (the page sends it by both paths, viser's
-    and the API's pedal socket: whichever comes first)."""
+    step, 0.01, right and back), then by dragging it; each timed from the browser's event (its
+    keydown's or pointermove's timestamp, on the wall clock) to the frame that took it (the
+    page sends it by both paths, viser's and the API's pedal socket: whichever comes first)."""
     page, dash = opened.pages[0], opened.dashboard
     page.get_by_role("button", name="Take control").click()
     deadline = time.monotonic() + 20.0
@@ -520,11 +524,25 @@ def _slider_latency(runner, opened, rng, samples: int) -> list[float]:
     released_by = time.time() + 5.0
     while runner.snapshot().get("accel_pedal") != 0.0 and time.time() < released_by:
         time.sleep(0.001)
-    out = []
+    presses = []
     for k in range(samples):
         time.sleep(rng.uniform(0.06, 0.1))  # past viser's 50 ms input throttle: each press its own message
-        out.append(key_press_to_plant_ms(page, runner, "ArrowRight" if k % 2 == 0 else "ArrowLeft", 0.01 if k % 2 == 0 else 0.0))
-    return out
+        presses.append(key_press_to_plant_ms(page, runner, "ArrowRight" if k % 2 == 0 else "ArrowLeft", 0.01 if k % 2 == 0 else 0.0))
+    # the same slider dragged: the button held on its track, the mouse moved in single steps
+    # between a quarter and a half of its length, each move a new value
+    left, top, width, height = accelerator.evaluate(
+        "(e) => { const r = e.closest('.mantine-Slider-root').getBoundingClientRect(); return [r.x, r.y, r.width, r.height]; }")
+    page.evaluate(STAMP_DRAGS)
+    middle = top + height / 2
+    page.mouse.move(left + 0.25 * width, middle)
+    page.mouse.down()
+    drags = []
+    for k in range(samples):
+        time.sleep(rng.uniform(0.06, 0.1))
+        drags.append(drag_to_plant_ms(page, runner, left + (0.5 if k % 2 == 0 else 0.25) * width + rng.uniform(-2.0, 2.0), middle))
+    page.mouse.up()
+    page.keyboard.press("Home")
+    return presses, drags
 
 
 def _percentiles(values: list[float]) -> dict:

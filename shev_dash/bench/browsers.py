@@ -98,15 +98,31 @@ def key_press_to_plant_ms(page, runner, key: str, accelerator: float) -> float:
     return until_taken(runner, accelerator, page.evaluate("window.shevKeyAt") / 1000.0)
 
 
-def until_taken(runner, accelerator: float, since: float, timeout_s: float = 5.0) -> float:
+# Run in a page: each pointer move with a button down, its timestamp in window.shevMoveAt
+STAMP_DRAGS = ("document.addEventListener('pointermove', (e) => { if (e.buttons) window.shevMoveAt = "
+               "performance.timeOrigin + e.timeStamp; }, true)")
+
+
+def until_taken(runner, accelerator, since: float, timeout_s: float = 5.0) -> float:
     """Milliseconds from `since` (time.time()) until the frame that took the accelerator
-    `accelerator`: the loop stamps when it takes new pedals (`pedals_wall_time`), so a poller
-    that waits for the interpreter lock (the parent also serves viser) adds nothing."""
-    while (snap := runner.snapshot()).get("accel_pedal") != accelerator or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
+    `accelerator` (a value, or a test of the value): the loop stamps when it takes new pedals
+    (`pedals_wall_time`), so a poller that waits for the interpreter lock (the parent also
+    serves viser) adds nothing."""
+    wanted = accelerator if callable(accelerator) else (lambda value: value == accelerator)
+    while not wanted((snap := runner.snapshot()).get("accel_pedal")) or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
         if time.time() - since > timeout_s:
             raise RuntimeError(f"the accelerator never reached {accelerator} within {timeout_s} s")
         time.sleep(0.0002)
     return (snap["pedals_wall_time"] - since) * 1000.0
+
+
+def drag_to_plant_ms(page, runner, x: float, y: float) -> float:
+    """Move the mouse (its button held on a slider: STAMP_DRAGS in the page) to (x, y) in one
+    step and wait for the frame that takes a new accelerator; milliseconds from the browser's
+    pointermove event."""
+    before = runner.snapshot().get("accel_pedal")
+    page.mouse.move(x, y)
+    return until_taken(runner, lambda value: value != before, page.evaluate("window.shevMoveAt") / 1000.0)
 
 
 def slider_after(page, label: str):
