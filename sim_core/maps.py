@@ -16,10 +16,19 @@ from .errors import ParameterError
 from .kernel import TableBank, locate, lookup1, lookup2
 
 
+def _computed(values, shape: tuple[int, ...]) -> list | None:
+    """A computed array (a fuzzy surface's axes and map) of `shape`, all finite, as lists: it is
+    checked whole. None for anything else, which the checks below take value by value and name
+    the entry at fault."""
+    if isinstance(values, np.ndarray) and values.shape == shape and np.isfinite(values).all():
+        return values.tolist()
+    return None
+
+
 def _check_axis(name: str, axis: Sequence[float]) -> list[float]:
-    if isinstance(axis, np.ndarray) and axis.ndim == 1 and len(axis) >= 2 and np.isfinite(axis).all() \
-            and (np.diff(axis) > 0).all():  # a computed axis (a fuzzy surface's): checked whole
-        return axis.tolist()
+    computed = _computed(axis, (len(axis),)) if len(axis) >= 2 else None
+    if computed is not None and (np.diff(axis) > 0).all():
+        return computed
     values = [float(v) for v in axis]
     if len(values) < 2:
         raise ParameterError(name, "an axis needs at least 2 points")
@@ -32,9 +41,9 @@ def _check_axis(name: str, axis: Sequence[float]) -> list[float]:
 
 
 def _check_values(name: str, values: Sequence[float], n: int) -> list[float]:
-    if isinstance(values, np.ndarray):  # a computed map (a fuzzy surface): checked whole, then listed
-        if values.ndim == 1 and len(values) == n and np.isfinite(values).all():
-            return values.tolist()
+    computed = _computed(values, (n,))
+    if computed is not None:
+        return computed
     out = [float(v) for v in values]
     if len(out) != n:
         raise ParameterError(name, f"has {len(out)} values, the axis has {n}")
@@ -75,10 +84,8 @@ class Table2D:
         self.ys = _check_axis(f"{name}.y", ys)
         if len(z) != len(self.xs):
             raise ParameterError(f"{name}.z", f"has {len(z)} rows, the x axis has {len(self.xs)}")
-        if isinstance(z, np.ndarray) and z.shape == (len(self.xs), len(self.ys)) and np.isfinite(z).all():
-            self.z = z.tolist()  # a computed map: checked whole
-        else:
-            self.z = [_check_values(f"{name}.z[{i}]", row, len(self.ys)) for i, row in enumerate(z)]
+        self.z = _computed(z, (len(self.xs), len(self.ys))) or [
+            _check_values(f"{name}.z[{i}]", row, len(self.ys)) for i, row in enumerate(z)]
         bank = TableBank()
         bank.add2(self.xs, self.ys, self.z)
         self.bank = bank.values

@@ -421,10 +421,11 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                   rt_priority: int = DEFAULT_RT_PRIORITY, loops: tuple[str, ...] = ("thread", "board")) -> int:
     """Input to plant, as the API serves it: a pedal change by HTTP (PUT /api/pedals) and by the
     /drive page's websocket, and a parameter change (PATCH /api/params), each timed from the
-    request to the frame that takes it (the loop stamps the wall time it takes new pedals); with
-    browsers open, also the dashboard's Accelerator slider moved by a key press in the first
-    of them (timed from the browser's keydown event); with 0, 2 and 5 dashboard browsers open; the loop as a thread of
-    the server (before the board) and on the board, alternated in one run. Beside them the
+    request to the frame that takes it (the loop stamps the wall time it takes new pedals), and
+    a fuzzy retune; with browsers open, also the dashboard's Accelerator slider moved in the
+    first of them by key presses and by dragging (timed from the browser's own event); with 0,
+    2 and 5 dashboard browsers open; the loop as a thread of the server (before the board) and
+    on the board, alternated in one run. Beside them the
     drift and dropped steps of each segment and the CPU of each process (% of one core)."""
     import random
     import socket
@@ -522,7 +523,9 @@ def _slider_latency(runner, opened, rng, samples: int) -> tuple[list[float], lis
     page.evaluate(STAMP_KEY_EVENTS)
     page.keyboard.press("Home")
     released_by = time.time() + 5.0
-    while runner.snapshot().get("accel_pedal") != 0.0 and time.time() < released_by:
+    while runner.snapshot().get("accel_pedal") != 0.0:  # released (it may have been already: no new stamp)
+        if time.time() > released_by:
+            raise RuntimeError("the accelerator was not released within 5 s")
         time.sleep(0.001)
     presses = []
     for k in range(samples):

@@ -325,8 +325,7 @@ class RealtimeRunner:
             held = sim.manual_pedals
             if (held.accel_pedal, held.brake_pedal) != value:  # a pedal device repeats itself at 50 Hz: log changes
                 sim.set_pedals(*value)
-                self._event("pedals", {"accelerator": value[0], "brake": value[1]})
-                self.pedals_wall_time = self.events[-1]["wall_time"]
+                self.pedals_wall_time = self._event("pedals", {"accelerator": value[0], "brake": value[1]})["wall_time"]
         elif kind == "params":
             values = {k: _get(sim.params, k) for k in value()}
             self.base_params = self.base_params.with_overrides(values)
@@ -354,10 +353,11 @@ class RealtimeRunner:
             self.pedal_source = (source, time.monotonic())
             self._apply(("pedals", (accel, brake), None))
 
-    def _event(self, kind: str, detail: dict) -> None:
+    def _event(self, kind: str, detail: dict) -> dict:
         event = {"sim_time_s": round(self.sim.time_s, 6), "wall_time": time.time(), "kind": kind, **detail}
         self.events.append(event)
         self._unlogged.append(event)
+        return event
 
     def _log_events(self) -> None:
         total = getattr(self.controller, "event_total", 0)
