@@ -1,15 +1,14 @@
-"""The compiled kernel: numba compiles the model's kernel functions into two loops.
+"""The compiled kernel: numba compiles the model's kernel functions into one loop.
 
-Nothing here is physics or control: `drive` and `run_plant` take the records of a
-`Simulator` (one-element structured arrays, and the table banks) and call
-`simulator.drive` and `simulator.plant_steps`, which numba compiles together with every
-block's functions. No fastmath: every floating-point operation is the interpreted kernel's.
+Nothing here is physics or control: `drive` takes the records of a `Simulator` (its two
+groups, one-element structured arrays, and the two table banks) and calls `simulator.drive`,
+which numba compiles together with every block's functions. No fastmath: every floating-point operation is the interpreted kernel's.
 `error_model="numpy"` drops Python's division-by-zero checks from the machine code (a zero
 divisor would give inf or NaN instead of an exception; the parameters' ranges keep every
 divisor positive). The machine code is cached on disk (`sim_core.cache`, or
 `NUMBA_CACHE_DIR`), so only the first run on a machine pays the compilation.
 
-`NUMBA_DISABLE_JIT=1` runs these same loops interpreted, for a debugger.
+`NUMBA_DISABLE_JIT=1` runs this same loop interpreted, for a debugger.
 """
 
 from __future__ import annotations
@@ -72,13 +71,13 @@ def entry_point(dispatcher):
 
 
 def kernel_array(record_array: np.ndarray) -> np.ndarray:
-    """A record's array as the loops below take it: as it is when numba compiles them; as a
+    """A group's array as the loop below takes it: as it is when numba compiles it; as a
     numpy record array under NUMBA_DISABLE_JIT=1, whose elements Python reads by field name."""
     return record_array.view(np.recarray) if numba.config.DISABLE_JIT else record_array
 
 
 def borrowed(bank: np.ndarray) -> np.ndarray:
-    """The table bank as the loops pass it on: itself, interpreted."""
+    """The table bank as the loop passes it on: itself, interpreted."""
     return bank
 
 
@@ -101,19 +100,7 @@ def _borrowed_compiled(bank):
 
 
 @njit(cache=True, error_model="numpy")
-def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, meas, pedals, manual,
-          driver_s, driver_k, c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
-          fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k, diag, u, steps, stop_to_sample):
-    """`simulator.drive` on the records' arrays (see there)."""
-    return simulator.drive(clock[0], ck[0], stats[0], veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0],
-                           eng[0], ke[0], borrowed(tables), bus[0], cmd[0], meas[0], pedals[0], manual[0],
-                           driver_s[0], driver_k[0], c[0], ck_controller[0], motor_model_k[0], battery_model_s[0],
-                           battery_model_k[0], borrowed(controller_tables), fuzzy_k[0], thermostat_s[0], thermostat_k[0],
-                           follower_s[0], follower_k[0], ecms_s[0], ecms_k[0], diag[0], u[0], steps, stop_to_sample)
-
-
-@njit(cache=True, error_model="numpy")
-def run_plant(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s, steps):
-    """`simulator.plant_steps` on the records' arrays (see there)."""
-    return simulator.plant_steps(veh[0], kv[0], mot[0], km[0], bat[0], kb[0], gen[0], kg[0], eng[0], ke[0], borrowed(tables),
-                                 bus[0], cmd[0], grade_pct, dt_s, steps)
+def drive(plant, control, tables, controller_tables, steps, stop_to_sample, controller_outside):
+    """`simulator.drive` on the two groups' arrays and the two table banks (see there)."""
+    return simulator.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, stop_to_sample,
+                           controller_outside)

@@ -9,8 +9,11 @@ is no second copy of the model.
 The data those functions work on is explicit:
 - a **record** per block for its state and one for its constants, declared once as a list of
   field names (`RecordSpec`): a slots object for the interpreted kernel, a one-element
-  numpy structured array for the compiled one (numba reads and writes its fields in place,
-  and passing one costs a fraction of a microsecond, against microseconds for a tuple);
+  numpy structured array for the compiled one (numba reads and writes its fields in place);
+- a **group** of records that travel together (`RecordGroup`: the plant's, the control
+  side's), declared once as member names and records; the compiled loop takes each group as
+  one structured array (a few arguments, unboxed in a fraction of a microsecond, where a
+  tuple of records costs microseconds);
 - a **table bank**: every lookup table of a vehicle in one flat list of floats (an array
   for the compiled kernel), each table a header and its axes and values at an offset that
   the block's constants record names. `lookup1` and `lookup2` interpolate in it.
@@ -60,6 +63,50 @@ class RecordSpec:
             setattr(target, f, float(getattr(source, f)))
 
 
+class RecordGroup:
+    """Records that go into the kernel together, as one argument, declared once as
+    member name -> `RecordSpec` (FASTSim's idea: each block's records declared with it, the
+    loop's arguments following from the declarations instead of a positional list kept by hand).
+
+    The kernel reads a member as an attribute (`plant.vehicle.speed_mps`): compiled, the group
+    is a one-element structured array whose fields are its members' records (numba reads a
+    nested field at a fixed offset, as fast as a record passed alone); interpreted, a slots
+    object holding the records themselves."""
+
+    def __init__(self, name: str, members: dict[str, RecordSpec]):
+        self.name = name
+        self.members = dict(members)
+        self.dtype = np.dtype([(n, spec.dtype) for n, spec in self.members.items()])
+        self.python_type = type(name, (), {"__slots__": tuple(self.members), "__repr__": _group_repr})
+
+    def assemble(self, compiled: bool, **records) -> tuple:
+        """(the group of `records`, what the kernel is handed). A member not given gets a
+        blank record (what the kernel never reads on this run: an outside controller's
+        records, the strategies not in use). Compiled, what the kernel is handed is a new
+        structured array holding every record's values, and each given record is moved
+        into it: the object its block holds reads and writes that memory from now on."""
+        unknown = set(records) - set(self.members)
+        if unknown:
+            raise TypeError(f"{self.name} has no member {', '.join(sorted(unknown))}")
+        group = self.python_type()
+        for name, spec in self.members.items():
+            record = records.get(name)
+            setattr(group, name, record if record is not None else spec.new(compiled))
+        if not compiled:
+            return group, group
+        array = np.zeros(1, self.dtype)
+        for name in self.members:
+            record = getattr(group, name)
+            place = array[name]
+            place.view(np.float64)[:] = record._flat
+            _wrap_array(record, place)
+        return group, array
+
+
+def _group_repr(self) -> str:
+    return f"{type(self).__name__}(" + ", ".join(f"{n}={getattr(self, n)!r}" for n in self.__slots__) + ")"
+
+
 def _zero_fields(self) -> None:
     for f in self.__slots__:
         setattr(self, f, 0.0)
@@ -92,11 +139,6 @@ def field_property(record: str, name: str, convert=float) -> property:
         return convert(getattr(getattr(self, record), name))
 
     return property(get, doc=f"{record}.{name}")
-
-
-def as_array(record) -> np.ndarray:
-    """The one-element structured array behind a compiled record (what a compiled function takes)."""
-    return record.array
 
 
 # ----- the table bank ----------------------------------------------------------------------

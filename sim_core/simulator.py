@@ -15,11 +15,15 @@ The simulator never sleeps or reads a clock; the real-time runner decides when t
 `retuned`) = road work + losses + stored change.
 
 The wiring is written once, as kernel functions (`sim_core.kernel`): `plant_step` (one plant
-step at a fixed command), `drive` (the whole vehicle with the built-in controller for many
-steps) and what it calls at each control period (`open_control_period`: sensors, cycle and
-driver; the controller; `count_stats`) and after each step (`advance_clock`). A controller
-outside the kernel is called between the same functions (`Simulator._advance_outside`). The interpreted kernel
-calls them as they are; `sim_core.compiled` runs them compiled by numba.
+step at a fixed command) and `drive`, the one control sequence: at each control period the
+sensors, cycle and driver (`open_control_period`), the statistics and the controller, then
+the plant steps and the clock (`advance_clock`). The controller is the built-in one,
+compiled in, or any other (`signals.Controller`, a Python strategy, an ECU behind CAN), which
+`drive` hands back to at each control period (`CONTROLLER_DUE`) and resumes after. They take
+the model's records in two groups declared once below: `PLANT` (the blocks, the DC bus, the
+command) and `CONTROL` (clock, statistics, driver, measurement, the controller's records).
+The interpreted kernel calls these functions as they are; `sim_core.compiled` runs them
+compiled by numba.
 """
 
 from __future__ import annotations
@@ -27,20 +31,20 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-import numpy as np
-
-from .blocks.battery import Battery, battery_fan_power_w, battery_refresh_limits, battery_step, infeasible_power_text
-from .blocks.controller import VehicleController, controller_update
-from .blocks.driver import PIDriver, pi_driver_update
-from .blocks.engine import ENGINE_CRANKING, ENGINE_OFF, Engine, engine_book, engine_heat_step, engine_update, is_firing
-from .blocks.generator import GeneratorShaft, generator_load_torque, shaft_step
-from .blocks.motor import Motor, max_torque_nm, motor_deliver, motor_limit_torque
+from .blocks.battery import (BATTERY_CONSTANTS, BATTERY_STATE, Battery, battery_fan_power_w, battery_refresh_limits,
+                             battery_step, infeasible_power_text)
+from .blocks.controller import CONTROLLER_RECORDS, VehicleController, controller_update
+from .blocks.driver import DRIVER_CONSTANTS, DRIVER_STATE, PIDriver, pi_driver_update
+from .blocks.engine import (ENGINE_CONSTANTS, ENGINE_CRANKING, ENGINE_OFF, ENGINE_STATE, Engine, engine_book,
+                            engine_heat_step, engine_update, is_firing)
+from .blocks.generator import SHAFT_CONSTANTS, SHAFT_STATE, GeneratorShaft, generator_load_torque, shaft_step
+from .blocks.motor import MOTOR_CONSTANTS, MOTOR_STATE, Motor, max_torque_nm, motor_deliver, motor_limit_torque
 from .blocks.thermal import start_temperatures_c
-from .blocks.vehicle import VehicleBody, vehicle_step
+from .blocks.vehicle import VEHICLE_CONSTANTS, VEHICLE_STATE, VehicleBody, vehicle_step
 from .cycles import Cycle
 from .errors import ModelError, ParameterError
 from .history import History
-from .kernel import RecordSpec, TableBank, as_array, field_property, kernel_function, lookup1
+from .kernel import RecordGroup, RecordSpec, TableBank, field_property, kernel_function, lookup1
 from .params import Params, field_of
 from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 from .units import KMH_PER_MPS
@@ -72,12 +76,21 @@ def check_plant_step(dt_s, name: str = "dt_s") -> float:
 
 
 BUS = RecordSpec("BusRecord", ("accessory_power_w", "motor_per_wheel_speed", "accessory_j", "battery_power_w"))
+# the plant's records: each block's state and constants, the DC bus, and the command it is given
+PLANT = RecordGroup("Plant", {"vehicle": VEHICLE_STATE, "vehicle_constants": VEHICLE_CONSTANTS, "motor": MOTOR_STATE,
+                              "motor_constants": MOTOR_CONSTANTS, "battery": BATTERY_STATE,
+                              "battery_constants": BATTERY_CONSTANTS, "generator": SHAFT_STATE,
+                              "generator_constants": SHAFT_CONSTANTS, "engine": ENGINE_STATE,
+                              "engine_constants": ENGINE_CONSTANTS, "bus": BUS, "command": COMMAND})
 
 
 @kernel_function
-def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s):
-    """One plant step of the block diagram (module docstring) at a fixed command; False when
-    the battery cannot deliver what the bus needs (nothing of the battery changed then)."""
+def plant_step(plant, tables, grade_pct, dt_s):
+    """One plant step of the block diagram (module docstring) at the plant's command; False
+    when the battery cannot deliver what the bus needs (nothing of the battery changed then)."""
+    veh, kv, mot, km = plant.vehicle, plant.vehicle_constants, plant.motor, plant.motor_constants
+    bat, kb, gen, kg = plant.battery, plant.battery_constants, plant.generator, plant.generator_constants
+    eng, ke, bus, cmd = plant.engine, plant.engine_constants, plant.bus, plant.command
     acc_w = bus.accessory_power_w + battery_fan_power_w(bat, kb)
 
     # Motor torque within the envelope and what the bus can supply or absorb now.
@@ -116,29 +129,27 @@ def plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, gr
     return True
 
 
-@kernel_function
-def plant_steps(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s, steps):
-    """Up to `steps` plant steps at one command; returns how many were done (fewer only when
-    the battery could not deliver: the step that failed changed nothing of the battery)."""
-    for n in range(steps):
-        if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, grade_pct, dt_s):
-            return n
-    return steps
-
-
-# The simulation's own records: where it is in time, the cycle's tables, what it counts.
-CLOCK = RecordSpec("Clock", ("step_count", "time_s", "cycle_speed_mps", "grade_pct"))
+# The simulation's own records: where it is in time (and the step whose control period was
+# opened last), the cycle's tables, what it counts.
+CLOCK = RecordSpec("Clock", ("step_count", "time_s", "cycle_speed_mps", "grade_pct", "opened_step"))
 CLOCK_CONSTANTS = RecordSpec("ClockConstants", ("dt_s", "control_step_s", "steps_per_control", "end_step",
                                                 "speed_table", "grade_table", "pi_driver"))  # end_step < 0: no cycle
 RUN_STATS = RecordSpec("RunStats", ("samples", "speed_error_sq_sum", "speed_error_max_kmh", "soc_min", "soc_max",
                                     "control_steps", "pack_temperature_sum_c"))
+# the control side's records: the simulation's own, the driver's, the signals the plant and
+# the driver send, and the built-in controller's (blank while another controller drives)
+CONTROL = RecordGroup("Control", {"clock": CLOCK, "clock_constants": CLOCK_CONSTANTS, "run_stats": RUN_STATS,
+                                  "measurement": MEASUREMENT, "pedals": DRIVER_OUTPUT, "manual_pedals": DRIVER_OUTPUT,
+                                  "driver": DRIVER_STATE, "driver_constants": DRIVER_CONSTANTS, **CONTROLLER_RECORDS})
 # why `drive` returned
-DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED = 0, 1, 2, 3
+DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE = 0, 1, 2, 3, 4
 
 
 @kernel_function
-def measure(m, veh, mot_k, bat, bat_k, eng, gen, bus):
+def measure(m, plant):
     """The plant's sensors at the end of the last plant step (the BMS refreshes its limits)."""
+    veh, mot_k, bat, bat_k = plant.vehicle, plant.motor_constants, plant.battery, plant.battery_constants
+    eng, gen, bus = plant.engine, plant.generator, plant.bus
     battery_refresh_limits(bat, bat_k)
     m.veh_spd_mps = veh.speed_mps
     w = veh.speed_mps * bus.motor_per_wheel_speed
@@ -165,19 +176,20 @@ def cycle_ended(clock, ck):
 
 
 @kernel_function
-def open_control_period(clock, ck, tables, meas, veh, mot_k, bat, bat_k, eng, gen, bus, driver_s, driver_k, pedals,
-                        manual):
+def open_control_period(control, plant, tables):
     """What a control period starts with, before the controller: the plant's sensors, the
     cycle's speed and grade now, and the pedals (the PI driver's, or the manual ones)."""
-    measure(meas, veh, mot_k, bat, bat_k, eng, gen, bus)
+    clock, ck, pedals = control.clock, control.clock_constants, control.pedals
+    measure(control.measurement, plant)
     if ck.end_step >= 0.0:
         clock.cycle_speed_mps = lookup1(tables, int(ck.speed_table), clock.time_s)
         clock.grade_pct = lookup1(tables, int(ck.grade_table), clock.time_s)
     if ck.pi_driver:
-        pedals.accel_pedal, pedals.brake_pedal = pi_driver_update(driver_s, driver_k, clock.cycle_speed_mps,
-                                                                  veh.speed_mps, ck.control_step_s)
+        pedals.accel_pedal, pedals.brake_pedal = pi_driver_update(control.driver, control.driver_constants,
+                                                                  clock.cycle_speed_mps, plant.vehicle.speed_mps,
+                                                                  ck.control_step_s)
     else:
-        pedals.accel_pedal, pedals.brake_pedal = manual.accel_pedal, manual.brake_pedal
+        pedals.accel_pedal, pedals.brake_pedal = control.manual_pedals.accel_pedal, control.manual_pedals.brake_pedal
 
 
 @kernel_function
@@ -204,29 +216,32 @@ def count_stats(stats, clock, ck, soc, speed_mps, pack_c):
 
 
 @kernel_function
-def drive(clock, ck, stats, veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, meas, pedals, manual,
-          driver_s, driver_k, c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
-          fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k, diag, u, steps, stop_to_sample):
-    """The whole vehicle with the built-in controller for up to `steps` plant steps: at each
-    control period the sensors, the driver, the controller and the statistics, then the
-    plant. Returns (steps done, why it returned: DONE, SAMPLE after the first plant step of a
-    control period when `stop_to_sample`, END_OF_CYCLE or BATTERY_FAILED)."""
+def drive(plant, control, tables, controller_tables, steps, stop_to_sample, controller_outside):
+    """The whole vehicle for up to `steps` plant steps: at each control period the sensors,
+    the driver, the statistics and the controller, then the plant. The built-in controller
+    runs here; with `controller_outside`, `drive` returns CONTROLLER_DUE once the period is
+    open (pedals and measurement ready), and the next call, with the command answered,
+    carries on from there. Returns (steps done, why it returned: DONE, SAMPLE after the first
+    plant step of a control period when `stop_to_sample`, END_OF_CYCLE, BATTERY_FAILED or
+    CONTROLLER_DUE)."""
+    clock, ck = control.clock, control.clock_constants
     per = int(ck.steps_per_control)
     for n in range(steps):
         if cycle_ended(clock, ck):
             return n, END_OF_CYCLE
-        control = int(clock.step_count) % per == 0
-        if control:
-            open_control_period(clock, ck, tables, meas, veh, km, bat, kb, eng, gen, bus, driver_s, driver_k, pedals,
-                                manual)
-            controller_update(c, ck_controller, motor_model_k, battery_model_s, battery_model_k, controller_tables,
-                              fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k,
-                              pedals, meas, cmd, diag, u, clock.time_s)
-            count_stats(stats, clock, ck, bat.soc, veh.speed_mps, bat.temperature_c)
-        if not plant_step(veh, kv, mot, km, bat, kb, gen, kg, eng, ke, tables, bus, cmd, clock.grade_pct, ck.dt_s):
+        first_of_period = int(clock.step_count) % per == 0
+        if first_of_period and clock.opened_step != clock.step_count:
+            clock.opened_step = clock.step_count
+            open_control_period(control, plant, tables)
+            count_stats(control.run_stats, clock, ck, plant.battery.soc, plant.vehicle.speed_mps,
+                        plant.battery.temperature_c)
+            if controller_outside:
+                return n, CONTROLLER_DUE
+            controller_update(control, plant.command, controller_tables, clock.time_s)
+        if not plant_step(plant, tables, clock.grade_pct, ck.dt_s):
             return n, BATTERY_FAILED
         advance_clock(clock, ck, 1.0)
-        if control and stop_to_sample:
+        if first_of_period and stop_to_sample:
             return n + 1, SAMPLE
     return steps, DONE
 
@@ -279,7 +294,7 @@ class Simulator:
         self.bank = bank
         self.bus = BUS.new(compiled, accessory_power_w=p.vehicle.accessory_power_w,
                            motor_per_wheel_speed=self.vehicle.overall_ratio / p.vehicle.wheel_radius_m)
-        self.clock = CLOCK.new(compiled)
+        self.clock = CLOCK.new(compiled, opened_step=-1.0)
         self.clock_k = CLOCK_CONSTANTS.new(compiled, dt_s=self.dt_s, control_step_s=self.controller.step_s,
                                            steps_per_control=self.steps_per_control,
                                            pi_driver=float(self.driver_mode == "pi"), end_step=-1.0)
@@ -301,43 +316,34 @@ class Simulator:
         self.kinetic0_j = 0.0
         self.retuned_j = 0.0  # stored energy that live parameter changes added (see prepare_params)
         self.stored0_j = self.battery.stored_energy_j(soc0)
-        measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
-                self.generator.s, self.bus)
+        self.measurement()
 
     def _bind_kernel(self) -> None:
-        """The records the kernel is handed (again after a parameter change: a rebuilt
-        strategy brings new records, a new table grows a bank)."""
-        blocks = (self.vehicle, self.motor, self.battery, self.generator, self.engine)
-        plant = [r for b in blocks for r in (b.s, b.k)]
+        """The records the kernel is handed, in their two groups (again after a parameter
+        change: a rebuilt strategy brings new records, a new table grows a bank)."""
         compiled = self.kernel == "compiled"
-        tables = self.bank.array() if compiled else self.bank.values
-        if self._controller_inside:
-            ctl = self.controller
-            records = [self.clock, self.clock_k, self.stats, *plant, tables, self.bus, self.cmd, self.meas,
-                       self.pedals, self.manual_pedals, self.driver.s, self.driver.k, ctl.c, ctl.k,
-                       ctl.motor_model.k, ctl.battery_model.s, ctl.battery_model.k,
-                       ctl.bank.array() if compiled else ctl.bank.values, *ctl.strategy_records,
-                       ctl.diagnostics, ctl.inputs]
-        else:
-            records = [*plant, tables, self.bus, self.cmd]
+        v, m, b, g, e = self.vehicle, self.motor, self.battery, self.generator, self.engine
+        self._plant, plant = PLANT.assemble(
+            compiled, vehicle=v.s, vehicle_constants=v.k, motor=m.s, motor_constants=m.k, battery=b.s,
+            battery_constants=b.k, generator=g.s, generator_constants=g.k, engine=e.s, engine_constants=e.k,
+            bus=self.bus, command=self.cmd)
+        own = self.controller.kernel_records() if self._controller_inside else {}
+        _, control = CONTROL.assemble(compiled, clock=self.clock, clock_constants=self.clock_k, run_stats=self.stats,
+                                      measurement=self.meas, pedals=self.pedals, manual_pedals=self.manual_pedals,
+                                      driver=self.driver.s, driver_constants=self.driver.k, **own)
+        banks = [self.bank, self.controller.bank] if self._controller_inside else [self.bank, TableBank()]
         if compiled:
             from . import compiled as compiled_kernel  # numba and its compilation only when asked for
-            self._kernel_args = tuple(r if isinstance(r, np.ndarray) and r.dtype == np.float64 and r.ndim == 1
-                                      and r.dtype.names is None else compiled_kernel.kernel_array(as_array(r))
-                                      for r in records)
-            self._drive, self._plant_steps = compiled_kernel.drive, compiled_kernel.run_plant
-            # compile (or load from the disk cache) now, in the caller's thread, not in the first step;
-            # then call that machine code directly: numba's dispatch would type the same 40
-            # arguments again at every call (8 of its 15 us)
-            if self._controller_inside:
-                self._drive(*self._kernel_args, 0, False)
-                self._drive = compiled_kernel.entry_point(self._drive)
-            else:
-                self._plant_steps(*self._kernel_args, 0.0, self.dt_s, 0)
-                self._plant_steps = compiled_kernel.entry_point(self._plant_steps)
+            self._kernel_args = (compiled_kernel.kernel_array(plant), compiled_kernel.kernel_array(control),
+                                 *(bank.array() for bank in banks))
+            # compile (or load from the disk cache) now, in the caller's thread, not in the first
+            # step; then call that machine code directly, without numba's dispatch typing the
+            # arguments again at every call
+            compiled_kernel.drive(*self._kernel_args, 0, False, False)
+            self._drive = compiled_kernel.entry_point(compiled_kernel.drive)
         else:
-            self._kernel_args = tuple(records)
-            self._drive, self._plant_steps = drive, plant_steps
+            self._kernel_args = (plant, control, *(bank.values for bank in banks))
+            self._drive = drive
 
     # ----- time, as the clock record keeps it -----------------------------------------------
 
@@ -369,49 +375,27 @@ class Simulator:
     def advance(self, steps: int) -> int:
         """Advance by `steps` plant steps (fewer at the end of the cycle); returns the steps
         done. A history is sampled after the first plant step of each control period: the
-        command and the plant's answer to it stand in the same row."""
-        advance = self._advance_inside if self._controller_inside else self._advance_outside
+        command and the plant's answer to it stand in the same row. A controller outside the
+        kernel is called here, in Python, when `drive` says it is due."""
+        outside = not self._controller_inside
+        sample = self.history is not None
         done = 0
         while done < steps:
-            ran, why = advance(steps - done)
+            ran, why = self._drive(*self._kernel_args, steps - done, sample, outside)
             done += ran
-            if why == BATTERY_FAILED:
+            if why == CONTROLLER_DUE:
+                COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
+            elif why == BATTERY_FAILED:
                 raise ModelError(f"t={self.time_s:.3f} s: {infeasible_power_text(self.battery.s, self.bus.battery_power_w)}")
-            if why == SAMPLE:
+            elif why == SAMPLE:
                 self.history.sample(self)
             elif why == END_OF_CYCLE:
                 break
         return done
 
-    def _advance_inside(self, steps: int) -> tuple[int, int]:
-        return self._drive(*self._kernel_args, steps, self.history is not None)
-
-    def _advance_outside(self, steps: int) -> tuple[int, int]:
-        """Another controller: called here in Python at each control period, the plant steps
-        between it are the kernel's."""
-        clock, ck, per = self.clock, self.clock_k, self.steps_per_control
-        if cycle_ended(clock, ck):
-            return 0, END_OF_CYCLE
-        phase = self.step_count % per
-        if phase == 0:
-            open_control_period(clock, ck, self.bank.values, self.meas, self.vehicle.s, self.motor.k, self.battery.s,
-                                self.battery.k, self.engine.s, self.generator.s, self.bus, self.driver.s, self.driver.k,
-                                self.pedals, self.manual_pedals)
-            COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
-            count_stats(self.stats, clock, ck, self.battery.soc, self.vehicle.speed_mps, self.battery.temperature_c)
-        chunk = 1 if phase == 0 and self.history is not None else min(per - phase, steps)
-        if ck.end_step >= 0.0:
-            chunk = min(chunk, int(ck.end_step) - self.step_count)
-        ran = self._plant_steps(*self._kernel_args, clock.grade_pct, self.dt_s, chunk)
-        advance_clock(clock, ck, float(ran))
-        if ran < chunk:
-            return ran, BATTERY_FAILED
-        return ran, SAMPLE if phase == 0 and self.history is not None else DONE
-
     def measurement(self):
         """The plant's sensors now (what a controller would read at a control step here)."""
-        measure(self.meas, self.vehicle.s, self.motor.k, self.battery.s, self.battery.k, self.engine.s,
-                self.generator.s, self.bus)
+        measure(self.meas, self._plant)
         return self.meas
 
     def run(self, until_s: float | None = None) -> None:

@@ -118,3 +118,75 @@ def test_the_first_build_on_a_machine_is_announced(tmp_path, monkeypatch, defaul
     assert first_build_notice() is None
     monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
     assert str(tmp_path) in first_build_notice() and "compiling the model" in first_build_notice()
+
+
+class _InPython:
+    """A built-in strategy behind a class the compiled controller does not know: called from
+    Python at each control period, like a user's strategy."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, inner.name
+
+    def apu_power_w(self, u):
+        return self.inner.apu_power_w(u)
+
+    def reset(self):
+        self.inner.reset()
+
+
+@pytest.mark.parametrize("strategy", ["fuzzy", "ecms"])
+def test_the_control_sequence_is_the_same_inside_the_loop_and_out(strategy):
+    """One sequence (`simulator.drive`): the same strategy compiled in, or handed back to Python
+    at each control period (CONTROLLER_DUE), drives the same run to the last digits."""
+    from sim_core.blocks.controller import VehicleController
+    params = load_params().with_overrides({"controller.strategy": strategy})
+    inside = Simulator(params, load_cycle("arterial"))
+    controller = VehicleController(params, True)
+    outside = Simulator(params, load_cycle("arterial"),
+                        controller=VehicleController(params, True, strategy=_InPython(controller.strategy)))
+    assert inside._controller_inside and not outside._controller_inside
+    for sim in (inside, outside):
+        sim.run(120.0)
+    a, b = figures(inside), figures(outside)
+    assert a["fuel_g"] > 0.0 and a["distance_m"] > 500.0
+    for key in ("fuel_g", "soc", "distance_m"):
+        assert b[key] == pytest.approx(a[key], rel=1e-12, abs=1e-12), key
+    assert outside.stats.control_steps == inside.stats.control_steps == 12000.0  # each period opened once
+
+
+def test_a_compiled_strategy_is_called_by_its_declaration():
+    """`COMPILED_STRATEGIES` gives each built-in strategy its code, its members of the control
+    group and its branch of the dispatch; the branch hands it what its parameters name."""
+    from sim_core.simulator import CONTROL
+    from sim_core.strategies.kernels import COMPILED_STRATEGIES, _dispatch_source, strategy_code
+    for code, kernel in enumerate(COMPILED_STRATEGIES):
+        sim = Simulator(load_params().with_overrides({"controller.strategy": kernel.slot.replace("_", "-")}),
+                        load_cycle("arterial"))
+        assert strategy_code(sim.controller.strategy) == code
+        assert f"{kernel.slot}_constants" in CONTROL.members
+        assert (f"{kernel.slot}_state" in CONTROL.members) == (kernel.state is not None)
+    source, _ = _dispatch_source(COMPILED_STRATEGIES)
+    assert "apu_power_w_3(control.ecms_state, control.ecms_constants, control.battery_model," in source
+
+    def wrong(s, k, soc):
+        return 0.0
+    from sim_core.strategies.base import StrategyKernel
+    with pytest.raises(TypeError, match="soc"):
+        _dispatch_source(COMPILED_STRATEGIES + (StrategyKernel("wrong", None, COMPILED_STRATEGIES[0].constants, wrong),))
+
+
+def test_a_record_moved_into_its_group_shares_the_kernels_memory():
+    from sim_core.kernel import RecordGroup, RecordSpec
+    a, b = RecordSpec("A", ("x", "y")), RecordSpec("B", ("z",))
+    group = RecordGroup("G", {"first": a, "second": b})
+    record = a.new(True, x=1.5, y=2.5)
+    view, array = group.assemble(True, first=record)
+    assert array.dtype.names == ("first", "second") and array[0]["first"]["y"] == 2.5  # the values came along
+    record.x = 7.0
+    assert array[0]["first"]["x"] == 7.0  # the block's record writes the kernel's memory
+    array[0]["first"]["y"] = -1.0
+    assert record.y == -1.0 and view.first is record and view.second.z == 0.0  # and reads it; a blank for the other
+    interpreted, same = group.assemble(False, first=a.new(False))
+    assert interpreted is same and interpreted.second.z == 0.0
+    with pytest.raises(TypeError, match="third"):
+        group.assemble(False, third=b.new(False))

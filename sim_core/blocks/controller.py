@@ -44,11 +44,11 @@ from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, ControlDiagnostics,
                        PlantMeasurement)
 from ..strategies import StrategyContext, StrategyInputs, build_strategy, get as get_strategy, names as strategy_names
 from ..strategies.base import STRATEGY_INPUTS
-from ..strategies.kernels import builtin_apu_power_w, strategy_records
+from ..strategies.kernels import PYTHON_STRATEGY, STRATEGY_RECORDS, builtin_apu_power_w, strategy_code, strategy_records
 from ..units import KMH_PER_MPS
-from .battery import Battery
+from .battery import BATTERY_CONSTANTS, BATTERY_STATE, Battery
 from .engine import is_firing
-from .motor import Motor, motor_electrical_power_w
+from .motor import MOTOR_CONSTANTS, Motor, motor_electrical_power_w
 from .vehicle import motor_torque_for_wheel_force_nm, wheel_force_n
 
 
@@ -86,7 +86,6 @@ CONTROLLER_CONSTANTS = RecordSpec("ControllerConstants", (
 _ELECTRIC, _HYBRID, _BRAKING = int(Mode.ELECTRIC), int(Mode.HYBRID), int(Mode.BRAKING)
 _NO_REASON, _DEMAND, _MIN_ON_TIME, _LOW_SOC = (int(EngineReason.NONE), int(EngineReason.DEMAND),
                                                int(EngineReason.MIN_ON_TIME), int(EngineReason.LOW_SOC))
-PYTHON_STRATEGY = -1.0  # strategy_code of a strategy the compiled controller cannot call
 
 
 @kernel_function
@@ -171,13 +170,22 @@ def controller_decide(c, k, tables, pedals, m, cmd, diag, apu_request_w, time_s)
 
 
 @kernel_function
-def controller_update(c, k, motor_k, battery_s, battery_k, tables, fuzzy_k, thermostat_s, thermostat_k, follower_s,
-                      follower_k, ecms_s, ecms_k, pedals, m, cmd, diag, u, time_s):
-    """One control step with a built-in strategy: demand, the strategy's answer, decision."""
-    controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s)
-    apu = builtin_apu_power_w(int(k.strategy_code), fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k,
-                              ecms_s, ecms_k, battery_s, battery_k, tables, u)
+def controller_update(control, cmd, tables, time_s):
+    """One control step with a built-in strategy, on the control group's records
+    (`VehicleController.kernel_records`): demand, the strategy's answer, decision."""
+    c, k, pedals, m, diag = (control.controller, control.controller_constants, control.pedals, control.measurement,
+                             control.diagnostics)
+    controller_demand(c, k, control.motor_model_constants, tables, pedals, m, cmd, diag, control.strategy_inputs, time_s)
+    apu = builtin_apu_power_w(int(k.strategy_code), control, tables)
     controller_decide(c, k, tables, pedals, m, cmd, diag, apu, time_s)
+
+
+# the controller's members of the kernel's control group (beside the pedals and the
+# measurement it reads), and the built-in strategies' records
+CONTROLLER_RECORDS = {"controller": CONTROLLER_STATE, "controller_constants": CONTROLLER_CONSTANTS,
+                      "motor_model_constants": MOTOR_CONSTANTS, "battery_model": BATTERY_STATE,
+                      "battery_model_constants": BATTERY_CONSTANTS, "diagnostics": DIAGNOSTICS,
+                      "strategy_inputs": STRATEGY_INPUTS, **STRATEGY_RECORDS}
 
 
 class VehicleController:
@@ -216,14 +224,19 @@ class VehicleController:
         """Drive with `strategy` from now on; the tables of the one it replaces are released."""
         self.bank.release(self._strategy_tables)
         self.strategy, self._strategy_tables = strategy, tables
-        code = getattr(strategy, "kernel_code", None)
-        self.k.strategy_code = PYTHON_STRATEGY if code is None else code
-        self.strategy_records = strategy_records(strategy, self.compiled)
+        self.k.strategy_code = strategy_code(strategy)
 
     @property
     def builtin_strategy(self) -> bool:
         """Whether the compiled controller can run the strategy (else it is called in Python)."""
         return self.k.strategy_code != PYTHON_STRATEGY
+
+    def kernel_records(self) -> dict:
+        """Its records as members of the kernel's control group (`CONTROLLER_RECORDS`)."""
+        own = {"controller": self.c, "controller_constants": self.k, "motor_model_constants": self.motor_model.k,
+               "battery_model": self.battery_model.s, "battery_model_constants": self.battery_model.k,
+               "diagnostics": self.diagnostics, "strategy_inputs": self.inputs}
+        return own | (strategy_records(self.strategy) if self.builtin_strategy else {})
 
     step_s = field_property("k", "step_s")
 

@@ -7,7 +7,8 @@ into an engine-generator operating point on the best-efficiency line.
 
 from __future__ import annotations
 
-from typing import Protocol
+from dataclasses import dataclass
+from typing import Callable, Protocol
 
 from ..kernel import RecordSpec
 
@@ -27,9 +28,19 @@ class StrategyInputs:
 
 STRATEGY_INPUTS = RecordSpec("StrategyInputsRecord", StrategyInputs.__slots__)
 
-# The built-in strategies' codes: the compiled controller calls the one whose code it is given
-# (`strategies.kernels.builtin_apu_power_w`); a strategy without a code runs in Python.
-FUZZY, THERMOSTAT, POWER_FOLLOWER, ECMS = 0, 1, 2, 3
+
+@dataclass(frozen=True)
+class StrategyKernel:
+    """How the compiled controller calls a built-in strategy (`strategies.kernels`): its
+    records and its kernel function `apu_power_w`. The function's parameters say what it is
+    handed, by name: `s` its state, `k` its constants, `battery_s` and `battery_k` the
+    controller's battery model, `tables` the controller's table bank, `u` the
+    `StrategyInputs`. A strategy object that runs compiled holds its records as `s` (if it
+    has a state) and `k`, and names its kernel as `compiled_kernel`."""
+    slot: str  # its records' names in the kernel's control group: <slot>_state, <slot>_constants
+    state: RecordSpec | None
+    constants: RecordSpec
+    apu_power_w: Callable[..., float]
 
 
 class Strategy(Protocol):

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from ..blocks.battery import battery_state_maps, chemical_power_w, rint_current_a
 from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
-from .base import ECMS, StrategyInputs
+from .base import StrategyInputs, StrategyKernel
 
 
 @dataclass(frozen=True)
@@ -47,15 +47,15 @@ def battery_chemical_power_w(bs, bk, terminal_w):
 
 
 @kernel_function
-def ecms_apu_power_w(s, k, bs, bk, tables, u):
+def ecms_apu_power_w(s, k, battery_s, battery_k, tables, u):
     """The candidate that minimises fuel power + s P_chem (+ the running cost), with s
-    adapted to the SOC error; `bs`, `bk`: the controller's battery model, placed at the
+    adapted to the SOC error; `battery_s`, `battery_k`: the controller's battery model, placed at the
     measured SOC and pack temperature."""
     equivalence = k.equivalence_factor + k.soc_gain * (k.soc_target - u.soc)
     s.equivalence = equivalence
-    bs.soc = u.soc
-    bs.temperature_c = u.battery_temperature_c
-    battery_state_maps(bs, bk, tables)
+    battery_s.soc = u.soc
+    battery_s.temperature_c = u.battery_temperature_c
+    battery_state_maps(battery_s, battery_k, tables)
     at = int(k.candidates)
     n = int(tables[at])
     best, best_cost = 0.0, math.inf
@@ -66,7 +66,7 @@ def ecms_apu_power_w(s, k, bs, bk, tables, u):
         battery = u.demand_power_w - apu
         if battery > u.batt_pwr_dis_max_w or battery < -u.batt_pwr_chg_max_w:
             continue
-        cost = tables[at + 2 + n + c] + equivalence * battery_chemical_power_w(bs, bk, battery)
+        cost = tables[at + 2 + n + c] + equivalence * battery_chemical_power_w(battery_s, battery_k, battery)
         if apu > 0.0:
             cost += k.engine_on_cost_w
         if cost < best_cost:
@@ -77,9 +77,12 @@ def ecms_apu_power_w(s, k, bs, bk, tables, u):
     return best
 
 
+ECMS_KERNEL = StrategyKernel("ecms", ECMS_STATE, ECMS_CONSTANTS, ecms_apu_power_w)
+
+
 class Ecms:
     name = "ecms"
-    kernel_code = ECMS
+    compiled_kernel = ECMS_KERNEL
 
     def __init__(self, p: EcmsParams, line, battery, fuel_lhv_j_per_g: float, compiled: bool = False):
         """`line` and `battery` are the controller's own models (the battery is placed at the

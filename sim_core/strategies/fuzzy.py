@@ -27,7 +27,7 @@ from ..errors import ParameterError
 from ..kernel import RecordSpec, TableBank, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
-from .base import FUZZY, StrategyInputs
+from .base import StrategyInputs, StrategyKernel
 
 DEFAULT_RULE_FILE = Path(__file__).resolve().parent.parent / "data" / "fuzzy_rules.toml"
 INPUTS = ("soc", "demand_power_kw")
@@ -343,9 +343,12 @@ def fuzzy_apu_power_w(k, tables, u):
     return 1000.0 * lookup2(tables, int(k.surface), u.soc, u.demand_power_w / 1000.0)
 
 
+FUZZY_KERNEL = StrategyKernel("fuzzy", None, FUZZY_CONSTANTS, fuzzy_apu_power_w)
+
+
 class FuzzyStrategy:
     name = "fuzzy"
-    kernel_code = FUZZY
+    compiled_kernel = FUZZY_KERNEL
 
     def __init__(self, p: FuzzyParams, base_dir: str = ".", bank: TableBank | None = None, compiled: bool = False):
         self.p = p

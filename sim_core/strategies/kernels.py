@@ -1,41 +1,75 @@
-"""The built-in strategies as the compiled controller calls them: by code, one branch each."""
+"""The built-in strategies as the compiled controller calls them: by code, one branch each.
+
+A new compiled strategy declares its `StrategyKernel` in its own file and is added to
+`COMPILED_STRATEGIES`; its code (its place there), its records in the kernel's control group
+and its branch of `builtin_apu_power_w` follow from that declaration.
+"""
 
 from __future__ import annotations
 
+import inspect
+
 from ..kernel import kernel_function
-from .base import ECMS, FUZZY, POWER_FOLLOWER, THERMOSTAT
-from .ecms import ECMS_CONSTANTS, ECMS_STATE, ecms_apu_power_w
-from .fuzzy import FUZZY_CONSTANTS, fuzzy_apu_power_w
-from .power_follower import POWER_FOLLOWER_CONSTANTS, POWER_FOLLOWER_STATE, power_follower_apu_power_w
-from .thermostat import THERMOSTAT_CONSTANTS, THERMOSTAT_STATE, thermostat_apu_power_w
+from .base import StrategyKernel
+from .ecms import ECMS_KERNEL
+from .fuzzy import FUZZY_KERNEL
+from .power_follower import POWER_FOLLOWER_KERNEL
+from .thermostat import THERMOSTAT_KERNEL
 
-# the records every built-in strategy keeps, in the order `builtin_apu_power_w` takes them
-RECORD_SPECS = (FUZZY_CONSTANTS, THERMOSTAT_STATE, THERMOSTAT_CONSTANTS, POWER_FOLLOWER_STATE,
-                POWER_FOLLOWER_CONSTANTS, ECMS_STATE, ECMS_CONSTANTS)
+COMPILED_STRATEGIES = (FUZZY_KERNEL, THERMOSTAT_KERNEL, POWER_FOLLOWER_KERNEL, ECMS_KERNEL)
+PYTHON_STRATEGY = -1.0  # the code of a strategy the compiled controller cannot call
 
-
-def strategy_records(strategy, compiled: bool) -> tuple:
-    """The records `builtin_apu_power_w` takes: the strategy's own where it has them, blank
-    ones (never read) for the others."""
-    own = [getattr(strategy, attr) for attr in ("s", "k") if hasattr(strategy, attr)]
-    records = []
-    for spec in RECORD_SPECS:
-        match = [r for r in own if type(r) in (spec.python_type, spec.array_type)]
-        records.append(match[0] if match else spec.new(compiled))
-    return tuple(records)
+# what the kernel hands a strategy's function for each parameter name (see `StrategyKernel`);
+# the members are those of the control group (`sim_core.simulator.CONTROL`)
+_ARGUMENTS = {"s": "control.{slot}_state", "k": "control.{slot}_constants", "battery_s": "control.battery_model",
+              "battery_k": "control.battery_model_constants", "tables": "tables", "u": "control.strategy_inputs"}
 
 
-@kernel_function
-def builtin_apu_power_w(code, fuzzy_k, thermostat_s, thermostat_k, follower_s, follower_k, ecms_s, ecms_k,
-                        battery_s, battery_k, tables, u):
-    """The APU power the built-in strategy `code` asks for (`battery_*`: the controller's
-    battery model, which ECMS places at the measured SOC)."""
-    if code == FUZZY:
-        return fuzzy_apu_power_w(fuzzy_k, tables, u)
-    if code == THERMOSTAT:
-        return thermostat_apu_power_w(thermostat_s, thermostat_k, u)
-    if code == POWER_FOLLOWER:
-        return power_follower_apu_power_w(follower_s, follower_k, u)
-    if code == ECMS:
-        return ecms_apu_power_w(ecms_s, ecms_k, battery_s, battery_k, tables, u)
-    return 0.0
+def _members(kernel: StrategyKernel) -> dict:
+    """A strategy kernel's members of the control group: name -> (record, the strategy
+    object's attribute that holds it)."""
+    own = {f"{kernel.slot}_constants": (kernel.constants, "k")}
+    if kernel.state is not None:
+        own[f"{kernel.slot}_state"] = (kernel.state, "s")
+    return own
+
+
+STRATEGY_RECORDS = {name: spec for kernel in COMPILED_STRATEGIES for name, (spec, _) in _members(kernel).items()}
+
+
+def strategy_code(strategy) -> float:
+    """The code the compiled controller calls `strategy` by, or PYTHON_STRATEGY."""
+    kernel = getattr(strategy, "compiled_kernel", None)
+    return float(COMPILED_STRATEGIES.index(kernel)) if kernel in COMPILED_STRATEGIES else PYTHON_STRATEGY
+
+
+def strategy_records(strategy) -> dict:
+    """The records a compiled strategy brings to the control group, by member name."""
+    return {name: getattr(strategy, attr) for name, (_, attr) in _members(strategy.compiled_kernel).items()}
+
+
+def _dispatch_source(kernels) -> tuple[str, dict]:
+    """`builtin_apu_power_w`'s source, a branch per kernel, and the names it calls."""
+    lines = ["def builtin_apu_power_w(code, control, tables):",
+             '    """The APU power the built-in strategy `code` asks for, from its records in `control`."""']
+    names = {}
+    for code, kernel in enumerate(kernels):
+        parameters = inspect.signature(kernel.apu_power_w).parameters
+        unknown = [p for p in parameters if p not in _ARGUMENTS]
+        if unknown:
+            raise TypeError(f"{kernel.apu_power_w.__name__}: a strategy kernel's parameters are named from "
+                            f"{', '.join(_ARGUMENTS)}; got {', '.join(unknown)}")
+        names[f"apu_power_w_{code}"] = kernel.apu_power_w
+        arguments = ", ".join(_ARGUMENTS[p].format(slot=kernel.slot) for p in parameters)
+        lines += [f"    if code == {code}:", f"        return apu_power_w_{code}({arguments})"]
+    lines.append("    return 0.0")
+    return "\n".join(lines) + "\n", names
+
+
+def _dispatch(kernels):
+    source, names = _dispatch_source(kernels)
+    exec(compile(source, f"<{__name__} dispatch>", "exec"), names)  # generated, as dataclasses write __init__
+    return names["builtin_apu_power_w"]
+
+
+builtin_apu_power_w = kernel_function(_dispatch(COMPILED_STRATEGIES))

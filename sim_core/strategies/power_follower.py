@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from ..errors import ParameterError
 from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
-from .base import POWER_FOLLOWER, StrategyInputs
+from .base import StrategyInputs, StrategyKernel
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,13 @@ def power_follower_apu_power_w(s, k, u):
     return s.power_w
 
 
+POWER_FOLLOWER_KERNEL = StrategyKernel("power_follower", POWER_FOLLOWER_STATE, POWER_FOLLOWER_CONSTANTS,
+                                       power_follower_apu_power_w)
+
+
 class PowerFollower:
     name = "power-follower"
-    kernel_code = POWER_FOLLOWER
+    compiled_kernel = POWER_FOLLOWER_KERNEL
 
     def __init__(self, p: PowerFollowerParams, engine_power_max_w: float, compiled: bool = False):
         self.s = POWER_FOLLOWER_STATE.new(compiled)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from ..errors import ParameterError
 from ..kernel import RecordSpec, field_property, kernel_function
 from ..paramspec import spec
-from .base import THERMOSTAT, StrategyInputs
+from .base import StrategyInputs, StrategyKernel
 
 
 @dataclass(frozen=True)
@@ -42,9 +42,12 @@ def thermostat_apu_power_w(s, k, u):
     return k.power_w if k.power_w < u.apu_power_max_w else u.apu_power_max_w
 
 
+THERMOSTAT_KERNEL = StrategyKernel("thermostat", THERMOSTAT_STATE, THERMOSTAT_CONSTANTS, thermostat_apu_power_w)
+
+
 class Thermostat:
     name = "thermostat"
-    kernel_code = THERMOSTAT
+    compiled_kernel = THERMOSTAT_KERNEL
 
     def __init__(self, p: ThermostatParams, engine_power_max_w: float, generator_efficiency: float,
                  compiled: bool = False):
