@@ -37,14 +37,17 @@ except ImportError:  # pragma: no cover - numba is a dependency; this keeps sim_
 
 
 class RecordSpec:
-    """The fields of one record (a block's state or constants), all float64."""
+    """The fields of one record (a block's state or constants, a signal of the bus), all
+    float64. `python_type` is the record's class for Python code and the interpreted kernel
+    (a signal's class is this one: `signals.ControlCommand` is `COMMAND.python_type`);
+    `doc` and `module` are that class's docstring and home (where pickle finds it)."""
 
-    def __init__(self, name: str, fields: Sequence[str]):
+    def __init__(self, name: str, fields: Sequence[str], doc: str | None = None, module: str = __name__):
         self.name = name
         self.fields = tuple(fields)
         self.dtype = np.dtype([(f, np.float64) for f in self.fields])
         self.python_type = type(name, (), {"__slots__": self.fields, "__init__": _zero_fields,
-                                           "__repr__": _record_repr})
+                                           "__repr__": _record_repr, "__doc__": doc, "__module__": module})
         array_members = {f: _array_field(i) for i, f in enumerate(self.fields)}
         self.array_type = type(name + "Array", (), {"__slots__": ("array", "_flat"), "__init__": _wrap_array,
                                                     "__repr__": _record_repr, "fields": self.fields, **array_members})
@@ -163,15 +166,18 @@ class TableBank:
 
     A table replaced for good (a strategy rebuilt live, a new regen table) is `release`d: the
     next table of the same length takes its place instead of growing the bank, so a slider
-    dragged for minutes keeps the bank (and the copy the compiled kernel is given at each
-    change) the size it was. A released place is written only by a later `add`: a table
-    is released once nothing reads it (the kernel has the one that replaced it)."""
+    dragged for minutes keeps the bank the size it was. A released place is written only by
+    a later `add`: a table is released once nothing reads it (the kernel has the one that
+    replaced it). So a table that takes a released place is written straight into the array
+    the compiled kernel reads (`array`), even while it runs: a live retune copies one table,
+    not the bank (17 000 floats, 0.5 ms, for the default car's controller)."""
 
     def __init__(self) -> None:
         self.values: list[float] = []
         self._lengths: dict[int, int] = {}  # offset -> length of each table
         self._free: dict[int, list[int]] = {}  # length -> offsets of released tables
         self._collected: list[int] | None = None
+        self._array: np.ndarray | None = None  # made when asked for after the bank grew
 
     def add1(self, xs: Sequence[float], ys: Sequence[float]) -> int:
         return self._place([float(len(xs)), uniform_inverse_step(xs), *map(float, xs), *map(float, ys)])
@@ -180,7 +186,7 @@ class TableBank:
         table = [float(len(xs)), float(len(ys)), uniform_inverse_step(xs), uniform_inverse_step(ys),
                  *map(float, xs), *map(float, ys)]
         for row in z:
-            table += map(float, row)
+            table += row if isinstance(row, list) else map(float, row)  # a map's checked rows are floats
         return self._place(table)
 
     def _place(self, table: list[float]) -> int:
@@ -188,9 +194,12 @@ class TableBank:
         if free:
             at = free.pop()
             self.values[at:at + len(table)] = table
+            if self._array is not None:
+                self._array[at:at + len(table)] = table
         else:
             at = len(self.values)
             self.values += table
+            self._array = None
         self._lengths[at] = len(table)
         if self._collected is not None:
             self._collected.append(at)
@@ -215,7 +224,10 @@ class TableBank:
             self._free.setdefault(self._lengths[at], []).append(at)
 
     def array(self) -> np.ndarray:
-        return np.array(self.values, dtype=np.float64)
+        """The bank as the compiled kernel reads it (the same array until the bank grows)."""
+        if self._array is None:
+            self._array = np.array(self.values, dtype=np.float64)
+        return self._array
 
 
 @kernel_function

@@ -76,7 +76,7 @@ class Table1D:
 class Table2D:
     """z(x, y) by bilinear interpolation on a grid; rows follow x, columns follow y."""
 
-    __slots__ = ("xs", "ys", "z", "bank")
+    __slots__ = ("xs", "ys", "z", "_bank")
 
     def __init__(self, xs: Sequence[float], ys: Sequence[float],
                  z: Sequence[Sequence[float]], name: str = "map"):
@@ -86,9 +86,17 @@ class Table2D:
             raise ParameterError(f"{name}.z", f"has {len(z)} rows, the x axis has {len(self.xs)}")
         self.z = _computed(z, (len(self.xs), len(self.ys))) or [
             _check_values(f"{name}.z[{i}]", row, len(self.ys)) for i, row in enumerate(z)]
-        bank = TableBank()
-        bank.add2(self.xs, self.ys, self.z)
-        self.bank = bank.values
+        self._bank = None
+
+    @property
+    def bank(self) -> list[float]:
+        """The table alone, as the kernel's lookups read it; made when first read (a fuzzy
+        surface, rebuilt at a live retune, is read only from the model's bank)."""
+        if self._bank is None:
+            bank = TableBank()
+            bank.add2(self.xs, self.ys, self.z)
+            self._bank = bank.values
+        return self._bank
 
     def __call__(self, x: float, y: float) -> float:
         return lookup2(self.bank, 0, x, y)

@@ -45,64 +45,29 @@ class EngineReason(_Named):
     LOW_SOC = 3
 
 
-class DriverOutput:
-    """Driver -> controller: pedal positions, each 0..1."""
-
-    __slots__ = ("accel_pedal", "brake_pedal")
-
-    def __init__(self) -> None:
-        self.accel_pedal = 0.0
-        self.brake_pedal = 0.0
-
-
-class ControlCommand:
-    """Controller -> plant: what the actuators are told to do, nothing else."""
-
-    __slots__ = ("eng_on", "eng_trq_cmd_nm", "gen_spd_cmd_radps", "mot_trq_cmd_nm", "brk_frc_cmd_n",
-                 "apu_pwr_cmd_w")
-
-    def __init__(self) -> None:
-        self.eng_on = False
-        self.eng_trq_cmd_nm = 0.0
-        self.gen_spd_cmd_radps = 0.0
-        self.mot_trq_cmd_nm = 0.0
-        self.brk_frc_cmd_n = 0.0
-        self.apu_pwr_cmd_w = 0.0
-
-
-class ControlDiagnostics:
-    """Controller -> recorder and displays: what it decided and why (the plant never reads it)."""
-
-    __slots__ = ("dem_pwr_w", "dem_trq_nm", "regen_frc_req_n", "apu_pwr_req_w", "mode", "engine_reason")
-
-    def __init__(self) -> None:
-        self.dem_pwr_w = 0.0
-        self.dem_trq_nm = 0.0
-        self.regen_frc_req_n = 0.0
-        self.apu_pwr_req_w = 0.0
-        self.mode = Mode.ELECTRIC
-        self.engine_reason = EngineReason.NONE
-
-
-class PlantMeasurement:
-    """Plant -> controller and driver, as sampled at the end of the last plant step."""
-
-    __slots__ = ("veh_spd_mps", "mot_spd_radps", "mot_trq_max_nm", "mot_trq_min_nm", "batt_soc",
-                 "batt_volt_v", "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "eng_state", "eng_spd_radps",
-                 "gen_pwr_w", "acc_pwr_w", "batt_temp_c", "eng_clnt_temp_c", "amb_temp_c")
-
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0.0)
-        self.eng_state = EngineState.OFF
-
-
-# The same records for the kernel (`sim_core.kernel`): the classes above are what Python code
-# hands around; a compiled run keeps these (booleans and codes are floats in them).
-DRIVER_OUTPUT = RecordSpec("DriverOutputRecord", DriverOutput.__slots__)
-COMMAND = RecordSpec("CommandRecord", ControlCommand.__slots__)
-DIAGNOSTICS = RecordSpec("DiagnosticsRecord", ControlDiagnostics.__slots__)
-MEASUREMENT = RecordSpec("MeasurementRecord", PlantMeasurement.__slots__)
+# Each signal record is declared once: its class for Python code is the record's own
+# (`RecordSpec.python_type`), the same fields the kernel reads (booleans, modes and states
+# are floats in it, as in logs).
+DRIVER_OUTPUT = RecordSpec("DriverOutput", ("accel_pedal", "brake_pedal"),
+                           "Driver -> controller: pedal positions, each 0..1.", __name__)
+COMMAND = RecordSpec("ControlCommand", ("eng_on", "eng_trq_cmd_nm", "gen_spd_cmd_radps", "mot_trq_cmd_nm",
+                                        "brk_frc_cmd_n", "apu_pwr_cmd_w"),
+                     "Controller -> plant: what the actuators are told to do, nothing else (eng_on: 1 or 0).",
+                     __name__)
+DIAGNOSTICS = RecordSpec("ControlDiagnostics", ("dem_pwr_w", "dem_trq_nm", "regen_frc_req_n", "apu_pwr_req_w", "mode",
+                                                "engine_reason"),
+                         "Controller -> recorder and displays: what it decided and why (`mode` a `Mode`, "
+                         "`engine_reason` an `EngineReason` code); the plant never reads it.", __name__)
+MEASUREMENT = RecordSpec("PlantMeasurement", ("veh_spd_mps", "mot_spd_radps", "mot_trq_max_nm", "mot_trq_min_nm",
+                                              "batt_soc", "batt_volt_v", "batt_pwr_dis_max_w", "batt_pwr_chg_max_w",
+                                              "eng_state", "eng_spd_radps", "gen_pwr_w", "acc_pwr_w", "batt_temp_c",
+                                              "eng_clnt_temp_c", "amb_temp_c"),
+                         "Plant -> controller and driver, as sampled at the end of the last plant step "
+                         "(`eng_state` an `EngineState` code).", __name__)
+DriverOutput = DRIVER_OUTPUT.python_type
+ControlCommand = COMMAND.python_type
+ControlDiagnostics = DIAGNOSTICS.python_type
+PlantMeasurement = MEASUREMENT.python_type
 
 
 class Controller(Protocol):

@@ -170,44 +170,44 @@ def measure(m, plant):
 
 
 @kernel_function
-def cycle_ended(clock, ck):
+def cycle_ended(clock, clock_k):
     """Whether the cycle (if there is one) has been driven to its end."""
-    return ck.end_step >= 0.0 and clock.step_count >= ck.end_step
+    return clock_k.end_step >= 0.0 and clock.step_count >= clock_k.end_step
 
 
 @kernel_function
 def open_control_period(control, plant, tables):
     """What a control period starts with, before the controller: the plant's sensors, the
     cycle's speed and grade now, and the pedals (the PI driver's, or the manual ones)."""
-    clock, ck, pedals = control.clock, control.clock_constants, control.pedals
+    clock, clock_k, pedals = control.clock, control.clock_constants, control.pedals
     measure(control.measurement, plant)
-    if ck.end_step >= 0.0:
-        clock.cycle_speed_mps = lookup1(tables, int(ck.speed_table), clock.time_s)
-        clock.grade_pct = lookup1(tables, int(ck.grade_table), clock.time_s)
-    if ck.pi_driver:
+    if clock_k.end_step >= 0.0:
+        clock.cycle_speed_mps = lookup1(tables, int(clock_k.speed_table), clock.time_s)
+        clock.grade_pct = lookup1(tables, int(clock_k.grade_table), clock.time_s)
+    if clock_k.pi_driver:
         pedals.accel_pedal, pedals.brake_pedal = pi_driver_update(control.driver, control.driver_constants,
                                                                   clock.cycle_speed_mps, plant.vehicle.speed_mps,
-                                                                  ck.control_step_s)
+                                                                  clock_k.control_step_s)
     else:
         pedals.accel_pedal, pedals.brake_pedal = control.manual_pedals.accel_pedal, control.manual_pedals.brake_pedal
 
 
 @kernel_function
-def advance_clock(clock, ck, steps):
+def advance_clock(clock, clock_k, steps):
     """The clock after `steps` plant steps (time counted in whole steps: no drift of sums)."""
     clock.step_count += steps
-    clock.time_s = clock.step_count * ck.dt_s
+    clock.time_s = clock.step_count * clock_k.dt_s
 
 
 @kernel_function
-def count_stats(stats, clock, ck, soc, speed_mps, pack_c):
+def count_stats(stats, clock, clock_k, soc, speed_mps, pack_c):
     """SOC extremes, the pack's mean temperature, and the speed error against the cycle (RMS
     and maximum, in km/h)."""
     stats.soc_min = min(stats.soc_min, soc)
     stats.soc_max = max(stats.soc_max, soc)
     stats.control_steps += 1.0
     stats.pack_temperature_sum_c += pack_c
-    if ck.end_step >= 0.0:
+    if clock_k.end_step >= 0.0:
         err_kmh = (clock.cycle_speed_mps - speed_mps) * KMH_PER_MPS
         stats.samples += 1.0
         stats.speed_error_sq_sum += err_kmh * err_kmh
@@ -224,23 +224,23 @@ def drive(plant, control, tables, controller_tables, steps, stop_to_sample, cont
     carries on from there. Returns (steps done, why it returned: DONE, SAMPLE after the first
     plant step of a control period when `stop_to_sample`, END_OF_CYCLE, BATTERY_FAILED or
     CONTROLLER_DUE)."""
-    clock, ck = control.clock, control.clock_constants
-    per = int(ck.steps_per_control)
+    clock, clock_k = control.clock, control.clock_constants
+    per = int(clock_k.steps_per_control)
     for n in range(steps):
-        if cycle_ended(clock, ck):
+        if cycle_ended(clock, clock_k):
             return n, END_OF_CYCLE
         first_of_period = int(clock.step_count) % per == 0
         if first_of_period and clock.opened_step != clock.step_count:
             clock.opened_step = clock.step_count
             open_control_period(control, plant, tables)
-            count_stats(control.run_stats, clock, ck, plant.battery.soc, plant.vehicle.speed_mps,
+            count_stats(control.run_stats, clock, clock_k, plant.battery.soc, plant.vehicle.speed_mps,
                         plant.battery.temperature_c)
             if controller_outside:
                 return n, CONTROLLER_DUE
             controller_update(control, plant.command, controller_tables, clock.time_s)
-        if not plant_step(plant, tables, clock.grade_pct, ck.dt_s):
+        if not plant_step(plant, tables, clock.grade_pct, clock_k.dt_s):
             return n, BATTERY_FAILED
-        advance_clock(clock, ck, 1.0)
+        advance_clock(clock, clock_k, 1.0)
         if first_of_period and stop_to_sample:
             return n + 1, SAMPLE
     return steps, DONE

@@ -157,19 +157,19 @@ def test_mode_hysteresis(default_params):
     from sim_core.blocks.controller import VehicleController, switch_engine
     from sim_core.signals import EngineReason
     c = VehicleController(default_params)
-    switch_engine(c.c, c.k, c.diagnostics, 0.0, 5000.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 0.0, 5000.0, 0.7)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.DEMAND
-    switch_engine(c.c, c.k, c.diagnostics, 2.0, 0.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 2.0, 0.0, 0.7)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.MIN_ON_TIME
-    switch_engine(c.c, c.k, c.diagnostics, 11.0, 2000.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 11.0, 2000.0, 0.7)
     assert c.engine_on  # between the thresholds it keeps running
-    switch_engine(c.c, c.k, c.diagnostics, 12.0, 1000.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 12.0, 1000.0, 0.7)
     assert not c.engine_on
-    switch_engine(c.c, c.k, c.diagnostics, 14.0, 5000.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 14.0, 5000.0, 0.7)
     assert not c.engine_on  # minimum off time
-    switch_engine(c.c, c.k, c.diagnostics, 17.5, 5000.0, 0.7)
+    switch_engine(c.s, c.k, c.diagnostics, 17.5, 5000.0, 0.7)
     assert c.engine_on
-    switch_engine(c.c, c.k, c.diagnostics, 40.0, 0.0, 0.25)
+    switch_engine(c.s, c.k, c.diagnostics, 40.0, 0.0, 0.25)
     assert c.engine_on and c.diagnostics.engine_reason == EngineReason.LOW_SOC
 
 
@@ -200,3 +200,18 @@ def test_live_retunes_reuse_the_tables_they_replace_and_the_kernel_reads_the_new
     assert fuzzy.apu_power_w(u) == pytest.approx(fresh.apu_power_w(u), rel=1e-12)  # the newest surface is read
     regen_at = int(sim.controller.k.regen_share)
     assert bank.values[regen_at + 2 + 4 + 1] == pytest.approx(0.5 - 0.02 * 5)  # the newest regen table
+
+
+def test_distinct_rows_are_numpys_unique_rows():
+    """The surface's grouping of equal strengths (`distinct_rows`) is `np.unique(axis=0)`'s,
+    rows and inverse, on rows with many repeats, a single row and rows with -0.0 and 0.0."""
+    import numpy as np
+    from sim_core.strategies.fuzzy import distinct_rows
+    rng = np.random.default_rng(7)
+    cases = [rng.integers(0, 3, size=(n, 4)).astype(float) for n in (1, 2, 50, 3000)]
+    cases.append(np.array([[0.0, 1.0], [-0.0, 1.0], [0.5, 0.25], [0.0, 1.0]]))
+    for rows in cases:
+        distinct, each = distinct_rows(rows)
+        unique, inverse = np.unique(rows, axis=0, return_inverse=True)
+        assert np.array_equal(distinct, unique) and np.array_equal(each, inverse.ravel())
+        assert np.array_equal(distinct[each], rows)

@@ -40,9 +40,9 @@ from ..kernel import RecordSpec, TableBank, field_property, kernel_function, loc
 from ..maps import Table1D
 from ..operating_line import OperatingLine
 from ..paramspec import require_increasing, require_same_length, spec
-from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, ControlDiagnostics, DriverOutput, EngineReason, Mode,
+from ..signals import (COMMAND, DIAGNOSTICS, ControlCommand, DriverOutput, EngineReason, Mode,
                        PlantMeasurement)
-from ..strategies import StrategyContext, StrategyInputs, build_strategy, get as get_strategy, names as strategy_names
+from ..strategies import StrategyContext, build_strategy, get as get_strategy, names as strategy_names
 from ..strategies.base import STRATEGY_INPUTS
 from ..strategies.kernels import PYTHON_STRATEGY, STRATEGY_RECORDS, builtin_apu_power_w, strategy_code, strategy_records
 from ..units import KMH_PER_MPS
@@ -89,7 +89,7 @@ _NO_REASON, _DEMAND, _MIN_ON_TIME, _LOW_SOC = (int(EngineReason.NONE), int(Engin
 
 
 @kernel_function
-def controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
+def controller_demand(s, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
     """Pedals to motor torque and friction brake (the braking split), the DC-bus power
     demand, and the strategy's inputs `u`."""
     speed = m.veh_spd_mps
@@ -129,35 +129,35 @@ def controller_demand(c, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
 
 
 @kernel_function
-def switch_engine(c, k, diag, time_s, request_w, soc):
+def switch_engine(s, k, diag, time_s, request_w, soc):
     """The hysteresis of the working-mode table (module docstring)."""
-    if c.engine_on:
+    if s.engine_on:
         if soc < k.soc_force_on:
             diag.engine_reason = _LOW_SOC
         elif request_w >= k.engine_off_power_w:
             diag.engine_reason = _DEMAND
-        elif time_s - c.on_since_s < k.engine_min_on_s:
+        elif time_s - s.on_since_s < k.engine_min_on_s:
             diag.engine_reason = _MIN_ON_TIME
         else:
-            c.engine_on = 0.0
+            s.engine_on = 0.0
             diag.engine_reason = _NO_REASON
-            c.off_since_s = time_s
-    elif soc < k.soc_force_on or (request_w >= k.engine_on_power_w and time_s - c.off_since_s >= k.engine_min_off_s):
-        c.engine_on = 1.0
+            s.off_since_s = time_s
+    elif soc < k.soc_force_on or (request_w >= k.engine_on_power_w and time_s - s.off_since_s >= k.engine_min_off_s):
+        s.engine_on = 1.0
         diag.engine_reason = _LOW_SOC if soc < k.soc_force_on else _DEMAND
-        c.on_since_s = time_s
+        s.on_since_s = time_s
 
 
 @kernel_function
-def controller_decide(c, k, tables, pedals, m, cmd, diag, apu_request_w, time_s):
+def controller_decide(s, k, tables, pedals, m, cmd, diag, apu_request_w, time_s):
     """The strategy's APU request clamped to the APU's limit, the engine switched on or off,
     its operating point on the best-efficiency line, and the working mode."""
     top = k.apu_power_max_w
     apu = 0.0 if apu_request_w < 0.0 else top if apu_request_w > top else apu_request_w
     diag.apu_pwr_req_w = apu
-    switch_engine(c, k, diag, time_s, apu, m.batt_soc)
-    cmd.eng_on = c.engine_on
-    if c.engine_on:
+    switch_engine(s, k, diag, time_s, apu, m.batt_soc)
+    cmd.eng_on = s.engine_on
+    if s.engine_on:
         cmd.apu_pwr_cmd_w = apu
         i, f = locate1(tables, int(k.line_speed), apu)
         cmd.gen_spd_cmd_radps = value_at1(tables, int(k.line_speed), i, f)
@@ -166,18 +166,18 @@ def controller_decide(c, k, tables, pedals, m, cmd, diag, apu_request_w, time_s)
         cmd.apu_pwr_cmd_w = 0.0
         cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
     braking = pedals.brake_pedal * k.brake_force_max_n > 0.0 and m.veh_spd_mps > 0.0
-    diag.mode = _BRAKING if braking else _HYBRID if c.engine_on else _ELECTRIC
+    diag.mode = _BRAKING if braking else _HYBRID if s.engine_on else _ELECTRIC
 
 
 @kernel_function
 def controller_update(control, cmd, tables, time_s):
     """One control step with a built-in strategy, on the control group's records
     (`VehicleController.kernel_records`): demand, the strategy's answer, decision."""
-    c, k, pedals, m, diag = (control.controller, control.controller_constants, control.pedals, control.measurement,
+    s, k, pedals, m, diag = (control.controller, control.controller_constants, control.pedals, control.measurement,
                              control.diagnostics)
-    controller_demand(c, k, control.motor_model_constants, tables, pedals, m, cmd, diag, control.strategy_inputs, time_s)
+    controller_demand(s, k, control.motor_model_constants, tables, pedals, m, cmd, diag, control.strategy_inputs, time_s)
     apu = builtin_apu_power_w(int(k.strategy_code), control, tables)
-    controller_decide(c, k, tables, pedals, m, cmd, diag, apu, time_s)
+    controller_decide(s, k, tables, pedals, m, cmd, diag, apu, time_s)
 
 
 # the controller's members of the kernel's control group (beside the pedals and the
@@ -201,13 +201,13 @@ class VehicleController:
         self.motor_model = Motor(params.motor, params.map_data("motor"), compiled, self.bank)
         self.line = OperatingLine.from_params(params)
         self.battery_model = Battery(params.battery, 0.5, params.map_data("battery"), compiled, self.bank)
-        self.c = CONTROLLER_STATE.new(compiled, on_since_s=-1e9, off_since_s=-1e9)
+        self.s = CONTROLLER_STATE.new(compiled, on_since_s=-1e9, off_since_s=-1e9)
         self.k = CONTROLLER_CONSTANTS.new(compiled)
         self.k.line_speed = self.line.speed.add_to(self.bank)
         self.k.line_torque = self.line.torque.add_to(self.bank)
-        self.cmd = COMMAND.new(compiled) if compiled else ControlCommand()
-        self.diagnostics = DIAGNOSTICS.new(compiled) if compiled else ControlDiagnostics()
-        self.inputs = STRATEGY_INPUTS.new(compiled) if compiled else StrategyInputs()
+        self.cmd = COMMAND.new(compiled)
+        self.diagnostics = DIAGNOSTICS.new(compiled)
+        self.inputs = STRATEGY_INPUTS.new(compiled)
         self._regen_table = None
         self._strategy_tables: list[int] = []
         self.configure(params)
@@ -233,14 +233,14 @@ class VehicleController:
 
     def kernel_records(self) -> dict:
         """Its records as members of the kernel's control group (`CONTROLLER_RECORDS`)."""
-        own = {"controller": self.c, "controller_constants": self.k, "motor_model_constants": self.motor_model.k,
+        own = {"controller": self.s, "controller_constants": self.k, "motor_model_constants": self.motor_model.k,
                "battery_model": self.battery_model.s, "battery_model_constants": self.battery_model.k,
                "diagnostics": self.diagnostics, "strategy_inputs": self.inputs}
         return own | (strategy_records(self.strategy) if self.builtin_strategy else {})
 
     step_s = field_property("k", "step_s")
 
-    engine_on = field_property("c", "engine_on", bool)
+    engine_on = field_property("s", "engine_on", bool)
 
     @property
     def tables(self):
@@ -287,13 +287,13 @@ class VehicleController:
 
     def update(self, time_s: float, pedals: DriverOutput, m: PlantMeasurement) -> ControlCommand:
         u = self.inputs
-        controller_demand(self.c, self.k, self.motor_model.k, self.tables, pedals, m, self.cmd, self.diagnostics, u, time_s)
+        controller_demand(self.s, self.k, self.motor_model.k, self.tables, pedals, m, self.cmd, self.diagnostics, u, time_s)
         apu = self.strategy.apu_power_w(u)
-        controller_decide(self.c, self.k, self.tables, pedals, m, self.cmd, self.diagnostics, apu, time_s)
+        controller_decide(self.s, self.k, self.tables, pedals, m, self.cmd, self.diagnostics, apu, time_s)
         return self.cmd
 
     def reset(self) -> None:
-        self.c.engine_on = 0.0
+        self.s.engine_on = 0.0
         self.diagnostics.engine_reason = _NO_REASON
-        self.c.on_since_s = self.c.off_since_s = -1e9
+        self.s.on_since_s = self.s.off_since_s = -1e9
         self.strategy.reset()

@@ -13,20 +13,11 @@ from typing import Callable, Protocol
 from ..kernel import RecordSpec
 
 
-class StrategyInputs:
-    """Signals a strategy may use, refreshed by the controller every control step."""
-
-    __slots__ = ("time_s", "dt_s", "soc", "demand_power_w", "speed_mps", "apu_power_max_w",
-                 "batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "apu_power_w", "engine_running",
-                 "battery_temperature_c", "engine_coolant_c", "ambient_c")
-
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0.0)
-        self.engine_running = False
-
-
-STRATEGY_INPUTS = RecordSpec("StrategyInputsRecord", StrategyInputs.__slots__)
+STRATEGY_INPUTS = RecordSpec("StrategyInputs", (
+    "time_s", "dt_s", "soc", "demand_power_w", "speed_mps", "apu_power_max_w", "batt_pwr_dis_max_w",
+    "batt_pwr_chg_max_w", "apu_power_w", "engine_running", "battery_temperature_c", "engine_coolant_c", "ambient_c"),
+    "Signals a strategy may use, refreshed by the controller every control step (engine_running: 1 or 0).", __name__)
+StrategyInputs = STRATEGY_INPUTS.python_type
 
 
 @dataclass(frozen=True)

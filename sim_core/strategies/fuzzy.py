@@ -205,14 +205,35 @@ def _infer_surface(key: str):
 def distinct_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(the distinct rows in lexicographic order, the index of each row's among them): what
     `np.unique(rows, axis=0, return_inverse=True)` gives, by one `lexsort` of the columns
-    (numpy's axis-0 unique sorts the rows as structured values: 20 ms here, against 1)."""
+    (numpy's axis-0 unique sorts the rows as structured values: 20 ms here, against 1) and
+    one compiled pass over the sorted rows."""
+    rows = np.ascontiguousarray(rows, dtype=float)
     order = np.lexsort(rows.T[::-1])
-    ordered = rows[order]
-    starts = np.ones(len(rows), dtype=bool)
-    starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
     each = np.empty(len(rows), dtype=np.intp)
-    each[order] = np.cumsum(starts) - 1
-    return ordered[starts], each
+    firsts = _group_sorted(rows, order, each)
+    return rows[firsts], each
+
+
+@njit(cache=True)
+def _group_sorted(rows, order, each):
+    """The rows in `order` (sorted), grouped: each row's group in `each`, and the index of each
+    group's first row (its rows are equal, so any stands for it)."""
+    firsts = np.empty(len(order), dtype=np.intp)
+    groups = 0
+    for i in range(len(order)):
+        row = order[i]
+        new_group = i == 0
+        if not new_group:
+            before = order[i - 1]
+            for c in range(rows.shape[1]):
+                if rows[row, c] != rows[before, c]:
+                    new_group = True
+                    break
+        if new_group:
+            firsts[groups] = row
+            groups += 1
+        each[row] = groups - 1
+    return firsts[:groups]
 
 
 class NoRuleFires(ValueError):
