@@ -57,7 +57,7 @@ def choose(page, label: str, option: str) -> None:
 def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service, report_figure):
     """As a new user arrives: nothing clicked, the arrow keys move the accelerator at once;
     viser's software-WebGL notice (the dashboard has no 3-D scene) and "You have control" go
-    by themselves. Reports how long a key press takes from the browser's event to the frame
+    by themselves, and viser's idle 3-D canvas has released its WebGL context. Reports how long a key press takes from the browser's event to the frame
     that takes it (`bench latency` gives the figure with browsers watching)."""
     runner, dash, _ = service
     runner.stop("next test")
@@ -72,6 +72,11 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service,
         # the line under Take control says this browser holds the pedals, and how to move them
         assert wait_until(lambda: "You hold the pedals" in page.locator("body").inner_text(), timeout=5)
         page.wait_for_timeout(500)
+        # viser's 3-D canvas (nothing to draw) has given up its WebGL context: its software frames
+        # no longer hold the page's main thread while a key press waits
+        scene = page.evaluate("[...document.querySelectorAll('canvas')].filter((c) => !c.closest('.shev-plot') && c.width > 0)"
+                              ".map((c) => c.getContext('webgl2')).filter((gl) => gl).map((gl) => gl.isContextLost())")
+        assert scene and all(scene), scene
         assert page.evaluate("document.activeElement === document.body")  # nothing focused
         for _ in range(10):
             page.keyboard.press("ArrowRight")

@@ -3,7 +3,12 @@
 //   focus is not on another control: the first press counts, no click on the slider first.
 // - While this browser drives, its pedal sliders also go straight to the API's pedal socket.
 // - The dashboard draws no 3-D scene, so viser's "Software WebGL rendering detected" notice is
-//   moot: it is closed when it shows (in its first 30 s), and nothing else is touched.
+//   moot: it is closed when it shows (in its first 30 s). Nor does it need viser's 3-D canvas,
+//   which renders a frame at each message that is not for the controls alone, and where WebGL
+//   is software each frame holds the page's main thread 20-50 ms on the GPU process (its pixels
+//   read back for compositing): a key press then waited 10 ms at the median, 35 ms at worst,
+//   before its handler ran. Once viser counts this browser as connected (the first panel has
+//   come), the canvas's WebGL context is released; three.js draws nothing on a lost context.
 // - The instrument panel arrives as keyframes and deltas (instruments.py's PanelStream), each an
 //   inert <template> in an HTML element of its own; it is rebuilt here and shown in one element
 //   beside the keyframe's, changed in place (text and attributes only), so the browser repaints
@@ -12,6 +17,23 @@
 //   and are drawn here with the vendored uPlot into the places the dashboard leaves for them
 //   (`div.shev-plot`), oscilloscope style: the newest point at x = 0.
 (() => {
+  // viser's WebGL contexts, as its canvas makes them (this script runs before viser's module)
+  const sceneContexts = [];
+  let sceneReleased = false;
+  const getContext = HTMLCanvasElement.prototype.getContext;
+  HTMLCanvasElement.prototype.getContext = function (kind, ...options) {
+    const context = getContext.call(this, kind, ...options);
+    if (context && (kind === "webgl2" || kind === "webgl") && !sceneContexts.includes(context)) {
+      sceneContexts.push(context);
+      if (sceneReleased) queueMicrotask(releaseScene);  // a canvas made again later goes the same way
+    }
+    return context;
+  };
+  function releaseScene() {
+    sceneReleased = true;
+    for (const context of sceneContexts) if (!context.isContextLost()) context.getExtension("WEBGL_lose_context")?.loseContext();
+  }
+
   const PEDAL_KEYS = new Set(["ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight", "Home", "End", "PageUp", "PageDown"]);
 
   function pedalThumb(name) {  // viser's slider thumbs carry no name: the one on the label's row
@@ -155,6 +177,7 @@
   }
 
   function received(message) {
+    if (!sceneReleased) releaseScene();  // a panel comes once viser has counted this browser in
     if (message.classList.contains("shev-panel-keyframe")) {
       keyframe = {key: message.dataset.key, parts: message.dataset.html.split(NUMBER)};
       if (!shown || !shown.isConnected) {
