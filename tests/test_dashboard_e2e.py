@@ -84,13 +84,25 @@ def test_a_new_user_drives_from_the_first_key_press_and_no_notice_stays(service,
         # the page sent them straight to the API's pedal socket, not only by viser's path
         assert runner.pedal_source[0] == "dashboard sliders, direct"
         page.evaluate(STAMP_KEY_EVENTS)
-        to_plant_ms = []
-        for key, value in [("ArrowRight", 0.11), ("ArrowLeft", 0.1)] * 10:
-            page.wait_for_timeout(80)  # past viser's input throttle: each press its own message
-            to_plant_ms.append(key_press_to_plant_ms(page, runner, key, value))
-        to_plant_ms.sort()
-        assert 0.0 < to_plant_ms[0] and to_plant_ms[-1] < 5000.0  # each stamped at the frame that took it, after its event
-        report_figure(f"a key press to the plant, one browser: p50 {to_plant_ms[10]:.1f} ms, worst of 20 {to_plant_ms[-1]:.1f} ms")
+
+        def time_presses(watching: str) -> None:
+            to_plant_ms = []
+            for key, value in [("ArrowRight", 0.11), ("ArrowLeft", 0.1)] * 10:
+                page.wait_for_timeout(80)  # past viser's input throttle: each press its own message
+                to_plant_ms.append(key_press_to_plant_ms(page, runner, key, value))
+            to_plant_ms.sort()
+            assert 0.0 < to_plant_ms[0] and to_plant_ms[-1] < 5000.0  # each stamped at the frame that took it, after its event
+            report_figure(f"a key press to the plant, {watching}: p50 {to_plant_ms[10]:.1f} ms, "
+                          f"worst of 20 {to_plant_ms[-1]:.1f} ms")
+
+        time_presses("one browser")
+        watcher = browser.new_context(viewport={"width": 1366, "height": 768}).new_page()
+        watcher.goto(f"{dash.url}/?token={dash.policy.view_token}")  # a second browser watching
+        watcher.get_by_role("button", name="Take control").wait_for(timeout=30000)
+        assert wait_until(lambda: len(dash.server.get_clients()) == 2)
+        watcher.wait_for_timeout(1000)
+        time_presses("a second browser watching")
+        watcher.context.close()
         page.get_by_role("button", name="Pause").click()
         assert wait_until(lambda: runner.status == "paused")
         page.get_by_role("button", name="Resume").click()  # the focus on a button: the keys still drive
@@ -265,11 +277,13 @@ def flow(page, link: str) -> str:
     return page.evaluate(f"() => {{ const g = document.querySelector('[data-link=\"{link}\"]'); return g && g.dataset.direction; }}")
 
 
-@pytest.mark.parametrize("viewport", [(1366, 768), (1920, 1080)])
-def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport, tmp_path):
-    """At both sizes every plot is whole (its centre and its axis area hit-test to it), the
-    pedals, the run buttons and the instruments are uncovered; driving then braking turns the
-    motor's and the battery's arrows round."""
+@pytest.mark.parametrize("viewport, opened_at", [((1366, 768), None), ((1920, 1080), None), ((1366, 768), (1920, 1080))],
+                         ids=["1366x768", "1920x1080", "resized-to-1366x768"])
+def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport, opened_at, tmp_path):
+    """At both sizes, and in a window opened at 1920x1080 then made 1366x768, every plot is
+    whole (its centre and its axis area hit-test to it), the pedals, the run buttons and the
+    instruments are uncovered; driving then braking turns the motor's and the battery's arrows
+    round."""
     runner, dash, _ = service
     if runner.status in ("running", "paused"):
         runner.stop("next test")
@@ -280,7 +294,8 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
     runner.stop("the layout first")
     with playwright_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
-        page = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
+        first = opened_at or viewport
+        page = browser.new_context(viewport={"width": first[0], "height": first[1]}).new_page()
         page.goto(dash.token_url)
         page.get_by_role("button", name="Start").wait_for(timeout=30000)
         page.locator("svg.power-flow").wait_for(timeout=30000)
@@ -288,6 +303,9 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
         close_notices(page)
         plots = page.locator(".uplot")
         assert wait_until(lambda: plots.count() == 5)
+        if opened_at:
+            page.set_viewport_size({"width": viewport[0], "height": viewport[1]})
+            page.wait_for_timeout(1500)  # the panels take the new size (the instruments at the next camera message)
         for k in range(5):
             plot = plots.nth(k)
             box, over = plot.bounding_box(), plot.locator(".u-over").bounding_box()

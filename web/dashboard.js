@@ -221,9 +221,13 @@
   // ----- the plots ---------------------------------------------------------------------------
   const plots = {layout: null, t: [], series: {}, cycle: {t: [], v: [], lo: [], hi: []}, drawn: new Map()};
   const placeWidth = (place) => Math.max(place.clientWidth, 200);
-  const resized = new ResizeObserver((entries) => {
-    for (const {target} of entries) plots.drawn.get(target)?.setSize({width: placeWidth(target), height: Number(target.dataset.height)});
-  });
+  const PLOT_HEIGHT = window.SHEV_DASH.plotHeight;  // dashboard.py's PLOT_COLUMN_HEAD_H, PLOT_FRAME_H, PLOT_MIN_H
+  // its share of its column's height (the window's, less the column's tab), less its title and legend
+  const placeHeight = (place) => Math.max(
+    Math.floor((window.innerHeight - PLOT_HEIGHT.columnHead) / Number(place.dataset.share) - PLOT_HEIGHT.frame), PLOT_HEIGHT.least);
+  const fit = (place) => plots.drawn.get(place)?.setSize({width: placeWidth(place), height: placeHeight(place)});
+  const resized = new ResizeObserver((entries) => { for (const {target} of entries) fit(target); });
+  window.addEventListener("resize", () => { for (const place of plots.drawn.keys()) if (place.isConnected) fit(place); });
 
   function decode(buffer) {  // plotstream.py's wire format
     const view = new DataView(buffer);
@@ -287,7 +291,7 @@
     const {window_s: windowS, preview_s: previewS} = plots.layout;
     const options = {
       legend: {live: false},  // the numbers are the panel's: a live legend is a layout each frame
-      title: spec.title, width: placeWidth(place), height: Number(place.dataset.height),
+      title: spec.title, width: placeWidth(place), height: placeHeight(place),
       scales: {x: {time: false, range: [-windowS, spec.ahead ? previewS : 0]}, y: {range: spec.range}},
       axes: [{size: 30}, {size: 50}],
       series: [{label: "t (s)"}, ...spec.series.map((s) => ({

@@ -137,6 +137,13 @@ def plot_layout(window_s: float, preview_s: float) -> dict:
             "plots": [plot(*SPEED_PLOT, ahead=True)] + [plot(*spec) for spec in PLOTS]}
 
 
+def instruments_size(canvas_w: float, canvas_h: float) -> dict[str, float]:
+    """The instrument panel's size on a canvas of `canvas_w` x `canvas_h` (the space between the
+    docked columns): its width less the margins, within INSTRUMENTS_W; its height less them."""
+    return {"width": float(min(max(canvas_w - 2 * INSTRUMENTS_MARGIN, INSTRUMENTS_W[0]), INSTRUMENTS_W[1])),
+            "height": float(max(canvas_h - 2 * INSTRUMENTS_MARGIN, 300))}
+
+
 def regen_sliders(params) -> tuple[Slider, ...]:
     """One slider per point of the vehicle's regen table above standstill, labelled with its speed."""
     table = field_of("controller.regen_fraction")
@@ -178,7 +185,8 @@ def _page_with_helpers(page: bytes, api_port: int | None) -> bytes:
     uplot = web / "vendor" / "uplot"
     uplot_js, uplot_css = (uplot / "uPlot.iife.min.js").read_text(), (uplot / "uPlot.min.css").read_text()
     script = (web / "dashboard.js").read_text()
-    config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET, "pedalStep": PEDAL_STEP})
+    config = json.dumps({"apiPort": api_port, "plotSocket": PLOT_SOCKET, "pedalStep": PEDAL_STEP,
+                         "plotHeight": {"columnHead": PLOT_COLUMN_HEAD_H, "frame": PLOT_FRAME_H, "least": PLOT_MIN_H}})
     return page.replace(b"</body>", (f"<style>{uplot_css}</style><script>{uplot_js}</script>"
                                       f"<script>window.SHEV_DASH = {config};\n{script}</script></body>").encode(), 1)
 
@@ -468,19 +476,15 @@ class Dashboard:
         gui.main_panel.dock_left()
         gui.main_panel.set_width(CONTROLS_W)
 
-    def _add_plots(self, client: viser.ClientHandle, window_h: int) -> None:
-        """This browser's oscilloscope plots, in two columns docked right, as tall as its window
-        gives them (each browser its own: viser's elements have one size for all who see them):
-        each plot takes its share of its column's height, less its title and legend. Each is a
-        place web/dashboard.js draws the plot `data-plot` of the layout into."""
+    def _add_plots(self, client: viser.ClientHandle) -> None:
+        """This browser's oscilloscope plots, in two columns docked right. Each is a place
+        web/dashboard.js draws the plot `data-plot` of the layout into, as tall as the browser's
+        window gives it, at any size and after a resize: its share (`data-share`, the plots in
+        its column) of the column's height, less its title and legend."""
         gui = client.gui
-        room_h = window_h - PLOT_COLUMN_HEAD_H
-
-        def height(plots_in_column: int) -> int:
-            return int(max(room_h / plots_in_column - PLOT_FRAME_H, PLOT_MIN_H))
 
         def place(k: int, plots_in_column: int) -> None:
-            gui.add_html(f'<div class="shev-plot" data-plot="{k}" data-height="{height(plots_in_column)}"></div>')
+            gui.add_html(f'<div class="shev-plot" data-plot="{k}" data-share="{plots_in_column}"></div>')
 
         columns = (gui.add_panel(), gui.add_panel())
         in_first, in_second = 1 + len(PLOTS[:2]), len(PLOTS[2:])  # the speed plot over the first two
@@ -639,16 +643,27 @@ class Dashboard:
         instruments = gui.add_panel()
         with instruments.add_tab("Instruments"):
             pictures = (gui.add_html(self.panel_stream.keyframe), gui.add_html(self.panel_stream.delta))
-        # over the canvas this browser has left between the docked columns (its size is known
-        # from the first camera message, which comes before the connection counts), where the
-        # eye goes first; it covers only the empty 3-D view
-        window_w = client.camera.image_width or 1366
-        window_h = client.camera.image_height or 768
-        self._add_plots(client, window_h)
-        canvas_w = window_w - CONTROLS_W - 2 * PLOT_COLUMN_W
+        # over the canvas this browser has left between the docked columns, where the eye goes
+        # first; it covers only the empty 3-D view. Its size is known from the first camera
+        # message (which comes before the connection counts: the whole window, nothing docked
+        # yet), and from each later one when the window is resized (the canvas between the columns)
+        self._add_plots(client)
+        window_w, window_h = client.camera.image_width or 1366, client.camera.image_height or 768
         instruments.float(x=INSTRUMENTS_MARGIN, y=INSTRUMENTS_MARGIN,
-                          width=float(min(max(canvas_w - 2 * INSTRUMENTS_MARGIN, INSTRUMENTS_W[0]), INSTRUMENTS_W[1])),
-                          height=float(max(window_h - 2 * INSTRUMENTS_MARGIN, 300)))
+                          **instruments_size(window_w - CONTROLS_W - 2 * PLOT_COLUMN_W, window_h))
+        fitted = [None]
+
+        async def canvas_resized(camera) -> None:
+            canvas = (camera.image_width, camera.image_height)
+            if fitted[0] is None:  # the columns docked: the canvas the instruments were placed in
+                fitted[0] = canvas
+            elif canvas != fitted[0] and all(canvas):
+                fitted[0] = canvas
+                size = instruments_size(*canvas)
+                instruments.set_width(size["width"])
+                instruments.set_height(size["height"])
+
+        client.camera.on_update(canvas_resized)
         self.instrument_handles[client.client_id] = pictures
         self.pedal_handles[client.client_id] = (accel, brake)
         self.pedal_hints[client.client_id] = hint
