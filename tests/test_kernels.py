@@ -120,30 +120,17 @@ def test_the_first_build_on_a_machine_is_announced(tmp_path, monkeypatch, defaul
     assert str(tmp_path) in first_build_notice() and "compiling the model" in first_build_notice()
 
 
-class _InPython:
-    """A built-in strategy behind a class the compiled controller does not know: called from
-    Python at each control period, like a user's strategy."""
-
-    def __init__(self, inner):
-        self.inner, self.name = inner, inner.name
-
-    def apu_power_w(self, u):
-        return self.inner.apu_power_w(u)
-
-    def reset(self):
-        self.inner.reset()
-
-
 @pytest.mark.parametrize("strategy", ["fuzzy", "ecms"])
 def test_the_control_sequence_is_the_same_inside_the_loop_and_out(strategy):
     """One sequence (`simulator.drive`): the same strategy compiled in, or handed back to Python
-    at each control period (CONTROLLER_DUE), drives the same run to the last digits."""
+    at each control period (CONTROLLER_DUE: a strategy object given to the controller runs in
+    Python), drives the same run to the last digits."""
     from sim_core.blocks.controller import VehicleController
     params = load_params().with_overrides({"controller.strategy": strategy})
     inside = Simulator(params, load_cycle("arterial"))
     controller = VehicleController(params, True)
     outside = Simulator(params, load_cycle("arterial"),
-                        controller=VehicleController(params, True, strategy=_InPython(controller.strategy)))
+                        controller=VehicleController(params, True, strategy=controller.strategy))
     assert inside._controller_inside and not outside._controller_inside
     for sim in (inside, outside):
         sim.run(120.0)
@@ -155,14 +142,16 @@ def test_the_control_sequence_is_the_same_inside_the_loop_and_out(strategy):
 
 
 def test_a_compiled_strategy_is_called_by_its_declaration():
-    """`COMPILED_STRATEGIES` gives each built-in strategy its code, its members of the control
-    group and its branch of the dispatch; the branch hands it what its parameters name."""
+    """A built-in strategy's registration names its kernel; that gives it its code, its members
+    of the control group and its branch of the dispatch, which hands it what its parameters name."""
     from sim_core.simulator import CONTROL
-    from sim_core.strategies.kernels import COMPILED_STRATEGIES, _dispatch_source, strategy_code
+    from sim_core.strategies import get
+    from sim_core.strategies.kernels import COMPILED_STRATEGIES, _dispatch_source
+    assert COMPILED_STRATEGIES == tuple(get(name).kernel for name in STRATEGIES)  # in the order registered
     for code, kernel in enumerate(COMPILED_STRATEGIES):
         sim = Simulator(load_params().with_overrides({"controller.strategy": kernel.slot.replace("_", "-")}),
                         load_cycle("arterial"))
-        assert strategy_code(sim.controller.strategy) == code
+        assert sim.controller.k.strategy_code == code and sim._controller_inside
         assert f"{kernel.slot}_constants" in CONTROL.members
         assert (f"{kernel.slot}_state" in CONTROL.members) == (kernel.state is not None)
     source, _ = _dispatch_source(COMPILED_STRATEGIES)

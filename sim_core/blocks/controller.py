@@ -211,20 +211,22 @@ class VehicleController:
         self._regen_table = None
         self._strategy_tables: list[int] = []
         self.configure(params)
-        self._use_strategy(*(self._build_strategy(params) if strategy is None else (strategy, [])))
+        self._use_strategy(*(self._build_strategy(params) if strategy is None else (strategy, [], None)))
 
     def _build_strategy(self, params) -> tuple:
-        """(the strategy `params` name, the offsets of the tables it added to the bank)."""
+        """(the strategy `params` name, the offsets of the tables it added to the bank, its
+        compiled kernel or None)."""
+        name = params.controller.strategy
         with self.bank.collecting() as tables:
-            strategy = build_strategy(params.controller.strategy,
-                                      StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
-        return strategy, tables
+            strategy = build_strategy(name, StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
+        return strategy, tables, get_strategy(name).kernel
 
-    def _use_strategy(self, strategy, tables: list[int]) -> None:
-        """Drive with `strategy` from now on; the tables of the one it replaces are released."""
+    def _use_strategy(self, strategy, tables: list[int], kernel) -> None:
+        """Drive with `strategy` from now on (compiled in when `kernel` is a built-in strategy's);
+        the tables of the one it replaces are released."""
         self.bank.release(self._strategy_tables)
-        self.strategy, self._strategy_tables = strategy, tables
-        self.k.strategy_code = strategy_code(strategy)
+        self.strategy, self._strategy_tables, self.strategy_kernel = strategy, tables, kernel
+        self.k.strategy_code = strategy_code(kernel)
 
     @property
     def builtin_strategy(self) -> bool:
@@ -236,7 +238,7 @@ class VehicleController:
         own = {"controller": self.s, "controller_constants": self.k, "motor_model_constants": self.motor_model.k,
                "battery_model": self.battery_model.s, "battery_model_constants": self.battery_model.k,
                "diagnostics": self.diagnostics, "strategy_inputs": self.inputs}
-        return own | (strategy_records(self.strategy) if self.builtin_strategy else {})
+        return own | (strategy_records(self.strategy, self.strategy_kernel) if self.builtin_strategy else {})
 
     step_s = field_property("k", "step_s")
 
@@ -272,7 +274,7 @@ class VehicleController:
         section = get_strategy(new.controller.strategy).section
         strategy_changed = bool(section) and section in sections
         retune = getattr(self.strategy, "retune", None)
-        rebuilt = self._build_strategy(new) if strategy_changed and retune is None else None  # (strategy, tables)
+        rebuilt = self._build_strategy(new) if strategy_changed and retune is None else None  # (strategy, tables, kernel)
 
         def apply() -> None:
             if "battery" in sections:

@@ -8,11 +8,11 @@ strategies from installed packages and users' files.
 from __future__ import annotations
 
 from .base import Strategy, StrategyInputs
-from .ecms import Ecms, EcmsParams
-from .fuzzy import FuzzyParams
-from .power_follower import PowerFollower, PowerFollowerParams
+from .ecms import ECMS_KERNEL, Ecms, EcmsParams
+from .fuzzy import FUZZY_KERNEL, FuzzyParams
+from .power_follower import POWER_FOLLOWER_KERNEL, PowerFollower, PowerFollowerParams
 from .registry import StrategyContext, StrategyInfo, build_strategy, get, names, register, strategies, tunables
-from .thermostat import Thermostat, ThermostatParams
+from .thermostat import THERMOSTAT_KERNEL, Thermostat, ThermostatParams
 
 
 def _fuzzy(p: FuzzyParams, ctx: StrategyContext):
@@ -20,17 +20,18 @@ def _fuzzy(p: FuzzyParams, ctx: StrategyContext):
     return FuzzyStrategy(p, ctx.params.base_dir, ctx.bank, ctx.compiled)
 
 
-register(StrategyInfo("fuzzy", FuzzyParams, _fuzzy, tunables("fuzzy", FuzzyParams, ("soc_target", "membership_scale"))))
+register(StrategyInfo("fuzzy", FuzzyParams, _fuzzy, tunables("fuzzy", FuzzyParams, ("soc_target", "membership_scale")),
+                      kernel=FUZZY_KERNEL))
 register(StrategyInfo("thermostat", ThermostatParams,
                       lambda p, ctx: Thermostat(p, ctx.params.engine.power_max_w, ctx.params.generator.efficiency,
                                                                 ctx.compiled),
-                      tunables("thermostat", ThermostatParams, ("soc_on", "soc_off"))))
+                      tunables("thermostat", ThermostatParams, ("soc_on", "soc_off")), kernel=THERMOSTAT_KERNEL))
 register(StrategyInfo("power-follower", PowerFollowerParams,
                       lambda p, ctx: PowerFollower(p, ctx.params.engine.power_max_w, ctx.compiled),
-                      tunables("power_follower", PowerFollowerParams, ("soc_lo", "soc_hi"))))
+                      tunables("power_follower", PowerFollowerParams, ("soc_lo", "soc_hi")), kernel=POWER_FOLLOWER_KERNEL))
 register(StrategyInfo("ecms", EcmsParams,
                       lambda p, ctx: Ecms(p, ctx.line, ctx.battery, ctx.params.engine.fuel_lhv_j_per_g, ctx.compiled),
-                      tunables("ecms", EcmsParams, ("equivalence_factor", "soc_gain"))))
+                      tunables("ecms", EcmsParams, ("equivalence_factor", "soc_gain")), kernel=ECMS_KERNEL))
 
 __all__ = ["Strategy", "StrategyContext", "StrategyInfo", "StrategyInputs", "build_strategy",
            "get", "names", "register", "strategies", "tunables"]

@@ -27,7 +27,7 @@ class StrategyKernel:
     handed, by name: `s` its state, `k` its constants, `battery_s` and `battery_k` the
     controller's battery model, `tables` the controller's table bank, `u` the
     `StrategyInputs`. A strategy object that runs compiled holds its records as `s` (if it
-    has a state) and `k`, and names its kernel as `compiled_kernel`."""
+    has a state) and `k`; its registry entry names its kernel (`StrategyInfo.kernel`)."""
     slot: str  # its records' names in the kernel's control group: <slot>_state, <slot>_constants
     state: RecordSpec | None
     constants: RecordSpec

@@ -82,7 +82,6 @@ ECMS_KERNEL = StrategyKernel("ecms", ECMS_STATE, ECMS_CONSTANTS, ecms_apu_power_
 
 class Ecms:
     name = "ecms"
-    compiled_kernel = ECMS_KERNEL
 
     def __init__(self, p: EcmsParams, line, battery, fuel_lhv_j_per_g: float, compiled: bool = False):
         """`line` and `battery` are the controller's own models (the battery is placed at the

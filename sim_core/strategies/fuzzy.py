@@ -369,7 +369,6 @@ FUZZY_KERNEL = StrategyKernel("fuzzy", None, FUZZY_CONSTANTS, fuzzy_apu_power_w)
 
 class FuzzyStrategy:
     name = "fuzzy"
-    compiled_kernel = FUZZY_KERNEL
 
     def __init__(self, p: FuzzyParams, base_dir: str = ".", bank: TableBank | None = None, compiled: bool = False):
         self.p = p

@@ -1,8 +1,9 @@
 """The built-in strategies as the compiled controller calls them: by code, one branch each.
 
-A new compiled strategy declares its `StrategyKernel` in its own file and is added to
-`COMPILED_STRATEGIES`; its code (its place there), its records in the kernel's control group
-and its branch of `builtin_apu_power_w` follow from that declaration.
+A new compiled strategy declares its `StrategyKernel` in its own file and names it in its
+registration (`StrategyInfo(..., kernel=...)` in `sim_core/strategies/__init__.py`); its code
+(its place among the built-in kernels), its records in the kernel's control group and its
+branch of `builtin_apu_power_w` follow from that declaration.
 """
 
 from __future__ import annotations
@@ -11,12 +12,9 @@ import inspect
 
 from ..kernel import kernel_function
 from .base import StrategyKernel
-from .ecms import ECMS_KERNEL
-from .fuzzy import FUZZY_KERNEL
-from .power_follower import POWER_FOLLOWER_KERNEL
-from .thermostat import THERMOSTAT_KERNEL
+from .registry import built_in_kernels
 
-COMPILED_STRATEGIES = (FUZZY_KERNEL, THERMOSTAT_KERNEL, POWER_FOLLOWER_KERNEL, ECMS_KERNEL)
+COMPILED_STRATEGIES = built_in_kernels()  # the package's __init__ has registered them
 PYTHON_STRATEGY = -1.0  # the code of a strategy the compiled controller cannot call
 
 # what the kernel hands a strategy's function for each parameter name (see `StrategyKernel`);
@@ -37,15 +35,14 @@ def _members(kernel: StrategyKernel) -> dict:
 STRATEGY_RECORDS = {name: spec for kernel in COMPILED_STRATEGIES for name, (spec, _) in _members(kernel).items()}
 
 
-def strategy_code(strategy) -> float:
-    """The code the compiled controller calls `strategy` by, or PYTHON_STRATEGY."""
-    kernel = getattr(strategy, "compiled_kernel", None)
+def strategy_code(kernel: StrategyKernel | None) -> float:
+    """The code the compiled controller calls a strategy with this kernel by, or PYTHON_STRATEGY."""
     return float(COMPILED_STRATEGIES.index(kernel)) if kernel in COMPILED_STRATEGIES else PYTHON_STRATEGY
 
 
-def strategy_records(strategy) -> dict:
+def strategy_records(strategy, kernel: StrategyKernel) -> dict:
     """The records a compiled strategy brings to the control group, by member name."""
-    return {name: getattr(strategy, attr) for name, (_, attr) in _members(strategy.compiled_kernel).items()}
+    return {name: getattr(strategy, attr) for name, (_, attr) in _members(kernel).items()}
 
 
 def _dispatch_source(kernels) -> tuple[str, dict]:

@@ -87,7 +87,6 @@ POWER_FOLLOWER_KERNEL = StrategyKernel("power_follower", POWER_FOLLOWER_STATE, P
 
 class PowerFollower:
     name = "power-follower"
-    compiled_kernel = POWER_FOLLOWER_KERNEL
 
     def __init__(self, p: PowerFollowerParams, engine_power_max_w: float, compiled: bool = False):
         self.s = POWER_FOLLOWER_STATE.new(compiled)

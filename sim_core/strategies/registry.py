@@ -66,6 +66,9 @@ class StrategyInfo:
     build: Callable[[Any, StrategyContext], Any]
     tuning: tuple[Slider, ...] = ()
     origin: str = "built in"
+    # how the compiled controller calls it (`base.StrategyKernel`): built-in strategies only,
+    # since the compiled loop is cached by the package's own sources; any other runs in Python
+    kernel: Any = None
 
     @property
     def section(self) -> str:
@@ -88,6 +91,11 @@ def register(info: StrategyInfo, replace: bool = False) -> StrategyInfo:
         raise ParameterError(info.origin, f"{info.name}: Params must be a dataclass of spec(...) fields")
     _REGISTRY[info.name] = info
     return info
+
+
+def built_in_kernels() -> tuple:
+    """The kernels of the built-in strategies, in the order they were registered (their codes)."""
+    return tuple(info.kernel for info in _REGISTRY.values() if info.kernel is not None and info.origin == "built in")
 
 
 def strategies() -> tuple[StrategyInfo, ...]:

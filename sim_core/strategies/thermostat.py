@@ -47,7 +47,6 @@ THERMOSTAT_KERNEL = StrategyKernel("thermostat", THERMOSTAT_STATE, THERMOSTAT_CO
 
 class Thermostat:
     name = "thermostat"
-    compiled_kernel = THERMOSTAT_KERNEL
 
     def __init__(self, p: ThermostatParams, engine_power_max_w: float, generator_efficiency: float,
                  compiled: bool = False):
