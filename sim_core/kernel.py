@@ -156,7 +156,7 @@ def uniform_inverse_step(axis: Sequence[float]) -> float:
     n = len(axis)
     step = (axis[-1] - axis[0]) / (n - 1)
     tol = 1e-9 * (axis[-1] - axis[0])
-    if all(abs(axis[0] + i * step - v) <= tol for i, v in enumerate(axis)):
+    if (np.abs(axis[0] + np.arange(n) * step - np.asarray(axis, dtype=float)) <= tol).all():
         return 1.0 / step
     return 0.0
 

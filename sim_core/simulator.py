@@ -45,7 +45,8 @@ from .cycles import Cycle
 from .errors import ModelError, ParameterError
 from .history import History
 from .kernel import RecordGroup, RecordSpec, TableBank, field_property, kernel_function, lookup1
-from .params import Params, field_of
+from .params import SECTIONS, Params, field_of
+from .paramspec import record_to_dict
 from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 from .units import KMH_PER_MPS
 
@@ -408,8 +409,12 @@ class Simulator:
         applying it now (a new fuzzy surface takes seconds); returns the quick part, to call
         between two steps, which applies it and returns the `section.key` names it changed.
         Only parameters marked live may change (ParameterError names any other)."""
-        old_d, new_d = self.params.to_dict(), new.to_dict()
-        changed = [(sec, key) for sec in new_d for key in new_d[sec] if new_d[sec][key] != old_d[sec][key]]
+        changed = []
+        for sec in SECTIONS:
+            before, after = getattr(self.params, sec), getattr(new, sec)
+            if after != before:  # a section a change left alone is the same record (0.4 ms a whole set)
+                before_d, after_d = record_to_dict(before), record_to_dict(after)
+                changed += [(sec, key) for key in after_d if after_d[key] != before_d[key]]
         for sec, key in changed:
             if not field_of(f"{sec}.{key}").metadata.get("live"):
                 raise ParameterError(f"{sec}.{key}", "cannot change during a run (not a live parameter); reset the run to change it")

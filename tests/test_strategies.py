@@ -203,15 +203,20 @@ def test_live_retunes_reuse_the_tables_they_replace_and_the_kernel_reads_the_new
 
 
 def test_distinct_rows_are_numpys_unique_rows():
-    """The surface's grouping of equal strengths (`distinct_rows`) is `np.unique(axis=0)`'s,
-    rows and inverse, on rows with many repeats, a single row and rows with -0.0 and 0.0."""
+    """The surface's grouping of equal strengths (`distinct_rows`, rows hashed in a compiled
+    pass) is `np.unique(axis=0)`'s, but for the order of the groups: the same groups, each row
+    in its own, on rows with many repeats, a single row, and -0.0 beside 0.0."""
     import numpy as np
     from sim_core.strategies.fuzzy import distinct_rows
     rng = np.random.default_rng(7)
     cases = [rng.integers(0, 3, size=(n, 4)).astype(float) for n in (1, 2, 50, 3000)]
     cases.append(np.array([[0.0, 1.0], [-0.0, 1.0], [0.5, 0.25], [0.0, 1.0]]))
+    cases.append(rng.random((500, 5)).round(1))
     for rows in cases:
         distinct, each = distinct_rows(rows)
         unique, inverse = np.unique(rows, axis=0, return_inverse=True)
-        assert np.array_equal(distinct, unique) and np.array_equal(each, inverse.ravel())
-        assert np.array_equal(distinct[each], rows)
+        assert np.array_equal(distinct[each], rows)  # each row stands for itself
+        assert len(distinct) == len(unique)  # and no group twice
+        order = np.lexsort(distinct.T[::-1])
+        assert np.array_equal(distinct[order], unique)
+        assert np.array_equal(np.argsort(order)[each], inverse.ravel())

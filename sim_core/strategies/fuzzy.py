@@ -203,37 +203,71 @@ def _infer_surface(key: str):
 
 
 def distinct_rows(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(the distinct rows in lexicographic order, the index of each row's among them): what
-    `np.unique(rows, axis=0, return_inverse=True)` gives, by one `lexsort` of the columns
-    (numpy's axis-0 unique sorts the rows as structured values: 20 ms here, against 1) and
-    one compiled pass over the sorted rows."""
-    rows = np.ascontiguousarray(rows, dtype=float)
-    order = np.lexsort(rows.T[::-1])
+    """(the distinct rows in the order they first come, the index of each row's among them):
+    `np.unique(rows, axis=0, return_inverse=True)`'s grouping, by one compiled pass that
+    hashes each row (numpy's axis-0 unique sorts the rows as structured values: 20 ms here;
+    a lexsort of the columns 0.6 ms; this 0.1 ms)."""
+    rows = np.ascontiguousarray(rows, dtype=float) + 0.0  # -0.0 becomes 0.0: equal rows, equal bits
     each = np.empty(len(rows), dtype=np.intp)
-    firsts = _group_sorted(rows, order, each)
+    firsts = _group_rows(rows, rows.view(np.uint64), each)
     return rows[firsts], each
 
 
 @njit(cache=True)
-def _group_sorted(rows, order, each):
-    """The rows in `order` (sorted), grouped: each row's group in `each`, and the index of each
-    group's first row (its rows are equal, so any stands for it)."""
-    firsts = np.empty(len(order), dtype=np.intp)
+def _group_rows(rows, bits, each):
+    """Each row's group in `each` (open addressing on a hash of its bits, rows compared whole
+    where hashes meet), and the index of each group's first row."""
+    n, width = rows.shape
+    size = 2
+    while size < 2 * n:
+        size *= 2
+    slots = np.full(size, -1, dtype=np.intp)
+    firsts = np.empty(n, dtype=np.intp)
     groups = 0
-    for i in range(len(order)):
-        row = order[i]
-        new_group = i == 0
-        if not new_group:
-            before = order[i - 1]
-            for c in range(rows.shape[1]):
-                if rows[row, c] != rows[before, c]:
-                    new_group = True
+    for row in range(n):
+        h = np.uint64(14695981039346656037)
+        for c in range(width):
+            h = (h ^ bits[row, c]) * np.uint64(1099511628211)
+        # splitmix64's finish: the low bits the slot is taken from depend on every bit of the row
+        h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        h ^= h >> np.uint64(31)
+        slot = np.intp(h & np.uint64(size - 1))
+        while True:
+            group = slots[slot]
+            if group < 0:
+                slots[slot] = groups
+                firsts[groups] = row
+                each[row] = groups
+                groups += 1
+                break
+            first = firsts[group]
+            same = True
+            for c in range(width):
+                if rows[row, c] != rows[first, c]:
+                    same = False
                     break
-        if new_group:
-            firsts[groups] = row
-            groups += 1
-        each[row] = groups - 1
+            if same:
+                each[row] = group
+                break
+            slot = (slot + 1) & (size - 1)
     return firsts[:groups]
+
+
+@njit(cache=True)
+def rule_strengths(soc_memberships, soc_at, demand_memberships, demand_at, rules, outputs):
+    """Each output term's strength at each input point (points x `outputs`): the maximum over
+    its rules of the minimum of the rule's two memberships (Mamdani's AND and OR). A point's
+    memberships are the rows `soc_at` and `demand_at` of the inputs' memberships (points x
+    terms); `rules` holds (SOC term, demand term, output term) by index."""
+    strengths = np.zeros((len(soc_at), outputs))
+    for point in range(len(soc_at)):
+        a, b = soc_at[point], demand_at[point]
+        for r in range(len(rules)):
+            fired = min(soc_memberships[a, rules[r, 0]], demand_memberships[b, rules[r, 1]])
+            if fired > strengths[point, rules[r, 2]]:
+                strengths[point, rules[r, 2]] = fired
+    return strengths
 
 
 class NoRuleFires(ValueError):
@@ -262,25 +296,28 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
     The two inputs broadcast against each other, and each is interpolated on its own: a grid
     (a column of SOC against a row of demand) costs its axes' memberships, not its points'.
     The result has the broadcast shape. scikit-fuzzy's own takes about 9 s for the 14,241
-    points of a surface, this about 4 ms (tests/test_strategies.py holds the two together
+    points of a surface, this about 2-3 ms (tests/test_strategies.py holds the two together
     point by point)."""
     inputs = {"soc": np.atleast_1d(np.asarray(soc, dtype=float)), "demand_power_kw": np.atleast_1d(np.asarray(demand_kw, dtype=float))}
     input_shape = np.broadcast_shapes(*(x.shape for x in inputs.values()))
-    memberships = {}
-    for name, x in inputs.items():
+    memberships, at, term_index = {}, {}, {}
+    for name, x in inputs.items():  # each input's memberships on its own points (points x terms)
         lo, hi, n = rule_base["variables"][name]["universe"]
         universe = np.linspace(lo, hi, n)
-        x = np.clip(x, lo, hi)
-        memberships[name] = {term: np.interp(x, universe, sampled_membership(shape, tuple(pts), lo, hi, n))
-                             for term, (shape, pts) in rule_base["variables"][name]["terms"].items()}
-    strength = {}
-    for (soc_term, demand_term), out_term in rule_base["rules"].items():
-        fired = np.fmin(memberships["soc"][soc_term], memberships["demand_power_kw"][demand_term])
-        strength[out_term] = np.fmax(strength[out_term], fired) if out_term in strength else fired
+        clipped = np.clip(x, lo, hi).ravel()
+        terms = rule_base["variables"][name]["terms"]
+        term_index[name] = {term: j for j, term in enumerate(terms)}
+        memberships[name] = np.column_stack([np.interp(clipped, universe, sampled_membership(shape, tuple(pts), lo, hi, n))
+                                             for shape, pts in terms.values()])
+        at[name] = np.broadcast_to(np.arange(x.size).reshape(x.shape), input_shape).ravel()  # each point's row
+    terms = sorted(set(rule_base["rules"].values()))  # the output terms some rule fires
+    rules = np.array([(term_index["soc"][s], term_index["demand_power_kw"][d], terms.index(out))
+                      for (s, d), out in rule_base["rules"].items()], dtype=np.intp)
+    strengths = rule_strengths(memberships["soc"], at["soc"], memberships["demand_power_kw"], at["demand_power_kw"],
+                               rules, len(terms))
     # The output depends on the inputs only through the terms' strengths, and a grid has few
     # distinct ones (476 of the 14,241 points of the default rules' surface): each is inferred once.
-    terms = sorted(strength)
-    distinct, each = distinct_rows(np.stack([np.broadcast_to(strength[t], input_shape).ravel() for t in terms], axis=1))
+    distinct, each = distinct_rows(strengths)
     lo, hi, n = rule_base["variables"][OUTPUT]["universe"]
     y = np.linspace(lo, hi, n)
     shapes = np.array([sampled_membership(kind, tuple(pts), lo, hi, n)
