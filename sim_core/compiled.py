@@ -2,11 +2,12 @@
 
 Nothing here is physics or control: `drive` takes the records of a `Simulator` (its two
 groups, one-element structured arrays, and the two table banks) and calls `simulator.drive`,
-which numba compiles together with every block's functions. No fastmath: every floating-point operation is the interpreted kernel's.
-`error_model="numpy"` drops Python's division-by-zero checks from the machine code (a zero
-divisor would give inf or NaN instead of an exception; the parameters' ranges keep every
-divisor positive). The machine code is cached on disk (`sim_core.cache`, or
-`NUMBA_CACHE_DIR`), so only the first run on a machine pays the compilation.
+which numba compiles together with every block's functions. No fastmath: every
+floating-point operation is the interpreted kernel's. `error_model="numpy"` drops Python's
+division-by-zero checks from the machine code (a zero divisor would give inf or NaN instead
+of an exception; the parameters' ranges keep every divisor positive). The machine code is
+cached on disk (`sim_core.cache`, or `NUMBA_CACHE_DIR`), so only the first run on a machine
+pays the compilation.
 
 `NUMBA_DISABLE_JIT=1` runs this same loop interpreted, for a debugger.
 """

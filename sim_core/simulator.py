@@ -406,7 +406,7 @@ class Simulator:
 
     def prepare_params(self, new: Params) -> Callable[[], list[str]]:
         """Check a changed parameter set for a running simulation and do the slow part of
-        applying it now (a new fuzzy surface takes seconds); returns the quick part, to call
+        applying it now (a new fuzzy surface, a few milliseconds); returns the quick part, to call
         between two steps, which applies it and returns the `section.key` names it changed.
         Only parameters marked live may change (ParameterError names any other)."""
         changed = []

@@ -77,7 +77,7 @@
   // to the API's pedal socket, as the /drive page sends (the token is the page's cookie):
   // viser's own path takes 50-150 ms to reach the car, the socket a few ms. viser's copy of the
   // same move follows and is set aside while the direct one is fresh (dashboard.py).
-  const apiPort = (window.SHEV_DASH || {}).apiPort;
+  const apiPort = window.SHEV_DASH.apiPort;
   let pedalSocket = null;
   if (apiPort) {
     setInterval(() => {  // open while this browser drives (a watcher's page never asks)
@@ -91,7 +91,7 @@
   // page): the value the slider will take (Mantine's: one step, kept within the range and
   // rounded to the step's decimals), for the keys it takes; the slider's own change follows
   // with the same value and is not sent again.
-  const STEP = (window.SHEV_DASH || {}).pedalStep || 0.01;
+  const STEP = window.SHEV_DASH.pedalStep;  // dashboard.py's PEDAL_STEP
   const DECIMALS = (String(STEP).split(".")[1] || "").length;
   const KEY_MOVES = {ArrowUp: 1, ArrowRight: 1, ArrowDown: -1, ArrowLeft: -1};
   let echo = null;  // what a key press sent, until the slider's own change brings the same
@@ -320,7 +320,7 @@
     }
   }
 
-  const plotSocket = (window.SHEV_DASH || {}).plotSocket;
+  const plotSocket = window.SHEV_DASH.plotSocket;
   function openPlots() {
     const socket = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}${plotSocket}`);
     socket.binaryType = "arraybuffer";

@@ -305,10 +305,10 @@ def mamdani(rule_base: dict, soc, demand_kw) -> np.ndarray:
         lo, hi, n = rule_base["variables"][name]["universe"]
         universe = np.linspace(lo, hi, n)
         clipped = np.clip(x, lo, hi).ravel()
-        terms = rule_base["variables"][name]["terms"]
-        term_index[name] = {term: j for j, term in enumerate(terms)}
+        input_terms = rule_base["variables"][name]["terms"]
+        term_index[name] = {term: j for j, term in enumerate(input_terms)}
         memberships[name] = np.column_stack([np.interp(clipped, universe, sampled_membership(shape, tuple(pts), lo, hi, n))
-                                             for shape, pts in terms.values()])
+                                             for shape, pts in input_terms.values()])
         at[name] = np.broadcast_to(np.arange(x.size).reshape(x.shape), input_shape).ravel()  # each point's row
     terms = sorted(set(rule_base["rules"].values()))  # the output terms some rule fires
     rules = np.array([(term_index["soc"][s], term_index["demand_power_kw"][d], terms.index(out))
