@@ -20,6 +20,7 @@ nav:
   - Tutorial: tutorial.md
   - User guide:
       - The dashboard and the API: use.md
+      - The instrument panel: instruments.md
       - Batch runs and comparisons: batch.md
       - Sweeps and calibrations: studies.md
       - Reports: reports.md

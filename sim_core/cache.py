@@ -8,7 +8,9 @@ The place is `$SHEV_DASH_CACHE_DIR`, else `$XDG_CACHE_HOME/shev-dash`, else
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -60,3 +62,18 @@ def write_atomically(path: Path, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+def read_json(path: Path | None):
+    """The JSON kept at `path`, or None (no cache, none yet, or a damaged entry)."""
+    if path is not None and path.exists():
+        with contextlib.suppress(OSError, ValueError):
+            return json.loads(path.read_text())
+    return None
+
+
+def keep_json(path: Path | None, value) -> None:
+    """`value` as JSON at `path` (written whole, or not at all; nothing without a cache)."""
+    if path is not None:
+        with contextlib.suppress(OSError):
+            write_atomically(path, json.dumps(value, default=float).encode())

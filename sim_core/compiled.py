@@ -1,7 +1,7 @@
 """The compiled kernel: numba compiles the model's kernel functions into one loop.
 
 Nothing here is physics or control: `drive` takes the records of a `Simulator` (its two
-groups, one-element structured arrays, and the two table banks) and calls `simulator.drive`,
+groups, one-element structured arrays, and the two table banks) and calls `loop.drive`,
 which numba compiles together with every block's functions. No fastmath: every
 floating-point operation is the interpreted kernel's. `error_model="numpy"` drops Python's
 division-by-zero checks from the machine code (a zero divisor would give inf or NaN instead
@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic, overload
 
-from . import simulator
+from . import loop
 from .cache import cache_dir, digest, model_sources
 
 
@@ -102,6 +102,6 @@ def _borrowed_compiled(bank):
 
 @njit(cache=True, error_model="numpy")
 def drive(plant, control, tables, controller_tables, steps, stop_to_sample, controller_outside):
-    """`simulator.drive` on the two groups' arrays and the two table banks (see there)."""
-    return simulator.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, stop_to_sample,
+    """`loop.drive` on the two groups' arrays and the two table banks (see there)."""
+    return loop.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, stop_to_sample,
                            controller_outside)

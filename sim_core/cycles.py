@@ -1,7 +1,8 @@
 """Driving cycles: requested speed (and grade) over time.
 
 File formats, recognised by their header (one row per sample, time strictly increasing
-from >= 0; a malformed file is rejected with the row and column named):
+from >= 0, each column named once, numbers in plain decimal or exponent notation; a
+malformed file is rejected with the row and column named):
 - shev-dash's own CSV: `time_s,speed_kmh[,grade_pct]`;
 - FASTSim's CSV: `time_seconds,speed_meters_per_second[,grade]` (FASTSim 3) or
   `cycSecs,cycMps[,cycGrade]` (FASTSim 2), grade a ratio; their road-type column is ignored;
@@ -10,16 +11,25 @@ from >= 0; a malformed file is rejected with the row and column named):
 - ADVISOR's `.mat` cycles (by path): `cyc_mph` as [s, mph] and, if present, `cyc_grade` as
   [distance m, grade ratio], put on the time axis through the cycle's own distance.
 Built-in cycles live in the project's `cycles/` folder and are loaded by name.
+
+Sizes are checked before anything is built: a file is read a line at a time and refused at
+MAX_CYCLE_ROWS samples, a file by path over MAX_CYCLE_FILE_BYTES is not read, and a `.mat`
+file's compressed variables are inflated in a streaming pass, counted and thrown away,
+before scipy reads it (a 255 KB file that inflates to 256 MiB once took 7.5 GB).
 """
 
 from __future__ import annotations
 
 import csv
-import io
-import math
-from dataclasses import dataclass
 import importlib
+import io
+import itertools
+import re
+import struct
+import zlib
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable
 
 from .errors import CycleError
 from .maps import Table1D
@@ -30,6 +40,11 @@ OPTIONAL_COLUMNS = ("grade_pct",)
 EPA_HEADER = ("Test Time, secs", "Target Speed, mph")
 MAX_SPEED_KMH = 400.0
 MAX_GRADE_PCT = 30.0
+MAX_CYCLE_ROWS = 500_000  # 13.9 h at 10 Hz
+MAX_CYCLE_FILE_BYTES = 64 * 1024 * 1024  # a CSV of MAX_CYCLE_ROWS takes 10-20 MB
+MAX_MAT_FILE_BYTES = 16 * 1024 * 1024
+MAX_MAT_INFLATED_BYTES = 64 * 1024 * 1024
+NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")  # not Python's 1_0, inf, nan
 
 
 @dataclass(frozen=True)
@@ -98,22 +113,22 @@ class Cycle:
                 "stops": sum(1 for i in range(1, len(self.speed_kmh)) if self.speed_kmh[i] == 0 < self.speed_kmh[i - 1])}
 
 
-def _rows_and_format(text: str, where: str) -> tuple[list[list[str]], int, CycleFormat]:
-    """The file's rows (blank ones dropped), the row number of its header, and its format."""
-    text = text.lstrip("\ufeff")  # a spreadsheet's byte-order mark
-    lines = text.splitlines()
-    if len(lines) > 1 and tuple(c.strip() for c in lines[1].split("\t")) == EPA_HEADER:
-        reader, first_row = csv.reader(io.StringIO("\n".join(lines[1:])), delimiter="\t"), 2  # after EPA's title line
+def _header_and_format(lines: Iterable[str], where: str):
+    """(reader, header, its row number, format) of a file's lines: the reader is positioned
+    after the header (blank rows skipped)."""
+    lines = iter(lines)
+    head = list(itertools.islice(lines, 2))
+    if head:
+        head[0] = head[0].lstrip("\ufeff")  # a spreadsheet's byte-order mark
+    if len(head) > 1 and tuple(c.strip() for c in head[1].rstrip("\r\n").split("\t")) == EPA_HEADER:
+        reader, first_row = csv.reader(itertools.chain(head[1:], lines), delimiter="\t"), 2  # after EPA's title line
     else:
-        reader, first_row = csv.reader(io.StringIO(text)), 1
-    try:
-        rows = list(reader)
-    except csv.Error as exc:  # e.g. a bare carriage return inside a line
-        raise CycleError(f"{where}: row {reader.line_num + first_row - 1}", f"not valid CSV: {exc}") from None
-    rows = [r for r in rows if any(c.strip() for c in r)]
-    if not rows:
+        reader, first_row = csv.reader(itertools.chain(head, lines)), 1
+    header = next((row for row in _rows(reader, first_row, where)), None)
+    if header is None:
         raise CycleError(where, "the file is empty (expected a header time_s,speed_kmh[,grade_pct])")
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in header]
+    at = f"{where}: row {reader.line_num + first_row - 1}"
     for form in FORMATS:
         if form.time in header:
             break
@@ -121,39 +136,51 @@ def _rows_and_format(text: str, where: str) -> tuple[list[list[str]], int, Cycle
         form = FORMATS[0]
     for col in (form.time, form.speed):
         if col not in header:
-            raise CycleError(f"{where}: row {first_row}", f"missing column {col!r} (header is {','.join(header)}; "
-                             f"formats read: time_s,speed_kmh[,grade_pct], FASTSim's, EPA's schedules)")
+            raise CycleError(at, f"missing column {col!r} (header is {','.join(header)}; "
+                                 f"formats read: time_s,speed_kmh[,grade_pct], FASTSim's, EPA's schedules)")
     known = (form.time, form.speed) + ((form.grade,) if form.grade else ()) + form.ignored
     unknown = [c for c in header if c not in known]
     if unknown:
-        raise CycleError(f"{where}: row {first_row}", f"unknown column {unknown[0]!r} (allowed in {form.name} files: "
-                         f"{', '.join(known)})")
-    return rows, first_row, form
+        raise CycleError(at, f"unknown column {unknown[0]!r} (allowed in {form.name} files: {', '.join(known)})")
+    twice = next((c for c in header if header.count(c) > 1), None)
+    if twice is not None:
+        raise CycleError(at, f"column {twice!r} appears twice")
+    return reader, header, first_row, form
 
 
-def parse_cycle(text: str, name: str, source: str | None = None) -> Cycle:
-    """Parse a cycle file's text in any of the formats the module names; errors name
-    `source: row N, column C` (the column as the file names it)."""
+def _rows(reader, first_row: int, where: str):
+    """The reader's rows that are not blank."""
+    try:
+        for row in reader:
+            if any(c.strip() for c in row):
+                yield row
+    except csv.Error as exc:  # e.g. a bare carriage return inside a line
+        raise CycleError(f"{where}: row {reader.line_num + first_row - 1}", f"not valid CSV: {exc}") from None
+
+
+def _number(cell: str, at: str) -> float:
+    if not NUMBER.fullmatch(cell):
+        if cell.lower().lstrip("+-") in ("inf", "infinity", "nan"):
+            raise CycleError(at, f"not a finite number: {cell!r}")
+        raise CycleError(at, f"not a number: {cell!r}")
+    return float(cell)
+
+
+def read_cycle(lines: Iterable[str], name: str, source: str | None = None) -> Cycle:
+    """A cycle from a file's lines (read one at a time, MAX_CYCLE_ROWS at most) in any of the
+    formats the module names; errors name `source: row N, column C` (the column as the file
+    names it)."""
     where = source or name
-    rows, first_row, form = _rows_and_format(text, where)
-    header = [c.strip() for c in rows[0]]
+    reader, header, first_row, form = _header_and_format(lines, where)
     index = {c: header.index(c) for c in (form.time, form.speed, form.grade) if c in header}
-    if len(rows) < 3:
-        raise CycleError(where, "needs at least two samples after the header")
     times, speeds, grades = [], [], []
-    for n, row in enumerate(rows[1:], start=first_row + 1):
+    for row in _rows(reader, first_row, where):
+        n = reader.line_num + first_row - 1
+        if len(times) >= MAX_CYCLE_ROWS:
+            raise CycleError(f"{where}: row {n}", f"more than {MAX_CYCLE_ROWS} samples (a cycle may have that many)")
         if len(row) != len(header):
             raise CycleError(f"{where}: row {n}", f"has {len(row)} fields, the header has {len(header)}")
-        values = {}
-        for col, i in index.items():
-            cell = row[i].strip()
-            try:
-                value = float(cell)
-            except ValueError:
-                raise CycleError(f"{where}: row {n}, column {col}", f"not a number: {cell!r}") from None
-            if not math.isfinite(value):
-                raise CycleError(f"{where}: row {n}, column {col}", f"not a finite number: {cell!r}")
-            values[col] = value
+        values = {col: _number(row[i].strip(), f"{where}: row {n}, column {col}") for col, i in index.items()}
         t, v = values[form.time], values[form.speed] * form.to_kmh
         g = values.get(form.grade, 0.0) * form.to_pct
         if t < 0:
@@ -169,7 +196,55 @@ def parse_cycle(text: str, name: str, source: str | None = None) -> Cycle:
         times.append(t)
         speeds.append(v)
         grades.append(g)
+    if len(times) < 2:
+        raise CycleError(where, "needs at least two samples after the header")
     return Cycle(name, tuple(times), tuple(speeds), tuple(grades))
+
+
+def parse_cycle(text: str, name: str, source: str | None = None) -> Cycle:
+    """`read_cycle` of a file's whole text."""
+    return read_cycle(io.StringIO(text), name, source)
+
+
+def _check_file_size(path: Path, limit: int, where: str) -> None:
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise CycleError(where, f"cannot read: {exc.strerror or exc}") from None
+    if size > limit:
+        raise CycleError(where, f"the file has {size} bytes; a cycle file may have {limit}")
+
+
+MAT5_HEADER_BYTES = 128
+MI_COMPRESSED = 15
+
+
+def check_mat_inflation(data: bytes, where: str, limit: int = MAX_MAT_INFLATED_BYTES) -> None:
+    """Refuse a MATLAB 5 file whose compressed variables inflate beyond `limit` bytes in all:
+    each is inflated in pieces that are counted and thrown away, so the check costs no
+    memory. (Other files, MATLAB 4 and 7.3, hold nothing compressed that scipy inflates.)"""
+    if len(data) < MAT5_HEADER_BYTES or data[126:128] not in (b"IM", b"MI"):
+        return
+    order = "<" if data[126:128] == b"IM" else ">"
+    at, total = MAT5_HEADER_BYTES, 0
+    while at + 8 <= len(data):
+        kind, size = struct.unpack_from(order + "II", data, at)
+        if kind >> 16:  # the small data element format: its data in the tag itself
+            at += 8
+            continue
+        element = data[at + 8:at + 8 + size]
+        at += 8 + size + (-size % 8 if kind != MI_COMPRESSED else 0)
+        if kind != MI_COMPRESSED:
+            continue
+        inflater = zlib.decompressobj()
+        try:
+            while element:
+                total += len(inflater.decompress(element, 1 << 20))
+                if total > limit:
+                    raise CycleError(where, f"its variables inflate to more than {limit} bytes (a cycle needs a few kB)")
+                element = inflater.unconsumed_tail
+        except zlib.error as exc:
+            raise CycleError(where, f"a compressed variable is damaged: {exc}") from None
 
 
 def load_advisor_mat(path: Path) -> Cycle:
@@ -179,25 +254,50 @@ def load_advisor_mat(path: Path) -> Cycle:
     import numpy as np
     from scipy.io import loadmat
     where = path.name
+    _check_file_size(path, MAX_MAT_FILE_BYTES, where)
+    check_mat_inflation(path.read_bytes(), where)
     try:
-        data = loadmat(str(path))
-    except (OSError, ValueError, NotImplementedError) as exc:
-        raise CycleError(where, f"not a MATLAB file scipy can read: {exc}") from None
-    trace = np.asarray(data.get("cyc_mph", np.empty((0, 0))), dtype=float)
-    if trace.ndim != 2 or trace.shape[1] != 2 or len(trace) < 2:
-        raise CycleError(f"{where}: cyc_mph", "missing, or not a [time s, speed mph] table of two rows or more")
+        data = loadmat(str(path), variable_names=["cyc_mph", "cyc_grade"])
+    except Exception as exc:  # scipy's readers raise many kinds for a file that is not what it claims
+        raise CycleError(where, f"not a MATLAB file scipy can read ({type(exc).__name__}: {exc})") from None
+
+    def table(key: str, what: str):
+        value = data.get(key)
+        try:
+            array = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            array = None
+        if array is None or array.ndim != 2 or array.shape[1] != 2 or not 1 <= len(array) <= MAX_CYCLE_ROWS:
+            kind = f"{value.dtype} array {value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+            raise CycleError(f"{where}: {key}", f"not {what} of at most {MAX_CYCLE_ROWS} rows (found {kind})")
+        return array
+
+    if "cyc_mph" not in data:
+        raise CycleError(f"{where}: cyc_mph", "missing: an ADVISOR cycle holds cyc_mph, a [time s, speed mph] table")
+    trace = table("cyc_mph", "a numeric [time s, speed mph] table")
     speed_kmh = trace[:, 1] * KMH_PER_MPH
     grade_pct = np.zeros(len(trace))
     if "cyc_grade" in data:
-        grade = np.asarray(data["cyc_grade"], dtype=float)
-        if grade.ndim != 2 or grade.shape[1] != 2 or not len(grade):
-            raise CycleError(f"{where}: cyc_grade", "not a [distance m, grade] table")
+        grade = table("cyc_grade", "a numeric [distance m, grade] table")
         distance_m = np.concatenate(([0.0], np.cumsum(0.5 * (speed_kmh[1:] + speed_kmh[:-1]) / KMH_PER_MPS * np.diff(trace[:, 0]))))
         at = np.clip(np.searchsorted(grade[:, 0], distance_m, side="right") - 1, 0, len(grade) - 1)
         grade_pct = grade[at, 1] * 100.0
-    text = "time_s,speed_kmh,grade_pct\n" + "".join(f"{t!r},{v!r},{g!r}\n" for t, v, g in
-                                                      zip(trace[:, 0].tolist(), speed_kmh.tolist(), grade_pct.tolist()))
-    return parse_cycle(text, path.stem, source=where)  # the same checks as any file
+    lines = itertools.chain(["time_s,speed_kmh,grade_pct\n"],
+                            (f"{t!r},{v!r},{g!r}\n" for t, v, g in zip(trace[:, 0].tolist(), speed_kmh.tolist(), grade_pct.tolist())))
+    return read_cycle(lines, path.stem, source=where)  # the same checks as any file
+
+
+def read_cycle_file(path: str | Path, name: str | None = None) -> Cycle:
+    """A cycle file by path, read a line at a time (its size checked first)."""
+    path = Path(path)
+    if path.suffix.lower() == ".mat":
+        return load_advisor_mat(path)
+    _check_file_size(path, MAX_CYCLE_FILE_BYTES, path.name)
+    try:
+        with open(path, encoding="utf-8") as lines:
+            return read_cycle(lines, name or path.stem, source=path.name)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CycleError(path.name, f"cannot read: {exc}") from None
 
 
 def builtin_dir() -> Path:
@@ -223,13 +323,7 @@ def load_cycle(name_or_path: str | Path) -> Cycle:
     elif not path.exists():
         known = ", ".join(builtin_names())
         raise CycleError("cycle", f"no built-in cycle or file {text_name!r} (built-in: {known})")
-    if path.suffix.lower() == ".mat":
-        return load_advisor_mat(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CycleError(str(path), f"cannot read: {exc}") from None
-    return parse_cycle(text, path.stem, source=path.name)
+    return read_cycle_file(path)
 
 
 def write_cycle_csv(cycle: Cycle) -> str:

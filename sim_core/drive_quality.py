@@ -48,6 +48,10 @@ TOLERANCE_MPS = 2.0 * MPS_PER_MPH  # EPA: 2 mph
 TOLERANCE_REACH = 10  # EPA: within 1 s of the point, 10 samples at 10 Hz
 LONG_VIOLATION_SAMPLES = 10  # EPA accepts excursions shorter than 1 s
 RATINGS = ("er_pct", "dr_pct", "eer_pct", "ascr_pct", "iwr_pct", "rmsse_kmh")
+# every figure `DriveQuality.figures()` gives, with its type (a rating is None until there is one)
+FIGURES = {**{name: float for name in RATINGS}, "cycle_energy_driven_j": float, "cycle_energy_target_j": float,
+           "distance_driven_m": float, "distance_target_m": float, "tolerance_violations": int,
+           "tolerance_violations_1s": int, "tolerance_outside_s": float, "samples_10hz": int}
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,7 @@ class DriveQuality:
         self._outside_s = 0.0
         self._run = 0  # samples in the violation running at `_checked`
         self._figures: dict | None = None  # the last reading, until more rows come
+        self.revision = 0  # one more each time rows come: a reader's copy of the figures is stale
 
     @classmethod
     def watching(cls, history, vehicle) -> "DriveQuality":
@@ -164,6 +169,7 @@ class DriveQuality:
         self.target.extend(np.interp(grid, time_s, target_mps))
         self._last_row = (float(time_s[-1]), float(driven_mps[-1]), float(target_mps[-1]))
         self._figures = None
+        self.revision += 1
         self._settle()
 
     def _settle(self) -> None:

@@ -1,5 +1,9 @@
 """Errors raised for bad input (each one names the field, or file row/column, at fault) and
-for a model that cannot go on."""
+for a model that cannot go on; and TOML read with such errors."""
+
+import tomllib
+
+TOML_ERRORS = (tomllib.TOMLDecodeError, ValueError, RecursionError)  # bad syntax, a 5000-digit integer, [[[[...]]]]
 
 
 class InputError(ValueError):
@@ -26,3 +30,14 @@ class CycleError(InputError):
 
 class ModelError(RuntimeError):
     """The model reached a state it cannot continue from (the message says which)."""
+
+
+def toml_of(text: str, where: str) -> dict:
+    """`text` read as TOML; ParameterError naming `where` for anything tomllib cannot read
+    (bad syntax, an integer of thousands of digits, tables nested thousands deep)."""
+    try:
+        return tomllib.loads(text)
+    except RecursionError:
+        raise ParameterError(where, "not valid TOML: its tables or lists are nested too deep") from None
+    except TOML_ERRORS as exc:
+        raise ParameterError(where, f"not valid TOML: {str(exc)[:200]}") from None

@@ -104,10 +104,28 @@ class History:
         table = np.concatenate(parts) if parts else np.empty((0, len(self.signals)))
         return {sig.name: table[:, k] for k, sig in enumerate(self.signals)}
 
+    def rows_from(self, first: int) -> tuple[int, np.ndarray]:
+        """Every recorded row from row `first` that the live window still holds (`ring_rows`)."""
+        return ring_rows(self._ring, self._rows_out, first)
+
     def tail_array(self, name: str, count: int, end: int | None = None) -> np.ndarray:
         """The last `count` (at most `window_rows`) samples of one signal before row `end`
         (default: all recorded so far), oldest first."""
         return ring_tail(self._ring, self._rows_out, self.index[name], count, end)
+
+
+def ring_rows(ring: np.ndarray, rows: np.ndarray, first: int) -> tuple[int, np.ndarray]:
+    """Every row of a recorder's ring from row `first` to the newest (rows x columns, a copy),
+    and the number of the first row given: `first`, or the oldest the ring still holds if the
+    rows from `first` have left it (the caller sees the gap). Safe while the recorder writes,
+    in this process or another (read again if it lapped the rows being copied)."""
+    window_rows = ring.shape[0]
+    while True:
+        recorded = int(rows[0])
+        start = min(max(first, recorded - window_rows + 1, 0), recorded)
+        block = np.take(ring, np.arange(start, recorded) % window_rows, axis=0)
+        if int(rows[0]) - recorded <= window_rows - 1 - (recorded - start):
+            return start, block
 
 
 def ring_tail(ring: np.ndarray, rows: np.ndarray, column: int, count: int, end: int | None = None) -> np.ndarray:

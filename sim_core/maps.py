@@ -7,13 +7,56 @@ here on a list of plain floats (a scalar lookup on lists costs about a tenth of 
 
 from __future__ import annotations
 
+import json
 import math
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Sequence
 
 import numpy as np
 
 from .errors import ParameterError
 from .kernel import TableBank, locate, lookup1, lookup2
+
+
+MAP_KEYS = {  # what a block's measured map file (`<section>.map_file`, JSON) holds
+    "engine": ("speed_radps", "torque_nm", "fuel_g_per_s", "max_torque_nm"),
+    "generator": ("speed_radps", "torque_nm", "efficiency"),
+    "motor": ("speed_radps", "torque_nm", "efficiency"),
+    "battery": ("soc", "temperature_c", "ocv_v", "r_discharge_ohm", "r_charge_ohm"),
+}
+
+
+def read_map_file(section: str, name: str, base_dir: str) -> dict | None:
+    """The measured maps of block `section` in the JSON file `name` (relative to the vehicle
+    file's folder `base_dir`), every key it needs there and every value finite; None for no
+    file (the parametric default)."""
+    if not name:
+        return None
+    path = Path(name) if Path(name).is_absolute() else Path(base_dir) / name
+    label = f"{section}.map_file"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(label, f"file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ParameterError(label, f"cannot read {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ParameterError(label, "must hold a JSON object")
+    missing = [k for k in MAP_KEYS[section] if k not in data]
+    if missing:
+        raise ParameterError(f"{label}: {missing[0]}", f"missing from {path.name} (needs {', '.join(MAP_KEYS[section])})")
+    for key in MAP_KEYS[section]:
+        _check_finite(f"{label}: {key}", data[key])
+    return data
+
+
+def _check_finite(name: str, value: Any) -> None:
+    items = value if isinstance(value, list) else [value]
+    for i, v in enumerate(items):
+        if isinstance(v, list):
+            _check_finite(f"{name}[{i}]", v)
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ParameterError(f"{name}[{i}]", f"must be a finite number, got {v!r}")
 
 
 def _computed(values, shape: tuple[int, ...]) -> list | None:

@@ -16,15 +16,13 @@ import functools
 
 from .blocks.engine import Engine, EngineParams
 from .blocks.generator import GeneratorParams, GeneratorShaft
-from .maps import Table1D
+from .maps import Table1D, read_map_file
 
 
 @functools.lru_cache(maxsize=8)
 def _line_for(engine: EngineParams, generator: GeneratorParams, base_dir: str) -> "OperatingLine":
-    from .params import Params
-    params = Params(engine=engine, generator=generator, base_dir=base_dir)  # for its map files
-    return OperatingLine(Engine(engine, params.map_data("engine")),
-                         GeneratorShaft(generator, engine.inertia_kg_m2, params.map_data("generator")))
+    return OperatingLine(Engine(engine, read_map_file("engine", engine.map_file, base_dir)),
+                         GeneratorShaft(generator, engine.inertia_kg_m2, read_map_file("generator", generator.map_file, base_dir)))
 
 
 class OperatingLine:

@@ -30,7 +30,6 @@ SOC lies (computed for every stage from maximum charging) the finite neighbour's
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import json
@@ -41,13 +40,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from .blocks.battery import Battery, rint_current_a, soc_after, stored_current_a
-from .blocks.controller import ControllerParams
-from .cache import cache_dir, digest, model_sources, write_atomically
+from .blocks.controller import CONTROLLER_CONSTANTS, CONTROLLER_STATE, ControllerParams, switch_engine
+from .cache import cache_dir, digest, keep_json, model_sources, read_json
 from .catalogue import SIGNALS
 from .cycles import Cycle
-from .errors import ParameterError
+from .errors import InputError, ParameterError
 from .operating_line import OperatingLine
-from .params import MAP_KEYS, Params
+from .maps import MAP_KEYS
+from .params import Params
+from .runspec import RunSpec
+from .signals import DIAGNOSTICS
 from .simulator import Simulator
 
 _READ = {sig.name: sig.read for sig in SIGNALS}
@@ -61,7 +63,7 @@ def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float 
     through the battery's limits on regeneration). Kept in the disk cache: every solve for the
     car, cycle and start (each final SOC) needs the same demand (unless `cache` is false)."""
     path = _cache_path("optimum-demand", params, cycle=_trace(cycle), soc0=soc0, step_s=step_s) if cache else None
-    kept = _read_cached(path)
+    kept = read_json(path)
     if kept is not None:
         return np.array(kept["demand_w"]), kept["distance_km"]
     sim = Simulator(params, cycle, soc0=soc0)
@@ -77,7 +79,7 @@ def bus_demand_w(params: Params, cycle: Cycle, step_s: float = 1.0, soc0: float 
         sim.advance(per)
         energy[k // per_stage] += (motor(sim) + accessories(sim)) * control_s
     demand_w, distance_km = energy / step_s, sim.vehicle.distance_m / 1000.0
-    _keep(path, {"demand_w": demand_w.tolist(), "distance_km": distance_km})
+    keep_json(path, {"demand_w": demand_w.tolist(), "distance_km": distance_km})
     return demand_w, distance_km
 
 
@@ -144,7 +146,7 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray, cach
     from .strategies.schedule import ScheduleStrategy
     path = (_cache_path("optimum-starts", params, powers_w=[float(p) for p in powers_w], run_s=START_RUN_S)
             if cache else None)
-    kept = _read_cached(path)
+    kept = read_json(path)
     if kept is not None:
         return np.array(kept)
     lhv = params.engine.fuel_lhv_j_per_g
@@ -163,7 +165,7 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray, cach
         shortfall_j = power * START_RUN_S - ledger["apu_electrical"]
         measurable = max(0.0, burnt_g - line.fuel_rate_g_per_s(power) * START_RUN_S + shortfall_j * best_g_per_j)
         costs.append(measurable)
-    _keep(path, costs)
+    keep_json(path, costs)
     return np.array(costs)
 
 
@@ -178,6 +180,9 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
     lo, hi = soc_window
     if not 0.0 <= lo < hi <= 1.0:
         raise ParameterError("soc_window", f"must be 0 <= low < high <= 1, got {soc_window}")
+    if lo < params.controller.soc_force_on:
+        raise ParameterError("soc_window", f"must lie above controller.soc_force_on ({params.controller.soc_force_on}), "
+                                           f"where the controller starts the engine whatever is asked, got {soc_window}")
     for name, value in (("soc0", soc0), ("soc_final", soc_final)):
         if not lo <= value <= hi:
             raise ParameterError(name, f"must lie in the SOC window [{lo}, {hi}], got {value}")
@@ -199,8 +204,7 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
     min_on = int(math.ceil(params.controller.engine_min_on_s / step_s - 1e-9))
     min_off = int(math.ceil(params.controller.engine_min_off_s / step_s - 1e-9))
     cap = max(min_on, min_off, 1)
-    rules = SwitchRules(powers, engine, cap, min_on, min_off, params.controller.engine_on_power_w,
-                        params.controller.engine_off_power_w, start_g)
+    rules = SwitchRules(powers, engine, cap, step_s, params.controller, start_g)
     stages = len(demand_w)
     move_table = rules.table()
     J = np.where(grid >= soc_final - 1e-12, 0.0, np.inf)[None, None, :].repeat(2, 0).repeat(cap + 1, 1)
@@ -356,20 +360,21 @@ def _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s,
 
 @dataclass
 class SwitchRules:
-    """The controller's engine switching (`switch_engine`) as moves between DP states
-    (engine on or off, whole stages since it last switched, capped at `cap`):
-    - a running engine may run at any level while its minimum on time lasts; after it, at a
-      level >= the stop threshold, or it stops;
-    - a stopped engine starts only at a level >= the start threshold, after its minimum off
-      time, and a start at control c costs `start_g[c]`."""
+    """The controller's own engine switching (`controller.switch_engine`, run on a scratch
+    state) as moves between DP states (engine on or off, whole stages since it last switched,
+    capped at `cap`): from each state, a control (APU level, engine on or off) is allowed
+    when the controller asked for that level would leave the engine so; a start at control c
+    costs `start_g[c]`. The SOC it is asked at is above `soc_force_on` (the DP's window lies
+    above it: `solve` checks), so the low-SOC start never applies."""
     powers: np.ndarray
     engine: np.ndarray
     cap: int
-    min_on: int
-    min_off: int
-    on_threshold_w: float
-    off_threshold_w: float
+    step_s: float
+    controller: ControllerParams
     start_g: np.ndarray
+
+    def __post_init__(self):
+        self._moves = {(e, tau): tuple(self._allowed(e, tau)) for e in (0, 1) for tau in range(self.cap + 1)}
 
     def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every state's moves as flat arrays for the compiled stage: (control, tau after,
@@ -385,20 +390,26 @@ class SwitchRules:
             start[e, self.cap + 1] = len(controls)
         return (np.array(controls, dtype=np.int64), np.array(taus, dtype=np.int64), np.array(extras, dtype=float), start)
 
-    def moves(self, e: int, tau: int):
+    def moves(self, e: int, tau: int) -> tuple:
         """(control, stages since the switch after it, extra cost) of every allowed move."""
-        later = min(tau + 1, self.cap)
+        return self._moves[e, tau]
+
+    def _allowed(self, e: int, tau: int):
+        p = self.controller
+        k = CONTROLLER_CONSTANTS.new(engine_on_power_w=p.engine_on_power_w, engine_off_power_w=p.engine_off_power_w,
+                                     engine_min_on_s=p.engine_min_on_s, engine_min_off_s=p.engine_min_off_s,
+                                     soc_force_on=p.soc_force_on)
+        since_s = -tau * self.step_s
+        soc = min(p.soc_force_on + 0.5, 1.0)
         for c, (power, e2) in enumerate(zip(self.powers, self.engine)):
-            if e == 1 and e2 == 1:
-                if tau < self.min_on or power >= self.off_threshold_w:
-                    yield c, later, 0.0
-            elif e == 1:
-                if tau >= self.min_on:
-                    yield c, 1, 0.0
-            elif e2 == 0:
-                yield c, later, 0.0
-            elif tau >= self.min_off and power >= self.on_threshold_w:
-                yield c, 1, self.start_g[c]
+            state = CONTROLLER_STATE.new(engine_on=float(e), on_since_s=since_s, off_since_s=since_s)
+            switch_engine(state, k, DIAGNOSTICS.new(), 0.0, float(power), soc)
+            if int(state.engine_on) != e2:
+                continue
+            if e2 == e:
+                yield c, min(tau + 1, self.cap), 0.0
+            else:
+                yield c, 1, float(self.start_g[c]) if e2 else 0.0
 
 
 def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: float) -> float:
@@ -411,10 +422,11 @@ def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: f
     return float(one.next_soc(slice(None), power_w, dt_s)[0])
 
 
-def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | None = None, step_s: float = 1.0,
-            cache: bool = True, **options) -> dict:
-    """The DP optimum of a cycle for this car: the demand from a forward run, then `solve`;
-    the figures per 100 km use the forward run's distance.
+def optimum(params: Params, spec: RunSpec, *, soc_final: float | None = None, step_s: float = 1.0, cache: bool = True,
+            **options) -> dict:
+    """The DP optimum of `spec`'s drive (its cycle and repeats, from its start SOC to
+    `soc_final`, by default the same) for the car `params` with the spec's changes: the demand
+    from a forward run, then `solve`; the figures per 100 km use the forward run's distance.
 
     The optimum belongs to the car, not to a strategy: the demand run uses the default
     strategy with its default settings whatever `params` choose, so every strategy and every
@@ -422,11 +434,14 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
     the demand run and start costs it needs) is kept on disk (`sim_core.cache`), named by the
     car, its maps, the cycle, the options and the model's sources; a cached result says
     `"cached": True`. Without it, everything is computed again and nothing is kept."""
-    car = optimum_car(params)
+    car = optimum_car(spec.params(params))
+    cycle, soc0 = spec.drive(), spec.soc0
+    if cycle is None:
+        raise InputError("cycle", "the optimum is of a cycle: give one")
     soc_final = soc0 if soc_final is None else soc_final
     path = (_cache_path("optimum", car, cycle=_trace(cycle), soc0=soc0, soc_final=soc_final, step_s=step_s,
                         options=options) if cache else None)
-    kept = _read_cached(path)
+    kept = read_json(path)
     if kept is not None:
         return {**kept, "cached": True}
     demand, distance_km = bus_demand_w(car, cycle, step_s, soc0, cache)
@@ -434,7 +449,7 @@ def optimum(params: Params, cycle: Cycle, soc0: float = 0.7, soc_final: float | 
     result["distance_km"] = distance_km
     result["fuel_l_per_100km"] = result["fuel_g"] / car.engine.fuel_density_g_per_l / distance_km * 100.0
     result["cycle"] = cycle.name
-    _keep(path, result)
+    keep_json(path, result)
     return {**result, "cached": False}
 
 
@@ -473,20 +488,6 @@ def _cache_path(kind: str, car: Params, **settings):
 
 def _trace(cycle: Cycle) -> list:
     return [list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)]
-
-
-def _read_cached(path):
-    """The JSON kept at `path`, or None (no cache, none yet, or a damaged entry)."""
-    if path is not None and path.exists():
-        with contextlib.suppress(OSError, ValueError):
-            return json.loads(path.read_text())
-    return None
-
-
-def _keep(path, value) -> None:
-    if path is not None:
-        with contextlib.suppress(OSError):
-            write_atomically(path, json.dumps(value, default=float).encode())
 
 
 def replay_controller(params: Params, result: dict):

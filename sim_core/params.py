@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -25,8 +24,9 @@ from .blocks.generator import GeneratorParams
 from .blocks.motor import MotorParams
 from .blocks.thermal import EnvironmentParams
 from .blocks.vehicle import VehicleParams
-from .errors import ParameterError
-from .paramspec import build_record, coerce_field, record_to_dict
+from .errors import TOML_ERRORS, ParameterError, toml_of
+from .maps import read_map_file
+from .paramspec import build_record, coerce_field, json_schema, record_to_dict
 from .strategies import strategies
 
 DEFAULT_VEHICLE_FILE = Path(__file__).parent / "data" / "shev_default.toml"
@@ -64,14 +64,6 @@ class _Sections(Mapping):
 
 
 SECTIONS: Mapping[str, type] = _Sections()
-
-MAP_KEYS = {
-    "engine": ("speed_radps", "torque_nm", "fuel_g_per_s", "max_torque_nm"),
-    "generator": ("speed_radps", "torque_nm", "efficiency"),
-    "motor": ("speed_radps", "torque_nm", "efficiency"),
-    "battery": ("soc", "temperature_c", "ocv_v", "r_discharge_ohm", "r_charge_ohm"),
-}
-
 
 @dataclass(frozen=True)
 class Params:
@@ -123,40 +115,22 @@ class Params:
 
     def map_data(self, section: str) -> dict | None:
         """The measured maps named by `section.map_file`, or None for the parametric default."""
-        name = getattr(self, section).map_file
-        if not name:
-            return None
-        path = Path(name) if Path(name).is_absolute() else Path(self.base_dir) / name
-        label = f"{section}.map_file"
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ParameterError(label, f"file not found: {path}") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ParameterError(label, f"cannot read {path}: {exc}") from None
-        if not isinstance(data, dict):
-            raise ParameterError(label, "must hold a JSON object")
-        missing = [k for k in MAP_KEYS[section] if k not in data]
-        if missing:
-            raise ParameterError(f"{label}: {missing[0]}", f"missing from {path.name} (needs {', '.join(MAP_KEYS[section])})")
-        for key in MAP_KEYS[section]:
-            _check_finite(f"{label}: {key}", data[key])
-        return data
-
-
-def _check_finite(name: str, value: Any) -> None:
-    items = value if isinstance(value, list) else [value]
-    for i, v in enumerate(items):
-        if isinstance(v, list):
-            _check_finite(f"{name}[{i}]", v)
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ParameterError(f"{name}[{i}]", f"must be a finite number, got {v!r}")
+        return read_map_file(section, getattr(self, section).map_file, self.base_dir)
 
 
 def path_keys() -> set[str]:
     """The `section.key` names of parameters that hold a file path."""
     return {f"{name}.{f.name}" for name, cls in SECTIONS.items() for f in dataclasses.fields(cls)
             if f.metadata.get("unit") == "path"}
+
+
+def live_params_schema() -> dict[str, Any]:
+    """The JSON schema of a change of live parameters, by `section.key`, each with its own
+    declaration's bounds (the sections of the strategies registered now)."""
+    properties = {f"{section}.{f.name}": json_schema(f) for section, cls in SECTIONS.items()
+                  for f in dataclasses.fields(cls) if f.metadata.get("live")}
+    return {"title": "LiveParameters", "type": "object", "properties": properties, "additionalProperties": False,
+            "minProperties": 1}
 
 
 def refuse_paths(changes, current: "Params | None" = None) -> None:
@@ -186,7 +160,13 @@ def split_key(dotted: str) -> tuple[str, str]:
 
 def field_of(dotted: str) -> dataclasses.Field:
     section, key = split_key(dotted)
-    return next(f for f in dataclasses.fields(SECTIONS[section]) if f.name == key)
+    found = next((f for f in dataclasses.fields(SECTIONS[section]) if f.name == key), None)
+    if found is None:
+        raise ParameterError(dotted, f"{SECTIONS[section].__name__} has no parameter {key!r}")
+    return found
+
+
+MAX_PARAMS_FILE_BYTES = 1_000_000  # a vehicle file takes a few kB
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -199,7 +179,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     f = field_of(dotted)
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
+    except TOML_ERRORS:
         value = raw.strip()
     section = dotted.partition(".")[0]
     coerce_field(section, f, value)
@@ -221,15 +201,19 @@ def load_params(path: str | Path | None = None) -> Params:
     """Read and validate a vehicle file (TOML); None reads the default vehicle."""
     path = Path(path) if path is not None else DEFAULT_VEHICLE_FILE
     try:
+        if path.stat().st_size > MAX_PARAMS_FILE_BYTES:
+            raise ParameterError("vehicle", f"{path} has {path.stat().st_size} bytes; a vehicle file may have {MAX_PARAMS_FILE_BYTES}")
         text = path.read_text()
     except FileNotFoundError:
         raise ParameterError("vehicle", f"file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ParameterError("vehicle", f"cannot read {path}: {exc}") from None
+    if path.suffix.lower() != ".json":
+        return params_from_dict(toml_of(text, str(path)), base_dir=str(path.parent))
     try:
-        data = tomllib.loads(text) if path.suffix.lower() != ".json" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ParameterError(str(path), f"not valid {'JSON' if path.suffix.lower() == '.json' else 'TOML'}: {exc}") from None
+        data = json.loads(text)
+    except (json.JSONDecodeError, ValueError, RecursionError) as exc:
+        raise ParameterError(str(path), f"not valid JSON: {str(exc)[:200]}") from None
     return params_from_dict(data, base_dir=str(path.parent))
 
 

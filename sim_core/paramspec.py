@@ -13,17 +13,20 @@ from typing import Any, Callable
 
 from .errors import ParameterError
 
+MAX_TABLE_POINTS = 1024  # a table parameter's points (a curve's; the maps are files of their own)
+
 
 def spec(default: Any, unit: str, doc: str, *, gt: float | None = None, ge: float | None = None,
          lt: float | None = None, le: float | None = None, live: bool = False,
          choices: "tuple[str, ...] | Callable[[], tuple[str, ...]] | None" = None,
-         search: tuple[float, float] | None = None, label: str | None = None):
+         search: tuple[float, float] | None = None, label: str | None = None, axis: str | None = None):
     """A dataclass field with unit, description, bounds and whether it may change mid-run.
     `search` is where a sensible value lies (inside the bounds, narrower than what the model
     accepts): the range a calibration explores and a live slider spans. `label` is the short
-    name people read on a slider (default: the field's name)."""
+    name people read on a slider (default: the field's name). `axis`: for a table's values, the
+    field of the same section that holds its axis (the pair is one curve in DCM)."""
     meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "live": live,
-            "choices": choices, "search": search, "label": label}
+            "choices": choices, "search": search, "label": label, "axis": axis}
     if isinstance(default, (list, tuple)):
         return dataclasses.field(default_factory=lambda: tuple(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -73,7 +76,9 @@ def coerce_field(section: str, f: dataclasses.Field, value: Any) -> Any:
         return int(value)
     if kind.startswith("tuple"):
         if not isinstance(value, (list, tuple)) or not value:
-            raise ParameterError(name, f"must be a non-empty list of numbers, got {value!r}")
+            raise ParameterError(name, f"must be a non-empty list of numbers, got {value!r:.60}")
+        if len(value) > MAX_TABLE_POINTS:
+            raise ParameterError(name, f"has {len(value)} points; a table may have {MAX_TABLE_POINTS}")
         return tuple(_check_number(f"{name}[{i}]", v, meta) for i, v in enumerate(value))
     return _check_number(name, value, meta)
 
@@ -121,6 +126,24 @@ def describe(record_cls: type) -> list[dict[str, Any]]:
                      **({"choices": list(choices_of(f.metadata))} if f.metadata.get("choices") else {}),
                      **({"search": list(f.metadata["search"])} if f.metadata.get("search") else {})})
     return rows
+
+
+def json_schema(f: dataclasses.Field) -> dict[str, Any]:
+    """The JSON schema of one parameter's values, as `coerce_field` checks them (its bounds,
+    its choices, a table's points), with its description and unit."""
+    meta = f.metadata
+    kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    bounds = {name: meta[key] for key, name in (("gt", "exclusiveMinimum"), ("ge", "minimum"), ("lt", "exclusiveMaximum"),
+                                                ("le", "maximum")) if meta.get(key) is not None}
+    if kind == "bool":
+        value: dict[str, Any] = {"type": "boolean"}
+    elif kind == "str":
+        value = {"type": "string", **({"enum": list(choices_of(meta))} if meta.get("choices") else {})}
+    elif kind.startswith("tuple"):
+        value = {"type": "array", "items": {"type": "number", **bounds}, "minItems": 1, "maxItems": MAX_TABLE_POINTS}
+    else:
+        value = {"type": "integer" if kind == "int" else "number", **bounds}
+    return {"anyOf": [value], "description": f"{meta['doc']} [{meta['unit']}]"}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,11 +6,16 @@ import pytest
 from helpers import wait_until
 from fastapi.testclient import TestClient
 
+from sim_core.runspec import RunSpec
+from shev_dash.service.rig import Rig
+
 from shev_dash.server.api import create_app
 from shev_dash.io.library import CycleLibrary
 from shev_dash.live.realtime import RealtimeRunner
-from shev_dash.server.security import AccessPolicy
+from shev_dash.access import AccessPolicy
 from shev_dash.io.store import RunStore
+from shev_dash.studies.batch_jobs import BatchJobs
+from shev_dash.studies.study_jobs import StudyJobs
 
 TOKEN = "test-token-0123456789"
 BASE = "http://127.0.0.1:8000"
@@ -20,7 +25,8 @@ def make_service(root, token=TOKEN):
     store = RunStore(root)
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
-    app = create_app(runner, store, AccessPolicy(token), library=library, dashboard_url="http://127.0.0.1:8080")
+    rig = Rig(runner, store, library=library, jobs=BatchJobs(store), studies=StudyJobs(store.root / "studies"))
+    app = create_app(rig, AccessPolicy(token), dashboard_url="http://127.0.0.1:8080")
     return store, runner, app
 
 
@@ -214,20 +220,18 @@ def test_batch_job_matches_the_cli_summary_and_is_listed_with_its_log(service):
     assert r.status_code == 202 and r.json()["status"] == "queued"
     job = wait_for_job(client, r.json()["id"])
     assert job["status"] == "done" and job["progress"] == 1.0, job
-    cli = run_batch("arterial", strategy="thermostat", dt_s=0.005, soc0=0.5)
+    cli = run_batch(RunSpec(strategy="thermostat", dt_s=0.005, soc0=0.5))
     for key in ("fuel_g", "soc_final", "distance_km", "fuel_corrected_g"):
-        assert job["summary"][key] == pytest.approx(cli[key], rel=1e-12), key
+        assert job["result"][key] == pytest.approx(cli[key], rel=1e-12), key
     listed = {row["id"]: row for row in client.get("/api/runs").json()}
     row = listed[job["run_id"]]
     assert row["kind"] == "batch" and row["status"] == "finished" and row["fuel_g"] == pytest.approx(cli["fuel_g"])
     # the history row has the run's gap to the DP optimum of the car on the cycle from the
     # same start to the same final SOC
-    from sim_core.cycles import load_cycle
     from sim_core.optimum import gap_to_optimum_pct, held_car, optimum
     from sim_core.params import load_params
-    best = optimum(held_car(load_params(), cli["battery_temperature_mean_c"]), load_cycle("arterial"), soc0=0.5,
-                   soc_final=cli["soc_final"])
-    assert job["summary"]["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
+    best = optimum(held_car(load_params(), cli["battery_temperature_mean_c"]), RunSpec(soc0=0.5), soc_final=cli["soc_final"])
+    assert job["result"]["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
     assert row["optimum_fuel_g"] == pytest.approx(best["fuel_g"], rel=1e-12)
     assert row["gap_to_optimum_pct"] == pytest.approx(gap_to_optimum_pct(cli["fuel_g"], best["fuel_g"]), rel=1e-9)
     log = client.get(f"/api/runs/{job['run_id']}/log", params={"format": "csv"})
@@ -276,8 +280,9 @@ def test_pages_served(service):
         policy = headers["content-security-policy"]
         assert "frame-ancestors 'none'" in policy and "default-src 'self'" in policy and "unsafe-eval" not in policy
         assert "script-src" not in policy  # scripts from this origin only (default-src)
-    docs = client.get("/docs")  # Swagger's inline start-up script, and no other, runs by its hash
-    assert docs.status_code == 200 and "script-src 'self' 'sha256-" in docs.headers["content-security-policy"]
+    docs = client.get("/docs")  # Swagger is started by a script file of ours (web/docs.js): no inline script
+    assert docs.status_code == 200 and "<script>" not in docs.text and "/web/docs.js" in docs.text
+    assert "script-src" not in docs.headers["content-security-policy"]
     assert client.get("/api/dashboard").json()["url"] == "http://127.0.0.1:8080"
 
 
@@ -316,16 +321,18 @@ def test_every_read_needs_a_token_and_a_browser_without_one_is_told_how_to_get_i
 
 
 def test_the_view_token_watches_and_never_drives(tmp_path):
-    """A second screen's link: every read, no change; its cookie keeps the view token."""
+    """A second screen's link: every read, no change; the token goes with each request, never as a cookie."""
     store = RunStore(tmp_path / "d")
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
     view = "view-token-0123456789"
-    app = create_app(runner, store, AccessPolicy(TOKEN, view_token=view), library=library)
+    app = create_app(Rig(runner, store, library=library), AccessPolicy(TOKEN, view_token=view))
     with TestClient(app, base_url=BASE) as client:
         first = client.get("/api/state", params={"token": view})
-        assert first.status_code == 200 and f"={view};" in first.headers["set-cookie"]
-        assert client.get("/api/runs").status_code == 200  # the cookie
+        assert first.status_code == 200 and "set-cookie" not in first.headers
+        assert client.get("/api/runs").status_code == 401  # no cookie kept it
+        assert client.get("/api/runs", headers={"Authorization": f"Bearer {view}"}).status_code == 200
+        client.headers["Authorization"] = f"Bearer {view}"
         for method, url, body in (("post", "/api/run", {"time_scale": 1}), ("put", "/api/pedals", {"accelerator": 0, "brake": 0}),
                                   ("patch", "/api/params", {"vehicle.mass_kg": 1400}), ("post", "/api/sweeps", {}),
                                   ("delete", "/api/runs/20990101-000000-000", None)):
@@ -353,17 +360,21 @@ def test_control_needs_the_token_on_loopback_too(tmp_path):
         assert upload.status_code == 401
         ok = client.post("/api/run", json={"time_scale": 1}, headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200
-        # the dashboard URL's token sets a cookie that later requests carry
-        page = client.get("/api/runs", params={"token": TOKEN})
-        assert "HttpOnly" in page.headers["set-cookie"] and "SameSite=Strict" in page.headers["set-cookie"]
-        assert client.post("/api/run/stop").status_code == 200
+        # the URL's token opens the page; no cookie is left, and one sent opens nothing
+        page = client.get("/", params={"token": TOKEN}, follow_redirects=False)
+        assert page.status_code == 307 and page.headers["location"] == f"/web/index.html?token={TOKEN}"
+        assert "set-cookie" not in page.headers
+        client.cookies.set("shev_dash_token", TOKEN)
+        assert client.post("/api/run/stop").status_code == 401
+        client.cookies.clear()
+        assert client.post("/api/run/stop", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
         assert "access-control-allow-origin" not in {k.lower() for k in client.get("/api/state").headers}
     runner.stop()
 
 
 def test_foreign_origins_and_unknown_hosts_are_refused(tmp_path):
     """A page on another site (or another port here) cannot script the API, even with the
-    cookie; DNS rebinding (a foreign name resolving to 127.0.0.1) gets nothing."""
+    token; DNS rebinding (a foreign name resolving to 127.0.0.1) gets nothing."""
     store, runner, app = make_service(tmp_path / "d")
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with TestClient(app, base_url=BASE) as client:
@@ -385,7 +396,7 @@ def test_foreign_origins_and_unknown_hosts_are_refused(tmp_path):
 def test_policy_and_token_helpers(tmp_path):
     import os
     import stat
-    from shev_dash.server.security import is_loopback, new_token, resolve_token, token_matches, write_token_file
+    from shev_dash.access import is_loopback, new_token, resolve_token, token_matches, write_token_file
     for host in ("127.0.0.1", "localhost", "::1", "[::1]"):
         assert is_loopback(host)
     for host in ("0.0.0.0", "", "192.168.1.20", "::"):
@@ -459,9 +470,9 @@ def test_batch_jobs_cancel_queue_full_and_a_dead_worker(tmp_path):
     from shev_dash.studies.batch_jobs import BatchJobs
     store = RunStore(tmp_path / "d")
     library = CycleLibrary(store.root / "cycles")
-    jobs = BatchJobs(store, library.path, workers=1, max_queued=2)
+    jobs = BatchJobs(store, workers=1, max_queued=2)
     runner = RealtimeRunner(store=store, cycles=library)
-    app = create_app(runner, store, AccessPolicy(TOKEN), library=library, jobs=jobs)
+    app = create_app(Rig(runner, store, library=library, jobs=jobs), AccessPolicy(TOKEN))
     with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
         long = {"cycle": "arterial", "repeat": 20, "strategy": "thermostat"}
         first = client.post("/api/batch", json=long).json()["id"]
@@ -471,7 +482,7 @@ def test_batch_jobs_cancel_queue_full_and_a_dead_worker(tmp_path):
         assert full.status_code == 429 and field_of(full) == ["batch"]
         assert client.delete(f"/api/batch/{queued[0]}").json()["status"] == "cancelled"
         # the running job's worker dies: only its job fails; the next job gets a fresh worker
-        os.kill(jobs._jobs[first]._process.pid, signal.SIGKILL)
+        os.kill(jobs._processes[first].pid, signal.SIGKILL)
         dead = wait_for_job(client, first)
         assert dead["status"] == "failed" and "worker stopped" in dead["error"]
         assert client.get("/api/runs/" + dead["run_id"]).json()["status"] == "failed"
@@ -502,8 +513,12 @@ def test_sigterm_with_batch_jobs_queued_cancels_them_with_logs_saved(tmp_path):
 
     api_port, port = free_port(), free_port()
     root = Path(__file__).resolve().parents[1]
+    token_file = tmp_path / "token"
+    token_file.write_text(TOKEN + "\n")
+    token_file.chmod(0o600)  # the token kept out of `ps`
     server = subprocess.Popen([sys.executable, "-m", "shev_dash", "serve", "--data-dir", str(tmp_path / "d"),
-                               "--port", str(port), "--api-port", str(api_port), "--token", TOKEN, "--rt-priority", "0"],
+                               "--port", str(port), "--api-port", str(api_port), "--token-file", str(token_file),
+                               "--rt-priority", "0"],
                               cwd=root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     base = f"http://127.0.0.1:{api_port}"
     client = httpx2.Client(base_url=base, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
@@ -524,7 +539,7 @@ def test_sigterm_with_batch_jobs_queued_cancels_them_with_logs_saved(tmp_path):
     assert len(batch_runs) == 1 and batch_runs[0]["status"] == "cancelled", (batch_runs, output)
     from shev_dash.io.export import read_journal
     assert read_journal(store.journal(batch_runs[0]["id"])).num_rows > 100
-    assert "token  " + TOKEN in output and f"?token={TOKEN}" in output
+    assert "token  " + TOKEN in output and f"?token={TOKEN}" in output and "warning" not in output
     view = next(line for line in output.splitlines() if line.startswith("view "))
     assert "?token=" in view and TOKEN not in view  # a token of its own, for watching
     assert not (tmp_path / "d" / "token").exists() and not (tmp_path / "d" / "view-token").exists()  # removed on the way out
@@ -545,20 +560,19 @@ def _healthy(client) -> bool:
 
 @pytest.mark.slow
 def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
-    """While a run records, four clients download its log again and again in every format:
-    each answer is a whole file of the length it declares, readable as what it says."""
+    """While a run records, four clients download its log three times each in every format:
+    every one of the twelve answers (as many on a loaded machine as on a quiet one) is a whole
+    file of the length it declares, readable as what it says."""
     import io
     import threading
-    import time
     import pyarrow.parquet as pq
     client, runner, _ = service
     run_id = client.post("/api/run", json={"cycle": "arterial", "time_scale": 10}).json()["run_id"]
     assert wait_until(lambda: client.get("/api/state").json()["sim_time_s"] > 5.0)
     problems, answers = [], []
-    deadline = time.monotonic() + 4.0
 
     def downloader(fmt):
-        while time.monotonic() < deadline:
+        for _ in range(3):
             r = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
             if r.status_code != 200 or int(r.headers["content-length"]) != len(r.content):
                 problems.append((fmt, r.status_code))
@@ -578,7 +592,7 @@ def test_repeated_parallel_downloads_of_a_running_run_are_each_whole(service):
         t.start()
     for t in threads:
         t.join()
-    assert not problems and len(answers) >= 8, problems
+    assert not problems and len(answers) == 12, problems
     assert all(rows % 100 == 0 for fmt, rows in answers if rows is not None)  # whole one-second blocks
     # run.json is replaced whole every 5 s: never read half-written
     assert wait_until(lambda: client.get(f"/api/runs/{run_id}").json().get("summary") is not None, timeout=10)
@@ -594,14 +608,14 @@ def test_batch_jobs_drive_the_served_vehicle(tmp_path):
     library = CycleLibrary(store.root / "cycles")
     heavy = load_params().with_overrides({"vehicle.mass_kg": 1800.0})
     runner = RealtimeRunner(params=heavy, store=store, cycles=library)
-    app = create_app(runner, store, AccessPolicy(TOKEN), library=library)
+    app = create_app(Rig(runner, store, library=library, jobs=BatchJobs(store)), AccessPolicy(TOKEN))
     with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
         r = client.post("/api/batch", json={"dt_s": 0.005, "strategy": "thermostat", "optimum": False,
                                             "overrides": {"vehicle.drag_coefficient": 0.3}})
         job = wait_for_job(client, r.json()["id"])
         assert job["status"] == "done", job
-        assert job["summary"]["params"]["vehicle"]["mass_kg"] == 1800.0
-        assert job["summary"]["params"]["vehicle"]["drag_coefficient"] == 0.3
+        assert job["result"]["params"]["vehicle"]["mass_kg"] == 1800.0
+        assert job["result"]["params"]["vehicle"]["drag_coefficient"] == 0.3
         assert job["request"]["strategy"] == "thermostat" and "vehicle" not in job["request"]
     runner.stop()
 
@@ -624,7 +638,7 @@ def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tm
         assert [i.name for i in loaded] == ["soc-hold"] and "broken.py:1" in str(errors[0])
         library = CycleLibrary(store.root / "cycles")
         runner = RealtimeRunner(store=store, cycles=library)
-        app = create_app(runner, store, AccessPolicy(TOKEN), library=library)
+        app = create_app(Rig(runner, store, library=library, jobs=BatchJobs(store)), AccessPolicy(TOKEN))
         with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
             listed = {s["name"]: s for s in client.get("/api/strategies").json()}
             assert listed["soc-hold"]["origin"] == "soc_hold.py:SocHold" and listed["soc-hold"]["section"] == "soc_hold"
@@ -632,7 +646,7 @@ def test_served_strategies_from_the_data_directory_run_live_and_in_batch_jobs(tm
                                                 "overrides": {"soc_hold.soc_target": 0.68}})
             job = wait_for_job(client, r.json()["id"])
             assert job["status"] == "done", job
-            assert job["summary"]["strategy"] == "soc-hold" and job["summary"]["params"]["soc_hold"]["soc_target"] == 0.68
+            assert job["result"]["strategy"] == "soc-hold" and job["result"]["params"]["soc_hold"]["soc_target"] == 0.68
             assert "strategy_files" not in job["request"]
             assert client.post("/api/run", json={"strategy": "soc-hold", "time_scale": "max"}).status_code == 200
             assert client.patch("/api/params", json={"soc_hold.gain_w": 150000.0}).status_code == 200
@@ -667,7 +681,7 @@ def test_the_pedal_websocket_needs_the_token_and_names_bad_fields(service):
             ws.send_text('{"accelerator": 0.5, "brake": 0.0}')
         assert wait_until(lambda: runner.sim.manual_pedals.accel_pedal == 0.5)
     assert sum(e["kind"] == "pedals" for e in runner.events) == 1  # 50 repeats, one change
-    assert wait_until(lambda: runner.snapshot()["pedal_source"] == "drive page")  # published with the next frame
+    assert wait_until(lambda: runner.snapshot().pedal_source == "drive page")  # published with the next frame
     with client.websocket_connect("/api/pedals/ws", headers={**LOOPBACK, "Authorization": f"Bearer {TOKEN}"}) as ws:
         ws.send_bytes(b"\x00\x01binary")  # not a KeyError and a dropped socket: a close that says why
         with pytest.raises(WebSocketDisconnect) as closed:
@@ -691,7 +705,7 @@ def test_the_pedal_websocket_takes_the_dashboards_own_pages_and_no_other_origin(
                   "http://127.0.0.1:notaport", None):
         assert not policy.dashboard_origin_ok(other), other
     LOOPBACK = {"Host": "127.0.0.1:8000"}
-    with TestClient(create_app(runner, store, policy), base_url=BASE) as client:
+    with TestClient(create_app(Rig(runner, store), policy), base_url=BASE) as client:
         runner.start(cycle=None, driver="manual", time_scale=1.0)
         dashboard_page = {**LOOPBACK, "Origin": "http://127.0.0.1:8080"}
         with pytest.raises(WebSocketDisconnect) as refused:  # the dashboard's origin still needs the token
@@ -728,7 +742,7 @@ def test_sweeps_and_calibrations_are_jobs_with_results_and_a_best_set_for_the_li
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
     studies = StudyJobs(store.root / "studies", ClusterSpec(workers=1))
-    app = create_app(runner, store, AccessPolicy(TOKEN), library=library, studies=studies)
+    app = create_app(Rig(runner, store, library=library, studies=studies), AccessPolicy(TOKEN))
     with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
         sweep = client.post("/api/sweeps", json={"cycle": "arterial", "dt_s": 0.01, "strategies": ["fuzzy", "ecms"],
                                                  "vary": {"vehicle.mass_kg": {"start": 1200, "stop": 1600, "count": 2}}})
@@ -815,3 +829,121 @@ def test_bad_study_requests_are_refused_by_name_and_need_the_token(service):
     for study_id in ("s99999", "../x", "b00001"):
         assert client.get(f"/api/studies/{study_id}").status_code in (404, 422)
     assert client.get("/api/studies").json() == []
+
+
+def test_bodies_are_refused_by_their_size_before_they_are_parsed(service):
+    """A 0.7 MB PATCH /api/params once stalled every request for 3.3 s and answered a 12.9 MB
+    error; a 25 MB body took 87 s. Now: a body over its route's limit is refused from its
+    Content-Length (or as it arrives, without one) with a one-line error; a list is cut short
+    at its length before its values are checked; an answer lists the first few errors."""
+    from shev_dash.server.api_types import MAX_ERRORS_SHOWN, MAX_JSON_BYTES, MAX_UPLOAD_BYTES
+    client, runner, _ = service
+    mass = runner.params.vehicle.mass_kg
+    for size in (100_000, 6_000_000):
+        body = json.dumps({"controller.regen_fraction": [5.0] * size})
+        r = client.patch("/api/params", content=body, headers={"Content-Type": "application/json"})
+        assert r.status_code == 413 and field_of(r) == ["body"] and len(r.content) < 300, r.text[:300]
+        assert f"at most {MAX_JSON_BYTES}" in r.text
+
+    def arriving():  # no Content-Length: refused as it arrives
+        for _ in range(20):
+            yield b" " * 10_000
+    r = client.patch("/api/params", content=arriving(), headers={"Content-Type": "application/json"})
+    assert r.status_code == 413
+    many = json.dumps({"controller.regen_fraction": [5.0] * 12_000, "vehicle.mass_kg": -1})  # under the limit
+    assert len(many) < MAX_JSON_BYTES
+    r = client.patch("/api/params", content=many, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and len(r.json()["detail"]) <= MAX_ERRORS_SHOWN + 1 and len(r.content) < 3000, r.text[:500]
+    assert ["controller.regen_fraction"] in [d["loc"] for d in r.json()["detail"]]  # too many points, said once
+    wrong = json.dumps({"vehicle.mass_kg": -1.0, "controller.regen_fraction": [1.5] * 4})
+    r = client.patch("/api/params", content=wrong, headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and field_of(r) == ["vehicle.mass_kg"]  # the parameters' own check: the first it meets
+    assert runner.params.vehicle.mass_kg == mass
+    cycle = b"time_s,speed_kmh\n" + b"".join(b"%d,1\n" % k for k in range(MAX_UPLOAD_BYTES // 8))
+    r = client.post("/api/cycles", params={"name": "big"}, content=cycle, headers={"Content-Type": "text/csv"})
+    assert r.status_code == 413 and field_of(r) == ["body"] and f"at most {MAX_UPLOAD_BYTES}" in r.text
+    ok = client.post("/api/cycles", params={"name": "bigger-than-json"}, content=cycle[:200_000].rsplit(b"\n", 1)[0] + b"\n",
+                     headers={"Content-Type": "text/csv"})
+    assert ok.status_code == 201, ok.text  # a file's limit is its own
+
+
+def test_the_token_is_kept_out_of_ps(tmp_path, capsys):
+    """`--token` works but says every local user sees it; `--token-file` reads a file of this
+    user's alone and refuses one others may read."""
+    from shev_dash.cli import main
+    from shev_dash.access import read_token_file
+    from sim_core.errors import InputError
+    assert main(["serve", "--token", TOKEN, "--data-dir", "/proc/shev-dash", "--api-port", "18733", "--port", "18734"]) == 2
+    assert "--token shows the session token to every local user" in capsys.readouterr().err
+    secret = tmp_path / "token"
+    secret.write_text(TOKEN + "\n")
+    secret.chmod(0o600)
+    assert read_token_file(secret) == TOKEN
+    secret.chmod(0o644)
+    with pytest.raises(InputError, match="may be read by other users"):
+        read_token_file(secret)
+
+
+def test_a_batch_or_a_study_is_checked_whole_before_it_is_queued(tmp_path):
+    """A control period that holds no whole number of plant steps fails every run: refused
+    with 422 before 202 (it was accepted and failed in the worker)."""
+    from shev_dash.studies.study_jobs import StudyJobs
+    store = RunStore(tmp_path / "d")
+    runner = RealtimeRunner(store=store)
+    app = create_app(Rig(runner, store, jobs=BatchJobs(store, workers=0), studies=StudyJobs(store.root / "studies")),
+                     AccessPolicy(TOKEN))
+    with TestClient(app, base_url=BASE, headers={"Authorization": f"Bearer {TOKEN}"}) as client:
+        for url, body in (("/api/batch", {"overrides": {"controller.step_s": 1e-9}}),
+                          ("/api/batch", {"dt_s": 0.002, "overrides": {"controller.step_s": 0.005}}),
+                          ("/api/sweeps", {"overrides": {"controller.step_s": 0.0105}, "vary": {"vehicle.mass_kg": [1300]}}),
+                          ("/api/sweeps", {"vary": {"controller.step_s": [0.01, 0.0105]}}),
+                          ("/api/calibrations", {"strategy": "fuzzy", "overrides": {"controller.step_s": 0.0015}})):
+            r = client.post(url, json=body)
+            assert r.status_code == 422 and field_of(r) == ["controller.step_s"], (url, body, r.text)
+            assert "whole multiple of the plant step" in r.json()["detail"][0]["msg"]
+        assert client.get("/api/batch").json() == [] and client.get("/api/studies").json() == []
+    runner.stop()
+
+
+@pytest.mark.slow
+def test_the_curl_commands_of_the_docs_work_as_they_stand(tmp_path):
+    """docs/use.md's console block, run with curl against a served API: each answers 2xx
+    and does what it says (a run starts, the mass changes, a cycle is stored); a form
+    upload (`curl -F`) is refused with a 422 that says how to send the file."""
+    import re
+    import shutil
+    import subprocess
+    from pathlib import Path
+    from helpers import free_port
+    from shev_dash.server.serve import api_in_thread
+    if shutil.which("curl") is None:
+        pytest.skip("no curl on this machine")
+    store = RunStore(tmp_path / "d")
+    library = CycleLibrary(store.root / "cycles")
+    runner = RealtimeRunner(store=store, cycles=library)
+    port = free_port()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "use.md").read_text()
+    commands = [line.strip()[2:] for line in text.splitlines() if line.strip().startswith("$ curl")]
+    assert len(commands) >= 5 and any("PATCH" in c for c in commands) and any("api/cycles" in c for c in commands)
+    (tmp_path / "my-cycle.csv").write_text("time_s,speed_kmh\n0,0\n10,30\n20,30\n30,0\n")
+    env = {"PATH": "/usr/bin:/bin", "T": TOKEN}
+
+    def curl(command: str) -> tuple[int, str]:
+        command = command.replace("localhost:8000", f"127.0.0.1:{port}")
+        done = subprocess.run(["bash", "-c", command + " -o answer.json -w '%{http_code}'"], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=30)
+        return int(done.stdout or 0), (tmp_path / "answer.json").read_text() if (tmp_path / "answer.json").exists() else ""
+
+    with api_in_thread(create_app(Rig(runner, store, library=library), AccessPolicy(TOKEN)), port):
+        for command in commands:
+            code, answer = curl(command)
+            assert 200 <= code < 300, (command, code, answer)
+            if "PATCH" in command:
+                assert runner.params.vehicle.mass_kg == 1500.0 and sorted(json.loads(answer)["applied"]) == [
+                    "fuzzy.soc_target", "vehicle.mass_kg"]
+        assert "my-cycle" in [c["name"] for c in library.summaries()]
+        upload = re.sub(r"-H \"Content-Type: text/csv\" --data-binary @my-cycle.csv", "-F file=@my-cycle.csv",
+                        next(c for c in commands if "api/cycles" in c))
+        code, answer = curl(upload.replace("name=my-cycle", "name=form"))
+        assert code == 422 and "--data-binary" in answer and json.loads(answer)["detail"][0]["loc"] == ["body"], (code, answer)
+    runner.stop()

@@ -12,11 +12,13 @@ pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not i
 schemathesis = need("schemathesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.server.api import create_app  # noqa: E402
 from shev_dash.studies.batch_jobs import BatchJobs  # noqa: E402
 from shev_dash.io.library import CycleLibrary  # noqa: E402
 from shev_dash.live.realtime import RealtimeRunner  # noqa: E402
-from shev_dash.server.security import AccessPolicy  # noqa: E402
+from shev_dash.access import AccessPolicy  # noqa: E402
 from shev_dash.io.store import RunStore  # noqa: E402
 
 TOKEN = "schema-test-token"
@@ -25,14 +27,15 @@ TOKEN = "schema-test-token"
 def make_app(tmp_dir):
     store = RunStore(tmp_dir)
     library = CycleLibrary(store.root / "cycles")
-    return create_app(RealtimeRunner(store=store, cycles=library), store, AccessPolicy(TOKEN), library=library,
-                      jobs=BatchJobs(store, library.path, workers=0))
+    rig = Rig(RealtimeRunner(store=store, cycles=library), store, library=library, jobs=BatchJobs(store, workers=0))
+    return create_app(rig, AccessPolicy(TOKEN))
 
 
 import tempfile  # noqa: E402
 
 APP = make_app(tempfile.mkdtemp(prefix="shev-schema-"))
-schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "127.0.0.1", "Authorization": f"Bearer {TOKEN}"}).exclude(path_regex="^/api/stream$")
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP, headers={"Host": "127.0.0.1", "Authorization": f"Bearer {TOKEN}"})
+schema = schema.exclude(path_regex="^/api/stream$")
 
 
 @schema.parametrize()

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from helpers import free_port, wait_until
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.live.board import BoardRunner
 from shev_dash.io.export import read_journal
 from shev_dash.io.library import CycleLibrary
@@ -34,11 +36,14 @@ def board(tmp_path):
 
 
 def test_the_board_runs_in_a_process_of_its_own_and_answers_as_the_runner_does(board):
+    from shev_dash.live.runner import Runner
+    from shev_dash.live.snapshot import Snapshot
     runner, store = board
+    assert isinstance(runner, Runner) and isinstance(runner.snapshot(), Snapshot)
     assert runner.process.pid != os.getpid() and runner.process.is_alive() and runner.status == "ready"
     run_id = runner.start(cycle="arterial", time_scale=10.0)
     assert runner.status == "running" and runner.run_id == run_id  # the command's answer, before a frame is published
-    assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
+    assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh > 10.0, timeout=30)
     with pytest.raises(InputError) as pi_holds:  # checked here, as in one process
         runner.set_pedals(0.5, 0.0)
     assert pi_holds.value.field == "driver"
@@ -55,36 +60,38 @@ def test_the_board_runs_in_a_process_of_its_own_and_answers_as_the_runner_does(b
     assert runner.realtime_figures()["scheduling"].endswith("(real-time priority off)")
     runner.pause()
     assert runner.status == "paused"
-    paused_at = runner.snapshot()["sim_time_s"]
+    paused_at = runner.snapshot().sim_time_s
     time.sleep(0.3)
-    assert runner.snapshot()["sim_time_s"] == paused_at
+    assert runner.snapshot().sim_time_s == paused_at
     runner.resume()
     runner.stop()
     assert runner.status == "stopped" and store.get(run_id)["status"] == "stopped"
     # by hand: the pedals go over the shared page, taken at the next frame
     runner.start(cycle=None, driver="manual", time_scale=1.0)
     runner.set_pedals(0.6, 0.0, source="drive page")
-    assert wait_until(lambda: runner.snapshot()["accel_pedal"] == 0.6, timeout=5)
-    assert runner.snapshot()["pedal_source"] == "drive page"
-    assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 3.0, timeout=20)
+    assert wait_until(lambda: runner.snapshot().signals.accel_pedal == 0.6, timeout=5)
+    assert runner.snapshot().pedal_source == "drive page"
+    assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh > 3.0, timeout=20)
     runner.set_pedals(0.0, 1.0, source="dashboard sliders")
-    assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] == 0.0, timeout=20)
+    assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh == 0.0, timeout=20)
 
 
 def test_a_board_that_dies_fails_its_run_with_the_reason_and_a_new_one_takes_over(board):
     runner, store = board
     runner.set_params({"vehicle.mass_kg": 1450.0})
     run_id = runner.start(cycle="arterial", time_scale=5.0)
-    assert wait_until(lambda: runner.snapshot()["sim_time_s"] > 3.0, timeout=30)
+    assert wait_until(lambda: runner.snapshot().sim_time_s > 3.0, timeout=30)
     dead = runner.process.pid
     os.kill(dead, signal.SIGKILL)
     assert wait_until(lambda: runner.status == "failed", timeout=30)
     assert "real-time process died (signal 9)" in runner.reason and runner.run_id == run_id
     row = store.get(run_id)
     assert row["status"] == "failed" and "died" in row["reason"]
-    assert read_journal(store.journal(run_id)).num_rows > 100  # readable up to its last block
+    journal = read_journal(store.journal(run_id))
+    assert journal.num_rows > 100  # readable up to its last block
+    assert row["sim_time_s"] == journal.column("time_s")[-1].as_py()  # the record says what the journal holds
     assert wait_until(lambda: runner.process.pid != dead and runner.process.is_alive(), timeout=60)
-    assert runner.snapshot()["status"] == "failed"  # shown until the next start
+    assert runner.snapshot().status == "failed"  # shown until the next start
     assert runner.base_params.vehicle.mass_kg == 1450.0  # the new board keeps what was tuned
     again = runner.start(cycle="arterial", time_scale="max")
     assert again != run_id and runner.wait(timeout=60) and runner.status == "finished"
@@ -137,18 +144,21 @@ def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
     """The live plots, the coming cycle trace and the displays come from the shared page."""
     import math
     from shev_dash.server.dashboard import Dashboard
-    from shev_dash.server.security import AccessPolicy
+    from shev_dash.access import AccessPolicy
     runner, _ = board
-    dash = Dashboard(runner, AccessPolicy("board-dashboard-token"), port=free_port())
+    dash = Dashboard(Rig(runner), AccessPolicy("board-dashboard-token"), port=free_port())
     try:
         runner.start(cycle="arterial", time_scale=10.0)
-        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
-        dash._refresh()
-        window = dash.plot_feed.window
-        assert any(v > 10.0 for v in window.traces["vehicle_speed_kmh"])  # the past window, from the ring
-        ahead = window.cycle_time_s > window.time_s[-1]
+        assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh > 10.0, timeout=30)
+
+        def plotted() -> bool:  # the measurement hub reads the board's recorder in its own thread
+            dash.refresh()
+            return any(v > 10.0 for v in dash.instruments.plot_feed.window.groups[0].traces["vehicle_speed_kmh"])
+        assert wait_until(plotted, timeout=10)  # the past window, from the ring
+        window = dash.instruments.plot_feed.window
+        ahead = window.cycle_time_s > window.groups[0].time_s[-1]
         assert ahead.sum() >= 39 and not any(math.isnan(v) for v in window.cycle_kmh[ahead])  # the trace ahead, from the cycle
-        assert "km/h" in dash.instrument_text and "running" in dash.instrument_text
-        assert dash._feed_priority == 0  # its threads share no lock with the loop
+        assert "km/h" in dash.instruments.text and "running" in dash.instruments.text
+        assert dash.feed_priority == 0  # its threads share no lock with the loop
     finally:
         dash.stop()

@@ -12,6 +12,7 @@ from helpers import need, wait_until
 can = need("can")
 need("cantools")
 
+from sim_core.runspec import RunSpec
 from sim_core.cycles import Cycle, load_cycle  # noqa: E402
 from sim_core.errors import ParameterError  # noqa: E402
 from sim_core.params import load_params  # noqa: E402
@@ -31,19 +32,19 @@ def test_arterial_through_the_dbc_gives_the_builtin_controllers_fuel_and_soc():
     two_trips = Cycle("arterial-2", whole.time_s[:145], whole.speed_kmh[:145], whole.grade_pct[:145])
     link = loopback_controller(params, schema)
     try:
-        over_can = run_batch(two_trips, params=params, controller=link)
+        over_can = run_batch(RunSpec(cycle=two_trips), params, controller=link)
     finally:
         link.close()
-    builtin = run_batch(two_trips, params=params)
+    builtin = run_batch(RunSpec(cycle=two_trips), params)
     assert builtin["fuel_g"] > 50.0
     figures = over_can["controller_link"]
     assert figures["steps_without_answer"] == 0 and figures["bad_checksum"] == 0 and figures["safe_state_entries"] == 0
     # The link rounds every value to its DBC count. The fuel follows the APU power command,
     # rounded to `apu` W: relative to the smallest power the strategies command with the
-    # engine on (1 kW), that is the rounding's share of the fuel. SOC: one count of batt_soc.
-    apu = schema.resolution("CTRL_CMD_1", "apu_pwr_cmd_w")
+    # engine on (1 kW), that is the rounding's share of the fuel. SOC: one count of soc.
+    apu = schema.resolution("CTRL_CMD_1", "apu_power_cmd_w")
     assert over_can["fuel_g"] == pytest.approx(builtin["fuel_g"], rel=apu / 1000.0)
-    assert over_can["soc_final"] == pytest.approx(builtin["soc_final"], abs=schema.resolution("PLANT_MEAS_1", "batt_soc"))
+    assert over_can["soc_final"] == pytest.approx(builtin["soc_final"], abs=schema.resolution("PLANT_MEAS_1", "soc"))
     assert over_can["distance_km"] == pytest.approx(builtin["distance_km"], rel=1e-4)
     assert over_can["energy_balance_error_pct"] < 1e-6
     assert over_can["fuel_g"] != builtin["fuel_g"]  # it did go through the rounding of the frames
@@ -110,8 +111,8 @@ def test_a_silent_controller_is_held_then_the_car_is_made_safe_then_it_recovers(
         sim.run(26.9)
         figures = link.figures()
         assert figures["in_safe_state"] and figures["safe_state_entries"] == 1
-        assert not link.cmd.eng_on and link.cmd.apu_pwr_cmd_w == 0.0 and link.cmd.mot_trq_cmd_nm == 0.0
-        assert link.cmd.brk_frc_cmd_n == link.safe_brake_force_n
+        assert not link.cmd.engine_on and link.cmd.apu_power_cmd_w == 0.0 and link.cmd.motor_torque_cmd_nm == 0.0
+        assert link.cmd.friction_brake_force_cmd_n == link.safe_brake_force_n
         assert sim.vehicle.speed_mps < speed_before - 1.0  # braking, not coasting on
         assert sim.motor.torque_nm == 0.0 and sim.generator.electrical_power_w <= 0.0
         sim.run(26.98)
@@ -141,26 +142,26 @@ def test_corrupt_answers_are_dropped_counted_and_held_over():
 def test_a_dbc_without_a_required_signal_is_named(tmp_path):
     text = DEFAULT_DBC.read_text()
     broken = tmp_path / "ecu.dbc"
-    broken.write_text("\n".join(line for line in text.splitlines() if "SG_ batt_soc" not in line))
+    broken.write_text("\n".join(line for line in text.splitlines() if "SG_ soc" not in line))
     with pytest.raises(ParameterError) as missing:
         CanSchema(broken)
-    assert missing.value.field == "can-dbc" and "batt_soc" in str(missing.value) and "PLANT_MEAS_1" in str(missing.value)
+    assert missing.value.field == "can-dbc" and "soc" in str(missing.value) and "PLANT_MEAS_1" in str(missing.value)
     with pytest.raises(ParameterError) as absent:
         CanSchema(tmp_path / "nowhere.dbc")
     assert "not found" in str(absent.value)
 
 
 def test_an_ecus_own_names_through_a_mapping_file(tmp_path):
-    text = DEFAULT_DBC.read_text().replace("PLANT_MEAS_1", "VCU_Plant1").replace("veh_spd_mps", "VehSpd")
+    text = DEFAULT_DBC.read_text().replace("PLANT_MEAS_1", "VCU_Plant1").replace("vehicle_speed_mps", "VehSpd")
     dbc, mapping = tmp_path / "ecu.dbc", tmp_path / "ecu.toml"
     dbc.write_text(text)
-    mapping.write_text('[messages]\nPLANT_MEAS_1 = "VCU_Plant1"\n[signals]\n"PLANT_MEAS_1.veh_spd_mps" = "VehSpd"\n')
+    mapping.write_text('[messages]\nPLANT_MEAS_1 = "VCU_Plant1"\n[signals]\n"PLANT_MEAS_1.vehicle_speed_mps" = "VehSpd"\n')
     with pytest.raises(ParameterError):
         CanSchema(dbc)  # without the mapping its names are not ours
     schema = CanSchema(dbc, mapping)
-    frame = schema.encode("PLANT_MEAS_1", {"veh_spd_mps": 12.345, "mot_spd_radps": 300.0, "batt_soc": 0.7}, 7)
+    frame = schema.encode("PLANT_MEAS_1", {"vehicle_speed_mps": 12.345, "motor_speed_radps": 300.0, "soc": 0.7}, 7)
     name, values, counter = schema.decode(frame)
-    assert name == "PLANT_MEAS_1" and counter == 7 and values["veh_spd_mps"] == pytest.approx(12.344, abs=0.002)
+    assert name == "PLANT_MEAS_1" and counter == 7 and values["vehicle_speed_mps"] == pytest.approx(12.344, abs=0.002)
     params = load_params()
     mapped, plain = loopback_controller(params, schema), loopback_controller(params)
     try:
@@ -177,10 +178,11 @@ def test_an_ecus_own_names_through_a_mapping_file(tmp_path):
 
 def test_values_beyond_a_signals_range_are_sent_as_its_end_not_wrapped():
     schema = CanSchema()
-    frame = schema.encode("CTRL_CMD_1", {"apu_pwr_cmd_w": 5e6, "mot_trq_cmd_nm": -5e4, "brk_frc_cmd_n": -3.0, "eng_on": 1}, 1)
+    frame = schema.encode("CTRL_CMD_1", {"apu_power_cmd_w": 5e6, "motor_torque_cmd_nm": -5e4, "friction_brake_force_cmd_n": -3.0,
+                                         "engine_on": 1}, 1)
     _, values, _ = schema.decode(frame)
-    assert values["apu_pwr_cmd_w"] == 131070 and values["mot_trq_cmd_nm"] == pytest.approx(-655.36)
-    assert values["brk_frc_cmd_n"] == 0.0
+    assert values["apu_power_cmd_w"] == 131070 and values["motor_torque_cmd_nm"] == pytest.approx(-655.36)
+    assert values["friction_brake_force_cmd_n"] == 0.0
 
 
 def test_pedals_from_a_pedal_box_drive_the_car():
@@ -200,8 +202,8 @@ def test_pedals_from_a_pedal_box_drive_the_car():
                              is_extended_id=False))
         assert wait_until(lambda: receiver.bad == 1)
         assert abs(runner.sim.manual_pedals.accel_pedal - 0.5) < 1e-4  # the corrupt frame changed nothing
-        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 5.0)
-        assert runner.snapshot()["pedal_source"] == "CAN pedal box"
+        assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh > 5.0)
+        assert runner.snapshot().pedal_source == "CAN pedal box"
     finally:
         runner.stop("test over")
         receiver.close()
@@ -231,8 +233,8 @@ def test_a_paced_run_with_the_controller_over_can_reports_the_link():
     runner = RealtimeRunner(params=params, controller=link)
     try:
         runner.start(cycle="arterial", driver="pi", time_scale=2.0)
-        assert wait_until(lambda: runner.snapshot()["vehicle_speed_kmh"] > 10.0, timeout=30)
-        assert runner.snapshot()["controller_link"] == "ok"
+        assert wait_until(lambda: runner.snapshot().signals.vehicle_speed_kmh > 10.0, timeout=30)
+        assert runner.snapshot().controller_link == "ok"
         figures = runner.realtime_figures()["controller_link"]
         assert figures["frames_sent"] > 100 and figures["latency_ms_p50"] < 5.0
     finally:
@@ -252,7 +254,7 @@ def test_a_bus_that_goes_away_mid_run_leaves_a_safe_car_and_the_run_going():
         figures = link.figures()
         assert figures["bus_failed"] and figures["in_safe_state"]
         assert [e["what"] for e in link.events] == ["bus error", "holding", "safe state"]
-        assert link.cmd.brk_frc_cmd_n == link.safe_brake_force_n and not link.cmd.eng_on
+        assert link.cmd.friction_brake_force_cmd_n == link.safe_brake_force_n and not link.cmd.engine_on
         assert sim.time_s == pytest.approx(30.0)
     finally:
         link._on_close()

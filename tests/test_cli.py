@@ -1,7 +1,9 @@
 import json
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from helpers import fifo_allowed, kernel_takes_slices, need
@@ -75,6 +77,16 @@ def test_params_listing(capsys):
     assert mass["unit"] == "kg" and mass["default"] == 1373.0
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tutorial_table() -> list[dict]:
+    """The compare figures of docs/tutorial.md: the rows of its one table, by column."""
+    lines = [line for line in (ROOT / "docs" / "tutorial.md").read_text().splitlines() if line.startswith("|")]
+    head = [cell.strip() for cell in lines[0].strip("|").split("|")]
+    return [dict(zip(head, (cell.strip() for cell in line.strip("|").split("|")))) for line in lines[2:]]
+
+
 @pytest.mark.slow
 def test_compare_prints_every_strategy(capsys):
     assert main(["compare", "--json"]) == 0  # 1 ms, as test_optimum's runs: their optima are cached
@@ -93,6 +105,24 @@ def test_compare_prints_every_strategy(capsys):
     assert all(0.0 < r["gap_to_optimum_pct"] < 5.0 and r["optimum_fuel_g"] < r["fuel_g"] for r in others), \
         [(r["strategy"], r["gap_to_optimum_pct"]) for r in others]
     assert len({round(r["optimum_fuel_g"], 3) for r in others}) == 3  # three final SOCs, three optima
+    # the tutorial's table is what compare prints today, to the digit it shows
+    shown = tutorial_table()
+    assert [row["strategy"] for row in shown] == [r["strategy"] for r in rows]
+    for row, r in zip(shown, rows):
+        assert row["L/100 km"] == f"{r['fuel_l_per_100km']:.2f}", r["strategy"]
+        assert row["corrected L/100 km"] == f"{r['fuel_corrected_l_per_100km']:.2f}", r["strategy"]
+        assert row["final SOC"] == f"{r['soc_final']:.3f}", r["strategy"]
+        assert row["gap to the optimum"] == f"{r['gap_to_optimum_pct']:+.2f} %", r["strategy"]
+    fuzzy = rows[0]  # and its first step's run, the fuzzy strategy's
+    text = " ".join((ROOT / "docs" / "tutorial.md").read_text().split())
+    said = re.search(r"fuel ([0-9.]+) g \(([0-9.]+) L/100 km; ([0-9.]+) L/100 km corrected to zero change of stored "
+                     r"energy\), SOC from ([0-9.]+) to ([0-9.]+) \(never below ([0-9.]+) or above ([0-9.]+)\), "
+                     r"an RMS speed error of ([0-9.]+) km/h", text)
+    assert said is not None, "the tutorial's first figures"
+    assert said.groups() == (f"{fuzzy['fuel_g']:.1f}", f"{fuzzy['fuel_l_per_100km']:.2f}",
+                             f"{fuzzy['fuel_corrected_l_per_100km']:.2f}", f"{fuzzy['soc_initial']:.3f}",
+                             f"{fuzzy['soc_final']:.3f}", f"{fuzzy['soc_min']:.3f}", f"{fuzzy['soc_max']:.3f}",
+                             f"{fuzzy['speed_error_rms_kmh']:.2f}")
     assert main(["compare", "--no-optimum"]) == 0
     out = capsys.readouterr().out
     assert "L/100km*" in out and "optimum g" not in out
@@ -190,10 +220,10 @@ def test_bad_study_arguments_are_named(capsys, tmp_path, monkeypatch, args, mess
 
 
 def test_the_air_and_the_start_are_options_checked_as_their_parameters(capsys):
-    from shev_dash.cli.options import override_of
-    assert override_of("environment.start")("cold") == "environment.start=cold"
+    from shev_dash.cli.options import SPEC_OPTIONS
+    assert SPEC_OPTIONS["start"]["type"]("cold") == "cold"
     with pytest.raises(Exception, match="environment.ambient_c: must be <= 50"):
-        override_of("environment.ambient_c")("90")
+        SPEC_OPTIONS["ambient_c"]["type"]("90")
     with pytest.raises(SystemExit) as stopped:
         main(["run", "--cycle", "arterial", "--start", "tepid"])
     assert stopped.value.code == 2

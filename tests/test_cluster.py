@@ -130,7 +130,7 @@ def test_the_dask_dashboard_is_off_unless_asked_and_then_needs_the_token():
         for path in ("/status", "/json/index.html", "/info/main/workers.html", "/health", "/proxy/8000/127.0.0.1/"):
             status, _, _ = _get(f"http://127.0.0.1:{port}{path}?token={TOKEN}")
             assert status == 404, path  # off: nothing, even with a token
-    spec = ClusterSpec(workers=1, dashboard=True, tokens=(TOKEN, VIEW), cookie_name="shev_dash_token_8000")
+    spec = ClusterSpec(workers=1, dashboard=True, tokens=(TOKEN, VIEW))
     with cluster_client(spec) as client:
         link = dashboard_link(client, spec)
         base = f"{urlsplit(link).scheme}://{urlsplit(link).netloc}"
@@ -141,11 +141,16 @@ def test_the_dask_dashboard_is_off_unless_asked_and_then_needs_the_token():
         assert rebinding[0] == 403 and "Host" in rebinding[1]  # DNS rebinding gets nothing
         assert _get(f"{base}/status?token={TOKEN}", {"Host": "localhost:1@evil.com"})[0] in (400, 403)  # tornado: 400
         assert _get(f"{base}/status?token={TOKEN}", {"Origin": "http://evil.com"})[0] == 403
-        status, body, headers = _get(f"{base}/status?token={TOKEN}")
+        status, body, headers = _get(f"{base}/status?token={VIEW}")  # the view token watches
         assert status == 200 and "bokeh" in body.lower()
-        assert f"shev_dash_token_8000={TOKEN}" in headers.get("Set-Cookie", "")
+        cookie = headers.get("Set-Cookie", "")
+        # bokeh's own requests carry no token: the page leaves a pass of the dashboard's own, never a token
+        assert cookie.startswith("shev_dash_dask_dashboard=") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+        assert TOKEN not in cookie and VIEW not in cookie
         assert headers["X-Frame-Options"] == "DENY" and headers["X-Content-Type-Options"] == "nosniff"
-        assert _get(f"{base}/status", {"Cookie": f"shev_dash_token_8000={VIEW}"})[0] == 200  # the view token watches
+        assert _get(f"{base}/status", {"Cookie": cookie.split(";")[0]})[0] == 200  # the pass opens the dashboard
+        assert _get(f"{base}/status", {"Cookie": f"shev_dash_dask_dashboard={TOKEN}"})[0] == 401  # a token as cookie does not
+        assert _get(f"{base}/proxy/8000/127.0.0.1/api/state?token={TOKEN}")[0] == 403  # no way to other ports
         assert _get(f"{base}/json/identity.json", {"Authorization": f"Bearer {TOKEN}"})[0] == 200
 
 
@@ -251,3 +256,53 @@ def test_every_port_a_running_server_opens_refuses_a_stranger(tmp_path):
         client.close()
         server.terminate()
         server.wait(timeout=30)
+
+
+OTHER_UID = 65534  # nobody: the other local user
+
+
+def _as_other_user(script: str, env: dict) -> None:
+    subprocess.run(["/bin/sh", "-c", script], check=True, env=env, preexec_fn=lambda: (os.setgid(OTHER_UID), os.setuid(OTHER_UID)))
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to act as a second local user (nobody)")
+def test_another_user_cannot_plant_code_in_the_clusters_workspace(tmp_path, monkeypatch):
+    """The attack as another local user makes it: in a shared temporary folder (a fresh one
+    with /tmp's mode 1777), `dask-scratch-space` and `dask-scratch-space-<uid>` made first, open
+    to all, each with a `pynvml.py` that a Dask worker imports at start. No process of the
+    cluster imports it; each works in a private folder of its own, removed afterwards; and a
+    process given a folder that is not private refuses to start."""
+    import tempfile
+    from shev_dash.studies.cluster import check_private_directory
+    shared = Path(tempfile.mkdtemp(dir="/tmp", prefix="shev-test-shared-"))
+    try:
+        shared.chmod(0o1777)
+        marker = shared / "planted-code-ran"
+        payload = f"open({str(marker)!r}, 'a').write('imported')\nraise ImportError('planted')\n"
+        names = ("dask-scratch-space", f"dask-scratch-space-{os.getuid()}")
+        _as_other_user(" && ".join(f"mkdir -m 777 {shared}/{n} && printf '%s' \"$P\" > {shared}/{n}/pynvml.py" for n in names),
+                       {"P": payload, "PATH": "/usr/bin:/bin"})
+        monkeypatch.setenv("TMPDIR", str(shared))
+        monkeypatch.setattr(tempfile, "tempdir", None)
+        with cluster_client(ClusterSpec(workers=1)) as client:
+            assert client.submit(lambda x: x + 1, 1).result() == 2
+            workspaces = [Path(d) for d in client.run(lambda dask_worker: dask_worker.local_directory).values()]
+            workspaces.append(Path(client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.local_directory)))
+        assert not marker.exists(), "the cluster imported a module another user planted"
+        for workspace in workspaces:
+            private = next(p for p in workspace.parents if p.name.startswith("shev-dash-dask-"))
+            assert private.parent == shared and not private.exists()  # private, and gone with the cluster
+        opened = tmp_path / "opened"
+        opened.mkdir(mode=0o777)
+        opened.chmod(0o777)
+        with pytest.raises(InputError, match="open to others"):
+            check_private_directory(opened)
+        started = subprocess.run([sys.executable, "-c", "from shev_dash.studies.cluster_guard import refuse_shared_workspace\n"
+                                  "class S: local_directory = " + repr(str(opened / "dask-scratch-space")) + "\n"
+                                  "refuse_shared_workspace(S())\nprint('ran')"],
+                                 env={**os.environ, "DASK_TEMPORARY_DIRECTORY": str(opened)}, cwd=ROOT,
+                                 capture_output=True, text=True, timeout=60)
+        assert started.returncode == 3 and "ran" not in started.stdout and "open to others" in started.stderr, started
+    finally:
+        import shutil
+        shutil.rmtree(shared, ignore_errors=True)

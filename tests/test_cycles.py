@@ -18,6 +18,11 @@ from sim_core.sae_j1376 import PHASES
     ("time_s,speed_kmh\n0,0\n1\n", "row 3", "has 1 fields"),
     ("time_s,speed_kmh,grade_pct\n0,0,0\n1,5,45\n", "row 3, column grade_pct", "outside"),
     ("time_s,speed_kmh,wind\n0,0,0\n1,5,0\n", "row 1", "unknown column 'wind'"),
+    ("time_s,speed_kmh,time_s\n0,0,0\n1,5,1\n", "row 1", "column 'time_s' appears twice"),
+    ("time_s,speed_kmh\n0,0\n1,1_0\n", "row 3, column speed_kmh", "not a number: '1_0'"),  # Python's float() reads 10
+    ("time_s,speed_kmh\n0,0\n1,0x10\n", "row 3, column speed_kmh", "not a number"),
+    ("time_s,speed_kmh\n0,0\n1,inf\n", "row 3, column speed_kmh", "not a finite number"),
+    ("time_s,speed_kmh\n0,0\n\n1,5\n2,x\n", "row 5, column speed_kmh", "not a number"),  # rows counted as the file has them
 ])
 def test_malformed_cycle_names_row_and_column(text, where, why):
     with pytest.raises(CycleError) as err:
@@ -126,3 +131,110 @@ def test_an_advisor_mat_file_gives_its_grade_by_distance(tmp_path):
     savemat(tmp_path / "CYC_BAD.mat", {"speed": [[0.0, 1.0]]})
     with pytest.raises(CycleError, match="cyc_mph"):
         load_cycle(tmp_path / "CYC_BAD.mat")
+
+
+def test_a_cycle_with_too_many_rows_is_refused_as_it_is_read(monkeypatch):
+    """The row limit is met while reading, a line at a time: no list of the whole file is built."""
+    from sim_core import cycles
+    monkeypatch.setattr(cycles, "MAX_CYCLE_ROWS", 100)
+    lines_read = [0]
+
+    def lines():
+        yield "time_s,speed_kmh\n"
+        for k in range(10**9):
+            lines_read[0] += 1
+            yield f"{k},1\n"
+    with pytest.raises(CycleError, match="row 102.*more than 100 samples"):
+        cycles.read_cycle(lines(), "long")
+    assert lines_read[0] <= 110
+    cycles.read_cycle(["time_s,speed_kmh\n"] + [f"{k},1\n" for k in range(100)], "just")
+
+
+def test_a_cycle_file_too_large_is_not_read(tmp_path, monkeypatch):
+    from sim_core import cycles
+    monkeypatch.setattr(cycles, "MAX_CYCLE_FILE_BYTES", 1000)
+    big = tmp_path / "big.csv"
+    big.write_text("time_s,speed_kmh\n" + "".join(f"{k},1\n" for k in range(500)))
+    with pytest.raises(CycleError, match=r"big.csv: the file has \d+ bytes; a cycle file may have 1000"):
+        load_cycle(big)
+
+
+def _mat_bomb(path, inflated_bytes: int) -> int:
+    """A MATLAB 5 file of one compressed variable that inflates to `inflated_bytes` (zeros)."""
+    import struct
+    import zlib
+    header = b"MATLAB 5.0 MAT-file, shev-dash test".ljust(116, b" ") + b"\0" * 8 + struct.pack("<H", 0x0100) + b"IM"
+    packer, chunk, parts = zlib.compressobj(9), b"\0" * (1 << 20), []
+    for _ in range(inflated_bytes // len(chunk)):
+        parts.append(packer.compress(chunk))
+    parts.append(packer.flush())
+    body = b"".join(parts)
+    path.write_bytes(header + struct.pack("<II", 15, len(body)) + body)
+    return path.stat().st_size
+
+
+def test_a_mat_bomb_is_refused_before_it_inflates_with_memory_flat(tmp_path, report_figure):
+    """255 kB that inflate to 256 MiB (before: 7.5 GB of memory in 110 s, then a MemoryError):
+    a one-line error naming the file, the inflation counted in pieces and thrown away."""
+    import subprocess
+    import sys
+    bomb = tmp_path / "bomb.mat"
+    size = _mat_bomb(bomb, 256 << 20)
+    assert size < 300_000
+    probe = subprocess.run([sys.executable, "-c", f"""
+import resource, time
+from sim_core.cycles import load_cycle
+from sim_core.errors import CycleError
+import scipy.io
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+began = time.perf_counter()
+try:
+    load_cycle({str(bomb)!r})
+except CycleError as exc:
+    print(time.perf_counter() - began, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)
+    print(exc)
+"""], capture_output=True, text=True, timeout=120)
+    lines = probe.stdout.splitlines()
+    assert len(lines) == 2, probe.stdout + probe.stderr
+    took_s, grew_kb = (float(x) for x in lines[0].split())
+    assert lines[1].startswith("bomb.mat: ") and "inflate to more than" in lines[1]
+    assert grew_kb < 64 * 1024, grew_kb  # memory flat: the file and a piece at a time, never the whole
+    report_figure(f"a {size // 1000} kB .mat that inflates to 256 MiB refused in {took_s * 1000:.0f} ms, "
+                  f"peak memory +{grew_kb / 1024:.1f} MB")
+
+
+@pytest.mark.parametrize("content, why", [
+    ({"cyc_mph": [[0.0, "a"], [1.0, "b"]]}, "not a numeric"),  # cell-like (object) array
+    ({"cyc_mph": {"time": [0, 1], "speed": [0, 1]}}, "not a numeric"),  # a struct
+    ({"cyc_mph": "0 0; 1 1"}, "not a numeric"),  # a string
+    ({"cyc_mph": "sparse"}, "not a numeric"),  # a sparse matrix
+    ({"cyc_mph": [[0.0, 0.0, 0.0]]}, "not a numeric"),  # the wrong shape
+    ({"cyc_mph": [[0.0, 0.0]]}, "at least two samples"),
+    ({"speed": [[0.0, 0.0], [1.0, 1.0]]}, "missing"),
+    ({"cyc_mph": [[0.0, 0.0], [1.0, 1.0]], "cyc_grade": {"a": 1}}, "cyc_grade: not a numeric"),
+])
+def test_crafted_mat_files_get_one_line_errors(tmp_path, content, why):
+    import numpy as np
+    import scipy.io
+    import scipy.sparse
+    values = {}
+    for key, value in content.items():
+        if value == "sparse":
+            value = scipy.sparse.csr_matrix(np.eye(2))
+        elif isinstance(value, list) and any(isinstance(x, str) for row in value for x in row):
+            value = np.array(value, dtype=object)
+        values[key] = value
+    path = tmp_path / "crafted.mat"
+    scipy.io.savemat(path, values, do_compression=True)
+    with pytest.raises(CycleError) as err:
+        load_cycle(path)
+    assert "crafted.mat" in str(err.value) and why in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("data", [b"", b"MATLAB 5.0 MAT-file" + b"\0" * 200, b"\x00" * 128 + b"\x0f\0\0\0\xff\0\0\0junk"])
+def test_empty_truncated_and_damaged_mat_files_get_one_line_errors(tmp_path, data):
+    path = tmp_path / "damaged.mat"
+    path.write_bytes(data)
+    with pytest.raises(CycleError) as err:
+        load_cycle(path)
+    assert str(err.value).startswith("damaged.mat") and "\n" not in str(err.value)

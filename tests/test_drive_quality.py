@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from sim_core.runspec import RunSpec
 from sim_core.drive_quality import DriveQuality, RoadLoad, drive_quality, tolerance_band_kmh
 from sim_core.params import load_params
 
@@ -136,7 +137,7 @@ def test_a_recorded_run_is_judged_against_its_cycle(tmp_path):
     simulator's own and the cycle's, and the driver follows as a good dyno driver does."""
     from shev_dash.studies.batch import run_batch
     from sim_core.cycles import load_cycle
-    summary = run_batch("arterial", dt_s=0.005, log_path=tmp_path / "run.parquet")
+    summary = run_batch(RunSpec(dt_s=0.005), log_path=tmp_path / "run.parquet")
     q = summary["drive_quality"]
     assert q["distance_driven_m"] == pytest.approx(summary["distance_km"] * 1000.0, rel=0.005)
     assert q["distance_target_m"] == pytest.approx(load_cycle("arterial").distance_km() * 1000.0, rel=0.005)

@@ -1,7 +1,10 @@
 import json
 
+import numpy as np
+
 import pytest
 
+from sim_core.runspec import RunSpec
 from sim_core.history import SIGNALS, History
 from shev_dash.studies.batch import run_batch
 from shev_dash.cli import main
@@ -10,7 +13,7 @@ from shev_dash.cli import main
 @pytest.mark.parametrize("suffix", [".csv", ".parquet", ".mf4"])
 def test_batch_log_formats_with_units_and_sidecar(tmp_path, suffix):
     path = tmp_path / f"run{suffix}"
-    summary = run_batch("arterial", dt_s=0.005, log_path=path)
+    summary = run_batch(RunSpec(dt_s=0.005), log_path=path)
     assert path.exists()
     side = json.loads((tmp_path / f"run{suffix}.json").read_text())
     assert side["software"]["name"] == "shev-dash" and side["summary"]["fuel_g"] == summary["fuel_g"]
@@ -29,8 +32,18 @@ def test_batch_log_formats_with_units_and_sidecar(tmp_path, suffix):
         assert table.schema.field("soc").metadata[b"unit"] == b"-"
     if suffix == ".mf4":
         from asammdf import MDF
-        sig = MDF(str(path)).get("battery_current_a")
+        from sim_core.catalogue import LABELS
+        mdf = MDF(str(path))
+        sig = mdf.get("battery_current_a")
         assert sig.unit == "A" and len(sig.samples) == n and "discharge" in sig.comment
+        for name, labels in LABELS.items():  # modes and states by name, as CANape and asammdf's viewer show them
+            named = mdf.get(name)
+            raw = mdf.get(name, raw=True).samples
+            assert set(named.samples.tolist()) <= {text.encode() for text in labels.values()}
+            assert [labels[int(v)].encode() for v in raw[:50]] == named.samples[:50].tolist()
+        header = mdf.header.comment
+        assert "cycle arterial" in header and "strategy fuzzy" in header and "dt_s 0.005" in header, header
+        mdf.close()
 
 
 def test_history_keeps_every_sample_in_blocks_and_a_bounded_window(default_params):
@@ -57,7 +70,7 @@ def test_plot_points_are_the_same_rows_as_the_window_moves_on():
     window of 600 rows on 300 points), whatever the count recorded when read: a redraw
     between two new points would draw the same picture, and a point never changes once drawn."""
     import numpy as np
-    from shev_dash.live.realtime import thinned_tails
+    from shev_dash.live.traces import thinned_tails
     rows = np.arange(10_000, dtype=float)  # each row's value is its number
 
     def read(recorded):
@@ -117,3 +130,38 @@ def test_interrupted_batch_writes_partial_log(tmp_path, monkeypatch):
     assert main(["run", "--log", str(log)]) == 130
     side = json.loads((tmp_path / "cut.csv.json").read_text())
     assert side["summary"]["interrupted"] and 2900 < side["samples"] < 3100  # 30 s at the 10 ms raster
+
+
+def test_a_mapped_journal_reads_right_from_many_threads_at_once(tmp_path):
+    """Eight threads read random row ranges of one journal at once (the replay's refresh,
+    its plots and the API's samples share a recording): every read equals the journal read
+    whole. It once seeked one shared file position: 'Invalid flatbuffers message'."""
+    import random
+    import threading
+    from shev_dash.io.export import MappedJournal, read_journal
+    journal = tmp_path / "log.arrows"
+    run_batch(RunSpec(dt_s=0.005), journal_path=journal)
+    whole = read_journal(journal)
+    names = ("time_s", "vehicle_speed_kmh", "soc", "battery_power_w")
+    expected = {name: whole.column(name).to_numpy() for name in names}
+    mapped = MappedJournal(journal)
+    failures: list = []
+
+    def reader(seed: int) -> None:
+        rng = random.Random(seed)
+        for _ in range(300):
+            start = rng.randrange(0, mapped.num_rows - 1)
+            stop = min(mapped.num_rows, start + rng.randrange(1, 3000))
+            try:
+                got = mapped.rows(names, start, stop)
+                if not all(np.array_equal(got[n], expected[n][start:stop]) for n in names):
+                    failures.append((seed, start, stop, "different rows"))
+            except Exception as exc:  # what the shared position gave: a message read from the middle of another
+                failures.append((seed, start, stop, repr(exc)))
+
+    threads = [threading.Thread(target=reader, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not failures, failures[:5]

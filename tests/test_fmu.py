@@ -11,6 +11,7 @@ fmpy = need("fmpy")
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
+from sim_core.runspec import RunSpec
 from sim_core.blocks.controller import VehicleController  # noqa: E402
 from sim_core.blocks.driver import PIDriver  # noqa: E402
 from sim_core.cycles import load_cycle  # noqa: E402
@@ -51,17 +52,17 @@ def test_the_plant_fmu_driven_from_outside_gives_what_run_gives(tmp_path):
             t = k * step
             for name, value in zip(MEASUREMENT_OUTPUTS, fmu.getReal(outputs)):
                 setattr(meas, name, value)
-            meas.eng_state = EngineState(int(meas.eng_state))
-            pedals.accel_pedal, pedals.brake_pedal = driver.update(speed_ref(t), meas.veh_spd_mps, step)
+            meas.engine_state = EngineState(int(meas.engine_state))
+            pedals.accel_pedal, pedals.brake_pedal = driver.update(speed_ref(t), meas.vehicle_speed_mps, step)
             cmd = controller.update(t, pedals, meas)
-            fmu.setBoolean([refs["eng_on"]], [bool(cmd.eng_on)])
+            fmu.setBoolean([refs["engine_on"]], [bool(cmd.engine_on)])
             fmu.setReal(inputs, [float(getattr(cmd, name)) for name in COMMAND_INPUTS])
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=step)
-        fuel_g, distance_m, soc = fmu.getReal([refs["fuel_g"], refs["distance_m"], refs["batt_soc"]])
+        fuel_g, distance_m, soc = fmu.getReal([refs["fuel_g"], refs["distance_m"], refs["soc"]])
     finally:
         fmu.terminate()
         fmu.freeInstance()
-    run = run_batch("arterial", params=params)
+    run = run_batch(RunSpec(), params)
     assert fuel_g == pytest.approx(run["fuel_g"], rel=1e-6)
     assert soc == pytest.approx(run["soc_final"], abs=1e-7)
     assert distance_m / 1000.0 == pytest.approx(run["distance_km"], rel=1e-6)
@@ -70,16 +71,16 @@ def test_the_plant_fmu_driven_from_outside_gives_what_run_gives(tmp_path):
 def test_the_pedals_fmu_runs_the_builtin_controller_inside(tmp_path):
     params = load_params()
     fmu, refs, _ = open_fmu(export_fmu(params, tmp_path / "pedals.fmu", inputs="pedals"))
-    assert "eng_on" not in refs and {"accel_pedal", "brake_pedal", "mode"} <= refs.keys()
+    assert "engine_on" not in refs and {"accel_pedal", "brake_pedal", "mode"} <= refs.keys()
     try:
         fmu.setReal([refs["accel_pedal"], refs["brake_pedal"]], [0.4, 0.0])
         for k in range(1000):  # 10 s of accelerating
             fmu.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
-        speed, = fmu.getReal([refs["veh_spd_mps"]])
+        speed, = fmu.getReal([refs["vehicle_speed_mps"]])
         fmu.setReal([refs["accel_pedal"], refs["brake_pedal"]], [0.0, 0.5])
         for k in range(1000, 1100):
             fmu.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
-        braking, mode = fmu.getReal([refs["veh_spd_mps"], refs["mode"]])
+        braking, mode = fmu.getReal([refs["vehicle_speed_mps"], refs["mode"]])
         # a step that is not whole controller steps is refused
         with pytest.raises(FMICallException):
             fmu.doStep(currentCommunicationPoint=11.0, communicationStepSize=0.015)

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from helpers import need
 
+from shev_dash.service.rig import Rig
+
 from shev_dash import extras
 from shev_dash.cli import main
 
@@ -49,7 +51,7 @@ def test_the_api_answers_501_for_a_missing_extra(monkeypatch, tmp_path):
 
     from shev_dash.server.api import create_app
     from shev_dash.live.realtime import RealtimeRunner
-    from shev_dash.server.security import AccessPolicy
+    from shev_dash.access import AccessPolicy
     from shev_dash.io.store import RunStore
     from shev_dash.studies.study_jobs import StudyJobs
     from shev_dash.studies.cluster import ClusterSpec
@@ -57,7 +59,7 @@ def test_the_api_answers_501_for_a_missing_extra(monkeypatch, tmp_path):
     monkeypatch.setattr(extras.importlib.util, "find_spec", lambda name: None if name == "distributed" else real_find_spec(name))
     store = RunStore(tmp_path)
     policy = AccessPolicy("t" * 32)
-    app = create_app(RealtimeRunner(), store, policy, studies=StudyJobs(tmp_path / "studies", ClusterSpec()))
+    app = create_app(Rig(RealtimeRunner(), store, studies=StudyJobs(tmp_path / "studies", ClusterSpec())), policy)
     with TestClient(app, base_url="http://127.0.0.1") as client:
         answer = client.post("/api/sweeps", json={"vary": {"vehicle.mass_kg": [1200, 1400]}},
                              headers={"Authorization": f"Bearer {policy.token}"})
@@ -78,3 +80,13 @@ def test_the_docs_site_builds_offline_and_strict(tmp_path):
     assert "fonts.googleapis.com" not in index  # nothing fetched when the site is read offline
     for page in ("tutorial", "model", "figures", "layout", "install", "board"):
         assert (tmp_path / "site" / page / "index.html").is_file(), page
+
+
+def test_a_benchmark_that_needs_the_test_extra_says_so_at_once(monkeypatch, capsys):
+    """`bench dashboard` without psutil ran 66 s before a ModuleNotFoundError."""
+    real_find_spec = extras.importlib.util.find_spec
+    monkeypatch.setattr(extras.importlib.util, "find_spec", lambda name: None if name == "psutil" else real_find_spec(name))
+    assert main(["bench", "dashboard"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("shev-dash: error: bench: bench dashboard") and "psutil not installed" in err
+    assert "pip install -e '.[test]'" in err and "\n" not in err

@@ -144,7 +144,7 @@ def test_the_control_sequence_is_the_same_inside_the_loop_and_out(strategy):
 def test_a_compiled_strategy_is_called_by_its_declaration():
     """A built-in strategy's registration names its kernel; that gives it its code, its members
     of the control group and its branch of the dispatch, which hands it what its parameters name."""
-    from sim_core.simulator import CONTROL
+    from sim_core.loop import CONTROL
     from sim_core.strategies import get
     from sim_core.strategies.kernels import COMPILED_STRATEGIES, _dispatch_source
     assert COMPILED_STRATEGIES == tuple(get(name).kernel for name in STRATEGIES)  # in the order registered

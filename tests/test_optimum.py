@@ -6,6 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
+from sim_core.runspec import RunSpec
 from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, held_car, optimum, replay_controller, solve
 from sim_core.params import load_params
 
@@ -22,8 +23,7 @@ def brute_force(params, demand, soc0, soc_final, levels, window):
     engine = np.concatenate(([0], np.ones(levels, dtype=int)))
     grid = np.arange(round(window[0] / 0.001), round(window[1] / 0.001) + 1) * 0.001
     battery = Battery1D.from_params(params, grid)
-    rules = SwitchRules(powers, engine, 1, 0, 0, params.controller.engine_on_power_w,
-                        params.controller.engine_off_power_w, np.zeros(len(powers)))
+    rules = SwitchRules(powers, engine, 1, 1.0, params.controller, np.zeros(len(powers)))
     best = np.inf
     for sequence in itertools.product(range(len(powers)), repeat=len(demand)):
         soc, e, tau, total = soc0, 0, 1, 0.0
@@ -59,7 +59,7 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     from sim_core.cycles import load_cycle
     params = load_params()
     arterial = load_cycle("arterial")
-    result = optimum(params, arterial)
+    result = optimum(params, RunSpec(cycle=arterial))
     lo, hi = result["soc_window"]
     assert min(result["soc"]) >= lo and max(result["soc"]) <= hi and result["soc_final"] >= 0.7
     assert max(result["apu_power_w"]) <= params.controller.apu_power_max_w
@@ -67,7 +67,7 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # the schedule replayed in the forward model: the controller's own switching, the shaft's
     # run-up at each level change and the 1 ms plant make it dearer than the DP's own figure,
     # by less than REPLAY_TOLERANCE
-    replay = run_batch("arterial", params=params, controller=replay_controller(params, result))
+    replay = run_batch(RunSpec(), params, controller=replay_controller(params, result))
     assert result["fuel_g"] <= replay["fuel_corrected_g"] <= result["fuel_g"] * (1 + REPLAY_TOLERANCE)
     # every built-in strategy: the optimum from the same start to the same final SOC burns no
     # more than it does (the thermostat's engine stays off: both burn nothing); and at the
@@ -75,8 +75,8 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # worse, within the replay's tolerance; each optimum with the pack held at the run's mean
     # temperature (a run warms its pack a little: at 25 C the DP's battery would be worse)
     for strategy in ("fuzzy", "ecms", "power-follower", "thermostat"):
-        run = run_batch("arterial", params=params.with_overrides({"controller.strategy": strategy}))
-        at_its_end = optimum(held_car(params, run["battery_temperature_mean_c"]), arterial, soc_final=run["soc_final"])
+        run = run_batch(RunSpec(strategy=strategy), params)
+        at_its_end = optimum(held_car(params, run["battery_temperature_mean_c"]), RunSpec(cycle=arterial), soc_final=run["soc_final"])
         assert at_its_end["fuel_g"] <= run["fuel_g"] and at_its_end["soc_final"] >= run["soc_final"], strategy
         assert replay["fuel_corrected_g"] <= run["fuel_corrected_g"] * (1 + REPLAY_TOLERANCE), strategy
 
@@ -132,16 +132,16 @@ def test_the_optimum_belongs_to_the_car_is_cached_and_a_gap_has_its_sign(tmp_pat
     arterial = load_cycle("arterial")
     short = Cycle("first-80-s", arterial.time_s[:81], arterial.speed_kmh[:81], arterial.grade_pct[:81])
     params = load_params()
-    first = optimum(params, short)
+    first = optimum(params, RunSpec(cycle=short))
     assert first["cached"] is False and first["fuel_g"] > 0
     other_strategy = params.with_overrides({"controller.strategy": "thermostat", "thermostat.soc_on": 0.3})
-    again = optimum(other_strategy, short)
+    again = optimum(other_strategy, RunSpec(cycle=short))
     assert again["cached"] is True and again["fuel_g"] == first["fuel_g"]
-    heavier = optimum(params.with_overrides({"vehicle.mass_kg": params.vehicle.mass_kg + 400.0}), short)
+    heavier = optimum(params, RunSpec(cycle=short, overrides={"vehicle.mass_kg": params.vehicle.mass_kg + 400.0}))
     assert heavier["cached"] is False and heavier["fuel_g"] > first["fuel_g"]
     for entry in (tmp_path / "optimum").glob("*.json"):
         entry.write_text("{not json")
-    mended = optimum(params, short)
+    mended = optimum(params, RunSpec(cycle=short))
     assert mended["cached"] is False and mended["fuel_g"] == first["fuel_g"]
     assert gap_to_optimum_pct(101.0, 100.0) == pytest.approx(1.0)
     assert gap_to_optimum_pct(99.0, 100.0) == pytest.approx(-1.0)
@@ -178,34 +178,44 @@ def test_the_dp_battery_is_the_battery_block_on_a_grid_of_soc_power_and_temperat
 
 
 def test_the_dp_switching_rules_are_the_controllers_switch_engine():
-    """Every move `SwitchRules` allows, from every engine state and time since the last switch,
-    is what the controller's own `switch_engine` does with that APU request (SOC above the
-    forced-on level), and every move it forbids is one the controller would not make."""
+    """The DP's moves come from the controller's own `switch_engine`; they are its rules as the
+    controller's docstring states them, from every engine state and time since the last switch:
+    a running engine runs at any level while its minimum on time lasts, then at a level at or
+    above the stop threshold, or stops; a stopped engine stays stopped for its minimum off time,
+    then starts at a level at or above the start threshold, paying its start."""
     import math
-    from sim_core.blocks.controller import CONTROLLER_CONSTANTS, CONTROLLER_STATE, switch_engine
-    from sim_core.signals import DIAGNOSTICS
     params = load_params()
     p = params.controller
     step_s = 1.0
     levels = np.array([500.0, 1000.0, 1499.0, 1500.0, 2999.0, 3000.0, 12000.0, 38000.0])
+    assert p.engine_off_power_w in levels and p.engine_on_power_w in levels  # both thresholds met exactly
     powers = np.concatenate(([0.0], levels))
     engine = np.concatenate(([0], np.ones(len(levels), dtype=int)))
+    start_g = np.concatenate(([0.0], np.arange(1.0, len(levels) + 1)))
     min_on, min_off = (int(math.ceil(s / step_s - 1e-9)) for s in (p.engine_min_on_s, p.engine_min_off_s))
-    rules = SwitchRules(powers, engine, max(min_on, min_off, 1), min_on, min_off, p.engine_on_power_w,
-                        p.engine_off_power_w, np.zeros(len(powers)))
-    k = CONTROLLER_CONSTANTS.new(engine_on_power_w=p.engine_on_power_w, engine_off_power_w=p.engine_off_power_w,
-                                 engine_min_on_s=p.engine_min_on_s, engine_min_off_s=p.engine_min_off_s,
-                                 soc_force_on=p.soc_force_on)
-    checked = 0
-    for e in (0, 1):
-        for tau in range(rules.cap + 1):
-            allowed = {c for c, _, _ in rules.moves(e, tau)}
-            controller_would = set()
-            for c, power in enumerate(powers):
-                state = CONTROLLER_STATE.new(engine_on=float(e), on_since_s=-tau * step_s, off_since_s=-tau * step_s)
-                switch_engine(state, k, DIAGNOSTICS.new(), 0.0, float(power), 0.7)
-                if int(state.engine_on) == engine[c]:
-                    controller_would.add(c)
-            assert allowed == controller_would, (e, tau, sorted(allowed), sorted(controller_would))
-            checked += 1
-    assert checked == 2 * (rules.cap + 1) and rules.cap >= 5  # the minimum on and off times were crossed
+    rules = SwitchRules(powers, engine, max(min_on, min_off, 1), step_s, p, start_g)
+    on_levels = set(range(1, len(powers)))
+    for tau in range(rules.cap + 1):
+        running = {c: (after, extra) for c, after, extra in rules.moves(1, tau)}
+        stopped = {c: (after, extra) for c, after, extra in rules.moves(0, tau)}
+        later = min(tau + 1, rules.cap)
+        if tau < min_on:
+            assert running == {c: (later, 0.0) for c in on_levels}, tau
+        else:
+            kept = {c for c in on_levels if powers[c] >= p.engine_off_power_w}
+            assert running == {**{c: (later, 0.0) for c in kept}, 0: (1, 0.0)}, tau
+        if tau < min_off:
+            assert stopped == {0: (later, 0.0)}, tau
+        else:
+            starts = {c for c in on_levels if powers[c] >= p.engine_on_power_w}
+            assert stopped == {0: (later, 0.0), **{c: (1, start_g[c]) for c in starts}}, tau
+    assert rules.cap >= 5 and min_on >= 1 and min_off >= 1  # the minimum on and off times were crossed
+
+
+def test_the_dp_refuses_a_window_where_the_controller_would_force_the_engine_on():
+    from sim_core.errors import ParameterError
+    params = load_params()
+    low = params.controller.soc_force_on - 0.05
+    with pytest.raises(ParameterError) as refused:
+        solve(params, np.array([10000.0] * 5), soc0=0.5, soc_final=0.5, soc_window=(low, 0.9))
+    assert refused.value.field == "soc_window"

@@ -14,6 +14,8 @@ from helpers import free_port, need, need_chromium, served, wait_until
 CHROMIUM = need_chromium()
 playwright_api = need("playwright.sync_api")
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.bench.browsers import LAUNCH_ARGS  # noqa: E402
 
 pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
@@ -26,7 +28,7 @@ def server(tmp_path_factory):
     from shev_dash.server.api import create_app
     from shev_dash.io.library import CycleLibrary
     from shev_dash.live.realtime import RealtimeRunner
-    from shev_dash.server.security import AccessPolicy, new_token
+    from shev_dash.access import AccessPolicy, new_token
     from shev_dash.io.store import RunStore
     from shev_dash.studies.cluster import ClusterSpec
     from shev_dash.studies.study_jobs import StudyJobs
@@ -35,8 +37,8 @@ def server(tmp_path_factory):
     library = CycleLibrary(store.root / "cycles")
     runner = RealtimeRunner(store=store, cycles=library)
     port = free_port()
-    policy = AccessPolicy(new_token(), cookie_scope=port, view_token=new_token())
-    app = create_app(runner, store, policy, library=library, studies=StudyJobs(store.root / "studies", ClusterSpec(workers=1)))
+    policy = AccessPolicy(new_token(), view_token=new_token())
+    app = create_app(Rig(runner, store, library=library, studies=StudyJobs(store.root / "studies", ClusterSpec(workers=1))), policy)
     with served(app, port):
         yield runner, f"http://127.0.0.1:{port}", policy.token, policy.view_token
         runner.stop("test over")
@@ -106,10 +108,10 @@ def test_studies_pages_show_plots_and_load_the_best_set_into_the_car(server, two
         errors = watch_errors(page)
         page.goto(f"{base}/web/studies.html?token={token}")
         page.get_by_role("link", name=sweep_id).click()
-        page.wait_for_url(f"**/studies.html?id={sweep_id}")
+        page.wait_for_url(f"**/studies.html?id={sweep_id}&token={token}")  # the link carried the page's token
         plots_are_whole_and_answer_the_pointer(page, 2)  # the figure against mass, and fuel against SOC deviation
         assert page.locator("#rows tbody tr").count() == 6
-        page.goto(f"{base}/web/studies.html?id={cal_id}")
+        page.goto(f"{base}/web/studies.html?id={cal_id}&token={token}")
         plots_are_whole_and_answer_the_pointer(page, 5)  # history, three parameters, fuel against SOC deviation
         page.get_by_role("button", name="Load the best set into the live car").click()
         page.get_by_text("loaded (ecms)").wait_for(timeout=10000)
@@ -178,7 +180,7 @@ def test_a_browser_without_the_token_is_told_how_to_get_in_and_the_view_link_onl
         page.goto(f"{base}/web/index.html?token={view}")
         page.locator("#runs tbody tr:not(:has-text('loading'))").first.wait_for(timeout=10000)
         before = runner.base_params.to_dict()
-        page.goto(f"{base}/web/studies.html?id={cal['id']}")
+        page.goto(f"{base}/web/studies.html?id={cal['id']}&token={view}")
         page.get_by_role("button", name="Load the best set into the live car").click()
         page.get_by_text("refused: this is the view token").wait_for(timeout=10000)
         assert runner.base_params.to_dict() == before

@@ -11,7 +11,8 @@ from helpers import fifo_allowed, kernel_takes_slices, wait_until
 
 from sim_core.errors import InputError, ParameterError
 from sim_core.simulator import ModelError
-from shev_dash.live.realtime import RealtimeRunner, check_pedal
+from shev_dash.live.pedals import check_pedal
+from shev_dash.live.realtime import RealtimeRunner
 from shev_dash.io.store import RunStore
 
 
@@ -52,7 +53,7 @@ def test_paced_run_keeps_to_the_clock(store, scale):
     m = r.metrics.summary()
     assert m["dropped_steps"] == 0 and m["overruns"] == 0 and m["frames"] >= 300
     assert abs(m["drift_max_ms"]) <= scale * r.frame_s * 1000.0
-    assert r.status == "stopped"
+    assert r.status == "stopped" and r.reason == "by the user"  # the status line reads "stopped by the user", once
 
 
 def test_the_frames_own_work_is_aimed_for(store):
@@ -172,10 +173,10 @@ def test_manual_driving_from_another_thread(store):
     r = RealtimeRunner(store=store)
     r.start(cycle=None, driver="manual", time_scale=5.0)
     r.set_pedals(0.6, 0.0)
-    assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] > 30.0)
+    assert wait_until(lambda: r.snapshot().signals.vehicle_speed_kmh > 30.0)
     for _ in range(10):  # a pedal device repeats its values: only changes are events
         r.set_pedals(0.0, 0.8)
-    assert wait_until(lambda: r.snapshot()["vehicle_speed_kmh"] == 0.0)
+    assert wait_until(lambda: r.snapshot().signals.vehicle_speed_kmh == 0.0)
     r.stop()
     kinds = [e["kind"] for e in r.events]
     assert kinds.count("pedals") == 2 and kinds[0] == "start" and kinds[-1] == "stopped"
@@ -221,23 +222,24 @@ def test_live_parameter_change_is_applied_and_recorded():
 def test_pause_resume_and_time_scale():
     r = RealtimeRunner()
     r.start(cycle="arterial", time_scale=5.0)
-    assert wait_until(lambda: r.snapshot()["sim_time_s"] > 1.0)
+    assert wait_until(lambda: r.snapshot().sim_time_s > 1.0)
     r.pause()
     assert wait_until(lambda: r.status == "paused")
-    frozen = r.snapshot()["sim_time_s"]
+    frozen = r.snapshot().sim_time_s
     time.sleep(0.3)
-    assert r.snapshot()["sim_time_s"] == frozen
+    assert r.snapshot().sim_time_s == frozen
     r.resume()
     r.set_time_scale("max")
-    assert wait_until(lambda: r.snapshot()["sim_time_s"] > frozen + 20.0)
+    assert wait_until(lambda: r.snapshot().sim_time_s > frozen + 20.0)
     r.stop()
     with pytest.raises(InputError, match="time_scale"):
         r.set_time_scale(50)
 
 
-def exported(store, run_id, fmt):
+def exported(store, run_id, fmt) -> bytes:
     from shev_dash.io.export import export_journal
-    return store.export_file(run_id, fmt, export_journal)
+    with store.open_export(run_id, fmt, export_journal) as log:
+        return log.read()
 
 
 @pytest.mark.slow
@@ -249,8 +251,8 @@ def test_run_to_the_end_of_the_cycle_saves_the_log(store):
     row = store.get(run_id)
     assert row["status"] == "finished" and row["fuel_g"] is not None
     for fmt in ("csv", "parquet", "mf4"):
-        assert exported(store, run_id, fmt).stat().st_size > 1000
-    lines = exported(store, run_id, "csv").read_text().splitlines()
+        assert len(exported(store, run_id, fmt)) > 1000
+    lines = exported(store, run_id, "csv").decode().splitlines()
     assert len(lines) - 2 == pytest.approx(291 / 0.01, abs=2)  # every 10 ms sample, from the start
     assert lines[1].startswith("s,km/h,") and lines[2].startswith("0.001,")  # the units line, then the rows
 
@@ -352,7 +354,7 @@ def test_paced_thread_without_fifo_asks_for_the_short_slice():
     from shev_dash.live.scheduling import SHORT_SLICE_NS, current_slice_ns
     r = RealtimeRunner(rt_priority=0)
     r.start(cycle="arterial", time_scale=1.0)
-    assert wait_until(lambda: r.snapshot()["scheduling"] != "normal")
+    assert wait_until(lambda: r.snapshot().scheduling != "normal")
     paced, paced_slice = r.metrics.scheduling, current_slice_ns(r._thread.native_id)
     assert paced.endswith("(real-time priority off)") and _policy_of(r) == os.SCHED_OTHER
     r.set_time_scale("max")

@@ -134,8 +134,8 @@ class CruiseController:
         self.seen = []
 
     def update(self, time_s, driver, measurement):
-        self.seen.append((time_s, measurement.veh_spd_mps, measurement.batt_soc))
-        self.cmd.mot_trq_cmd_nm = self.torque_nm
+        self.seen.append((time_s, measurement.vehicle_speed_mps, measurement.soc))
+        self.cmd.motor_torque_cmd_nm = self.torque_nm
         return self.cmd
 
     def reset(self):
@@ -165,4 +165,4 @@ def test_the_built_in_controller_uses_its_own_models_never_the_plants(default_pa
     sim.run(60.0)
     assert c.battery_model.soc == pytest.approx(sim.battery.soc, abs=1e-3)  # placed at the measured SOC
     assert sim.diagnostics.mode in tuple(Mode) and type(sim.cmd) in (COMMAND.python_type, COMMAND.array_type)
-    assert not hasattr(sim.cmd, "mode") and math.isfinite(sim.diagnostics.dem_pwr_w)
+    assert not hasattr(sim.cmd, "mode") and math.isfinite(sim.diagnostics.demand_power_w)

@@ -12,13 +12,14 @@ came to pay for the shaft's damping, 154.53080250096997 g).
 
 import pytest
 
+from sim_core.runspec import RunSpec
 from shev_dash.studies.batch import run_batch
 
 ARTERIAL_FUZZY = {"fuel_g": 155.13554810686816, "soc_final": 0.7060802275075254, "distance_km": 3.2013486055560874}
 
 
 def test_arterial_summary_is_unchanged():
-    summary = run_batch("arterial")
+    summary = run_batch(RunSpec())
     assert summary["strategy"] == "fuzzy" and summary["dt_s"] == 0.001
     for key, pinned in ARTERIAL_FUZZY.items():
         assert summary[key] == pytest.approx(pinned, rel=1e-9), key

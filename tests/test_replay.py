@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 from helpers import free_port, wait_until
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.io.export import MappedJournal, read_journal
 from shev_dash.io.store import RunStore
 from shev_dash.live.realtime import RealtimeRunner
 from shev_dash.server.dashboard import Dashboard
 from shev_dash.server.replay import Recording, Replay
-from shev_dash.server.security import AccessPolicy
+from shev_dash.access import AccessPolicy
 
 
 @pytest.fixture(scope="module")
@@ -29,10 +31,10 @@ def test_the_recording_at_a_time_is_the_journals_row_then(recorded):
     recording = Recording.from_store(store, run_id)
     k = int((rows["time_s"] <= 100.0).sum()) - 1  # the last row recorded by t = 100 s
     snap = recording.snapshot_at(100.0)
-    assert snap["sim_time_s"] == rows["time_s"][k] <= 100.0 < rows["time_s"][k + 1]
+    assert snap.sim_time_s == rows["time_s"][k] <= 100.0 < rows["time_s"][k + 1]
     for name in ("vehicle_speed_kmh", "soc", "apu_power_w", "battery_power_w", "engine_speed_rpm"):
-        assert snap[name] == rows[name][k], name
-    assert snap["mode"] in ("electric", "hybrid", "braking") and snap["engine_state"] in ("off", "cranking", "idle", "on")
+        assert snap.signals[name] == rows[name][k], name
+    assert snap.label("mode") in ("electric", "hybrid", "braking") and snap.label("engine_state") in ("off", "cranking", "idle", "on")
     newest, traces = recording.plot_traces(100.0, ("time_s", "soc"), 60.0, 300)
     assert traces["time_s"][-1] <= 100.0 and traces["soc"][-1] == rows["soc"][rows["time_s"] == traces["time_s"][-1]][0]
     speed, lower, upper = recording.cycle_preview([0.0, 5.0], 100.0)
@@ -66,9 +68,9 @@ def test_a_sample_for_scripts_is_the_replays_row(recorded):
     store, run_id, rows = recorded
     one = sample_at(store.journal(run_id), 100.0)
     shown = Recording.from_store(store, run_id).snapshot_at(100.0)
-    assert one["time_s"] == shown["sim_time_s"]
+    assert one["time_s"] == shown.sim_time_s
     for name in ("vehicle_speed_kmh", "soc", "apu_power_w", "fuel_g"):
-        assert one[name] == shown[name], name
+        assert one[name] == shown.signals[name], name
     assert sample_at(store.journal(run_id), 0.0)["time_s"] == rows["time_s"][0]  # before the first row: the first
 
 
@@ -77,12 +79,12 @@ def test_the_drive_quality_at_the_end_is_the_runs_own(recorded):
     store, run_id, rows = recorded
     recording = Recording.from_store(store, run_id)
     own = store.get(run_id)["summary"]["drive_quality"]
-    halfway = recording.snapshot_at(recording.duration_s / 2)["drive_quality"]
+    halfway = recording.snapshot_at(recording.duration_s / 2).quality_figures()
     assert halfway["distance_target_m"] < own["distance_target_m"] / 1.5
-    at_end = recording.snapshot_at(recording.duration_s)["drive_quality"]
+    at_end = recording.snapshot_at(recording.duration_s).quality_figures()
     for key in ("iwr_pct", "er_pct", "rmsse_kmh", "distance_driven_m", "tolerance_violations"):
         assert at_end[key] == pytest.approx(own[key], rel=1e-9), key
-    assert recording.snapshot_at(10.0)["drive_quality"]["samples_10hz"] < halfway["samples_10hz"]  # back again: remade
+    assert recording.snapshot_at(10.0).quality_figures()["samples_10hz"] < halfway["samples_10hz"]  # back again: remade
 
 
 def test_the_cursor_runs_at_its_speed_pauses_seeks_and_stops_at_the_end(recorded):
@@ -106,23 +108,57 @@ def test_the_cursor_runs_at_its_speed_pauses_seeks_and_stops_at_the_end(recorded
 def test_the_dashboard_shows_the_replay_while_the_car_waits(recorded):
     store, run_id, rows = recorded
     runner = RealtimeRunner(store=store)
-    dash = Dashboard(runner, AccessPolicy("replay-token"), port=free_port())
+    dash = Dashboard(Rig(runner), AccessPolicy("replay-token"), port=free_port())
     try:
-        assert dash._recordings()[0].startswith(f"{run_id} · arterial")
+        assert dash.replay.recordings()[0].startswith(f"{run_id} · arterial")
         now = [0.0]
-        dash.replay = Replay(Recording.from_store(store, run_id), clock=lambda: now[0])
-        dash.replay.seek(120.0)
-        dash.replay.play(False)
-        dash._instruments_at = 0.0
-        dash._refresh()
-        assert f"replay of run {run_id} at 120.0 of" in dash.instrument_text and "the car: ready" in dash.instrument_text
-        window = dash.plot_feed.window
-        assert window.time_s[-1] == pytest.approx(120.0, abs=0.05)
-        assert window.traces["vehicle_speed_kmh"][-1] == pytest.approx(rows["vehicle_speed_kmh"][rows["time_s"] <= 120.0][-1], abs=0.05)
-        dash.replay = None  # Live
-        dash._instruments_at = 0.0
-        dash._refresh()
-        assert "replay of run" not in dash.instrument_text and wait_until(lambda: runner.status == "ready")
+        dash.replay.replay = Replay(Recording.from_store(store, run_id), clock=lambda: now[0])
+        dash.replay.replay.seek(120.0)
+        dash.replay.replay.play(False)
+        dash.instruments._drawn_at = 0.0
+        dash.refresh()
+        assert f"replay of run {run_id} at 120.0 of" in dash.instruments.text and "the car: ready" in dash.instruments.text
+        (minute,) = dash.instruments.plot_feed.window.groups
+        assert minute.time_s[-1] == pytest.approx(120.0, abs=0.05)
+        assert minute.traces["vehicle_speed_kmh"][-1] == pytest.approx(rows["vehicle_speed_kmh"][rows["time_s"] <= 120.0][-1], abs=0.05)
+        dash.replay.replay = None  # Live
+        dash.instruments._drawn_at = 0.0
+        dash.refresh()
+        assert "replay of run" not in dash.instruments.text and wait_until(lambda: runner.status == "ready")
     finally:
         runner.stop()
         dash.stop()
+
+
+def test_the_replayed_drive_quality_is_the_live_runs_at_the_same_time(tmp_path):
+    """A driven run (manual, pedals from a follower of the trace) watched as it goes: at each
+    moment read, the replay at the same simulated time shows the same J2951 ratings and EPA
+    count, to the digit shown and far beyond, and at the end the run's summary's. (A replay
+    once showed IWR +695917 % where the live run had shown a few percent.)"""
+    import time
+    store = RunStore(tmp_path / "data")
+    runner = RealtimeRunner(store=store)
+    run_id = runner.start(cycle="arterial", driver="manual", time_scale=10.0)
+    seen = []
+    began = time.monotonic()
+    while runner.status == "running" and time.monotonic() - began < 5.0:
+        snap = runner.snapshot()
+        error_kmh = snap.signals.cycle_speed_kmh - snap.signals.vehicle_speed_kmh
+        runner.set_pedals(min(1.0, max(0.0, 0.1 * error_kmh)), min(1.0, max(0.0, -0.1 * error_kmh)))
+        quality = snap.quality_figures()
+        if quality and quality["iwr_pct"] is not None:
+            seen.append((snap.sim_time_s, quality))
+        time.sleep(0.05)
+    runner.stop()
+    final = runner.snapshot().quality_figures()
+    assert len(seen) > 20, len(seen)
+    recording = Recording.from_store(store, run_id)
+    keys = ("iwr_pct", "er_pct", "dr_pct", "eer_pct", "ascr_pct", "rmsse_kmh", "tolerance_violations", "tolerance_outside_s")
+    for at_s, live in seen + [(recording.duration_s, final), (recording.duration_s, store.get(run_id)["summary"]["drive_quality"])]:
+        replayed = recording.snapshot_at(at_s).quality_figures()
+        for key in keys:
+            if live[key] is None:  # (EER is none until the car has done work)
+                assert replayed[key] is None, (at_s, key)
+                continue
+            assert f"{replayed[key]:+.2f}" == f"{live[key]:+.2f}", (at_s, key)  # what the displays show
+            assert replayed[key] == pytest.approx(live[key], rel=1e-9, abs=1e-9), (at_s, key)

@@ -15,7 +15,7 @@ from sim_core.strategies.thermostat import Thermostat, ThermostatParams
 def inputs(soc=0.7, demand_w=10000.0, t=0.0, dt=0.01, apu_max=38000.0):
     u = StrategyInputs()
     u.soc, u.demand_power_w, u.time_s, u.dt_s, u.apu_power_max_w = soc, demand_w, t, dt, apu_max
-    u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = 60000.0, 40000.0
+    u.battery_discharge_limit_w, u.battery_charge_limit_w = 60000.0, 40000.0
     return u
 
 
@@ -56,7 +56,7 @@ def test_an_input_no_rule_covers_is_named():
     rule_base = parse_rules(DEFAULT_RULE_FILE.read_text(), "rules", 0.75, 0.6)
     with pytest.raises(NoRuleFires, match="SOC 0.094, demand 32.9 kW"):
         mamdani(rule_base, [0.5, 0.094], [8.0, 32.9])
-    with pytest.raises(Exception):
+    with pytest.raises(KeyError, match="apu_power_kw"):  # scikit-fuzzy has no output to give
         evaluate_exact(build_controller(rule_base), 0.094, 32.9)
     with pytest.raises(ParameterError) as refused:
         FuzzyStrategy(FuzzyParams(soc_target=0.75, membership_scale=0.6))
@@ -73,7 +73,8 @@ def test_fuzzy_holds_target_and_orders_soc_rows(fuzzy):
 
 def test_fuzzy_target_is_a_parameter():
     moved = FuzzyStrategy(FuzzyParams(soc_target=0.6))
-    assert moved.apu_power_w(inputs(0.6, 16000.0)) == pytest.approx(FuzzyStrategy(FuzzyParams()).apu_power_w(inputs(0.7, 16000.0)), rel=0.05)
+    assert moved.apu_power_w(inputs(0.6, 16000.0)) == pytest.approx(FuzzyStrategy(FuzzyParams()).apu_power_w(inputs(0.7,
+                                                                                                                    16000.0)), rel=0.05)
 
 
 def _rules_with(old: str, new: str) -> str:
@@ -86,7 +87,8 @@ def _rules_with(old: str, new: str) -> str:
     ('VL = ["M", "M", "H", "VH", "VH"]', 'VL = ["M", "M", "HUGE", "VH", "VH"]', "rules.VL", "unknown term 'HUGE'"),
     ('L  = ["L", "L", "M", "H", "VH"]', 'LOW = ["L", "L", "M", "H", "VH"]', "rules.LOW", "unknown term 'LOW' of soc"),
     ('columns = ["N", "Z", "S", "M", "B"]', 'columns = ["N", "Z", "S", "M", "X"]', "rules.columns", "unknown term 'X'"),
-    ('B = ["trapmf", [16.0, 24.0, 80.0, 80.0]]', 'B = ["trapmf", [16.0, 24.0, 80.0, 95.0]]', "demand_power_kw.terms.B", "outside the universe"),
+    ('B = ["trapmf", [16.0, 24.0, 80.0, 80.0]]', 'B = ["trapmf", [16.0, 24.0, 80.0, 95.0]]', "demand_power_kw.terms.B",
+     "outside the universe"),
     ("[inputs.demand_power_kw", "[inputs.speed_kmh", "inputs.demand_power_kw", "missing input"),
     ('Z  = ["trimf",  [-8.0, 0.0, 8.0]]', 'Z  = ["gaussmf",  [0.0, 1.0]]', "apu_power_kw.terms.Z", "trimf"),
 ])

@@ -10,6 +10,7 @@ import signal
 import pytest
 from helpers import need
 
+from sim_core.runspec import RunSpec
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
 from sim_core.params import load_params
@@ -93,7 +94,7 @@ def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, art
     out = tmp_path / "study.parquet"
     mass = parse_variation("vehicle.mass_kg=1200:1600:3")
     params = load_params()
-    result = run_sweep(client, params, arterial, [mass], ["fuzzy", "thermostat"], out, dt_s=0.01)
+    result = run_sweep(client, params, RunSpec(cycle=arterial, dt_s=0.01), [mass], ["fuzzy", "thermostat"], out)
     assert result == {"points": 6, "skipped": 0, "ran": 6, "failed": 0, "out": str(out)}
     rows = _rows(out)
     assert len(rows) == 6 and all(r["error"] is None for r in rows.values())
@@ -104,12 +105,11 @@ def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, art
             assert rows[(m, strategy)]["energy_balance_error_pct"] < 1e-6
     # the point's own figure is what a single run of the same car gives
     from shev_dash.studies.batch import run_batch
-    single = run_batch(arterial, params=params.with_overrides({"vehicle.mass_kg": 1400.0, "controller.strategy": "fuzzy"}),
-                       dt_s=0.01)
+    single = run_batch(RunSpec(cycle=arterial, dt_s=0.01, strategy="fuzzy", overrides={"vehicle.mass_kg": 1400.0}), params)
     assert rows[(1400.0, "fuzzy")]["fuel_g"] == single["fuel_g"]
     # run again with one more mass: only the new points run
     more = parse_variation("vehicle.mass_kg=1200:1800:4")
-    again = run_sweep(client, params, arterial, [more], ["fuzzy", "thermostat"], out, dt_s=0.01)
+    again = run_sweep(client, params, RunSpec(cycle=arterial, dt_s=0.01), [more], ["fuzzy", "thermostat"], out)
     assert again["skipped"] == 3 * 2 and again["ran"] == 2  # 1200, 1400 and 1600 are held; 1800 is new
     assert len(StudyTable(out).rows) == 8
 
@@ -119,7 +119,7 @@ def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails
     params = load_params().with_overrides({"thermostat.soc_off": 0.75})
     capacity = parse_variation("battery.capacity_ah=15,25,40")
     on = parse_variation("thermostat.soc_on=0.5,0.8")  # 0.8 is above soc_off: that point cannot be built
-    result = run_sweep(client, params, arterial, [capacity, on], ["thermostat"], out, repeat=2, dt_s=0.01)
+    result = run_sweep(client, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
     assert result["failed"] == 3 and result["ran"] == 6
     rows = StudyTable(out).rows
     bad = [r for r in rows if r["thermostat.soc_on"] == 0.8]
@@ -127,7 +127,7 @@ def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails
     swing = {r["battery.capacity_ah"]: r["soc_swing"] for r in rows if r["error"] is None}
     assert swing[15.0] > swing[25.0] > swing[40.0] > 0, swing
     # resume: the failed points run again (and fail again), the good ones are skipped
-    again = run_sweep(client, params, arterial, [capacity, on], ["thermostat"], out, repeat=2, dt_s=0.01)
+    again = run_sweep(client, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
     assert again["skipped"] == 3 and again["failed"] == 3
 
 
@@ -135,12 +135,12 @@ def test_a_sweep_with_the_optimum_gives_each_point_its_gap(client, arterial, tmp
     from sim_core.optimum import held_car, optimum
     out = tmp_path / "gap.parquet"
     charge = parse_variation("power_follower.charge_power_w=2000,8000")
-    result = run_sweep(client, load_params(), arterial, [charge], ["power-follower"], out, dt_s=0.01, optimum=True)
+    result = run_sweep(client, load_params(), RunSpec(cycle=arterial, dt_s=0.01), [charge], ["power-follower"], out, optimum=True)
     assert result["ran"] == 2 and result["failed"] == 0
     rows = StudyTable(out).rows
     for row in rows:  # each point against the optimum to its own final SOC: above it
         held = held_car(load_params(), row["battery_temperature_mean_c"])  # the pack at the run's mean temperature
-        best_possible = optimum(held, arterial, soc_final=row["soc_final"])["fuel_g"]
+        best_possible = optimum(held, RunSpec(cycle=arterial), soc_final=row["soc_final"])["fuel_g"]
         assert row["optimum_fuel_g"] == pytest.approx(best_possible, rel=1e-12)
         assert row["gap_to_optimum_pct"] == pytest.approx(100.0 * (row["fuel_g"] / best_possible - 1.0))
         assert row["gap_to_optimum_pct"] > 0.0
@@ -157,7 +157,8 @@ def test_a_killed_worker_costs_only_its_points(client, arterial, tmp_path):
             os.kill(pids[0], signal.SIGKILL)  # mid-sweep: the other points are running or waiting
             killed.append(pids[0])
 
-    result = run_sweep(client, load_params(), arterial, [mass], ["ecms"], out, repeat=2, dt_s=0.01, on_row=kill_one)
+    result = run_sweep(client, load_params(), RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [mass], ["ecms"], out,
+                       on_row=kill_one)
     assert killed and result["ran"] == 8 and result["failed"] == 0
     rows = StudyTable(out).rows
     assert sorted(r["vehicle.mass_kg"] for r in rows) == pytest.approx([1100 + 600 * i / 7 for i in range(8)])
@@ -174,16 +175,15 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
     assert {d.key for d in dims} == {f"power_follower.{k}" for k in (
         "soc_lo", "soc_hi", "charge_power_w", "min_fraction", "max_fraction", "rate_up_w_per_s", "rate_down_w_per_s",
         "min_off_s")}
-    first = calibrate(client, params, arterial, "power-follower", "fuel_corrected_l_per_100km", constraints, 30, storage,
-                      dims, repeat=2, dt_s=0.01, seed=1)
+    spec = RunSpec(cycle=arterial, repeat=2, dt_s=0.01, strategy="power-follower")
+    first = calibrate(client, params, spec, "fuel_corrected_l_per_100km", constraints, 30, storage, dims, seed=1)
     assert first["trials"] == 30 and first["baseline_feasible"]
     assert first["best_value"] < first["baseline_value"], first
     # how much of the gap to the DP optimum the calibration closed: the baseline against the
     # optimum to its own final SOC, the best trial against the optimum to its own
     from sim_core.optimum import held_car, optimum
-    baseline = run_batch(arterial, params=params.with_overrides({"controller.strategy": "power-follower"}), repeat=2,
-                         dt_s=0.01)
-    base_possible = optimum(held_car(params, baseline["battery_temperature_mean_c"]), arterial.repeated(2),
+    baseline = run_batch(spec, params)
+    base_possible = optimum(held_car(params, baseline["battery_temperature_mean_c"]), RunSpec(cycle=arterial, repeat=2),
                             soc_final=baseline["soc_final"])["fuel_g"]
     assert first["baseline_optimum_fuel_g"] == pytest.approx(base_possible, rel=1e-12)
     assert first["baseline_gap_pct"] == pytest.approx(100.0 * (baseline["fuel_g"] / base_possible - 1.0))
@@ -191,12 +191,42 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
     if first["baseline_gap_pct"] > 0:
         assert first["gap_closed_pct"] == pytest.approx(
             100.0 * (first["baseline_gap_pct"] - first["best_gap_pct"]) / first["baseline_gap_pct"])
-    resumed = calibrate(client, params, arterial, "power-follower", "fuel_corrected_l_per_100km", constraints, 36,
-                        storage, dims, repeat=2, dt_s=0.01, seed=1, optimum=False)
+    resumed = calibrate(client, params, spec, "fuel_corrected_l_per_100km", constraints, 36, storage, dims, seed=1,
+                        optimum=False)
     assert resumed["study"] == first["study"] and resumed["trials"] == 36 and resumed["best_value"] <= first["best_value"]
     best_file = tmp_path / "best.toml"
     best_file.write_text(vehicle_file_text(resumed["best_params_full"]))
-    again = run_batch(arterial, params=load_params(best_file), repeat=2, dt_s=0.01)
+    again = run_batch(RunSpec(cycle=arterial, repeat=2, dt_s=0.01), load_params(best_file))
     assert again["strategy"] == "power-follower"
     assert again["fuel_corrected_l_per_100km"] == pytest.approx(resumed["best_value"], rel=1e-6)
     assert again["soc_min"] >= 0.45
+
+
+def test_an_idle_private_cluster_is_closed_and_the_next_study_starts_it_again(tmp_path, monkeypatch, arterial):
+    """The private cluster took a tenth of a core between studies, for good: idle for
+    IDLE_CLOSE_S it is closed (its processes gone), and the next study starts it again."""
+    import psutil
+    from helpers import wait_until
+    from shev_dash.studies import study_jobs
+    from shev_dash.studies.cluster import ClusterSpec
+    from shev_dash.studies.design import parse_variation
+    monkeypatch.setattr(study_jobs, "IDLE_CLOSE_S", 1.0)
+    jobs = study_jobs.StudyJobs(tmp_path / "studies", ClusterSpec(workers=1))
+    params = load_params()
+    try:
+        def sweep() -> str:
+            work = ("sweep", params, RunSpec(cycle=arterial, dt_s=0.01), [parse_variation("vehicle.mass_kg=1300")],
+                    ["thermostat"], {"design": "grid", "count": 1, "seed": 0, "optimum": False})
+            study = jobs.submit("sweep", {"cycle": "arterial"}, 1, work)
+            assert wait_until(lambda: jobs.get(study["id"])["status"] == "done", timeout=120), jobs.get(study["id"])
+            return study["id"]
+
+        before = {p.pid for p in psutil.Process().children(recursive=True)}  # (the module's own cluster among them)
+        sweep()
+        cluster = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
+        assert cluster, "the study ran on a cluster of processes"
+        assert wait_until(lambda: jobs._cluster is None, timeout=10)
+        assert wait_until(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in cluster), timeout=10)
+        sweep()  # again, on a cluster started anew
+    finally:
+        jobs.shutdown()

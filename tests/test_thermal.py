@@ -147,8 +147,8 @@ def test_the_temperatures_are_on_the_bus_and_in_the_log(udds_runs):
     from sim_core.catalogue import UNITS
     cold = udds_runs["cold"]
     m = cold.measurement()
-    assert m.batt_temp_c == cold.battery.temperature_c and m.eng_clnt_temp_c == cold.engine.coolant_c
-    assert m.amb_temp_c == 25.0
+    assert m.battery_temperature_c == cold.battery.temperature_c and m.engine_coolant_c == cold.engine.coolant_c
+    assert m.ambient_c == 25.0
     assert UNITS["battery_temperature_c"] == UNITS["engine_coolant_c"] == UNITS["ambient_c"] == "degC"
 
 
@@ -156,7 +156,7 @@ def test_a_live_change_of_the_air_cools_faster_and_books_nothing_as_retuned():
     sim = Simulator(Params(), load_cycle("arterial"), dt_s=0.005, kernel="python")
     sim.run(100.0)
     sim.prepare_params(sim.params.with_overrides({"environment.ambient_c": -10.0}))()
-    assert sim.battery.k.ambient_c == sim.engine.k.ambient_c == sim.measurement().amb_temp_c == -10.0
+    assert sim.battery.k.ambient_c == sim.engine.k.ambient_c == sim.measurement().ambient_c == -10.0
     before = sim.battery.temperature_c
     sim.run()
     assert sim.battery.temperature_c < before  # the pack gives more heat to colder air than its losses make

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 from helpers import wait_until
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.io.export import read_journal
 from shev_dash.live.realtime import RealtimeRunner
 from shev_dash.io.store import DataDirError, RunStore
@@ -38,7 +40,7 @@ from shev_dash.io.store import RunStore
 r = RealtimeRunner(store=RunStore({str(data)!r}))
 print(r.start(cycle="arterial", time_scale=5.0), flush=True)
 while True:
-    print(r.snapshot()["sim_time_s"], flush=True)
+    print(r.snapshot().sim_time_s, flush=True)
     time.sleep(0.02)
 """], stdout=subprocess.PIPE, text=True)
     run_id = child.stdout.readline().strip()
@@ -57,7 +59,8 @@ while True:
     assert 0.0 <= reached - last <= 5.0, (reached, last)  # the bar: at most 5 s at risk
     assert reached - last <= 1.5  # what the one-second blocks give
     from shev_dash.io.export import export_journal
-    assert again.export_file(run_id, "csv", export_journal).stat().st_size > 0
+    with again.open_export(run_id, "csv", export_journal) as log:
+        assert len(log.read()) > 0
 
 
 def test_a_full_disk_ends_the_run_as_failed_with_what_was_written_kept(store, monkeypatch):
@@ -136,7 +139,8 @@ def test_concurrent_first_downloads_share_one_export(store):
 
     def download(fmt):
         try:
-            results.append((fmt, store.export_file(run_id, fmt, convert).read_bytes()))
+            with store.open_export(run_id, fmt, convert) as log:
+                results.append((fmt, log.read()))
         except Exception as exc:  # noqa: BLE001 (any failure is the finding)
             errors.append(exc)
 
@@ -164,7 +168,7 @@ def test_delete_waits_for_a_conversion_under_way(store):
         time.sleep(0.3)
         export_journal(journal, fmt, target)
 
-    downloader = threading.Thread(target=lambda: served.append(store.export_file(run_id, "csv", slow).open("rb")))
+    downloader = threading.Thread(target=lambda: served.append(store.open_export(run_id, "csv", slow)))
     downloader.start()
     started.wait(5)
     store.delete(run_id)  # waits for the conversion, then removes the run
@@ -279,44 +283,73 @@ def _fill(disk: Path, leave_bytes: int) -> Path:
     return filler
 
 
+def _fill_whole(disk: Path) -> Path:
+    """A file that takes every byte left on the disk."""
+    filler = disk / "filler-rest"
+    try:
+        with open(filler, "wb") as f:
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+    except OSError:
+        pass
+    return filler
+
+
 @pytest.mark.slow
-def test_a_full_disk_all_the_way_on_a_real_small_disk(small_disk):
+@pytest.mark.parametrize("loop", ["thread", "board"])
+def test_a_full_disk_all_the_way_on_a_real_small_disk(small_disk, loop):
     """The run fails with the reason at once; the record says so while the disk is full and
-    after; downloads and reports serve what was written; a new run is refused with 507."""
+    after a restart, the run in the board's process too (whose own index update the disk
+    refused, and which the parent never read); downloads and reports serve what was
+    written; a new run and every other write are refused with 507, never a server error."""
     from fastapi.testclient import TestClient
     from shev_dash.server.api import create_app
     from shev_dash.io.library import CycleLibrary
-    from shev_dash.server.security import AccessPolicy
+    from shev_dash.live.board import BoardRunner
+    from shev_dash.access import AccessPolicy
     token = "disk-test-token-0123"
     store = RunStore(small_disk / "data")
     library = CycleLibrary(store.root / "cycles")
-    runner = RealtimeRunner(store=store, cycles=library)
-    app = create_app(runner, store, AccessPolicy(token), library=library)
+    runner = (BoardRunner if loop == "board" else RealtimeRunner)(store=store, cycles=library, rt_priority=0)
+    app = create_app(Rig(runner, store, library=library), AccessPolicy(token))
     filler = _fill(small_disk, 1_500_000)  # room to start (MIN_FREE_BYTES), not to finish
-    with TestClient(app, base_url="http://127.0.0.1:8000", headers={"Authorization": f"Bearer {token}"}) as client:
-        run_id = client.post("/api/run", json={"cycle": "arterial", "time_scale": "max"}).json()["run_id"]
-        assert runner.wait(timeout=60)
-        assert runner.status == "failed" and "No space left on device" in runner.reason, runner.reason
-        row = next(r for r in client.get("/api/runs").json() if r["id"] == run_id)
-        assert row["status"] == "failed" and "No space left on device" in row["reason"], row
-        assert client.get(f"/api/runs/{run_id}").json()["status"] == "failed"
-        rows = read_journal(store.journal(run_id)).num_rows
-        assert rows > 0
-        for fmt in ("csv", "parquet", "mf4"):
-            log = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
-            assert log.status_code == 200 and len(log.content) > 1000, (fmt, log.status_code, log.text[:300])
-        csv_rows = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"}).text.count("\n") - 2  # names, units
-        assert csv_rows == rows
-        report = client.get("/api/report", params={"runs": run_id})
-        assert report.status_code == 200 and "<svg" in report.text, report.text[:300]
-        refused = client.post("/api/run", json={"cycle": "arterial", "time_scale": "max"})
-        assert refused.status_code == 507 and refused.json()["detail"][0]["loc"] == ["disk"], refused.text
-        assert "full" in refused.json()["detail"][0]["msg"] and runner.status != "running"
-        filler.unlink()  # space again: the record keeps its reason
-        row = next(r for r in client.get("/api/runs").json() if r["id"] == run_id)
-        assert row["status"] == "failed" and "No space left on device" in row["reason"]
-    again = RunStore(store.root)  # and so does the next server's
-    assert again.row(run_id)["status"] == "failed" and "No space left on device" in again.row(run_id)["reason"]
+    try:
+        with TestClient(app, base_url="http://127.0.0.1:8000", headers={"Authorization": f"Bearer {token}"}) as client:
+            run_id = client.post("/api/run", json={"cycle": "udds", "time_scale": "max"}).json()["run_id"]
+            assert runner.wait(timeout=60)
+            assert runner.status == "failed" and "No space left on device" in runner.reason, runner.reason
+
+            def recorded(row) -> bool:
+                return row["status"] == "failed" and "No space left on device" in (row["reason"] or "")
+            assert wait_until(lambda: recorded(next(r for r in client.get("/api/runs").json() if r["id"] == run_id)),
+                              timeout=10), client.get("/api/runs").json()
+            assert recorded(client.get(f"/api/runs/{run_id}").json())
+            rows = read_journal(store.journal(run_id)).num_rows
+            assert rows > 0
+            for fmt in ("csv", "parquet", "mf4"):
+                log = client.get(f"/api/runs/{run_id}/log", params={"format": fmt})
+                assert log.status_code == 200 and len(log.content) > 1000, (fmt, log.status_code, log.text[:300])
+            csv_rows = client.get(f"/api/runs/{run_id}/log", params={"format": "csv"}).text.count("\n") - 2  # names, units
+            assert csv_rows == rows
+            report = client.get("/api/report", params={"runs": run_id})
+            assert report.status_code == 200 and "<svg" in report.text, report.text[:300]
+            rest = _fill_whole(small_disk)  # not a byte left
+            for method, url, kwargs in (("post", "/api/run", {"json": {"cycle": "arterial", "time_scale": "max"}}),
+                                        ("post", "/api/cycles?name=mine", {"content": b"time_s,speed_kmh\n0,0\n1,5\n2,0\n",
+                                                                           "headers": {"Content-Type": "text/csv"}})):
+                refused = client.request(method, url, **kwargs)
+                assert refused.status_code == 507 and refused.json()["detail"][0]["loc"] == ["disk"], (url, refused.text)
+                assert "full" in refused.json()["detail"][0]["msg"]
+            assert runner.status != "running"
+            assert recorded(RunStore(store.root).row(run_id))  # a restart on the full disk reads it so
+            rest.unlink()
+            filler.unlink()  # space again: the record keeps its reason
+            assert recorded(next(r for r in client.get("/api/runs").json() if r["id"] == run_id))
+    finally:
+        if loop == "board":
+            runner.close()
+    assert recorded(RunStore(store.root).row(run_id))  # and so does the next server's
 
 
 def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
@@ -364,12 +397,9 @@ def test_a_full_disk_all_the_way_with_injected_errors(store, monkeypatch):
             raise OSError(errno.ENOSPC, "No space left on device")
         export_journal(journal, fmt, target)
 
-    path = store.export_file(run_id, "csv", data_dir_full)
-    try:
-        assert store.is_scratch(path) and path.read_text().count("\n") == 302  # names, units, 300 rows
-    finally:
-        import shutil
-        shutil.rmtree(path.parent)  # as the download route does once it has opened it
+    with store.open_export(run_id, "csv", data_dir_full) as log:
+        assert store.root not in Path(log.name).parents and log.read().count(b"\n") == 302  # names, units, 300 rows
+    assert not Path(log.name).parent.exists()  # the scratch copy gone once opened
     monkeypatch.setattr(store_module, "MIN_FREE_BYTES", 1 << 62)  # no disk has that much room
     with pytest.raises(DiskFull) as refused:
         store.new_run("arterial", "fuzzy", "pi")
@@ -395,9 +425,106 @@ def test_the_data_directory_is_this_users_only(tmp_path):
     import os
     import stat
     old = tmp_path / "old"
-    old.mkdir(mode=0o755)
-    os.chmod(old, 0o755)  # made by an earlier version
+    RunStore(old)
+    os.chmod(old, 0o755)  # as an earlier version made it
     store = RunStore(old)
     assert stat.S_IMODE(old.stat().st_mode) == 0o700
     assert stat.S_IMODE((old / "runs.sqlite").stat().st_mode) == 0o600
     assert store.list() == []
+
+
+def _rig_processes(marker: str) -> list[str]:
+    """The processes that carry `marker` in their environment: every one `serve` started,
+    however it was reparented."""
+    import os
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if marker.encode() in f.read().split(b"\0"):
+                    with open(f"/proc/{pid}/cmdline", "rb") as c:
+                        command = c.read().replace(b"\0", b" ")[:120].decode(errors="replace")
+                    found.append(f"{pid} {command}")
+        except OSError:
+            pass
+    return found
+
+
+def _shared_memory() -> set[str]:
+    import os
+    return {name for name in os.listdir("/dev/shm") if name.startswith(("sem.mp-", "psm_"))}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM], ids=["kill-9", "sigterm"])
+def test_every_child_of_serve_ends_with_it_and_leaves_nothing_in_dev_shm(tmp_path, stop):
+    """`serve` after a run, a log conversion (the reader process) and a study (the cluster):
+    killed outright or stopped, within 3 s no process it started is left (the reader used to
+    stay for good, with multiprocessing's resource tracker) and nothing of it stays in
+    /dev/shm (the board's page; the semaphores Dask's nannies made, which its close left)."""
+    import os
+    import urllib.request
+    from helpers import free_port
+    marker = f"SHEV_DASH_TEST_TREE={os.getpid()}-{stop}"
+    token = "tree-test-token-0123456789"
+    api_port, port = free_port(), free_port()
+    before = _shared_memory()
+    server = subprocess.Popen([sys.executable, "-m", "shev_dash", "serve", "--data-dir", str(tmp_path / "d"), "--port", str(port),
+                               "--api-port", str(api_port), "--rt-priority", "0", "--workers", "1"], cwd=ROOT,
+                              env={**os.environ, "SHEV_DASH_TOKEN": token, marker.split("=")[0]: marker.split("=")[1]},
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def call(path, body=None):
+        request = urllib.request.Request(f"http://127.0.0.1:{api_port}{path}", method="GET" if body is None else "POST",
+                                         data=None if body is None else json.dumps(body).encode(),
+                                         headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=60) as answer:
+            return answer.read()
+
+    def up() -> bool:
+        try:
+            return bool(call("/api/health"))
+        except OSError:
+            return False
+
+    try:
+        assert wait_until(up, timeout=120)
+        run_id = json.loads(call("/api/run", {"cycle": "arterial", "time_scale": "max"}))["run_id"]
+        assert wait_until(lambda: json.loads(call("/api/state"))["status"] == "finished", timeout=60)
+        assert len(call(f"/api/runs/{run_id}/log?format=parquet")) > 1000  # converted in the reader process
+        study = json.loads(call("/api/sweeps", {"dt_s": 0.01, "vary": {"vehicle.mass_kg": [1300]}, "optimum": False}))
+        assert wait_until(lambda: json.loads(call(f"/api/studies/{study['id']}"))["status"] == "done", timeout=120)
+        assert len(_rig_processes(marker)) >= 6  # serve, the board, the reader, the tracker, the cluster's
+        server.send_signal(stop)
+        server.wait(timeout=60)
+        assert wait_until(lambda: not _rig_processes(marker), timeout=3.0), _rig_processes(marker)
+        assert _shared_memory() <= before, _shared_memory() - before
+    finally:
+        server.kill()
+        server.wait()
+
+
+def test_a_data_directory_others_can_write_is_refused_and_never_chmodded(tmp_path):
+    """`--data-dir` on an existing folder open to other users' writes (holding another user's
+    file, say) is refused with the reason, its mode untouched; a folder the rig did not make
+    that is only readable is used as it is (what the rig makes in it is private)."""
+    import os
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    (shared / "someone-elses.txt").write_text("theirs")
+    with pytest.raises(DataDirError, match="writable by other users"):
+        RunStore(shared)
+    assert oct(shared.stat().st_mode & 0o777) == "0o777" and not (shared / "runs").exists()
+    readable = tmp_path / "readable"
+    readable.mkdir()
+    readable.chmod(0o755)
+    RunStore(readable)
+    assert oct(readable.stat().st_mode & 0o777) == "0o755"  # not made by the rig: left as it is
+    assert oct((readable / "runs").stat().st_mode & 0o777) == "0o700"  # what the rig makes in it is private
+    if os.geteuid() == 0:
+        theirs = tmp_path / "theirs"
+        theirs.mkdir()
+        os.chown(theirs, 65534, 65534)
+        with pytest.raises(DataDirError, match="belongs to user 65534"):
+            RunStore(theirs)

@@ -165,7 +165,8 @@ def main() -> int:
           f"1 pedal client; reads answered {out['reads']}")
     print(f"paced run: dropped steps {rt['dropped_steps']}, overruns {rt['overruns']}, max drift {abs(rt['drift_max_ms']):.2f} ms, "
           f"latest frame start {rt['wake_late_max_ms']:.2f} ms late, scheduling {rt['scheduling']}, server RSS {rt['rss_mb']:.0f} MB")
-    print(f"pedals: {pedals['sent_hz']} Hz answered, latency p50 {pedals['p50_ms']} ms, p99 {pedals['p99_ms']} ms, max {pedals['max_ms']} ms")
+    print(f"pedals: {pedals['sent_hz']} Hz answered, latency p50 {pedals['p50_ms']} ms, p99 {pedals['p99_ms']} ms, "
+          f"max {pedals['max_ms']} ms")
     print("bar (0 dropped steps, drift within one frame): " + ("met" if out["bar_met"] else "NOT met"))
     print("pedal bar (>= 95 Hz answered, p99 < 20 ms): " + ("met" if out["pedal_bar_met"] else "NOT met"))
     return 0

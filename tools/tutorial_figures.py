@@ -13,6 +13,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from shev_dash.service.rig import Rig
+
 from shev_dash.cli import main  # noqa: E402
 from shev_dash.io.report import fig_engine_map, fig_power, fig_sankey, fig_soc, fig_speed, from_log  # noqa: E402
 
@@ -38,9 +40,9 @@ def dashboard_screenshot(name: str) -> None:
     from playwright.sync_api import sync_playwright
     from shev_dash.server.dashboard import Dashboard
     from shev_dash.live.realtime import RealtimeRunner
-    from shev_dash.server.security import AccessPolicy, new_token
+    from shev_dash.access import AccessPolicy, new_token
     runner = RealtimeRunner()
-    dash = Dashboard(runner, AccessPolicy(new_token()), host="127.0.0.1", port=8765, api_url="http://127.0.0.1:8000")
+    dash = Dashboard(Rig(runner), AccessPolicy(new_token()), host="127.0.0.1", port=8765, api_url="http://127.0.0.1:8000")
     try:
         runner.start(cycle="arterial", driver="assist", time_scale=1.0)
         runner.set_pedals(0.35, 0.0)

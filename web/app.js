@@ -8,7 +8,8 @@ function signed(v, digits) { return v === null || v === undefined ? "–" : (v >
 async function showHistory() {
   const dash = await getJSON("/api/dashboard");
   const link = document.getElementById("dashboard-link");
-  if (dash.url) link.href = dash.url; else link.replaceWith("(dashboard not running)");
+  if (dash.url) { rigOrigins.add(new URL(dash.url).origin); link.href = withToken(dash.url); }
+  else link.replaceWith("(dashboard not running)");
   const runs = await getJSON("/api/runs");
   const body = document.querySelector("#runs tbody");
   fill(body, runs.length ? [] : el("tr", {}, el("td", {colSpan: 15}, "no runs yet: start one from the dashboard or POST /api/run")));
@@ -30,8 +31,8 @@ async function showHistory() {
     button.disabled = ticked().length < 2;
     report.disabled = ticked().length < 1;
   });
-  button.addEventListener("click", () => { location.href = "compare.html?runs=" + ticked().join(","); });
-  report.addEventListener("click", () => { location.href = "/api/report?runs=" + ticked().join(","); });
+  button.addEventListener("click", () => { location.href = withToken("compare.html?runs=" + ticked().join(",")); });
+  report.addEventListener("click", () => { location.href = withToken("/api/report?runs=" + ticked().join(",")); });
 }
 
 const DEFAULT_SIGNALS = ["vehicle_speed_kmh", "soc", "battery_power_w", "apu_power_w"];
@@ -59,12 +60,13 @@ async function showComparison() {
   const units = Object.fromEntries(catalogue.map(s => [s.name, s.unit]));
   fill(document.getElementById("legend"), meta.map((m, k) =>
     el("span", {style: {color: COLOURS[k % COLOURS.length]}}, `■ ${m.id} · ${m.kind || "live"} · ${m.strategy} · ${m.cycle || "manual"} `)));
-  fill(document.getElementById("signal-list"), catalogue.filter(s => s.name !== "time_s").map(s =>
+  const logged = catalogue.filter(s => s.kind === "recorded" || s.kind === "calculated");  // (figures are the live state's)
+  fill(document.getElementById("signal-list"), logged.filter(s => s.name !== "time_s").map(s =>
     [el("label", {title: s.description}, el("input", {type: "checkbox", value: s.name, checked: chosen.includes(s.name)}), ` ${s.name}`), " "]));
   document.getElementById("redraw").onclick = () => {
     const picked = [...document.querySelectorAll("#signal-list input:checked")].map(x => x.value);
     query.set("signals", picked.join(","));
-    location.search = query.toString();
+    location.search = query.toString();  // (the token stays in the query)
   };
   showSummary(meta);
   for (const c of charts) c.destroy();

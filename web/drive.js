@@ -113,8 +113,7 @@ function calibrate(pad, pedal) {
 }
 
 function connect() {
-  const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/api/pedals/ws";
-  socket = new WebSocket(url);
+  socket = new WebSocket(socketURL("/api/pedals/ws"));
   let opened = false;
   socket.onopen = () => { opened = true; document.getElementById("link").textContent = "driving"; };
   socket.onmessage = event => {
@@ -156,7 +155,8 @@ for (const [key, pedal] of [["ArrowUp", "accelerator"], ["ArrowDown", "brake"]])
 }
 fetch("/api/health").then(r => r.json()).then(h => {
   const link = document.getElementById("dashboard-link");
-  if (h.dashboard) link.href = h.dashboard; else link.replaceWith("(dashboard not running)");
+  if (h.dashboard) { rigOrigins.add(new URL(h.dashboard).origin); link.href = withToken(h.dashboard); }
+  else link.replaceWith("(dashboard not running)");
 });
 listDevices();
 connect();

@@ -46,7 +46,10 @@ async function showStudy(id) {
     summary += " · " + gapClosed(res);
   }
   document.getElementById("summary").textContent = summary;
-  if (study.dask_dashboard) document.getElementById("summary").append(" · ", el("a", {href: study.dask_dashboard}, "Dask dashboard"));
+  if (study.dask_dashboard) {
+    rigOrigins.add(new URL(study.dask_dashboard).origin);  // the rig's own scheduler: its link carries the token
+    document.getElementById("summary").append(" · ", el("a", {href: study.dask_dashboard}, "Dask dashboard"));
+  }
   showActions(study, res);
   const figures = FIGURE_KEYS.filter(k => table.columns.includes(k));
   const select = document.getElementById("figure");
@@ -77,7 +80,7 @@ function showActions(study, res) {
     const applied = el("span", {id: "applied"});
     const apply = el("button", {id: "apply"}, "Load the best set into the live car");
     apply.onclick = async () => {
-      const r = await fetch(`/api/studies/${id}/apply`, {method: "POST"});
+      const r = await api(`/api/studies/${id}/apply`, {method: "POST"});
       const body = await r.json();
       applied.textContent = r.ok ? `loaded (${body.strategy})` : `refused: ${(body.detail || []).map(d => d.msg).join("; ")}`;
     };

@@ -1,4 +1,5 @@
-"""Benchmarks that print figures (never timed unit tests): medians of several runs."""
+"""The real-time, dashboard, latency and sweep benchmarks (the model's is `bench.model`): figures printed,
+never timed unit tests; medians of several runs."""
 
 from __future__ import annotations
 
@@ -7,159 +8,21 @@ import json
 import math
 import os
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 from sim_core.cycles import load_cycle
 from sim_core.params import load_params
-from sim_core.simulator import Simulator
-from sim_core.units import KMH_PER_MPS
+from sim_core.runspec import RunSpec
 
+from ..service.rig import Rig
+
+from ..live.runner import ACTIVE
 from ..live.scheduling import DEFAULT_RT_PRIORITY
+from .model import built_in_strategies
 from .browsers import (STAMP_DRAGS, STAMP_KEY_EVENTS, drag_to_plant_ms, key_press_to_plant_ms, open_browsers,
                        slider_after, until_taken)
-
-
-def _python_loop_us() -> float:
-    """A fixed pure-Python float loop, to compare machines: median us per 100 iterations."""
-    samples = []
-    for _ in range(7):
-        t = time.perf_counter()
-        for _ in range(200):
-            x = 0.0
-            for i in range(100):
-                x += i * 0.5
-        samples.append((time.perf_counter() - t) / 200 * 1e6)
-    return statistics.median(samples)
-
-
-def built_in_strategies() -> tuple[str, ...]:
-    """The strategies shev-dash brings (the registry's, not a user's or a package's)."""
-    from sim_core.strategies import strategies
-    return tuple(info.name for info in strategies() if info.origin == "built in")
-
-
-def _median_run(params, drive, dt_s: float, kernel: str, runs: int) -> dict:
-    """Median wall time of `runs` whole-cycle runs (the build, with its compilation or cache
-    load, is not timed; `first_build_s` is the first build's time in this process)."""
-    walls, builds = [], []
-    sim = None
-    for _ in range(runs):
-        t = time.perf_counter()
-        sim = Simulator(params, drive, soc0=0.5, dt_s=dt_s, kernel=kernel)
-        builds.append(time.perf_counter() - t)
-        t = time.perf_counter()
-        sim.run()
-        walls.append(time.perf_counter() - t)
-    wall = statistics.median(walls)
-    return {"runs": runs, "steps": sim.step_count, "wall_time_median_s": wall, "wall_time_min_s": min(walls),
-            "wall_time_max_s": max(walls), "ns_per_step": wall / sim.step_count * 1e9,
-            "realtime_factor": drive.duration_s / wall, "fuel_g": sim.engine.fuel_g, "first_build_s": builds[0]}
-
-
-def _fastsim_prius(drive, runs: int) -> dict | None:
-    """FASTSim 3's 2016 Prius on the same cycle (1 s steps), if FASTSim is installed:
-    the median of `runs` walks (building the SimDrive is not timed, as ours is not)."""
-    try:
-        import fastsim
-    except ImportError:
-        return None
-    cycle = fastsim.Cycle.from_pydict({"time_seconds": [float(t) for t in drive.time_s],
-                                       "speed_meters_per_second": [v / KMH_PER_MPS for v in drive.speed_kmh]})
-    vehicle = fastsim.Vehicle.from_resource("2016_TOYOTA_Prius_Two.yaml")
-    vehicle.set_save_interval(None)
-    walls = []
-    for _ in range(runs):
-        run = fastsim.SimDrive(vehicle, cycle)
-        t = time.perf_counter()
-        run.walk()
-        walls.append(time.perf_counter() - t)
-    wall = statistics.median(walls)
-    return {"version": getattr(fastsim, "__version__", "?"), "vehicle": "2016_TOYOTA_Prius_Two", "dt_s": 1.0,
-            "wall_time_median_s": wall, "realtime_factor": drive.duration_s / wall}
-
-
-def _wall_time_s(command: list[str], env: dict[str, str] | None = None, runs: int = 3) -> float:
-    """Median wall time of `command` in a new process, after one run to warm every cache."""
-    walls = []
-    for n in range(runs + 1):
-        t = time.perf_counter()
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env=env)
-        if n:
-            walls.append(time.perf_counter() - t)
-    return statistics.median(walls)
-
-
-# numba's own start: import it and call one cached function, in a cache folder of its own
-_NUMBA_FLOOR = """
-import sys
-sys.path.insert(0, sys.argv[1])
-import numba_floor
-numba_floor.add_one(1.0)
-"""
-
-
-def _warm_start_s(cycle: str) -> dict[str, float]:
-    """Median wall time of a whole `shev-dash run --cycle NAME --json` in a new process with
-    warm caches, and of numba's start alone (import, one cached function): the floor that
-    any compiled run pays. Python may write its bytecode cache, as it does for a user
-    (PYTHONDONTWRITEBYTECODE would make it compile the changed modules at every start)."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    run_s = _wall_time_s([sys.executable, "-m", "shev_dash", "run", "--cycle", cycle, "--json"], env)
-    with tempfile.TemporaryDirectory() as folder:
-        Path(folder, "numba_floor.py").write_text(
-            "from numba import njit\n\n\n@njit(cache=True)\ndef add_one(x):\n    return x + 1.0\n")
-        floor_s = _wall_time_s([sys.executable, "-c", _NUMBA_FLOOR, folder],
-                               {**env, "NUMBA_CACHE_DIR": str(Path(folder, "cache"))})
-    return {"run_s": run_s, "numba_floor_s": floor_s}
-
-
-def bench_model(runs: int = 5, as_json: bool = False, cycle: str = "arterial",
-                kernels: tuple[str, ...] = ("compiled", "python"), dts: tuple[float, ...] = (0.001, 0.01)) -> int:
-    """Per kernel, plant step and built-in strategy: real-time factor and ns per step (median
-    of `runs`); fuel at each step against the finest; FASTSim 3's Prius on the same cycle when
-    it is installed; and the wall time of a whole `shev-dash run` from warm caches."""
-    params = load_params()
-    drive = load_cycle(cycle)
-    results = []
-    for kernel in kernels:
-        for dt_s in dts:
-            for strategy in built_in_strategies():
-                r = _median_run(params.with_overrides({"controller.strategy": strategy}), drive, dt_s, kernel,
-                                runs if kernel == "compiled" else max(1, min(runs, 3)))
-                results.append({"kernel": kernel, "dt_s": dt_s, "strategy": strategy, **r})
-    finest = min(dts)
-    for r in results:
-        ref = next(x for x in results if x["kernel"] == r["kernel"] and x["strategy"] == r["strategy"] and x["dt_s"] == finest)
-        r["fuel_vs_finest_pct"] = 100.0 * (r["fuel_g"] / ref["fuel_g"] - 1.0) if ref["fuel_g"] else 0.0
-    fastsim = _fastsim_prius(drive, runs)
-    out = {"cycle": cycle, "duration_s": drive.duration_s, "python_loop_us_per_100": _python_loop_us(),
-           "results": results, "fastsim": fastsim, "warm_start_s": _warm_start_s(cycle)}
-    if as_json:
-        print(json.dumps(out))
-        return 0
-    print(f"model benchmark: {cycle} ({drive.duration_s:g} s), median of {runs} runs (python kernel: up to 3); "
-          f"machine: {out['python_loop_us_per_100']:.2f} us per 100-iteration float loop")
-    print(f"{'kernel':9s} {'dt ms':>5s} {'strategy':15s} {'realtime x':>10s} {'ns/step':>8s} {'fuel g':>9s} "
-          f"{'vs finest':>9s} {'first build s':>13s}")
-    for r in results:
-        print(f"{r['kernel']:9s} {r['dt_s'] * 1000:5g} {r['strategy']:15s} {r['realtime_factor']:10.0f} "
-              f"{r['ns_per_step']:8.0f} {r['fuel_g']:9.3f} {r['fuel_vs_finest_pct']:8.4f}% {r['first_build_s']:13.2f}")
-    if fastsim is None:
-        print("FASTSim: not installed (pip install -e '.[bench]' to compare)")
-    else:
-        print(f"FASTSim {fastsim['version']}, {fastsim['vehicle']} at 1 s steps: {fastsim['realtime_factor']:.0f}x real time")
-        for r in results:
-            if r["kernel"] == "compiled" and r["dt_s"] == max(dts):
-                print(f"  shev-dash compiled at {r['dt_s'] * 1000:g} ms, {r['strategy']}: "
-                      f"{r['realtime_factor'] / fastsim['realtime_factor']:.2f} x FASTSim's simulated seconds per wall second")
-    warm = out["warm_start_s"]
-    print(f"warm start: `shev-dash run --cycle {cycle}` takes {warm['run_s']:.2f} s of wall time in all (median of 3); "
-          f"numba's own start alone (import, one cached function) {warm['numba_floor_s']:.2f} s")
-    return 0
 
 
 @contextlib.contextmanager
@@ -212,7 +75,7 @@ def bench_soak(hours: float = 8.0, time_scale: float = 10.0, browsers: int = 0, 
     """A long manual run at constant accelerator 0.25 (cruise at about 118 km/h), paced at
     `time_scale`, with `browsers` dashboard pages open: the real-time figures, RSS, log size
     and write rate per 10 simulated minutes."""
-    from ..live.realtime import check_time_scale
+    from sim_core.runspec import check_time_scale
     check_time_scale(time_scale)
     wall_s = hours * 3600.0 / time_scale
     with (tempfile.TemporaryDirectory(prefix="shev-soak-") as data_dir,
@@ -259,10 +122,10 @@ def _watch(runner, wall_s: float, quiet: bool) -> list[dict]:
     boundary = WINDOW_SIM_S
     window_start = time.monotonic()
     runner.window_figures(window_start)
-    while time.monotonic() < end and runner.status in ("running", "paused"):
+    while time.monotonic() < end and runner.status in ACTIVE:
         time.sleep(0.25)
-        sim_s = runner.snapshot()["sim_time_s"]
-        if sim_s >= boundary or runner.status not in ("running", "paused") or time.monotonic() >= end:
+        sim_s = runner.snapshot().sim_time_s
+        if sim_s >= boundary or runner.status not in ACTIVE or time.monotonic() >= end:
             w = runner.window_figures(window_start)
             row = {"sim_min": round(sim_s / 60.0, 1), "drift_max_ms": round(w["drift_max_ms"], 2),
                    "drift_max_frames": round(w["drift_max_ms"] / (runner.frame_s * 1000.0 * _scale(runner)), 2),
@@ -286,8 +149,8 @@ def _realtime_figures(runner) -> dict:
     """The real-time bar's figures of a finished paced run."""
     m = runner.realtime_figures()
     snap = runner.snapshot()
-    frame_ms = snap["frame_ms"]
-    return {"sim_time_s": snap["sim_time_s"], "steps": snap["steps"], "frame_ms": frame_ms,
+    frame_ms = snap.frame_ms
+    return {"sim_time_s": snap.sim_time_s, "steps": snap.steps, "frame_ms": frame_ms,
             "turnaround_us": m["turnaround_us"], "overruns": m["overruns"], "dropped_steps": m["dropped_steps"],
             "drift_max_ms": abs(m["drift_max_ms"]), "cpu_pct": m["cpu_pct"], "frames": m["frames"],
             "late_wakeups": m["late_wakeups"], "wake_late_max_ms": m["wake_late_max_ms"], "scheduling": m["scheduling"],
@@ -298,7 +161,7 @@ def _realtime_figures(runner) -> dict:
 
 
 def _scale(runner) -> float:
-    scale = runner.config.time_scale
+    scale = runner.spec.time_scale
     return 1.0 if scale in ("max", float("inf")) else float(scale)
 
 
@@ -327,22 +190,25 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
-                    rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False) -> int:
+                    rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False, extra_signals: int = 0) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
-    (plots refreshed at 20 Hz): the same figures as `bench realtime`."""
+    (plots refreshed at 20 Hz; the default layout, with `extra_signals` more plotted): the same
+    figures as `bench realtime`, and the bytes each browser is sent."""
     with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
-        with open_browsers(runner, browsers) as opened:
+        with open_browsers(runner, browsers, extra_signals=extra_signals) as opened:
             browsers_cpu = _ChildrenCpu()
             host = _paced_pi_run(runner, cycle, seconds)
             clients = len(opened.dashboard.server.get_clients()) if opened.dashboard is not None else 0
             sent = opened.sent.rates(browsers) if opened.sent else {"kb_per_s": 0.0, "messages_per_s": 0.0}
             out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
+                   "extra_signals": extra_signals,
                    "loop": "thread" if in_process else "board", **_realtime_figures(runner), **host,
                    "sent_kb_per_s_per_browser": sent["kb_per_s"], "sent_messages_per_s_per_browser": sent["messages_per_s"],
                    "browsers_cpu_pct": browsers_cpu.pct()}
     _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
-                                   f"({clients} connected), plots at 20 Hz, the loop on {_where(in_process)}")
+                                   f"({clients} connected), plots at 20 Hz, the default layout"
+                                   f"{f' and {extra_signals} more signals' if extra_signals else ''}, the loop on {_where(in_process)}")
     if not as_json:
         print(f"each browser received {out['sent_kb_per_s_per_browser']:.0f} kB/s in "
               f"{out['sent_messages_per_s_per_browser']:.1f} websocket messages/s; the browsers' processes took "
@@ -379,7 +245,6 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
     """Points per minute of a sweep on the private cluster: `points` points (masses, crossed with the
     four built-in strategies), each `repeat` times the cycle, at plant step `dt_s`; also the
     cluster's start and the median time a worker spends on one point."""
-    from pathlib import Path
     from ..studies.design import parse_variation
     from ..studies.cluster import ClusterSpec, cluster_client
     from ..studies.sweep import StudyTable, run_sweep
@@ -389,13 +254,13 @@ def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, d
     started = time.perf_counter()
     with cluster_client(ClusterSpec(workers=workers or os.cpu_count())) as client, tempfile.TemporaryDirectory() as folder:
         up_s = time.perf_counter() - started
-        nworkers = len(client.nthreads())
         out = Path(folder) / "bench.parquet"
         client.run(lambda: __import__("shev_dash.studies.sweep"))  # the import is start-up, not a point's cost
         t0 = time.perf_counter()
-        result = run_sweep(client, load_params(), load_cycle(cycle), [mass], list(built_in), out,
-                           repeat=repeat, dt_s=dt_s)
+        result = run_sweep(client, load_params(), RunSpec(cycle=load_cycle(cycle), repeat=repeat, dt_s=dt_s, driver="pi"),
+                           [mass], list(built_in), out)
         wall_s = time.perf_counter() - t0
+        nworkers = len(client.nthreads())
         rows = StudyTable(out).rows
     per_point = statistics.median(r["worker_s"] for r in rows)
     figures = {"cycle": cycle, "repeat": repeat, "dt_s": dt_s, "workers": nworkers, "points": result["points"],
@@ -435,7 +300,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
     from websockets.sync.client import connect
 
     from ..server.api import create_app
-    from ..server.security import AccessPolicy, new_token
+    from ..access import AccessPolicy, new_token
     from ..server.serve import api_in_thread
     rows = []
     for count in browsers:
@@ -446,7 +311,7 @@ def bench_latency(samples: int = 200, browsers: tuple[int, ...] = (0, 2, 5), as_
                 with socket.socket() as probe:
                     probe.bind(("127.0.0.1", 0))
                     port = probe.getsockname()[1]
-                with api_in_thread(create_app(runner, runner.store, policy, library=runner.cycles), port), \
+                with api_in_thread(create_app(Rig(runner, runner.store, library=runner.cycles), policy), port), \
                         open_browsers(runner, count, policy=policy, api_url=f"http://127.0.0.1:{port}") as opened:
                     base = f"http://127.0.0.1:{port}"
                     auth = {"Authorization": f"Bearer {policy.token}"}
@@ -514,8 +379,8 @@ def _slider_latency(runner, opened, rng, samples: int) -> tuple[list[float], lis
     page, dash = opened.pages[0], opened.dashboard
     page.get_by_role("button", name="Take control").click()
     deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and not (dash.driver_id is not None and dash.driver_id in dash.pedal_handles
-                                                 and not any(h.disabled for h in dash.pedal_handles[dash.driver_id])):
+    while time.monotonic() < deadline and not (dash.driver_id is not None and dash.driver_id in dash.pedals.handles
+                                                 and not any(h.disabled for h in dash.pedals.handles[dash.driver_id])):
         time.sleep(0.05)
     page.wait_for_timeout(500)  # the browser has the enabled slider too
     accelerator = slider_after(page, "Accelerator")
@@ -523,7 +388,7 @@ def _slider_latency(runner, opened, rng, samples: int) -> tuple[list[float], lis
     page.evaluate(STAMP_KEY_EVENTS)
     page.keyboard.press("Home")
     released_by = time.time() + 5.0
-    while runner.snapshot().get("accel_pedal") != 0.0:  # released (it may have been already: no new stamp)
+    while runner.snapshot().signals.accel_pedal != 0.0:  # released (it may have been already: no new stamp)
         if time.time() > released_by:
             raise RuntimeError("the accelerator was not released within 5 s")
         time.sleep(0.001)

@@ -5,6 +5,7 @@ finds a slider and closes a notice."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -55,11 +56,13 @@ class SentToBrowsers:
 
 
 @contextlib.contextmanager
-def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api_url: str | None = None):
+def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api_url: str | None = None,
+                  extra_signals: int = 0):
     """`count` headless Chromium pages on a dashboard of `runner` (plots at `refresh_hz`), each
     arriving with the token as a user would; yields them with the dashboard. With the API's
     `policy` and `api_url`, the dashboard is wired to that API as `serve` wires it (its
-    sliders' direct path included)."""
+    sliders' direct path included). `extra_signals`: each page shows the default layout with
+    that many more recorded signals plotted (`layout_with_more_signals`)."""
     if not count:
         yield OpenBrowsers()
         return
@@ -67,10 +70,11 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api
         from playwright.sync_api import sync_playwright
     except ImportError:
         raise SystemExit(f"browsers need the playwright package (pip install -e '.[test]') and {CHROMIUM}") from None
+    from ..service.rig import Rig
     from ..server.dashboard import Dashboard
-    from ..server.security import AccessPolicy, new_token
+    from ..access import AccessPolicy, new_token
     with sync_playwright() as p, SentToBrowsers().counting() as sent:
-        dash = Dashboard(runner, policy or AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz, api_url=api_url)
+        dash = Dashboard(Rig(runner), policy or AccessPolicy(new_token()), port=0, refresh_hz=refresh_hz, api_url=api_url)
         browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
         try:
             pages = []
@@ -79,12 +83,34 @@ def open_browsers(runner, count: int, refresh_hz: float = 20.0, policy=None, api
                 page.goto(dash.token_url)
                 page.get_by_role("button", name="Take control").wait_for(timeout=60000)
                 pages.append(page)
+            if extra_signals:
+                layout = layout_with_more_signals(extra_signals)
+                for client in dash.server.get_clients().values():
+                    dash.instruments.show_layout(client, layout)
             time.sleep(2.0)
             sent.reset()
             yield OpenBrowsers(dash, pages, sent)
         finally:
             browser.close()
             dash.stop()
+
+
+def layout_with_more_signals(count: int):
+    """The default layout and `count` more recorded signals (the first the default does not
+    plot), packed on plots of at most two units and eight series each."""
+    from ..mc.layouts import DEFAULT_LAYOUT, MAX_SERIES, Plot
+    from ..mc.variables import RECORDED_VARIABLES
+    shown = set(DEFAULT_LAYOUT.signals()) | {"time_s"}
+    plots: list[list] = []  # [units, names]
+    for v in [v for v in RECORDED_VARIABLES if v.name not in shown][:count]:
+        plot = next((p for p in plots if len(p[1]) < MAX_SERIES and (v.unit in p[0] or len(p[0]) < 2)), None)
+        if plot is None:
+            plot = [set(), []]
+            plots.append(plot)
+        plot[0].add(v.unit)
+        plot[1].append(v.name)
+    more = tuple(Plot(", ".join(names)[:60], tuple(names)) for _, names in plots)
+    return dataclasses.replace(DEFAULT_LAYOUT, name=f"plus-{count}", plots=DEFAULT_LAYOUT.plots + more)
 
 
 # Run in a page: each keydown's own timestamp, on the wall clock (ms), in window.shevKeyAt
@@ -109,18 +135,18 @@ def until_taken(runner, accelerator, since: float, timeout_s: float = 5.0) -> fl
     (`pedals_wall_time`), so a poller that waits for the interpreter lock (the parent also
     serves viser) adds nothing."""
     wanted = accelerator if callable(accelerator) else (lambda value: value == accelerator)
-    while not wanted((snap := runner.snapshot()).get("accel_pedal")) or (snap.get("pedals_wall_time") or 0.0) < since - 1.0:
+    while not wanted((snap := runner.snapshot()).signals.accel_pedal) or (snap.pedals_wall_time or 0.0) < since - 1.0:
         if time.time() - since > timeout_s:
             raise RuntimeError(f"the accelerator never reached {accelerator} within {timeout_s} s")
         time.sleep(0.0002)
-    return (snap["pedals_wall_time"] - since) * 1000.0
+    return (snap.pedals_wall_time - since) * 1000.0
 
 
 def drag_to_plant_ms(page, runner, x: float, y: float) -> float:
     """Move the mouse (its button held on a slider: STAMP_DRAGS in the page) to (x, y) in one
     step and wait for the frame that takes a new accelerator; milliseconds from the browser's
     pointermove event."""
-    before = runner.snapshot().get("accel_pedal")
+    before = runner.snapshot().signals.accel_pedal
     page.mouse.move(x, y)
     return until_taken(runner, lambda value: value != before, page.evaluate("window.shevMoveAt") / 1000.0)
 

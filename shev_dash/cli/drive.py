@@ -9,31 +9,28 @@ import sys
 
 from sim_core.errors import InputError
 
-from .options import (can_link, can_options, cycle_options, drive_seconds, kernel_option, positive_float,
-                      progress_bar, strategy_name, vehicle_options)
+from sim_core.runspec import BATCH
+
+from .options import can_link, can_options, drive_seconds, load_vehicle, positive_float, progress_bar, run_spec, spec_options, strategy_name
 
 
 def add_parsers(sub) -> dict:
     run = sub.add_parser("run", help="run a cycle with the PI driver as fast as possible and print a summary")
-    cycle_options(run)
+    spec_options(run, BATCH, skip=("strategy",))
     run.add_argument("--strategy", type=run_strategy, metavar="NAME|FILE.py:CLASS|optimum:FILE",
                      help="energy-management strategy: a registered name (see `shev-dash params`), a class in a "
                           "Python file, or optimum:FILE, a schedule from `shev-dash optimum --out FILE` "
                           "(default from the vehicle file)")
-    vehicle_options(run)
     run.add_argument("--log", help="write the run log (.csv, .parquet or .mf4) and its .json sidecar")
     run.add_argument("--raster", type=positive_float, default=0.01, help="log raster in s (a multiple of the 10 ms control step)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    kernel_option(run)
     can_options(run, controller=True)
 
     compare = sub.add_parser("compare", help="run every strategy on the same cycle and print one row each")
-    cycle_options(compare)
-    vehicle_options(compare)
+    spec_options(compare, BATCH, skip=("strategy",))
     compare.add_argument("--strategy", dest="strategies", type=strategy_name, action="append", metavar="NAME|FILE.py:CLASS",
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
-    kernel_option(compare)
     compare.add_argument("--no-optimum", dest="optimum", action="store_false",
                          help="skip the DP optimum and gap columns (a solve per strategy: about half a minute on ARTERIAL when not cached)")
     return {"run": cmd_run, "compare": cmd_compare}
@@ -44,6 +41,9 @@ SUMMARY_ROWS = (
     ("sim_time_s", "s", "{:.1f}"), ("wall_time_s", "s", "{:.2f}"), ("realtime_factor", "x", "{:.1f}"),
     ("distance_km", "km", "{:.3f}"), ("fuel_g", "g", "{:.1f}"), ("fuel_l_per_100km", "L/100km", "{:.2f}"),
     ("soc_initial", "", "{:.3f}"), ("soc_final", "", "{:.4f}"), ("soc_min", "", "{:.4f}"), ("soc_max", "", "{:.4f}"),
+    ("start", "", "{}"), ("ambient_c", "degC", "{:.1f}"), ("battery_temperature_start_c", "degC", "{:.1f}"),
+    ("battery_temperature_mean_c", "degC", "{:.1f}"), ("battery_temperature_final_c", "degC", "{:.1f}"),
+    ("engine_coolant_start_c", "degC", "{:.1f}"), ("engine_coolant_final_c", "degC", "{:.1f}"),
     ("speed_error_rms_kmh", "km/h", "{:.3f}"), ("speed_error_max_kmh", "km/h", "{:.3f}"),
     ("fuel_corrected_g", "g", "{:.1f}"), ("engine_starts", "", "{}"), ("apu_energy_kwh", "kWh", "{:.3f}"),
     ("regen_energy_kwh", "kWh", "{:.3f}"), ("energy_balance_error_pct", "%", "{:.2e}"),
@@ -69,10 +69,12 @@ def run_strategy(text: str) -> str:
 
 
 def cmd_run(a) -> int:
-    from ..studies.batch import prepare_params, run_batch
+    from ..studies.batch import run_batch
     from ..hil.can_link import make_controller
     schedule = a.strategy[len("optimum:"):] if a.strategy and a.strategy.startswith("optimum:") else None
-    params = prepare_params(a.vehicle, a.overrides, None if schedule else a.strategy)
+    spec = run_spec(a, BATCH, strategy=None if schedule else a.strategy)
+    car = load_vehicle(a)
+    params = spec.params(car)
     if schedule:
         if a.controller != "builtin":
             raise InputError("strategy", "a schedule is played by the built-in controller: not with --controller " + a.controller)
@@ -84,9 +86,8 @@ def cmd_run(a) -> int:
     from sim_core.compiled import say_first_build
     say_first_build(sys.stderr)  # standard output may be JSON
     try:
-        with progress_bar(drive_seconds(a), a.cycle) if not a.json else contextlib.nullcontext() as progress:
-            summary = run_batch(cycle=a.cycle, params=params, dt_s=a.dt, repeat=a.repeat, soc0=a.soc0, log_path=a.log,
-                                raster_s=a.raster, progress=progress, kernel=a.kernel, controller=controller)
+        with progress_bar(drive_seconds(spec), spec.cycle_name) if not a.json else contextlib.nullcontext() as progress:
+            summary = run_batch(spec, car, log_path=a.log, raster_s=a.raster, progress=progress, controller=controller)
     finally:
         if getattr(controller, "close", None) is not None:
             controller.close()
@@ -127,16 +128,15 @@ def format_compare(rows: list[dict]) -> str:
 def cmd_compare(a) -> int:
     from sim_core.strategies import names
     from ..studies.batch import run_compare
+    spec = run_spec(a, BATCH)
     chosen = tuple(a.strategies or names())
     from sim_core.compiled import say_first_build
     say_first_build(sys.stderr)  # standard output may be JSON
     if a.optimum:
-        print(f"compare: also solving the DP optimum of the car on {a.cycle} for each strategy's gap "
+        print(f"compare: also solving the DP optimum of the car on {spec.cycle_name} for each strategy's gap "
               f"(kept in the cache once solved; --no-optimum skips it)", file=sys.stderr, flush=True)
-    with progress_bar(drive_seconds(a) * len(chosen), f"{a.cycle}, {len(chosen)} strategies") if not a.json \
+    with progress_bar(drive_seconds(spec) * len(chosen), f"{spec.cycle_name}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
-        rows = run_compare(cycle=a.cycle, repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, vehicle=a.vehicle,
-                           overrides=a.overrides, strategies=chosen, progress=progress, kernel=a.kernel,
-                           optimum=a.optimum)
+        rows = run_compare(spec, load_vehicle(a), strategies=chosen, progress=progress, optimum=a.optimum)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0

@@ -35,7 +35,8 @@ def cmd_params(a) -> int:
     for section, rows in table.items():
         print(f"[{section}]")
         for r in rows:
-            bounds = " ".join(f"{k}{r[k]}" for k in ("gt", "ge", "lt", "le") if k in r).replace("gt", ">").replace("ge", ">=").replace("lt", "<").replace("le", "<=")
+            signs = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+            bounds = " ".join(f"{signs[k]}{r[k]}" for k in signs if k in r)
             live = " (live)" if r["live"] else ""
             print(f"  {r['name']:34s} {str(r['default']):>22s} {r['unit']:10s} {bounds:22s} {r['doc']}{live}")
     return 0

@@ -8,18 +8,19 @@ from pathlib import Path
 
 from sim_core.errors import InputError
 
-from .options import cycle_options, positive_float, soc_value, vehicle_options
+from sim_core.runspec import STUDY
+
+from .options import load_vehicle, positive_float, run_spec, soc_value, spec_options
 
 
 def add_parsers(sub) -> dict:
     best = sub.add_parser("optimum", help="the fuel optimum of a cycle by dynamic programming, and its schedule "
                                           "replayed in the forward model")
-    cycle_options(best, dt=False)
+    spec_options(best, STUDY, skip=("dt_s", "strategy"))
     best.add_argument("--soc-final", type=soc_value, help="the least SOC at the end (default: soc0)")
     best.add_argument("--soc-window", default="0.4,0.9", help="the SOC the path must stay in, LOW,HIGH (default 0.4,0.9)")
     best.add_argument("--step", type=positive_float, default=1.0, help="DP stage in s (whole controller steps; default 1)")
     best.add_argument("--soc-step", type=positive_float, default=0.00025, help="SOC grid step (default 0.00025)")
-    vehicle_options(best)
     best.add_argument("--out", help="write the APU schedule (JSON: step_s, apu_power_w, engine_on, soc)")
     best.add_argument("--no-cache", dest="cache", action="store_false",
                       help="solve again even if this car, cycle and model were solved before")
@@ -29,25 +30,24 @@ def add_parsers(sub) -> dict:
 
 def cmd_optimum(a) -> int:
     from sim_core.cache import write_atomically
-    from sim_core.cycles import load_cycle
     from sim_core.optimum import optimum, replay_controller
-    from ..studies.batch import prepare_params, run_batch
+    from ..studies.batch import run_batch
     try:
         window = tuple(float(x) for x in a.soc_window.split(","))
     except ValueError:
         raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}") from None
     if len(window) != 2:
         raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
-    params = prepare_params(a.vehicle, a.overrides)
-    cycle = load_cycle(a.cycle).repeated(a.repeat)
+    spec = run_spec(a, STUDY)
+    car = load_vehicle(a)
+    params = spec.params(car)
     wall = {"start": time.perf_counter()}
-    result = optimum(params, cycle, soc0=a.soc0, soc_final=a.soc_final, step_s=a.step, cache=a.cache,
-                     soc_window=window, soc_step=a.soc_step)
+    result = optimum(car, spec, soc_final=a.soc_final, step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
     wall["optimum"] = time.perf_counter()
-    replay = run_batch(cycle, params=params, soc0=a.soc0, controller=replay_controller(params, result))
+    replay = run_batch(spec, car, controller=replay_controller(params, result))
     wall["replay"] = time.perf_counter()
     # like for like: the DP from the same start to where the replay ended
-    at_replay_end = optimum(params, cycle, soc0=a.soc0, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
+    at_replay_end = optimum(car, spec, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
                             step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
     wall["end"] = time.perf_counter()
     if a.out:

@@ -1,6 +1,6 @@
 """What several commands share: the argument types (each refusing what the model would) and
-the option groups written once: the car and the cycle, the kernel, the CAN link, the cluster,
-and the progress bar of long runs."""
+the option groups written once: the car and the run spec's settings, the CAN link, the
+cluster, and the progress bar of long runs."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import sys
 import time
 
 from sim_core.errors import InputError
-from sim_core.simulator import DEFAULT_KERNEL, KERNELS
+from sim_core.simulator import KERNELS
 
 KERNEL_HELP = ("compiled (numba, the default) or python (the same model functions interpreted, for a debugger; "
                "NUMBA_DISABLE_JIT=1 interprets the compiled loop itself)")
@@ -70,42 +70,72 @@ def strategy_name(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def override_of(key: str):
-    """An argparse type: the text as the `--set` override of parameter `key`, checked as the
-    parameter's own declaration checks it."""
-    def parse(text: str) -> str:
-        from sim_core.params import parse_override
+def parameter_value(key: str, convert=str):
+    """An argparse type: the text (as `convert`) checked as parameter `key`'s own declaration
+    checks it."""
+    def parse(text: str):
+        from sim_core.params import field_of
+        from sim_core.paramspec import coerce_field
         try:
-            parse_override(f"{key}={text}")
-        except InputError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-        return f"{key}={text}"
+            return coerce_field(key.partition(".")[0], field_of(key), convert(text))
+        except ValueError as exc:  # a number that is not one, or the parameter's ParameterError
+            raise argparse.ArgumentTypeError(str(exc) if isinstance(exc, InputError) else f"must be a number, got {text!r}") from None
     return parse
 
 
-def vehicle_options(p, set_help: str = "override one parameter (repeatable)") -> None:
-    """The car: a vehicle file, `--set` overrides, and the air and the start it meets (the
-    `environment` parameters, by name)."""
+# how the command line names and reads some of the run spec's settings; any other setting is
+# `--<name>`, read as its field's default is
+SPEC_OPTIONS: dict[str, dict] = {
+    "cycle": {"help": "built-in cycle name or CSV path (default arterial)"},
+    "repeat": {"type": positive_int, "help": "drive the cycle N times back to back"},
+    "soc0": {"type": soc_value, "help": "initial SOC (default 0.7)"},
+    "dt_s": {"flags": ("--dt",), "type": plant_step, "help": "plant step in s (default 0.001)"},
+    "kernel": {"choices": KERNELS, "help": KERNEL_HELP},
+    "strategy": {"type": strategy_name, "metavar": "NAME|FILE.py:CLASS",
+                 "help": "energy-management strategy: a registered name (see `shev-dash params`) or a class in a Python "
+                         "file (default from the vehicle file)"},
+    "ambient_c": {"flags": ("--ambient-c",), "type": parameter_value("environment.ambient_c", float), "metavar": "T",
+                  "help": "air temperature in degC (environment.ambient_c; default the vehicle file's, 25)"},
+    "start": {"type": parameter_value("environment.start"), "metavar": "cold|warm",
+              "help": "warm (default): the engine at its thermostat; cold: engine and pack soaked at the ambient "
+                      "temperature (environment.start)"},
+    "overrides": {"flags": ("--set",), "action": "append", "metavar": "SECTION.KEY=VALUE",
+                  "help": "override one parameter (repeatable)"},
+}
+
+
+def spec_options(p, run: str, skip: tuple[str, ...] = (), helps: dict | None = None) -> None:
+    """The car (`--vehicle`) and every setting of the run spec that a `run` (`runspec.BATCH`,
+    `STUDY`) takes, but `skip` (a command's own form of a setting); `helps` replaces one's help."""
+    from sim_core.runspec import FIELDS, RunSpec, fields_for
     p.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE", help=set_help)
-    p.add_argument("--ambient-c", dest="overrides", action="append", type=override_of("environment.ambient_c"),
-                   metavar="T", help="air temperature in degC (environment.ambient_c, default 25)")
-    p.add_argument("--start", dest="overrides", action="append", type=override_of("environment.start"),
-                   metavar="cold|warm", help="warm (default): the engine at its thermostat; cold: engine and pack "
-                                             "soaked at the ambient temperature (environment.start)")
+    defaults = RunSpec()
+    for name in fields_for(run):
+        if name in skip:
+            continue
+        option = dict(SPEC_OPTIONS.get(name, {}))
+        flags = option.pop("flags", (f"--{name.replace('_', '-')}",))
+        option["help"] = (helps or {}).get(name, option.get("help", FIELDS[name]["doc"]))
+        if "type" not in option and "choices" not in option and "action" not in option:
+            default = getattr(defaults, name)
+            option["type"] = type(default) if isinstance(default, (int, float)) and not isinstance(default, bool) else str
+        default = [] if option.get("action") == "append" else getattr(defaults, name)
+        p.add_argument(*flags, dest=name, default=default, **option)
 
 
-def cycle_options(p, dt: bool = True) -> None:
-    """The drive: the cycle, how often, from which SOC, at which plant step."""
-    p.add_argument("--cycle", default="arterial", help="built-in cycle name or CSV path (default arterial)")
-    p.add_argument("--repeat", type=positive_int, default=1, help="drive the cycle N times back to back")
-    p.add_argument("--soc0", type=soc_value, default=0.7, help="initial SOC (default 0.7)")
-    if dt:
-        p.add_argument("--dt", type=plant_step, default=0.001, help="plant step in s (default 0.001)")
+def run_spec(a, run: str, **fixed):
+    """The run spec of a command's options (what `spec_options` added), with `fixed` settings."""
+    from sim_core.params import parse_override
+    from sim_core.runspec import RunSpec, fields_for
+    values = {name: getattr(a, name) for name in fields_for(run) if hasattr(a, name)}
+    values["overrides"] = [parse_override(text) for text in values.get("overrides", ())]  # each named if it is bad
+    return RunSpec(**{**values, **fixed})
 
 
-def kernel_option(p) -> None:
-    p.add_argument("--kernel", choices=KERNELS, default=DEFAULT_KERNEL, help=KERNEL_HELP)
+def load_vehicle(a):
+    """The car a command's `--vehicle` names (the built-in series hybrid by default)."""
+    from sim_core.params import load_params
+    return load_params(a.vehicle)
 
 
 def rt_priority_option(p, what: str = "") -> None:
@@ -183,7 +213,7 @@ def progress_bar(total_sim_s: float, label: str, stream=None, force: bool = Fals
         yield update
 
 
-def drive_seconds(a) -> float:
-    from sim_core.cycles import load_cycle
-    return load_cycle(a.cycle).duration_s * a.repeat
+def drive_seconds(spec) -> float:
+    """The simulated seconds of a spec's drive."""
+    return spec.drive().duration_s
 

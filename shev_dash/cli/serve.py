@@ -12,7 +12,11 @@ def add_parsers(sub) -> dict:
     serve.add_argument("--api-port", type=int, default=8000, help="API port (default 8000)")
     serve.add_argument("--data-dir", help="where run logs and the run index live (default ~/.local/share/shev-dash)")
     serve.add_argument("--vehicle", help="vehicle parameter file (TOML)")
-    serve.add_argument("--token", help="session token every control needs (default: $SHEV_DASH_TOKEN, else a new one, printed)")
+    token = serve.add_mutually_exclusive_group()
+    token.add_argument("--token-file", help="file holding the session token every control needs (this user's only); "
+                                            "default: $SHEV_DASH_TOKEN, else a new one, printed")
+    token.add_argument("--token", help="the session token itself: every local user sees it in `ps`; prefer "
+                                       "$SHEV_DASH_TOKEN or --token-file")
     rt_priority_option(serve)
     cluster_options(serve, "local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)
@@ -20,7 +24,14 @@ def add_parsers(sub) -> dict:
 
 
 def cmd_serve(a) -> int:
+    import sys
+
+    from ..access import read_token_file
     from ..server.serve import serve
+    if a.token is not None:
+        print("shev-dash: warning: --token shows the session token to every local user (`ps`); "
+              "give it in $SHEV_DASH_TOKEN or a file (--token-file) instead", file=sys.stderr, flush=True)
+    token = read_token_file(a.token_file) if a.token_file else a.token
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
-                 rt_priority=a.rt_priority, token=a.token, cluster=cluster_spec(a),
+                 rt_priority=a.rt_priority, token=token, cluster=cluster_spec(a),
                  controller=a.controller, pedals=a.pedals, can=can_link(a))

@@ -9,16 +9,17 @@ from pathlib import Path
 
 from sim_core.errors import InputError
 
-from .options import cluster_options, cluster_spec, cycle_options, in_range, kernel_option, positive_int, strategy_name, vehicle_options
+from sim_core.runspec import BATCH
+
+from .options import (cluster_options, cluster_spec, in_range, load_vehicle, positive_int, run_spec, spec_options,
+                      strategy_name)
 
 
 def study_options(p, strategy_help: str) -> None:
-    cycle_options(p)
-    vehicle_options(p, "fix one parameter for every point (repeatable)")
+    spec_options(p, BATCH, skip=("strategy",), helps={"overrides": "fix one parameter for every point (repeatable)"})
     p.add_argument("--strategy", required=strategy_help.startswith("the"), help=strategy_help)
     cluster_options(p, "private cluster: worker processes (default: one per core)")
     p.add_argument("--seed", type=in_range(int, 0), default=0, help="random design or sampler seed (default 0)")
-    kernel_option(p)
     p.add_argument("--json", action="store_true", help="JSON lines: one per point or trial, then the result")
 
 
@@ -34,9 +35,11 @@ def add_parsers(sub) -> dict:
                        help="also each point's gap to the DP optimum of its car (a solve per car and final SOC, cached)")
     sweep.add_argument("--out", required=True, help="the study's Parquet file (points already in it are skipped)")
 
-    calibrate = sub.add_parser("calibrate", help="optuna over a strategy's tunable parameters, trials on Dask; writes the best vehicle file")
+    calibrate = sub.add_parser("calibrate",
+                               help="optuna over a strategy's tunable parameters, trials on Dask; writes the best vehicle file")
     study_options(calibrate, "the strategy to calibrate")
-    calibrate.add_argument("--objective", default="fuel_corrected_l_per_100km", help="the figure to minimise (default fuel_corrected_l_per_100km)")
+    calibrate.add_argument("--objective", default="fuel_corrected_l_per_100km",
+                           help="the figure to minimise (default fuel_corrected_l_per_100km)")
     calibrate.add_argument("--constraint", dest="constraints", action="append", default=[], metavar="EXPR",
                            help='e.g. "soc_min>=0.6" or "abs(soc_final-soc_initial)<=0.02" (repeatable)')
     calibrate.add_argument("--trials", type=positive_int, default=100, help="finished trials the study should have (default 100)")
@@ -51,17 +54,11 @@ def add_parsers(sub) -> dict:
     return {"sweep": cmd_sweep, "calibrate": cmd_calibrate}
 
 
-def _study_inputs(a):
-    from sim_core.cycles import load_cycle
-    from ..studies.batch import prepare_params
-    return prepare_params(a.vehicle, a.overrides), load_cycle(a.cycle)
-
-
 @contextlib.contextmanager
 def _cluster(a):
     import logging
     from ..studies.cluster import cluster_client, dashboard_link
-    from ..server.security import new_token
+    from ..access import new_token
     logging.getLogger("distributed").setLevel(logging.WARNING)
     spec = cluster_spec(a, (new_token(),) if a.dask_dashboard else ())
     with cluster_client(spec) as client:
@@ -82,11 +79,12 @@ def cmd_sweep(a) -> int:
     from ..studies.design import design_size, parse_variation
     from ..studies.sweep import check_study_path, run_sweep
     check_study_path(a.out)
-    params, cycle = _study_inputs(a)
+    car, spec = load_vehicle(a), run_spec(a, BATCH, strategy=None)
     variations = [parse_variation(text) for text in a.vary]
-    strategies = [strategy_name(name.strip()) for name in a.strategy.split(",")] if a.strategy else [params.controller.strategy]
+    strategies = ([strategy_name(name.strip()) for name in a.strategy.split(",")] if a.strategy
+                  else [spec.params(car).controller.strategy])
     total = design_size(variations, strategies, a.design, a.points)
-    bar = _count_bar(total, f"sweep {a.cycle}", a)
+    bar = _count_bar(total, f"sweep {spec.cycle_name}", a)
 
     def on_row(row: dict, done: int, of: int) -> None:
         if a.json:
@@ -97,9 +95,8 @@ def cmd_sweep(a) -> int:
 
     with _cluster(a) as client:
         try:
-            result = run_sweep(client, params, cycle, variations, strategies, a.out, repeat=a.repeat, soc0=a.soc0,
-                               dt_s=a.dt, kernel=a.kernel, design=a.design, count=a.points, seed=a.seed, on_row=on_row,
-                               optimum=a.optimum)
+            result = run_sweep(client, car, spec, variations, strategies, a.out, design=a.design, count=a.points,
+                               seed=a.seed, on_row=on_row, optimum=a.optimum)
         finally:
             if bar is not None:
                 bar.close()
@@ -119,8 +116,8 @@ def cmd_calibrate(a) -> int:
     from sim_core.cache import write_atomically
     if not a.out.lower().endswith(".toml"):
         raise InputError("out", f"the best parameter set is written as a .toml vehicle file, got {a.out!r}")
-    params, cycle = _study_inputs(a)
     strategy = strategy_name(a.strategy)
+    car, spec = load_vehicle(a), run_spec(a, BATCH, strategy=strategy)
     keys = figure_keys()
     if a.objective not in keys:
         raise InputError("objective", f"unknown figure {a.objective!r} (known: {', '.join(sorted(keys))})")
@@ -138,9 +135,8 @@ def cmd_calibrate(a) -> int:
 
     with _cluster(a) as client:
         try:
-            result = calibrate(client, params, cycle, strategy, a.objective, constraints, a.trials, storage, dims,
-                               repeat=a.repeat, soc0=a.soc0, dt_s=a.dt, kernel=a.kernel, seed=a.seed, name=a.study,
-                               on_trial=on_trial, optimum=a.optimum)
+            result = calibrate(client, car, spec, a.objective, constraints, a.trials, storage, dims, seed=a.seed,
+                               name=a.study, on_trial=on_trial, optimum=a.optimum)
         finally:
             if bar is not None:
                 bar.close()
@@ -152,14 +148,16 @@ def cmd_calibrate(a) -> int:
         print(json.dumps(result))
     else:
         print(f"study {result['study']}: {result['trials']} trials, {result['feasible']} feasible")
-        print(f"baseline {a.objective} = {result['baseline_value']:.4f}" + ("" if result["baseline_feasible"] else " (breaks a constraint)"))
+        broken = "" if result["baseline_feasible"] else " (breaks a constraint)"
+        print(f"baseline {a.objective} = {result['baseline_value']:.4f}{broken}")
         if best is None:
             print("no trial met every constraint: nothing written")
         else:
             print(f"best     {a.objective} = {result['best_value']:.4f} (trial {result['best_trial']})")
             for key, value in result["best_params"].items():
                 print(f"  {key} = {value:.6g}")
-            print(f"written to {a.out}: `shev-dash run --vehicle {a.out} --cycle {a.cycle} --repeat {a.repeat}` reproduces it")
+            print(f"written to {a.out}: `shev-dash run --vehicle {a.out} --cycle {spec.cycle_name} --repeat {spec.repeat}` "
+                  "reproduces it")
         if a.optimum:
             print(_gap_closed_line(result))
     return 0 if best is not None else 1

@@ -1,8 +1,9 @@
 """The vehicle controller and the pedals over CAN (python-can for the bus, cantools for the
 frames), so a real ECU or a pedal box can take their place, as the DS1103's I/O panel let it.
 
-The frames are those of a DBC file (`shev_dash/hil/data/shev_dash.dbc` by default, or a user's own
-with a mapping file that names its messages and signals). Every controller step the plant
+The frames are those of a DBC file (`shev_dash/hil/data/shev_dash.dbc` by default, made from the
+bus' signal table by `frames`, or a user's own with a mapping file that names its messages
+and signals). Every controller step the plant
 sends its measurement (PLANT_MEAS_1..5) and the pedals (DRIVER_PEDALS) with one rolling
 counter; the controller answers with CTRL_CMD_1, CTRL_CMD_2 and CTRL_DIAG carrying the same
 counter. Each frame has a checksum in its last byte (the DBC's comment says how it is made).
@@ -24,31 +25,19 @@ from __future__ import annotations
 import statistics
 import threading
 import time
-import tomllib
 import uuid
 from collections import deque
 from pathlib import Path
 
-from sim_core.errors import InputError, ParameterError
+from sim_core.errors import InputError, ParameterError, toml_of
 from sim_core.signals import ControlCommand, ControlDiagnostics, DriverOutput, EngineState, PlantMeasurement
+
+from .frames import COMMAND_FRAMES, DIAGNOSTIC_FRAMES, DRIVER_FRAMES, FRAMES, MEASUREMENT_FRAMES
 
 from ..extras import require
 
 DEFAULT_DBC = Path(__file__).resolve().parent / "data" / "shev_dash.dbc"
-# message -> the bus record fields it carries (each DBC message also has `counter` and `checksum`)
-FRAMES = {
-    "PLANT_MEAS_1": ("veh_spd_mps", "mot_spd_radps", "batt_soc"),
-    "PLANT_MEAS_2": ("mot_trq_max_nm", "mot_trq_min_nm", "batt_volt_v"),
-    "PLANT_MEAS_3": ("batt_pwr_dis_max_w", "batt_pwr_chg_max_w", "eng_spd_radps", "eng_state"),
-    "PLANT_MEAS_4": ("gen_pwr_w", "acc_pwr_w"),
-    "PLANT_MEAS_5": ("batt_temp_c", "eng_clnt_temp_c", "amb_temp_c"),
-    "DRIVER_PEDALS": ("accel_pedal", "brake_pedal"),
-    "CTRL_CMD_1": ("apu_pwr_cmd_w", "mot_trq_cmd_nm", "brk_frc_cmd_n", "eng_on"),
-    "CTRL_CMD_2": ("eng_trq_cmd_nm", "gen_spd_cmd_radps"),
-    "CTRL_DIAG": ("dem_pwr_w", "apu_pwr_req_w", "dem_trq_nm", "mode", "engine_reason"),
-}
-MEASUREMENT_FRAMES = ("PLANT_MEAS_1", "PLANT_MEAS_2", "PLANT_MEAS_3", "PLANT_MEAS_4", "PLANT_MEAS_5")
-COMMAND_FRAMES = ("CTRL_CMD_1", "CTRL_CMD_2")
+ANSWER_FRAMES = COMMAND_FRAMES + DIAGNOSTIC_FRAMES  # what the controller answers each measurement with
 EVENTS_KEPT = 1000
 
 
@@ -64,7 +53,7 @@ def frame_checksum(frame_id: int, data: bytes, checksum_byte: int) -> int:
 
 class CanSchema:
     """The frames of a DBC, under our names: `mapping` (TOML) renames messages
-    (`[messages] PLANT_MEAS_1 = "TheirName"`) and signals (`[signals] "PLANT_MEAS_1.veh_spd_mps" =
+    (`[messages] PLANT_MEAS_1 = "TheirName"`) and signals (`[signals] "PLANT_MEAS_1.vehicle_speed_mps" =
     "VehSpd"`). Every required message and signal must be there: the first one missing is named."""
 
     def __init__(self, dbc: str | Path | None = None, mapping: str | Path | None = None):
@@ -80,8 +69,8 @@ class CanSchema:
         names = {"messages": {}, "signals": {}}
         if mapping:
             try:
-                names.update(tomllib.loads(Path(mapping).read_text()))
-            except (OSError, tomllib.TOMLDecodeError) as exc:
+                names.update(toml_of(Path(mapping).read_text(), "can-mapping"))
+            except OSError as exc:
                 raise ParameterError("can-mapping", f"cannot read {mapping}: {exc}") from None
         self.messages, self.signal_names, self._ours = {}, {}, {}
         for ours, fields in FRAMES.items():
@@ -197,17 +186,16 @@ class CanController:
         self.safe_state_entries = 0
         for name in self.cmd.__slots__:
             setattr(self.cmd, name, 0.0)
-        self.cmd.eng_on = False
+        self.cmd.engine_on = False
 
     def update(self, time_s: float, driver: DriverOutput, m: PlantMeasurement) -> ControlCommand:
         counter = self._counter = (self._counter + 1) % 16
-        values = {f: float(getattr(m, f)) for frame in MEASUREMENT_FRAMES for f in FRAMES[frame]}
-        values.update(accel_pedal=driver.accel_pedal, brake_pedal=driver.brake_pedal)
         sent_at = time.perf_counter()
         try:
-            for frame in (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"):
-                self.bus.send(self.schema.encode(frame, {f: values[f] for f in FRAMES[frame]}, counter))
-                self.frames_sent += 1
+            for frames, record in ((MEASUREMENT_FRAMES, m), (DRIVER_FRAMES, driver)):
+                for frame in frames:
+                    self.bus.send(self.schema.encode(frame, {f: float(getattr(record, f)) for f in FRAMES[frame]}, counter))
+                    self.frames_sent += 1
             answer = self._await_answer(counter, sent_at + self.reply_timeout_s)
         except Exception as exc:  # python-can's errors, or an OSError: the adapter went away mid-run
             if not self._bus_failed:
@@ -255,31 +243,28 @@ class CanController:
             if decoded is None:
                 continue  # not one of our frames (the bus carries others)
             name, values, frame_counter = decoded
-            if name not in (*COMMAND_FRAMES, "CTRL_DIAG"):
+            if name not in ANSWER_FRAMES:
                 continue
             self.frames_received += 1
             if frame_counter != counter:
                 self.stale += 1  # an answer to an earlier step: too late to use
                 continue
             got[name] = values
-            if all(f in got for f in COMMAND_FRAMES) and "CTRL_DIAG" in got:
+            if all(f in got for f in ANSWER_FRAMES):
                 return got
 
     def _take(self, answer: dict) -> None:
-        c1, c2, diag = answer["CTRL_CMD_1"], answer["CTRL_CMD_2"], answer["CTRL_DIAG"]
-        cmd = self.cmd
-        cmd.eng_on = bool(c1["eng_on"])
-        cmd.apu_pwr_cmd_w, cmd.mot_trq_cmd_nm, cmd.brk_frc_cmd_n = c1["apu_pwr_cmd_w"], c1["mot_trq_cmd_nm"], c1["brk_frc_cmd_n"]
-        cmd.eng_trq_cmd_nm, cmd.gen_spd_cmd_radps = c2["eng_trq_cmd_nm"], c2["gen_spd_cmd_radps"]
-        d = self.diagnostics
-        d.dem_pwr_w, d.apu_pwr_req_w, d.dem_trq_nm = diag["dem_pwr_w"], diag["apu_pwr_req_w"], diag["dem_trq_nm"]
-        d.mode, d.engine_reason = int(diag["mode"]), int(diag["engine_reason"])
+        for frames, record in ((COMMAND_FRAMES, self.cmd), (DIAGNOSTIC_FRAMES, self.diagnostics)):
+            for frame in frames:
+                for field, value in answer[frame].items():
+                    setattr(record, field, value)
+        self.cmd.engine_on = bool(self.cmd.engine_on)
 
     def _safe_command(self) -> None:
         cmd = self.cmd
-        cmd.eng_on = False
-        cmd.apu_pwr_cmd_w = cmd.mot_trq_cmd_nm = cmd.eng_trq_cmd_nm = cmd.gen_spd_cmd_radps = 0.0
-        cmd.brk_frc_cmd_n = self.safe_brake_force_n
+        cmd.engine_on = False
+        cmd.apu_power_cmd_w = cmd.motor_torque_cmd_nm = cmd.engine_torque_cmd_nm = cmd.engine_speed_cmd_radps = 0.0
+        cmd.friction_brake_force_cmd_n = self.safe_brake_force_n
 
     def _event(self, time_s, what: str, detail: str) -> None:
         self.events.append({"sim_time_s": time_s, "kind": "can", "what": what, "detail": detail})
@@ -324,31 +309,27 @@ class ReferenceController:
         def bad() -> None:
             self.bad_checksum += 1
 
-        for name, values, counter in receive(self.bus, self.schema, stop, (*MEASUREMENT_FRAMES, "DRIVER_PEDALS"), bad, poll_s):
+        asked = MEASUREMENT_FRAMES + DRIVER_FRAMES
+        for name, values, counter in receive(self.bus, self.schema, stop, asked, bad, poll_s):
             step = pending.setdefault(counter, {})
             step[name] = values
-            if len(step) == len(MEASUREMENT_FRAMES) + 1:
+            if len(step) == len(asked):
                 del pending[counter]
                 pending = {k: v for k, v in pending.items() if (counter - k) % 16 < 8}  # drop what can no longer complete
                 self._answer(step, counter)
 
     def _answer(self, step: dict, counter: int) -> None:
         m, driver = PlantMeasurement(), DriverOutput()
-        for frame in MEASUREMENT_FRAMES:
-            for field, value in step[frame].items():
-                setattr(m, field, value)
-        m.eng_state = EngineState(int(m.eng_state))
-        driver.accel_pedal, driver.brake_pedal = step["DRIVER_PEDALS"]["accel_pedal"], step["DRIVER_PEDALS"]["brake_pedal"]
+        for frames, record in ((MEASUREMENT_FRAMES, m), (DRIVER_FRAMES, driver)):
+            for frame in frames:
+                for field, value in step[frame].items():
+                    setattr(record, field, value)
+        m.engine_state = EngineState(int(m.engine_state))
         cmd = self.controller.update(self.steps * self.controller.step_s, driver, m)
         self.steps += 1
-        d = self.controller.diagnostics
-        self.bus.send(self.schema.encode("CTRL_CMD_1", {"apu_pwr_cmd_w": cmd.apu_pwr_cmd_w, "mot_trq_cmd_nm": cmd.mot_trq_cmd_nm,
-                                                        "brk_frc_cmd_n": cmd.brk_frc_cmd_n, "eng_on": int(bool(cmd.eng_on))}, counter))
-        self.bus.send(self.schema.encode("CTRL_CMD_2", {"eng_trq_cmd_nm": cmd.eng_trq_cmd_nm,
-                                                        "gen_spd_cmd_radps": cmd.gen_spd_cmd_radps}, counter))
-        self.bus.send(self.schema.encode("CTRL_DIAG", {"dem_pwr_w": d.dem_pwr_w, "apu_pwr_req_w": d.apu_pwr_req_w,
-                                                       "dem_trq_nm": d.dem_trq_nm, "mode": int(d.mode),
-                                                       "engine_reason": int(d.engine_reason)}, counter))
+        for frames, record in ((COMMAND_FRAMES, cmd), (DIAGNOSTIC_FRAMES, self.controller.diagnostics)):
+            for frame in frames:
+                self.bus.send(self.schema.encode(frame, {f: float(getattr(record, f)) for f in FRAMES[frame]}, counter))
         self.answered += 1
 
 
@@ -404,7 +385,7 @@ class PedalReceiver:
         def bad() -> None:
             self.bad += 1
 
-        for _, values, _ in receive(self.bus, self.schema, self._stop, ("DRIVER_PEDALS",), bad):
+        for _, values, _ in receive(self.bus, self.schema, self._stop, DRIVER_FRAMES, bad):
             try:
                 self.set_pedals(min(max(values["accel_pedal"], 0.0), 1.0), min(max(values["brake_pedal"], 0.0), 1.0))
                 self.received += 1

@@ -19,12 +19,20 @@ from pathlib import Path
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 
-from sim_core.signals import ControlCommand, PlantMeasurement
+from sim_core.signals import BUS_SIGNALS, ControlCommand, PlantMeasurement
 
 # the bus records' own fields: one added to either is an FMU variable with no edit here
-COMMAND_INPUTS = tuple(name for name in ControlCommand.__slots__ if name != "eng_on")  # eng_on: a Boolean input
+COMMAND_INPUTS = tuple(name for name in ControlCommand.__slots__ if name != "engine_on")  # engine_on: a Boolean input
 MEASUREMENT_OUTPUTS = PlantMeasurement.__slots__
 EXTRA_OUTPUTS = ("fuel_g", "distance_m", "mode")
+
+
+def described(name: str) -> str:
+    """A variable's description: the bus table's, with its unit."""
+    sig = BUS_SIGNALS.get(name)
+    if sig is None:
+        return {"fuel_g": "fuel used [g]", "distance_m": "distance driven [m]"}.get(name, name)
+    return f"{sig.description} [{sig.unit}]"
 
 
 class HeldCommand:
@@ -52,20 +60,21 @@ class ShevPlant(Fmi2Slave):
         settings = tomllib.loads((resources / "fmu.toml").read_text())
         self.inputs_kind = settings["inputs"]
         self.soc0 = float(settings.get("soc0", 0.7))
-        self.eng_on = False
+        self.engine_on = False
         self.accel_pedal = self.brake_pedal = 0.0
         for name in COMMAND_INPUTS + MEASUREMENT_OUTPUTS + EXTRA_OUTPUTS:
             setattr(self, name, 0.0)
         if self.inputs_kind == "commands":
-            self.register_variable(Boolean("eng_on", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete,
+            self.register_variable(Boolean("engine_on", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete,
                                            description="run the engine"))
             for name in COMMAND_INPUTS:
-                self.register_variable(Real(name, causality=Fmi2Causality.input))
+                self.register_variable(Real(name, causality=Fmi2Causality.input, description=described(name)))
         else:
             for name in ("accel_pedal", "brake_pedal"):
                 self.register_variable(Real(name, causality=Fmi2Causality.input, description="0..1"))
         for name in MEASUREMENT_OUTPUTS + EXTRA_OUTPUTS[:2] + (("mode",) if self.inputs_kind == "pedals" else ()):
-            self.register_variable(Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous))
+            self.register_variable(Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                                        description=described(name)))
         self._vehicle_file = resources / "vehicle.toml"
         self.sim = None
 
@@ -85,7 +94,7 @@ class ShevPlant(Fmi2Slave):
             return False  # the step must be whole controller steps
         if self._held is not None:
             cmd = self._held.cmd
-            cmd.eng_on = bool(self.eng_on)
+            cmd.engine_on = bool(self.engine_on)
             for name in COMMAND_INPUTS:
                 setattr(cmd, name, float(getattr(self, name)))
         else:

@@ -95,20 +95,31 @@ def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
 # ----- the journal ------------------------------------------------------------------------------
 
 
-def log_schema(signals, raster_s: float):
+def log_schema(signals, raster_s: float, run: dict | None = None):
+    """The journal's columns with their units, and what the log is: the software, the raster
+    and the run's settings (`run`: its id, cycle, strategy, driver and so on), which every
+    export carries from there."""
     import pyarrow as pa
     fields = [pa.field(s.name, pa.float64(), metadata={"unit": s.unit, "description": s.description}) for s in signals]
-    meta = {"software": {"name": "shev-dash", "version": __version__}, "raster_s": raster_s}
-    return pa.schema(fields, metadata={"shev_dash": json.dumps(meta)})
+    meta = {"software": {"name": "shev-dash", "version": __version__}, "raster_s": raster_s, "run": run or {}}
+    return pa.schema(fields, metadata={"shev_dash": json.dumps(meta, default=str)})
+
+
+def run_title(meta: dict) -> str:
+    """One line naming a log's run and its settings (an MF4 file's header comment)."""
+    run = meta.get("run") or {}
+    software = meta.get("software") or {}
+    settings = ", ".join(f"{key} {value}" for key, value in run.items() if key != "id" and value not in (None, ""))
+    return f"{software.get('name', 'shev-dash')} {software.get('version', '')} run {run.get('id', '(unnamed)')}: {settings}".strip()
 
 
 class Journal:
     """The append-only log of one run (Arrow IPC stream), written by one thread."""
 
-    def __init__(self, path: Path, signals, raster_s: float):
+    def __init__(self, path: Path, signals, raster_s: float, run: dict | None = None):
         import pyarrow as pa
         self.path = Path(path)
-        self.schema = log_schema(signals, raster_s)
+        self.schema = log_schema(signals, raster_s, run)
         self.rows = 0
         self.bytes = 0
         self._file = open(self.path, "wb")
@@ -198,14 +209,45 @@ def _write_parquet(path: Path, table, meta: dict) -> None:
 
 
 def _write_mf4(path: Path, table, meta: dict) -> None:
+    """The channels with their units and descriptions; a mode or a state with a value-to-text
+    conversion (its names from the catalogue, as asammdf and CANape show them); the run's name
+    and settings in the file's header."""
     from asammdf import MDF, Signal
+
+    from sim_core.catalogue import LABELS
     time_s = table.column("time_s").to_numpy()
     mdf = MDF(version="4.10")
-    mdf.append([Signal(table.column(s["name"]).to_numpy(), time_s, name=s["name"], unit=s["unit"],
-                       comment=s["description"]) for s in table_signals(table) if s["name"] != "time_s"],
+
+    def conversion(name: str) -> dict | None:
+        labels = LABELS.get(name)
+        if labels is None:
+            return None
+        out = {}
+        for k, (value, text) in enumerate(sorted(labels.items())):
+            out[f"val_{k}"], out[f"text_{k}"] = value, text.encode()
+        return out
+
+    mdf.append([Signal(table.column(s["name"]).to_numpy(), time_s, name=s["name"], unit=s["unit"], comment=s["description"],
+                       conversion=conversion(s["name"])) for s in table_signals(table) if s["name"] != "time_s"],
                comment=f"shev-dash {__version__} run log")
+    mdf.header.comment = run_title(meta)
+    mdf.header.project = "shev-dash"
+    mdf.header.subject = f"run {(meta.get('run') or {}).get('id', '')}".strip()
+    for event in meta.get("events") or ():
+        mdf.events.append(mdf_event(event))
     mdf.save(path, overwrite=True)
     mdf.close()
+
+
+def mdf_event(event: dict):
+    """A run's event as an MF4 event block: its kind as the name, what it says as the comment,
+    at its simulated time (microseconds)."""
+    from asammdf.blocks.v4_blocks import EventBlock
+    block = EventBlock(sync_base=int(round(float(event.get("sim_time_s", 0.0)) * 1e6)), sync_factor=1e-6)
+    block.name = str(event.get("kind", "event"))
+    detail = {k: v for k, v in event.items() if k not in ("kind", "sim_time_s", "wall_time")}
+    block.comment = json.dumps(detail, default=str, sort_keys=True)
+    return block
 
 
 WRITERS = {"csv": _write_csv, "parquet": _write_parquet, "mf4": _write_mf4}
@@ -217,11 +259,59 @@ def export_table(table, fmt: str, path: Path, meta: dict | None = None) -> Path:
     return Path(path)
 
 
+CALCULATED_FILE = "calculated.json"  # beside a run's journal: the calculated signals it started with
+EVENTS_FILE = "events.jsonl"  # beside a run's journal: its events (parameter changes, bookmarks, triggers), a line each
+
+
 def export_journal(journal: Path, fmt: str, path: Path) -> int:
-    """Build `path` in `fmt` from a journal; returns the rows written."""
-    table = read_journal(journal)
-    export_table(table, fmt, path, table_meta(table))
+    """Build `path` in `fmt` from a journal; returns the rows written. The calculated signals
+    the run started with (`calculated.json` beside it) are columns of their own, computed from
+    the recorded ones over the whole run; its events (`events.jsonl`) go into the MF4 as
+    events and into Parquet's metadata."""
+    table = with_calculated(read_journal(journal), Path(journal).parent / CALCULATED_FILE)
+    export_table(table, fmt, path, {**table_meta(table), "events": read_events(Path(journal).parent / EVENTS_FILE)})
     return table.num_rows
+
+
+def read_events(path: Path, kinds: tuple[str, ...] = ()) -> list[dict]:
+    """A run's events from its `events.jsonl` (none if it has no such file), only those of
+    `kinds` if given (a day of manual driving logs a hundred pedal events a second: the other
+    lines are passed over unread); a line cut short by a crash is left out."""
+    events = []
+    marks = tuple(f'"kind": "{kind}"' for kind in kinds)
+    with contextlib.suppress(FileNotFoundError):
+        with open(path) as f:
+            for line in f:
+                if marks and not any(mark in line for mark in marks):
+                    continue
+                with contextlib.suppress(ValueError):
+                    event = json.loads(line)
+                    if not kinds or event.get("kind") in kinds:
+                        events.append(event)
+    return events
+
+
+def with_calculated(table, definitions: Path):
+    """`table` with a column for each calculated signal defined in `definitions` (JSON, as
+    `mc.calculated` keeps them), each computed over the whole run: exactly what the live
+    plots showed, every row. A file that does not hold (a signal gone) adds nothing."""
+    import pyarrow as pa
+
+    from ..mc.calculated import computed, parse_definitions
+    try:
+        items = parse_definitions(json.loads(definitions.read_text()))
+    except (OSError, ValueError, InputError):
+        return table
+    if not items or table.num_rows == 0:
+        return table
+    columns = {name: table.column(name).to_numpy() for name in table.column_names}
+    raster_s = table_meta(table).get("raster_s") or 0.01
+    values = computed(items, columns, raster_s)
+    for item in items:
+        field = pa.field(item.name, pa.float64(), metadata={"unit": item.unit,
+                                                            "description": item.description or f"= {item.expression.text}"})
+        table = table.append_column(field, pa.array(values[item.name]))
+    return table
 
 
 def sidecar(signals: list[dict], raster_s: float, rows: int, summary: dict | None, events: list) -> dict:
@@ -243,7 +333,7 @@ def write_log(path: str | Path, journal: Path, summary: dict | None = None, even
     fmt = check_log_path(path)
     table = read_journal(journal)
     meta = sidecar(table_signals(table), table_meta(table).get("raster_s"), table.num_rows, summary, events or [])
-    export_table(table, fmt, path, {k: meta[k] for k in ("software", "raster_s", "samples")})
+    export_table(table, fmt, path, {"run": table_meta(table).get("run", {}), **{k: meta[k] for k in ("software", "raster_s", "samples")}})
     write_text_atomic(path.with_name(path.name + ".json"), json.dumps(meta, indent=1, default=str))
     return path
 
@@ -259,7 +349,9 @@ class MappedJournal:
     found by time; anything else asked for), and `rows` decodes only the batches a row range
     spans, from the memory map. Nothing else of the run is held, so an hour-long journal
     costs its held columns (8 bytes a row each) and no more. A batch cut short (a crash
-    mid-write) ends the journal, as in `read_journal`."""
+    mid-write) ends the journal, as in `read_journal`. Any number of threads may read at
+    once: each batch is read from a slice of the mapping of its own, never from a shared
+    file position."""
 
     def __init__(self, path: Path, held: tuple[str, ...] = ("time_s",)):
         import pyarrow as pa
@@ -281,8 +373,11 @@ class MappedJournal:
             for name in held:
                 parts[name].append(batch.column(name).to_numpy().astype(float))
         self._offsets = offsets
+        self._source.seek(0)
+        self._mapped = self._source.read_buffer()  # the whole file, zero-copy: sliced per read
         self._first_rows = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
         self.num_rows = int(self._first_rows[-1])
+        self.batch_ends = self._first_rows[1:]  # the rows recorded by the end of each batch (a recorder's block)
         self.held = {name: np.concatenate(parts[name]) if parts[name] else np.empty(0) for name in held}
 
     def rows(self, names, start: int, stop: int) -> dict[str, np.ndarray]:
@@ -293,8 +388,7 @@ class MappedJournal:
             first = int(np.searchsorted(self._first_rows, start, side="right")) - 1
             last = int(np.searchsorted(self._first_rows, stop, side="left"))
             for k in range(first, last):
-                self._source.seek(self._offsets[k])
-                message = self._pa.ipc.MessageReader.open_stream(self._source).read_next_message()
+                message = self._pa.ipc.read_message(self._mapped.slice(self._offsets[k]))
                 batch = self._pa.ipc.read_record_batch(message, self.schema)
                 lo = max(start - int(self._first_rows[k]), 0)
                 hi = min(stop - int(self._first_rows[k]), batch.num_rows)

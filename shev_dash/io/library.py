@@ -15,7 +15,7 @@ import re
 import threading
 from pathlib import Path
 
-from sim_core.cycles import Cycle, builtin_dir, builtin_names, parse_cycle
+from sim_core.cycles import Cycle, builtin_dir, builtin_names, parse_cycle, read_cycle_file
 from sim_core.errors import InputError
 
 from .export import write_text_atomic
@@ -29,7 +29,7 @@ INDEX = "index.json"
 
 @functools.cache
 def _builtin_summary(name: str) -> dict:
-    return parse_cycle((builtin_dir() / f"{name}.csv").read_text(), name, source=f"{name}.csv").summary()
+    return read_cycle_file(builtin_dir() / f"{name}.csv", name).summary()
 
 
 class CycleLibrary:
@@ -88,8 +88,7 @@ class CycleLibrary:
         raise InputError(field, f"unknown cycle {name!r} (known: {', '.join(self.names())})")
 
     def load(self, name) -> Cycle:
-        path = self.path(name)
-        return parse_cycle(path.read_text(), name, source=path.name)
+        return read_cycle_file(self.path(name), name)
 
     def add(self, name, text: str) -> Cycle:
         """Check and store an uploaded cycle under `name` (not a built-in's)."""

@@ -128,7 +128,7 @@ def from_log(path: str | Path) -> RunData:
                     for channel in group.channels:
                         if channel.name in columns or channel.name in ("time", "t"):
                             continue
-                        signal = mdf.get(channel.name)
+                        signal = mdf.get(channel.name, raw=True)  # a mode's number, not its text conversion
                         columns.setdefault("time_s", signal.timestamps)
                         columns[channel.name] = signal.samples.astype(float)
                         units[channel.name] = signal.unit
@@ -361,9 +361,10 @@ def html_report(runs: list[RunData]) -> str:
     changes = []
     for run in runs:
         diff = changed_params(run.params)
-        body = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(d))}</td><td>{html.escape(str(v))}</td></tr>" for k, d, v in diff)
-        changes.append(f"<h3>{html.escape(run.label)}</h3>" + (f"<table><tr><th>parameter</th><th>default</th><th>this run</th></tr>{body}</table>"
-                                                                if diff else "<p>the default vehicle, unchanged</p>"))
+        body = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(d))}</td><td>{html.escape(str(v))}</td></tr>"
+                       for k, d, v in diff)
+        table = f"<table><tr><th>parameter</th><th>default</th><th>this run</th></tr>{body}</table>"
+        changes.append(f"<h3>{html.escape(run.label)}</h3>" + (table if diff else "<p>the default vehicle, unchanged</p>"))
     when = datetime.datetime.now().isoformat(timespec="seconds")
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>

@@ -7,12 +7,18 @@ replaced atomically). The index survives restarts: a run still "running" at star
 from the journal on request, once per state of the journal, under the run's lock: concurrent
 downloads share one conversion, and a deletion waits for it.
 
-A full disk: an index update the disk refuses is kept in memory, shown by every read at
-once, and written when the disk takes it again (so a run that failed says "failed" and why,
-during and after). A new run is refused (`DiskFull`, HTTP 507) while the disk is full. An
+A full disk: the data directory keeps a small reserve (`.reserve`, RESERVE_BYTES) that is
+given up when the index has no room for an update, so the update that says a run failed, and
+why, is written when the disk fills, and reads so after a restart; the reserve is taken back
+once the disk has room again. An update the disk still refuses is kept in memory, shown by
+every read at once, and written when the disk takes it again. A new run is refused
+(`DiskFull`, HTTP 507) while the disk is full. An
 export the data directory has no room for is built in a scratch directory instead (RAM-backed
 where the machine has one) and removed once it is opened: what was recorded is still served.
-The data directory is this user's only (0700).
+An export is handed over open (`open_export`): a deletion or a newer export cannot take it
+from a download under way.
+The data directory is this user's only (0700): a new one is made so, and one that others may
+write is refused (`_claim_root`).
 """
 
 from __future__ import annotations
@@ -29,14 +35,15 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import BinaryIO
 
 from sim_core.errors import InputError
 
-from .export import FORMATS, load_writer_libraries, write_text_atomic
+from .export import CALCULATED_FILE, EVENTS_FILE, FORMATS, load_writer_libraries, write_text_atomic
 
 RUN_ID = re.compile(r"[0-9]{8}-[0-9]{6}-[0-9]{3}")
 JOURNAL = "log.arrows"
-EVENTS = "events.jsonl"
+EVENTS = EVENTS_FILE
 SIDECAR = "run.json"
 EXPORTS = "exports"
 QUALITY_COLUMNS = ("iwr_pct", "er_pct", "rmsse_kmh", "tolerance_violations")  # of the summary's drive_quality
@@ -48,6 +55,8 @@ RECENT_EVENTS = 1000
 
 
 MIN_FREE_BYTES = 1_000_000  # below this the disk counts as full: no new run starts
+RESERVE = ".reserve"
+RESERVE_BYTES = 512 * 1024  # room for the index's updates (and their journal) on a full disk
 SCRATCH_DIRS = ("/dev/shm",)  # then tempfile's own
 
 
@@ -92,16 +101,16 @@ class RunStore:
                 raise DataDirError("data-dir", f"no run index in {self.root} ({exc}): is it a shev-dash data directory?") from None
             return
         try:
-            self.root.mkdir(mode=0o700, parents=True, exist_ok=True)
-            self.root.chmod(0o700)  # other users read no run (a folder made by an earlier version was 0755)
-            (self.root / "runs").mkdir(exist_ok=True)
+            self._claim_root()
+            (self.root / "runs").mkdir(mode=0o700, exist_ok=True)
             probe = self.root / ".write-test"
             probe.write_text("")
             probe.unlink()
             self._db = sqlite3.connect(self.root / "runs.sqlite", check_same_thread=False)
             (self.root / "runs.sqlite").chmod(0o600)
             with self._db:
-                self._db.execute(f"CREATE TABLE IF NOT EXISTS runs ({', '.join(c + (' TEXT PRIMARY KEY' if c == 'id' else '') for c in COLUMNS)})")
+                columns = ", ".join(c + (" TEXT PRIMARY KEY" if c == "id" else "") for c in COLUMNS)
+                self._db.execute(f"CREATE TABLE IF NOT EXISTS runs ({columns})")
                 known = {row[1] for row in self._db.execute("PRAGMA table_info(runs)")}
                 for column in COLUMNS:
                     if column not in known:  # an index written by an earlier version
@@ -112,15 +121,70 @@ class RunStore:
         except (OSError, sqlite3.Error) as exc:
             raise DataDirError("data-dir", f"cannot write to {self.root}: {getattr(exc, 'strerror', None) or exc}; "
                                            "choose another folder with --data-dir") from None
+        self._take_reserve()
         load_writer_libraries()
 
-    def check_space(self) -> None:
-        """DiskFull when the data directory's disk has no room for a new run."""
+    def _claim_root(self) -> None:
+        """The data directory, made 0700 if it is new. One that exists must be this user's
+        and closed to other users' writes (its `strategies/` folder is loaded as code); it is
+        made 0700 only if it is a data directory of the rig's own (one made by an earlier
+        version was 0755), never a folder the rig did not make."""
+        import stat
+        try:
+            self.root.mkdir(mode=0o700, parents=True)
+            return
+        except FileExistsError:
+            pass
+        info = os.stat(self.root)
+        if not stat.S_ISDIR(info.st_mode):
+            raise DataDirError("data-dir", f"{self.root} is not a folder; choose another with --data-dir")
+        if info.st_uid != os.geteuid():
+            raise DataDirError("data-dir", f"{self.root} belongs to user {info.st_uid}, not to this one; "
+                                           "choose a folder of your own with --data-dir")
+        mode = stat.S_IMODE(info.st_mode)
+        if mode & 0o022:
+            raise DataDirError("data-dir", f"{self.root} is writable by other users (mode {mode:o}): they could change "
+                                           "its runs or plant code in it; use a folder only you can write "
+                                           f"(chmod 700 {self.root}) or choose another with --data-dir")
+        if mode & 0o077 and (self.root / "runs.sqlite").exists():
+            self.root.chmod(0o700)  # the rig's own: other users read no run
+
+    # ----- the reserve for a full disk ------------------------------------------------------
+
+    def _take_reserve(self) -> None:
+        """Make the reserve where it is missing and the disk has room for it and for a run."""
+        path = self.root / RESERVE
+        tmp = path.with_name(f"{RESERVE}.{os.getpid()}")
+        try:
+            if path.exists() or self._free_bytes() < RESERVE_BYTES + MIN_FREE_BYTES:
+                return
+            with open(tmp, "wb") as f:
+                f.write(b"\0" * RESERVE_BYTES)
+            os.replace(tmp, path)
+        except OSError:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+
+    def _give_up_reserve(self) -> bool:
+        """Free the reserve for the index (True if there was one to free)."""
+        try:
+            (self.root / RESERVE).unlink()
+            return True
+        except OSError:
+            return False
+
+    def _free_bytes(self) -> int:
         try:
             st = os.statvfs(self.root)
         except OSError:
-            return
-        free = st.f_bavail * st.f_frsize
+            return 1 << 62
+        return st.f_bavail * st.f_frsize
+
+    def check_space(self) -> None:
+        """DiskFull when the data directory's disk has no room for a new run (the reserve
+        taken back first where there is room for it)."""
+        self._take_reserve()
+        free = self._free_bytes()
         if free < MIN_FREE_BYTES:
             raise DiskFull("disk", f"the disk of {self.root} is full ({free} bytes free): free some space, "
                                    "then start again (what was recorded is kept)")
@@ -163,14 +227,22 @@ class RunStore:
                     time.sleep(0.002)
             try:
                 with self._db:
-                    self._db.execute("INSERT INTO runs (id, started_at, status, kind, cycle, strategy, driver) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                                     (run_id, time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(now)), status, kind, cycle, strategy, driver))
+                    self._db.execute("INSERT INTO runs (id, started_at, status, kind, cycle, strategy, driver) "
+                                     "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                     (run_id, time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(now)), status, kind, cycle,
+                                      strategy, driver))
             except sqlite3.Error as exc:
                 shutil.rmtree(self.root / "runs" / run_id, ignore_errors=True)
                 if disk_full(exc):
                     raise DiskFull("disk", f"the disk of {self.root} is full: free some space, then start again") from None
                 raise
         return run_id
+
+    def keep_calculated(self, run_id: str, definitions: list[dict]) -> None:
+        """The calculated signals a run started with, kept beside its journal (its exports
+        compute them from it)."""
+        if definitions:
+            write_text_atomic(self.folder(run_id) / CALCULATED_FILE, json.dumps(definitions, indent=1))
 
     def append_events(self, run_id: str, events: list[dict]) -> None:
         if events:
@@ -179,13 +251,16 @@ class RunStore:
 
     def save_summary(self, run_id: str, summary: dict, status: str, reason: str = "", signals: list | None = None,
                      rows: int | None = None) -> None:
-        """Write `run.json` (atomically) and update the index."""
+        """Write `run.json` (atomically) and update the index: the index even where the disk
+        refuses `run.json` (then the OSError follows)."""
         meta = {"summary": {k: v for k, v in summary.items() if k != "params"}, "params": summary.get("params"),
                 "status": status, "reason": reason, "signals": signals, "samples": rows}
-        write_text_atomic(self.folder(run_id) / SIDECAR, json.dumps(meta, indent=1, default=str))
         values = {k: summary[k] for k in COLUMNS if k in summary and k not in ("id", "status", "reason")}
         values.update({k: v for k, v in (summary.get("drive_quality") or {}).items() if k in QUALITY_COLUMNS})
-        self.set_status(run_id, status, reason, **values)
+        try:
+            write_text_atomic(self.folder(run_id) / SIDECAR, json.dumps(meta, indent=1, default=str))
+        finally:
+            self.set_status(run_id, status, reason, **values)
 
     def set_status(self, run_id: str, status: str, reason: str = "", **values) -> None:
         """Update the run's index row; one the disk refuses is kept and shown until it is written."""
@@ -196,16 +271,20 @@ class RunStore:
             self._write_pending()
 
     def _write_pending(self) -> None:
-        """Write the kept index updates (under the lock); those the disk refuses stay kept."""
+        """Write the kept index updates (under the lock), with the reserve's room if the disk
+        has no other; those the disk still refuses stay kept."""
         for run_id, values in list(self._pending.items()):
-            try:
-                with self._db:
-                    self._db.execute(f"UPDATE runs SET {', '.join(f'{k} = ?' for k in values)} WHERE id = ?",
-                                     (*values.values(), run_id))
-            except sqlite3.Error as exc:
-                if not disk_full(exc):
-                    raise
-                return
+            for attempt in (1, 2):
+                try:
+                    with self._db:
+                        self._db.execute(f"UPDATE runs SET {', '.join(f'{k} = ?' for k in values)} WHERE id = ?",
+                                         (*values.values(), run_id))
+                    break
+                except sqlite3.Error as exc:
+                    if not disk_full(exc):
+                        raise
+                    if attempt == 2 or not self._give_up_reserve():
+                        return
             del self._pending[run_id]
 
     # ----- reading ----------------------------------------------------------------------------
@@ -255,9 +334,13 @@ class RunStore:
                 events.append(json.loads(line))
         return events, count
 
-    def export_file(self, run_id: str, fmt: str, convert) -> Path:
-        """The run's log in `fmt`, built by `convert(journal, fmt, target)` from the journal as
-        it stands now (once per journal state: concurrent callers share one build)."""
+    def open_export(self, run_id: str, fmt: str, convert) -> BinaryIO:
+        """The run's log in `fmt`, open for reading: built by `convert(journal, fmt, target)`
+        from the journal as it stands now (once per journal state: concurrent callers share
+        one build), and opened before the run's lock is let go, so a deletion or a newer
+        export that follows cannot take it from a download under way (an open file stays
+        whole after its name is gone). One built outside a full data directory is removed
+        once opened."""
         if fmt not in FORMATS.values():
             raise InputError("format", f"must be one of {', '.join(sorted(FORMATS.values()))}, got {fmt!r}")
         with self.run_lock(run_id):
@@ -268,7 +351,11 @@ class RunStore:
             except FileNotFoundError:
                 raise KeyError(run_id) from None
             exports = self.folder(run_id) / EXPORTS
-            target = exports / f"log-{size}.{fmt}"
+            try:  # its events go into the export too: a bookmark after the end makes a new one
+                events = (self.folder(run_id) / EVENTS).stat().st_size
+            except FileNotFoundError:
+                events = 0
+            target = exports / f"log-{size}-{events}.{fmt}"
             if not target.exists():
                 try:
                     exports.mkdir(exist_ok=True)
@@ -276,11 +363,15 @@ class RunStore:
                 except OSError as exc:
                     if not disk_full(exc):
                         raise
-                    return self._scratch_export(journal, fmt, convert)
+                    scratch = self._scratch_export(journal, fmt, convert)
+                    try:
+                        return open(scratch, "rb")
+                    finally:
+                        shutil.rmtree(scratch.parent, ignore_errors=True)
                 for stale in exports.glob(f"log-*.{fmt}"):
                     if stale != target:
                         stale.unlink(missing_ok=True)
-            return target
+            return open(target, "rb")
 
     @staticmethod
     def _scratch_export(journal: Path, fmt: str, convert) -> Path:
@@ -297,9 +388,6 @@ class RunStore:
                 if not disk_full(exc):
                     raise
         raise DiskFull("disk", "no disk has room to build this export: free some space and ask again")
-
-    def is_scratch(self, path: Path) -> bool:
-        return self.root not in path.parents
 
     def delete(self, run_id: str) -> None:
         with self.run_lock(run_id):

@@ -9,48 +9,54 @@ studies live in the parent, whose interpreter lock (viser's loop, uvicorn's thre
 reader's conversion) can no longer delay a frame. They meet in two places:
 
 - **the shared page** (`SharedPage`, `multiprocessing.shared_memory`): the latest state (the
-  snapshot, pickled, behind a sequence counter that is odd while it is written), the pedals
+  snapshot's record, `snapshot.SNAPSHOT_DTYPE`, copied as bytes behind a sequence counter that
+  is odd while it is written; the real-time figures beside it, four times a second), the pedals
   (the parent writes, the loop takes them at its next frame, no round trip), and the ring of
   recent samples the live plots read (the recorder's own window, `History(ring=...)`);
 - **the command channel** (a pipe): start, pause, resume, stop, reset, time scale,
   parameters; each answered with the result or the error (an `InputError` names its field as
-  in one process), and with the run's configuration and parameter sets, which the parent
+  in one process), and with the run's spec and parameter sets, which the parent
   mirrors.
 
 Faults stay on their side: if the child dies, the run it held is recorded `failed` with the
-reason (its journal stays readable up to its last block) and a fresh child takes its place;
+reason and the simulated time its journal reaches (the journal stays readable up to its last
+block), and a fresh child takes its place; a run that ends in the child but whose end the
+child could not write to the index (a full disk) is recorded by the parent, whose store keeps
+the update until the disk takes it (`_record_end`);
 if the parent dies (kill -9 included), the child's end of the pipe closes, it stops the run
 with its log written whole and exits: no orphan.
 """
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import multiprocessing.connection
 import os
-import pickle
 import signal
 import threading
 import time
-from multiprocessing import shared_memory
+
 
 import numpy as np
 
 from sim_core.catalogue import SIGNALS
 from sim_core.errors import InputError
-from sim_core.history import ring_tail
+from sim_core.history import ring_rows, ring_tail
 from sim_core.params import Params
 
-from .realtime import API_PEDALS, PEDAL_SOURCES, RunConfig, checked_pedals, preview_speeds, realtime_signals, thinned_tails
-from .scheduling import DEFAULT_RT_PRIORITY
+from sim_core.runspec import RunSpec
 
-WINDOW_ROWS = 15_000  # the recorder's live window (150 s at the 10 ms raster)
-SNAPSHOT_BYTES = 1 << 18
-HEADER = 8  # int64 cells: snapshot sequence, snapshot length, ring rows, pedal sequence
-FIGURES_EVERY_S = 0.25  # the real-time figures in the snapshot are this fresh
+from .pedals import API_PEDALS, checked_pedals
+from .pacing import realtime_signals
+from .traces import preview_speeds, thinned_tails
+from .scheduling import DEFAULT_RT_PRIORITY
+from .shared_page import SharedPage
+from .snapshot import Snapshot
+from .runner import ACTIVE
+
 START_TIMEOUT_S = 120.0  # a first start compiles nothing (cached), but a loaded machine is slow
-ACTIVE = ("running", "paused")
+WATCH_S = 0.25  # the parent looks for a run's end this often
+RECORD_AFTER_S = 2.0  # the child's own write of a run's end has this long to land before the parent writes it
 
 
 def ring_columns() -> tuple[str, ...]:
@@ -58,121 +64,17 @@ def ring_columns() -> tuple[str, ...]:
     return tuple(sig.name for sig in SIGNALS + realtime_signals(lambda: None))
 
 
-class SharedPage:
-    """What the two processes share, laid out once in one block of shared memory:
-    header (int64 x HEADER), pedals (float64 x 4), the snapshot's bytes, the ring."""
-
-    def __init__(self, shm: shared_memory.SharedMemory, columns: int, owner: bool):
-        self.shm, self.owner = shm, owner
-        buf = shm.buf
-        self.header = np.ndarray((HEADER,), np.int64, buf, 0)
-        self.pedal_values = np.ndarray((4,), np.float64, buf, HEADER * 8)
-        offset = HEADER * 8 + 32
-        self.snapshot_bytes = np.ndarray((SNAPSHOT_BYTES,), np.uint8, buf, offset)
-        offset += SNAPSHOT_BYTES
-        self.ring = np.ndarray((WINDOW_ROWS, columns), np.float64, buf, offset)
-        self.rows = self.header[2:3]
-        self.runner = None  # the child's runner, for the figures it publishes
-        self._figures, self._figures_at = None, -math.inf
-        self._pedal_seq_taken = 0
-        self._snapshot_seq_read, self._snapshot = -1, {}
-
-    @staticmethod
-    def size(columns: int) -> int:
-        return HEADER * 8 + 32 + SNAPSHOT_BYTES + WINDOW_ROWS * columns * 8
-
-    @classmethod
-    def create(cls, columns: int) -> "SharedPage":
-        page = cls(shared_memory.SharedMemory(create=True, size=cls.size(columns)), columns, owner=True)
-        page.header[:] = 0
-        return page
-
-    @classmethod
-    def attach(cls, name: str, columns: int) -> "SharedPage":
-        return cls(shared_memory.SharedMemory(name=name), columns, owner=False)
-
-    @property
-    def name(self) -> str:
-        return self.shm.name
-
-    # ----- the child writes the state, the parent reads it ----------------------------------
-
-    def publish(self, snapshot: dict) -> None:
-        """The frame's state, written whole behind an odd sequence (called by the loop)."""
-        now = time.monotonic()
-        final = snapshot.get("status") not in ACTIVE  # a run's last state carries its last figures
-        if self.runner is not None and (final or now - self._figures_at >= FIGURES_EVERY_S):
-            self._figures, self._figures_at = self.runner.realtime_figures(), now
-        data = pickle.dumps({**snapshot, "realtime": self._figures}, protocol=pickle.HIGHEST_PROTOCOL)
-        if len(data) > SNAPSHOT_BYTES:
-            raise RuntimeError(f"the state has {len(data)} bytes; the shared page holds {SNAPSHOT_BYTES}")
-        header = self.header
-        header[0] += 1  # odd: being written
-        self.snapshot_bytes[:len(data)] = np.frombuffer(data, np.uint8)
-        header[1] = len(data)
-        header[0] += 1
-
-    def read_snapshot(self) -> dict:
-        """The latest whole state (the same dict object until a newer one is published)."""
-        header = self.header
-        while True:
-            seq = int(header[0])
-            if seq == self._snapshot_seq_read:
-                return self._snapshot
-            if seq % 2:
-                time.sleep(0.0001)
-                continue
-            data = bytes(self.snapshot_bytes[:int(header[1])])
-            if int(header[0]) == seq:
-                self._snapshot_seq_read, self._snapshot = seq, pickle.loads(data) if data else {}
-                return self._snapshot
-
-    # ----- the parent writes pedals, the loop takes them ----------------------------------
-
-    def write_pedals(self, accelerator: float, brake: float, source: str) -> None:
-        """(One writer at a time: the caller holds a lock.)"""
-        values = self.pedal_values
-        values[0], values[1] = accelerator, brake
-        values[2] = PEDAL_SOURCES.index(source) if source in PEDAL_SOURCES else 0
-        self.header[3] += 1
-
-    def take_pedals(self) -> tuple[float, float, str] | None:
-        """Pedals written since the last call, or None."""
-        while True:
-            seq = int(self.header[3])
-            if seq == self._pedal_seq_taken:
-                return None
-            accel, brake, source = float(self.pedal_values[0]), float(self.pedal_values[1]), int(self.pedal_values[2])
-            if int(self.header[3]) == seq:
-                self._pedal_seq_taken = seq
-                return accel, brake, PEDAL_SOURCES[source]
-
-    def close(self) -> None:
-        """Unmap the page (the owner also removes its name). A reader still holding one of its
-        arrays keeps the mapping alive until it lets go: that is not an error."""
-        self.header = self.pedal_values = self.snapshot_bytes = self.ring = self.rows = None
-        try:
-            self.shm.close()
-        except BufferError:
-            pass
-        if self.owner:
-            try:
-                self.shm.unlink()
-            except FileNotFoundError:
-                pass
-
-
 # ----- the child ---------------------------------------------------------------------------------
 
 def _state(runner) -> dict:
     """What the parent mirrors after every command."""
-    return {"config": runner.config, "params": runner.params, "base_params": runner.base_params,
+    return {"spec": runner.spec, "params": runner.params, "base_params": runner.base_params,
             "status": runner.status, "reason": runner.reason, "run_id": runner.run_id,
             "seq": int(runner.page.header[0])}
 
 
-def _start(runner, config, changes):
-    return runner.start(config, **changes)
+def _start(runner, spec, changes):
+    return runner.start(spec, **changes)
 
 
 ACTIONS = {
@@ -183,8 +85,9 @@ ACTIONS = {
     "reset": lambda r: r.reset(),
     "time_scale": lambda r, value: r.set_time_scale(value),
     "pedals": lambda r, accel, brake, source: r.set_pedals(accel, brake, source=source),
-    "params": lambda r, changes: r.set_params(changes),
-    "load_params": lambda r, new: r.load_params(new),
+    "params": lambda r, changes, source: r.set_params(changes, source),
+    "load_params": lambda r, new, source: r.load_params(new, source),
+    "bookmark": lambda r, note, source: r.bookmark(note, source),
     "window": lambda r, since_s: r.window_figures(since_s),
 }
 
@@ -308,6 +211,7 @@ class BoardRunner:
         self._pedal_lock = threading.Lock()
         self._closing = False
         self._failure: dict | None = None  # the run a dead child held: shown until the next start
+        self._failed_shown: tuple = (None, None)
         self._preview = (None, None)
         self._spawn()
 
@@ -346,19 +250,50 @@ class BoardRunner:
         return f"the real-time process died ({how})"
 
     def _watch_child(self, process, page) -> None:
-        """A child that dies: its run is failed, with the reason, and a fresh child takes over."""
-        multiprocessing.connection.wait([process.sentinel])
+        """A run that ends: recorded if the child could not (`_record_end`). A child that dies:
+        its run is failed, with the reason, and a fresh child takes over."""
+        ended: dict = {}
+        while not multiprocessing.connection.wait([process.sentinel], timeout=WATCH_S):
+            self._record_end(page.read_snapshot(), ended)
         if self._closing:
             return
         reason = self._death_reason(process)
         last = page.read_snapshot()
         with self._lock:
-            if last.get("status") in ACTIVE and last.get("run_id") and self.store is not None:
-                self.store.set_status(last["run_id"], "failed", reason)
-            self._failure = {"status": "failed", "reason": reason, "run_id": last.get("run_id")}
+            if last.status in ACTIVE and last.run_id and self.store is not None:
+                self.store.set_status(last.run_id, "failed", reason, **self._journal_reach(last.run_id))
+            self._failure = {"status": "failed", "reason": reason, "run_id": last.run_id}
             page.shm.unlink()  # the dashboard may still read the old page: it is unmapped when let go
             self._setup["params"] = self._state["base_params"]  # the new board keeps what was tuned or loaded
             self._spawn()
+
+    def _record_end(self, snap: Snapshot, ended: dict) -> None:
+        """The end of the run in `snap` (status and reason) written to the index by the parent,
+        if the child's own write has not landed RECORD_AFTER_S after the run ended (the disk
+        refused it: the child's store kept it, and nobody reads the child's store)."""
+        run_id, status = snap.run_id, snap.status
+        if self.store is None or not run_id or status in ACTIVE or status == "ready":
+            return
+        if ended.get("run") != (run_id, status):
+            ended.update(run=(run_id, status), at=time.monotonic(), done=False)
+        if ended["done"] or time.monotonic() - ended["at"] < RECORD_AFTER_S:
+            return
+        ended["done"] = True
+        try:
+            if self.store.row(run_id)["status"] in ACTIVE:
+                self.store.set_status(run_id, status, snap.reason)
+        except KeyError:
+            pass  # deleted meanwhile
+
+    def _journal_reach(self, run_id: str) -> dict:
+        """The simulated time the run's journal reaches (what the record of a run whose child
+        died says), where it has rows."""
+        from ..io.export import MappedJournal
+        try:
+            time_s = MappedJournal(self.store.journal(run_id)).held["time_s"]
+        except (OSError, ValueError):
+            return {}
+        return {"sim_time_s": float(time_s[-1])} if len(time_s) else {}
 
     def _call(self, kind: str, *args):
         with self._lock:
@@ -375,8 +310,8 @@ class BoardRunner:
 
     # ----- what the servers call -------------------------------------------------------------
 
-    def start(self, config: RunConfig | None = None, **changes) -> str | None:
-        run_id = self._call("start", config, changes)
+    def start(self, spec: RunSpec | None = None, **changes) -> str | None:
+        run_id = self._call("start", spec, changes)
         self._failure = None
         return run_id
 
@@ -386,7 +321,7 @@ class BoardRunner:
     def resume(self) -> None:
         self._call("resume")
 
-    def stop(self, reason: str = "stopped by the user") -> None:
+    def stop(self, reason: str = "by the user") -> None:
         self._call("stop", reason)
 
     def reset(self) -> None:
@@ -402,7 +337,7 @@ class BoardRunner:
         return True
 
     def set_pedals(self, accelerator, brake, source: str = API_PEDALS) -> None:
-        accel, brk = checked_pedals(self.config.driver, accelerator, brake)
+        accel, brk = checked_pedals(self.spec.driver, accelerator, brake)
         self.pedal_source = (source, time.monotonic())
         if self.status in ACTIVE:  # the loop takes them at its next frame, no round trip
             with self._pedal_lock:
@@ -413,11 +348,14 @@ class BoardRunner:
     def set_time_scale(self, value) -> float:
         return self._call("time_scale", value)
 
-    def set_params(self, changes: dict) -> list[str]:
-        return self._call("params", changes)
+    def set_params(self, changes: dict, source: str = "api") -> list[str]:
+        return self._call("params", changes, source)
 
-    def load_params(self, new: Params) -> None:
-        self._call("load_params", new)
+    def load_params(self, new: Params, source: str = "api") -> None:
+        self._call("load_params", new, source)
+
+    def bookmark(self, note: str, source: str = "api") -> dict:
+        return self._call("bookmark", note, source)
 
     def window_figures(self, since_s: float) -> dict:
         return self._call("window", since_s)
@@ -439,18 +377,20 @@ class BoardRunner:
 
     # ----- what they read ----------------------------------------------------------------------
 
-    def snapshot(self) -> dict:
+    def snapshot(self) -> Snapshot:
         snap = self.page.read_snapshot()
-        if self._failure is not None:
-            return {**snap, **self._failure}
-        return snap
+        if self._failure is None:
+            return snap
+        if self._failed_shown[0] is not snap:
+            self._failed_shown = (snap, snap._replace(**self._failure))
+        return self._failed_shown[1]
 
     def _fresh(self, key: str):
         """A run state: the command's answer until the loop has published a newer frame."""
         if self._failure is not None:
             return self._failure[key]
         if int(self.page.header[0]) > self._state["seq"]:
-            return self.page.read_snapshot().get(key, self._state[key])
+            return getattr(self.page.read_snapshot(), key)
         return self._state[key]
 
     @property
@@ -466,8 +406,8 @@ class BoardRunner:
         return self._fresh("run_id")
 
     @property
-    def config(self) -> RunConfig:
-        return self._state["config"]
+    def spec(self) -> RunSpec:
+        return self._state["spec"]
 
     @property
     def params(self) -> Params:
@@ -478,19 +418,27 @@ class BoardRunner:
         return self._state["base_params"]
 
     def realtime_figures(self) -> dict:
-        return self.page.read_snapshot().get("realtime") or {}
+        return self.page.read_figures()
 
-    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> tuple[int, dict]:
+    @property
+    def recorder_columns(self) -> tuple[str, ...]:
+        return tuple(self._columns)
+
+    def read_rows(self, first: int) -> tuple[int, np.ndarray]:
+        return ring_rows(self.page.ring, self.page.rows, first)
+
+    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int, upto: int | None = None) -> tuple[int, dict]:
         page, columns = self.page, self._columns
+        recorded = int(page.rows[0]) if upto is None else min(upto, int(page.rows[0]))
         return thinned_tails(lambda name, count, end: ring_tail(page.ring, page.rows, columns[name], count, end), names,
-                             int(window_s / self.raster_s), points, int(page.rows[0]))
+                             int(window_s / self.raster_s), points, recorded)
 
     def cycle_preview(self, offsets_s, at_s: float | None = None) -> tuple:
-        config = self.config
-        key = (config.cycle, config.repeat)
+        spec = self.spec
+        key = (spec.cycle_name, spec.repeat)
         if self._preview[0] != key:
-            cycle = self.cycles.load(config.cycle).repeated(config.repeat) if config.cycle and self.cycles else None
+            cycle = spec.drive(self.cycles.load) if self.cycles else None
             self._preview = (key, (cycle.speed_table_mps(), cycle.duration_s) if cycle else (None, 0.0))
         table, duration = self._preview[1]
-        now_s = float(self.snapshot().get("sim_time_s", 0.0)) if at_s is None else at_s
+        now_s = self.snapshot().sim_time_s if at_s is None else at_s
         return preview_speeds(table, duration, now_s, offsets_s)

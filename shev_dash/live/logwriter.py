@@ -26,8 +26,10 @@ SYNC_EVERY_S = 5.0
 class LogWriter:
     def __init__(self, store: RunStore, run_id: str, signals, raster_s: float, on_failure: Callable[[str], None],
                  scheduling: Callable[[], None] | None = None,
-                 record_slow: Callable[[float, float, str], None] | None = None):
+                 record_slow: Callable[[float, float, str], None] | None = None, run: dict | None = None):
+        """`run`: the run's settings, carried in the journal (and every export of it)."""
         self.store = store
+        self._run_settings = {"id": run_id, **(run or {})}
         self.run_id = run_id
         self.failure: str | None = None
         self.rows = 0
@@ -87,7 +89,7 @@ class LogWriter:
         last_sync = t_rate = time.monotonic()
         bytes_rate = 0
         try:
-            self._journal = Journal(self.store.journal(self.run_id), self._recorded, self._raster_s)
+            self._journal = Journal(self.store.journal(self.run_id), self._recorded, self._raster_s, self._run_settings)
         except Exception as exc:
             self._fail(f"log not written: {_why(exc)}")
         while True:
@@ -132,7 +134,7 @@ class LogWriter:
                 except Exception as exc:
                     self._fail(f"log not written: {_why(exc)}")
             if self.failure is not None:
-                status, reason = "failed", f"{reason}; {self.failure}" if reason else self.failure
+                status, reason = "failed", _joined(reason, self.failure)
             try:
                 self.store.save_summary(self.run_id, summary, status, reason, self._signals, self.rows)
             except Exception as exc:
@@ -140,11 +142,16 @@ class LogWriter:
                 why = f"summary not written: {_why(exc)}"
                 self._fail(why)
                 try:
-                    self.store.set_status(self.run_id, "failed", f"{reason}; {why}" if reason else why)
+                    self.store.set_status(self.run_id, "failed", _joined(reason, why))
                 except Exception:
                     pass
         finally:
             self._protect.__exit__(None, None, None)
+
+
+def _joined(reason: str, why: str) -> str:
+    """`reason`, then `why` where it does not say it already."""
+    return reason if why in reason else f"{reason}; {why}" if reason else why
 
 
 def _why(exc: Exception) -> str:

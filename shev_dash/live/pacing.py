@@ -14,14 +14,15 @@ are counted, never hidden.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from array import array
 
+from sim_core.catalogue import Signal
+from sim_core.runspec import AS_FAST_AS_POSSIBLE
+
 from .stalls import Stall, StallLog, ThreadCensus, ThreadCounters
 
-AS_FAST_AS_POSSIBLE = math.inf
 TURNAROUND_WINDOW = 20000
 # A real-time thread that rtkit promoted is killed by the kernel after 200 ms without blocking
 # (its RLIMIT_RTTIME, `rtkit.py`): frames that leave no time to sleep nap this long at least
@@ -244,3 +245,16 @@ class Pacer:
             self.metrics.late_wakeups += 1
             self.busy_since = self.busy_since or now
         self.due, self.next_frame = self.next_frame, max(self.next_frame + self.frame_s, clock())
+
+
+def realtime_signals(metrics) -> tuple[Signal, ...]:
+    """The real-time figures recorded beside the model's signals (`metrics()`: the run's Metrics)."""
+    return (
+        Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame (per step of its slowest control period)",
+               lambda s: metrics().frame_turnaround_max_us),
+        Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: metrics().overruns),
+        Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: metrics().dropped_steps),
+        Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: metrics().drift_ms),
+        Signal("rt_wake_late_max_ms", "ms", "latest frame start so far, after its due time", lambda s: metrics().wake_late_max_ms),
+        Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: metrics().cpu_pct),
+    )

@@ -18,111 +18,46 @@ from __future__ import annotations
 
 import gc
 import math
-import os
-import resource
 import sys
 import threading
 import time
 import traceback
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
+
 
 import numpy as np
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
-from sim_core.blocks.battery import check_soc
-from sim_core.catalogue import Signal, live_values
-from sim_core.drive_quality import SAMPLE_S, DriveQuality, tolerance_band_kmh
+from sim_core.catalogue import Signal, signal_readers
+from sim_core.drive_quality import DriveQuality
 from sim_core.history import History
 from sim_core.params import Params, field_of, load_params
-from sim_core.simulator import DRIVER_MODES, Simulator
-from sim_core.strategies import names as strategy_names
+from sim_core.runspec import RunSpec, check_time_scale
+from sim_core.simulator import Simulator
 from sim_core.summary import run_summary
-from sim_core.units import KMH_PER_MPS
 
 from .logwriter import LogWriter
-from .pacing import AS_FAST_AS_POSSIBLE, Metrics, Pacer
+from .machine import cpu_ticks, rss_mb, steal_share
+from .pacing import Metrics, Pacer, realtime_signals
+from .pedals import API_PEDALS, checked_pedals
 from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_paced_scheduling
+from .snapshot import Energies, Signals, Snapshot, drive_figures
+from .traces import preview_speeds, thinned_tails
 from ..io.store import RunStore
+from .runner import ACTIVE
 
-TIME_SCALE_MIN, TIME_SCALE_MAX = 0.1, 10.0
-RECENT_EVENTS = 200  # kept in memory for the API and the dashboard; all of them go to the log
+ENERGIES_EVERY_S = 0.25  # the energy ledger's terms in the snapshot are this fresh (and final at a run's end)
+RECENT_EVENTS = 200
+MAX_NOTE = 200  # characters of a bookmark's note  # kept in memory for the API and the dashboard; all of them go to the log
 COMMAND_WAIT_S = 2.0  # how long a caller waits for the simulation thread to apply its command
-# who moves the pedals (`set_pedals`'s source): a script, the dashboard's sliders by viser's
-# path or straight to the API's pedal socket (the same sliders, sooner), the /drive page, CAN
-PEDAL_SOURCES = ("api", "dashboard sliders", "drive page", "CAN pedal box", "dashboard sliders, direct")
-API_PEDALS, DASHBOARD_PEDALS, DRIVE_PAGE_PEDALS, CAN_PEDALS, DASHBOARD_DIRECT = PEDAL_SOURCES
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    cycle: str | None = "arterial"
-    strategy: str | None = None
-    driver: str = "pi"
-    soc0: float = 0.7
-    time_scale: float = 1.0
-    dt_s: float = 0.001
-    repeat: int = 1  # the cycle driven this many times back to back
-
-
-def check_time_scale(value: Any) -> float:
-    if value in ("max", "inf", "fast"):
-        return AS_FAST_AS_POSSIBLE
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        raise InputError("time_scale", f"must be a number in [{TIME_SCALE_MIN}, {TIME_SCALE_MAX}] or 'max', got {value!r}")
-    if value == math.inf:
-        return value
-    if not TIME_SCALE_MIN <= value <= TIME_SCALE_MAX:
-        raise InputError("time_scale", f"must be in [{TIME_SCALE_MIN}, {TIME_SCALE_MAX}] or 'max', got {value}")
-    return float(value)
-
-
-def check_pedal(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(name, f"must be a number in [0, 1], got {value!r}")
-    if not math.isfinite(value) or not 0.0 <= value <= 1.0:
-        raise InputError(name, f"must be in [0, 1], got {value}")
-    return float(value)
-
-
-def checked_pedals(driver: str, accelerator: Any, brake: Any) -> tuple[float, float]:
-    """Both pedals checked, for a run whose driver is `driver` (the PI driver's are its own)."""
-    accel, brk = check_pedal("accelerator", accelerator), check_pedal("brake", brake)
-    if driver == "pi":
-        raise InputError("driver", "the PI driver holds the pedals; start a manual or assist run to drive")
-    return accel, brk
-
-
-def check_config(config: RunConfig) -> RunConfig:
-    if config.driver not in DRIVER_MODES:
-        raise InputError("driver", f"must be one of {', '.join(DRIVER_MODES)}, got {config.driver!r}")
-    if config.strategy is not None and config.strategy not in strategy_names():
-        raise InputError("strategy", f"must be one of {', '.join(strategy_names())}, got {config.strategy!r}")
-    if config.cycle is None and config.driver != "manual":
-        raise InputError("cycle", f"driver {config.driver!r} needs a cycle (only manual driving runs without one)")
-    check_soc(config.soc0)
-    check_time_scale(config.time_scale)
-    if isinstance(config.repeat, bool) or not isinstance(config.repeat, int) or not 1 <= config.repeat <= 10_000:
-        raise InputError("repeat", f"must be a whole number in [1, 10000], got {config.repeat!r}")
-    return config
-
-
-def realtime_signals(metrics) -> tuple[Signal, ...]:
-    """The real-time figures recorded beside the model's signals (`metrics()`: the run's Metrics)."""
-    return (
-        Signal("rt_turnaround_max_us", "us", "longest step turnaround in the last frame (per step of its slowest control period)",
-               lambda s: metrics().frame_turnaround_max_us),
-        Signal("rt_overruns", "-", "frames whose work outlasted the frame", lambda s: metrics().overruns),
-        Signal("rt_dropped_steps", "-", "steps dropped after falling behind", lambda s: metrics().dropped_steps),
-        Signal("rt_drift_ms", "ms", "simulation time minus scaled wall time", lambda s: metrics().drift_ms),
-        Signal("rt_wake_late_max_ms", "ms", "latest frame start so far, after its due time", lambda s: metrics().wake_late_max_ms),
-        Signal("rt_cpu_pct", "%", "CPU use of the simulation thread", lambda s: metrics().cpu_pct),
-    )
 
 
 class RealtimeRunner:
+    shares_interpreter = True  # its loop is a thread of this process
+
     def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
                  rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep,
@@ -150,7 +85,7 @@ class RealtimeRunner:
         self._commands: deque = deque()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self.config = RunConfig()
+        self.spec = RunSpec()
         self.status = "ready"
         self.reason = ""
         self.run_id: str | None = None
@@ -163,18 +98,17 @@ class RealtimeRunner:
         self.page = page
         self._steal_mark = cpu_ticks()
         self.recording_number = 0  # which recording the live window holds: one more at every prepared run
-        self._prepare(self.config)
+        self._signal_readers = signal_readers()
+        self._signal_count = len(self._signal_readers)
+        self._quality_shown: tuple = (None, None)  # (drive-quality account, its revision) and its figures
+        self._energies, self._energies_at = None, -math.inf
+        self._prepare(self.spec)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
 
-    def _prepare(self, config: RunConfig) -> None:
-        config = check_config(config)
-        params = self.base_params
-        if config.strategy is not None:
-            params = params.with_overrides({"controller.strategy": config.strategy})
-        cycle = (self.cycles.load(config.cycle) if self.cycles is not None else load_cycle(config.cycle)) if config.cycle else None
-        if cycle is not None:
-            cycle = cycle.repeated(config.repeat)
+    def _prepare(self, spec: RunSpec) -> None:
+        params = spec.params(self.base_params)
+        cycle = spec.drive(self.cycles.load if self.cycles is not None else load_cycle)
         self.metrics = Metrics()
         self.pacer = Pacer(self.metrics, self.frame_s, self.max_lag_s, self._clock, self._sleep)
         # without a run store nothing is logged: only the live window is kept
@@ -187,40 +121,45 @@ class RealtimeRunner:
         if self.controller is not None:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
-        self.sim = Simulator(params, cycle, soc0=config.soc0, dt_s=config.dt_s, driver_mode=config.driver, history=history,
-                             controller=self.controller)
+        self.sim = Simulator(params, cycle, soc0=spec.soc0, dt_s=spec.dt_s, driver_mode=spec.driver, history=history,
+                             controller=self.controller, kernel=spec.kernel)
         self.history = history
         self.recording_number += 1
-        self.config = config
-        self.time_scale = check_time_scale(config.time_scale)
+        self.spec = spec
+        self.time_scale = check_time_scale(spec.time_scale)
         self.events.clear()
         self._unlogged = []
         self.status, self.reason, self.run_id = "ready", "", None
-        self._paused = False
+        self._energies_at = -math.inf  # the new run's ledger at its first frame
         self._publish()
 
     def _realtime_signals(self) -> tuple[Signal, ...]:
         return realtime_signals(lambda: self.metrics)  # the current Metrics object at sample time
 
-    def start(self, config: RunConfig | None = None, **changes) -> str | None:
-        """Start a run (a fresh one unless the present one is ready); returns its run id."""
+    def start(self, spec: RunSpec | None = None, **changes) -> str | None:
+        """Start a run of `spec` (default the last one) with `changes` to it (a fresh run unless
+        the present one is ready); returns its run id."""
         with self._lock:
-            if self.status in ("running", "paused"):
+            if self.status in ACTIVE:
                 raise InputError("run", f"a run is already {self.status}; stop or reset it first")
-            config = replace(config or self.config, **changes)
-            if config != self.config or self.status != "ready":
-                self._prepare(config)
+            spec = replace(spec or self.spec, **changes)
+            if spec != self.spec or self.status != "ready":
+                self._prepare(spec)
             if self.store is not None:
-                self.run_id = self.store.new_run(config.cycle, self.sim.params.controller.strategy, config.driver)
+                self.run_id = self.store.new_run(spec.cycle_name, self.sim.params.controller.strategy, spec.driver)
                 feed = helper_priority(self.rt_priority)
+                environment = self.sim.params.environment
                 self.log = LogWriter(self.store, self.run_id, self.history.signals, self.history.raster_s,
                                      on_failure=self._log_failed,
                                      scheduling=lambda: use_paced_scheduling(feed),
-                                     record_slow=self.metrics.stall_log.moment)
+                                     record_slow=self.metrics.stall_log.moment,
+                                     run={"kind": "live", **spec.settings(), "cycle": spec.cycle_name or "manual",
+                                          "strategy": self.sim.params.controller.strategy,
+                                          "start": environment.start, "ambient_c": environment.ambient_c})
                 self.history.sink = self.log.block
             else:
                 self.log = None
-            self._event("start", {"config": config.__dict__, "run_id": self.run_id})
+            self._event("start", {"spec": spec.settings(), "run_id": self.run_id})
             self._stop.clear()
             self._commands.clear()  # nothing meant for an earlier run reaches this one
             self.status = "running"
@@ -242,7 +181,7 @@ class RealtimeRunner:
         self.reason = reason
         self._stop.set()
 
-    def stop(self, reason: str = "stopped by the user") -> None:
+    def stop(self, reason: str = "by the user") -> None:
         with self._lock:
             thread = self._thread
             if thread is None or not thread.is_alive():
@@ -255,7 +194,7 @@ class RealtimeRunner:
         """Stop any run and make a fresh one with the same configuration, ready to start."""
         self.stop("reset")
         with self._lock:
-            self._prepare(self.config)
+            self._prepare(self.spec)
 
     def wait(self, timeout: float | None = None) -> bool:
         thread = self._thread
@@ -264,7 +203,7 @@ class RealtimeRunner:
         return thread is None or not thread.is_alive()
 
     def _require_active(self) -> None:
-        if self.status not in ("running", "paused"):
+        if self.status not in ACTIVE:
             raise InputError("run", f"no run is active (status {self.status})")
 
     # ----- inputs from any thread -----------------------------------------------------------
@@ -272,7 +211,7 @@ class RealtimeRunner:
     def set_pedals(self, accelerator: Any, brake: Any, source: str = API_PEDALS) -> None:
         """Manual pedals; `source` says who moved them (the dashboard's sliders, the /drive
         page, a script), so every display can show what drives the car."""
-        accel, brk = checked_pedals(self.config.driver, accelerator, brake)
+        accel, brk = checked_pedals(self.spec.driver, accelerator, brake)
         self.pedal_source = (source, time.monotonic())
         self._submit(("pedals", (accel, brk)))
 
@@ -281,9 +220,10 @@ class RealtimeRunner:
         self._submit(("time_scale", scale))
         return scale
 
-    def set_params(self, changes: dict[str, Any]) -> list[str]:
+    def set_params(self, changes: dict[str, Any], source: str = "api") -> list[str]:
         """Validate and apply `section.key` changes (live parameters only); returns the keys.
-        The slow part (a new fuzzy surface) runs here, in the caller's thread."""
+        The slow part (a new fuzzy surface) runs here, in the caller's thread. Each change
+        is logged with its old and new value and `source` (who made it)."""
         if not isinstance(changes, dict) or not changes:
             raise ParameterError("params", "give at least one section.key: value")
         for key in changes:
@@ -291,26 +231,34 @@ class RealtimeRunner:
         with self._lock:
             new = self.sim.params.with_overrides(changes)
             apply = self.sim.prepare_params(new)
-        self._submit(("params", apply), wait=True)  # what the caller reads next is the new value
+        self._submit(("params", (apply, source)), wait=True)  # what the caller reads next is the new value
         return sorted(changes)
 
-    def load_params(self, new: Params) -> None:
-        """A whole parameter set (e.g. a saved file): applied at once while no run is active;
-        during a run only its live parameters may differ from the present ones."""
+    def bookmark(self, note: str, source: str = "api") -> dict:
+        """Mark the present simulated time with `note` (an event: on plots, in logs, in replay)."""
+        if not isinstance(note, str) or len(note) > MAX_NOTE:
+            raise InputError("note", f"must be text of at most {MAX_NOTE} characters")
         with self._lock:
-            if self.status in ("running", "paused"):
+            return self._event("bookmark", {"note": note, "by": source})
+
+    def load_params(self, new: Params, source: str = "api") -> None:
+        """A whole parameter set (e.g. a saved file): applied at once while no run is active;
+        during a run only its live parameters may differ from the present ones, and they
+        change together, between two steps."""
+        with self._lock:
+            if self.status in ACTIVE:
                 apply = self.sim.prepare_params(new)
-                self._submit(("params", apply), wait=True)
+                self._submit(("params", (apply, source)), wait=True)
             else:
                 self.base_params = new
-                self._prepare(replace(self.config, strategy=new.controller.strategy))
+                self._prepare(replace(self.spec, strategy=new.controller.strategy))
 
     def _submit(self, command: tuple, wait: bool = False) -> None:
         """Hand a command to the simulation thread (applied at its next frame), or apply it
         here when no run is active. `wait`: return once it is applied (up to COMMAND_WAIT_S)."""
         applied = threading.Event() if wait else None
         with self._lock:
-            if self.status in ("running", "paused"):
+            if self.status in ACTIVE:
                 self._commands.append((*command, applied))
             else:
                 self._apply((*command, None))
@@ -327,9 +275,12 @@ class RealtimeRunner:
                 sim.set_pedals(*value)
                 self.pedals_wall_time = self._event("pedals", {"accelerator": value[0], "brake": value[1]})["wall_time"]
         elif kind == "params":
-            values = {k: _get(sim.params, k) for k in value()}
+            apply, source = value
+            before = sim.params
+            keys = apply()
+            values = {k: _get(sim.params, k) for k in keys}
             self.base_params = self.base_params.with_overrides(values)
-            self._event("params", values)
+            self._event("params", {**values, "old": {k: _get(before, k) for k in keys}, "by": source})
         elif kind == "time_scale":
             self.time_scale = value
             self.pacer.anchor(self.sim.time_s)
@@ -438,9 +389,9 @@ class RealtimeRunner:
                 final = "failed"
             self.status = final
             self._event(final, {"reason": self.reason})
+            self.history.flush()  # the last rows to the log and to the drive-quality account, then shown
             self._publish()
             if self.log is not None:
-                self.history.flush()
                 self._log_events()
                 self.log.finish(self.summary(), final, self.reason)
                 if self.log.failure is not None and final != "failed":
@@ -457,34 +408,38 @@ class RealtimeRunner:
         return s
 
     def _publish(self) -> None:
-        """The latest signals (every one of the catalogue) and the run's state as one dict,
-        replaced whole: readers never see half an update."""
+        """The latest signals (every one of the catalogue) and the run's state as one
+        `Snapshot`, made whole before it is shown: readers never see half an update."""
         sim = self.sim
         distance_km = sim.vehicle.distance_m / 1000.0
-        fuel_l = sim.engine.fuel_g / sim.params.engine.fuel_density_g_per_l
         m = self.metrics
-        snapshot = live_values(sim)
-        snapshot.update({
-            "status": self.status, "reason": self.reason, "run_id": self.run_id, "recording": self.recording_number,
-            "cycle": self.config.cycle, "strategy": sim.params.controller.strategy, "driver": self.config.driver,
-            "time_scale": "max" if self.time_scale == AS_FAST_AS_POSSIBLE else self.time_scale,
-            "sim_time_s": sim.time_s, "steps": sim.step_count, "frame_ms": self.frame_s * 1000.0,
-            "cycle_duration_s": sim.cycle.duration_s if sim.cycle else None,
-            "fuel_l_per_100km": fuel_l / distance_km * 100.0 if distance_km > 0.05 else None,
-            "turnaround_max_us": m.turnaround_max_us, "frame_turnaround_max_us": m.frame_turnaround_max_us,
-            "overruns": m.overruns, "dropped_steps": m.dropped_steps, "drift_ms": m.drift_ms,
-            "drift_max_ms": m.drift_max_ms, "wake_late_max_ms": m.wake_late_max_ms, "cpu_pct": m.cpu_pct,
-            "scheduling": m.scheduling,
-            "pedal_source": "PI driver" if self.config.driver == "pi" else self.pedal_source[0] or None,
-            "pedals_wall_time": self.pedals_wall_time,
-            "controller_link": getattr(self.controller, "state", None),
-            "drive_quality": self.drive_quality.figures() if self.drive_quality is not None else None,
-        })
-        self._snapshot = snapshot
+        quality = self.drive_quality
+        if quality is not None and self._quality_shown[0] != (quality, quality.revision):
+            self._quality_shown = ((quality, quality.revision), drive_figures(quality.figures()))
+        now = time.monotonic()
+        if now - self._energies_at >= ENERGIES_EVERY_S or self.status not in ACTIVE:
+            ledger = sim.energy_ledger()
+            self._energies, self._energies_at = Energies(*(ledger[k] / 3.6e6 for k in Energies._fields)), now
+        snap = Snapshot(
+            status=self.status, reason=self.reason, run_id=self.run_id, recording=self.recording_number,
+            cycle=self.spec.cycle_name, strategy=sim.params.controller.strategy, driver=self.spec.driver,
+            time_scale=self.time_scale, sim_time_s=sim.time_s, steps=sim.step_count, frame_ms=self.frame_s * 1000.0,
+            cycle_duration_s=sim.cycle.duration_s if sim.cycle else None,
+            fuel_l_per_100km=(sim.engine.fuel_g / sim.params.engine.fuel_density_g_per_l / distance_km * 100.0
+                              if distance_km > 0.05 else None),
+            turnaround_max_us=m.turnaround_max_us, frame_turnaround_max_us=m.frame_turnaround_max_us,
+            overruns=m.overruns, dropped_steps=m.dropped_steps, drift_ms=m.drift_ms, drift_max_ms=m.drift_max_ms,
+            wake_late_max_ms=m.wake_late_max_ms, cpu_pct=m.cpu_pct, scheduling=m.scheduling,
+            pedal_source="PI driver" if self.spec.driver == "pi" else self.pedal_source[0] or None,
+            pedals_wall_time=self.pedals_wall_time, controller_link=getattr(self.controller, "state", None),
+            signals=Signals._make([read(sim) for read in self._signal_readers]),
+            drive_quality=self._quality_shown[1] if quality is not None else None, energy_kwh=self._energies)
+        self._snapshot = snap
         if self.page is not None:
-            self.page.publish(snapshot)
+            self.page.publish(snap)
 
-    def snapshot(self) -> dict:
+    def snapshot(self) -> Snapshot:
+        """The latest published state (the same object until a newer frame is published)."""
         return self._snapshot
 
     @property
@@ -519,10 +474,21 @@ class RealtimeRunner:
                 "log_mb": log.bytes / 1e6 if log else 0.0, "write_kb_per_s": log.write_rate_bps / 1e3 if log else 0.0,
                 "late_frames": [describe(stall, stall_log.explain(stall)) for stall in stall_log.since(since_s)]}
 
-    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int) -> tuple[int, dict]:
-        """The last `window_s` of each signal, oscilloscope style (see `thinned_tails`)."""
+    @property
+    def recorder_columns(self) -> tuple[str, ...]:
+        """The recorder's signals, in its column order (what `read_rows` gives)."""
+        return tuple(sig.name for sig in self.history.signals)
+
+    def read_rows(self, first: int) -> tuple[int, np.ndarray]:
+        """The recorded rows from row `first` the live window still holds (`ring_rows`)."""
+        return self.history.rows_from(first)
+
+    def plot_traces(self, names: tuple[str, ...], window_s: float, points: int, upto: int | None = None) -> tuple[int, dict]:
+        """The last `window_s` of each signal, oscilloscope style (see `thinned_tails`), up
+        to row `upto` (default: the newest)."""
         history = self.history
-        return thinned_tails(history.tail_array, names, int(window_s / history.raster_s), points, len(history))
+        recorded = len(history) if upto is None else min(upto, len(history))
+        return thinned_tails(history.tail_array, names, int(window_s / history.raster_s), points, recorded)
 
     def cycle_preview(self, offsets_s, at_s: float | None = None) -> tuple:
         """The cycle speed (km/h) at `at_s` (default: the present time) plus each offset, with
@@ -532,76 +498,8 @@ class RealtimeRunner:
                               sim.time_s if at_s is None else at_s, offsets_s)
 
 
-def thinned_tails(tail, names, count: int, points: int, recorded: int) -> tuple[int, dict]:
-    """The last `count` of `recorded` samples of each signal, thinned to at most `points` each
-    and right-aligned in a NaN-padded array of `points`.
-
-    As an oscilloscope draws: the points are every `stride`-th row of the run (rows 0, stride,
-    2 stride, ...), so a point once drawn stays the same sample as the window moves on.
-    `tail(name, count, end)` gives the last `count` rows before row `end`. Returns the
-    newest point's number (-1 before the first; the picture changes only when it does) and
-    the traces."""
-    stride = max(1, count // points)
-    newest = (recorded - 1) // stride if recorded else -1
-    end = newest * stride + 1
-    out = {}
-    for name in names:
-        values = tail(name, count, end)[::-1][::stride][:points][::-1] if newest >= 0 else ()
-        padded = np.full(points, np.nan)
-        if len(values):
-            padded[points - len(values):] = values
-        out[name] = padded
-    return newest, out
-
-
-def preview_speeds(speed_table, duration_s: float, now_s: float, offsets_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cycle's speed in km/h (`speed_table`, a Table1D in m/s) at `now_s` plus each offset,
-    with EPA's tolerance band around it (`drive_quality.tolerance_band_kmh`): (speed, lower,
-    upper), NaN outside the cycle or without one."""
-    at_s = now_s + np.asarray(offsets_s, dtype=float)
-    if speed_table is None or not len(at_s):
-        nan = np.full(len(at_s), np.nan)
-        return nan, nan.copy(), nan.copy()
-    xs, ys = np.asarray(speed_table.xs), np.asarray(speed_table.ys) * KMH_PER_MPS
-    grid_s = np.arange(at_s.min() - 1.0, at_s.max() + 1.0 + 1e-9, SAMPLE_S)  # the band's 10 Hz schedule, 1 s beyond
-    lower, upper = tolerance_band_kmh(np.interp(grid_s, xs, ys))
-    outside = (at_s < 0.0) | (at_s > duration_s)
-    out = [np.interp(at_s, xs, ys), np.interp(at_s, grid_s, lower), np.interp(at_s, grid_s, upper)]
-    for trace in out:
-        trace[outside] = np.nan
-    return tuple(out)
-
-
-def cpu_ticks() -> tuple[int, int] | None:
-    """(steal, all) CPU ticks of the machine since boot (/proc/stat), or None off Linux. Steal
-    is the time a virtual machine's host ran something else while it had work: a late frame
-    the host caused, told apart from one the rig caused."""
-    try:
-        with open("/proc/stat") as f:
-            fields = [int(x) for x in f.readline().split()[1:]]
-    except (OSError, ValueError):
-        return None
-    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
-
-
-def steal_share(since: tuple[int, int] | None, now: tuple[int, int] | None) -> float | None:
-    """The share of CPU time (%) the host stole between two `cpu_ticks()`."""
-    if since is None or now is None or now[1] <= since[1]:
-        return None
-    return 100.0 * (now[0] - since[0]) / (now[1] - since[1])
-
-
 def _discard(block) -> None:
     pass
-
-
-def rss_mb() -> float:
-    """Resident memory of this process now (Linux /proc; peak RSS elsewhere), in MB."""
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
-    except OSError:
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
 
 
 def _get(params: Params, dotted: str):

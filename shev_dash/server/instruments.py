@@ -23,6 +23,8 @@ import re
 
 from sim_core.units import RPM_PER_RADPS
 
+from ..live.snapshot import Snapshot
+
 FULL_SCALE_KW = 50.0
 IDLE_W = 50.0
 BOX_W, BOX_H = 64, 40
@@ -35,23 +37,25 @@ TITLES = {"engine": "Engine", "generator": "Generator", "bus": "DC bus", "motor"
 FLOW_COLOUR = {"forward": "#2a7ab8", "back": "#2ca02c", "idle": "#b0b0b0"}
 
 
-def _number(snap: dict, key: str) -> float:
-    value = snap.get(key)
-    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else 0.0
+def _number(value: float) -> float:
+    return float(value) if math.isfinite(value) else 0.0
 
 
-def flows_w(snap: dict) -> dict[str, float]:
+def _optional(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def flows_w(snap: Snapshot) -> dict[str, float]:
     """Each link's power in W, positive along its drawn direction (source -> sink as named)."""
-    engine_shaft_w = _number(snap, "engine_torque_nm") * _number(snap, "engine_speed_rpm") / RPM_PER_RADPS
-    motor_shaft_w = _number(snap, "motor_torque_nm") * _number(snap, "motor_speed_rpm") / RPM_PER_RADPS
+    s = snap.signals
     return {
-        "engine>generator": engine_shaft_w,
-        "generator>bus": _number(snap, "apu_power_w"),
-        "battery>bus": _number(snap, "battery_power_w"),  # positive = discharge
-        "bus>motor": _number(snap, "motor_power_w"),  # negative = regenerating
-        "motor>wheels": motor_shaft_w,
-        "bus>accessories": _number(snap, "accessory_power_w"),
-        "wheels>brakes": _number(snap, "friction_brake_power_w"),
+        "engine>generator": _number(s.engine_torque_nm) * _number(s.engine_speed_rpm) / RPM_PER_RADPS,
+        "generator>bus": _number(s.apu_power_w),
+        "battery>bus": _number(s.battery_power_w),  # positive = discharge
+        "bus>motor": _number(s.motor_power_w),  # negative = regenerating
+        "motor>wheels": _number(s.motor_torque_nm) * _number(s.motor_speed_rpm) / RPM_PER_RADPS,
+        "bus>accessories": _number(s.accessory_power_w),
+        "wheels>brakes": _number(s.friction_brake_power_w),
     }
 
 
@@ -95,10 +99,10 @@ def _arrow(link: str, power_w: float) -> str:
             f'<text x="{label_x:.1f}" y="{label_y:.1f}" font-size="11" text-anchor="{anchor}">{kw:.1f} kW</text></g>')
 
 
-def power_flow_svg(snap: dict) -> str:
+def power_flow_svg(snap: Snapshot) -> str:
     """The series hybrid's power flow at this instant, with the working mode and engine state."""
-    engine = str(snap.get("engine_state", "off"))
-    mode = str(snap.get("mode", ""))
+    engine = str(snap.value("engine_state") or "off")
+    mode = str(snap.value("mode") or "")
     markers = "".join(
         f'<marker id="head-{c[1:]}" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="12" markerHeight="12" '
         f'markerUnits="userSpaceOnUse" orient="auto">'
@@ -112,14 +116,16 @@ def power_flow_svg(snap: dict) -> str:
         if name == "brakes":
             note = f'<text x="{x}" y="{y + 14}" font-size="10" text-anchor="middle">friction</text>'
         if name == "battery":
-            soc = snap.get("soc")
-            note = f'<text x="{x}" y="{y + 14}" font-size="10" text-anchor="middle">SOC {soc:.3f}</text>' if isinstance(soc, float) else ""
+            soc = _optional(snap.signals.soc)
+            note = f'<text x="{x}" y="{y + 14}" font-size="10" text-anchor="middle">SOC {soc:.3f}</text>' if soc is not None else ""
         boxes.append(f'<g class="box" data-box="{name}"><rect x="{x - BOX_W / 2}" y="{y - BOX_H / 2}" width="{BOX_W}" height="{BOX_H}" '
                      f'rx="5" fill="{fill}" stroke="#44546a"/><text x="{x}" y="{y + (-2 if note else 4)}" font-size="12" '
-                     f'text-anchor="middle" font-weight="600" textLength="{min(BOX_W - 6, 7 * len(TITLES[name]))}" lengthAdjust="spacingAndGlyphs">{TITLES[name]}</text>{note}</g>')
+                     f'text-anchor="middle" font-weight="600" textLength="{min(BOX_W - 6, 7 * len(TITLES[name]))}" '
+                     f'lengthAdjust="spacingAndGlyphs">{TITLES[name]}</text>{note}</g>')
     arrows = "".join(_arrow(link, power) for link, power in flows_w(snap).items())
     header = (f'<text x="6" y="16" font-size="12" class="mode" data-mode="{html.escape(mode)}" data-engine="{html.escape(engine)}">'
-              f'mode <tspan font-weight="700">{html.escape(mode)}</tspan> · engine <tspan font-weight="700">{html.escape(engine)}</tspan></text>')
+              f'mode <tspan font-weight="700">{html.escape(mode)}</tspan> · '
+              f'engine <tspan font-weight="700">{html.escape(engine)}</tspan></text>')
     return (f'<svg class="power-flow" viewBox="0 0 520 250" width="100%" role="img" aria-label="power flow" '
             f'font-family="system-ui, sans-serif">'
             f'<defs>{markers}</defs>{header}{"".join(boxes)}{arrows}</svg>')
@@ -141,7 +147,8 @@ def gauge_svg(label: str, value: float | None, low: float, high: float, unit: st
 
     (x0, y0), (x1, y1) = point(low, r), point(high, r)
     ticks = "".join(
-        f'<line x1="{point(v, r)[0]:.1f}" y1="{point(v, r)[1]:.1f}" x2="{point(v, r - 6)[0]:.1f}" y2="{point(v, r - 6)[1]:.1f}" stroke="#666"/>'
+        f'<line x1="{point(v, r)[0]:.1f}" y1="{point(v, r)[1]:.1f}" x2="{point(v, r - 6)[0]:.1f}" '
+        f'y2="{point(v, r - 6)[1]:.1f}" stroke="#666"/>'
         for v in (low + (high - low) * i / 4 for i in range(5)))
     parts = [f'<path d="M{x0:.1f},{y0:.1f} A{r},{r} 0 1 1 {x1:.1f},{y1:.1f}" fill="none" stroke="#c8d0da" stroke-width="7"/>', ticks]
     if target is not None and math.isfinite(target):
@@ -159,25 +166,28 @@ def gauge_svg(label: str, value: float | None, low: float, high: float, unit: st
             f'width="32%" role="img" aria-label="{html.escape(label)}" font-family="system-ui, sans-serif">{"".join(parts)}</svg>')
 
 
-def readings_table(status: str, readings) -> str:
-    """The numeric displays: (label, value text, unit) rows under a status line."""
+def readings_table(status: str, readings, rig: str = "") -> str:
+    """The numeric displays: (label, value text, unit) rows under a status line and the rig's
+    real-time line."""
     rows = "".join(f'<tr><td>{html.escape(label)}</td><td style="text-align:right;font-variant-numeric:tabular-nums">'
                    f'{html.escape(value)}</td><td>{html.escape(unit)}</td></tr>' for label, value, unit in readings)
+    line = f'<p class="rig" style="margin:2px 0 4px;font-size:11px;color:#555">{html.escape(rig)}</p>' if rig else ""
     return (f'<div style="flex:1 1 300px;min-width:260px;font-size:13px"><p class="status" style="margin:4px 0">'
-            f'{html.escape(status)}</p><table class="displays" style="border-collapse:collapse;width:100%">{rows}</table></div>')
+            f'{html.escape(status)}</p>{line}<table class="displays" style="border-collapse:collapse;width:100%">{rows}</table></div>')
 
 
-def instruments_html(snap: dict, status: str, readings) -> str:
+def instruments_html(snap: Snapshot, status: str, readings, rig: str = "") -> str:
     """Gauges (speed with the cycle's target, SOC, bus power demand) over the power flow, and
     the numeric displays beside them where the panel is wide, below where it is narrow."""
-    speed, target = snap.get("vehicle_speed_kmh"), snap.get("cycle_speed_kmh")
-    demand = snap.get("demand_power_w")
-    gauges = (gauge_svg("speed", speed, 0.0, 140.0, "km/h", 0, target=target, name="speed")
-              + gauge_svg("SOC", snap.get("soc"), 0.0, 1.0, "-", 3, name="soc")
-              + gauge_svg("power demand", None if demand is None else demand / 1000.0, -40.0, 80.0, "kW", 1, name="power"))
+    s = snap.signals
+    gauges = (gauge_svg("speed", _optional(s.vehicle_speed_kmh), 0.0, 140.0, "km/h", 0, target=_optional(s.cycle_speed_kmh),
+                        name="speed")
+              + gauge_svg("SOC", _optional(s.soc), 0.0, 1.0, "-", 3, name="soc")
+              + gauge_svg("power demand", _number(s.demand_power_w) / 1000.0 if math.isfinite(s.demand_power_w) else None,
+                          -40.0, 80.0, "kW", 1, name="power"))
     pictures = f'<div style="flex:1 1 380px;max-width:560px">{gauges}{power_flow_svg(snap)}</div>'
     return (f'<div class="instruments" style="display:flex;flex-wrap:wrap;gap:8px;align-items:flex-start">'
-            f'{pictures}{readings_table(status, readings)}</div>')
+            f'{pictures}{readings_table(status, readings, rig)}</div>')
 
 
 NUMBER = re.compile(r"(-?[0-9]+(?:\.[0-9]+)?)")  # web/dashboard.js splits with the same pattern

@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_core.catalogue import LABELS
 from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.params import params_from_dict
 from sim_core.units import KMH_PER_MPS
 
-from ..io.export import MappedJournal, last_row_by
-from ..live.realtime import preview_speeds, thinned_tails
+from ..io.export import EVENTS_FILE, MappedJournal, last_row_by, read_events
+from ..live.traces import preview_speeds, thinned_tails
+from ..live.snapshot import Snapshot
 
 REPLAY_SPEEDS = ("0.5", "1", "2", "5", "10")
 
@@ -38,8 +38,9 @@ class Recording:
     100 Hz), every other signal is read a row or a plot window at a time, so a long run is
     never loaded whole."""
 
-    def __init__(self, run_id: str, journal: MappedJournal, summary: dict, params: dict | None):
+    def __init__(self, run_id: str, journal: MappedJournal, summary: dict, params: dict | None, events=()):
         self.run_id = run_id
+        self.events = list(events)
         self.journal = journal
         self.time_s = journal.held["time_s"]
         if not len(self.time_s):
@@ -58,29 +59,33 @@ class Recording:
         """The run `run_id` of `store` (KeyError if unknown, FileNotFoundError without rows)."""
         row = store.get(run_id)
         journal = MappedJournal(store.journal(run_id), held=("time_s", "cycle_speed_kmh"))
-        return cls(run_id, journal, row.get("summary") or {"cycle": row.get("cycle")}, row.get("params"))
+        events = read_events(store.folder(run_id) / EVENTS_FILE, ("bookmark",))
+        return cls(run_id, journal, row.get("summary") or {"cycle": row.get("cycle")}, row.get("params"), events)
+
+    def bookmarks(self) -> list[dict]:
+        """The run's bookmarks (simulated time, note), as the live plots showed them."""
+        return [e for e in self.events if e.get("kind") == "bookmark" and isinstance(e.get("sim_time_s"), (int, float))]
 
     def rows_at(self, at_s: float) -> int:
         """How many rows were recorded by `at_s`."""
         return int(np.searchsorted(self.time_s, at_s, side="right"))
 
-    def snapshot_at(self, at_s: float) -> dict:
-        """The signals as the live snapshot names them (modes and states by name), at the last
-        row recorded by `at_s`, with the drive quality so far."""
+    def snapshot_at(self, at_s: float, **state) -> Snapshot:
+        """The signals at the last row recorded by `at_s`, with the drive quality so far and
+        the run fields `state` (a signal the recording lacks is NaN)."""
         row = last_row_by(self.time_s, at_s)
-        snap = {}
-        for name, values in self.journal.rows(self.journal.names, row, row + 1).items():
-            value = float(values[0])
-            snap[name] = LABELS[name].get(int(value), value) if name in LABELS else value
-        snap["sim_time_s"] = float(self.time_s[row])
-        snap["drive_quality"] = self.quality_at(row + 1)
-        return snap
+        values = {name: float(column[0]) for name, column in self.journal.rows(self.journal.names, row, row + 1).items()}
+        return Snapshot.recorded(values, self.quality_at(row + 1), sim_time_s=float(self.time_s[row]), **state)
 
     def quality_at(self, rows: int) -> dict | None:
-        """SAE J2951's ratings of the first `rows` rows (kept while the cursor moves on; made
-        again when it goes back)."""
+        """SAE J2951's ratings as the live run showed them once `rows` rows were recorded: of
+        the whole blocks among them (the live account takes the trace a recorder's block at a
+        time, and each block is one batch of the journal). Kept while the cursor moves on;
+        made again when it goes back."""
         if not self.followed or self._road is None:
             return None
+        ends = self.journal.batch_ends
+        rows = int(ends[np.searchsorted(ends, rows, side="right") - 1]) if len(ends) and rows >= ends[0] else 0
         done, quality = self._quality or (0, None)
         if quality is None or rows < done:
             done, quality = 0, DriveQuality(self._road)

@@ -58,6 +58,9 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     # everything the server and its workers write is this user's only (set before the modules
     # that write are imported: the log exporter reads the mask once)
     os.umask(0o077)
+    import faulthandler
+    with contextlib.suppress(AttributeError, OSError, ValueError):  # (a stderr with no file behind it: none to print to)
+        faulthandler.enable()  # a crash (once seen at a SIGTERM) prints every thread's stack, not a bare "Segmentation fault"
     from dataclasses import replace
 
     import uvicorn
@@ -67,12 +70,13 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     from ..studies.batch_jobs import BatchJobs
     from ..io.library import CycleLibrary
     from ..live.board import BoardRunner
-    from ..live.realtime import CAN_PEDALS
+    from ..live.pedals import CAN_PEDALS
     from ..live.scheduling import probe_fifo_scheduling
     from ..studies.cluster import ClusterSpec
-    from ..extras import require
-    from .security import AccessPolicy, new_token, resolve_token, write_token_file
+    from ..extras import EXTRAS, missing_modules, require
+    from ..access import AccessPolicy, new_token, resolve_token, write_token_file
     from ..io.store import RunStore
+    from ..service.rig import Rig
     from ..studies.study_jobs import StudyJobs
 
     if controller != "builtin" or pedals == "can":
@@ -80,7 +84,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     if not _port_free(host, api_port):
         raise InputError("api-port", f"port {api_port} on {host} is in use; choose another with --api-port")
     store = RunStore(data_dir or default_data_dir())
-    policy = AccessPolicy(resolve_token(token), bind_host=host, cookie_scope=api_port, view_token=new_token())
+    policy = AccessPolicy(resolve_token(token), bind_host=host, view_token=new_token())
     token_file = write_token_file(store.root, policy.token)
     view_file = write_token_file(store.root, policy.view_token, "view-token")
     library = CycleLibrary(store.root / "cycles")
@@ -102,14 +106,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
                                   CanSchema(can.get("dbc"), can.get("mapping")))
     shown_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     api_url = f"http://{shown_host}:{api_port}"
-    cluster = replace(cluster or ClusterSpec(), tokens=(policy.token, policy.view_token), cookie_name=policy.cookie_name)
-    studies = StudyJobs(store.root / "studies", cluster)
-    dashboard = Dashboard(runner, policy, host=host, port=port, api_url=api_url, library=library, studies=studies,
-                          token_file=token_file)
+    cluster = replace(cluster or ClusterSpec(), tokens=(policy.token, policy.view_token))
+    rig = Rig(runner, store, library, BatchJobs(store), StudyJobs(store.root / "studies", cluster))
+    dashboard = Dashboard(rig, policy, host=host, port=port, api_url=api_url, token_file=token_file)
     shown_dashboard = f"http://{shown_host}:{dashboard.port}"
-    jobs = BatchJobs(store, library.path)
-    app = create_app(runner, store, policy, library=library, dashboard_url=shown_dashboard, jobs=jobs, studies=studies,
-                     token_file=token_file)
+    app = create_app(rig, policy, dashboard_url=shown_dashboard, token_file=token_file)
     if dashboard.port != port:
         print(f"port {port} was busy: the dashboard moved to {dashboard.port}")
     print(f"shev-dash dashboard  {shown_dashboard}/?token={policy.token}", flush=True)
@@ -129,18 +130,24 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     if controller != "builtin" or pedal_box is not None:
         print(f"CAN                  {can.get('interface')} {can.get('channel')}: controller {controller}, pedals {pedals}",
               flush=True)
-    print(f"studies              {api_url}/web/studies.html  (on Dask: "
-          f"{cluster.scheduler or f'{cluster.workers_or_default} private local worker processes, started at the first study'}"
-          f"; Dask dashboard {'on, with the token' if cluster.dashboard else 'off'})", flush=True)
+    if missing_modules("studies"):
+        print("studies              not installed (sweeps and calibrations: pip install 'shev-dash[studies]')", flush=True)
+    else:
+        print(f"studies              {api_url}/web/studies.html  (on Dask: "
+              f"{cluster.scheduler or f'{cluster.workers_or_default} private local worker processes, started at the first study'}"
+              f"; Dask dashboard {'on, with the token' if cluster.dashboard else 'off'})", flush=True)
+    installed = [name for name in EXTRAS if not missing_modules(name)]
+    absent = [name for name in EXTRAS if name not in installed]
+    print(f"extras               {', '.join(installed) or 'none'} installed"
+          + (f"; not installed: {', '.join(absent)} (pip install 'shev-dash[<name>]')" if absent else ""), flush=True)
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")
     finally:
-        jobs.shutdown()
-        studies.shutdown()
-        runner.close("server shut down")  # the run stopped with its log written, then the board's process
+        rig.shutdown()
+        dashboard.stop()  # the front end first: its threads read the board's page until they stop
         if pedal_box is not None:
             pedal_box.close()
-        dashboard.stop()
+        runner.close("server shut down")  # the run stopped with its log written, then the board's process
         for path in (token_file, view_file):
             with contextlib.suppress(OSError):
                 path.unlink()

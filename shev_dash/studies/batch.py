@@ -12,14 +12,16 @@ import math
 import os
 import time
 from pathlib import Path
+from dataclasses import replace
 from typing import Callable, Iterable
 
-from sim_core.cycles import Cycle, load_cycle
-from sim_core.errors import InputError, ParameterError
+from sim_core.cycles import Cycle
+from sim_core.errors import InputError
 from sim_core.drive_quality import DriveQuality
 from sim_core.history import History
-from sim_core.params import Params, load_params, parse_override
-from sim_core.simulator import DEFAULT_KERNEL, ModelError, Simulator
+from sim_core.params import Params, load_params
+from sim_core.runspec import RunSpec
+from sim_core.simulator import ModelError, Simulator
 from sim_core.summary import run_summary
 
 from ..live.interrupts import signals_deferred
@@ -33,45 +35,37 @@ class Cancelled(Exception):
     """The batch was asked to stop; its log so far was written."""
 
 
-def prepare_params(vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-                   strategy: str | None = None) -> Params:
-    params = load_params(vehicle)
-    changes = dict(parse_override(text) for text in overrides)
-    if strategy is not None:
-        changes["controller.strategy"] = strategy
-    return params.with_overrides(changes) if changes else params
-
-
-def run_batch(cycle: str | Cycle = "arterial", strategy: str | None = None, dt_s: float = 0.001, repeat: int = 1,
-              soc0: float = 0.7, vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-              log_path: str | Path | None = None, raster_s: float = 0.01, params: Params | None = None,
+def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Path | None = None, raster_s: float = 0.01,
               journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
-              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None,
-              kernel: str = DEFAULT_KERNEL, controller=None) -> dict:
-    """Run and return the summary. With `log_path`, also write the log (format from its
-    suffix) and its sidecar; with `journal_path`, keep the journal there instead (the run
-    store's folder). `progress(fraction)` is called every simulated second; `should_stop()`
+              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None, controller=None) -> dict:
+    """Run `spec` with the PI driver on the car `params` (before the spec's changes; default
+    the built-in vehicle) and return the summary. With `log_path`, also write the log (format
+    from its suffix) and its sidecar; with `journal_path`, keep the journal there instead (the
+    run store's folder). `progress(fraction)` is called every simulated second; `should_stop()`
     true ends the run early with its log written (raises Cancelled). When the run ends early,
     its summary so far is put in `summary_out["summary"]`. `controller`: another controller
     than the built-in one (an external one over CAN): its link figures join the summary and
     its events the log."""
     from ..io.export import Journal, check_log_path
-    params = params or prepare_params(vehicle, overrides, strategy)
-    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
-        raise ParameterError("repeat", f"must be a whole number >= 1, got {repeat!r}")
-    drive = (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat)
+    if spec.driver != "pi":
+        raise InputError("driver", "a batch run is driven by the PI driver")
+    params = spec.params(params or load_params())
+    drive = spec.drive()
     if log_path:
         check_log_path(log_path)
     journal = None
     if log_path or journal_path:
         target = Path(journal_path) if journal_path else _journal_beside(Path(log_path))
         history = History(params.controller.step_s, raster_s, block_rows=BATCH_BLOCK_ROWS, window_rows=1)
-        journal = Journal(target, history.signals, history.raster_s)
+        journal = Journal(target, history.signals, history.raster_s,
+                          run={"id": target.parent.name if journal_path else Path(log_path).stem, "kind": "batch",
+                               **spec.settings(), "strategy": params.controller.strategy,
+                               "start": params.environment.start, "ambient_c": params.environment.ambient_c})
         history.sink = journal.append
         quality = DriveQuality.watching(history, params.vehicle)  # the trace is judged where it is recorded
     else:
         history = quality = None
-    sim = Simulator(params, drive, soc0=soc0, dt_s=dt_s, history=history, kernel=kernel, controller=controller)
+    sim = Simulator(params, drive, soc0=spec.soc0, dt_s=spec.dt_s, history=history, kernel=spec.kernel, controller=controller)
     start = time.perf_counter()
     try:
         while not sim.finished:
@@ -150,30 +144,28 @@ def optimum_figures(params: Params, drive: Cycle, summary: dict, max_duration_s:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None,
                 "optimum_error": f"the cycle lasts {drive.duration_s:.0f} s; the optimum is solved up to {max_duration_s:.0f} s"}
     try:
-        best = optimum(held_car(params, summary["battery_temperature_mean_c"]), drive, soc0=summary["soc_initial"], soc_final=summary["soc_final"])
+        best = optimum(held_car(params, summary["battery_temperature_mean_c"]), RunSpec(cycle=drive, soc0=summary["soc_initial"]),
+                       soc_final=summary["soc_final"])
     except InputError as exc:
         return {"optimum_fuel_g": None, "gap_to_optimum_pct": None, "optimum_error": str(exc)}
     return {"optimum_fuel_g": best["fuel_g"], "gap_to_optimum_pct": gap_to_optimum_pct(summary["fuel_g"], best["fuel_g"])}
 
 
-def run_compare(cycle: str = "arterial", repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001,
-                vehicle: str | Path | None = None, overrides: Iterable[str] = (),
-                strategies: Iterable[str] | None = None, progress: Callable[[float], None] | None = None,
-                kernel: str = DEFAULT_KERNEL, optimum: bool = True) -> list[dict]:
-    """Every strategy on the same cycle with the PI driver: one summary each. `progress` gets
-    the share of the whole comparison done. With `optimum`, each row also has the DP optimum of
-    the cycle from the same start to the same final SOC as the strategy's run
-    (`sim_core.optimum`) and its gap to it: `optimum_fuel_g`, `gap_to_optimum_pct`."""
+def run_compare(spec: RunSpec, params: Params | None = None, *, strategies: Iterable[str] | None = None,
+                progress: Callable[[float], None] | None = None, optimum: bool = True) -> list[dict]:
+    """Every strategy (or `strategies`) on `spec`'s drive with the PI driver, on the car
+    `params` (default the built-in vehicle): one summary each. `progress` gets the share of the
+    whole comparison done. With `optimum`, each row also has the DP optimum of the cycle from
+    the same start to the same final SOC as the strategy's run (`sim_core.optimum`) and its gap
+    to it: `optimum_fuel_g`, `gap_to_optimum_pct`."""
     from sim_core.strategies import names as registered
-    base = prepare_params(vehicle, overrides)
+    base = replace(spec, strategy=None).params(params or load_params())
     names = tuple(strategies or registered())
     rows = []
     for k, name in enumerate(names):
         share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))
-        rows.append(run_batch(cycle, dt_s=dt_s, repeat=repeat, soc0=soc0, progress=share, kernel=kernel,
-                              params=base.with_overrides({"controller.strategy": name})))
+        rows.append(run_batch(replace(spec, strategy=name), base, progress=share))
     if optimum:
-        drive = (cycle if isinstance(cycle, Cycle) else load_cycle(cycle)).repeated(repeat)
         for row in rows:
-            row.update(optimum_figures(base, drive, row, max_duration_s=math.inf))
+            row.update(optimum_figures(base, spec.drive(), row, max_duration_s=math.inf))
     return rows

@@ -23,6 +23,7 @@ from sim_core.cache import digest
 from sim_core.errors import InputError, ParameterError
 from sim_core.params import Params, SECTIONS, field_of
 from sim_core.paramspec import coerce_field
+from sim_core.runspec import RunSpec
 
 from .batch import OPTIMUM_INPUTS
 from .design import Constraint
@@ -75,34 +76,34 @@ def default_storage(data_dir: str | Path) -> str:
     return f"sqlite:///{folder / STUDY_FILE}"
 
 
-def study_name(strategy: str, cycle, objective: str, constraints: list[Constraint], dims: list[Dimension],
+def study_name(strategy: str, cycle_name: str, objective: str, constraints: list[Constraint], dims: list[Dimension],
                setting: dict) -> str:
     """The same question (strategy, objective, constraints, space, and the vehicle, cycle and
     run settings) gets the same study, so a calibration run again continues it."""
     key = digest(json.dumps({"strategy": strategy, "objective": objective, "constraints": [c.text for c in constraints],
                              "space": [dataclasses.astuple(d) for d in dims], **setting}, sort_keys=True))
-    return f"{strategy}-{cycle.name}-{objective}-{key[:10]}"
+    return f"{strategy}-{cycle_name}-{objective}-{key[:10]}"
 
 
 def _feasible(trial) -> bool:
     return all(v <= 0.0 for v in trial.constraints.values())
 
 
-def calibrate(client, params: Params, cycle, strategy: str, objective: str, constraints: list[Constraint],
-              trials: int, storage: str, dims: list[Dimension], repeat: int = 1, soc0: float = 0.7,
-              dt_s: float = 0.001, kernel: str = "compiled", seed: int = 0, name: str | None = None,
-              on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None,
-              optimum: bool = True) -> dict:
-    """Run the study up to `trials` finished trials; returns the baseline, the best feasible
-    trial and the whole best parameter set (`best_params_full`, a Params); with `optimum`,
-    also their gaps to the DP optimum and the share of the gap closed."""
+def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints: list[Constraint], trials: int,
+              storage: str, dims: list[Dimension], *, name: str | None = None, seed: int = 0, optimum: bool = True,
+              on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
+    """Calibrate `spec`'s strategy on its drive, the car `params` with the spec's changes: run
+    the study up to `trials` finished trials; returns the baseline, the best feasible trial and
+    the whole best parameter set (`best_params_full`, a Params); with `optimum`, also their
+    gaps to the DP optimum and the share of the gap closed."""
     import optuna
     from distributed import wait as wait_for
 
+    if spec.strategy is None:
+        raise InputError("strategy", "a calibration tunes one strategy: name it")
     constraints = list({c.text: c for c in constraints}.values())  # one constraint given twice counts once
-    base = params.with_overrides({"controller.strategy": strategy})
-    name = name or study_name(strategy, cycle, objective, constraints, dims,
-                              run_setting(base, cycle, repeat, soc0, dt_s, kernel))
+    base, drive = spec.params(params), spec.without_changes()  # the car carries the spec's changes
+    name = name or study_name(spec.strategy, drive.cycle_name, objective, constraints, dims, run_setting(base, drive))
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=min(10, max(1, trials // 4)))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(study_name=name, storage=storage, sampler=sampler, direction="minimize",
@@ -110,7 +111,7 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
     distributions = {d.key: (optuna.distributions.IntDistribution(int(d.low), int(d.high)) if d.integer
                              else optuna.distributions.FloatDistribution(d.low, d.high)) for d in dims}
 
-    base_task = make_tasks(base, cycle, [{}], repeat, soc0, dt_s, kernel)[0]
+    base_task = make_tasks(base, drive, [{}])[0]
     baseline = study.user_attrs.get("baseline")
     if baseline is None:
         value, violations, error, figures = _judge(client.submit(run_point, base_task, pure=False).result(), objective,
@@ -138,7 +139,7 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
                 trial.set_user_attr("error", str(exc))
                 study.tell(trial, state=optuna.trial.TrialState.FAIL)
                 continue
-            task = make_tasks(base, cycle, [dict(trial.params)], repeat, soc0, dt_s, kernel)[0]
+            task = make_tasks(base, drive, [dict(trial.params)])[0]
             in_flight[client.submit(run_point, task, pure=False)] = trial
         if not in_flight:
             break
@@ -169,12 +170,12 @@ def calibrate(client, params: Params, cycle, strategy: str, objective: str, cons
     return {**result, **_gap_closed(client, base_task, baseline, _trials(study)[2])}
 
 
-def _gap_closed(client, base_task: dict, baseline: dict, best) -> dict:
+def _gap_closed(client, base_task, baseline: dict, best) -> dict:
     """The baseline's and the best trial's gaps to the DP optimum of the car and cycle from the
     same start to the same final SOC as each (`batch.optimum_figures`, two solves on the
     cluster, cached), and the share of the baseline's gap the calibration closed."""
     runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
-    runs = {name: {**run, "soc_initial": base_task["soc0"]} for name, run in runs.items()
+    runs = {name: {**run, "soc_initial": base_task.spec.soc0} for name, run in runs.items()
             if all(run.get(key) is not None for key in OPTIMUM_INPUTS)}
     solves = {name: client.submit(optimum_figures_of, base_task, run, pure=False) for name, run in runs.items()}
     out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}

@@ -11,6 +11,14 @@ process) the server's rights and its session token. So, after Dask's own securit
   pair cannot connect, submit or read anything. The pair reaches the cluster's processes
   through Dask's own configuration in their environment (`DASK_DISTRIBUTED__COMM__TLS__...`),
   which only this user can read, never on a command line (`ps` shows those to everyone).
+- **Every process of the cluster works in a private directory**: Dask's workspace (its
+  scratch space, which it also puts first on `sys.path`) is otherwise `<tmp>/dask-scratch-space`,
+  or `<tmp>/dask-scratch-space-<uid>` when another user owns that one, and another local user
+  who makes either first has the cluster import the modules planted there. The private cluster
+  takes Dask's `temporary-directory` (after Dask's own advice) in a folder `tempfile.mkdtemp`
+  makes for it (0700, a random name nobody can make first), removed when the cluster closes;
+  each process refuses to run in a workspace whose folder it does not own or others can
+  write (`check_private_directory`, in the guard).
 - **Every process of the cluster ends with the process that started it**, kill -9 included:
   each runs `cluster_guard` (a Dask preload), which closes it within `GUARD_POLL_S` of its
   parent's death (a worker's parent is its nanny) and exits outright after `GUARD_GRACE_S` more.
@@ -29,7 +37,11 @@ import contextlib
 import importlib.util
 import json
 import os
+import shutil
+import stat
+import tempfile
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +50,8 @@ from sim_core.errors import InputError
 from ..extras import require
 
 GUARD_MODULE = "shev_dash.studies.cluster_guard"
-GUARD_DASHBOARD_ENV = "SHEV_DASH_DASK_DASHBOARD"  # the gate's settings: tokens and cookie name (JSON)
+GUARD_DASHBOARD_ENV = "SHEV_DASH_DASK_DASHBOARD"  # the gate's settings: the session's tokens (JSON)
+SCRATCH_ENV = "DASK_TEMPORARY_DIRECTORY"  # Dask's `temporary-directory` setting
 GUARD_POLL_S = 0.25
 GUARD_GRACE_S = 2.0  # closing waits on a scheduler that is gone: 4.3 s seen for a nanny
 _ENVIRONMENT_LOCK = threading.Lock()  # os.environ is one for the whole process
@@ -48,7 +61,7 @@ _ENVIRONMENT_LOCK = threading.Lock()  # os.environ is one for the whole process
 class ClusterSpec:
     """Where studies run. `scheduler`: an existing cluster's address (tls://host:8786), else a
     private local cluster of `workers` processes. `dashboard`: Dask's dashboard, reachable
-    with `tokens` only (the session's drive and view tokens; the cookie `cookie_name` too)."""
+    with `tokens` only (the session's drive and view tokens)."""
     scheduler: str | None = None
     workers: int | None = None
     tls_ca: str | None = None
@@ -56,7 +69,6 @@ class ClusterSpec:
     tls_key: str | None = None
     dashboard: bool = False
     tokens: tuple[str, ...] = ()
-    cookie_name: str = "shev_dash_token"
 
     def __post_init__(self):
         given = [name for name in ("tls_ca", "tls_cert", "tls_key") if getattr(self, name)]
@@ -72,6 +84,29 @@ class ClusterSpec:
     @property
     def workers_or_default(self) -> int:
         return self.workers or max(1, (os.cpu_count() or 1) - 1)
+
+
+def check_private_directory(path: str | Path) -> Path:
+    """`path` if it is a real folder (no symbolic link) of this user that nobody else may
+    write or read; else InputError naming it (a folder another user could plant code in)."""
+    path = Path(path)
+    try:
+        info = os.lstat(path)
+    except OSError as exc:
+        raise InputError("scratch", f"the cluster's private folder {path} cannot be read: {exc.strerror}") from None
+    if not stat.S_ISDIR(info.st_mode):
+        raise InputError("scratch", f"the cluster's private folder {path} is not a folder (a link or a file)")
+    if info.st_uid != os.geteuid():
+        raise InputError("scratch", f"the cluster's private folder {path} belongs to user {info.st_uid}, not to this one")
+    if info.st_mode & 0o077:
+        raise InputError("scratch", f"the cluster's private folder {path} is open to others "
+                                    f"(mode {stat.S_IMODE(info.st_mode):o}; 700 wanted)")
+    return path
+
+
+def private_scratch() -> Path:
+    """A new folder for the cluster's workspace that only this user can reach."""
+    return check_private_directory(tempfile.mkdtemp(prefix="shev-dash-dask-"))
 
 
 def tls_environment(security) -> dict[str, str]:
@@ -105,30 +140,79 @@ def _environment(extra: dict[str, str]):
                     os.environ[key] = value
 
 
+CLOSE_GRACE_S = 5.0  # for the cluster's processes to close on SIGTERM before Dask kills what is left
+
+
+class PrivateCluster:
+    """Dask's local cluster of subprocesses and the private folder its processes work in
+    (removed when it closes). Closing asks each nanny to close first (SIGTERM, on which
+    `dask spec` closes its nanny, and the nanny its worker): Dask's own close kills every
+    process of the tree outright, multiprocessing's resource trackers among them, which
+    left the nannies' semaphores in /dev/shm for good. The scheduler is left to Dask's
+    close, which talks to it."""
+
+    def __init__(self, cluster, scratch: Path):
+        self.cluster, self.scratch = cluster, scratch
+
+    def close(self) -> None:
+        import psutil
+        try:
+            nannies = []
+            for process in (getattr(worker, "process", None) for worker in self.cluster.workers.values()):
+                with contextlib.suppress(psutil.Error, AttributeError, TypeError):
+                    nannies.append(psutil.Process(process.pid))
+                    nannies[-1].terminate()
+            # waited for without reaping (psutil's wait would reap them, and Dask's close, which
+            # reaps its own children, then met a process id that no longer exists)
+            deadline = time.monotonic() + CLOSE_GRACE_S
+            while nannies and time.monotonic() < deadline:
+                nannies = [p for p in nannies if _still_running(p)]
+                time.sleep(0.05)
+            self.cluster.close()
+        finally:
+            shutil.rmtree(self.scratch, ignore_errors=True)
+
+
+def _still_running(process) -> bool:
+    """Whether a child process has yet to exit (an exited, unreaped one is a zombie)."""
+    import psutil
+    try:
+        return process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def start_private_cluster(spec: ClusterSpec):
     """A scheduler and `spec.workers` single-threaded worker processes, each in a process of
     its own (so none takes this process's interpreter lock), speaking TLS with a pair made for
-    them alone. Returns (cluster, security) for a Client."""
+    them alone, in a private folder. Returns (PrivateCluster, security) for a Client."""
     import logging
 
     from distributed import Security
     from distributed.deploy.subprocess import SubprocessCluster
     logging.getLogger("distributed").setLevel(logging.WARNING)
     security = Security.temporary()
-    env = tls_environment(security)
+    scratch = private_scratch()
+    env = tls_environment(security) | {SCRATCH_ENV: str(scratch)}
     if spec.dashboard:
         if importlib.util.find_spec("bokeh") is None:
             raise InputError("dask-dashboard", "the Dask dashboard draws with bokeh, which is not installed: pip install bokeh")
         if not spec.tokens:
             raise InputError("dask-dashboard", "the Dask dashboard needs a session token to guard it")
-        env[GUARD_DASHBOARD_ENV] = json.dumps({"tokens": list(spec.tokens), "cookie": spec.cookie_name})
+        env[GUARD_DASHBOARD_ENV] = json.dumps({"tokens": list(spec.tokens)})
     else:
         env["DASK_DISTRIBUTED__SCHEDULER__HTTP__ROUTES"] = "[]"
-    with _environment(env):
-        cluster = SubprocessCluster(host="127.0.0.1", n_workers=spec.workers_or_default, threads_per_worker=1,
-                                    dashboard_address="127.0.0.1:0", scheduler_kwargs={"protocol": "tls", "dashboard": spec.dashboard},
-                                    worker_kwargs={"protocol": "tls"}, security=security)
-    return cluster, security
+    try:
+        with _environment(env):
+            cluster = SubprocessCluster(host="127.0.0.1", n_workers=spec.workers_or_default, threads_per_worker=1,
+                                        dashboard_address="127.0.0.1:0",
+                                        scheduler_kwargs={"protocol": "tls", "dashboard": spec.dashboard,
+                                                          "scheduler_file": str(scratch / "scheduler.json")},
+                                        worker_kwargs={"protocol": "tls"}, security=security)
+    except BaseException:
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise
+    return PrivateCluster(cluster, scratch), security
 
 
 def existing_cluster_security(spec: ClusterSpec):
@@ -149,7 +233,7 @@ def connect(spec: ClusterSpec):
         return Client(spec.scheduler, security=existing_cluster_security(spec)), None
     cluster, security = start_private_cluster(spec)
     try:
-        return Client(cluster, security=security), cluster
+        return Client(cluster.cluster, security=security), cluster
     except BaseException:
         cluster.close()
         raise

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sim_core.cache import digest
-from sim_core.errors import InputError, ParameterError
+from sim_core.errors import TOML_ERRORS, InputError, ParameterError
 from sim_core.params import field_of
 from sim_core.paramspec import coerce_field
 
@@ -94,7 +94,7 @@ def parse_variation(text: str) -> Variation:
             raise ParameterError(dotted, f"an empty value in {raw!r}")
         try:
             value = tomllib.loads(f"v = {item}")["v"]
-        except tomllib.TOMLDecodeError:
+        except TOML_ERRORS:
             value = item
         values.append(_check(dotted, value))
     return Variation(dotted, values=tuple(values))

@@ -6,7 +6,8 @@ and workers in processes of their own, started at the first study, so neither ta
 interpreter lock from the real-time thread; one worker fewer than the cores, so the paced run
 keeps a core; TLS with a certificate pair of its own, so nobody else can use it), or an
 existing one given to `serve --scheduler`. This process only drives it, from the jobs thread:
-each result is a few kilobytes.
+each result is a few kilobytes. A private cluster left idle for IDLE_CLOSE_S is closed (its
+processes woke a tenth of a core between studies) and started again by the next study.
 
 Each study is a folder entry under `studies/` named by its id: `<id>.json` (request,
 status, progress, result; rewritten atomically), `<id>.parquet` (a sweep's rows, the table
@@ -17,41 +18,21 @@ study that was running when the server stopped reads as `interrupted` afterwards
 
 from __future__ import annotations
 
-import itertools
 import json
 import re
 import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 
 from sim_core.cache import write_atomically
-from sim_core.errors import InputError
 
 from .cluster import ClusterSpec, connect, dashboard_link
+from .jobs import Cancelled, Job, JobQueue
 
 STUDY_PATTERN = r"^[sc][0-9]{5}$"
 MAX_QUEUED = 8
-FINISHED = ("done", "failed", "cancelled", "interrupted")
-
-
-class StudyQueueFull(Exception):
-    """No room for another study (the API answers 429)."""
-
-
-class Study:
-    __slots__ = ("id", "kind", "status", "done", "total", "error", "result", "request", "created", "cancel")
-
-    def __init__(self, study_id: str, kind: str, request: dict, total: int):
-        self.id, self.kind, self.request, self.total = study_id, kind, request, total
-        self.status, self.done, self.error, self.result = "queued", 0, None, None
-        self.created = time.time()
-        self.cancel = False
-
-    def view(self) -> dict:
-        return {"id": self.id, "kind": self.kind, "status": self.status, "progress": self.done / self.total if self.total else 0.0,
-                "done": self.done, "total": self.total, "error": self.error, "request": self.request,
-                "result": self.result, "created": self.created}
+IDLE_CLOSE_S = 60.0  # a private cluster with no study this long is closed
+PREFIXES = {"sweep": "s", "calibration": "c"}
 
 
 class StudyJobs:
@@ -59,102 +40,60 @@ class StudyJobs:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.cluster = cluster or ClusterSpec()
-        self._studies: OrderedDict[str, Study] = OrderedDict()
-        self._work: dict[str, tuple] = {}
-        self._queue: list[Study] = []
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._closing = False
         self._client = self._cluster = None
-        self._load()
-        numbers = [int(s.id[1:]) for s in self._studies.values()]
-        self._ids = itertools.count(max(numbers, default=0) + 1)
-        self._thread = threading.Thread(target=self._serve, name="shev-studies", daemon=True)
-        self._thread.start()
+        self._cluster_lock = threading.Lock()
+        self._idle_since = time.monotonic()
+        self.queue = JobQueue(self._run, PREFIXES, max_queued=MAX_QUEUED, save=self._save, jobs=tuple(self._load()),
+                              on_idle=self._close_when_idle, name="shev-studies")
 
     # ----- requests -----------------------------------------------------------------------------
 
     def submit(self, kind: str, request: dict, total: int, work: tuple) -> dict:
         """Queue a study: `request` is what it shows, `work` what it runs
-        (("sweep", params, cycle, variations, strategies, options) or
-        ("calibration", params, cycle, strategy, objective, constraints, dims, options))."""
-        with self._lock:
-            if self._closing:
-                raise StudyQueueFull("the server is shutting down")
-            if len(self._queue) >= MAX_QUEUED:
-                raise StudyQueueFull(f"{len(self._queue)} studies are waiting already (at most {MAX_QUEUED})")
-            study = Study(f"{kind[0]}{next(self._ids):05d}", kind, request, total)
-            self._studies[study.id] = study
-            self._work[study.id] = work
-            self._queue.append(study)
-            self._save(study)
-        self._wake.set()
-        return study.view()
+        (("sweep", params, spec, variations, strategies, options) or
+        ("calibration", params, spec, objective, constraints, dims, options): the car, the
+        `RunSpec` and the study's own settings)."""
+        return self.queue.submit(kind, request, work, total)
 
     def get(self, study_id: str) -> dict:
-        with self._lock:
-            return self._find(study_id).view()
+        return self.queue.get(study_id)
 
     def list(self) -> list[dict]:
-        with self._lock:
-            return [s.view() for s in reversed(self._studies.values())]
+        return self.queue.list()
 
     def cancel(self, study_id: str) -> dict:
-        with self._lock:
-            study = self._find(study_id)
-            if study.status == "queued":
-                self._queue.remove(study)
-                study.status = "cancelled"
-                self._save(study)
-            elif study.status == "running":
-                study.cancel = True
-            return study.view()
+        return self.queue.cancel(study_id)
 
     def table_path(self, study_id: str) -> Path:
-        with self._lock:
-            self._find(study_id)
+        self.get(study_id)
         return self.folder / f"{study_id}.parquet"
 
     def best_file(self, study_id: str) -> Path:
-        with self._lock:
-            self._find(study_id)
+        self.get(study_id)
         return self.folder / f"{study_id}.toml"
 
     def optuna_storage(self) -> str:
         return f"sqlite:///{self.folder / 'optuna.db'}"
 
     def shutdown(self) -> None:
-        with self._lock:
-            self._closing = True
-            for study in self._queue:
-                study.status = "cancelled"
-                self._save(study)
-            self._queue.clear()
-            for study in self._studies.values():
-                if study.status == "running":
-                    study.cancel = True
-        self._wake.set()
-        self._thread.join(30.0)
-
-    def _find(self, study_id: str) -> Study:
-        if not isinstance(study_id, str) or not re.fullmatch(STUDY_PATTERN, study_id) or study_id not in self._studies:
-            raise KeyError(study_id)
-        return self._studies[study_id]
+        self.queue.shutdown(30.0)
+        self._close_cluster()
 
     # ----- the record on disk --------------------------------------------------------------------
 
-    def _save(self, study: Study) -> None:
+    def _save(self, study: Job) -> None:
         try:
             write_atomically(self.folder / f"{study.id}.json", json.dumps(study.view(), default=str).encode())
         except OSError:
             pass  # the study goes on; its record is written at the next change
 
-    def _load(self) -> None:
+    def _load(self) -> list[Job]:
         paths = [p for p in self.folder.glob("*.json") if re.fullmatch(STUDY_PATTERN, p.stem)]
+        studies = []
         for path in sorted(paths, key=lambda p: int(p.stem[1:])):  # in the order they were made
             try:
                 data = json.loads(path.read_text())
-                study = Study(path.stem, data["kind"], data["request"], int(data["total"]))
+                study = Job(path.stem, data["kind"], data["request"], None, int(data["total"]))
                 study.status, study.done = data["status"], int(data["done"])
                 study.error, study.result, study.created = data.get("error"), data.get("result"), data.get("created", 0.0)
             except (OSError, ValueError, KeyError, TypeError):
@@ -162,80 +101,64 @@ class StudyJobs:
             if study.status in ("queued", "running"):
                 study.status, study.error = "interrupted", "the server stopped while it waited or ran"
                 self._save(study)
-            self._studies[study.id] = study
+            studies.append(study)
+        return studies
 
-    # ----- the jobs thread -----------------------------------------------------------------------
-
-    def _serve(self) -> None:
-        try:
-            while True:
-                with self._lock:
-                    if self._closing:
-                        return
-                    study = self._queue.pop(0) if self._queue else None
-                    if study is not None:
-                        study.status = "running"
-                        self._save(study)
-                if study is None:
-                    self._wake.wait(0.5)
-                    self._wake.clear()
-                    continue
-                self._run(study, self._work.pop(study.id))
-        finally:
-            self._close_cluster()
+    # ----- the cluster ---------------------------------------------------------------------------
 
     def _ensure_client(self):
-        if self._client is None:
-            self._client, self._cluster = connect(self.cluster)
-        return self._client
+        with self._cluster_lock:
+            if self._client is None:
+                self._client, self._cluster = connect(self.cluster)
+            return self._client
 
     def dashboard_link(self) -> str | None:
         """The Dask dashboard, where one was asked for and the cluster is up."""
         return dashboard_link(self._client, self.cluster)
 
-    def _close_cluster(self) -> None:
-        for thing in (self._client, self._cluster):
-            if thing is not None:
-                try:
-                    thing.close()
-                except Exception:  # a cluster that is already gone has nothing left to close
-                    pass
-        self._client = self._cluster = None
+    def _close_when_idle(self) -> None:
+        if self._cluster is not None and time.monotonic() - self._idle_since > IDLE_CLOSE_S:
+            self._close_cluster()
 
-    def _run(self, study: Study, work: tuple) -> None:
+    def _close_cluster(self) -> None:
+        with self._cluster_lock:
+            for thing in (self._client, self._cluster):
+                if thing is not None:
+                    try:
+                        thing.close()
+                    except Exception:  # a cluster that is already gone has nothing left to close
+                        pass
+            self._client = self._cluster = None
+
+    # ----- a study on the jobs' thread --------------------------------------------------------------
+
+    def _run(self, study: Job):
         from .calibrate import calibrate, vehicle_file_text
         from .sweep import run_sweep
 
         def stop() -> bool:
-            return study.cancel or self._closing
-
-        def note(done: int) -> None:
-            with self._lock:
-                study.done = done
-                self._save(study)
+            return study.cancel_asked or self.queue.closing
 
         try:
             client = self._ensure_client()
+            work = study.work
             if work[0] == "sweep":
-                _, params, cycle, variations, strategies, opt = work
-                result = run_sweep(client, params, cycle, variations, strategies, self.folder / f"{study.id}.parquet",
-                                   on_row=lambda row, done, total: note(done), should_stop=stop, **opt)
+                _, params, spec, variations, strategies, opt = work
+                result = run_sweep(client, params, spec, variations, strategies, self.folder / f"{study.id}.parquet",
+                                   on_row=lambda row, done, total: study.report(done), should_stop=stop, **opt)
             else:
-                _, params, cycle, strategy, objective, constraints, dims, opt = work
-                result = calibrate(client, params, cycle, strategy, objective, constraints, study.total,
-                                   self.optuna_storage(), dims, name=study.id,
-                                   on_trial=lambda trial: note(trial["trials"]), should_stop=stop, **opt)
+                _, params, spec, objective, constraints, dims, opt = work
+                result = calibrate(client, params, spec, objective, constraints, study.total, self.optuna_storage(), dims,
+                                   name=study.id, on_trial=lambda trial: study.report(trial["trials"]), should_stop=stop,
+                                   **opt)
                 best = result.pop("best_params_full")
                 if best is not None:
                     write_atomically(self.folder / f"{study.id}.toml", vehicle_file_text(best).encode())
-            status, error = ("cancelled", "cancelled") if study.cancel else ("done", None)
-        except InputError as exc:
-            result, status, error = None, "failed", str(exc)
-        except Exception as exc:  # the cluster or a run failed as a whole: the study says why
-            result, status, error = None, "failed", f"{type(exc).__name__}: {exc}"
-        with self._lock:
-            study.status, study.error, study.result = status, error, result
-            self._save(study)
+        finally:
+            self._idle_since = time.monotonic()
+        if study.cancel_asked:
+            raise Cancelled(result)
+        return result
 
 
 def study_rows(jobs: StudyJobs, study_id: str) -> dict:

@@ -18,11 +18,13 @@ import io
 import json
 import math
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
 from sim_core.cache import write_atomically
 from sim_core.errors import InputError, ParameterError
+from sim_core.runspec import RunSpec
 from sim_core.simulator import LEDGER_ITEMS
 
 from .design import Variation, design_points, point_id
@@ -48,45 +50,49 @@ def figures_of(summary: dict) -> dict:
     return out
 
 
-def run_point(task: dict) -> dict:
-    """One point, on a Dask worker: the run's figures, or the reason it failed. `task` holds
-    the whole vehicle (as a dict), the point's values, the cycle and the run settings."""
+@dataclass(frozen=True)
+class PointTask:
+    """One point of a study, as a Dask worker runs it: its id, its values (`section.key`), the
+    whole car it changes (as a dict, and the folder its map files are named from), the run's
+    spec (its cycle as a `Cycle`), and whether it also gets its gap to the DP optimum."""
+    point_id: str
+    values: dict
+    vehicle: dict
+    base_dir: str
+    spec: RunSpec
+    optimum: bool = False
+
+    def params(self):
+        """The car of the point: the vehicle with the point's values (the spec's changes are
+        the run's)."""
+        from sim_core.params import params_from_dict
+        return params_from_dict(self.vehicle, base_dir=self.base_dir).with_overrides(self.values)
+
+
+def run_point(task: PointTask) -> dict:
+    """One point, on a Dask worker: the run's figures, or the reason it failed."""
     from .batch import optimum_figures, run_batch
-    row = {"point_id": task["point_id"], **task["values"], "error": None}
+    row = {"point_id": task.point_id, **task.values, "error": None}
     started = time.perf_counter()
     try:
-        params = task_params(task)
-        summary = run_batch(task["cycle"], params=params, dt_s=task["dt_s"], repeat=task["repeat"], soc0=task["soc0"],
-                            kernel=task["kernel"])
+        params = task.params()
+        summary = run_batch(task.spec, params)
         row.update(figures_of(summary))
     except InputError as exc:
         row["error"] = str(exc)
     except Exception as exc:  # the model stopped (ModelError) or broke: the point fails, the sweep goes on
         row["error"] = f"{type(exc).__name__}: {exc}"
-    if task.get("optimum") and row["error"] is None:
-        row.update(optimum_figures(params, task_cycle(task), row))
+    if task.optimum and row["error"] is None:
+        row.update(optimum_figures(task.spec.params(params), task.spec.drive(), row))
     row["worker_s"] = time.perf_counter() - started
     return row
 
 
-def task_params(task: dict):
-    """The car of a task: its vehicle with the point's values."""
-    from sim_core.params import params_from_dict
-    return params_from_dict(task["vehicle"], base_dir=task["base_dir"]).with_overrides(task["values"])
-
-
-def task_cycle(task: dict):
-    """The cycle a task drives, repeated as it says."""
-    from sim_core.cycles import Cycle, load_cycle
-    cycle = task["cycle"] if isinstance(task["cycle"], Cycle) else load_cycle(task["cycle"])
-    return cycle.repeated(task["repeat"])
-
-
-def optimum_figures_of(task: dict, run: dict) -> dict:
+def optimum_figures_of(task: PointTask, run: dict) -> dict:
     """`batch.optimum_figures` for a run of a task's car on its cycle (a run's `fuel_g`,
     `soc_initial` and `soc_final`), on a Dask worker; any cycle length."""
     from .batch import optimum_figures
-    return optimum_figures(task_params(task), task_cycle(task), run, max_duration_s=math.inf)
+    return optimum_figures(task.spec.params(task.params()), task.spec.drive(), run, max_duration_s=math.inf)
 
 
 def check_study_path(path: str | Path) -> Path:
@@ -146,42 +152,43 @@ def _column(values: list):
     return pa.array([None if v is None else (v if isinstance(v, str) else json.dumps(v)) for v in values], pa.string())
 
 
-def run_setting(params, cycle, repeat: int, soc0: float, dt_s: float, kernel: str) -> dict:
-    """Everything a point's result depends on besides its own values."""
-    return {"vehicle": params.to_dict(), "cycle": [cycle.name, list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)],
-            "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel}
+def run_setting(params, spec: RunSpec) -> dict:
+    """Everything a point's result depends on besides its own values: the car with the
+    spec's changes, the cycle driven and the run's settings."""
+    cycle = replace(spec, repeat=1).drive()
+    return {"vehicle": spec.params(params).to_dict(),
+            "cycle": [cycle.name, list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)],
+            "repeat": spec.repeat, "soc0": spec.soc0, "dt_s": spec.dt_s, "kernel": spec.kernel}
 
 
-def make_tasks(params, cycle, points: list[dict], repeat: int, soc0: float, dt_s: float, kernel: str,
-               optimum: bool = False) -> list[dict]:
-    """One task per point, each naming its point's identity; with `optimum`, each point also
-    gets its gap to the DP optimum (and a point found without one runs again)."""
-    setting = run_setting(params, cycle, repeat, soc0, dt_s, kernel)
+def make_tasks(params, spec: RunSpec, points: list[dict], *, optimum: bool = False) -> list[PointTask]:
+    """One task per point of `spec` on the car `params`, each naming its point's identity; with
+    `optimum`, each point also gets its gap to the DP optimum (and a point found without one
+    runs again). The tasks carry the cycle itself, driven with its repeats."""
+    setting = run_setting(params, spec)
     if optimum:
         setting["optimum"] = True
+    whole = replace(spec, cycle=spec.drive(), repeat=1)
     vehicle = params.to_dict()
-    return [{"point_id": point_id(values, setting), "values": values, "vehicle": vehicle, "base_dir": params.base_dir,
-             "cycle": cycle, "repeat": repeat, "soc0": soc0, "dt_s": dt_s, "kernel": kernel, "optimum": optimum}
-            for values in points]
+    return [PointTask(point_id(values, setting), values, vehicle, params.base_dir, whole, optimum) for values in points]
 
 
-def run_sweep(client, params, cycle, variations: list[Variation], strategies: list[str], out: str | Path,
-              repeat: int = 1, soc0: float = 0.7, dt_s: float = 0.001, kernel: str = "compiled", design: str = "grid",
-              count: int = 0, seed: int = 0, on_row: Callable[[dict, int, int], None] | None = None,
-              should_stop: Callable[[], bool] | None = None, optimum: bool = False) -> dict:
-    """Run the points not yet in `out` on `client`; `on_row(row, done, total)` after each.
-    With `optimum`, every row also has the DP optimum and the point's gap to it.
-    Returns {points, skipped, ran, failed, out}."""
+def run_sweep(client, params, spec: RunSpec, variations: list[Variation], strategies: list[str], out: str | Path, *,
+              design: str = "grid", count: int = 0, seed: int = 0, optimum: bool = False,
+              on_row: Callable[[dict, int, int], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
+    """Run the points of `spec` on the car `params` not yet in `out` on `client`;
+    `on_row(row, done, total)` after each. With `optimum`, every row also has the DP optimum
+    and the point's gap to it. Returns {points, skipped, ran, failed, out}."""
     from distributed import as_completed
     points = design_points(variations, strategies, design, count, seed)
-    tasks = make_tasks(params, cycle, points, repeat, soc0, dt_s, kernel, optimum)
+    tasks = make_tasks(params, spec, points, optimum=optimum)
     table = StudyTable(out, columns=["point_id", *(v.key for v in variations), "controller.strategy", *FIGURES,
                                      *(OPTIMUM_FIGURES if optimum else ()), "error"])
     done = table.done_ids()
-    todo = [t for t in tasks if t["point_id"] not in done]
+    todo = [t for t in tasks if t.point_id not in done]
     skipped = len(tasks) - len(todo)
     failed = 0
-    futures = client.map(run_point, todo, key=[f"shev-point-{t['point_id']}" for t in todo], pure=False)
+    futures = client.map(run_point, todo, key=[f"shev-point-{t.point_id}" for t in todo], pure=False)
     task_of = dict(zip(futures, todo))
     finished = skipped
     try:
@@ -190,7 +197,7 @@ def run_sweep(client, params, cycle, variations: list[Variation], strategies: li
                 row = future.result()
             except Exception as exc:  # Dask gave up on the task (a worker died on it too often)
                 task = task_of[future]
-                row = {"point_id": task["point_id"], **task["values"], "error": f"{type(exc).__name__}: {exc}"}
+                row = {"point_id": task.point_id, **task.values, "error": f"{type(exc).__name__}: {exc}"}
             failed += row["error"] is not None
             finished += 1
             table.add(row)

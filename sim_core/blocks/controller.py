@@ -57,9 +57,12 @@ class ControllerParams:
     step_s: float = spec(0.01, "s", "control period", gt=0, le=1)
     strategy: str = spec("fuzzy", "-", "energy-management strategy", choices=strategy_names)
     regen_speed_kmh: tuple[float, ...] = spec((0.0, 16.1, 96.6, 300.0), "km/h", "speeds of the regen-share table", ge=0, le=1000, live=True)
-    regen_fraction: tuple[float, ...] = spec((0.0, 0.5, 0.8, 0.8), "-", "regenerative share alpha(v) of the brake demand", ge=0, le=1, live=True)
-    regen_soc_max: float = spec(0.95, "-", "no regeneration above this SOC", gt=0, le=1, live=True, search=(0.5, 1.0), label="no regen above SOC")
-    apu_power_max_w: float = spec(38000.0, "W", "electrical APU power limit", gt=0, le=1e6, live=True, search=(5000.0, 38000.0), label="APU limit")
+    regen_fraction: tuple[float, ...] = spec((0.0, 0.5, 0.8, 0.8), "-", "regenerative share alpha(v) of the brake demand", ge=0,
+                                             le=1, live=True, axis="regen_speed_kmh")
+    regen_soc_max: float = spec(0.95, "-", "no regeneration above this SOC", gt=0, le=1, live=True, search=(0.5, 1.0),
+                                label="no regen above SOC")
+    apu_power_max_w: float = spec(38000.0, "W", "electrical APU power limit", gt=0, le=1e6, live=True, search=(5000.0, 38000.0),
+                                  label="APU limit")
     engine_on_power_w: float = spec(3000.0, "W", "APU request that starts the engine", ge=0, le=1e6, live=True)
     engine_off_power_w: float = spec(1500.0, "W", "APU request below which the engine may stop", ge=0, le=1e6, live=True)
     engine_min_on_s: float = spec(10.0, "s", "minimum time the engine runs once started", ge=0, le=3600, live=True)
@@ -92,40 +95,40 @@ _NO_REASON, _DEMAND, _MIN_ON_TIME, _LOW_SOC = (int(EngineReason.NONE), int(Engin
 def controller_demand(s, k, motor_k, tables, pedals, m, cmd, diag, u, time_s):
     """Pedals to motor torque and friction brake (the braking split), the DC-bus power
     demand, and the strategy's inputs `u`."""
-    speed = m.veh_spd_mps
-    w_mot = m.mot_spd_radps
+    speed = m.vehicle_speed_mps
+    w_mot = m.motor_speed_radps
     brake_force = pedals.brake_pedal * k.brake_force_max_n
     if brake_force > 0.0:
-        share = lookup1(tables, int(k.regen_share), speed) if m.batt_soc < k.regen_soc_max else 0.0
+        share = lookup1(tables, int(k.regen_share), speed) if m.soc < k.regen_soc_max else 0.0
         regen_req_n = share * brake_force
         # generating, as a magnitude
         torque = -motor_torque_for_wheel_force_nm(-regen_req_n, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency)
-        if torque > -m.mot_trq_min_nm:
-            torque = -m.mot_trq_min_nm
-        absorb_w = m.batt_pwr_chg_max_w - m.gen_pwr_w + k.accessory_power_w
+        if torque > -m.motor_torque_min_nm:
+            torque = -m.motor_torque_min_nm
+        absorb_w = m.battery_charge_limit_w - m.apu_power_w + k.accessory_power_w
         if w_mot > 0.0 and torque * w_mot > absorb_w:
             torque = (absorb_w if absorb_w > 0.0 else 0.0) / w_mot
         motor_torque = -torque
         regen_force = -wheel_force_n(-torque, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency)
-        cmd.brk_frc_cmd_n = brake_force - regen_force
-        diag.regen_frc_req_n = regen_req_n
-        diag.dem_trq_nm = -brake_force * k.wheel_radius_m
+        cmd.friction_brake_force_cmd_n = brake_force - regen_force
+        diag.regen_brake_force_request_n = regen_req_n
+        diag.demand_torque_nm = -brake_force * k.wheel_radius_m
     else:
-        motor_torque = pedals.accel_pedal * m.mot_trq_max_nm
-        cmd.brk_frc_cmd_n = 0.0
-        diag.regen_frc_req_n = 0.0
-        diag.dem_trq_nm = wheel_force_n(motor_torque, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency) * k.wheel_radius_m
-    cmd.mot_trq_cmd_nm = motor_torque
+        motor_torque = pedals.accel_pedal * m.motor_torque_max_nm
+        cmd.friction_brake_force_cmd_n = 0.0
+        diag.regen_brake_force_request_n = 0.0
+        diag.demand_torque_nm = wheel_force_n(motor_torque, k.overall_ratio, k.wheel_radius_m, k.gear_efficiency) * k.wheel_radius_m
+    cmd.motor_torque_cmd_nm = motor_torque
     if motor_torque or w_mot:
         demand = motor_electrical_power_w(motor_k, tables, w_mot, motor_torque) + k.accessory_power_w
     else:
         demand = k.accessory_power_w
-    diag.dem_pwr_w = demand
-    u.time_s, u.dt_s, u.soc, u.demand_power_w, u.speed_mps = time_s, k.step_s, m.batt_soc, demand, speed
+    diag.demand_power_w = demand
+    u.time_s, u.dt_s, u.soc, u.demand_power_w, u.vehicle_speed_mps = time_s, k.step_s, m.soc, demand, speed
     u.apu_power_max_w = k.apu_power_max_w
-    u.batt_pwr_dis_max_w, u.batt_pwr_chg_max_w = m.batt_pwr_dis_max_w, m.batt_pwr_chg_max_w
-    u.apu_power_w, u.engine_running = m.gen_pwr_w, is_firing(int(m.eng_state))
-    u.battery_temperature_c, u.engine_coolant_c, u.ambient_c = m.batt_temp_c, m.eng_clnt_temp_c, m.amb_temp_c
+    u.battery_discharge_limit_w, u.battery_charge_limit_w = m.battery_discharge_limit_w, m.battery_charge_limit_w
+    u.apu_power_w, u.engine_running = m.apu_power_w, is_firing(int(m.engine_state))
+    u.battery_temperature_c, u.engine_coolant_c, u.ambient_c = m.battery_temperature_c, m.engine_coolant_c, m.ambient_c
 
 
 @kernel_function
@@ -154,18 +157,18 @@ def controller_decide(s, k, tables, pedals, m, cmd, diag, apu_request_w, time_s)
     its operating point on the best-efficiency line, and the working mode."""
     top = k.apu_power_max_w
     apu = 0.0 if apu_request_w < 0.0 else top if apu_request_w > top else apu_request_w
-    diag.apu_pwr_req_w = apu
-    switch_engine(s, k, diag, time_s, apu, m.batt_soc)
-    cmd.eng_on = s.engine_on
+    diag.apu_power_request_w = apu
+    switch_engine(s, k, diag, time_s, apu, m.soc)
+    cmd.engine_on = s.engine_on
     if s.engine_on:
-        cmd.apu_pwr_cmd_w = apu
+        cmd.apu_power_cmd_w = apu
         i, f = locate1(tables, int(k.line_speed), apu)
-        cmd.gen_spd_cmd_radps = value_at1(tables, int(k.line_speed), i, f)
-        cmd.eng_trq_cmd_nm = value_at1(tables, int(k.line_torque), i, f)
+        cmd.engine_speed_cmd_radps = value_at1(tables, int(k.line_speed), i, f)
+        cmd.engine_torque_cmd_nm = value_at1(tables, int(k.line_torque), i, f)
     else:
-        cmd.apu_pwr_cmd_w = 0.0
-        cmd.gen_spd_cmd_radps, cmd.eng_trq_cmd_nm = 0.0, 0.0
-    braking = pedals.brake_pedal * k.brake_force_max_n > 0.0 and m.veh_spd_mps > 0.0
+        cmd.apu_power_cmd_w = 0.0
+        cmd.engine_speed_cmd_radps, cmd.engine_torque_cmd_nm = 0.0, 0.0
+    braking = pedals.brake_pedal * k.brake_force_max_n > 0.0 and m.vehicle_speed_mps > 0.0
     diag.mode = _BRAKING if braking else _HYBRID if s.engine_on else _ELECTRIC
 
 

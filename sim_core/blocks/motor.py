@@ -178,11 +178,6 @@ class Motor(Block):
         k.torque_max_nm, k.power_max_w, k.current_max_a = p.torque_max_nm, p.power_max_w, p.current_max_a
         k.loss_map = self.loss_map.add_to(self.bank)
 
-    def torque_limits_nm(self, speed_radps: float) -> tuple[float, float]:
-        """(max generating torque <= 0, max motoring torque >= 0) at this speed."""
-        t = max_torque_nm(self.p, speed_radps)
-        return -t, t
-
     def electrical_power_at(self, speed_radps: float, torque_nm: float) -> float:
         return motor_electrical_power_w(self.k, self.tables, speed_radps, torque_nm)
 
@@ -190,7 +185,3 @@ class Motor(Block):
                         drive_power_avail_w: float, regen_power_avail_w: float) -> tuple[float, float]:
         return motor_limit_torque(self.k, self.tables, torque_cmd_nm, speed_radps, bus_voltage_v,
                                   drive_power_avail_w, regen_power_avail_w)
-
-    def deliver(self, torque_nm: float, loss_w: float, speed_start_radps: float, speed_mean_radps: float,
-                dt_s: float) -> float:
-        return motor_deliver(self.s, torque_nm, loss_w, speed_start_radps, speed_mean_radps, dt_s)

@@ -30,7 +30,8 @@ from .block import Block
 
 @dataclass(frozen=True)
 class VehicleParams:
-    mass_kg: float = spec(1373.0, "kg", "test mass: glider, powertrain, battery, cargo", gt=0, le=60000, live=True, search=(800.0, 3000.0), label="mass")
+    mass_kg: float = spec(1373.0, "kg", "test mass: glider, powertrain, battery, cargo", gt=0, le=60000, live=True,
+                          search=(800.0, 3000.0), label="mass")
     drag_coefficient: float = spec(0.335, "-", "aerodynamic drag coefficient Cd", ge=0, le=3, live=True, search=(0.15, 0.8), label="Cd")
     frontal_area_m2: float = spec(2.0, "m^2", "frontal area A", gt=0, le=15)
     rolling_coefficient: float = spec(0.009, "-", "rolling resistance coefficient f", ge=0, le=0.1, live=True)
@@ -42,14 +43,18 @@ class VehicleParams:
     final_drive_ratio: float = spec(1.0, "-", "final-drive ratio", gt=0, le=20)
     gear_efficiency: float = spec(0.97, "-", "mesh efficiency of gear and final drive, both directions", gt=0.5, le=1)
     brake_force_max_n: float = spec(12000.0, "N", "friction brake force at full brake pedal (all wheels)", gt=0, le=500000)
-    accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True, search=(0.0, 5000.0), label="accessories")
-    grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True, search=(-10.0, 10.0), label="grade")
+    accessory_power_w: float = spec(700.0, "W", "electrical accessory load on the DC bus", ge=0, le=100000, live=True,
+                                    search=(0.0, 5000.0), label="accessories")
+    grade_offset_pct: float = spec(0.0, "%", "road grade added to the cycle's grade (tunable live)", ge=-30, le=30, live=True,
+                                   search=(-10.0, 10.0), label="grade")
     # A car's measured road load as a chassis dynamometer is set with it, F = A + B v + C v^2 (SAE
     # J2263 coast-down; the EPA Test Car List gives them in lbf, lbf/mph, lbf/mph^2: see
     # `coastdown_params`): each term adds to the physical ones above, so a car given by its
     # coefficients alone has rolling_coefficient = drag_coefficient = 0
-    road_load_a_n: float = spec(0.0, "N", "coast-down term A, added to the rolling resistance (scaled by cos grade as it is)", ge=0, le=5000)
-    road_load_b_n_per_mps: float = spec(0.0, "N/(m/s)", "coast-down term B, the road load's part proportional to speed (may be negative, as fitted)", ge=-200, le=200)
+    road_load_a_n: float = spec(0.0, "N", "coast-down term A, added to the rolling resistance (scaled by cos grade as it is)",
+                                ge=0, le=5000)
+    road_load_b_n_per_mps: float = spec(0.0, "N/(m/s)", "coast-down term B, the road load's part proportional to speed "
+                                        "(may be negative, as fitted)", ge=-200, le=200)
     road_load_c_n_per_mps2: float = spec(0.0, "N/(m/s)^2", "coast-down term C, added to the aerodynamic drag", ge=0, le=20)
 
 
@@ -137,9 +142,6 @@ class VehicleBody(Block):
     def rotating_mass_factor(self) -> float:
         """delta = m_eq / m (Guzzella & Sciarretta eq. 2.14)."""
         return self.equivalent_mass_kg / self.p.mass_kg
-
-    def motor_speed_radps(self, speed_mps: float) -> float:
-        return speed_mps * self.overall_ratio / self.p.wheel_radius_m
 
     def kinetic_energy_j(self) -> float:
         """0.5 delta m v^2: translation plus wheels and rotor."""

@@ -11,12 +11,15 @@ from dataclasses import dataclass
 from typing import Callable, Protocol
 
 from ..kernel import RecordSpec
+from ..signals import STRATEGY_MEASUREMENTS
 
 
-STRATEGY_INPUTS = RecordSpec("StrategyInputs", (
-    "time_s", "dt_s", "soc", "demand_power_w", "speed_mps", "apu_power_max_w", "batt_pwr_dis_max_w",
-    "batt_pwr_chg_max_w", "apu_power_w", "engine_running", "battery_temperature_c", "engine_coolant_c", "ambient_c"),
-    "Signals a strategy may use, refreshed by the controller every control step (engine_running: 1 or 0).", __name__)
+STRATEGY_INPUTS = RecordSpec("StrategyInputs", ("time_s", "dt_s", "demand_power_w", "apu_power_max_w", "engine_running")
+                             + STRATEGY_MEASUREMENTS,
+                             "Signals a strategy may use, refreshed by the controller every control step: the time, "
+                             "its step, the DC-bus power demand, the APU's power limit, whether the engine fires (1 or 0), "
+                             "and the measurements marked for strategies in `signals.MEASURED_SIGNALS`, under their names.",
+                             __name__)
 StrategyInputs = STRATEGY_INPUTS.python_type
 
 

@@ -23,10 +23,13 @@ from .base import StrategyInputs, StrategyKernel
 @dataclass(frozen=True)
 class EcmsParams:
     soc_target: float = spec(0.7, "-", "SOC the equivalence factor steers to", gt=0.1, lt=0.9, live=True)
-    equivalence_factor: float = spec(3.1, "-", "s0: fuel power per unit of battery chemical power at the target", gt=0, le=20, live=True, search=(2.0, 4.5), label="factor s0")
-    soc_gain: float = spec(30.0, "-", "k_p: change of s per unit SOC error", ge=0, le=1000, live=True, search=(0.0, 200.0), label="SOC gain")
+    equivalence_factor: float = spec(3.1, "-", "s0: fuel power per unit of battery chemical power at the target", gt=0, le=20,
+                                     live=True, search=(2.0, 4.5), label="factor s0")
+    soc_gain: float = spec(30.0, "-", "k_p: change of s per unit SOC error", ge=0, le=1000, live=True, search=(0.0, 200.0),
+                           label="SOC gain")
     grid_points: int = spec(20, "-", "APU power candidates between the operating line's ends", ge=2, le=200)
-    engine_on_cost_w: float = spec(300.0, "W", "cost added to running candidates (discourages chatter)", ge=0, le=1e5, live=True, search=(0.0, 2000.0))
+    engine_on_cost_w: float = spec(300.0, "W", "cost added to running candidates (discourages chatter)", ge=0, le=1e5,
+                                   live=True, search=(0.0, 2000.0))
 
 
 ECMS_STATE = RecordSpec("EcmsState", ("equivalence",))
@@ -64,7 +67,7 @@ def ecms_apu_power_w(s, k, battery_s, battery_k, tables, u):
         if apu > u.apu_power_max_w:
             break
         battery = u.demand_power_w - apu
-        if battery > u.batt_pwr_dis_max_w or battery < -u.batt_pwr_chg_max_w:
+        if battery > u.battery_discharge_limit_w or battery < -u.battery_charge_limit_w:
             continue
         cost = tables[at + 2 + n + c] + equivalence * battery_chemical_power_w(battery_s, battery_k, battery)
         if apu > 0.0:

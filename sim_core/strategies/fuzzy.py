@@ -15,7 +15,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from ..errors import ParameterError
+from ..errors import ParameterError, toml_of
 from ..kernel import RecordSpec, TableBank, kernel_function, lookup2
 from ..maps import Table2D
 from ..paramspec import spec
@@ -61,20 +60,17 @@ def load_rule_text(params: FuzzyParams, base_dir: str = ".") -> tuple[str, str]:
 
 
 @functools.lru_cache(maxsize=8)
-def _parsed_toml(text: str) -> dict:
+def _parsed_toml(text: str, source: str) -> dict:
     """A rule file's TOML, parsed once per text: a live retune of the membership scale reads
     the same file again (2 ms a parse). Read only: `parse_rules` builds its own result."""
-    return tomllib.loads(text)
+    return toml_of(text, f"fuzzy.rule_file ({source})")
 
 
 def parse_rules(text: str, source: str, soc_target: float, membership_scale: float,
                 demand_scale: float = 1.0, output_scale: float = 1.0) -> dict:
     """Validate a rule base and resolve SOC terms to absolute SOC; stretch the demand and
     output variables (universe and terms) by their scales. Errors name the entry."""
-    try:
-        data = _parsed_toml(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"fuzzy.rule_file ({source})", f"not valid TOML: {exc}") from None
+    data = _parsed_toml(text, source)
     variables = {}
     for group, names in (("inputs", INPUTS), ("output", (OUTPUT,))):
         block = data.get(group)
@@ -96,7 +92,8 @@ def parse_rules(text: str, source: str, soc_target: float, membership_scale: flo
     demand_terms, soc_terms, out_terms = (set(variables[n]["terms"]) for n in ("demand_power_kw", "soc", OUTPUT))
     for c in columns:
         if c not in demand_terms:
-            raise ParameterError(f"{source}: rules.columns", f"unknown term {c!r} of demand_power_kw (terms: {', '.join(sorted(demand_terms))})")
+            raise ParameterError(f"{source}: rules.columns",
+                                 f"unknown term {c!r} of demand_power_kw (terms: {', '.join(sorted(demand_terms))})")
     table = {}
     for row, outs in rules.items():
         if row == "columns":

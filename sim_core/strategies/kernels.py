@@ -18,7 +18,7 @@ COMPILED_STRATEGIES = built_in_kernels()  # the package's __init__ has registere
 PYTHON_STRATEGY = -1.0  # the code of a strategy the compiled controller cannot call
 
 # what the kernel hands a strategy's function for each parameter name (see `StrategyKernel`);
-# the members are those of the control group (`sim_core.simulator.CONTROL`)
+# the members are those of the control group (`sim_core.loop.CONTROL`)
 _ARGUMENTS = {"s": "control.{slot}_state", "k": "control.{slot}_constants", "battery_s": "control.battery_model",
               "battery_k": "control.battery_model_constants", "tables": "tables", "u": "control.strategy_inputs"}
 

@@ -27,8 +27,10 @@ from .base import StrategyInputs, StrategyKernel
 
 @dataclass(frozen=True)
 class PowerFollowerParams:
-    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True, search=(0.35, 0.7), label="SOC low")
-    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True, search=(0.7, 0.85), label="SOC high")
+    soc_lo: float = spec(0.4, "-", "lower SOC bound: the engine switches on below it", gt=0, lt=1, live=True,
+                         search=(0.35, 0.7), label="SOC low")
+    soc_hi: float = spec(0.8, "-", "upper SOC bound: the engine switches off above it", gt=0, lt=1, live=True,
+                         search=(0.7, 0.85), label="SOC high")
     charge_power_w: float = spec(5000.0, "W", "SOC-correction power cs_charge_pwr", ge=0, le=1e6, live=True, search=(0.0, 15000.0))
     min_fraction: float = spec(0.15, "-", "minimum APU power share of the engine's peak", ge=0, le=1, live=True, search=(0.05, 0.3))
     max_fraction: float = spec(0.55, "-", "maximum APU power share of the engine's peak", gt=0, le=1, live=True, search=(0.3, 0.9))
@@ -60,7 +62,7 @@ def power_follower_apu_power_w(s, k, u):
     target = u.demand_power_w + k.charge_power_w * correction
     lo = k.power_min_w
     hi = k.power_max_w
-    shortfall = u.demand_power_w > u.batt_pwr_dis_max_w
+    shortfall = u.demand_power_w > u.battery_discharge_limit_w
     light = k.light_load_off and u.soc > mid and target < lo
     rested = u.time_s - s.off_since_s >= k.min_off_s
     if s.on and (u.soc > k.soc_hi or light) and not shortfall:
@@ -73,7 +75,7 @@ def power_follower_apu_power_w(s, k, u):
     if not s.on:
         s.power_w = 0.0
         return 0.0
-    if u.soc < k.soc_lo or u.demand_power_w - u.batt_pwr_dis_max_w > hi:
+    if u.soc < k.soc_lo or u.demand_power_w - u.battery_discharge_limit_w > hi:
         hi = u.apu_power_max_w
     target = min(max(target, lo), hi)
     step_up, step_down = k.rate_up_w_per_s * u.dt_s, k.rate_down_w_per_s * u.dt_s

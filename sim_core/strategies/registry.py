@@ -10,8 +10,8 @@ widgets and `shev-dash params`. Strategies come from three places:
 - a user's file, `path/to/file.py:ClassName` (`load_file`).
 
 A strategy class needs a `name`, `apu_power_w(u) -> float` (reading `u.soc`,
-`u.demand_power_w`, `u.speed_mps`, `u.apu_power_max_w`, `u.batt_pwr_chg_max_w`,
-`u.batt_pwr_dis_max_w`, `u.time_s`, `u.dt_s`) and `reset()`. It may declare its parameters
+`u.demand_power_w`, `u.vehicle_speed_mps`, `u.apu_power_max_w`, `u.battery_charge_limit_w`,
+`u.battery_discharge_limit_w`, `u.time_s`, `u.dt_s`) and `reset()`. It may declare its parameters
 as a nested frozen dataclass `Params` with `spec(...)` fields (a section named after the
 strategy, `my-rule` -> `[my_rule]`); it is then built as `cls(params)`, and as
 `cls(params, context)` if its `__init__` takes a `context` (a `StrategyContext`). A strategy

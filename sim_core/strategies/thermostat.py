@@ -19,7 +19,8 @@ from .base import StrategyInputs, StrategyKernel
 class ThermostatParams:
     soc_on: float = spec(0.4, "-", "SOC below which the APU switches on", gt=0, lt=1, live=True, search=(0.35, 0.68), label="SOC on")
     soc_off: float = spec(0.8, "-", "SOC at which the APU switches off", gt=0, lt=1, live=True, search=(0.68, 0.85), label="SOC off")
-    power_fraction: float = spec(0.5, "-", "APU power while on, as a share of the engine's peak power", gt=0, le=1, live=True, search=(0.2, 0.9))
+    power_fraction: float = spec(0.5, "-", "APU power while on, as a share of the engine's peak power", gt=0, le=1, live=True,
+                                 search=(0.2, 0.9))
 
     def check(self, section: str) -> None:
         if self.soc_on >= self.soc_off:

@@ -1,0 +1,5 @@
+"""The live dashboard (`app.Dashboard`) and its panels."""
+
+from .app import Dashboard
+
+__all__ = ["Dashboard"]
