@@ -142,6 +142,11 @@ def test_the_comparison_of_two_runs_is_drawn_with_axes(server):
         assert "fuzzy" in legend and "thermostat" in legend and "km/h" in legend, legend  # values under the cursor, with units
         summary = page.locator("#summary").inner_text()
         assert "fuel corrected" in summary and "SOC max" in summary
+        table = page.locator("#summary").bounding_box()
+        box = page.locator("#summary").locator("xpath=..").bounding_box()
+        assert box["height"] >= table["height"] - 1, (table, box)  # the table whole, no inner scroll box cutting it
+        first_plot = page.locator("figure.plot").first.bounding_box()
+        assert first_plot["y"] >= table["y"] + table["height"] - 1  # and the plots below it, not over it
         gap_row = next(line for line in summary.splitlines() if line.startswith("gap to the optimum"))
         assert f"{fuzzy_gap:.2f}" in gap_row and "–" in gap_row, gap_row  # fuzzy's gap; the thermostat's not asked for
         energy = page.locator("#plot-energy")

@@ -8,7 +8,8 @@ function plotWidth(el) { return Math.max(320, Math.min(el.clientWidth || 600, 90
 // drawn as points (`asLines` false) or lines, plus an optional dashed `line` ([[x, y], ...]
 // with a `label`). uPlot wants one sorted x for all series: the groups are merged, each series
 // null where it has no point (lines span those gaps).
-function groupChart(el, title, xLabel, yLabel, groups, line, asLines, unit, bars) {
+// `xAxis`: uPlot's options of the x axis beyond its label (the bars' category names).
+function groupChart(el, title, xLabel, yLabel, groups, line, asLines, unit, bars, xAxis = {}) {
   const all = groups.map(g => g.points);
   if (line) all.push(line);
   const xs = [...new Set(all.flat().map(p => p[0]))].sort((a, b) => a - b);
@@ -18,9 +19,9 @@ function groupChart(el, title, xLabel, yLabel, groups, line, asLines, unit, bars
                                         dots: !asLines}));
   if (line) series.push({label: line.label || "front", y: column(line), colour: "#000", width: 1, dash: [4, 3], dots: false});
   const opts = {
-    title, width: plotWidth(el), height: 260,
+    title, width: plotWidth(el), height: bars ? 380 : 260,
     scales: {x: {time: false}},
-    axes: [{label: xLabel}, {label: yLabel}],
+    axes: [{label: xLabel, ...xAxis}, {label: yLabel}],
     series: [{label: xLabel}, ...series.map(s => ({
       label: s.label, stroke: s.colour, width: s.width || 1.5, dash: s.dash, spanGaps: !s.dots && !bars,
       points: {show: s.dots, size: 7, fill: s.colour}, fill: bars ? s.colour : undefined,
@@ -39,10 +40,10 @@ function linesPlot(el, title, xLabel, yLabel, groups, unit) { return groupChart(
 function barsPlot(el, title, yLabel, categories, groups, unit) {
   const n = groups.length;
   const shifted = groups.map((g, k) => ({...g, points: g.values.map((v, i) => [i + (k - (n - 1) / 2) * 0.8 / n, v])}));
-  const chart = groupChart(el, title, "", yLabel, shifted, null, true, unit, true);
-  chart.axes[0].values = (u, splits) => splits.map(x => Number.isInteger(x) && categories[x] ? categories[x] : "");
-  chart.redraw(false, true);
-  return chart;
+  // every category named, slanted so that long names do not run into each other
+  const xAxis = {splits: () => categories.map((_, i) => i), values: (u, splits) => splits.map(x => categories[x] ?? ""),
+                 rotate: 40, size: 130, gap: 4};
+  return groupChart(el, title, "", yLabel, shifted, null, true, unit, true, xAxis);
 }
 
 // The points not dominated by another (both coordinates minimised), in x order.
