@@ -162,3 +162,25 @@ def test_the_replayed_drive_quality_is_the_live_runs_at_the_same_time(tmp_path):
                 continue
             assert f"{replayed[key]:+.2f}" == f"{live[key]:+.2f}", (at_s, key)  # what the displays show
             assert replayed[key] == pytest.approx(live[key], rel=1e-9, abs=1e-9), (at_s, key)
+
+
+def test_the_change_log_is_replayed_with_the_run(tmp_path):
+    """A change made during a run is in its recording's change log from its own time on, with
+    the old value and who made it, and not before."""
+    store = RunStore(tmp_path / "data")
+    runner = RealtimeRunner(store=store)
+    try:
+        old_kg = runner.params.vehicle.mass_kg
+        run_id = runner.start(cycle="arterial", time_scale=10.0)
+        assert wait_until(lambda: runner.snapshot().sim_time_s > 5.0, timeout=30)
+        runner.set_params({"vehicle.mass_kg": 1500.0}, "dashboard browser 7")
+        at_s = next(e["sim_time_s"] for e in runner.events if e.get("kind") == "params")
+        assert wait_until(lambda: runner.snapshot().sim_time_s > at_s + 2.0, timeout=30)
+        runner.stop()
+    finally:
+        runner.stop()
+    recording = Recording.from_store(store, run_id)
+    assert recording.changes_by(at_s - 0.5) == []
+    (change,) = recording.changes_by(at_s + 1.0)
+    assert (change["key"], change["old"], change["new"], change["by"]) == ("vehicle.mass_kg", old_kg, 1500.0,
+                                                                          "dashboard browser 7")

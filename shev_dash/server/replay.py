@@ -19,6 +19,7 @@ from sim_core.params import params_from_dict
 from sim_core.units import KMH_PER_MPS
 
 from ..io.export import EVENTS_FILE, MappedJournal, last_row_by, read_events
+from ..service.measurement import changes_of
 from ..live.traces import preview_speeds, thinned_tails
 from ..live.snapshot import Snapshot
 
@@ -59,12 +60,17 @@ class Recording:
         """The run `run_id` of `store` (KeyError if unknown, FileNotFoundError without rows)."""
         row = store.get(run_id)
         journal = MappedJournal(store.journal(run_id), held=("time_s", "cycle_speed_kmh"))
-        events = read_events(store.folder(run_id) / EVENTS_FILE, ("bookmark",))
+        events = read_events(store.folder(run_id) / EVENTS_FILE, ("bookmark", "params"))
         return cls(run_id, journal, row.get("summary") or {"cycle": row.get("cycle")}, row.get("params"), events)
 
     def bookmarks(self) -> list[dict]:
         """The run's bookmarks (simulated time, note), as the live plots showed them."""
         return [e for e in self.events if e.get("kind") == "bookmark" and isinstance(e.get("sim_time_s"), (int, float))]
+
+    def changes_by(self, at_s: float) -> list[dict]:
+        """The run's parameter changes made by `at_s`, one row each (as the live change log)."""
+        return [row for e in self.events if e.get("kind") == "params" and (e.get("sim_time_s") or 0.0) <= at_s
+                for row in changes_of(e)]
 
     def rows_at(self, at_s: float) -> int:
         """How many rows were recorded by `at_s`."""

@@ -367,9 +367,16 @@ class BrowserTabs:
             self.note_in.value = ""
 
     def refresh(self) -> None:
-        """The change log (a markdown this browser only reads)."""
-        rows = self.dash.rig.measure.change_log()[-CHANGES_SHOWN:]
+        """The change log (a markdown this browser only reads): the live run's, or during a
+        replay the recorded run's up to the cursor."""
+        replay = self.dash.replay.replay
+        if replay is None:
+            rows, heading = self.dash.rig.measure.change_log(), ""
+        else:
+            at_s = replay.position_s()
+            rows, heading = replay.recording.changes_by(at_s), f"Run {replay.recording.run_id} up to {at_s:.1f} s:\n\n"
         text = "\n".join(f"- t = {c['sim_time_s']:.1f} s · `{c['key']}` {c['old']} → {c['new']} · {c['by']}"
-                         for c in reversed(rows)) or "No change yet in this run."
+                         for c in reversed(rows[-CHANGES_SHOWN:])) or "No change yet in this run."
+        text = heading + text
         if self.change_log.content != text:
             self.change_log.content = text

@@ -22,16 +22,17 @@ OWN_PEDALS = ("", DASHBOARD_PEDALS, DASHBOARD_DIRECT)  # the sliders' own moves,
 
 def pedal_hint(driving: bool, driver_mode: str, status: str, holder: str | None) -> str:
     """The line by a browser's pedals: who holds them and how this browser can take them (a
-    fresh `serve` starts with the PI driver and no run, where the arrow keys do nothing)."""
+    fresh `serve` starts with the PI driver and no run, where the arrow keys do nothing), short
+    enough to be whole in the Control panel at 1366 x 768."""
     if not driving:
-        return "Watching: the pedals are read-only here. To drive, enter the token and press **Take control**."
+        return "Watching (read-only). To drive: the token, then **Take control**."
     if driver_mode == "pi":
-        return "The PI driver holds the pedals. To drive by hand: **Driver mode** manual (or assist), then **Start**."
+        return "The PI driver drives. By hand: **Driver mode** manual, then **Start**."
     if status not in ACTIVE:
-        return "Press **Start**: the pedals act once the run is going (arrow keys or drag; Home releases)."
+        return "Press **Start**; then arrows (Shift: brake) or drag; Home releases."
     if holder is not None:
-        return f"The {holder} holds the pedals now; they return to these sliders when it stops sending."
-    return "You hold the pedals: the arrow keys move the accelerator, or drag either slider; Home releases."
+        return f"The {holder} holds the pedals until it stops sending."
+    return "You hold the pedals: arrows (Shift: brake) or drag; Home releases."
 
 
 class PedalsPanel:
