@@ -163,3 +163,12 @@ def test_a_capture_holds_every_sample_from_its_pre_trigger_to_its_stop_and_its_t
     assert client.post("/api/captures", json={"start": "soc < 0.5"}).status_code == 422  # no way to stop
     assert client.post("/api/captures", json={"start": "soc < 0.5", "duration_s": 1, "pre_s": 31}).status_code == 422
 
+
+
+def test_the_a2l_is_served_for_the_car_as_it_is(api):
+    client, rig, _ = api
+    client.patch("/api/params", json={"vehicle.mass_kg": 1550.0})
+    answer = client.get("/api/a2l", params={"port": 6001}, headers={"Authorization": f"Bearer {VIEW}"})  # a watcher may read it
+    assert answer.status_code == 200 and answer.headers["content-type"].startswith("text/plain")
+    assert "/begin MEASUREMENT battery_ocv_v " in answer.text and "XCP_ON_TCP_IP 0x0104 6001 " in answer.text
+    assert client.get("/api/a2l", params={"port": 70000}).status_code == 422

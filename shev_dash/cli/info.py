@@ -1,10 +1,12 @@
-"""`shev-dash cycles` and `shev-dash params`: what is built in, and every parameter with its unit and range."""
+"""`shev-dash cycles`, `shev-dash params` and `shev-dash a2l`: what is built in, every parameter
+with its unit and range, and the A2L a measurement and calibration tool reads."""
 
 from __future__ import annotations
 
 import json
 
-from .options import strategy_name
+from ..xcp import DEFAULT_XCP_PORT
+from .options import in_range, strategy_name
 
 
 def add_parsers(sub) -> dict:
@@ -13,7 +15,12 @@ def add_parsers(sub) -> dict:
     params.add_argument("--strategy", type=strategy_name, action="append", metavar="FILE.py:CLASS",
                         help="also load a strategy from a file, to list its parameters")
     params.add_argument("--json", action="store_true")
-    return {"cycles": cmd_cycles, "params": cmd_params}
+    a2l = sub.add_parser("a2l", help="print the rig's A2L (every signal a MEASUREMENT, every live parameter a "
+                                     "CHARACTERISTIC, XCP on TCP) for CANape, INCA or ControlDesk")
+    a2l.add_argument("--vehicle", help="vehicle parameter file (TOML); default: the built-in series hybrid")
+    a2l.add_argument("--xcp-port", type=in_range(int, 1, 65535), default=DEFAULT_XCP_PORT,
+                     help=f"the XCP port the file names (default {DEFAULT_XCP_PORT})")
+    return {"cycles": cmd_cycles, "params": cmd_params, "a2l": cmd_a2l}
 
 
 def cmd_cycles(a) -> int:
@@ -39,4 +46,11 @@ def cmd_params(a) -> int:
             bounds = " ".join(f"{signs[k]}{r[k]}" for k in signs if k in r)
             live = " (live)" if r["live"] else ""
             print(f"  {r['name']:34s} {str(r['default']):>22s} {r['unit']:10s} {bounds:22s} {r['doc']}{live}")
+    return 0
+
+
+def cmd_a2l(a) -> int:
+    from ..xcp.a2l import a2l
+    from .options import load_vehicle
+    print(a2l(load_vehicle(a), port=a.xcp_port), end="")
     return 0

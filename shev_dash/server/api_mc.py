@@ -18,6 +18,8 @@ from sim_core.errors import InputError
 
 from ..mc.layouts import NAME as LAYOUT_NAME_PATTERN
 from ..service.rig import Rig
+from ..xcp import DEFAULT_XCP_PORT
+from ..xcp.a2l import a2l
 from .api_history import run_or_404
 from .api_run import rig
 from .api_types import MAX_UPLOAD_BYTES, Strict, finite
@@ -231,6 +233,15 @@ def bookmark(body: BookmarkBody, request: Request, the_rig: Rig = Depends(rig)) 
     """Mark the present simulated time with a note: shown on the plots, kept in the run's
     events (its logs, its MF4 as an event, its replay)."""
     return finite(the_rig.measure.bookmark(body.note, who(request)))
+
+
+@router.get("/api/a2l", response_class=Response, responses={200: {"content": {"text/plain": {}}}})
+def a2l_file(port: int = Query(DEFAULT_XCP_PORT, ge=1, le=65535, description="the XCP port the file names"),
+             the_rig: Rig = Depends(rig)) -> Response:
+    """The rig's A2L for the car as it is now: every signal a MEASUREMENT, every live parameter a
+    CHARACTERISTIC with its limits, the XCP events and transport (`shev-dash a2l` prints the same)."""
+    return Response(a2l(the_rig.runner.params, port=port), media_type="text/plain; charset=utf-8",
+                    headers={"Content-Disposition": 'attachment; filename="shev_dash.a2l"'})
 
 
 @router.get("/api/params/log")
