@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .options import can_link, can_options, cluster_options, cluster_spec, rt_priority_option
+from .options import can_link, can_options, cluster_options, cluster_spec, in_range, rt_priority_option
 
 
 def add_parsers(sub) -> dict:
@@ -17,6 +17,8 @@ def add_parsers(sub) -> dict:
                                             "default: $SHEV_DASH_TOKEN, else a new one, printed")
     token.add_argument("--token", help="the session token itself: every local user sees it in `ps`; prefer "
                                        "$SHEV_DASH_TOKEN or --token-file")
+    serve.add_argument("--xcp", type=in_range(int, 1, 65535), default=None, metavar="PORT",
+                       help="also serve XCP on TCP at this port on --host (CANape, INCA, pyXCP; the A2L: shev-dash a2l)")
     rt_priority_option(serve)
     cluster_options(serve, "local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)
@@ -34,4 +36,4 @@ def cmd_serve(a) -> int:
     token = read_token_file(a.token_file) if a.token_file else a.token
     return serve(host=a.host, port=a.port, api_port=a.api_port, data_dir=a.data_dir, vehicle=a.vehicle,
                  rt_priority=a.rt_priority, token=token, cluster=cluster_spec(a),
-                 controller=a.controller, pedals=a.pedals, can=can_link(a))
+                 controller=a.controller, pedals=a.pedals, can=can_link(a), xcp_port=a.xcp)

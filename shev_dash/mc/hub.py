@@ -121,6 +121,18 @@ class Hub:
             for capture in list(self.captures.values()):
                 capture.feed(first, columns, self._take_recent)
 
+    def latest(self, name: str) -> float:
+        """A recorded or calculated signal's value in the newest row read (NaN before the first)."""
+        with self._lock:
+            if not self.rows:
+                return math.nan
+            row = self._recent[(self.rows - 1) % len(self._recent)]
+            if name in self.index:
+                return float(row[self.index[name]])
+            if name in self._calc_names:
+                return float(row[len(self.columns) + self._calc_names.index(name)])
+            return math.nan
+
     def _take_recent(self, first: int, stop: int) -> dict:
         """The rows [first, stop) the hub still holds (fewer at a run's start), by name."""
         first = max(first, stop - len(self._recent), 0)

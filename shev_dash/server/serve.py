@@ -53,8 +53,10 @@ def _port_free(host: str, port: int) -> bool:
 
 def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
           vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None,
-          cluster=None, controller: str = "builtin", pedals: str = "dashboard", can: dict | None = None) -> int:
-    """`cluster`: where studies run (`cluster.ClusterSpec`; default a private local cluster)."""
+          cluster=None, controller: str = "builtin", pedals: str = "dashboard", can: dict | None = None,
+          xcp_port: int | None = None) -> int:
+    """`cluster`: where studies run (`cluster.ClusterSpec`; default a private local cluster);
+    `xcp_port`: the XCP on TCP slave's port on `host` (None: no XCP)."""
     # everything the server and its workers write is this user's only (set before the modules
     # that write are imported: the log exporter reads the mask once)
     os.umask(0o077)
@@ -136,6 +138,12 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
         print(f"studies              {api_url}/web/studies.html  (on Dask: "
               f"{cluster.scheduler or f'{cluster.workers_or_default} private local worker processes, started at the first study'}"
               f"; Dask dashboard {'on, with the token' if cluster.dashboard else 'off'})", flush=True)
+    xcp = None
+    if xcp_port is not None:
+        from ..xcp.slave import XcpSlave
+        xcp = XcpSlave(rig, policy, host=host, port=xcp_port)
+        print(f"XCP on TCP           {shown_host}:{xcp.port}  (the A2L: shev-dash a2l --xcp-port {xcp.port}, or "
+              f"{api_url}/api/a2l?port={xcp.port}; unlock with a key from the token: docs/instruments.md)", flush=True)
     installed = [name for name in EXTRAS if not missing_modules(name)]
     absent = [name for name in EXTRAS if name not in installed]
     print(f"extras               {', '.join(installed) or 'none'} installed"
@@ -143,6 +151,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     try:
         uvicorn.run(app, host=host, port=api_port, log_level="warning")
     finally:
+        if xcp is not None:
+            xcp.close()
         rig.shutdown()
         dashboard.stop()  # the front end first: its threads read the board's page until they stop
         if pedal_box is not None:

@@ -1,0 +1,128 @@
+"""The rig as an XCP slave, tried with a real master (pyXCP): it connects and finds the A2L's
+name; nothing is read before a key from a token unlocks measurement, and nothing is written
+before the session token's key unlocks calibration; a calibrated value goes through the rig's
+own checks (out of range: refused, the car's kept) into the car, `/api/params` and the change
+log; what it measures is the recorder's newest row."""
+
+import socket
+import struct
+
+import pytest
+from helpers import need, wait_until
+
+from shev_dash.access import AccessPolicy
+from shev_dash.live.realtime import RealtimeRunner
+from shev_dash.service.rig import Rig
+from shev_dash.xcp.a2l import memory_image
+from shev_dash.xcp.slave import CAL_PAG, XcpSlave, key_of
+
+pyxcp_master = need("pyxcp.master")
+pyxcp_config = need("pyxcp.config")
+XcpResponseError = need("pyxcp.types").XcpResponseError
+
+TOKEN, VIEW = "xcp-test-token-0123456789", "xcp-view-token-0123456789"
+
+
+@pytest.fixture
+def rig():
+    runner = RealtimeRunner()
+    rig = Rig(runner)
+    slave = XcpSlave(rig, AccessPolicy(TOKEN, view_token=VIEW))
+    yield rig, slave
+    runner.stop()
+    slave.close()
+    rig.shutdown()
+
+
+def master(slave, token: str):
+    app = pyxcp_config.create_application_from_config(
+        {"Transport": {"Eth": {"host": "127.0.0.1", "port": slave.port, "protocol": "TCP"}},
+         "General": {"seed_n_key_function": lambda resource, seed: key_of(token, resource, seed),
+                     "disable_error_handling": True}})
+    pyxcp_config.set_application(app)
+    return pyxcp_master.Master("eth", config=app)
+
+
+def test_a_master_measures_and_calibrates_through_the_rigs_checks(rig):
+    rig, slave = rig
+    runner = rig.runner
+    image = memory_image(runner.params)
+    soc, speed = (next(m for m in image.measurements if m.name == name) for name in ("soc", "vehicle_speed_kmh"))
+    mass = image.characteristic("vehicle.mass_kg")
+    runner.start(cycle="arterial", time_scale=10.0)
+    assert wait_until(lambda: rig.measure.hub.latest("vehicle_speed_kmh") > 5.0, timeout=30)
+    with master(slave, TOKEN) as xcp:
+        connected = xcp.connect()
+        assert connected.maxCto == 248 and connected.resource.calpag and connected.resource.daq
+        assert xcp.identifier(1) == "shev_dash"  # the A2L's name
+        with pytest.raises(XcpResponseError):
+            xcp.shortUpload(8, soc.address)  # locked
+        xcp.cond_unlock("daq")
+        read = struct.unpack("<d", xcp.shortUpload(8, speed.address))[0]
+        assert read > 5.0 and abs(read - rig.measure.hub.latest("vehicle_speed_kmh")) < 10.0  # the newest row's, km/h
+        assert struct.unpack("<d", xcp.shortUpload(8, mass.address))[0] == runner.params.vehicle.mass_kg
+        with pytest.raises(XcpResponseError):
+            xcp.setMta(mass.address)
+            xcp.download(struct.pack("<d", 1500.0))  # calibration still locked
+        xcp.cond_unlock("calpag")
+        xcp.setMta(mass.address)
+        xcp.download(struct.pack("<d", 1500.0))
+        assert runner.params.vehicle.mass_kg == 1500.0
+        change = rig.measure.change_log()[-1]
+        assert (change["key"], change["new"], change["by"].split(" ")[0]) == ("vehicle.mass_kg", 1500.0, "xcp")
+        with pytest.raises(XcpResponseError):
+            xcp.setMta(mass.address)
+            xcp.download(struct.pack("<d", -5.0))  # out of range: the rig's own check refuses it
+        assert runner.params.vehicle.mass_kg == 1500.0
+        regen = image.characteristic("controller.regen_fraction")
+        xcp.setMta(regen.address + 16)
+        xcp.download(struct.pack("<d", 0.6))  # one entry of the regen table
+        assert runner.params.controller.regen_fraction[2] == 0.6
+        assert struct.unpack("<d", xcp.shortUpload(8, regen.address + 16))[0] == 0.6
+        xcp.disconnect()
+
+
+def test_the_view_tokens_key_measures_but_never_calibrates(rig):
+    rig, slave = rig
+    with master(slave, VIEW) as xcp:
+        xcp.connect()
+        xcp.cond_unlock("daq")
+        mass = memory_image(rig.runner.params).characteristic("vehicle.mass_kg")
+        assert struct.unpack("<d", xcp.shortUpload(8, mass.address))[0] == rig.runner.params.vehicle.mass_kg
+        with pytest.raises(XcpResponseError):
+            xcp.cond_unlock("calpag")  # the view token's key does not open calibration
+
+
+def test_a_wrong_key_ends_the_session_and_a_stranger_gets_no_answer():
+    """Raw packets: before CONNECT nothing is answered; a key of a guessed token is refused."""
+    runner = RealtimeRunner()
+    rig = Rig(runner)
+    slave = XcpSlave(rig, AccessPolicy(TOKEN, view_token=VIEW))
+    try:
+        with socket.create_connection(("127.0.0.1", slave.port), timeout=5) as s:
+            def send(packet: bytes) -> None:
+                s.sendall(struct.pack("<HH", len(packet), 0) + packet)
+
+            def receive() -> bytes:
+                length, _ = struct.unpack("<HH", s.recv(4))
+                return s.recv(length)
+            send(bytes([0xF4, 8, 0, 0]) + struct.pack("<I", 0x10000))  # SHORT_UPLOAD before CONNECT
+            s.settimeout(0.5)
+            with pytest.raises(socket.timeout):
+                s.recv(4)
+            s.settimeout(5)
+            send(b"\xff\x00")
+            assert receive()[0] == 0xFF
+            send(bytes([0xF8, 0, CAL_PAG]))
+            seed = receive()[2:]
+            key = key_of("a-guessed-token-0000", CAL_PAG, seed)
+            send(bytes([0xF7, len(key)]) + key)
+            assert receive() == bytes([0xFE, 0x25])  # ERR_ACCESS_LOCKED
+            send(b"\xfd")  # the session ended: no answer until a new CONNECT
+            s.settimeout(0.5)
+            with pytest.raises(socket.timeout):
+                s.recv(4)
+    finally:
+        runner.stop()
+        slave.close()
+        rig.shutdown()
