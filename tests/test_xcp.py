@@ -34,13 +34,13 @@ def rig():
     rig.shutdown()
 
 
-def master(slave, token: str):
+def master(slave, token: str, policy=None):
     app = pyxcp_config.create_application_from_config(
         {"Transport": {"Eth": {"host": "127.0.0.1", "port": slave.port, "protocol": "TCP"}},
          "General": {"seed_n_key_function": lambda resource, seed: key_of(token, resource, seed),
                      "disable_error_handling": True}})
     pyxcp_config.set_application(app)
-    return pyxcp_master.Master("eth", config=app)
+    return pyxcp_master.Master("eth", config=app, policy=policy)
 
 
 def test_a_master_measures_and_calibrates_through_the_rigs_checks(rig):
@@ -126,3 +126,45 @@ def test_a_wrong_key_ends_the_session_and_a_stranger_gets_no_answer():
         runner.stop()
         slave.close()
         rig.shutdown()
+
+
+def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
+    """pyXCP's own DAQ processor: 20 signals on the 10 ms event for 60 s of simulated time at
+    10x; every recorded row from the first sent to the last is there exactly once, each value
+    the recorder's to the bit, and the slave lost none."""
+    import numpy as np
+    daq_stim = need("pyxcp.daq_stim")
+    rig, slave = rig
+    runner = rig.runner
+    image = memory_image(runner.params)
+    chosen = [next(m for m in image.measurements if m.name == "time_s")]
+    chosen += [m for m in image.measurements if m.name != "time_s" and not m.name.startswith("rt_")][:19]
+    received = []
+
+    class Collect(daq_stim.DaqOnlinePolicy):
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            received.append(list(payload))
+
+    collect = Collect([daq_stim.DaqList(name="twenty", event_num=0, stim=False, enable_timestamps=True, priority=0,
+                                        prescaler=1, measurements=[(m.name, m.address, 0, "F64") for m in chosen])])
+    with master(slave, VIEW, collect) as daq_master:  # the view token measures
+        daq_master.connect()
+        daq_master.cond_unlock("daq")
+        collect.setup()
+        runner.start(cycle="arterial", time_scale=10.0)
+        collect.start()
+        assert wait_until(lambda: runner.snapshot().sim_time_s >= 60.0, timeout=60)
+        collect.stop()
+        daq_master.disconnect()
+    runner.stop()
+    assert wait_until(lambda: slave.masters == 0, timeout=5) and slave.lost_dtos == 0
+    assert len(chosen) == 20 and len(received) > 5000
+    sent = np.array(received)
+    times = sent[:, 0]
+    history = runner.history
+    recorded = {m.name: history.tail_array(m.name, len(history)) for m in chosen}
+    rows = np.searchsorted(recorded["time_s"], times)
+    assert np.array_equal(recorded["time_s"][rows], times)  # each a recorded row's time
+    assert np.array_equal(np.diff(rows), np.ones(len(rows) - 1))  # every row from the first to the last, once
+    for k, m in enumerate(chosen):
+        assert np.array_equal(sent[:, k], recorded[m.name][rows], equal_nan=True), m.name  # to the bit

@@ -42,6 +42,7 @@ class Hub:
         self.raster_s = runner.raster_s
         self._lock = threading.RLock()
         self.captures: dict[str, Capture] = {}
+        self.listeners: set = set()  # called with every block of rows read (first row, columns): XCP's DAQ
         self._allocate()
         self._reset(runner.snapshot().recording)
         self._stop = threading.Event()
@@ -65,6 +66,7 @@ class Hub:
         """A new recording (a new run): everything kept starts empty again (the memory is reused)."""
         self._recording = recording
         self.rows = 0  # the rows read so far (the next one to read)
+        self.lost_rows = 0  # rows that left the recorder's window unread (none, unless the server starved)
         for kept in (self._calc_ring, self._recent, self._long, self._figures_t, self._figures):
             kept.fill(np.nan)
         self._calc_names: tuple[str, ...] = ()
@@ -90,6 +92,7 @@ class Hub:
                 self._reset(snap.recording)
             first, block = self.runner.read_rows(self.rows)
             if first > self.rows:  # rows left the recorder's window before they were read
+                self.lost_rows += first - self.rows
                 for capture in self.captures.values():
                     capture.lost_rows(f"{first - self.rows} rows were not read in time (the server was too busy)")
             n = len(block)
@@ -116,10 +119,12 @@ class Hub:
         kept = rows % LONG_EVERY == 0
         self._long[(rows[kept] // LONG_EVERY) % LONG_ROWS] = whole[kept]
         self.rows = first + len(block)
-        if self.captures:
+        if self.captures or self.listeners:
             columns.update(values)
             for capture in list(self.captures.values()):
                 capture.feed(first, columns, self._take_recent)
+            for listener in list(self.listeners):
+                listener(first, columns)
 
     def latest(self, name: str) -> float:
         """A recorded or calculated signal's value in the newest row read (NaN before the first)."""

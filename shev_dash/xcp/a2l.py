@@ -7,8 +7,8 @@ from the records, so that a new signal or parameter appears in it with no line o
 - every live numeric parameter a CHARACTERISTIC with the limits its declaration checks
   (`ge`/`gt`, `le`/`lt`): a VALUE, or for a table a VAL_BLK, or a CURVE over its axis when it
   has one (`spec(axis=...)`: the regen share over speed), that axis an AXIS_PTS of its own;
-- `IF_DATA XCP`: the protocol layer, dynamic DAQ with the two events (the 1 ms plant step and
-  the 10 ms control period, timestamps from the simulated clock) and XCP on TCP at the port given.
+- `IF_DATA XCP`: the protocol layer, dynamic DAQ on the 10 ms control event (every recorded
+  row, timestamps from the simulated clock) and XCP on TCP at the port given.
 
 Addresses are those of a memory image (`memory_image`): measurements from MEASUREMENT_BASE and
 characteristics from CHARACTERISTIC_BASE, 8 bytes a value, in the records' order. The structure
@@ -31,8 +31,8 @@ MEASUREMENT_BASE = 0x0001_0000
 CHARACTERISTIC_BASE = 0x0010_0000
 VALUE_BYTES = 8  # every value a little-endian float64
 UNBOUNDED = 1e12  # the limit written where a declaration gives none (XCPlite's, too)
-EVENTS = (("plant 1 ms", "plant", 1, 6), ("control 10 ms", "control", 10, 6))  # (name, short, cycle, unit 6 = 1 ms)
-PLANT_EVENT, CONTROL_EVENT = 0, 1
+EVENTS = (("control 10 ms", "control", 10, 6),)  # (name, short name, cycle, unit: 6 = 1 ms)
+CONTROL_EVENT = 0  # the recorder's raster: every recorded row
 NAME = re.compile(r"[^A-Za-z0-9_.\[\]]")
 
 

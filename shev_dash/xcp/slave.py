@@ -9,23 +9,30 @@ measurement (UPLOAD, SHORT_UPLOAD: the view token or the session token), and CAL
 calibration (DOWNLOAD, SHORT_DOWNLOAD: the session token only: the drive right). A write goes
 through the rig's own checks (`Rig.tune`, the same as the dashboard's and the API's): a value out
 of range is answered ERR_OUT_OF_RANGE and the car keeps its own; every write is in the change
-log as `xcp <peer>`. Measurements are the recorder's newest row as the measurement hub holds it
-(the 10 ms raster). Not yet here: the DAQ lists (the A2L declares them for the slave to come).
+log as `xcp <peer>`. Polled measurements are the recorder's newest row as the measurement hub
+holds it; DAQ lists (dynamic: FREE_DAQ ... START_STOP_SYNCH) run on the 10 ms control event, one
+event per recorded row, as the hub reads them (every row, in order; the first ODT with the row's
+simulated time in microseconds), and a master that reads too slowly loses packets, counted,
+rather than holding the hub up. Not yet here: the 1 ms plant event and UDP.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
+import math
+import queue
 import secrets
 import socket
 import socketserver
 import struct
 import threading
+from dataclasses import dataclass, field
 
 from sim_core.errors import InputError
 
-from .a2l import MEASUREMENT_BASE, VALUE_BYTES, memory_image
+from .a2l import CONTROL_EVENT, EVENTS, MEASUREMENT_BASE, VALUE_BYTES, memory_image
 
 MAX_CTO, MAX_DTO = 248, 1024
 CAL_PAG, DAQ = 0x01, 0x04
@@ -34,6 +41,11 @@ A2L_NAME = b"shev_dash"
 SEED_BYTES = 16
 ERR_CMD_SYNCH, ERR_CMD_UNKNOWN, ERR_CMD_SYNTAX, ERR_OUT_OF_RANGE = 0x00, 0x20, 0x21, 0x22
 ERR_WRITE_PROTECTED, ERR_ACCESS_DENIED, ERR_ACCESS_LOCKED, ERR_SEQUENCE = 0x23, 0x24, 0x25, 0x29
+ERR_DAQ_CONFIG, ERR_MEMORY_OVERFLOW = 0x2B, 0x30
+EVENT_NAME_ADDRESS = 0xFFFF_1000  # where GET_DAQ_EVENT_INFO puts an event's name (64 bytes each)
+MAX_DAQ_LISTS, MAX_ODTS, MAX_ENTRIES = 16, 32, 64
+TIMESTAMP_MODE = 0x04 | 0x08 | (3 << 4)  # a DWORD, always sent, in microseconds (of the simulated clock)
+DTO_QUEUE = 4096  # DAQ packets waiting for a master that reads slowly; beyond, they are counted lost
 
 
 class XcpError(Exception):
@@ -47,15 +59,72 @@ def key_of(token: str, resource: int, seed: bytes) -> bytes:
     return hmac.new(token.encode(), bytes([resource]) + seed, hashlib.sha256).digest()[:16]
 
 
+@dataclass
+class DaqList:
+    odts: list = field(default_factory=list)  # each ODT a list of (address, size) entries
+    event: int = CONTROL_EVENT
+    mode: int = 0
+    prescaler: int = 1
+    selected: bool = False
+    running: bool = False
+    first_pid: int = 0
+    seen: int = 0  # events since the start, for the prescaler
+
+
+class Link:
+    """One master's TCP connection: every packet the slave sends, answers and DAQ packets alike,
+    numbered in one counter; DAQ packets go through a queue of their own, so the measurement
+    hub that makes them never waits for the network (those beyond DTO_QUEUE are counted lost)."""
+
+    def __init__(self, connection: socket.socket):
+        self.connection = connection
+        self._lock = threading.Lock()
+        self._counter = 0
+        self.dtos: queue.Queue = queue.Queue(DTO_QUEUE)
+        self.lost_dtos = 0
+        self.sent_dtos = 0
+        self._sender = threading.Thread(target=self._send_dtos, name="shev-xcp-daq", daemon=True)
+        self._sender.start()
+
+    def send(self, packet: bytes) -> None:
+        with self._lock:
+            self.connection.sendall(struct.pack("<HH", len(packet), self._counter & 0xFFFF) + packet)
+            self._counter += 1
+
+    def queue_dto(self, packet: bytes) -> None:
+        try:
+            self.dtos.put_nowait(packet)
+        except queue.Full:
+            self.lost_dtos += 1
+
+    def _send_dtos(self) -> None:
+        while True:
+            packet = self.dtos.get()
+            if packet is None:
+                return
+            try:
+                self.send(packet)
+                self.sent_dtos += 1
+            except OSError:
+                return
+
+    def close(self) -> None:
+        with contextlib.suppress(queue.Full):
+            self.dtos.put_nowait(None)
+
+
 class Session:
     """One master's connection: its state and its answers to each command."""
 
-    def __init__(self, slave: XcpSlave, peer: str):
-        self.slave, self.peer = slave, peer
+    def __init__(self, slave: XcpSlave, peer: str, link: Link | None = None):
+        self.slave, self.peer, self.link = slave, peer, link
         self.connected = False
         self.locked = CAL_PAG | DAQ
         self.mta = 0
         self.seeds: dict[int, bytes] = {}
+        self.daq: list[DaqList] = []
+        self.daq_ptr: tuple[int, int, int] | None = None
+        self._listening = False
 
     def answer(self, packet: bytes) -> bytes | None:
         """The answer to one command packet (None: no answer, as before CONNECT)."""
@@ -81,8 +150,13 @@ class Session:
         return struct.pack("<BBBBHBB", 0xFF, CAL_PAG | DAQ, 0x00, MAX_CTO, MAX_DTO, 1, 1)
 
     def _disconnect(self, packet: bytes) -> bytes:
-        self.connected, self.locked = False, CAL_PAG | DAQ
+        self.end()
         return b""
+
+    def end(self) -> None:
+        """Disconnected: every resource locked again and every DAQ list stopped and freed."""
+        self.connected, self.locked = False, CAL_PAG | DAQ
+        self._free_daq(b"")
 
     def _status(self, packet: bytes) -> bytes:
         return struct.pack("<BBBH", 0x00, self.locked, 0x00, 0)
@@ -116,7 +190,7 @@ class Session:
         resource, seed = self.seeds.popitem()
         tokens = self.slave.tokens_for(resource)
         if not any(hmac.compare_digest(key, key_of(token, resource, seed)) for token in tokens):
-            self.connected = False  # a wrong key ends the session, as the standard has it
+            self.end()  # a wrong key ends the session, as the standard has it
             raise XcpError(ERR_ACCESS_LOCKED)
         self.locked &= ~resource
         return bytes([self.locked])
@@ -159,6 +233,9 @@ class Session:
             raise XcpError(ERR_OUT_OF_RANGE)
         if ID_ADDRESS <= address < ID_ADDRESS + len(A2L_NAME):
             return A2L_NAME[address - ID_ADDRESS:address - ID_ADDRESS + n].ljust(n, b"\x00")
+        if EVENT_NAME_ADDRESS <= address < EVENT_NAME_ADDRESS + 64 * len(EVENTS):
+            k, at = divmod(address - EVENT_NAME_ADDRESS, 64)
+            return EVENTS[k][0].encode()[at:at + n].ljust(n, b"\x00")
         if self.locked & DAQ:
             raise XcpError(ERR_ACCESS_LOCKED)
         return self.slave.read(address, n)
@@ -168,9 +245,159 @@ class Session:
             raise XcpError(ERR_ACCESS_LOCKED)
         self.slave.write(address, data, f"xcp {self.peer}")
 
+
+    # ----- DAQ: dynamic lists on the control event -------------------------------------------
+
+    def _need_daq(self) -> None:
+        if self.locked & DAQ:
+            raise XcpError(ERR_ACCESS_LOCKED)
+
+    def _daq_processor_info(self, packet: bytes) -> bytes:
+        # dynamic lists, a prescaler, timestamps; absolute ODT numbers as PIDs
+        return struct.pack("<BHHBB", 0x01 | 0x02 | 0x10, MAX_DAQ_LISTS, len(EVENTS), 0, 0x00)
+
+    def _daq_resolution_info(self, packet: bytes) -> bytes:
+        return struct.pack("<BBBBBH", 1, MAX_CTO, 1, 0, TIMESTAMP_MODE, 1)
+
+    def _daq_event_info(self, packet: bytes) -> bytes:
+        event = struct.unpack_from("<H", packet, 2)[0]
+        if event >= len(EVENTS):
+            raise XcpError(ERR_OUT_OF_RANGE)
+        name, _, cycle, unit = EVENTS[event]
+        self.mta = EVENT_NAME_ADDRESS + 64 * event
+        return struct.pack("<BBBBBB", 0x04, 0xFF, len(name.encode()), cycle, unit, 0)
+
+    def _daq_clock(self, packet: bytes) -> bytes:
+        return struct.pack("<BBBI", 0, 0, 0, _timestamp(self.slave.rig.measure.hub.latest("time_s")))
+
+    def _free_daq(self, packet: bytes) -> bytes:
+        self.daq, self.daq_ptr = [], None
+        self._listen(False)
+        return b""
+
+    def _alloc_daq(self, packet: bytes) -> bytes:
+        self._need_daq()
+        count = struct.unpack_from("<H", packet, 2)[0]
+        if self.daq or count > MAX_DAQ_LISTS:
+            raise XcpError(ERR_SEQUENCE if self.daq else ERR_MEMORY_OVERFLOW)
+        self.daq = [DaqList() for _ in range(count)]
+        return b""
+
+    def _list(self, number: int) -> DaqList:
+        if number >= len(self.daq):
+            raise XcpError(ERR_OUT_OF_RANGE)
+        return self.daq[number]
+
+    def _alloc_odt(self, packet: bytes) -> bytes:
+        daq, count = struct.unpack_from("<HB", packet, 2)
+        daq_list = self._list(daq)
+        if daq_list.odts or count > MAX_ODTS:
+            raise XcpError(ERR_SEQUENCE if daq_list.odts else ERR_MEMORY_OVERFLOW)
+        daq_list.odts = [[] for _ in range(count)]
+        pid = 0
+        for each in self.daq:  # absolute ODT numbers: each list's first follows the lists before it
+            each.first_pid, pid = pid, pid + len(each.odts)
+        if pid > 0xFC:
+            raise XcpError(ERR_MEMORY_OVERFLOW)
+        return b""
+
+    def _alloc_odt_entry(self, packet: bytes) -> bytes:
+        daq, odt, count = struct.unpack_from("<HBB", packet, 2)
+        odts = self._list(daq).odts
+        if odt >= len(odts) or count > MAX_ENTRIES:
+            raise XcpError(ERR_OUT_OF_RANGE)
+        odts[odt] = [(0, 0)] * count
+        return b""
+
+    def _set_daq_ptr(self, packet: bytes) -> bytes:
+        daq, odt, entry = struct.unpack_from("<HBB", packet, 2)
+        odts = self._list(daq).odts
+        if odt >= len(odts) or entry >= len(odts[odt]):
+            raise XcpError(ERR_OUT_OF_RANGE)
+        self.daq_ptr = (daq, odt, entry)
+        return b""
+
+    def _write_daq(self, packet: bytes) -> bytes:
+        bit_offset, size, _, address = struct.unpack_from("<BBBI", packet, 1)
+        if self.daq_ptr is None:
+            raise XcpError(ERR_SEQUENCE)
+        daq, odt, entry = self.daq_ptr
+        entries = self.daq[daq].odts[odt]
+        if bit_offset != 0xFF or not 0 < size <= MAX_CTO or entry >= len(entries):
+            raise XcpError(ERR_OUT_OF_RANGE)
+        self.slave.value_bytes({}, 0, address, size)  # an address the image has: else refused now, not at each event
+        entries[entry] = (address, size)
+        self.daq_ptr = (daq, odt, entry + 1)
+        if sum(s for _, s in entries if s) + 1 + 4 > MAX_DTO:
+            raise XcpError(ERR_DAQ_CONFIG)
+        return b""
+
+    def _set_daq_list_mode(self, packet: bytes) -> bytes:
+        mode, daq, event, prescaler, _ = struct.unpack_from("<BHHBB", packet, 1)
+        if event != CONTROL_EVENT or prescaler == 0:
+            raise XcpError(ERR_OUT_OF_RANGE)
+        daq_list = self._list(daq)
+        daq_list.mode, daq_list.event, daq_list.prescaler = mode, event, prescaler
+        return b""
+
+    def _start_stop_daq_list(self, packet: bytes) -> bytes:
+        mode, daq = struct.unpack_from("<BH", packet, 1)
+        daq_list = self._list(daq)
+        if mode == 0:
+            daq_list.running = daq_list.selected = False
+        elif mode == 1:
+            daq_list.running, daq_list.seen = True, 0
+        elif mode == 2:
+            daq_list.selected = True
+        else:
+            raise XcpError(ERR_OUT_OF_RANGE)
+        self._listen(any(d.running for d in self.daq))
+        return bytes([daq_list.first_pid])
+
+    def _start_stop_synch(self, packet: bytes) -> bytes:
+        mode = packet[1]
+        for daq_list in self.daq:
+            if mode == 0:
+                daq_list.running = False
+            elif mode == 1 and daq_list.selected:
+                daq_list.running, daq_list.selected, daq_list.seen = True, False, 0
+            elif mode == 2 and daq_list.selected:
+                daq_list.running = daq_list.selected = False
+        if mode > 2:
+            raise XcpError(ERR_OUT_OF_RANGE)
+        self._listen(any(d.running for d in self.daq))
+        return b""
+
+    def _listen(self, on: bool) -> None:
+        listeners = self.slave.rig.measure.hub.listeners
+        if on and not self._listening:
+            listeners.add(self.rows_read)
+        elif not on and self._listening:
+            listeners.discard(self.rows_read)
+        self._listening = on
+
+    def rows_read(self, first: int, columns: dict) -> None:
+        """The measurement hub read rows (each a 10 ms control event): each running list's ODTs
+        for each row, the first with the row's simulated time."""
+        if self.link is None:
+            return
+        times = columns["time_s"]
+        for row in range(len(times)):
+            for daq_list in [d for d in self.daq if d.running]:
+                daq_list.seen += 1
+                if (daq_list.seen - 1) % daq_list.prescaler:
+                    continue
+                for k, entries in enumerate(daq_list.odts):
+                    stamp = struct.pack("<I", _timestamp(times[row])) if k == 0 and daq_list.mode & 0x10 else b""
+                    data = b"".join(self.slave.value_bytes(columns, row, address, size) for address, size in entries)
+                    self.link.queue_dto(bytes([daq_list.first_pid + k]) + stamp + data)
+
     COMMANDS = {0xFE: _disconnect, 0xFD: _status, 0xFC: _synch, 0xFB: _comm_mode_info, 0xFA: _get_id,
                 0xF8: _get_seed, 0xF7: _unlock, 0xF6: _set_mta, 0xF5: _upload, 0xF4: _short_upload,
-                0xF0: _download, 0xED: _short_download}
+                0xF0: _download, 0xED: _short_download, 0xDA: _daq_processor_info, 0xD9: _daq_resolution_info,
+                0xD7: _daq_event_info, 0xDC: _daq_clock, 0xD6: _free_daq, 0xD5: _alloc_daq, 0xD4: _alloc_odt,
+                0xD3: _alloc_odt_entry, 0xE2: _set_daq_ptr, 0xE1: _write_daq, 0xE0: _set_daq_list_mode,
+                0xDE: _start_stop_daq_list, 0xDD: _start_stop_synch}
 
 
 class XcpSlave:
@@ -179,6 +406,10 @@ class XcpSlave:
 
     def __init__(self, rig, policy, host: str = "127.0.0.1", port: int = 0):
         self.rig, self.policy = rig, policy
+        self._image = None
+        self.masters = 0  # connected now
+        self.lost_dtos = 0  # DAQ packets that found a master's queue full, over every connection that ended
+        self._count_lock = threading.Lock()
         slave = self
 
         class Handler(socketserver.BaseRequestHandler):
@@ -196,8 +427,13 @@ class XcpSlave:
 
     @property
     def image(self):
-        """The memory image of the car as it is now (a vehicle loaded since may have other tables)."""
-        return memory_image(self.rig.runner.params)
+        """The memory image of the car as it is now (a vehicle loaded since may have other
+        tables), made again only when the parameters changed."""
+        params = self.rig.runner.params
+        if self._image is None or self._image[0] is not params:
+            image = memory_image(params)
+            self._image = (params, image, {m.address: m.name for m in image.measurements})
+        return self._image[1]
 
     def tokens_for(self, resource: int) -> tuple[str, ...]:
         """The tokens whose key opens `resource`: calibration the session token's, measurement either."""
@@ -206,46 +442,61 @@ class XcpSlave:
         return tuple(t for t in (self.policy.token, self.policy.view_token) if t)
 
     def serve_master(self, connection: socket.socket, peer: str) -> None:
-        session, counter = Session(self, peer), 0
         connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        with connection:
-            while True:
-                header = _receive(connection, 4)
-                if header is None:
-                    return
-                length, _ = struct.unpack("<HH", header)
-                if not 0 < length <= MAX_CTO:
-                    return  # not a packet of this protocol: the connection ends
-                packet = _receive(connection, length)
-                if packet is None:
-                    return
-                answer = session.answer(packet)
-                if answer is not None:
-                    connection.sendall(struct.pack("<HH", len(answer), counter & 0xFFFF) + answer)
-                    counter += 1
+        link = Link(connection)
+        session = Session(self, peer, link)
+        with self._count_lock:
+            self.masters += 1
+        try:
+            with connection:
+                while True:
+                    header = _receive(connection, 4)
+                    if header is None:
+                        return
+                    length, _ = struct.unpack("<HH", header)
+                    if not 0 < length <= MAX_CTO:
+                        return  # not a packet of this protocol: the connection ends
+                    packet = _receive(connection, length)
+                    if packet is None:
+                        return
+                    answer = session.answer(packet)
+                    if answer is not None:
+                        link.send(answer)
+        except OSError:
+            return
+        finally:
+            session.end()
+            link.close()
+            with self._count_lock:
+                self.masters -= 1
+                self.lost_dtos += link.lost_dtos
 
     def read(self, address: int, n: int) -> bytes:
-        """`n` bytes of the memory image from `address`: measurements from the recorder's newest
-        row, characteristics from the car's parameters now (float64, little endian)."""
+        """`n` bytes of the memory image from `address`, as they are now."""
+        return self.value_bytes(None, 0, address, n)
+
+    def value_bytes(self, columns: dict | None, row: int, address: int, size: int) -> bytes:
+        """`size` bytes of the memory image from `address` (float64, little endian): a
+        measurement's value in `row` of `columns` (None: the recorder's newest row), a
+        characteristic's the car's now."""
         out = bytearray()
-        while len(out) < n:
+        while len(out) < size:
             cell, offset = divmod(address + len(out) - MEASUREMENT_BASE, VALUE_BYTES)
-            base = MEASUREMENT_BASE + cell * VALUE_BYTES
-            value = self._value_at(base)
-            chunk = struct.pack("<d", value)[offset:]
-            out += chunk[:n - len(out)]
+            value = self._value_at(MEASUREMENT_BASE + cell * VALUE_BYTES, columns, row)
+            out += struct.pack("<d", value)[offset:][:size - len(out)]
         return bytes(out)
 
-    def _value_at(self, address: int) -> float:
+    def _value_at(self, address: int, columns: dict | None, row: int) -> float:
         image = self.image
-        measurements = image.measurements
-        k = (address - MEASUREMENT_BASE) // VALUE_BYTES
-        if 0 <= k < len(measurements) and address >= MEASUREMENT_BASE:
-            return self.rig.measure.hub.latest(measurements[k].name)
+        name = self._image[2].get(address)
+        if name is not None:
+            if columns is not None and name in columns:
+                return float(columns[name][row])
+            return self.rig.measure.hub.latest(name) if columns is None else math.nan
         for c in image.characteristics:
             if c.address <= address < c.address + VALUE_BYTES * c.count:
-                section, name = c.key.split(".")
-                value = getattr(getattr(self.rig.runner.params, section), name)
+                section, key = c.key.split(".")
+                value = getattr(getattr(self.rig.runner.params, section), key)
                 return float(value[(address - c.address) // VALUE_BYTES] if c.count > 1 else value)
         raise XcpError(ERR_OUT_OF_RANGE)
 
@@ -276,6 +527,11 @@ class XcpSlave:
     def close(self) -> None:
         self.server.shutdown()
         self.server.server_close()
+
+
+def _timestamp(time_s: float) -> int:
+    """A DAQ timestamp: the simulated time in microseconds, as a DWORD (it wraps after 71 minutes)."""
+    return 0 if not math.isfinite(time_s) else int(round(time_s * 1e6)) & 0xFFFF_FFFF
 
 
 def _receive(connection: socket.socket, n: int) -> bytes | None:
