@@ -34,13 +34,19 @@ def rig():
     rig.shutdown()
 
 
-def master(slave, token: str, policy=None):
+def application(slave, token: str):
+    """pyXCP's configuration for this slave, made its global one (before any DAQ processor is
+    made: one made without it would read pyXCP's settings from the command line)."""
     app = pyxcp_config.create_application_from_config(
         {"Transport": {"Eth": {"host": "127.0.0.1", "port": slave.port, "protocol": "TCP"}},
          "General": {"seed_n_key_function": lambda resource, seed: key_of(token, resource, seed),
                      "disable_error_handling": True}})
     pyxcp_config.set_application(app)
-    return pyxcp_master.Master("eth", config=app, policy=policy)
+    return app
+
+
+def master(slave, token: str, policy=None):
+    return pyxcp_master.Master("eth", config=application(slave, token), policy=policy)
 
 
 def test_a_master_measures_and_calibrates_through_the_rigs_checks(rig):
@@ -140,6 +146,7 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
     chosen = [next(m for m in image.measurements if m.name == "time_s")]
     chosen += [m for m in image.measurements if m.name != "time_s" and not m.name.startswith("rt_")][:19]
     received = []
+    app = application(slave, VIEW)  # the view token measures
 
     class Collect(daq_stim.DaqOnlinePolicy):
         def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
@@ -147,7 +154,7 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
 
     collect = Collect([daq_stim.DaqList(name="twenty", event_num=0, stim=False, enable_timestamps=True, priority=0,
                                         prescaler=1, measurements=[(m.name, m.address, 0, "F64") for m in chosen])])
-    with master(slave, VIEW, collect) as daq_master:  # the view token measures
+    with pyxcp_master.Master("eth", config=app, policy=collect) as daq_master:
         daq_master.connect()
         daq_master.cond_unlock("daq")
         collect.setup()

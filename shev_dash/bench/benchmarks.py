@@ -21,6 +21,7 @@ from ..service.rig import Rig
 from ..live.runner import ACTIVE
 from ..live.scheduling import DEFAULT_RT_PRIORITY
 from .model import built_in_strategies
+from .daq import daq_master
 from .browsers import (STAMP_DRAGS, STAMP_KEY_EVENTS, drag_to_plant_ms, key_press_to_plant_ms, open_browsers,
                        slider_after, until_taken)
 
@@ -190,29 +191,44 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
 
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
-                    rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False, extra_signals: int = 0) -> int:
+                    rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False, extra_signals: int = 0,
+                    xcp_signals: int = 0) -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz; the default layout, with `extra_signals` more plotted): the same
-    figures as `bench realtime`, and the bytes each browser is sent."""
+    figures as `bench realtime`, and the bytes each browser is sent. `xcp_signals`: an XCP
+    master (pyXCP) runs a DAQ list of that many signals on the 10 ms event meanwhile; then the
+    samples it received against the rows recorded, and the slave's lost packets."""
+    import psutil
     with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
-        with open_browsers(runner, browsers, extra_signals=extra_signals) as opened:
+        with open_browsers(runner, browsers, extra_signals=extra_signals) as opened, \
+                (daq_master(opened.dashboard.rig, opened.dashboard.policy, xcp_signals) if xcp_signals
+                 else contextlib.nullcontext()) as daq:
             browsers_cpu = _ChildrenCpu()
+            server = psutil.Process()
+            server_cpu_s, since = sum(server.cpu_times()[:2]), time.monotonic()
             host = _paced_pi_run(runner, cycle, seconds)
+            server_cpu_pct = 100.0 * (sum(server.cpu_times()[:2]) - server_cpu_s) / (time.monotonic() - since)
             clients = len(opened.dashboard.server.get_clients()) if opened.dashboard is not None else 0
             sent = opened.sent.rates(browsers) if opened.sent else {"kb_per_s": 0.0, "messages_per_s": 0.0}
             out = {"cycle": cycle, "seconds": seconds, "browsers": browsers, "connected_clients": clients, "plot_hz": 20,
                    "extra_signals": extra_signals,
                    "loop": "thread" if in_process else "board", **_realtime_figures(runner), **host,
                    "sent_kb_per_s_per_browser": sent["kb_per_s"], "sent_messages_per_s_per_browser": sent["messages_per_s"],
-                   "browsers_cpu_pct": browsers_cpu.pct()}
+                   "browsers_cpu_pct": browsers_cpu.pct(), "server_cpu_pct": server_cpu_pct}
+    if daq is not None:
+        out["xcp"] = dict(daq)
     _report_realtime(out, as_json, f"dashboard benchmark: {cycle} at 1x for {seconds:g} s, {browsers} browsers "
                                    f"({clients} connected), plots at 20 Hz, the default layout"
                                    f"{f' and {extra_signals} more signals' if extra_signals else ''}, the loop on {_where(in_process)}")
     if not as_json:
         print(f"each browser received {out['sent_kb_per_s_per_browser']:.0f} kB/s in "
               f"{out['sent_messages_per_s_per_browser']:.1f} websocket messages/s; the browsers' processes took "
-              f"{out['browsers_cpu_pct']:.0f} % of one core")
+              f"{out['browsers_cpu_pct']:.0f} % of one core; this process (dashboard, hub, API side) "
+              f"{out['server_cpu_pct']:.0f} %")
+        if daq is not None:
+            print(f"XCP DAQ: {daq['signals']} signals on the 10 ms event, {daq['samples']} samples received for "
+                  f"{out['steps'] // 10} control periods run; the slave lost {daq['lost_dtos']} packets")
     return 0
 
 
