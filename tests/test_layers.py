@@ -78,3 +78,18 @@ def test_the_lower_layers_never_import_the_servers():
     for module, imported in import_graph("shev_dash").items():
         if module.split(".")[1:2] in (["studies"], ["io"], ["live"], ["service"], ["hil"]):
             assert not {t for t in imported if t.startswith("shev_dash.server")}, module
+
+
+MAX_POSITIONAL = 12  # a run's settings travel in a RunSpec; wider calls take keyword-only options
+
+
+def test_no_function_takes_more_than_a_dozen_positional_arguments():
+    wide = []
+    for package in ("sim_core", "shev_dash"):
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    positional = [a.arg for a in node.args.posonlyargs + node.args.args if a.arg not in ("self", "cls")]
+                    if len(positional) > MAX_POSITIONAL:
+                        wide.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({len(positional)})")
+    assert not wide, wide

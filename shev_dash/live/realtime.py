@@ -58,7 +58,7 @@ COMMAND_WAIT_S = 2.0  # how long a caller waits for the simulation thread to app
 class RealtimeRunner:
     shares_interpreter = True  # its loop is a thread of this process
 
-    def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None,
+    def __init__(self, vehicle: str | None = None, params: Params | None = None, store: RunStore | None = None, *,
                  frame_s: float = 0.01, raster_s: float = 0.01, max_lag_s: float = 0.25, checkpoint_s: float = 5.0,
                  rt_priority: int = DEFAULT_RT_PRIORITY, cycles=None, clock=time.perf_counter, sleep=time.sleep,
                  controller=None, page=None):

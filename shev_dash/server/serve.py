@@ -51,7 +51,7 @@ def _port_free(host: str, port: int) -> bool:
     return True
 
 
-def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None,
+def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_dir: str | Path | None = None, *,
           vehicle: str | None = None, rt_priority: int = DEFAULT_RT_PRIORITY, token: str | None = None,
           cluster=None, controller: str = "builtin", pedals: str = "dashboard", can: dict | None = None,
           xcp_port: int | None = None) -> int:
