@@ -53,6 +53,7 @@ def test_every_signal_and_every_live_parameter_is_in_it_at_its_own_address():
     regen = characteristics["controller.regen_fraction"]
     assert " CURVE " in regen and "AXIS_PTS_REF controller.regen_speed_kmh" in regen  # the regen share over its speed axis
     assert re.search(r"XCP_ON_TCP_IP 0x0104 5555 ADDRESS \"127.0.0.1\"", text)
+    assert re.search(r"XCP_ON_UDP_IP 0x0104 5555 ADDRESS \"127.0.0.1\"", text)
     assert text.count("/begin EVENT ") == 1 and '"control 10 ms"' in text  # the recorder's raster; no 1 ms event yet
 
 

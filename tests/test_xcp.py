@@ -27,18 +27,19 @@ TOKEN, VIEW = "xcp-test-token-0123456789", "xcp-view-token-0123456789"
 def rig():
     runner = RealtimeRunner()
     rig = Rig(runner)
-    slave = XcpSlave(rig, AccessPolicy(TOKEN, view_token=VIEW))
+    slave = XcpSlave(rig, AccessPolicy(TOKEN, view_token=VIEW), udp_port=0)
     yield rig, slave
     runner.stop()
     slave.close()
     rig.shutdown()
 
 
-def application(slave, token: str):
+def application(slave, token: str, protocol: str = "TCP"):
     """pyXCP's configuration for this slave, made its global one (before any DAQ processor is
     made: one made without it would read pyXCP's settings from the command line)."""
+    port = slave.port if protocol == "TCP" else slave.udp_port
     app = pyxcp_config.create_application_from_config(
-        {"Transport": {"Eth": {"host": "127.0.0.1", "port": slave.port, "protocol": "TCP"}},
+        {"Transport": {"Eth": {"host": "127.0.0.1", "port": port, "protocol": protocol}},
          "General": {"seed_n_key_function": lambda resource, seed: key_of(token, resource, seed),
                      "disable_error_handling": True}})
     pyxcp_config.set_application(app)
@@ -134,10 +135,11 @@ def test_a_wrong_key_ends_the_session_and_a_stranger_gets_no_answer():
         rig.shutdown()
 
 
-def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
-    """pyXCP's own DAQ processor: 20 signals on the 10 ms event for 60 s of simulated time at
-    10x; every recorded row from the first sent to the last is there exactly once, each value
-    the recorder's to the bit, and the slave lost none."""
+@pytest.mark.parametrize("protocol", ["TCP", "UDP"])
+def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig, protocol):
+    """pyXCP's own DAQ processor, on TCP and on UDP: 20 signals on the 10 ms event for 60 s of
+    simulated time at 10x; every recorded row from the first sent to the last is there exactly
+    once, each value the recorder's to the bit, and the slave lost none."""
     import numpy as np
     daq_stim = need("pyxcp.daq_stim")
     rig, slave = rig
@@ -146,7 +148,7 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
     chosen = [next(m for m in image.measurements if m.name == "time_s")]
     chosen += [m for m in image.measurements if m.name != "time_s" and not m.name.startswith("rt_")][:19]
     received = []
-    app = application(slave, VIEW)  # the view token measures
+    app = application(slave, VIEW, protocol)  # the view token measures
 
     class Collect(daq_stim.DaqOnlinePolicy):
         def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
@@ -164,7 +166,10 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig):
         collect.stop()
         daq_master.disconnect()
     runner.stop()
-    assert wait_until(lambda: slave.masters == 0, timeout=5) and slave.lost_dtos == 0
+    if protocol == "TCP":
+        assert wait_until(lambda: slave.masters == 0, timeout=5) and slave.lost_dtos == 0
+    else:
+        assert [link.lost_dtos for _, link in slave.udp_sessions.values()] == [0]
     assert len(chosen) == 20 and len(received) > 5000
     sent = np.array(received)
     times = sent[:, 0]

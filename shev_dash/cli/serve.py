@@ -18,7 +18,7 @@ def add_parsers(sub) -> dict:
     token.add_argument("--token", help="the session token itself: every local user sees it in `ps`; prefer "
                                        "$SHEV_DASH_TOKEN or --token-file")
     serve.add_argument("--xcp", type=in_range(int, 1, 65535), default=None, metavar="PORT",
-                       help="also serve XCP on TCP at this port on --host (CANape, INCA, pyXCP; the A2L: shev-dash a2l)")
+                       help="also serve XCP on TCP and UDP at this port on --host (CANape, INCA, pyXCP; the A2L: shev-dash a2l)")
     rt_priority_option(serve)
     cluster_options(serve, "local Dask worker processes for studies (default: one fewer than the cores)")
     can_options(serve, controller=True, pedals=True)

@@ -56,7 +56,7 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
           cluster=None, controller: str = "builtin", pedals: str = "dashboard", can: dict | None = None,
           xcp_port: int | None = None) -> int:
     """`cluster`: where studies run (`cluster.ClusterSpec`; default a private local cluster);
-    `xcp_port`: the XCP on TCP slave's port on `host` (None: no XCP)."""
+    `xcp_port`: the XCP slave's port on `host`, TCP and UDP (None: no XCP)."""
     # everything the server and its workers write is this user's only (set before the modules
     # that write are imported: the log exporter reads the mask once)
     os.umask(0o077)
@@ -141,8 +141,8 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     xcp = None
     if xcp_port is not None:
         from ..xcp.slave import XcpSlave
-        xcp = XcpSlave(rig, policy, host=host, port=xcp_port)
-        print(f"XCP on TCP           {shown_host}:{xcp.port}  (the A2L: shev-dash a2l --xcp-port {xcp.port}, or "
+        xcp = XcpSlave(rig, policy, host=host, port=xcp_port, udp_port=xcp_port)
+        print(f"XCP on TCP and UDP   {shown_host}:{xcp.port}  (the A2L: shev-dash a2l --xcp-port {xcp.port}, or "
               f"{api_url}/api/a2l?port={xcp.port}; unlock with a key from the token: docs/instruments.md)", flush=True)
     installed = [name for name in EXTRAS if not missing_modules(name)]
     absent = [name for name in EXTRAS if name not in installed]

@@ -8,7 +8,7 @@ from the records, so that a new signal or parameter appears in it with no line o
   (`ge`/`gt`, `le`/`lt`): a VALUE, or for a table a VAL_BLK, or a CURVE over its axis when it
   has one (`spec(axis=...)`: the regen share over speed), that axis an AXIS_PTS of its own;
 - `IF_DATA XCP`: the protocol layer, dynamic DAQ on the 10 ms control event (every recorded
-  row, timestamps from the simulated clock) and XCP on TCP at the port given.
+  row, timestamps from the simulated clock) and XCP on TCP and on UDP at the port given.
 
 Addresses are those of a memory image (`memory_image`): measurements from MEASUREMENT_BASE and
 characteristics from CHARACTERISTIC_BASE, 8 bytes a value, in the records' order. The structure
@@ -118,7 +118,8 @@ def _number(value: float) -> str:
 
 
 def a2l(params, port: int = DEFAULT_XCP_PORT, address: str = "127.0.0.1", name: str = "shev_dash") -> str:
-    """The A2L text of the rig with the car `params`, its XCP slave on `address`:`port` (TCP)."""
+    """The A2L text of the rig with the car `params`, its XCP slave on `address`:`port` (TCP and
+    UDP, the same number, as `serve --xcp` serves them)."""
     image = memory_image(params)
     axes = {c.axis for c in image.characteristics if c.axis}
     lines = ["ASAP2_VERSION 1 71", f"/begin PROJECT {name} {_text('shev-dash: a series hybrid on a real-time rig')}",
@@ -169,5 +170,6 @@ def a2l(params, port: int = DEFAULT_XCP_PORT, address: str = "127.0.0.1", name: 
                 for k, (event, short, cycle, unit) in enumerate(EVENTS)),
               "/end DAQ",
               f"/begin XCP_ON_TCP_IP 0x0104 {int(port)} ADDRESS {_text(address)} /end XCP_ON_TCP_IP",
+              f"/begin XCP_ON_UDP_IP 0x0104 {int(port)} ADDRESS {_text(address)} /end XCP_ON_UDP_IP",
               "/end IF_DATA", "/end MODULE", "/end PROJECT", ""]
     return "\n".join(lines)

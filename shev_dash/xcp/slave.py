@@ -1,7 +1,7 @@
-"""The rig as an XCP slave on TCP (ASAM MCD-1 XCP 1.x on Ethernet), for CANape, INCA,
+"""The rig as an XCP slave on TCP and UDP (ASAM MCD-1 XCP 1.x on Ethernet), for CANape, INCA,
 ControlDesk or pyXCP with the A2L `shev-dash a2l` writes (`xcp.a2l`, one memory image for both).
 
-A packet is LEN and CTR (little-endian WORDs) and the command; a positive answer starts 0xFF,
+A packet is LEN and CTR (little-endian WORDs) and the command (on UDP, one or more to a datagram); a positive answer starts 0xFF,
 an error 0xFE and its code. What a master may do, as the API's tokens allow (the port is as
 closed as the API, loopback too): after CONNECT every resource is locked; GET_SEED and UNLOCK
 with a key derived from a token (`key_of`: HMAC-SHA256 of the seed) open DAQ, which here is
@@ -13,7 +13,7 @@ log as `xcp <peer>`. Polled measurements are the recorder's newest row as the me
 holds it; DAQ lists (dynamic: FREE_DAQ ... START_STOP_SYNCH) run on the 10 ms control event, one
 event per recorded row, as the hub reads them (every row, in order; the first ODT with the row's
 simulated time in microseconds), and a master that reads too slowly loses packets, counted,
-rather than holding the hub up. Not yet here: the 1 ms plant event and UDP.
+rather than holding the hub up. Not yet here: the 1 ms plant event.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ EVENT_NAME_ADDRESS = 0xFFFF_1000  # where GET_DAQ_EVENT_INFO puts an event's nam
 MAX_DAQ_LISTS, MAX_ODTS, MAX_ENTRIES = 16, 32, 64
 TIMESTAMP_MODE = 0x04 | 0x08 | (3 << 4)  # a DWORD, always sent, in microseconds (of the simulated clock)
 DTO_QUEUE = 4096  # DAQ packets waiting for a master that reads slowly; beyond, they are counted lost
+MAX_UDP_PEERS = 16
 
 
 class XcpError(Exception):
@@ -72,12 +73,13 @@ class DaqList:
 
 
 class Link:
-    """One master's TCP connection: every packet the slave sends, answers and DAQ packets alike,
-    numbered in one counter; DAQ packets go through a queue of their own, so the measurement
-    hub that makes them never waits for the network (those beyond DTO_QUEUE are counted lost)."""
+    """One master's way back, a TCP connection or a UDP peer (`transmit` sends one frame):
+    every packet the slave sends, answers and DAQ packets alike, numbered in one counter; DAQ
+    packets go through a queue of their own, so the measurement hub that makes them never waits
+    for the network (those beyond DTO_QUEUE are counted lost)."""
 
-    def __init__(self, connection: socket.socket):
-        self.connection = connection
+    def __init__(self, transmit):
+        self.transmit = transmit
         self._lock = threading.Lock()
         self._counter = 0
         self.dtos: queue.Queue = queue.Queue(DTO_QUEUE)
@@ -88,7 +90,7 @@ class Link:
 
     def send(self, packet: bytes) -> None:
         with self._lock:
-            self.connection.sendall(struct.pack("<HH", len(packet), self._counter & 0xFFFF) + packet)
+            self.transmit(struct.pack("<HH", len(packet), self._counter & 0xFFFF) + packet)
             self._counter += 1
 
     def queue_dto(self, packet: bytes) -> None:
@@ -404,7 +406,8 @@ class XcpSlave:
     """The XCP on TCP server of a rig (`service.rig.Rig`), on `host`:`port` (0: any free port),
     its masters let in as `policy` (`access.AccessPolicy`) lets the API's clients in."""
 
-    def __init__(self, rig, policy, host: str = "127.0.0.1", port: int = 0):
+    def __init__(self, rig, policy, host: str = "127.0.0.1", port: int = 0, udp_port: int | None = None):
+        """`udp_port`: also XCP on UDP at that port (0: any free one; None: TCP only)."""
         self.rig, self.policy = rig, policy
         self._image = None
         self.masters = 0  # connected now
@@ -424,6 +427,13 @@ class XcpSlave:
         self.port = self.server.server_address[1]
         self.thread = threading.Thread(target=self.server.serve_forever, name="shev-xcp", daemon=True)
         self.thread.start()
+        self.udp = None
+        if udp_port is not None:
+            self.udp = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+            self.udp.bind((host, udp_port))
+            self.udp_port = self.udp.getsockname()[1]
+            self.udp_sessions: dict = {}
+            threading.Thread(target=self._serve_udp, name="shev-xcp-udp", daemon=True).start()
 
     @property
     def image(self):
@@ -443,7 +453,7 @@ class XcpSlave:
 
     def serve_master(self, connection: socket.socket, peer: str) -> None:
         connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        link = Link(connection)
+        link = Link(connection.sendall)
         session = Session(self, peer, link)
         with self._count_lock:
             self.masters += 1
@@ -470,6 +480,42 @@ class XcpSlave:
             with self._count_lock:
                 self.masters -= 1
                 self.lost_dtos += link.lost_dtos
+
+    def _serve_udp(self) -> None:
+        """XCP on UDP: each datagram one or more packets (LEN, CTR, packet), a session per peer
+        (at most MAX_UDP_PEERS: a new peer beyond them is not answered)."""
+        while True:
+            try:
+                datagram, peer = self.udp.recvfrom(65535)
+            except OSError:
+                return
+            held = self.udp_sessions.get(peer)
+            if held is None:
+                if len(self.udp_sessions) >= MAX_UDP_PEERS:
+                    self._forget_ended_udp_peers()
+                    if len(self.udp_sessions) >= MAX_UDP_PEERS:
+                        continue
+                link = Link(lambda frame, peer=peer: self.udp.sendto(frame, peer))
+                held = self.udp_sessions[peer] = (Session(self, f"{peer[0]}:{peer[1]} (udp)", link), link)
+            session, link = held
+            at = 0
+            while at + 4 <= len(datagram):
+                length, _ = struct.unpack_from("<HH", datagram, at)
+                packet = datagram[at + 4:at + 4 + length]
+                if not 0 < length <= MAX_CTO or len(packet) != length:
+                    break
+                at += 4 + length
+                answer = session.answer(packet)
+                if answer is not None:
+                    with contextlib.suppress(OSError):
+                        link.send(answer)
+
+    def _forget_ended_udp_peers(self) -> None:
+        for peer, (session, link) in list(self.udp_sessions.items()):
+            if not session.connected:
+                session.end()
+                link.close()
+                del self.udp_sessions[peer]
 
     def read(self, address: int, n: int) -> bytes:
         """`n` bytes of the memory image from `address`, as they are now."""
@@ -527,6 +573,12 @@ class XcpSlave:
     def close(self) -> None:
         self.server.shutdown()
         self.server.server_close()
+        if self.udp is not None:
+            self.udp.close()
+            for session, link in list(self.udp_sessions.values()):
+                session.end()
+                link.close()
+                self.lost_dtos += link.lost_dtos
 
 
 def _timestamp(time_s: float) -> int:
