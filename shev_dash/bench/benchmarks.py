@@ -228,7 +228,8 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
               f"{out['server_cpu_pct']:.0f} %")
         if daq is not None:
             print(f"XCP DAQ: {daq['signals']} signals on the 10 ms event, {daq['samples']} samples received for "
-                  f"{out['steps'] // 10} control periods run; the slave lost {daq['lost_dtos']} packets")
+                  f"{out['steps'] // 10} control periods run; the slave lost {daq['lost_dtos']} packets, "
+                  f"the hub {daq['hub_lost_rows']} rows")
     return 0
 
 

@@ -23,7 +23,7 @@ def daq_master(rig, policy, signals: int):
     image = memory_image(rig.runner.params)
     chosen = [m for m in image.measurements if m.name == "time_s"]
     chosen += [m for m in image.measurements if m.name != "time_s"][:signals - 1]
-    counts = {"signals": len(chosen), "samples": 0, "lost_dtos": 0}
+    counts = {"signals": len(chosen), "samples": 0, "lost_dtos": 0, "hub_lost_rows": 0}
     app = create_application_from_config(  # before the DAQ processor: else it reads the command line
         {"Transport": {"Eth": {"host": "127.0.0.1", "port": slave.port, "protocol": "TCP"}},
          "General": {"seed_n_key_function": lambda resource, seed: key_of(policy.view_token or policy.token, resource, seed),
@@ -48,3 +48,4 @@ def daq_master(rig, policy, signals: int):
     finally:
         slave.close()
         counts["lost_dtos"] = slave.lost_dtos
+        counts["hub_lost_rows"] = rig.measure.hub.lost_rows  # rows the hub never read: no DAQ for them either

@@ -40,7 +40,7 @@ ID_ADDRESS = 0xFFFF_0000  # where GET_ID puts the A2L's name for the master's UP
 A2L_NAME = b"shev_dash"
 SEED_BYTES = 16
 ERR_CMD_SYNCH, ERR_CMD_UNKNOWN, ERR_CMD_SYNTAX, ERR_OUT_OF_RANGE = 0x00, 0x20, 0x21, 0x22
-ERR_WRITE_PROTECTED, ERR_ACCESS_DENIED, ERR_ACCESS_LOCKED, ERR_SEQUENCE = 0x23, 0x24, 0x25, 0x29
+ERR_WRITE_PROTECTED, ERR_ACCESS_LOCKED, ERR_SEQUENCE = 0x23, 0x25, 0x29
 ERR_DAQ_CONFIG, ERR_MEMORY_OVERFLOW = 0x2B, 0x30
 EVENT_NAME_ADDRESS = 0xFFFF_1000  # where GET_DAQ_EVENT_INFO puts an event's name (64 bytes each)
 MAX_DAQ_LISTS, MAX_ODTS, MAX_ENTRIES = 16, 32, 64
@@ -84,7 +84,6 @@ class Link:
         self._counter = 0
         self.dtos: queue.Queue = queue.Queue(DTO_QUEUE)
         self.lost_dtos = 0
-        self.sent_dtos = 0
         self._sender = threading.Thread(target=self._send_dtos, name="shev-xcp-daq", daemon=True)
         self._sender.start()
 
@@ -106,7 +105,6 @@ class Link:
                 return
             try:
                 self.send(packet)
-                self.sent_dtos += 1
             except OSError:
                 return
 
