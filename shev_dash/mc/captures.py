@@ -13,6 +13,7 @@ trace with a hole.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass
@@ -44,7 +45,7 @@ class CaptureSpec:
         field checked; it needs a way to stop (a duration or a stop condition)."""
         if not isinstance(body, dict):
             raise InputError("capture", "must be an object with start, pre_s, stop, post_s, duration_s, repeat")
-        unknown = set(body) - {"start", "pre_s", "stop", "post_s", "duration_s", "repeat"}
+        unknown = set(body) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise InputError(sorted(unknown)[0], "unknown field of a capture")
         start = Expression.parse(body.get("start"), known, "start")

@@ -7,15 +7,18 @@ or a data set is stored under a checked name in the data directory)."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Body, Depends, HTTPException, Path as PathParam, Query, Request
 from fastapi.responses import Response
+from pydantic import create_model
 
 from sim_core.errors import InputError
 
+from ..mc.captures import CaptureSpec
 from ..mc.layouts import NAME as LAYOUT_NAME_PATTERN
 from ..service.rig import Rig
 from ..xcp import DEFAULT_XCP_PORT
@@ -185,13 +188,16 @@ def delete_dataset(name: SetName, the_rig: Rig = Depends(rig)) -> dict:
 
 # ----- captures, bookmarks, the change log ---------------------------------------------------------
 
-class CaptureBody(Strict):
-    start: str
-    pre_s: float = 0.0
-    stop: str | None = None
-    post_s: float = 0.0
-    duration_s: float | None = None
-    repeat: int = 1
+def capture_body() -> type[Strict]:
+    """The request of a capture: `mc.captures.CaptureSpec`'s fields and defaults, its conditions
+    as text (the spec checks each field again, the expressions against the signals)."""
+    kinds = {"start": str, "stop": str | None, "float": float, "float | None": float | None, "int": int}
+    fields = {f.name: (kinds.get(f.name) or kinds[f.type], ... if f.default is dataclasses.MISSING else f.default)
+              for f in dataclasses.fields(CaptureSpec)}
+    return create_model("CaptureBody", __base__=Strict, **fields)
+
+
+CaptureBody = capture_body()
 
 
 @router.post("/api/captures", status_code=201)
