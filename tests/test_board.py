@@ -162,3 +162,22 @@ def test_the_dashboard_draws_a_board_run_from_the_shared_page(board):
         assert dash.feed_priority == 0  # its threads share no lock with the loop
     finally:
         dash.stop()
+
+
+def test_the_change_log_and_bookmarks_of_a_run_on_the_board(board):
+    """The board keeps its events in its own process: the change log and the bookmarks come
+    from the run's record, as under `serve` (they once read a list only the runner in this
+    process has, and were empty there)."""
+    runner, store = board
+    rig = Rig(runner, store)
+    try:
+        runner.start(cycle="arterial", time_scale=10.0)
+        rig.tune({"vehicle.mass_kg": 1500.0}, "dashboard browser 4")
+        rig.measure.bookmark("look here", "api")
+        assert wait_until(lambda: rig.measure.change_log() and rig.measure.bookmarks(), timeout=10)
+        (change,) = rig.measure.change_log()
+        assert (change["key"], change["new"], change["by"]) == ("vehicle.mass_kg", 1500.0, "dashboard browser 4")
+        assert [b["note"] for b in rig.measure.bookmarks()] == ["look here"]
+    finally:
+        runner.stop()
+        rig.shutdown()

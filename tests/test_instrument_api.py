@@ -109,8 +109,10 @@ def test_parameter_changes_are_logged_with_old_value_and_who_and_bookmarks_are_e
     assert client.patch("/api/params", json={"vehicle.mass_kg": 1500.0}).status_code == 200
     marked = client.post("/api/bookmarks", json={"note": "overtaking"})
     assert marked.status_code == 201 and marked.json()["note"] == "overtaking"
+    assert wait_until(lambda: client.get("/api/params/log").json())  # from the run's record, as its log writer writes it
     log = client.get("/api/params/log").json()
     assert [(c["key"], c["old"], c["new"]) for c in log] == [("vehicle.mass_kg", 1373.0, 1500.0)]
+    assert wait_until(lambda: [b["note"] for b in rig.measure.bookmarks()] == ["overtaking"])
     assert log[0]["by"].startswith("api")
     client.post("/api/run/stop")
     assert wait_until(lambda: store.row(run_id)["status"] != "running")

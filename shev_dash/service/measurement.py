@@ -15,6 +15,7 @@ import numpy as np
 from sim_core.catalogue import Signal
 from sim_core.errors import InputError
 
+from ..io.export import EVENTS_FILE, read_events
 from ..mc.calculated import CalculatedSignals
 from ..mc.captures import MAX_CAPTURES, Capture, CaptureSpec
 from ..mc.datasets import DataSets, compare
@@ -22,7 +23,6 @@ from ..mc.hub import Hub
 from ..mc.layouts import Layout, LayoutStore
 from ..mc.variables import FIGURE_VARIABLES, RECORDED_NAMES, RECORDED_VARIABLES, search
 
-CHANGE_LOG_KEPT = 1000
 
 
 class Measurement:
@@ -35,6 +35,7 @@ class Measurement:
         self.hub = Hub(rig.runner, self.calculated, start=start_hub)
         self._capture_ids = itertools.count(1)
         self._lock = threading.Lock()
+        self._events_read: tuple = (None, [])  # ((run id, file size), its changes and bookmarks)
 
     def shutdown(self) -> None:
         self.hub.close()
@@ -151,10 +152,29 @@ class Measurement:
 
     def change_log(self) -> list[dict]:
         """The live run's calibration changes (time, parameter, old and new value, by whom)."""
-        out = []
-        for event in list(self.rig.runner.events)[-CHANGE_LOG_KEPT:] if hasattr(self.rig.runner, "events") else ():
-            out.extend(changes_of(event))
-        return out
+        return [row for event in self._run_events() if event.get("kind") == "params" for row in changes_of(event)]
+
+    def bookmarks(self) -> list[dict]:
+        """The live run's bookmarks (simulated time, note)."""
+        return [e for e in self._run_events() if e.get("kind") == "bookmark" and isinstance(e.get("sim_time_s"), (int, float))]
+
+    def _run_events(self) -> list[dict]:
+        """The live run's parameter changes and bookmarks, from its record: both runners write
+        every event there (the board's from its own process, which keeps no list here), where
+        the runner's own list holds only the newest few among the pedal events. Read again only
+        when the file has grown."""
+        run_id, store = self.rig.runner.run_id, self.rig.store
+        if run_id is None or store is None:
+            return []
+        path = store.folder(run_id) / EVENTS_FILE
+        try:
+            size = path.stat().st_size
+        except FileNotFoundError:
+            return []
+        with self._lock:
+            if self._events_read[0] != (run_id, size):
+                self._events_read = ((run_id, size), read_events(path, ("params", "bookmark")))
+            return self._events_read[1]
 
 
 def changes_of(event: dict) -> list[dict]:

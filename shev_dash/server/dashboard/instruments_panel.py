@@ -268,8 +268,7 @@ class InstrumentsPanel:
             for window_s, signals in view.groups.items():
                 newest, traces = hub.traces(signals, window_s, PLOT_POINTS)
                 groups.append(_group(window_s, newest, traces, signals))
-            marks = tuple((e["sim_time_s"], e.get("note", "")) for e in list(getattr(source, "events", ()))
-                          if e.get("kind") == "bookmark")[-MARKS_KEPT:]
+            marks = tuple((e["sim_time_s"], e.get("note", "")) for e in self.dash.rig.measure.bookmarks())[-MARKS_KEPT:]
         calculated = set(self.dash.rig.measure.calculated.names())
         latest = {}
         for g in groups:
