@@ -11,6 +11,7 @@ import pytest
 from helpers import need, wait_until
 
 from shev_dash.access import AccessPolicy
+from shev_dash.io.store import RunStore
 from shev_dash.live.realtime import RealtimeRunner
 from shev_dash.service.rig import Rig
 from shev_dash.xcp.a2l import memory_image
@@ -24,8 +25,8 @@ TOKEN, VIEW = "xcp-test-token-0123456789", "xcp-view-token-0123456789"
 
 
 @pytest.fixture
-def rig():
-    runner = RealtimeRunner()
+def rig(tmp_path):
+    runner = RealtimeRunner(store=RunStore(tmp_path / "data"))  # a run's record holds its change log
     rig = Rig(runner)
     slave = XcpSlave(rig, AccessPolicy(TOKEN, view_token=VIEW), udp_port=0)
     yield rig, slave
@@ -75,6 +76,7 @@ def test_a_master_measures_and_calibrates_through_the_rigs_checks(rig):
         xcp.setMta(mass.address)
         xcp.download(struct.pack("<d", 1500.0))
         assert runner.params.vehicle.mass_kg == 1500.0
+        assert wait_until(rig.measure.change_log, timeout=5)
         change = rig.measure.change_log()[-1]
         assert (change["key"], change["new"], change["by"].split(" ")[0]) == ("vehicle.mass_kg", 1500.0, "xcp")
         with pytest.raises(XcpResponseError):

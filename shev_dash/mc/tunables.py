@@ -30,23 +30,30 @@ def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def tunables(params) -> tuple[Tunable, ...]:
-    """The live numeric parameters of the car `params`, tables entry by entry."""
-    out = []
+def live_numbers(params):
+    """(section, field, value) of each live parameter of the car `params` that is a number or
+    a table of numbers: what a calibration tool may set while it drives (names and flags not)."""
     for section, cls in SECTIONS.items():
         record = getattr(params, section)
         for f in dataclasses.fields(cls):
-            meta = f.metadata
-            if not meta.get("live"):
+            if not f.metadata.get("live"):
                 continue
-            span = slider_range(f) or (meta.get("ge"), meta.get("le"))
             value = getattr(record, f.name)
-            unit, doc = str(meta.get("unit") or ""), str(meta.get("doc") or "")
-            if isinstance(value, tuple):
-                out.extend(Tunable(f"{section}.{f.name}[{i}]", unit, f"{doc} (entry {i})", *span)
-                           for i, item in enumerate(value) if _is_number(item))
-            elif _is_number(value):
-                out.append(Tunable(f"{section}.{f.name}", unit, doc, *span))
+            if _is_number(value) or (isinstance(value, tuple) and value and all(_is_number(v) for v in value)):
+                yield section, f, value
+
+
+def tunables(params) -> tuple[Tunable, ...]:
+    """The live numeric parameters of the car `params`, tables entry by entry."""
+    out = []
+    for section, f, value in live_numbers(params):
+        meta = f.metadata
+        span = slider_range(f) or (meta.get("ge"), meta.get("le"))
+        unit, doc = str(meta.get("unit") or ""), str(meta.get("doc") or "")
+        if isinstance(value, tuple):
+            out.extend(Tunable(f"{section}.{f.name}[{i}]", unit, f"{doc} (entry {i})", *span) for i in range(len(value)))
+        else:
+            out.append(Tunable(f"{section}.{f.name}", unit, doc, *span))
     return tuple(out)
 
 

@@ -18,12 +18,10 @@ checks the file with a2ltool (`--strict --check`, the XCP settings read back).
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from dataclasses import dataclass
 
-from sim_core.params import SECTIONS
-
+from ..mc.tunables import live_numbers
 from ..mc.variables import RECORDED_VARIABLES
 from . import DEFAULT_XCP_PORT
 
@@ -72,31 +70,18 @@ def _limits(meta) -> tuple[float, float]:
     return (float(low) if low is not None else -UNBOUNDED, float(high) if high is not None else UNBOUNDED)
 
 
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def memory_image(params) -> MemoryImage:
     """Where each signal and each live numeric parameter of the car `params` lives for XCP."""
     measurements = tuple(Measurement(v.name, v.unit, v.description, MEASUREMENT_BASE + VALUE_BYTES * k)
                          for k, v in enumerate(RECORDED_VARIABLES))
     characteristics, address = [], CHARACTERISTIC_BASE
-    for section, cls in SECTIONS.items():
-        record = getattr(params, section)
-        for f in dataclasses.fields(cls):
-            meta, value = f.metadata, getattr(record, f.name)
-            if not meta.get("live"):
-                continue
-            if isinstance(value, tuple) and value and all(_is_number(v) for v in value):
-                count = len(value)
-            elif _is_number(value):
-                count = 1
-            else:
-                continue  # a name or a flag: not a number a calibration tool writes
-            axis = f"{section}.{meta['axis']}" if meta.get("axis") else None
-            characteristics.append(Characteristic(f"{section}.{f.name}", str(meta.get("unit") or ""),
-                                                  str(meta.get("doc") or ""), address, count, *_limits(meta), axis))
-            address += VALUE_BYTES * count
+    for section, f, value in live_numbers(params):
+        meta = f.metadata
+        count = len(value) if isinstance(value, tuple) else 1
+        axis = f"{section}.{meta['axis']}" if meta.get("axis") else None
+        characteristics.append(Characteristic(f"{section}.{f.name}", str(meta.get("unit") or ""),
+                                              str(meta.get("doc") or ""), address, count, *_limits(meta), axis))
+        address += VALUE_BYTES * count
     return MemoryImage(measurements, tuple(characteristics))
 
 

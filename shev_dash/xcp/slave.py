@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 from sim_core.errors import InputError
 
+from ..mc.tunables import value_of
 from .a2l import CONTROL_EVENT, EVENTS, MEASUREMENT_BASE, VALUE_BYTES, memory_image
 
 MAX_CTO, MAX_DTO = 248, 1024
@@ -116,7 +117,7 @@ class Link:
 class Session:
     """One master's connection: its state and its answers to each command."""
 
-    def __init__(self, slave: XcpSlave, peer: str, link: Link | None = None):
+    def __init__(self, slave: XcpSlave, peer: str, link: Link):
         self.slave, self.peer, self.link = slave, peer, link
         self.connected = False
         self.locked = CAL_PAG | DAQ
@@ -379,11 +380,10 @@ class Session:
     def rows_read(self, first: int, columns: dict) -> None:
         """The measurement hub read rows (each a 10 ms control event): each running list's ODTs
         for each row, the first with the row's simulated time."""
-        if self.link is None:
-            return
         times = columns["time_s"]
+        running = [d for d in self.daq if d.running]
         for row in range(len(times)):
-            for daq_list in [d for d in self.daq if d.running]:
+            for daq_list in running:
                 daq_list.seen += 1
                 if (daq_list.seen - 1) % daq_list.prescaler:
                     continue
@@ -539,9 +539,8 @@ class XcpSlave:
             return self.rig.measure.hub.latest(name) if columns is None else math.nan
         for c in image.characteristics:
             if c.address <= address < c.address + VALUE_BYTES * c.count:
-                section, key = c.key.split(".")
-                value = getattr(getattr(self.rig.runner.params, section), key)
-                return float(value[(address - c.address) // VALUE_BYTES] if c.count > 1 else value)
+                entry = f"[{(address - c.address) // VALUE_BYTES}]" if c.count > 1 else ""
+                return value_of(self.rig.runner.params, c.key + entry)
         raise XcpError(ERR_OUT_OF_RANGE)
 
     def write(self, address: int, data: bytes, source: str) -> None:

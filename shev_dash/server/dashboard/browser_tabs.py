@@ -15,7 +15,7 @@ import math
 from sim_core.errors import InputError
 
 from ...mc import layouts as lay
-from ...mc.tunables import change_of, find, value_of
+from ...mc.tunables import change_of, find, tunables, value_of
 
 NEW_PLOT = "(a new plot)"
 NOTHING = "(nothing found)"
@@ -317,7 +317,7 @@ class BrowserTabs:
 
     def _describe_param(self) -> None:
         key = self.param_in.value
-        found = [t for t in find(self.dash.rig.runner.params, "") if t.key == key]
+        found = [t for t in tunables(self.dash.rig.runner.params) if t.key == key]
         if not found:
             self.param_about.content = "Nothing matches: try fewer words."
             return
