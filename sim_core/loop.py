@@ -94,7 +94,10 @@ CONTROL = RecordGroup("Control", {"clock": CLOCK, "clock_constants": CLOCK_CONST
                                   "measurement": MEASUREMENT, "pedals": DRIVER_OUTPUT, "manual_pedals": DRIVER_OUTPUT,
                                   "driver": DRIVER_STATE, "driver_constants": DRIVER_CONSTANTS, **CONTROLLER_RECORDS})
 # why `drive` returned
-DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE = 0, 1, 2, 3, 4
+DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE, PLANT_STEP = 0, 1, 2, 3, 4, 5
+# when `drive` stops for a recorder: never, after the first plant step of each control period,
+# or after every plant step (the first of a period still answered SAMPLE)
+NO_SAMPLES, CONTROL_SAMPLES, STEP_SAMPLES = 0, 1, 2
 
 
 @kernel_function
@@ -168,14 +171,14 @@ def count_stats(stats, clock, clock_k, soc, speed_mps, pack_c):
 
 
 @kernel_function
-def drive(plant, control, tables, controller_tables, steps, stop_to_sample, controller_outside):
+def drive(plant, control, tables, controller_tables, steps, samples, controller_outside):
     """The whole vehicle for up to `steps` plant steps: at each control period the sensors,
     the driver, the statistics and the controller, then the plant. The built-in controller
     runs here; with `controller_outside`, `drive` returns CONTROLLER_DUE once the period is
     open (pedals and measurement ready), and the next call, with the command answered,
     carries on from there. Returns (steps done, why it returned: DONE, SAMPLE after the first
-    plant step of a control period when `stop_to_sample`, END_OF_CYCLE, BATTERY_FAILED or
-    CONTROLLER_DUE)."""
+    plant step of a control period unless `samples` is NO_SAMPLES, PLANT_STEP after any other
+    plant step when it is STEP_SAMPLES, END_OF_CYCLE, BATTERY_FAILED or CONTROLLER_DUE)."""
     clock, clock_k = control.clock, control.clock_constants
     per = int(clock_k.steps_per_control)
     for n in range(steps):
@@ -193,6 +196,9 @@ def drive(plant, control, tables, controller_tables, steps, stop_to_sample, cont
         if not plant_step(plant, tables, clock.grade_pct, clock_k.dt_s):
             return n, BATTERY_FAILED
         advance_clock(clock, clock_k, 1.0)
-        if first_of_period and stop_to_sample:
-            return n + 1, SAMPLE
+        if samples != NO_SAMPLES:
+            if first_of_period:
+                return n + 1, SAMPLE
+            if samples == STEP_SAMPLES:
+                return n + 1, PLANT_STEP
     return steps, DONE

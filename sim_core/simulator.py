@@ -39,8 +39,8 @@ from .history import History
 from .kernel import TableBank, field_property
 from .params import SECTIONS, Params, field_of
 from .paramspec import record_to_dict
-from .loop import (BATTERY_FAILED, BUS, CLOCK, CLOCK_CONSTANTS, CONTROL, CONTROLLER_DUE, END_OF_CYCLE, PLANT, RUN_STATS,
-                   SAMPLE, drive, measure)
+from .loop import (BATTERY_FAILED, BUS, CLOCK, CLOCK_CONSTANTS, CONTROL, CONTROL_SAMPLES, CONTROLLER_DUE, END_OF_CYCLE,
+                   NO_SAMPLES, PLANT, PLANT_STEP, RUN_STATS, SAMPLE, STEP_SAMPLES, drive, measure)
 from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 
 DRIVER_MODES = ("pi", "manual", "assist")
@@ -102,6 +102,7 @@ class Simulator:
         self.driver_mode = driver_mode
         self.soc0 = soc0
         self.history = history
+        self.step_history: History | None = None  # a recorder of every plant step (XCP's 1 ms event), when set
         self._build(soc0)
 
     def _build(self, soc0: float) -> None:
@@ -167,7 +168,7 @@ class Simulator:
             # compile (or load from the disk cache) now, in the caller's thread, not in the first
             # step; then call that machine code directly, without numba's dispatch typing the
             # arguments again at every call
-            compiled_kernel.drive(*self._kernel_args, 0, False, False)
+            compiled_kernel.drive(*self._kernel_args, 0, NO_SAMPLES, False)
             self._drive = compiled_kernel.entry_point(compiled_kernel.drive)
         else:
             self._kernel_args = (plant, control, *(bank.values for bank in banks))
@@ -203,10 +204,12 @@ class Simulator:
     def advance(self, steps: int) -> int:
         """Advance by `steps` plant steps (fewer at the end of the cycle); returns the steps
         done. A history is sampled after the first plant step of each control period: the
-        command and the plant's answer to it stand in the same row. A controller outside the
-        kernel is called here, in Python, when `drive` says it is due."""
+        command and the plant's answer to it stand in the same row; a `step_history` after every
+        plant step. A controller outside the kernel is called here, in Python, when `drive`
+        says it is due."""
         outside = not self._controller_inside
-        sample = self.history is not None
+        history, step_history = self.history, self.step_history
+        sample = STEP_SAMPLES if step_history is not None else CONTROL_SAMPLES if history is not None else NO_SAMPLES
         done = 0
         while done < steps:
             ran, why = self._drive(*self._kernel_args, steps - done, sample, outside)
@@ -216,7 +219,12 @@ class Simulator:
             elif why == BATTERY_FAILED:
                 raise ModelError(f"t={self.time_s:.3f} s: {infeasible_power_text(self.battery.s, self.bus.battery_power_w)}")
             elif why == SAMPLE:
-                self.history.sample(self)
+                if history is not None:
+                    history.sample(self)
+                if step_history is not None:
+                    step_history.sample(self)
+            elif why == PLANT_STEP:
+                step_history.sample(self)
             elif why == END_OF_CYCLE:
                 break
         return done

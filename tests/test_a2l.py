@@ -13,6 +13,7 @@ from helpers import IN_CI
 from shev_dash.mc.tunables import tunables
 from shev_dash.mc.variables import RECORDED_VARIABLES
 from shev_dash.xcp.a2l import CHARACTERISTIC_BASE, MEASUREMENT_BASE, VALUE_BYTES, a2l, memory_image
+from sim_core.catalogue import SIGNALS
 from sim_core.params import field_of, load_params
 
 
@@ -54,7 +55,15 @@ def test_every_signal_and_every_live_parameter_is_in_it_at_its_own_address():
     assert " CURVE " in regen and "AXIS_PTS_REF controller.regen_speed_kmh" in regen  # the regen share over its speed axis
     assert re.search(r"XCP_ON_TCP_IP 0x0104 5555 ADDRESS \"127.0.0.1\"", text)
     assert re.search(r"XCP_ON_UDP_IP 0x0104 5555 ADDRESS \"127.0.0.1\"", text)
-    assert text.count("/begin EVENT ") == 1 and '"control 10 ms"' in text  # the recorder's raster; no 1 ms event yet
+    events = re.findall(r'/begin EVENT "([^"]*)" "([^"]*)" (\d+) DAQ 0xFF (\d+) (\d+) 0 /end EVENT', text)
+    assert events == [("control 10 ms", "control", "0", "10", "6"), ("plant 1 ms", "plant", "1", "1", "6")]  # unit 6: ms
+    on_steps = {sig.name for sig in SIGNALS}
+    for name, block in measurements.items():  # the catalogue's signals on both events, the rig's own on the 10 ms one
+        if name in on_steps:
+            assert "AVAILABLE_EVENT_LIST EVENT 0 EVENT 1 /end AVAILABLE_EVENT_LIST" in block, name
+        else:
+            assert "FIXED_EVENT_LIST EVENT 0 /end DAQ_EVENT" in block, name
+    assert on_steps < set(measurements) and "rt_drift_ms" in set(measurements) - on_steps
 
 
 def test_a2ltool_reads_it_whole_and_strict(tmp_path):

@@ -182,3 +182,77 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig, 
     assert np.array_equal(np.diff(rows), np.ones(len(rows) - 1))  # every row from the first to the last, once
     for k, m in enumerate(chosen):
         assert np.array_equal(sent[:, k], recorded[m.name][rows], equal_nan=True), m.name  # to the bit
+
+
+def test_the_plant_event_sends_every_plant_step_and_only_the_plants_signals(rig):
+    """20 of the catalogue's signals on the 1 ms plant event for 30 s of simulated time at 3x
+    (pyXCP's Python DAQ processor decodes 3000 packets a second beside the runner here):
+    every plant step from the first sent to the last is there once, each value the same run's
+    to the bit (the same run driven offline, every step recorded: the live run has no other
+    input); the slave lost none. The board records every step only while such a list runs. A
+    list on the plant event holding one of the rig's own signals is refused when selected."""
+    import numpy as np
+    daq_stim = need("pyxcp.daq_stim")
+    from sim_core.cycles import load_cycle
+    from sim_core.history import History
+    from sim_core.simulator import Simulator
+    rig, slave = rig
+    runner = rig.runner
+    image = memory_image(runner.params)
+    chosen = [next(m for m in image.measurements if m.name == "time_s")]
+    chosen += [m for m in image.measurements if m.name in ("vehicle_speed_kmh", "motor_torque_nm", "engine_speed_rpm",
+                                                            "battery_current_a", "soc", "fuel_g")]
+    chosen += [m for m in image.measurements if m not in chosen and not m.name.startswith("rt_")][:20 - len(chosen)]
+    chosen.sort(key=lambda m: m.address)  # as pyXCP's DAQ processor lays them out
+    received = []
+    app = application(slave, VIEW)
+
+    class Collect(daq_stim.DaqOnlinePolicy):
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            received.append(list(payload))
+
+    collect = Collect([daq_stim.DaqList(name="plant", event_num=1, stim=False, enable_timestamps=True, priority=0,
+                                        prescaler=1, measurements=[(m.name, m.address, 0, "F64") for m in chosen])])
+    with pyxcp_master.Master("eth", config=app, policy=collect) as daq_master:
+        daq_master.connect()
+        daq_master.cond_unlock("daq")
+        collect.setup()
+        runner.start(cycle="arterial", time_scale=3.0)
+        assert runner.sim.step_history is None  # nothing records every step before a list on it runs
+        collect.start()
+        assert runner.sim.step_history is not None
+        assert wait_until(lambda: runner.snapshot().sim_time_s >= 30.0, timeout=60)
+        collect.stop()
+        assert wait_until(lambda: runner.sim.step_history is None, timeout=5)  # the last list gone: steps no longer kept
+        daq_master.disconnect()
+    runner.stop()
+    assert wait_until(lambda: slave.masters == 0, timeout=5) and slave.lost_dtos == 0
+    assert len(chosen) == 20 and len(received) > 25_000
+    sent = np.array(received)
+    steps = np.round(sent[:, 0] / runner.sim.dt_s).astype(int)
+    assert np.array_equal(np.diff(steps), np.ones(len(steps) - 1))  # every plant step from the first to the last, once
+
+    offline = Simulator(runner.params, load_cycle("arterial"), soc0=runner.spec.soc0, dt_s=runner.sim.dt_s)
+    offline.step_history = History(offline.dt_s, offline.dt_s, window_rows=steps[-1] + 1, sink=lambda block: None)
+    offline.run(steps[-1] * offline.dt_s)
+    kept = offline.step_history
+    for k, m in enumerate(chosen):
+        assert np.array_equal(sent[:, k], kept.tail_array(m.name, len(kept))[steps - 1], equal_nan=True), m.name
+    distance = sent[:, [m.name for m in chosen].index("distance_km")]
+    moving_steps, moving_periods = np.count_nonzero(np.diff(distance) > 0), np.count_nonzero(np.diff(distance[::10]) > 0)
+    assert moving_periods > 500 and moving_steps > 9 * moving_periods  # the plant moves at each step, not each period
+
+    with pyxcp_master.Master("eth", config=application(slave, VIEW)) as other:
+        other.connect()
+        other.cond_unlock("daq")
+        drift = next(m for m in image.measurements if m.name == "rt_drift_ms")
+        other.freeDaq()
+        other.allocDaq(1)
+        other.allocOdt(0, 1)
+        other.allocOdtEntry(0, 0, 1)
+        other.setDaqPtr(0, 0, 0)
+        other.writeDaq(0xFF, 8, 0, drift.address)
+        other.setDaqListMode(0x10, 0, 1, 1, 0)
+        with pytest.raises(XcpResponseError):
+            other.startStopDaqList(2, 0)
+        other.disconnect()

@@ -192,17 +192,18 @@ def _report_realtime(out: dict, as_json: bool, heading: str) -> int:
 
 def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = False, cycle: str = "arterial",
                     rt_priority: int = DEFAULT_RT_PRIORITY, in_process: bool = False, extra_signals: int = 0,
-                    xcp_signals: int = 0) -> int:
+                    xcp_signals: int = 0, xcp_event: str = "control") -> int:
     """The real-time bar with the dashboard open in `browsers` headless Chromium pages
     (plots refreshed at 20 Hz; the default layout, with `extra_signals` more plotted): the same
     figures as `bench realtime`, and the bytes each browser is sent. `xcp_signals`: an XCP
-    master (pyXCP) runs a DAQ list of that many signals on the 10 ms event meanwhile; then the
-    samples it received against the rows recorded, and the slave's lost packets."""
+    master (pyXCP) runs a DAQ list of that many signals on the `xcp_event` ("control": 10 ms,
+    "plant": every 1 ms step) meanwhile; then the samples it received against the rows or
+    steps run, and the slave's lost packets."""
     import psutil
     with (tempfile.TemporaryDirectory(prefix="shev-bench-") as data_dir,
           _served_runner(data_dir, rt_priority, in_process) as runner):
         with open_browsers(runner, browsers, extra_signals=extra_signals) as opened, \
-                (daq_master(opened.dashboard.rig, opened.dashboard.policy, xcp_signals) if xcp_signals
+                (daq_master(opened.dashboard.rig, opened.dashboard.policy, xcp_signals, xcp_event) if xcp_signals
                  else contextlib.nullcontext()) as daq:
             browsers_cpu = _ChildrenCpu()
             server = psutil.Process()
@@ -227,9 +228,10 @@ def bench_dashboard(seconds: float = 60.0, browsers: int = 2, as_json: bool = Fa
               f"{out['browsers_cpu_pct']:.0f} % of one core; this process (dashboard, hub, API side) "
               f"{out['server_cpu_pct']:.0f} %")
         if daq is not None:
-            print(f"XCP DAQ: {daq['signals']} signals on the 10 ms event, {daq['samples']} samples received for "
-                  f"{out['steps'] // 10} control periods run; the slave lost {daq['lost_dtos']} packets, "
-                  f"the hub {daq['hub_lost_rows']} rows")
+            events = (f"{out['steps']} plant steps" if xcp_event == "plant" else f"{out['steps'] // 10} control periods")
+            print(f"XCP DAQ: {daq['signals']} signals on the {'1 ms plant' if xcp_event == 'plant' else '10 ms control'} "
+                  f"event, {daq['samples']} samples received for {events} run; the slave lost {daq['lost_dtos']} "
+                  f"packets, the hub {daq['hub_lost_rows']} rows")
     return 0
 
 

@@ -44,6 +44,8 @@ def add_parsers(sub) -> dict:
                        help="dashboard: signals plotted beyond the default layout's (default 0)")
     paced.add_argument("--xcp-signals", type=in_range(int, 0, 100), default=0,
                        help="dashboard: an XCP master (pyXCP) runs a DAQ list of this many signals meanwhile (default 0: none)")
+    paced.add_argument("--xcp-event", choices=("control", "plant"), default="control",
+                       help="dashboard: the DAQ list's event: control (10 ms) or plant (every 1 ms step) (default control)")
     paced.add_argument("--hours", type=positive_float, default=8.0, help="soak: simulated hours (default 8)")
     paced.add_argument("--time-scale", type=in_range(float, 0.1, 10.0), default=10.0, help="soak: time scale (default 10)")
     paced.add_argument("--samples", type=positive_int, default=200, help="latency: pedal changes per case (default 200)")
@@ -82,7 +84,7 @@ def cmd_bench(a) -> int:
     if a.what == "dashboard":
         return bench_dashboard(seconds=a.seconds or 60.0, browsers=max(1, a.browsers if a.browsers is not None else 2),
                                as_json=a.json, cycle=a.cycle, rt_priority=a.rt_priority, in_process=a.in_process,
-                               extra_signals=a.extra_signals, xcp_signals=a.xcp_signals)
+                               extra_signals=a.extra_signals, xcp_signals=a.xcp_signals, xcp_event=a.xcp_event)
     if a.what == "soak":
         return bench_soak(hours=a.hours, time_scale=a.time_scale, browsers=a.browsers or 0, as_json=a.json,
                           rt_priority=a.rt_priority, in_process=a.in_process)

@@ -89,6 +89,7 @@ ACTIONS = {
     "load_params": lambda r, new, source: r.load_params(new, source),
     "bookmark": lambda r, note, source: r.bookmark(note, source),
     "window": lambda r, since_s: r.window_figures(since_s),
+    "record_steps": lambda r, on: r.record_steps(on),
 }
 
 
@@ -360,6 +361,9 @@ class BoardRunner:
     def window_figures(self, since_s: float) -> dict:
         return self._call("window", since_s)
 
+    def record_steps(self, on: bool) -> None:
+        self._call("record_steps", bool(on))
+
     def close(self, reason: str = "server shut down") -> None:
         """Stop the run (its log written) and end the child."""
         with self._lock:
@@ -426,6 +430,13 @@ class BoardRunner:
 
     def read_rows(self, first: int) -> tuple[int, np.ndarray]:
         return ring_rows(self.page.ring, self.page.rows, first)
+
+    @property
+    def step_columns(self) -> tuple[str, ...]:
+        return tuple(sig.name for sig in SIGNALS)
+
+    def read_step_rows(self, first: int) -> tuple[int, np.ndarray]:
+        return ring_rows(self.page.step_ring, self.page.step_rows, first)
 
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int, upto: int | None = None) -> tuple[int, dict]:
         page, columns = self.page, self._columns

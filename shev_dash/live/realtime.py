@@ -31,9 +31,9 @@ import numpy as np
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
-from sim_core.catalogue import Signal, signal_readers
+from sim_core.catalogue import SIGNALS, Signal, signal_readers
 from sim_core.drive_quality import DriveQuality
-from sim_core.history import History
+from sim_core.history import History, ring_rows
 from sim_core.params import Params, field_of, load_params
 from sim_core.runspec import RunSpec, check_time_scale
 from sim_core.simulator import Simulator
@@ -43,6 +43,7 @@ from .logwriter import LogWriter
 from .machine import cpu_ticks, rss_mb, steal_share
 from .pacing import Metrics, Pacer, realtime_signals
 from .pedals import API_PEDALS, checked_pedals
+from .shared_page import STEP_WINDOW_ROWS
 from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_paced_scheduling
 from .snapshot import Energies, Signals, Snapshot, drive_figures
 from .traces import preview_speeds, thinned_tails
@@ -102,6 +103,8 @@ class RealtimeRunner:
         self._signal_count = len(self._signal_readers)
         self._quality_shown: tuple = (None, None)  # (drive-quality account, its revision) and its figures
         self._energies, self._energies_at = None, -math.inf
+        self._steps_wanted = False
+        self._step_window = (page.step_ring, page.step_rows) if page is not None else None
         self._prepare(self.spec)
 
     # ----- set-up (caller's thread, never while the thread runs) -----------------------------
@@ -123,6 +126,7 @@ class RealtimeRunner:
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
         self.sim = Simulator(params, cycle, soc0=spec.soc0, dt_s=spec.dt_s, driver_mode=spec.driver, history=history,
                              controller=self.controller, kernel=spec.kernel)
+        self.sim.step_history = self._step_recorder(spec.dt_s) if self._steps_wanted else None
         self.history = history
         self.recording_number += 1
         self.spec = spec
@@ -253,6 +257,23 @@ class RealtimeRunner:
                 self.base_params = new
                 self._prepare(replace(self.spec, strategy=new.controller.strategy))
 
+    def record_steps(self, on: bool) -> None:
+        """Record every plant step too (`read_step_rows`: the catalogue's signals at each 1 ms
+        step, XCP's plant event), from the next frame and for the runs that follow, or stop.
+        Off, the loop stops only at the control periods, as before."""
+        with self._lock:
+            self._steps_wanted = bool(on)
+            self._submit(("step_history", self._step_recorder(self.sim.dt_s) if on else None), wait=True)
+
+    def _step_recorder(self, dt_s: float) -> History:
+        """A recorder of every plant step into the step window (on the shared page, or here),
+        which starts again from row 0; nothing of it is kept beyond the window."""
+        if self._step_window is None:
+            self._step_window = (np.empty((STEP_WINDOW_ROWS, len(SIGNALS))), np.zeros(1, dtype=np.int64))
+        ring, rows = self._step_window
+        return History(dt_s, dt_s, block_rows=1_000, window_rows=len(ring), sink=_discard,
+                       ring=ring, rows_out=rows)
+
     def _submit(self, command: tuple, wait: bool = False) -> None:
         """Hand a command to the simulation thread (applied at its next frame), or apply it
         here when no run is active. `wait`: return once it is applied (up to COMMAND_WAIT_S)."""
@@ -281,6 +302,8 @@ class RealtimeRunner:
             values = {k: _get(sim.params, k) for k in keys}
             self.base_params = self.base_params.with_overrides(values)
             self._event("params", {**values, "old": {k: _get(before, k) for k in keys}, "by": source})
+        elif kind == "step_history":
+            sim.step_history = value
         elif kind == "time_scale":
             self.time_scale = value
             self.pacer.anchor(self.sim.time_s)
@@ -482,6 +505,18 @@ class RealtimeRunner:
     def read_rows(self, first: int) -> tuple[int, np.ndarray]:
         """The recorded rows from row `first` the live window still holds (`ring_rows`)."""
         return self.history.rows_from(first)
+
+    @property
+    def step_columns(self) -> tuple[str, ...]:
+        """The plant steps' signals (`read_step_rows`), in their column order."""
+        return tuple(sig.name for sig in SIGNALS)
+
+    def read_step_rows(self, first: int) -> tuple[int, np.ndarray]:
+        """The plant steps recorded since `record_steps(True)` from row `first` that the step
+        window still holds (`ring_rows`); none while steps are not recorded."""
+        if self._step_window is None:
+            return first, np.empty((0, len(SIGNALS)))
+        return ring_rows(*self._step_window, first)
 
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int, upto: int | None = None) -> tuple[int, dict]:
         """The last `window_s` of each signal, oscilloscope style (see `thinned_tails`), up

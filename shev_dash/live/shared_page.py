@@ -6,7 +6,9 @@ that is odd while it is written (a reader that sees it change reads again):
   every frame; the real-time figures beside it, pickled four times a second;
 - the pedals: the parent writes, the loop takes them at its next frame, no round trip;
 - the ring of recent samples the live plots read (the recorder's own window,
-  `History(ring=...)`).
+  `History(ring=...)`);
+- the ring of recent plant steps (the catalogue's signals at every step, while something
+  asks for them: XCP's 1 ms event), `step_ring`, its rows counted in `step_rows`.
 """
 
 from __future__ import annotations
@@ -18,20 +20,24 @@ from multiprocessing import shared_memory
 
 import numpy as np
 
+from sim_core.catalogue import SIGNALS
+
 from .pedals import PEDAL_SOURCES
 from .snapshot import SNAPSHOT_BYTES, SNAPSHOT_DTYPE, Snapshot, encode, new_record
 from .runner import ACTIVE
 
 WINDOW_ROWS = 15_000  # the recorder's live window (150 s at the 10 ms raster)
+STEP_WINDOW_ROWS = 5_000  # the plant steps' window: 5 s at the 1 ms step, 0.5 s of wall time at 10x
+STEP_COLUMNS = len(SIGNALS)
 FIGURES_BYTES = 1 << 16
-HEADER = 8  # int64 cells: snapshot sequence, (unused), ring rows, pedal sequence, figures sequence, figures length
+HEADER = 8  # int64 cells: snapshot sequence, step rows, ring rows, pedal sequence, figures sequence, figures length
 FIGURES_EVERY_S = 0.25  # the real-time figures in the snapshot are this fresh
 
 
 class SharedPage:
     """What the two processes share, laid out once in one block of shared memory: header
     (int64 x HEADER), pedals (float64 x 4), the snapshot's record, the real-time figures'
-    bytes, the ring."""
+    bytes, the ring, the step ring."""
 
     def __init__(self, shm: shared_memory.SharedMemory, columns: int, owner: bool):
         self.shm, self.owner = shm, owner
@@ -44,7 +50,10 @@ class SharedPage:
         self.figures_bytes = np.ndarray((FIGURES_BYTES,), np.uint8, buf, offset)
         offset += FIGURES_BYTES
         self.ring = np.ndarray((WINDOW_ROWS, columns), np.float64, buf, offset)
+        offset += WINDOW_ROWS * columns * 8
+        self.step_ring = np.ndarray((STEP_WINDOW_ROWS, STEP_COLUMNS), np.float64, buf, offset)
         self.rows = self.header[2:3]
+        self.step_rows = self.header[1:2]
         self.runner = None  # the child's runner, for the figures it publishes
         self._figures_at = -math.inf
         self._pedal_seq_taken = 0
@@ -53,7 +62,7 @@ class SharedPage:
 
     @staticmethod
     def size(columns: int) -> int:
-        return HEADER * 8 + 32 + SNAPSHOT_BYTES + FIGURES_BYTES + WINDOW_ROWS * columns * 8
+        return HEADER * 8 + 32 + SNAPSHOT_BYTES + FIGURES_BYTES + (WINDOW_ROWS * columns + STEP_WINDOW_ROWS * STEP_COLUMNS) * 8
 
     @classmethod
     def create(cls, columns: int) -> "SharedPage":
@@ -147,6 +156,7 @@ class SharedPage:
         """Unmap the page (the owner also removes its name). A reader still holding one of its
         arrays keeps the mapping alive until it lets go: that is not an error."""
         self.header = self.pedal_values = self.snapshot_bytes = self.figures_bytes = self.ring = self.rows = None
+        self.step_ring = self.step_rows = None
         try:
             self.shm.close()
         except BufferError:

@@ -7,7 +7,9 @@ them, and hands them on, so nothing of this runs in the paced loop:
 - the recent rows, recorded and calculated, for the captures' pre-trigger seconds;
 - the captures (`mc.captures`), fed every row in order;
 - a long window, every `LONG_EVERY`-th row, for plots wider than the recorder's window;
-- the figures of the live state (drive quality, energy ledger), sampled as they change.
+- the figures of the live state (drive quality, energy ledger), sampled as they change;
+- every plant step's row, while a step listener wants them (`listen_steps`: XCP's 1 ms
+  event), from the runner's step window (`record_steps`), handed on in order.
 
 `traces` is what a plot asks for: the last `window_s` of any of them, thinned as an
 oscilloscope draws (rows `stride` apart, the same rows as the window moves on), up to the
@@ -43,6 +45,10 @@ class Hub:
         self._lock = threading.RLock()
         self.captures: dict[str, Capture] = {}
         self.listeners: set = set()  # called with every block of rows read (first row, columns): XCP's DAQ
+        self._step_listeners: set = set()  # the same, with every block of plant steps (`listen_steps`)
+        self._step_switch = threading.Lock()  # one change of the runner's step recording at a time
+        self.step_rows = 0
+        self.lost_step_rows = 0  # plant steps that left the step window unread
         self._allocate()
         self._reset(runner.snapshot().recording)
         self._stop = threading.Event()
@@ -67,6 +73,7 @@ class Hub:
         self._recording = recording
         self.rows = 0  # the rows read so far (the next one to read)
         self.lost_rows = 0  # rows that left the recorder's window unread (none, unless the server starved)
+        self.step_rows = 0  # a new run's step window starts again from its first row
         for kept in (self._calc_ring, self._recent, self._long, self._figures_t, self._figures):
             kept.fill(np.nan)
         self._calc_names: tuple[str, ...] = ()
@@ -99,7 +106,37 @@ class Hub:
             if n:
                 self._take(first, block)
             self._sample_figures(snap)
+            if self._step_listeners:
+                self._take_steps()
             return n
+
+    def _take_steps(self) -> None:
+        first, block = self.runner.read_step_rows(self.step_rows)
+        if first > self.step_rows:
+            self.lost_step_rows += first - self.step_rows
+        if len(block):
+            self.step_rows = first + len(block)
+            columns = {name: block[:, k] for k, name in enumerate(self.runner.step_columns)}
+            for listener in list(self._step_listeners):
+                listener(first, columns)
+
+    def listen_steps(self, listener) -> None:
+        """Hand `listener` (first row, columns) every plant step from now on: the runner
+        records them while anyone listens (`record_steps`), and stops when the last one leaves
+        (`unlisten_steps`)."""
+        with self._step_switch:
+            if not self._step_listeners:
+                self.runner.record_steps(True)
+                with self._lock:
+                    self.step_rows = 0  # the runner's step window starts again from its first row
+            self._step_listeners.add(listener)
+
+    def unlisten_steps(self, listener) -> None:
+        with self._step_switch:
+            if listener in self._step_listeners:
+                self._step_listeners.discard(listener)
+                if not self._step_listeners:
+                    self.runner.record_steps(False)
 
     def _take(self, first: int, block: np.ndarray) -> None:
         columns = {name: block[:, k] for name, k in self.index.items()}

@@ -3,12 +3,12 @@ from the records, so that a new signal or parameter appears in it with no line o
 
 - every recorded signal (`mc.variables.RECORDED_VARIABLES`: the catalogue's and the rig's
   real-time ones) a MEASUREMENT, FLOAT64 with its unit, on the 10 ms control event (the
-  recorder's raster);
+  recorder's raster); the catalogue's also on the 1 ms plant event (every plant step);
 - every live numeric parameter a CHARACTERISTIC with the limits its declaration checks
   (`ge`/`gt`, `le`/`lt`): a VALUE, or for a table a VAL_BLK, or a CURVE over its axis when it
   has one (`spec(axis=...)`: the regen share over speed), that axis an AXIS_PTS of its own;
-- `IF_DATA XCP`: the protocol layer, dynamic DAQ on the 10 ms control event (every recorded
-  row, timestamps from the simulated clock) and XCP on TCP and on UDP at the port given.
+- `IF_DATA XCP`: the protocol layer, dynamic DAQ on the two events (timestamps from the
+  simulated clock) and XCP on TCP and on UDP at the port given.
 
 Addresses are those of a memory image (`memory_image`): measurements from MEASUREMENT_BASE and
 characteristics from CHARACTERISTIC_BASE, 8 bytes a value, in the records' order. The structure
@@ -21,6 +21,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from sim_core.catalogue import SIGNALS
+
 from ..mc.tunables import live_numbers
 from ..mc.variables import RECORDED_VARIABLES
 from . import DEFAULT_XCP_PORT
@@ -29,8 +31,9 @@ MEASUREMENT_BASE = 0x0001_0000
 CHARACTERISTIC_BASE = 0x0010_0000
 VALUE_BYTES = 8  # every value a little-endian float64
 UNBOUNDED = 1e12  # the limit written where a declaration gives none (XCPlite's, too)
-EVENTS = (("control 10 ms", "control", 10, 6),)  # (name, short name, cycle, unit: 6 = 1 ms)
+EVENTS = (("control 10 ms", "control", 10, 6), ("plant 1 ms", "plant", 1, 6))  # (name, short name, cycle, unit: 6 = 1 ms)
 CONTROL_EVENT = 0  # the recorder's raster: every recorded row
+PLANT_EVENT = 1  # every plant step (the default 1 ms step), for the catalogue's signals
 NAME = re.compile(r"[^A-Za-z0-9_.\[\]]")
 
 
@@ -117,11 +120,14 @@ def a2l(params, port: int = DEFAULT_XCP_PORT, address: str = "127.0.0.1", name: 
     for method in sorted({_method(u) for u in units}):
         unit = next(_unit(u) for u in units if _method(u) == method)
         lines.append(f"/begin COMPU_METHOD {method} {_text(unit or 'no unit')} IDENTICAL \"%.6\" {_text(unit)} /end COMPU_METHOD")
+    every_step = {sig.name for sig in SIGNALS}
     for m in image.measurements:
+        events = (f"VARIABLE /begin AVAILABLE_EVENT_LIST EVENT {CONTROL_EVENT} EVENT {PLANT_EVENT} /end AVAILABLE_EVENT_LIST "
+                  f"/begin DEFAULT_EVENT_LIST EVENT {CONTROL_EVENT} /end DEFAULT_EVENT_LIST"
+                  if m.name in every_step else f"FIXED_EVENT_LIST EVENT {CONTROL_EVENT}")
         lines.append(f"/begin MEASUREMENT {m.name} {_text(m.description)} FLOAT64_IEEE {_method(m.unit)} 0 0 "
                      f"{-UNBOUNDED:g} {UNBOUNDED:g} ECU_ADDRESS 0x{m.address:08X} "
-                     f"/begin IF_DATA XCP /begin DAQ_EVENT FIXED_EVENT_LIST EVENT {CONTROL_EVENT} /end DAQ_EVENT /end IF_DATA "
-                     "/end MEASUREMENT")
+                     f"/begin IF_DATA XCP /begin DAQ_EVENT {events} /end DAQ_EVENT /end IF_DATA /end MEASUREMENT")
     for c in image.characteristics:
         limits = f"{_number(c.low)} {_number(c.high)}"
         if c.key in axes:

@@ -10,10 +10,12 @@ calibration (DOWNLOAD, SHORT_DOWNLOAD: the session token only: the drive right).
 through the rig's own checks (`Rig.tune`, the same as the dashboard's and the API's): a value out
 of range is answered ERR_OUT_OF_RANGE and the car keeps its own; every write is in the change
 log as `xcp <peer>`. Polled measurements are the recorder's newest row as the measurement hub
-holds it; DAQ lists (dynamic: FREE_DAQ ... START_STOP_SYNCH) run on the 10 ms control event, one
-event per recorded row, as the hub reads them (every row, in order; the first ODT with the row's
-simulated time in microseconds), and a master that reads too slowly loses packets, counted,
-rather than holding the hub up. Not yet here: the 1 ms plant event.
+holds it; DAQ lists (dynamic: FREE_DAQ ... START_STOP_SYNCH) run on two events, as the hub reads
+their rows (every row, in order; the first ODT with the row's simulated time in microseconds): the
+10 ms control event, one per recorded row, and the 1 ms plant event, one per plant step, which
+the board records only while a list on it runs (`Hub.listen_steps`) and which carries the
+catalogue's signals (a list holding another is refused when started). A master that reads too
+slowly loses packets, counted, rather than holding the hub up.
 """
 
 from __future__ import annotations
@@ -30,10 +32,12 @@ import struct
 import threading
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from sim_core.errors import InputError
 
 from ..mc.tunables import value_of
-from .a2l import CONTROL_EVENT, EVENTS, MEASUREMENT_BASE, VALUE_BYTES, memory_image
+from .a2l import CONTROL_EVENT, EVENTS, MEASUREMENT_BASE, PLANT_EVENT, VALUE_BYTES, memory_image
 
 MAX_CTO, MAX_DTO = 248, 1024
 CAL_PAG, DAQ = 0x01, 0x04
@@ -125,7 +129,7 @@ class Session:
         self.seeds: dict[int, bytes] = {}
         self.daq: list[DaqList] = []
         self.daq_ptr: tuple[int, int, int] | None = None
-        self._listening = False
+        self._listening: set[int] = set()  # the events whose rows this session is handed
 
     def answer(self, packet: bytes) -> bytes | None:
         """The answer to one command packet (None: no answer, as before CONNECT)."""
@@ -247,7 +251,7 @@ class Session:
         self.slave.write(address, data, f"xcp {self.peer}")
 
 
-    # ----- DAQ: dynamic lists on the control event -------------------------------------------
+    # ----- DAQ: dynamic lists on the control and the plant event -----------------------------
 
     def _need_daq(self) -> None:
         if self.locked & DAQ:
@@ -273,7 +277,7 @@ class Session:
 
     def _free_daq(self, packet: bytes) -> bytes:
         self.daq, self.daq_ptr = [], None
-        self._listen(False)
+        self._listen()
         return b""
 
     def _alloc_daq(self, packet: bytes) -> bytes:
@@ -335,7 +339,7 @@ class Session:
 
     def _set_daq_list_mode(self, packet: bytes) -> bytes:
         mode, daq, event, prescaler, _ = struct.unpack_from("<BHHBB", packet, 1)
-        if event != CONTROL_EVENT or prescaler == 0:
+        if event >= len(EVENTS) or prescaler == 0:
             raise XcpError(ERR_OUT_OF_RANGE)
         daq_list = self._list(daq)
         daq_list.mode, daq_list.event, daq_list.prescaler = mode, event, prescaler
@@ -344,6 +348,8 @@ class Session:
     def _start_stop_daq_list(self, packet: bytes) -> bytes:
         mode, daq = struct.unpack_from("<BH", packet, 1)
         daq_list = self._list(daq)
+        if mode in (1, 2) and daq_list.event == PLANT_EVENT:
+            self._check_plant_list(daq_list)
         if mode == 0:
             daq_list.running = daq_list.selected = False
         elif mode == 1:
@@ -352,8 +358,15 @@ class Session:
             daq_list.selected = True
         else:
             raise XcpError(ERR_OUT_OF_RANGE)
-        self._listen(any(d.running for d in self.daq))
+        self._listen()
         return bytes([daq_list.first_pid])
+
+    def _check_plant_list(self, daq_list: DaqList) -> None:
+        """A list on the plant event measures only what every plant step records."""
+        for entries in daq_list.odts:
+            for address, size in entries:
+                if size and not self.slave.on_plant_event(address, size):
+                    raise XcpError(ERR_DAQ_CONFIG)
 
     def _start_stop_synch(self, packet: bytes) -> bytes:
         mode = packet[1]
@@ -366,31 +379,46 @@ class Session:
                 daq_list.running = daq_list.selected = False
         if mode > 2:
             raise XcpError(ERR_OUT_OF_RANGE)
-        self._listen(any(d.running for d in self.daq))
+        self._listen()
         return b""
 
-    def _listen(self, on: bool) -> None:
-        listeners = self.slave.rig.measure.hub.listeners
-        if on and not self._listening:
-            listeners.add(self.rows_read)
-        elif not on and self._listening:
-            listeners.discard(self.rows_read)
-        self._listening = on
+    def _listen(self) -> None:
+        """Be handed the rows of each event a running list is on, and of no other."""
+        hub = self.slave.rig.measure.hub
+        wanted = {d.event for d in self.daq if d.running}
+        for event in wanted ^ self._listening:
+            if event == CONTROL_EVENT:
+                (hub.listeners.add if event in wanted else hub.listeners.discard)(self.rows_read)
+            else:
+                (hub.listen_steps if event in wanted else hub.unlisten_steps)(self.steps_read)
+        self._listening = wanted
 
     def rows_read(self, first: int, columns: dict) -> None:
-        """The measurement hub read rows (each a 10 ms control event): each running list's ODTs
-        for each row, the first with the row's simulated time."""
+        """The measurement hub read recorded rows (each a 10 ms control event)."""
+        self._send_event(CONTROL_EVENT, columns)
+
+    def steps_read(self, first: int, columns: dict) -> None:
+        """The measurement hub read plant steps (each a 1 ms plant event)."""
+        self._send_event(PLANT_EVENT, columns)
+
+    def _send_event(self, event: int, columns: dict) -> None:
+        """Each running list of `event`: its ODTs for each row its prescaler picks, the first
+        with the row's simulated time; in row order across the lists."""
         times = columns["time_s"]
-        running = [d for d in self.daq if d.running]
-        for row in range(len(times)):
-            for daq_list in running:
-                daq_list.seen += 1
-                if (daq_list.seen - 1) % daq_list.prescaler:
+        count = len(times)
+        planned = []
+        for daq_list in (d for d in self.daq if d.running and d.event == event):
+            picked = [row for row in range(count) if (daq_list.seen + row) % daq_list.prescaler == 0]
+            daq_list.seen += count
+            odts = [self.slave.odt_rows(entries, columns, picked) for entries in daq_list.odts]
+            planned.append((daq_list, dict(zip(picked, zip(*odts)))))
+        for row in range(count):
+            for daq_list, odts in planned:
+                if row not in odts:
                     continue
-                for k, entries in enumerate(daq_list.odts):
-                    stamp = struct.pack("<I", _timestamp(times[row])) if k == 0 and daq_list.mode & 0x10 else b""
-                    data = b"".join(self.slave.value_bytes(columns, row, address, size) for address, size in entries)
-                    self.link.queue_dto(bytes([daq_list.first_pid + k]) + stamp + data)
+                stamp = struct.pack("<I", _timestamp(times[row])) if daq_list.mode & 0x10 else b""
+                for k, data in enumerate(odts[row]):
+                    self.link.queue_dto(bytes([daq_list.first_pid + k]) + (stamp if k == 0 else b"") + data)
 
     COMMANDS = {0xFE: _disconnect, 0xFD: _status, 0xFC: _synch, 0xFB: _comm_mode_info, 0xFA: _get_id,
                 0xF8: _get_seed, 0xF7: _unlock, 0xF6: _set_mta, 0xF5: _upload, 0xF4: _short_upload,
@@ -437,11 +465,15 @@ class XcpSlave:
     def image(self):
         """The memory image of the car as it is now (a vehicle loaded since may have other
         tables), made again only when the parameters changed."""
+        return self._current()[1]
+
+    def _current(self) -> tuple:
+        """(parameters, their memory image, measurement name by address)."""
         params = self.rig.runner.params
         if self._image is None or self._image[0] is not params:
             image = memory_image(params)
             self._image = (params, image, {m.address: m.name for m in image.measurements})
-        return self._image[1]
+        return self._image
 
     def tokens_for(self, resource: int) -> tuple[str, ...]:
         """The tokens whose key opens `resource`: calibration the session token's, measurement either."""
@@ -515,6 +547,26 @@ class XcpSlave:
                 link.close()
                 del self.udp_sessions[peer]
 
+    def on_plant_event(self, address: int, size: int) -> bool:
+        """Whether the bytes [address, address + size) are of signals every plant step records."""
+        recorded = set(self.rig.runner.step_columns)
+        names = self._current()[2]
+        first = MEASUREMENT_BASE + (address - MEASUREMENT_BASE) // VALUE_BYTES * VALUE_BYTES
+        return all(names.get(cell) in recorded for cell in range(first, address + size, VALUE_BYTES))
+
+    def odt_rows(self, entries: list, columns: dict, rows: list[int]) -> list[bytes]:
+        """The bytes of one ODT's entries for each of `rows` of `columns`: whole signals (an
+        entry of one aligned float64 the rows hold) taken for every row at once, anything else
+        value by value."""
+        names = self._current()[2]
+        whole = [names.get(address) if size == VALUE_BYTES else None for address, size in entries]
+        if all(name in columns for name in whole):
+            table = np.empty((len(rows), len(whole)), "<f8")
+            for k, name in enumerate(whole):
+                table[:, k] = columns[name][rows]
+            return [values.tobytes() for values in table]
+        return [b"".join(self.value_bytes(columns, row, address, size) for address, size in entries) for row in rows]
+
     def read(self, address: int, n: int) -> bytes:
         """`n` bytes of the memory image from `address`, as they are now."""
         return self.value_bytes(None, 0, address, n)
@@ -531,8 +583,8 @@ class XcpSlave:
         return bytes(out)
 
     def _value_at(self, address: int, columns: dict | None, row: int) -> float:
-        image = self.image
-        name = self._image[2].get(address)
+        _, image, names = self._current()
+        name = names.get(address)
         if name is not None:
             if columns is not None and name in columns:
                 return float(columns[name][row])
