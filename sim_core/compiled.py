@@ -101,7 +101,7 @@ def _borrowed_compiled(bank):
 
 
 @njit(cache=True, error_model="numpy")
-def drive(plant, control, tables, controller_tables, steps, samples, controller_outside):
-    """`loop.drive` on the two groups' arrays and the two table banks (see there)."""
+def drive(plant, control, tables, controller_tables, steps, samples, controller_outside, trace):
+    """`loop.drive` on the two groups' arrays, the two table banks and the speed trace (see there)."""
     return loop.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, samples,
-                      controller_outside)
+                      controller_outside, trace)

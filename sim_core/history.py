@@ -32,8 +32,9 @@ class History:
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
                  block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
-                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None):
-        """`ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
+                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None, signals: tuple[Signal, ...] = SIGNALS):
+        """`signals`: what it records (default every signal of the catalogue), then `extra`.
+        `ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
         far, written after each row) let another process read the live window: e.g. arrays
         over shared memory (see `ring_tail`). Each of `watchers` is given every block as it is
         handed over, before the sink (e.g. the run's drive-quality account,
@@ -43,7 +44,7 @@ class History:
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
         self.raster_s = raster_s
         self.every = int(round(every))
-        self.signals = SIGNALS + tuple(extra)
+        self.signals = tuple(signals) + tuple(extra)
         self.index = {sig.name: k for k, sig in enumerate(self.signals)}
         self.block_rows = block_rows
         self.window_rows = window_rows

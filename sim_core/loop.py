@@ -87,14 +87,14 @@ CLOCK = RecordSpec("Clock", ("step_count", "time_s", "cycle_speed_mps", "grade_p
 CLOCK_CONSTANTS = RecordSpec("ClockConstants", ("dt_s", "control_step_s", "steps_per_control", "end_step",
                                                 "speed_table", "grade_table", "pi_driver"))  # end_step < 0: no cycle
 RUN_STATS = RecordSpec("RunStats", ("samples", "speed_error_sq_sum", "speed_error_max_kmh", "soc_min", "soc_max",
-                                    "control_steps", "pack_temperature_sum_c"))
+                                    "control_steps", "pack_temperature_sum_c", "trace_rows"))
 # the control side's records: the simulation's own, the driver's, the signals the plant and
 # the driver send, and the built-in controller's (blank while another controller drives)
 CONTROL = RecordGroup("Control", {"clock": CLOCK, "clock_constants": CLOCK_CONSTANTS, "run_stats": RUN_STATS,
                                   "measurement": MEASUREMENT, "pedals": DRIVER_OUTPUT, "manual_pedals": DRIVER_OUTPUT,
                                   "driver": DRIVER_STATE, "driver_constants": DRIVER_CONSTANTS, **CONTROLLER_RECORDS})
 # why `drive` returned
-DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE, PLANT_STEP = 0, 1, 2, 3, 4, 5
+DONE, SAMPLE, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE, PLANT_STEP, TRACE_FULL = 0, 1, 2, 3, 4, 5, 6
 # when `drive` stops for a recorder: never, after the first plant step of each control period,
 # or after every plant step (the first of a period still answered SAMPLE)
 NO_SAMPLES, CONTROL_SAMPLES, STEP_SAMPLES = 0, 1, 2
@@ -171,14 +171,28 @@ def count_stats(stats, clock, clock_k, soc, speed_mps, pack_c):
 
 
 @kernel_function
-def drive(plant, control, tables, controller_tables, steps, samples, controller_outside):
+def keep_trace(trace, stats, clock, vehicle):
+    """The speed trace a drive-quality account judges (`drive_quality.TRACE`, speeds in m/s),
+    one row per control period as the recorder samples it: after the period's first plant step,
+    the car's speed then and the cycle's at the period's start."""
+    k = int(stats.trace_rows)
+    trace[k, 0] = clock.time_s
+    trace[k, 1] = vehicle.speed_mps
+    trace[k, 2] = clock.cycle_speed_mps
+    stats.trace_rows = k + 1.0
+
+
+@kernel_function
+def drive(plant, control, tables, controller_tables, steps, samples, controller_outside, trace):
     """The whole vehicle for up to `steps` plant steps: at each control period the sensors,
     the driver, the statistics and the controller, then the plant. The built-in controller
     runs here; with `controller_outside`, `drive` returns CONTROLLER_DUE once the period is
     open (pedals and measurement ready), and the next call, with the command answered,
     carries on from there. Returns (steps done, why it returned: DONE, SAMPLE after the first
     plant step of a control period unless `samples` is NO_SAMPLES, PLANT_STEP after any other
-    plant step when it is STEP_SAMPLES, END_OF_CYCLE, BATTERY_FAILED or CONTROLLER_DUE)."""
+    plant step when it is STEP_SAMPLES, END_OF_CYCLE, BATTERY_FAILED, CONTROLLER_DUE, or
+    TRACE_FULL before a control period when the speed trace `trace` (rows x 3; no rows: none
+    kept) has no room for its row: the caller empties it, `run_stats.trace_rows` to 0)."""
     clock, clock_k = control.clock, control.clock_constants
     per = int(clock_k.steps_per_control)
     for n in range(steps):
@@ -186,6 +200,8 @@ def drive(plant, control, tables, controller_tables, steps, samples, controller_
             return n, END_OF_CYCLE
         first_of_period = int(clock.step_count) % per == 0
         if first_of_period and clock.opened_step != clock.step_count:
+            if trace.shape[0] and control.run_stats.trace_rows >= trace.shape[0]:
+                return n, TRACE_FULL
             clock.opened_step = clock.step_count
             open_control_period(control, plant, tables)
             count_stats(control.run_stats, clock, clock_k, plant.battery.soc, plant.vehicle.speed_mps,
@@ -196,6 +212,8 @@ def drive(plant, control, tables, controller_tables, steps, samples, controller_
         if not plant_step(plant, tables, clock.grade_pct, clock_k.dt_s):
             return n, BATTERY_FAILED
         advance_clock(clock, clock_k, 1.0)
+        if first_of_period and trace.shape[0]:
+            keep_trace(trace, control.run_stats, clock, plant.vehicle)
         if samples != NO_SAMPLES:
             if first_of_period:
                 return n + 1, SAMPLE

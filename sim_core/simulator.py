@@ -23,6 +23,8 @@ interpreted or compiled by numba (`sim_core.compiled`).
 from __future__ import annotations
 
 import math
+
+import numpy as np
 from typing import Callable
 
 from .blocks.battery import Battery, infeasible_power_text
@@ -40,7 +42,7 @@ from .kernel import TableBank, field_property
 from .params import SECTIONS, Params, field_of
 from .paramspec import record_to_dict
 from .loop import (BATTERY_FAILED, BUS, CLOCK, CLOCK_CONSTANTS, CONTROL, CONTROL_SAMPLES, CONTROLLER_DUE, END_OF_CYCLE,
-                   NO_SAMPLES, PLANT, PLANT_STEP, RUN_STATS, SAMPLE, STEP_SAMPLES, drive, measure)
+                   NO_SAMPLES, PLANT, PLANT_STEP, RUN_STATS, SAMPLE, STEP_SAMPLES, TRACE_FULL, drive, measure)
 from .signals import COMMAND, DRIVER_OUTPUT, MEASUREMENT, Controller
 
 DRIVER_MODES = ("pi", "manual", "assist")
@@ -103,6 +105,8 @@ class Simulator:
         self.soc0 = soc0
         self.history = history
         self.step_history: History | None = None  # a recorder of every plant step (XCP's 1 ms event), when set
+        self._trace = np.empty((0, 3))  # the kernel's speed trace (`watch_speed_trace`): no rows, none kept
+        self._trace_watcher: Callable | None = None
         self._build(soc0)
 
     def _build(self, soc0: float) -> None:
@@ -168,7 +172,7 @@ class Simulator:
             # compile (or load from the disk cache) now, in the caller's thread, not in the first
             # step; then call that machine code directly, without numba's dispatch typing the
             # arguments again at every call
-            compiled_kernel.drive(*self._kernel_args, 0, NO_SAMPLES, False)
+            compiled_kernel.drive(*self._kernel_args, 0, NO_SAMPLES, False, self._trace)
             self._drive = compiled_kernel.entry_point(compiled_kernel.drive)
         else:
             self._kernel_args = (plant, control, *(bank.values for bank in banks))
@@ -212,7 +216,7 @@ class Simulator:
         sample = STEP_SAMPLES if step_history is not None else CONTROL_SAMPLES if history is not None else NO_SAMPLES
         done = 0
         while done < steps:
-            ran, why = self._drive(*self._kernel_args, steps - done, sample, outside)
+            ran, why = self._drive(*self._kernel_args, steps - done, sample, outside, self._trace)
             done += ran
             if why == CONTROLLER_DUE:
                 COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)
@@ -225,9 +229,26 @@ class Simulator:
                     step_history.sample(self)
             elif why == PLANT_STEP:
                 step_history.sample(self)
+            elif why == TRACE_FULL:
+                self.flush_speed_trace()
             elif why == END_OF_CYCLE:
                 break
         return done
+
+    def watch_speed_trace(self, watcher: Callable, rows: int = 4096) -> None:
+        """Hand `watcher(time_s, driven_mps, target_mps)` the speed trace the kernel keeps at
+        each control period (`loop.keep_trace`: the rows a recorder of the drive-quality signals
+        takes, without a recorder), `rows` at a time and at `flush_speed_trace`."""
+        self._trace = np.empty((rows, 3))
+        self._trace_watcher = watcher
+
+    def flush_speed_trace(self) -> None:
+        """The trace's rows kept since the last call, to its watcher."""
+        kept = int(self.stats.trace_rows)
+        if kept and self._trace_watcher is not None:
+            rows = self._trace[:kept]
+            self._trace_watcher(rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy())
+        self.stats.trace_rows = 0.0
 
     def measurement(self):
         """The plant's sensors now (what a controller would read at a control step here)."""

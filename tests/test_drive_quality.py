@@ -159,3 +159,21 @@ def test_a_car_that_never_moves_has_no_energy_economy_rating():
     q = drive_quality(t, np.zeros(len(t)), _wave_mps(t), ROAD)
     assert q["er_pct"] == pytest.approx(-100.0) and q["dr_pct"] == pytest.approx(-100.0) and q["eer_pct"] is None
     assert q["tolerance_violations"] == 2 and q["tolerance_outside_s"] > 60.0  # one excursion per trip of the wave
+
+
+def test_every_batch_run_is_judged_log_or_not_as_its_log_would_be(tmp_path):
+    """The summary's ratings come from the speed trace the kernel keeps at each control period:
+    a run without a log has them, equal to the logged run's, and both equal the ratings made
+    from the log's own recorded rows (time, speed and cycle speed, at the 10 ms raster)."""
+    import pyarrow.parquet as pq
+    from shev_dash.studies.batch import run_batch
+    spec = RunSpec(dt_s=0.005)
+    logged = run_batch(spec, log_path=tmp_path / "run.parquet")["drive_quality"]
+    unlogged = run_batch(spec)["drive_quality"]
+    table = pq.read_table(tmp_path / "run.parquet").to_pydict()
+    column = {name.split(" [")[0]: np.asarray(values, dtype=float) for name, values in table.items()}
+    from_log = DriveQuality(RoadLoad.of_vehicle(load_params().vehicle))
+    from_log.add_rows(column["time_s"], column["vehicle_speed_kmh"] / 3.6, column["cycle_speed_kmh"] / 3.6)
+    assert unlogged == logged and unlogged["samples_10hz"] > 2900
+    for key, value in from_log.figures().items():
+        assert unlogged[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key

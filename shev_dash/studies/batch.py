@@ -17,7 +17,7 @@ from typing import Callable, Iterable
 
 from sim_core.cycles import Cycle
 from sim_core.errors import InputError
-from sim_core.drive_quality import DriveQuality
+from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.history import History
 from sim_core.params import Params, load_params
 from sim_core.runspec import RunSpec
@@ -62,10 +62,11 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
                                **spec.settings(), "strategy": params.controller.strategy,
                                "start": params.environment.start, "ambient_c": params.environment.ambient_c})
         history.sink = journal.append
-        quality = DriveQuality.watching(history, params.vehicle)  # the trace is judged where it is recorded
     else:
-        history = quality = None
+        history = None
     sim = Simulator(params, drive, soc0=spec.soc0, dt_s=spec.dt_s, history=history, kernel=spec.kernel, controller=controller)
+    quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle))  # on the speed trace the kernel keeps, log or not
+    sim.watch_speed_trace(quality.add_rows)
     start = time.perf_counter()
     try:
         while not sim.finished:
@@ -79,6 +80,7 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
         if journal is not None:
             with signals_deferred():
                 history.flush()
+                sim.flush_speed_trace()
                 summary = _summary(sim, params, controller, time.perf_counter() - start, quality)
                 summary["interrupted"] = str(exc) or type(exc).__name__
                 if summary_out is not None:
@@ -93,6 +95,7 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
     with signals_deferred() if journal is not None else contextlib.nullcontext():
         if history is not None:
             history.flush()
+        sim.flush_speed_trace()
         summary = _summary(sim, params, controller, time.perf_counter() - start, quality)
         if journal is not None:
             _finish_log(history, journal, log_path, summary, _events(controller))
