@@ -40,6 +40,9 @@ if _CODE_DIR is not None:
     numba.config.CACHE_DIR = _CODE_DIR  # read when the functions below are declared
 
 
+COMPILE_EXPECTED = "10-40 s on 2 cores"
+
+
 def first_build_notice() -> str | None:
     """What to tell a user before the first model is built on this machine (or after a change
     of the model's sources or of numba): the compilation takes a while and says nothing
@@ -49,7 +52,7 @@ def first_build_notice() -> str | None:
         return None
     where = f" and kept in {folder}" if folder else ""
     return (f"compiling the model for this machine: the first start after an install or an update only, "
-            f"15-30 s on 2 cores{where}")
+            f"{COMPILE_EXPECTED}{where}")
 
 
 def say_first_build(stream) -> bool:

@@ -137,6 +137,7 @@ def test_a_wrong_key_ends_the_session_and_a_stranger_gets_no_answer():
         rig.shutdown()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("protocol", ["TCP", "UDP"])
 def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig, protocol):
     """pyXCP's own DAQ processor, on TCP and on UDP: 20 signals on the 10 ms event for 60 s of
@@ -184,6 +185,7 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig, 
         assert np.array_equal(sent[:, k], recorded[m.name][rows], equal_nan=True), m.name  # to the bit
 
 
+@pytest.mark.slow
 def test_the_plant_event_sends_every_plant_step_and_only_the_plants_signals(rig):
     """20 of the catalogue's signals on the 1 ms plant event for 30 s of simulated time at 3x
     (pyXCP's Python DAQ processor decodes 3000 packets a second beside the runner here):

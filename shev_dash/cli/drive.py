@@ -83,8 +83,7 @@ def cmd_run(a) -> int:
         controller = VehicleController(params, strategy=ScheduleStrategy.from_file(schedule))
     else:
         controller = make_controller(a.controller, params, **can_link(a))
-    from sim_core.compiled import say_first_build
-    say_first_build(sys.stderr)  # standard output may be JSON
+    compile_first(sys.stderr)  # standard output may be JSON
     try:
         with progress_bar(drive_seconds(spec), spec.cycle_name) if not a.json else contextlib.nullcontext() as progress:
             summary = run_batch(spec, car, log_path=a.log, raster_s=a.raster, progress=progress, controller=controller)
@@ -130,8 +129,7 @@ def cmd_compare(a) -> int:
     from ..studies.batch import run_compare
     spec = run_spec(a, BATCH)
     chosen = tuple(a.strategies or names())
-    from sim_core.compiled import say_first_build
-    say_first_build(sys.stderr)  # standard output may be JSON
+    compile_first(sys.stderr)  # standard output may be JSON
     if a.optimum:
         print(f"compare: also solving the DP optimum of the car on {spec.cycle_name} for each strategy's gap "
               f"(kept in the cache once solved; --no-optimum skips it)", file=sys.stderr, flush=True)
@@ -140,3 +138,16 @@ def cmd_compare(a) -> int:
         rows = run_compare(spec, load_vehicle(a), strategies=chosen, progress=progress, optimum=a.optimum)
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
+
+
+def compile_first(stream) -> None:
+    """The model compiled now, if this machine has not yet (the first run after an install),
+    saying so and how long it has been on `stream`; else nothing."""
+    from sim_core.compiled import COMPILE_EXPECTED, say_first_build
+    if say_first_build(stream):
+        from sim_core.cycles import load_cycle
+        from sim_core.params import load_params
+        from sim_core.simulator import Simulator
+        from ..progress import still_working
+        with still_working(stream, "compiling", COMPILE_EXPECTED):
+            Simulator(load_params(), load_cycle("arterial"))

@@ -27,7 +27,6 @@ def api_in_thread(app, port: int, host: str = "127.0.0.1"):
     """The ASGI `app` on `host`:`port` in a thread of this process until the block ends (as
     `serve` runs it, but not in the main thread: for benchmarks and tests)."""
     import threading
-    import time
 
     import uvicorn
     server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
@@ -93,14 +92,13 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     own_strategies, broken = registry.load_directory(store.root / "strategies")
     from ..hil.can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
-    from sim_core.compiled import say_first_build
+    from sim_core.compiled import COMPILE_EXPECTED, say_first_build
+    from ..progress import still_working
     compiling = say_first_build(sys.stdout)
-    built_from = time.perf_counter()
     # the loop (and an external controller's link) in a process of its own: the board
-    runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library, controller=controller,
-                         can=can)
-    if compiling:
-        print(f"the model compiled in {time.perf_counter() - built_from:.1f} s; the next start loads it", flush=True)
+    with still_working(sys.stdout, "compiling", COMPILE_EXPECTED) if compiling else contextlib.nullcontext():
+        runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library,
+                             controller=controller, can=can)
     pedal_box = None
     if pedals == "can":
         pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
