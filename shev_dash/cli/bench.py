@@ -9,6 +9,7 @@ from .options import in_range, positive_float, positive_int, rt_priority_option
 
 MODES = {
     "model": "the model's speed: both kernels against a plain Python loop (and FASTSim if installed), a warm start",
+    "blocks": "where a plant step's nanoseconds go: each block, the control period, the recorder",
     "realtime": "a paced run's real-time bar: drift, dropped steps, late frames, CPU, as serve runs it",
     "dashboard": "the bar with headless browsers on the dashboard",
     "soak": "hours of simulated time at a time scale: memory, log, drift over the whole run",
@@ -78,6 +79,9 @@ def cmd_bench(a) -> int:
                              as_json=a.json, rt_priority=a.rt_priority)
     if a.what == "sweep":
         return bench_sweep(points=a.points, repeat=a.repeat, workers=a.workers, as_json=a.json, cycle=a.cycle)
+    if a.what == "blocks":
+        from ..bench.blocks import bench_blocks
+        return bench_blocks(as_json=a.json, cycle=a.cycle)
     if a.what == "model":
         return bench_model(runs=a.runs, as_json=a.json, cycle=a.cycle,
                            kernels=KERNELS if a.kernel == "both" else (a.kernel,))
