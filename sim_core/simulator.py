@@ -235,7 +235,7 @@ class Simulator:
                 break
         return done
 
-    def watch_speed_trace(self, watcher: Callable, rows: int = 4096) -> None:
+    def watch_speed_trace(self, watcher: Callable, rows: int = 65_536) -> None:
         """Hand `watcher(time_s, driven_mps, target_mps)` the speed trace the kernel keeps at
         each control period (`loop.keep_trace`: the rows a recorder of the drive-quality signals
         takes, without a recorder), `rows` at a time and at `flush_speed_trace`."""

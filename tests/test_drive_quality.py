@@ -177,3 +177,22 @@ def test_every_batch_run_is_judged_log_or_not_as_its_log_would_be(tmp_path):
     assert unlogged == logged and unlogged["samples_10hz"] > 2900
     for key, value in from_log.figures().items():
         assert unlogged[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "python"])
+def test_the_kernels_speed_trace_is_whole_however_often_its_buffer_fills(kernel):
+    """The trace handed on in pieces of 7 rows (its buffer full every 7 control periods) is the
+    one handed on whole, row for row, in both kernels: one row a control period, none lost or twice."""
+    from sim_core.cycles import load_cycle
+    from sim_core.simulator import Simulator
+    pieces = {}
+    for rows in (7, 10_000):
+        sim = Simulator(load_params(), load_cycle("arterial"), dt_s=0.005, kernel=kernel)
+        kept: list = []
+        sim.watch_speed_trace(lambda *columns, kept=kept: kept.append(np.column_stack(columns)), rows=rows)
+        sim.run(30.0 if kernel == "python" else 120.0)
+        sim.flush_speed_trace()
+        pieces[rows] = np.concatenate(kept)
+    assert len(pieces[7]) == len(pieces[10_000]) == round(sim.time_s / sim.params.controller.step_s)
+    assert np.array_equal(pieces[7], pieces[10_000])
+    assert np.allclose(np.diff(pieces[7][:, 0]), sim.params.controller.step_s)

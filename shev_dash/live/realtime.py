@@ -17,6 +17,7 @@ simulation thread only hands blocks over. A log that cannot be written stops the
 from __future__ import annotations
 
 import gc
+import functools
 import math
 import sys
 import threading
@@ -376,25 +377,31 @@ class RealtimeRunner:
         checkpoint_done.set()
         final = "stopped"
         try:
+            timed = functools.partial(metrics.stall_log.timed, clock=self._clock)
             while not self._stop.is_set():
-                if self.page is not None:
-                    self._take_page_pedals()
-                while self._commands:
-                    self._apply(self._commands.popleft())
-                policy.update(self.time_scale, pacer.busy_since, self._clock())
+                with timed("pedals and commands"):
+                    if self.page is not None:
+                        self._take_page_pedals()
+                    while self._commands:
+                        self._apply(self._commands.popleft())
+                with timed("scheduling policy"):
+                    policy.update(self.time_scale, pacer.busy_since, self._clock())
                 running = self.status == "running"
                 pacer.begin_frame(running)
                 steps = pacer.steps_owed(sim.time_s, sim.dt_s, self.time_scale, paused=self.status == "paused")
                 now = pacer.run_steps(sim, steps)
-                pacer.measure(sim.time_s, self.time_scale, running, now)
-                self._publish()
+                with timed("the frame's figures and state"):
+                    pacer.measure(sim.time_s, self.time_scale, running, now)
+                    self._publish()
                 if sim.finished:
                     final = "finished"
                     self.reason = "end of cycle"
                     break
-                self._log_events()
+                with timed("events to the log"):
+                    self._log_events()
                 if self.log is not None and now - last_checkpoint >= self.checkpoint_s and checkpoint_done.is_set():
-                    checkpoint_done = self.log.checkpoint(self.summary(), "running", "")
+                    with timed("checkpoint summary"):
+                        checkpoint_done = self.log.checkpoint(self.summary(), "running", "")
                     last_checkpoint = now
                 pacer.wait_for_next_frame(self.time_scale, now)
         except Exception as exc:  # the model failed: stop cleanly, keep state and log

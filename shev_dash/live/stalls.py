@@ -20,6 +20,7 @@ a soak of hours keeps the last few hundred.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import resource
@@ -31,6 +32,7 @@ from typing import NamedTuple
 KEEP = 256
 SLOW_COLLECTION_S = 0.001
 SLOW_WRITE_S = 0.005
+SLOW_LOOP_WORK_S = 0.002  # the loop's own work between frames (commands, publishing, a checkpoint) this long is kept
 
 
 class Stall(NamedTuple):
@@ -149,6 +151,18 @@ class StallLog:
 
     def moment(self, at_s: float, ms: float, what: str) -> None:
         self.moments.append(Moment(at_s, ms, what))
+
+    @contextlib.contextmanager
+    def timed(self, what: str, clock=time.monotonic):
+        """A piece of the loop's own work between frames, kept as a moment when it takes
+        SLOW_LOOP_WORK_S or more (a late frame then names it)."""
+        began = clock()
+        try:
+            yield
+        finally:
+            took = clock() - began
+            if took >= SLOW_LOOP_WORK_S:
+                self.moment(began, took * 1000.0, f"loop: {what}")
 
     # the collector calls this in whichever thread triggered the collection
     def _on_gc(self, phase: str, info: dict) -> None:
