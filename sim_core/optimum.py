@@ -296,10 +296,11 @@ def _best_moves_into(after, controls, taus, extras, start, J_new):
 @functools.cache
 def _compiled(function):
     """One of the DP's loops compiled by numba, once per process (machine code cached on disk
-    beside the kernel's)."""
+    beside the kernel's), releasing the interpreter lock while it runs: optima for several runs
+    are solved side by side in threads (`run_compare`)."""
     import numba
     from . import compiled  # noqa: F401  (its import names the machine-code cache folder)
-    return numba.njit(cache=True, error_model="numpy")(function)
+    return numba.njit(cache=True, error_model="numpy", nogil=True)(function)
 
 
 def _boundary(grid: np.ndarray, nxt: np.ndarray, fuel: np.ndarray, boundary_next: tuple) -> tuple:

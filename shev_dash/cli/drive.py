@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
+import time
 
 from sim_core.errors import InputError
 
@@ -135,7 +136,8 @@ def cmd_compare(a) -> int:
               f"(kept in the cache once solved; --no-optimum skips it)", file=sys.stderr, flush=True)
     with progress_bar(drive_seconds(spec) * len(chosen), f"{spec.cycle_name}, {len(chosen)} strategies") if not a.json \
             else contextlib.nullcontext() as progress:
-        rows = run_compare(spec, load_vehicle(a), strategies=chosen, progress=progress, optimum=a.optimum)
+        rows = run_compare(spec, load_vehicle(a), strategies=chosen, progress=progress, optimum=a.optimum,
+                           optimum_done=None if a.json else _say_optimum(len(chosen)))
     print(json.dumps(rows) if a.json else format_compare(rows))
     return 0
 
@@ -151,3 +153,12 @@ def compile_first(stream) -> None:
         from ..progress import still_working
         with still_working(stream, "compiling", COMPILE_EXPECTED):
             Simulator(load_params(), load_cycle("arterial"))
+
+
+def _say_optimum(count: int):
+    started = time.perf_counter()
+
+    def said(strategy: str, solved: int) -> None:
+        print(f"  optimum for {strategy}'s gap: {solved} of {count} solved, {time.perf_counter() - started:.1f} s",
+              file=sys.stderr, flush=True)
+    return said

@@ -10,7 +10,9 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from dataclasses import replace
 from typing import Callable, Iterable
@@ -155,12 +157,15 @@ def optimum_figures(params: Params, drive: Cycle, summary: dict, max_duration_s:
 
 
 def run_compare(spec: RunSpec, params: Params | None = None, *, strategies: Iterable[str] | None = None,
-                progress: Callable[[float], None] | None = None, optimum: bool = True) -> list[dict]:
+                progress: Callable[[float], None] | None = None, optimum: bool = True,
+                optimum_done: Callable[[str, int], None] | None = None) -> list[dict]:
     """Every strategy (or `strategies`) on `spec`'s drive with the PI driver, on the car
     `params` (default the built-in vehicle): one summary each. `progress` gets the share of the
-    whole comparison done. With `optimum`, each row also has the DP optimum of the cycle from
-    the same start to the same final SOC as the strategy's run (`sim_core.optimum`) and its gap
-    to it: `optimum_fuel_g`, `gap_to_optimum_pct`."""
+    runs done. With `optimum`, each row also has the DP optimum of the cycle from the same
+    start to the same final SOC as the strategy's run (`sim_core.optimum`) and its gap to it:
+    `optimum_fuel_g`, `gap_to_optimum_pct`; the optima are solved side by side, one per core
+    (the DP's loops release the interpreter lock), and `optimum_done(strategy, solved so far)`
+    is told of each."""
     from sim_core.strategies import names as registered
     base = replace(spec, strategy=None).params(params or load_params())
     names = tuple(strategies or registered())
@@ -169,6 +174,19 @@ def run_compare(spec: RunSpec, params: Params | None = None, *, strategies: Iter
         share = None if progress is None else (lambda f, k=k: progress((k + f) / len(names)))
         rows.append(run_batch(replace(spec, strategy=name), base, progress=share))
     if optimum:
-        for row in rows:
-            row.update(optimum_figures(base, spec.drive(), row, max_duration_s=math.inf))
+        drive = spec.drive()
+        solved = []
+        lock = threading.Lock()
+
+        def solve(row: dict) -> dict:
+            figures = optimum_figures(base, drive, row, max_duration_s=math.inf)
+            if optimum_done is not None:
+                with lock:
+                    solved.append(row["strategy"])
+                    optimum_done(row["strategy"], len(solved))
+            return figures
+
+        with ThreadPoolExecutor(max_workers=max(1, min(len(rows), os.cpu_count() or 1))) as pool:
+            for row, figures in zip(rows, list(pool.map(solve, rows))):
+                row.update(figures)
     return rows
