@@ -28,7 +28,7 @@ class History:
     """
 
     __slots__ = ("raster_s", "every", "signals", "index", "block_rows", "window_rows", "sink", "blocks",
-                 "rows", "watchers", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count")
+                 "rows", "watchers", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count", "_plan")
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
                  block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
@@ -64,6 +64,7 @@ class History:
         self._rows_out[0] = 0
         self._readers = tuple(sig.read for sig in self.signals)
         self._count = 0
+        self._plan: tuple | None = None  # how a row is read off the simulator it was made for (`_read_plan`)
 
     def __len__(self) -> int:
         return self.rows
@@ -73,7 +74,7 @@ class History:
         self._count += 1
         if (self._count - 1) % self.every:
             return
-        row = [read(sim) for read in self._readers]
+        row = self._row(sim)
         self._block[self._fill] = row
         self._ring[self.rows % self.window_rows] = row  # one assignment: a reader never sees half a row
         self._fill += 1
@@ -83,6 +84,39 @@ class History:
             self._hand_over(self._block)
             self._block = np.empty_like(self._block)
             self._fill = 0
+
+    def _row(self, sim):
+        """Every signal's value now: those that are a field of the compiled kernel's records
+        (a signal's `source`, `Simulator.record_field`) taken from them in one gather per
+        group, the others by their readers; the same floats as the readers alone give."""
+        plan = self._plan
+        if plan is None or plan[0] is not sim or plan[1] != getattr(sim, "binding", None):
+            plan = self._plan = self._read_plan(sim)
+        _, _, gathers, slow = plan
+        if gathers is None:
+            return [read(sim) for read in self._readers]
+        row = np.empty(len(self.signals))
+        for values, take, at, factors in gathers:
+            row[at] = values[take] * factors
+        for at, read in slow:
+            row[at] = read(sim)
+        return row
+
+    def _read_plan(self, sim) -> tuple:
+        """(sim, its binding, per group (its values, indices to take, row positions, factors)
+        or None when nothing is read from records, the signals read by their readers)."""
+        locate = getattr(sim, "record_field", None)
+        places = [locate(sig.source) if locate is not None and sig.source else None for sig in self.signals]
+        if not any(places):
+            return sim, getattr(sim, "binding", None), None, ()
+        gathers = []
+        for group, values in enumerate(sim.record_values()):
+            mine = [(k, place[1]) for k, place in enumerate(places) if place is not None and place[0] == group]
+            at = np.array([k for k, _ in mine], dtype=np.intp)
+            gathers.append((values, np.array([i for _, i in mine], dtype=np.intp), at,
+                            np.array([self.signals[k].factor for k in at], dtype=float)))
+        slow = tuple((k, self._readers[k]) for k, place in enumerate(places) if place is None)
+        return sim, sim.binding, tuple(gathers), slow
 
     def flush(self) -> None:
         """Hand over the partly filled block (at the end of a run, or before a checkpoint)."""

@@ -82,6 +82,14 @@ class RecordGroup:
         self.dtype = np.dtype([(n, spec.dtype) for n, spec in self.members.items()])
         self.python_type = type(name, (), {"__slots__": tuple(self.members), "__repr__": _group_repr})
 
+    def flat_index(self, member: str, field: str) -> int | None:
+        """Where field `field` of member `member` lies in the group's array read as float64s
+        (None if the group has no such field)."""
+        spec = self.members.get(member)
+        if spec is None or field not in spec.fields:
+            return None
+        return (self.dtype.fields[member][1] + spec.dtype.fields[field][1]) // 8
+
     def assemble(self, compiled: bool, **records) -> tuple:
         """(the group of `records`, what the kernel is handed). A member not given gets a
         blank record (what the kernel never reads on this run: an outside controller's

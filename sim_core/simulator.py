@@ -80,6 +80,16 @@ def check_control_step(control_step_s: float, dt_s: float) -> int:
     return int(round(ratio))
 
 
+# where a path on the simulator (a signal's source, `catalogue.field`) lies in the kernel's groups:
+# a block or record of it by its attribute, a value of the simulator's own by its name
+GROUP_OF_ATTRIBUTE = {"vehicle": ("plant", "vehicle"), "motor": ("plant", "motor"), "battery": ("plant", "battery"),
+                      "generator": ("plant", "generator"), "engine": ("plant", "engine"), "cmd": ("plant", "command"),
+                      "driver": ("control", "driver"), "pedals": ("control", "pedals"),
+                      "meas": ("control", "measurement"), "diagnostics": ("control", "diagnostics")}
+GROUP_OF_VALUE = {"time_s": ("control", "clock", "time_s"), "cycle_speed_mps": ("control", "clock", "cycle_speed_mps"),
+                  "accessory_power_w": ("plant", "bus", "accessory_power_w")}
+
+
 class Simulator:
     def __init__(self, params: Params, cycle: Cycle | None = None, soc0: float = 0.7, dt_s: float = 0.001,
                  driver_mode: str = "pi", history: "History | None" = None, controller: Controller | None = None,
@@ -154,6 +164,7 @@ class Simulator:
     def _bind_kernel(self) -> None:
         """The records the kernel is handed, in their two groups (again after a parameter
         change: a rebuilt strategy brings new records, a new table grows a bank)."""
+        self.binding = getattr(self, "binding", 0) + 1  # which records `record_field`'s answers are of
         compiled = self.kernel == "compiled"
         v, m, b, g, e = self.vehicle, self.motor, self.battery, self.generator, self.engine
         self._plant, plant = PLANT.assemble(
@@ -234,6 +245,28 @@ class Simulator:
             elif why == END_OF_CYCLE:
                 break
         return done
+
+    def record_field(self, source: str) -> tuple[int, int] | None:
+        """Where the value at `source` (a path such as "vehicle.speed_mps") lies in the
+        compiled kernel's records now: (0 for the plant's group or 1 for the control side's,
+        its index in `record_values()[group]`); None where it is no record field there (the
+        interpreted kernel, a controller outside the kernel, a value computed in Python).
+        Good until the records are bound again (`binding` changes)."""
+        if self.kernel != "compiled" or not self._controller_inside:
+            return None
+        head, _, field = source.partition(".")
+        place = (*GROUP_OF_ATTRIBUTE[head], field) if field and "." not in field and head in GROUP_OF_ATTRIBUTE \
+            else GROUP_OF_VALUE.get(source)
+        if place is None:
+            return None
+        group, member, name = place
+        index = (PLANT if group == "plant" else CONTROL).flat_index(member, name)
+        return None if index is None else (0 if group == "plant" else 1, index)
+
+    def record_values(self) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's and the control side's records, each group as one array of float64s
+        (views: they read what the kernel wrote last)."""
+        return tuple(np.asarray(group).view(np.float64) for group in self._kernel_args[:2])
 
     def watch_speed_trace(self, watcher: Callable, rows: int = 65_536) -> None:
         """Hand `watcher(time_s, driven_mps, target_mps)` the speed trace the kernel keeps at

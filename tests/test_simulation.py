@@ -3,6 +3,7 @@
 import pytest
 
 from sim_core.cycles import load_cycle
+from sim_core.params import load_params
 from sim_core.simulator import Simulator
 from sim_core.summary import run_summary
 
@@ -96,3 +97,28 @@ def test_bad_simulator_inputs(default_params):
         Simulator(default_params, None, driver_mode="pi")
     with pytest.raises(ParameterError, match="controller.step_s"):
         Simulator(default_params, load_cycle("arterial"), dt_s=0.003)
+
+
+def test_the_recorder_reads_the_kernels_records_as_the_readers_do_across_a_live_change():
+    """A recorder takes most signals straight off the compiled kernel's records (one gather per
+    group): its rows are those of the signals' own readers to the bit, before and after a live
+    change that binds new records (the strategy rebuilt, a heavier car on a grade)."""
+    import numpy as np
+    from sim_core.catalogue import SIGNALS
+    from sim_core.history import History
+    columns = []
+    for fast in (True, False):
+        history = History(0.01, 0.01)
+        sim = Simulator(load_params(), load_cycle("arterial"), history=history)
+        if not fast:
+            sim.record_field = lambda source: None  # every signal by its reader
+        sim.run(60.0)
+        binding = sim.binding
+        sim.prepare_params(sim.params.with_overrides({"vehicle.mass_kg": 1800.0, "fuzzy.soc_target": 0.65,
+                                                      "vehicle.grade_offset_pct": 2.0}))()
+        assert sim.binding > binding
+        sim.run(120.0)
+        columns.append(history.columns())
+    assert sum(1 for sig in SIGNALS if sig.source) >= 40
+    for sig in SIGNALS:
+        assert np.array_equal(columns[0][sig.name], columns[1][sig.name], equal_nan=True), sig.name
