@@ -64,7 +64,9 @@ def _cluster(a):
     with cluster_client(spec) as client:
         link = dashboard_link(client, spec)
         shown = f"{link}?token={spec.tokens[0]}" if link and spec.tokens else link or "off (--dask-dashboard)"
-        print(f"dask: {len(client.nthreads())} workers; dashboard {shown}", file=sys.stderr)
+        workers = (f"{len(client.nthreads())} workers" if spec.scheduler
+                   else f"a private cluster of {spec.workers_or_default} workers")
+        print(f"dask: {workers}; dashboard {shown}", file=sys.stderr)
         yield client
 
 

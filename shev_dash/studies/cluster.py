@@ -193,7 +193,8 @@ def start_private_cluster(spec: ClusterSpec):
     logging.getLogger("distributed").setLevel(logging.WARNING)
     security = Security.temporary()
     scratch = private_scratch()
-    env = tls_environment(security) | {SCRATCH_ENV: str(scratch)}
+    # the cluster's processes log warnings only, as this one does (their start is not news)
+    env = tls_environment(security) | {SCRATCH_ENV: str(scratch), "DASK_LOGGING__DISTRIBUTED": "warning"}
     if spec.dashboard:
         if importlib.util.find_spec("bokeh") is None:
             raise InputError("dask-dashboard", "the Dask dashboard draws with bokeh, which is not installed: pip install bokeh")
