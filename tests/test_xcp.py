@@ -51,6 +51,21 @@ def master(slave, token: str, policy=None):
     return pyxcp_master.Master("eth", config=application(slave, token), policy=policy)
 
 
+def collector(chosen, event: int):
+    """pyXCP's DAQ processor with one list of the `chosen` measurements on `event`, and the
+    list its samples are kept in (each a list of values, in the measurements' order)."""
+    daq_stim = need("pyxcp.daq_stim")
+    received = []
+
+    class Collect(daq_stim.DaqOnlinePolicy):
+        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
+            received.append(list(payload))
+
+    return Collect([daq_stim.DaqList(name=f"event {event}", event_num=event, stim=False, enable_timestamps=True,
+                                     priority=0, prescaler=1,
+                                     measurements=[(m.name, m.address, 0, "F64") for m in chosen])]), received
+
+
 def test_a_master_measures_and_calibrates_through_the_rigs_checks(rig):
     rig, slave = rig
     runner = rig.runner
@@ -144,21 +159,13 @@ def test_a_daq_of_twenty_signals_on_the_control_event_holds_every_row_once(rig, 
     simulated time at 10x; every recorded row from the first sent to the last is there exactly
     once, each value the recorder's to the bit, and the slave lost none."""
     import numpy as np
-    daq_stim = need("pyxcp.daq_stim")
     rig, slave = rig
     runner = rig.runner
     image = memory_image(runner.params)
     chosen = [next(m for m in image.measurements if m.name == "time_s")]
     chosen += [m for m in image.measurements if m.name != "time_s" and not m.name.startswith("rt_")][:19]
-    received = []
     app = application(slave, VIEW, protocol)  # the view token measures
-
-    class Collect(daq_stim.DaqOnlinePolicy):
-        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
-            received.append(list(payload))
-
-    collect = Collect([daq_stim.DaqList(name="twenty", event_num=0, stim=False, enable_timestamps=True, priority=0,
-                                        prescaler=1, measurements=[(m.name, m.address, 0, "F64") for m in chosen])])
+    collect, received = collector(chosen, event=0)
     with pyxcp_master.Master("eth", config=app, policy=collect) as daq_master:
         daq_master.connect()
         daq_master.cond_unlock("daq")
@@ -194,7 +201,6 @@ def test_the_plant_event_sends_every_plant_step_and_only_the_plants_signals(rig)
     input); the slave lost none. The board records every step only while such a list runs. A
     list on the plant event holding one of the rig's own signals is refused when selected."""
     import numpy as np
-    daq_stim = need("pyxcp.daq_stim")
     from sim_core.cycles import load_cycle
     from sim_core.history import History
     from sim_core.simulator import Simulator
@@ -206,15 +212,8 @@ def test_the_plant_event_sends_every_plant_step_and_only_the_plants_signals(rig)
                                                             "battery_current_a", "soc", "fuel_g")]
     chosen += [m for m in image.measurements if m not in chosen and not m.name.startswith("rt_")][:20 - len(chosen)]
     chosen.sort(key=lambda m: m.address)  # as pyXCP's DAQ processor lays them out
-    received = []
     app = application(slave, VIEW)
-
-    class Collect(daq_stim.DaqOnlinePolicy):
-        def on_daq_list(self, daq_list, timestamp0, timestamp1, payload):
-            received.append(list(payload))
-
-    collect = Collect([daq_stim.DaqList(name="plant", event_num=1, stim=False, enable_timestamps=True, priority=0,
-                                        prescaler=1, measurements=[(m.name, m.address, 0, "F64") for m in chosen])])
+    collect, received = collector(chosen, event=1)
     with pyxcp_master.Master("eth", config=app, policy=collect) as daq_master:
         daq_master.connect()
         daq_master.cond_unlock("daq")
