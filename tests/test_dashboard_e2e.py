@@ -562,6 +562,7 @@ def test_a_new_user_puts_any_signal_on_a_plot_and_keeps_it_in_a_layout(service, 
         page.get_by_role("button", name="Save this layout").click()
         saved = dash.rig.store.root / "layouts" / "mine.json"
         assert wait_until(saved.exists, timeout=5)
+        assert wait_until(lambda: "This browser shows mine, saved" in page.inner_text("body"), timeout=5)  # said in place
 
         page.get_by_role("tab", name="Signals").click()
         page.get_by_text("Calculated signal", exact=True).click()

@@ -266,7 +266,8 @@ class BrowserTabs:
             def saved() -> None:
                 layout, _ = self.dash.rig.measure.save_layout(name, self.layout.as_json())
                 self._show(layout)
-                self.client.add_notification("Layout saved", name, color="green", auto_close_seconds=3.0)
+                # said in place: a notification sits over the panel's tabs, and pointing at it holds it open
+                self.layout_text.content += ", saved"
             self.dash.guarded(self.client, saved)
 
     async def _download(self, event) -> None:

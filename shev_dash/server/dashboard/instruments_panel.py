@@ -101,6 +101,8 @@ class InstrumentsPanel:
         self._lock = threading.Lock()
         self.views: dict[str, LayoutView] = {}  # by the layout's content
         self.client_view: dict[int, str] = {}
+        # each browser's own layout: a view is shared by content, so its layout may bear another name
+        self.client_layout: dict[int, Layout] = {}
         self.handles: dict[int, tuple] = {}  # per browser: its panel's keyframe and delta elements
         self.places: dict[int, list] = {}  # per browser: its plot places
         self.columns: dict[int, tuple] = {}  # per browser: its two plot columns' tabs
@@ -185,6 +187,7 @@ class InstrumentsPanel:
                 old.clients.discard(client_id)
             view.clients.add(client_id)
             self.client_view[client_id] = next(k for k, v in self.views.items() if v is view)
+            self.client_layout[client_id] = layout
             self._forget_unused()
         for place in self.places.pop(client_id, []):
             place.remove()
@@ -207,13 +210,16 @@ class InstrumentsPanel:
             del self.views[key]
 
     def layout_of(self, client_id: int) -> Layout:
-        return self.view_for(client_id).layout
+        with self._lock:
+            mine = self.client_layout.get(client_id)
+        return mine if mine is not None else self.view_for(client_id).layout
 
     def disconnect(self, client_id: int) -> None:
         self.handles.pop(client_id, None)
         self.places.pop(client_id, None)
         self.columns.pop(client_id, None)
         with self._lock:
+            self.client_layout.pop(client_id, None)
             view = self.views.get(self.client_view.pop(client_id, ""))
             if view is not None:
                 view.clients.discard(client_id)
