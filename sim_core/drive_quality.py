@@ -47,7 +47,6 @@ EVALUATION_REACH = SMOOTHING_REACH + 1  # and the central difference one more
 TOLERANCE_MPS = 2.0 * MPS_PER_MPH  # EPA: 2 mph
 TOLERANCE_REACH = 10  # EPA: within 1 s of the point, 10 samples at 10 Hz
 LONG_VIOLATION_SAMPLES = 10  # EPA accepts excursions shorter than 1 s
-TRACE = ("time_s", "vehicle_speed_kmh", "cycle_speed_kmh")  # the recorded signals the ratings are made of
 RATINGS = ("er_pct", "dr_pct", "eer_pct", "ascr_pct", "iwr_pct", "rmsse_kmh")
 # every figure `DriveQuality.figures()` gives, with its type (a rating is None until there is one)
 FIGURES = {**{name: float for name in RATINGS}, "cycle_energy_driven_j": float, "cycle_energy_target_j": float,
@@ -138,17 +137,6 @@ class DriveQuality:
         self._run = 0  # samples in the violation running at `_checked`
         self._figures: dict | None = None  # the last reading, until more rows come
         self.revision = 0  # one more each time rows come: a reader's copy of the figures is stale
-
-    @classmethod
-    def watching(cls, history, vehicle) -> "DriveQuality":
-        """The account of a run recorded by `history` (a `History` of at least the signals
-        TRACE), on `vehicle`'s road load: each block the recorder hands over goes to `add_rows`."""
-        quality = cls(RoadLoad.of_vehicle(vehicle))
-        index = history.index
-        time_col, driven_col, target_col = (index[name] for name in TRACE)
-        history.watchers += (lambda block: quality.add_rows(block[:, time_col], block[:, driven_col] / KMH_PER_MPS,
-                                                            block[:, target_col] / KMH_PER_MPS),)
-        return quality
 
     def add_rows(self, time_s, driven_mps, target_mps) -> None:
         """Rows of the trace (time in s, both speeds in m/s), in time order. Rows without a

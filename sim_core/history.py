@@ -28,28 +28,24 @@ class History:
     """
 
     __slots__ = ("raster_s", "every", "signals", "index", "block_rows", "window_rows", "sink", "blocks",
-                 "rows", "watchers", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count", "_plan")
+                 "rows", "_block", "_fill", "_ring", "_rows_out", "_readers", "_count", "_plan")
 
     def __init__(self, control_step_s: float, raster_s: float = 0.01, extra: tuple[Signal, ...] = (),
                  block_rows: int = 100, window_rows: int = 15_000, sink: Callable | None = None,
-                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None, signals: tuple[Signal, ...] = SIGNALS):
-        """`signals`: what it records (default every signal of the catalogue), then `extra`.
-        `ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
+                 ring: np.ndarray | None = None, rows_out: np.ndarray | None = None):
+        """`ring` (window_rows x signals) and `rows_out` (one int64 cell: the rows recorded so
         far, written after each row) let another process read the live window: e.g. arrays
-        over shared memory (see `ring_tail`). Each of `watchers` is given every block as it is
-        handed over, before the sink (e.g. the run's drive-quality account,
-        `DriveQuality.watching`)."""
+        over shared memory (see `ring_tail`)."""
         every = raster_s / control_step_s
         if raster_s <= 0 or abs(every - round(every)) > 1e-6 or round(every) < 1:
             raise ParameterError("raster_s", f"must be a whole multiple of the control step {control_step_s} s, got {raster_s!r}")
         self.raster_s = raster_s
         self.every = int(round(every))
-        self.signals = tuple(signals) + tuple(extra)
+        self.signals = SIGNALS + tuple(extra)
         self.index = {sig.name: k for k, sig in enumerate(self.signals)}
         self.block_rows = block_rows
         self.window_rows = window_rows
         self.sink = sink
-        self.watchers: tuple[Callable, ...] = ()
         self.blocks: list[np.ndarray] = []  # full blocks, kept only without a sink
         self.rows = 0  # rows recorded so far
         self._block = np.empty((block_rows, len(self.signals)))
@@ -125,8 +121,6 @@ class History:
             self._fill = 0
 
     def _hand_over(self, block: np.ndarray) -> None:
-        for watcher in self.watchers:
-            watcher(block)
         if self.sink is None:
             self.blocks.append(block)
         else:

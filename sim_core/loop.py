@@ -172,7 +172,7 @@ def count_stats(stats, clock, clock_k, soc, speed_mps, pack_c):
 
 @kernel_function
 def keep_trace(trace, stats, clock, vehicle):
-    """The speed trace a drive-quality account judges (`drive_quality.TRACE`, speeds in m/s),
+    """The speed trace a drive-quality account judges (time, driven and cycle speed in m/s),
     one row per control period as the recorder samples it: after the period's first plant step,
     the car's speed then and the cycle's at the period's start."""
     k = int(stats.trace_rows)

@@ -23,9 +23,9 @@ interpreted or compiled by numba (`sim_core.compiled`).
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
-from typing import Callable
 
 from .blocks.battery import Battery, infeasible_power_text
 from .blocks.controller import VehicleController
@@ -117,6 +117,7 @@ class Simulator:
         self.step_history: History | None = None  # a recorder of every plant step (XCP's 1 ms event), when set
         self._trace = np.empty((0, 3))  # the kernel's speed trace (`watch_speed_trace`): no rows, none kept
         self._trace_watcher: Callable | None = None
+        self.binding = 0  # how often the kernel's records were bound: which ones `record_field` answers of
         self._build(soc0)
 
     def _build(self, soc0: float) -> None:
@@ -164,7 +165,7 @@ class Simulator:
     def _bind_kernel(self) -> None:
         """The records the kernel is handed, in their two groups (again after a parameter
         change: a rebuilt strategy brings new records, a new table grows a bank)."""
-        self.binding = getattr(self, "binding", 0) + 1  # which records `record_field`'s answers are of
+        self.binding += 1
         compiled = self.kernel == "compiled"
         v, m, b, g, e = self.vehicle, self.motor, self.battery, self.generator, self.engine
         self._plant, plant = PLANT.assemble(

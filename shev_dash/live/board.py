@@ -50,7 +50,7 @@ from .pedals import API_PEDALS, checked_pedals
 from .pacing import realtime_signals
 from .traces import preview_speeds, thinned_tails
 from .scheduling import DEFAULT_RT_PRIORITY
-from .shared_page import SharedPage
+from .shared_page import STEP_COLUMNS, SharedPage
 from .snapshot import Snapshot
 from .runner import ACTIVE
 
@@ -433,7 +433,7 @@ class BoardRunner:
 
     @property
     def step_columns(self) -> tuple[str, ...]:
-        return tuple(sig.name for sig in SIGNALS)
+        return STEP_COLUMNS
 
     def read_step_rows(self, first: int) -> tuple[int, np.ndarray]:
         return ring_rows(self.page.step_ring, self.page.step_rows, first)

@@ -32,8 +32,8 @@ import numpy as np
 
 from sim_core.cycles import load_cycle
 from sim_core.errors import InputError, ParameterError
-from sim_core.catalogue import SIGNALS, Signal, signal_readers
-from sim_core.drive_quality import DriveQuality
+from sim_core.catalogue import Signal, signal_readers
+from sim_core.drive_quality import DriveQuality, RoadLoad
 from sim_core.history import History, ring_rows
 from sim_core.params import Params, field_of, load_params
 from sim_core.runspec import RunSpec, check_time_scale
@@ -44,7 +44,7 @@ from .logwriter import LogWriter
 from .machine import cpu_ticks, rss_mb, steal_share
 from .pacing import Metrics, Pacer, realtime_signals
 from .pedals import API_PEDALS, checked_pedals
-from .shared_page import STEP_WINDOW_ROWS
+from .shared_page import STEP_COLUMNS, STEP_WINDOW_ROWS
 from .scheduling import DEFAULT_RT_PRIORITY, SchedulingPolicy, helper_priority, use_paced_scheduling
 from .snapshot import Energies, Signals, Snapshot, drive_figures
 from .traces import preview_speeds, thinned_tails
@@ -119,15 +119,18 @@ class RealtimeRunner:
         page = self.page
         history = History(params.controller.step_s, self.raster_s, extra=self._realtime_signals(), sink=_discard,
                           ring=page.ring if page is not None else None, rows_out=page.rows if page is not None else None)
-        # a followed cycle is judged as the trace is recorded (SAE J2951), on the car's road
-        # load at the start: a live change of mass changes the car, not the yardstick
-        self.drive_quality = DriveQuality.watching(history, params.vehicle) if cycle is not None else None
         if self.controller is not None:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
         self.sim = Simulator(params, cycle, soc0=spec.soc0, dt_s=spec.dt_s, driver_mode=spec.driver, history=history,
                              controller=self.controller, kernel=spec.kernel)
         self.sim.step_history = self._step_recorder(spec.dt_s) if self._steps_wanted else None
+        # a followed cycle is judged on the speed trace the kernel keeps (SAE J2951), as a batch
+        # run is, a recorder's block of periods at a time, on the car's road load at the start: a
+        # live change of mass changes the car, not the yardstick
+        self.drive_quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle)) if cycle is not None else None
+        if self.drive_quality is not None:
+            self.sim.watch_speed_trace(self.drive_quality.add_rows, rows=history.block_rows)
         self.history = history
         self.recording_number += 1
         self.spec = spec
@@ -270,7 +273,7 @@ class RealtimeRunner:
         """A recorder of every plant step into the step window (on the shared page, or here),
         which starts again from row 0; nothing of it is kept beyond the window."""
         if self._step_window is None:
-            self._step_window = (np.empty((STEP_WINDOW_ROWS, len(SIGNALS))), np.zeros(1, dtype=np.int64))
+            self._step_window = (np.empty((STEP_WINDOW_ROWS, len(STEP_COLUMNS))), np.zeros(1, dtype=np.int64))
         ring, rows = self._step_window
         return History(dt_s, dt_s, block_rows=1_000, window_rows=len(ring), sink=_discard,
                        ring=ring, rows_out=rows)
@@ -419,7 +422,8 @@ class RealtimeRunner:
                 final = "failed"
             self.status = final
             self._event(final, {"reason": self.reason})
-            self.history.flush()  # the last rows to the log and to the drive-quality account, then shown
+            self.history.flush()  # the last rows to the log, then shown
+            self.sim.flush_speed_trace()  # and the last periods to the drive-quality account
             self._publish()
             if self.log is not None:
                 self._log_events()
@@ -516,13 +520,13 @@ class RealtimeRunner:
     @property
     def step_columns(self) -> tuple[str, ...]:
         """The plant steps' signals (`read_step_rows`), in their column order."""
-        return tuple(sig.name for sig in SIGNALS)
+        return STEP_COLUMNS
 
     def read_step_rows(self, first: int) -> tuple[int, np.ndarray]:
         """The plant steps recorded since `record_steps(True)` from row `first` that the step
         window still holds (`ring_rows`); none while steps are not recorded."""
         if self._step_window is None:
-            return first, np.empty((0, len(SIGNALS)))
+            return first, np.empty((0, len(STEP_COLUMNS)))
         return ring_rows(*self._step_window, first)
 
     def plot_traces(self, names: tuple[str, ...], window_s: float, points: int, upto: int | None = None) -> tuple[int, dict]:

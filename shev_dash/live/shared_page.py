@@ -28,7 +28,7 @@ from .runner import ACTIVE
 
 WINDOW_ROWS = 15_000  # the recorder's live window (150 s at the 10 ms raster)
 STEP_WINDOW_ROWS = 5_000  # the plant steps' window: 5 s at the 1 ms step, 0.5 s of wall time at 10x
-STEP_COLUMNS = len(SIGNALS)
+STEP_COLUMNS = tuple(sig.name for sig in SIGNALS)  # the plant steps' signals: the catalogue's
 FIGURES_BYTES = 1 << 16
 HEADER = 8  # int64 cells: snapshot sequence, step rows, ring rows, pedal sequence, figures sequence, figures length
 FIGURES_EVERY_S = 0.25  # the real-time figures in the snapshot are this fresh
@@ -51,7 +51,7 @@ class SharedPage:
         offset += FIGURES_BYTES
         self.ring = np.ndarray((WINDOW_ROWS, columns), np.float64, buf, offset)
         offset += WINDOW_ROWS * columns * 8
-        self.step_ring = np.ndarray((STEP_WINDOW_ROWS, STEP_COLUMNS), np.float64, buf, offset)
+        self.step_ring = np.ndarray((STEP_WINDOW_ROWS, len(STEP_COLUMNS)), np.float64, buf, offset)
         self.rows = self.header[2:3]
         self.step_rows = self.header[1:2]
         self.runner = None  # the child's runner, for the figures it publishes
@@ -62,7 +62,7 @@ class SharedPage:
 
     @staticmethod
     def size(columns: int) -> int:
-        return HEADER * 8 + 32 + SNAPSHOT_BYTES + FIGURES_BYTES + (WINDOW_ROWS * columns + STEP_WINDOW_ROWS * STEP_COLUMNS) * 8
+        return HEADER * 8 + 32 + SNAPSHOT_BYTES + FIGURES_BYTES + (WINDOW_ROWS * columns + STEP_WINDOW_ROWS * len(STEP_COLUMNS)) * 8
 
     @classmethod
     def create(cls, columns: int) -> "SharedPage":
