@@ -103,7 +103,7 @@ def _borrowed_compiled(bank):
     return view
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def drive(plant, control, tables, controller_tables, steps, samples, controller_outside, trace):
     """`loop.drive` on the two groups' arrays, the two table banks and the speed trace (see there)."""
     return loop.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, samples,

@@ -20,7 +20,7 @@ need("cryptography")
 
 pytestmark = pytest.mark.slow  # servers, browsers, clusters or long runs: not in the quick subset
 
-from shev_dash.studies.cluster import GUARD_GRACE_S, GUARD_POLL_S, ClusterSpec, cluster_client, dashboard_link  # noqa: E402
+from shev_dash.studies.cluster import GUARD_GRACE_S, GUARD_POLL_S, ClusterSpec, dashboard_link, study_workers  # noqa: E402
 from sim_core.errors import InputError  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +47,8 @@ def _cluster_pids() -> set[int]:
 def test_a_client_without_the_pair_cannot_connect_run_code_or_read(tmp_path):
     from distributed import Client, Security
     from distributed.core import rpc
-    with cluster_client(ClusterSpec(workers=1)) as client:
+    with study_workers(ClusterSpec(workers=1)) as workers:
+        client = workers.client
         address = client.scheduler.address
         assert address.startswith("tls://127.0.0.1:")
         assert client.submit(lambda x: x + 1, 1).result() == 2  # our client, with the pair, works
@@ -80,7 +81,7 @@ def test_a_client_without_the_pair_cannot_connect_run_code_or_read(tmp_path):
             except psutil.NoSuchProcess:
                 pass
         assert command_lines and not any("PRIVATE KEY" in line or "BEGIN CERTIFICATE" in line for line in command_lines)
-        assert dashboard_link(client, ClusterSpec()) is None  # off unless asked for
+        assert dashboard_link(workers, ClusterSpec()) is None  # off unless asked for
     assert "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" not in os.environ  # the pair left this process's environment
 
 
@@ -91,9 +92,9 @@ def test_every_process_of_the_cluster_ends_when_its_owner_is_killed(tmp_path):
     owner = subprocess.Popen([sys.executable, "-c", f"""
 import sys, time, psutil
 sys.path.insert(0, {str(ROOT)!r})
-from shev_dash.studies.cluster import ClusterSpec, connect
-client, cluster = connect(ClusterSpec(workers=2))
-assert client.submit(sum, [1, 2]).result() == 3
+from shev_dash.studies.cluster import ClusterSpec, open_workers
+workers = open_workers(ClusterSpec(workers=2))
+assert workers.executor.submit(sum, [1, 2]).result() == 3
 print(" ".join(str(p.pid) for p in psutil.Process().children(recursive=True)), flush=True)
 time.sleep(600)
 """], stdout=subprocess.PIPE, text=True)
@@ -125,14 +126,14 @@ def _get(url: str, headers: dict | None = None) -> tuple[int, str, dict]:
 
 def test_the_dask_dashboard_is_off_unless_asked_and_then_needs_the_token():
     from urllib.parse import urlsplit
-    with cluster_client(ClusterSpec(workers=1)) as client:
-        port = client.scheduler_info()["services"]["dashboard"]
+    with study_workers(ClusterSpec(workers=1)) as workers:
+        port = workers.client.scheduler_info()["services"]["dashboard"]
         for path in ("/status", "/json/index.html", "/info/main/workers.html", "/health", "/proxy/8000/127.0.0.1/"):
             status, _, _ = _get(f"http://127.0.0.1:{port}{path}?token={TOKEN}")
             assert status == 404, path  # off: nothing, even with a token
     spec = ClusterSpec(workers=1, dashboard=True, tokens=(TOKEN, VIEW))
-    with cluster_client(spec) as client:
-        link = dashboard_link(client, spec)
+    with study_workers(spec) as workers:
+        link = dashboard_link(workers, spec)
         base = f"{urlsplit(link).scheme}://{urlsplit(link).netloc}"
         assert base.startswith("http://127.0.0.1:")
         assert _get(f"{base}/status")[0] == 401  # no token
@@ -167,9 +168,32 @@ def test_cluster_settings_are_checked_before_anything_starts(tmp_path):
         ClusterSpec(scheduler="tls://127.0.0.1:8786", tls_ca=str(ca), tls_cert=str(ca), tls_key=str(tmp_path / "none"))
     assert bad.value.field == "tls-key"
     with pytest.raises(InputError) as bad:
-        with cluster_client(ClusterSpec(workers=1, dashboard=True)):
+        with study_workers(ClusterSpec(workers=1, dashboard=True)):
             pass
     assert bad.value.field == "dask-dashboard"
+    with pytest.raises(InputError) as bad:
+        ClusterSpec(dashboard=True, tokens=("t" * 12,), local="threads")
+    assert bad.value.field == "dask-dashboard" and "--local processes" in str(bad.value)
+    with pytest.raises(InputError) as bad:
+        ClusterSpec(local="fibres")
+    assert bad.value.field == "local"
+
+
+def test_threads_open_no_port_start_no_process_and_end_with_the_block():
+    """Studies on threads: nothing listens, nothing is started beside this process, and the
+    threads are gone once the block ends (a run not started is dropped)."""
+    import threading
+    import psutil
+    me = psutil.Process()
+    listening = {c.laddr for c in me.net_connections("inet") if c.status == psutil.CONN_LISTEN}
+    children = {p.pid for p in me.children(recursive=True)}
+    with study_workers(ClusterSpec(workers=2, local="threads")) as workers:
+        assert workers.count == 2 and workers.client is None and dashboard_link(workers, ClusterSpec()) is None
+        assert [f.result() for f in [workers.executor.submit(pow, 2, k) for k in range(4)]] == [1, 2, 4, 8]
+        assert {c.laddr for c in me.net_connections("inet") if c.status == psutil.CONN_LISTEN} == listening
+        assert {p.pid for p in me.children(recursive=True)} == children
+        assert any(t.name.startswith("shev-study") for t in threading.enumerate())
+    assert not any(t.name.startswith("shev-study") for t in threading.enumerate())
 
 
 def test_an_existing_cluster_is_reached_with_its_own_tls_files(tmp_path):
@@ -191,8 +215,8 @@ def test_an_existing_cluster_is_reached_with_its_own_tls_files(tmp_path):
         time.sleep(0.3)
         address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
         spec = ClusterSpec(scheduler=address, tls_ca=files["ca"], tls_cert=files["cert"], tls_key=files["key"])
-        with cluster_client(spec) as client:
-            assert client.scheduler_info()["address"] == address
+        with study_workers(spec) as workers:
+            assert workers.client.scheduler_info()["address"] == address
         with pytest.raises((OSError, TimeoutError)):
             Client(address, timeout=3, security=Security.temporary())  # anyone else's pair
     finally:
@@ -284,7 +308,8 @@ def test_another_user_cannot_plant_code_in_the_clusters_workspace(tmp_path, monk
                        {"P": payload, "PATH": "/usr/bin:/bin"})
         monkeypatch.setenv("TMPDIR", str(shared))
         monkeypatch.setattr(tempfile, "tempdir", None)
-        with cluster_client(ClusterSpec(workers=1)) as client:
+        with study_workers(ClusterSpec(workers=1)) as workers:
+            client = workers.client
             assert client.submit(lambda x: x + 1, 1).result() == 2
             workspaces = [Path(d) for d in client.run(lambda dask_worker: dask_worker.local_directory).values()]
             workspaces.append(Path(client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.local_directory)))

@@ -390,3 +390,25 @@ def test_the_driver_chooses_a_cold_start_and_the_next_run_starts_cold(dash):
     finally:
         dash.rig.runner.stop("test over")
     assert "environment.ambient_c" in dash.tune.tuners  # the air is tuned live, under Air
+
+
+def test_a_failing_refresh_is_told_once_and_the_next_refresh_goes_on(dash, capsys):
+    """A fault in one refresh (CI once saw one kill the refresh thread: its handler wrote to a
+    read-only property) is counted and told once with its traceback; the thread keeps refreshing."""
+    faults = {"left": 5}
+    refresh = dash.replay.refresh
+
+    def failing() -> None:
+        if faults["left"]:
+            faults["left"] -= 1
+            raise RuntimeError("a panel's fault")
+        refresh()
+    dash.replay.refresh = failing
+    assert wait_until(lambda: faults["left"] == 0, timeout=10)
+    assert dash.refresh_errors == 5 and dash.thread.is_alive()
+    drawn = dash.instruments.default.text
+    dash.rig.runner.start(cycle="arterial", time_scale="max")
+    assert dash.rig.runner.wait(timeout=60)
+    assert wait_until(lambda: dash.instruments.default.text != drawn and "finished" in dash.instruments.text, timeout=10)
+    told = capsys.readouterr().err
+    assert told.count("a dashboard refresh failed") == 1 and "RuntimeError: a panel's fault" in told and "Traceback" in told

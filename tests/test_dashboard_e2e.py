@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import MEASURED
 from helpers import free_port, need, need_chromium, served, wait_until
 
 CHROMIUM = need_chromium()
@@ -46,6 +47,8 @@ def service(tmp_path_factory):
         yield runner, dash, f"http://127.0.0.1:{api_port}"
         runner.stop("test over")
     dash.stop()
+    # a fault of the display (CI saw one end its thread once, cause unknown) is told in the run's summary
+    MEASURED.extend(f"dashboard refresh fault ({dash.refresh_errors} in all): {told}" for told in dash.refresh_faults)
 
 
 def displayed_speed(page) -> float:

@@ -74,10 +74,19 @@ def test_constraints_are_parsed_by_the_grammar_and_never_run_as_python():
 
 
 @pytest.fixture(scope="module")
-def client():
-    from shev_dash.studies.cluster import ClusterSpec, cluster_client
-    with cluster_client(ClusterSpec(workers=2)) as c:
-        yield c
+def processes():
+    """A private Dask cluster of two worker processes."""
+    from shev_dash.studies.cluster import ClusterSpec, study_workers
+    with study_workers(ClusterSpec(workers=2, local="processes")) as workers:
+        yield workers
+
+
+@pytest.fixture(scope="module")
+def threads():
+    """Two threads of this process."""
+    from shev_dash.studies.cluster import ClusterSpec, study_workers
+    with study_workers(ClusterSpec(workers=2, local="threads")) as workers:
+        yield workers
 
 
 @pytest.fixture(scope="module")
@@ -90,11 +99,11 @@ def _rows(path):
             for r in StudyTable(path).rows}
 
 
-def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, arterial, tmp_path):
+def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(processes, arterial, tmp_path):
     out = tmp_path / "study.parquet"
     mass = parse_variation("vehicle.mass_kg=1200:1600:3")
     params = load_params()
-    result = run_sweep(client, params, RunSpec(cycle=arterial, dt_s=0.01), [mass], ["fuzzy", "thermostat"], out)
+    result = run_sweep(processes, params, RunSpec(cycle=arterial, dt_s=0.01), [mass], ["fuzzy", "thermostat"], out)
     assert result == {"points": 6, "skipped": 0, "ran": 6, "failed": 0, "out": str(out)}
     rows = _rows(out)
     assert len(rows) == 6 and all(r["error"] is None for r in rows.values())
@@ -109,17 +118,17 @@ def test_a_sweep_on_two_workers_writes_one_row_per_point_and_resumes(client, art
     assert rows[(1400.0, "fuzzy")]["fuel_g"] == single["fuel_g"]
     # run again with one more mass: only the new points run
     more = parse_variation("vehicle.mass_kg=1200:1800:4")
-    again = run_sweep(client, params, RunSpec(cycle=arterial, dt_s=0.01), [more], ["fuzzy", "thermostat"], out)
+    again = run_sweep(processes, params, RunSpec(cycle=arterial, dt_s=0.01), [more], ["fuzzy", "thermostat"], out)
     assert again["skipped"] == 3 * 2 and again["ran"] == 2  # 1200, 1400 and 1600 are held; 1800 is new
     assert len(StudyTable(out).rows) == 8
 
 
-def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails_alone(client, arterial, tmp_path):
+def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails_alone(threads, arterial, tmp_path):
     out = tmp_path / "battery.parquet"
     params = load_params().with_overrides({"thermostat.soc_off": 0.75})
     capacity = parse_variation("battery.capacity_ah=15,25,40")
     on = parse_variation("thermostat.soc_on=0.5,0.8")  # 0.8 is above soc_off: that point cannot be built
-    result = run_sweep(client, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
+    result = run_sweep(threads, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
     assert result["failed"] == 3 and result["ran"] == 6
     rows = StudyTable(out).rows
     bad = [r for r in rows if r["thermostat.soc_on"] == 0.8]
@@ -127,15 +136,15 @@ def test_a_bigger_battery_narrows_the_thermostat_soc_swing_and_a_bad_point_fails
     swing = {r["battery.capacity_ah"]: r["soc_swing"] for r in rows if r["error"] is None}
     assert swing[15.0] > swing[25.0] > swing[40.0] > 0, swing
     # resume: the failed points run again (and fail again), the good ones are skipped
-    again = run_sweep(client, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
+    again = run_sweep(threads, params, RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [capacity, on], ["thermostat"], out)
     assert again["skipped"] == 3 and again["failed"] == 3
 
 
-def test_a_sweep_with_the_optimum_gives_each_point_its_gap(client, arterial, tmp_path):
+def test_a_sweep_with_the_optimum_gives_each_point_its_gap(threads, arterial, tmp_path):
     from sim_core.optimum import held_car, optimum
     out = tmp_path / "gap.parquet"
     charge = parse_variation("power_follower.charge_power_w=2000,8000")
-    result = run_sweep(client, load_params(), RunSpec(cycle=arterial, dt_s=0.01), [charge], ["power-follower"], out, optimum=True)
+    result = run_sweep(threads, load_params(), RunSpec(cycle=arterial, dt_s=0.01), [charge], ["power-follower"], out, optimum=True)
     assert result["ran"] == 2 and result["failed"] == 0
     rows = StudyTable(out).rows
     for row in rows:  # each point against the optimum to its own final SOC: above it
@@ -146,10 +155,27 @@ def test_a_sweep_with_the_optimum_gives_each_point_its_gap(client, arterial, tmp
         assert row["gap_to_optimum_pct"] > 0.0
 
 
-def test_a_killed_worker_costs_only_its_points(client, arterial, tmp_path):
+def test_points_run_side_by_side_in_threads_give_each_points_own_run(threads, arterial, tmp_path):
+    """Two threads drive two cars at once (the kernel releases the interpreter lock, and nothing
+    of one run is shared with the other): every point's figures are those of the same point
+    run alone, to the bit."""
+    from shev_dash.studies.design import design_points
+    from shev_dash.studies.sweep import make_tasks, run_point
+    mass = parse_variation("vehicle.mass_kg=1150:1750:6")
+    spec, params = RunSpec(cycle=arterial, dt_s=0.01), load_params()
+    result = run_sweep(threads, params, spec, [mass], ["fuzzy", "ecms"], tmp_path / "threads.parquet")
+    assert result["ran"] == 12 and result["failed"] == 0 and threads.count == 2
+    rows = {r["point_id"]: r for r in StudyTable(tmp_path / "threads.parquet").rows}
+    for task in make_tasks(params, spec, design_points([mass], ["fuzzy", "ecms"], "grid", 0, 0)):
+        alone = run_point(task)
+        for key in ("fuel_g", "soc_final", "speed_error_rms_kmh", "energy_kwh.battery_loss", "engine_starts"):
+            assert rows[task.point_id][key] == alone[key], (task.values, key)
+
+
+def test_a_killed_worker_costs_only_its_points(processes, arterial, tmp_path):
     out = tmp_path / "killed.parquet"
     mass = parse_variation("vehicle.mass_kg=1100:1700:8")
-    pids = list(client.run(os.getpid).values())
+    pids = list(processes.client.run(os.getpid).values())
     killed = []
 
     def kill_one(row, done, total):
@@ -157,15 +183,15 @@ def test_a_killed_worker_costs_only_its_points(client, arterial, tmp_path):
             os.kill(pids[0], signal.SIGKILL)  # mid-sweep: the other points are running or waiting
             killed.append(pids[0])
 
-    result = run_sweep(client, load_params(), RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [mass], ["ecms"], out,
+    result = run_sweep(processes, load_params(), RunSpec(cycle=arterial, repeat=2, dt_s=0.01), [mass], ["ecms"], out,
                        on_row=kill_one)
     assert killed and result["ran"] == 8 and result["failed"] == 0
     rows = StudyTable(out).rows
     assert sorted(r["vehicle.mass_kg"] for r in rows) == pytest.approx([1100 + 600 * i / 7 for i in range(8)])
-    client.wait_for_workers(2, timeout=60)  # the nanny restarted it
+    processes.client.wait_for_workers(2, timeout=60)  # the nanny restarted it
 
 
-def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_figure(client, arterial, tmp_path):
+def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_figure(threads, arterial, tmp_path):
     from shev_dash.studies.calibrate import calibrate, default_storage, search_space, vehicle_file_text
     from shev_dash.studies.batch import run_batch
     params = load_params()
@@ -176,7 +202,7 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
         "soc_lo", "soc_hi", "charge_power_w", "min_fraction", "max_fraction", "rate_up_w_per_s", "rate_down_w_per_s",
         "min_off_s")}
     spec = RunSpec(cycle=arterial, repeat=2, dt_s=0.01, strategy="power-follower")
-    first = calibrate(client, params, spec, "fuel_corrected_l_per_100km", constraints, 30, storage, dims, seed=1)
+    first = calibrate(threads, params, spec, "fuel_corrected_l_per_100km", constraints, 30, storage, dims, seed=1)
     assert first["trials"] == 30 and first["baseline_feasible"]
     assert first["best_value"] < first["baseline_value"], first
     # how much of the gap to the DP optimum the calibration closed: the baseline against the
@@ -191,7 +217,7 @@ def test_a_calibration_beats_its_baseline_resumes_and_its_file_reproduces_the_fi
     if first["baseline_gap_pct"] > 0:
         assert first["gap_closed_pct"] == pytest.approx(
             100.0 * (first["baseline_gap_pct"] - first["best_gap_pct"]) / first["baseline_gap_pct"])
-    resumed = calibrate(client, params, spec, "fuel_corrected_l_per_100km", constraints, 36, storage, dims, seed=1,
+    resumed = calibrate(threads, params, spec, "fuel_corrected_l_per_100km", constraints, 36, storage, dims, seed=1,
                         optimum=False)
     assert resumed["study"] == first["study"] and resumed["trials"] == 36 and resumed["best_value"] <= first["best_value"]
     best_file = tmp_path / "best.toml"
@@ -225,7 +251,7 @@ def test_an_idle_private_cluster_is_closed_and_the_next_study_starts_it_again(tm
         sweep()
         cluster = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
         assert cluster, "the study ran on a cluster of processes"
-        assert wait_until(lambda: jobs._cluster is None, timeout=10)
+        assert wait_until(lambda: jobs._workers is None, timeout=10)
         assert wait_until(lambda: not any(p.is_running() and p.status() != psutil.STATUS_ZOMBIE for p in cluster), timeout=10)
         sweep()  # again, on a cluster started anew
     finally:

@@ -20,7 +20,6 @@ from ..service.rig import Rig
 
 from ..live.runner import ACTIVE
 from ..live.scheduling import DEFAULT_RT_PRIORITY
-from .model import built_in_strategies
 from .daq import daq_master
 from .browsers import (STAMP_DRAGS, STAMP_KEY_EVENTS, drag_to_plant_ms, key_press_to_plant_ms, open_browsers,
                        slider_after, until_taken)
@@ -259,41 +258,65 @@ class _ChildrenCpu:
         return 100.0 * used / max(time.monotonic() - self._since, 1e-9)
 
 
-def bench_sweep(points: int = 40, repeat: int = 3, workers: int | None = None, dt_s: float = 0.001,
-                as_json: bool = False, cycle: str = "arterial") -> int:
-    """Points per minute of a sweep on the private cluster: `points` points (masses, crossed with the
-    four built-in strategies), each `repeat` times the cycle, at plant step `dt_s`; also the
-    cluster's start and the median time a worker spends on one point."""
-    from ..studies.design import parse_variation
-    from ..studies.cluster import ClusterSpec, cluster_client
-    from ..studies.sweep import StudyTable, run_sweep
-    built_in = built_in_strategies()
-    per_strategy = max(1, points // len(built_in))
-    mass = parse_variation(f"vehicle.mass_kg=1100:1700:{per_strategy}")
-    started = time.perf_counter()
-    with cluster_client(ClusterSpec(workers=workers or os.cpu_count())) as client, tempfile.TemporaryDirectory() as folder:
-        up_s = time.perf_counter() - started
-        out = Path(folder) / "bench.parquet"
-        client.run(lambda: __import__("shev_dash.studies.sweep"))  # the import is start-up, not a point's cost
-        t0 = time.perf_counter()
-        result = run_sweep(client, load_params(), RunSpec(cycle=load_cycle(cycle), repeat=repeat, dt_s=dt_s, driver="pi"),
-                           [mass], list(built_in), out)
-        wall_s = time.perf_counter() - t0
-        nworkers = len(client.nthreads())
-        rows = StudyTable(out).rows
-    per_point = statistics.median(r["worker_s"] for r in rows)
-    figures = {"cycle": cycle, "repeat": repeat, "dt_s": dt_s, "workers": nworkers, "points": result["points"],
-               "failed": result["failed"], "cluster_start_s": up_s, "wall_s": wall_s,
-               "points_per_minute": 60.0 * result["points"] / wall_s, "median_point_s": per_point,
-               "first_point_s": max(r["worker_s"] for r in rows)}
+def bench_sweep(points: int = 48, repeat: int = 1, workers: int | None = None, dt_s: float = 0.001,
+                as_json: bool = False, cycle: str = "arterial", rounds: int = 3,
+                strategies: tuple[str, ...] = ("fuzzy",)) -> int:
+    """A sweep of `points` masses (1,200-1,800 kg) crossed with `strategies`, each `repeat` times the
+    cycle at plant step `dt_s`, on threads and on the private Dask cluster of processes, alternated
+    for `rounds` rounds; against the ideal: the same points run one after another in this process
+    (each its own run's time, as `run` reports it), over the workers. Every figure counts the
+    workers' start and close; medians over the rounds."""
+    from ..studies.cluster import ClusterSpec, study_workers
+    from ..studies.design import design_points, parse_variation
+    from ..studies.sweep import StudyTable, make_tasks, run_point, run_sweep
+    per_strategy = max(1, points // len(strategies))
+    mass = parse_variation(f"vehicle.mass_kg=1200:1800:{per_strategy}")
+    params, spec = load_params(), RunSpec(cycle=load_cycle(cycle), repeat=repeat, dt_s=dt_s, driver="pi")
+    tasks = make_tasks(params, spec, design_points([mass], list(strategies), "grid", 0, 0))
+    run_point(tasks[0])  # this process's kernel loaded before anything is timed
+    figures: dict = {"cycle": cycle, "repeat": repeat, "dt_s": dt_s, "points": len(tasks), "strategies": list(strategies)}
+    kinds = ("threads", "processes")
+    seen: dict = {kind: [] for kind in kinds}
+    alone = []
+    for _ in range(rounds):
+        alone.append(sum(run_point(task)["wall_time_s"] for task in tasks))
+        for kind in kinds:
+            cluster = ClusterSpec(workers=workers or os.cpu_count(), local=kind)
+            with tempfile.TemporaryDirectory() as folder:
+                started = time.perf_counter()
+                with study_workers(cluster) as on:
+                    up_s = time.perf_counter() - started
+                    count = on.count
+                    result = run_sweep(on, params, spec, [mass], list(strategies), Path(folder) / "bench.parquet")
+                    swept_s = time.perf_counter() - started - up_s
+                total_s = time.perf_counter() - started
+                rows = StudyTable(Path(folder) / "bench.parquet").rows
+            seen[kind].append({"workers": count, "start_s": up_s, "sweep_s": swept_s, "close_s": total_s - up_s - swept_s,
+                               "total_s": total_s, "failed": result["failed"],
+                               "median_point_s": statistics.median(r["worker_s"] for r in rows),
+                               "slowest_point_s": max(r["worker_s"] for r in rows)})
+    count = seen["threads"][0]["workers"]
+    ideal_s = statistics.median(alone) / count
+    figures.update(workers=count, alone_s=statistics.median(alone), ideal_s=ideal_s)
+    for kind in kinds:
+        medians = {key: statistics.median(r[key] for r in seen[kind]) for key in seen[kind][0] if key != "workers"}
+        medians["of_ideal"] = medians["total_s"] / ideal_s
+        medians["points_per_minute"] = 60.0 * len(tasks) / medians["total_s"]
+        medians["total_s_each"] = [round(r["total_s"], 3) for r in seen[kind]]
+        figures[kind] = medians
     if as_json:
         print(json.dumps(figures))
         return 0
-    print(f"sweep benchmark: {figures['points']} points ({len(built_in)} strategies x {per_strategy} masses), "
-          f"{cycle} x{repeat} at {dt_s * 1000:g} ms, {nworkers} Dask workers (private TLS cluster, started in {up_s:.1f} s)")
-    print(f"  {figures['points_per_minute']:.0f} points per minute ({wall_s:.1f} s in all, {result['failed']} failed); "
-          f"a point takes a worker {per_point:.2f} s (median), the slowest {figures['first_point_s']:.2f} s "
-          f"(a worker's first: its compiled kernel loaded from the cache)")
+    print(f"sweep benchmark: {len(tasks)} points ({', '.join(strategies)} x {per_strategy} masses), {cycle} x{repeat} "
+          f"at {dt_s * 1000:g} ms, {count} workers, medians of {rounds} rounds alternated")
+    print(f"  ideal {ideal_s:.2f} s: the points one after another in this process took {figures['alone_s']:.2f} s "
+          f"(their runs' own times), over {count} workers")
+    for kind in kinds:
+        f = figures[kind]
+        print(f"  {kind:9s} {f['total_s']:.2f} s in all = {f['of_ideal']:.2f}x the ideal ({f['points_per_minute']:.0f} "
+              f"points a minute): start {f['start_s']:.2f} s, sweep {f['sweep_s']:.2f} s, close {f['close_s']:.2f} s; "
+              f"a point {f['median_point_s'] * 1000:.0f} ms (median), the slowest {f['slowest_point_s'] * 1000:.0f} ms; "
+              f"{f['failed']:g} failed; each round {f['total_s_each']}")
     return 0
 
 

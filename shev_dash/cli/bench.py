@@ -14,7 +14,7 @@ MODES = {
     "dashboard": "the bar with headless browsers on the dashboard",
     "soak": "hours of simulated time at a time scale: memory, log, drift over the whole run",
     "latency": "pedal to plant: slider, key and API changes until the loop takes them, with 0, 2 and 5 browsers",
-    "sweep": "a sweep on the private Dask cluster: points per minute, a point's time (needs the studies extra)",
+    "sweep": "a sweep on threads and on the private Dask cluster against the ideal: time, points per minute (studies extra)",
 }
 
 
@@ -51,9 +51,10 @@ def add_parsers(sub) -> dict:
     paced.add_argument("--time-scale", type=in_range(float, 0.1, 10.0), default=10.0, help="soak: time scale (default 10)")
     paced.add_argument("--samples", type=positive_int, default=200, help="latency: pedal changes per case (default 200)")
     sweep = bench.add_argument_group("sweep")
-    sweep.add_argument("--points", type=positive_int, default=40, help="points (default 40)")
-    sweep.add_argument("--repeat", type=positive_int, default=3, help="cycle repeats per point (default 3)")
-    sweep.add_argument("--workers", type=positive_int, help="Dask workers (default: one per core)")
+    sweep.add_argument("--points", type=positive_int, default=48, help="points: masses 1,200-1,800 kg (default 48)")
+    sweep.add_argument("--repeat", type=positive_int, default=1, help="cycle repeats per point (default 1)")
+    sweep.add_argument("--workers", type=positive_int, help="workers, threads and processes alike (default: one per core)")
+    sweep.add_argument("--rounds", type=positive_int, default=3, help="rounds, threads and processes alternated (default 3)")
     return {"bench": cmd_bench}
 
 
@@ -78,7 +79,8 @@ def cmd_bench(a) -> int:
         return bench_latency(samples=a.samples, browsers=(a.browsers,) if a.browsers is not None else (0, 2, 5),
                              as_json=a.json, rt_priority=a.rt_priority)
     if a.what == "sweep":
-        return bench_sweep(points=a.points, repeat=a.repeat, workers=a.workers, as_json=a.json, cycle=a.cycle)
+        return bench_sweep(points=a.points, repeat=a.repeat, workers=a.workers, as_json=a.json, cycle=a.cycle,
+                           rounds=a.rounds)
     if a.what == "blocks":
         from ..bench.blocks import bench_blocks
         return bench_blocks(as_json=a.json, cycle=a.cycle)

@@ -10,6 +10,7 @@ from sim_core.errors import InputError
 
 from sim_core.runspec import STUDY
 
+from ..progress import process_age_s
 from .options import load_vehicle, positive_float, run_spec, soc_value, spec_options
 
 
@@ -42,6 +43,7 @@ def cmd_optimum(a) -> int:
     car = load_vehicle(a)
     params = spec.params(car)
     wall = {"start": time.perf_counter()}
+    before_s = process_age_s()  # the interpreter's start, the imports and the car's load
     result = optimum(car, spec, soc_final=a.soc_final, step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
     wall["optimum"] = time.perf_counter()
     replay = run_batch(spec, car, controller=replay_controller(params, result))
@@ -57,7 +59,8 @@ def cmd_optimum(a) -> int:
     figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
                                                  "engine_starts", "energy_balance_error_pct")}
     figures["replay"]["optimum_at_its_final_soc_g"] = at_replay_end["fuel_g"]
-    figures["wall_time_s"] = {"total": wall["end"] - wall["start"], "optimum": wall["optimum"] - wall["start"],
+    figures["wall_time_s"] = {"total": wall["end"] - wall["start"] + (before_s or 0.0), "before": before_s,
+                              "optimum": wall["optimum"] - wall["start"],
                               "replay": wall["replay"] - wall["optimum"], "optimum_at_replay_end": wall["end"] - wall["replay"]}
     if a.json:
         print(json.dumps(figures, default=float))
@@ -75,7 +78,8 @@ def cmd_optimum(a) -> int:
     print("  (the replay is the forward car: the shaft runs up to each new level in a fraction of a second, the "
           "demand varies within each stage, the plant steps at 1 ms; the DP holds each stage's power at once)")
     took = figures["wall_time_s"]
-    print(f"  wall time {took['total']:.1f} s: the optimum {took['optimum']:.1f} s (the demand run, the engine's "
-          f"start costs and the DP's {result['solve_s']:.1f} s of solve), the replay {took['replay']:.1f} s, the DP to "
-          f"the replay's SOC {took['optimum_at_replay_end']:.1f} s")
+    before = f"the start (interpreter, imports, the car) {before_s:.1f} s, " if before_s is not None else ""
+    print(f"  wall time {took['total']:.1f} s since the command started: {before}the optimum {took['optimum']:.1f} s "
+          f"(the demand run, the engine's start costs and the DP's {result['solve_s']:.1f} s of solve), the replay "
+          f"{took['replay']:.1f} s, the DP to the replay's SOC {took['optimum_at_replay_end']:.1f} s")
     return 0

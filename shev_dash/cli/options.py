@@ -174,15 +174,19 @@ def can_link(a) -> dict:
             "hold_s": a.can_hold_ms / 1000.0, "reply_timeout_s": a.can_reply_ms / 1000.0}
 
 
-def cluster_options(p, workers_help: str) -> None:
-    """Where studies run: a private local cluster (TLS with a pair of its own), or an existing one."""
-    p.add_argument("--scheduler", metavar="tls://HOST:8786",
-                   help="an existing Dask cluster's scheduler (default: a private cluster of local worker processes, "
-                        "TLS on 127.0.0.1 with a certificate pair made for it)")
+def cluster_options(p, local: str) -> None:
+    """Where studies run: threads of this process, a private local Dask cluster (TLS with a
+    pair of its own), or an existing one. `local`: the default for this machine's workers."""
+    p.add_argument("--local", choices=("threads", "processes"), default=local,
+                   help=f"this machine's workers: threads of this process (the compiled model releases the interpreter "
+                        f"lock; nothing to start) or a private Dask cluster of worker processes, TLS on 127.0.0.1 with a "
+                        f"certificate pair made for it (default {local})")
+    p.add_argument("--scheduler", metavar="tls://HOST:8786", help="an existing Dask cluster's scheduler instead")
     for part, what in (("ca", "the CA file"), ("cert", "this client's certificate"), ("key", "this client's key")):
         p.add_argument(f"--scheduler-tls-{part}", metavar="FILE",
                        help=f"--scheduler's TLS: {what} (default: Dask's configuration, distributed.comm.tls.*)")
-    p.add_argument("--workers", type=positive_int, help=workers_help)
+    p.add_argument("--workers", type=positive_int,
+                   help="this machine's workers (default: threads one per core, processes one fewer than the cores)")
     p.add_argument("--dask-dashboard", action="store_true",
                    help="also Dask's dashboard (off by default), reached on 127.0.0.1 with the token only")
 
@@ -190,7 +194,7 @@ def cluster_options(p, workers_help: str) -> None:
 def cluster_spec(a, tokens: tuple[str, ...] = ()):
     from ..studies.cluster import ClusterSpec
     return ClusterSpec(scheduler=a.scheduler, workers=a.workers, tls_ca=a.scheduler_tls_ca, tls_cert=a.scheduler_tls_cert,
-                       tls_key=a.scheduler_tls_key, dashboard=a.dask_dashboard, tokens=tokens)
+                       tls_key=a.scheduler_tls_key, dashboard=a.dask_dashboard, tokens=tokens, local=a.local)
 
 
 @contextlib.contextmanager

@@ -20,7 +20,7 @@ def add_parsers(sub) -> dict:
     serve.add_argument("--xcp", type=in_range(int, 1, 65535), default=None, metavar="PORT",
                        help="also serve XCP on TCP and UDP at this port on --host (CANape, INCA, pyXCP; the A2L: shev-dash a2l)")
     rt_priority_option(serve)
-    cluster_options(serve, "local Dask worker processes for studies (default: one fewer than the cores)")
+    cluster_options(serve, local="processes")
     can_options(serve, controller=True, pedals=True)
     return {"serve": cmd_serve}
 

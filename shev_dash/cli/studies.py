@@ -18,7 +18,7 @@ from .options import (cluster_options, cluster_spec, in_range, load_vehicle, pos
 def study_options(p, strategy_help: str) -> None:
     spec_options(p, BATCH, skip=("strategy",), helps={"overrides": "fix one parameter for every point (repeatable)"})
     p.add_argument("--strategy", required=strategy_help.startswith("the"), help=strategy_help)
-    cluster_options(p, "private cluster: worker processes (default: one per core)")
+    cluster_options(p, local="threads")
     p.add_argument("--seed", type=in_range(int, 0), default=0, help="random design or sampler seed (default 0)")
     p.add_argument("--json", action="store_true", help="JSON lines: one per point or trial, then the result")
 
@@ -55,19 +55,17 @@ def add_parsers(sub) -> dict:
 
 
 @contextlib.contextmanager
-def _cluster(a):
+def _workers(a):
     import logging
-    from ..studies.cluster import cluster_client, dashboard_link
+    from ..studies.cluster import dashboard_link, study_workers
     from ..access import new_token
     logging.getLogger("distributed").setLevel(logging.WARNING)
     spec = cluster_spec(a, (new_token(),) if a.dask_dashboard else ())
-    with cluster_client(spec) as client:
-        link = dashboard_link(client, spec)
-        shown = f"{link}?token={spec.tokens[0]}" if link and spec.tokens else link or "off (--dask-dashboard)"
-        workers = (f"{len(client.nthreads())} workers" if spec.scheduler
-                   else f"a private cluster of {spec.workers_or_default} workers")
-        print(f"dask: {workers}; dashboard {shown}", file=sys.stderr)
-        yield client
+    with study_workers(spec) as workers:
+        link = dashboard_link(workers, spec)
+        shown = f"{link}?token={spec.tokens[0]}" if link and spec.tokens else link
+        print(f"runs on {spec.described()}" + (f"; Dask dashboard {shown}" if shown else ""), file=sys.stderr)
+        yield workers
 
 
 def _count_bar(total: int, label: str, a):
@@ -95,9 +93,9 @@ def cmd_sweep(a) -> int:
             bar.n = done
             bar.set_postfix_str("failed: " + row["error"][:60] if row["error"] else "", refresh=True)
 
-    with _cluster(a) as client:
+    with _workers(a) as workers:
         try:
-            result = run_sweep(client, car, spec, variations, strategies, a.out, design=a.design, count=a.points,
+            result = run_sweep(workers, car, spec, variations, strategies, a.out, design=a.design, count=a.points,
                                seed=a.seed, on_row=on_row, optimum=a.optimum)
         finally:
             if bar is not None:
@@ -135,9 +133,9 @@ def cmd_calibrate(a) -> int:
             bar.n = trial["trials"]
             bar.refresh()
 
-    with _cluster(a) as client:
+    with _workers(a) as workers:
         try:
-            result = calibrate(client, car, spec, a.objective, constraints, a.trials, storage, dims, seed=a.seed,
+            result = calibrate(workers, car, spec, a.objective, constraints, a.trials, storage, dims, seed=a.seed,
                                name=a.study, on_trial=on_trial, optimum=a.optimum)
         finally:
             if bar is not None:

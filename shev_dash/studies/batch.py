@@ -28,7 +28,9 @@ from sim_core.summary import run_summary
 
 from ..live.interrupts import signals_deferred
 
-CHUNK_S = 1.0  # simulated seconds between progress reports and cancellation checks
+# simulated seconds between progress reports and cancellation checks: 6 ms of wall time at 5,000x;
+# each is a return from the kernel, which in threads of a study means taking the interpreter lock again
+CHUNK_S = 30.0
 OPTIMUM_MAX_S = 3000.0  # the DP keeps every stage's cost-to-go: 350 MB per 1000 s of cycle (10x ARTERIAL: 1.2 GB peak)
 BATCH_BLOCK_ROWS = 1000
 

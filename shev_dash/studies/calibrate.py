@@ -4,7 +4,7 @@ figure (corrected fuel, say) under constraints on the others (SOC window, charge
 The search space is each strategy's own: the fields its parameters declare a `search`
 range for (fuzzy membership position and widths, ECMS s0, SOC gain and engine-on cost,
 thermostat band and power, power-follower settings), or the ranges given. optuna's TPE
-sampler proposes parameter sets (ask), the Dask cluster of the sweeps runs them (the same
+sampler proposes parameter sets (ask), the sweeps' workers run them (the same
 `run_point`), and each result is told back with its constraint violations
 (`Trial.set_constraint`), which the sampler takes into account. The study lives in optuna's
 storage (SQLite in the data directory by default, or any RDB URL), so a calibration run
@@ -13,6 +13,7 @@ again continues its study. The default parameters are run first as the baseline.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
@@ -26,6 +27,7 @@ from sim_core.paramspec import coerce_field
 from sim_core.runspec import RunSpec
 
 from .batch import OPTIMUM_INPUTS
+from .cluster import Workers
 from .design import Constraint
 from .sweep import make_tasks, optimum_figures_of, run_point, run_setting
 
@@ -89,7 +91,7 @@ def _feasible(trial) -> bool:
     return all(v <= 0.0 for v in trial.constraints.values())
 
 
-def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints: list[Constraint], trials: int,
+def calibrate(workers: Workers, params: Params, spec: RunSpec, objective: str, constraints: list[Constraint], trials: int,
               storage: str, dims: list[Dimension], *, name: str | None = None, seed: int = 0, optimum: bool = True,
               on_trial: Callable[[dict], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
     """Calibrate `spec`'s strategy on its drive, the car `params` with the spec's changes: run
@@ -97,8 +99,6 @@ def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints
     the whole best parameter set (`best_params_full`, a Params); with `optimum`, also their
     gaps to the DP optimum and the share of the gap closed."""
     import optuna
-    from distributed import wait as wait_for
-
     if spec.strategy is None:
         raise InputError("strategy", "a calibration tunes one strategy: name it")
     constraints = list({c.text: c for c in constraints}.values())  # one constraint given twice counts once
@@ -114,7 +114,7 @@ def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints
     base_task = make_tasks(base, drive, [{}])[0]
     baseline = study.user_attrs.get("baseline")
     if baseline is None:
-        value, violations, error, figures = _judge(client.submit(run_point, base_task, pure=False).result(), objective,
+        value, violations, error, figures = _judge(workers.executor.submit(run_point, base_task).result(), objective,
                                                    constraints)
         if error:
             raise InputError("strategy", f"the baseline run failed: {error}")
@@ -129,9 +129,8 @@ def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints
         return [t for t in study.get_trials(deepcopy=False) if t.state.is_finished()]
 
     in_flight: dict = {}
-    parallel = max(1, sum(client.nthreads().values()))
     while True:
-        while len(in_flight) < parallel and len(finished()) + len(in_flight) < trials and not (should_stop and should_stop()):
+        while len(in_flight) < workers.count and len(finished()) + len(in_flight) < trials and not (should_stop and should_stop()):
             trial = study.ask(distributions)
             try:
                 base.with_overrides(trial.params)  # a pair the parameters refuse (soc_on >= soc_off) is not run
@@ -140,10 +139,10 @@ def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints
                 study.tell(trial, state=optuna.trial.TrialState.FAIL)
                 continue
             task = make_tasks(base, drive, [dict(trial.params)])[0]
-            in_flight[client.submit(run_point, task, pure=False)] = trial
+            in_flight[workers.executor.submit(run_point, task)] = trial
         if not in_flight:
             break
-        done, _ = wait_for(list(in_flight), return_when="FIRST_COMPLETED")
+        done, _ = concurrent.futures.wait(in_flight, return_when=concurrent.futures.FIRST_COMPLETED)
         for future in done:
             trial = in_flight.pop(future)
             try:
@@ -167,17 +166,17 @@ def calibrate(client, params: Params, spec: RunSpec, objective: str, constraints
         return result
     if should_stop is not None and should_stop():
         return {**result, "optimum_error": "the calibration was stopped"}
-    return {**result, **_gap_closed(client, base_task, baseline, _trials(study)[2])}
+    return {**result, **_gap_closed(workers, base_task, baseline, _trials(study)[2])}
 
 
-def _gap_closed(client, base_task, baseline: dict, best) -> dict:
+def _gap_closed(workers: Workers, base_task, baseline: dict, best) -> dict:
     """The baseline's and the best trial's gaps to the DP optimum of the car and cycle from the
     same start to the same final SOC as each (`batch.optimum_figures`, two solves on the
     cluster, cached), and the share of the baseline's gap the calibration closed."""
     runs = {"baseline": baseline, "best": best.user_attrs.get("figures", {}) if best is not None else {}}
     runs = {name: {**run, "soc_initial": base_task.spec.soc0} for name, run in runs.items()
             if all(run.get(key) is not None for key in OPTIMUM_INPUTS)}
-    solves = {name: client.submit(optimum_figures_of, base_task, run, pure=False) for name, run in runs.items()}
+    solves = {name: workers.executor.submit(optimum_figures_of, base_task, run) for name, run in runs.items()}
     out: dict = {"baseline_gap_pct": None, "best_gap_pct": None, "gap_closed_pct": None}
     for name, future in solves.items():
         try:

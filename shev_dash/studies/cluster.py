@@ -1,4 +1,14 @@
-"""The Dask cluster that runs sweeps and calibrations, and that nobody else may use.
+"""Where sweeps and calibrations run: threads of this process, or a Dask cluster nobody else may use.
+
+The studies see one interface, `concurrent.futures`' (`Workers`: an executor and how many
+runs it takes at once). **Threads** (`local="threads"`, the command line's default) run the
+points in this process: the compiled kernel releases the interpreter lock, so each thread
+drives a car on a core of its own, with no process to start, no kernel to load again and no
+port opened. **Processes** (`local="processes"`, serve's default: a study there must not take
+the interpreter lock from the dashboard and the rig) or an existing cluster (`scheduler=`) are
+Dask's; a worker that dies there has its points run again elsewhere.
+
+Dask's cluster:
 
 A Dask scheduler runs whatever code a connected client submits, as the user who started it.
 On a shared machine a cluster reachable on the loopback would hand any local user (or any
@@ -35,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import concurrent.futures
 import json
 import os
 import shutil
@@ -44,6 +55,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from sim_core.errors import InputError
 
@@ -57,11 +69,15 @@ GUARD_GRACE_S = 2.0  # closing waits on a scheduler that is gone: 4.3 s seen for
 _ENVIRONMENT_LOCK = threading.Lock()  # os.environ is one for the whole process
 
 
+LOCAL_KINDS = ("threads", "processes")
+
+
 @dataclass(frozen=True)
 class ClusterSpec:
-    """Where studies run. `scheduler`: an existing cluster's address (tls://host:8786), else a
-    private local cluster of `workers` processes. `dashboard`: Dask's dashboard, reachable
-    with `tokens` only (the session's drive and view tokens)."""
+    """Where studies run. `scheduler`: an existing cluster's address (tls://host:8786), else
+    `workers` on this machine, as `local` has them: threads of this process, or a private Dask
+    cluster of processes. `dashboard`: Dask's dashboard, reachable with `tokens` only (the
+    session's drive and view tokens)."""
     scheduler: str | None = None
     workers: int | None = None
     tls_ca: str | None = None
@@ -69,8 +85,13 @@ class ClusterSpec:
     tls_key: str | None = None
     dashboard: bool = False
     tokens: tuple[str, ...] = ()
+    local: str = "processes"
 
     def __post_init__(self):
+        if self.local not in LOCAL_KINDS:
+            raise InputError("local", f"must be one of {', '.join(LOCAL_KINDS)}, got {self.local!r}")
+        if self.dashboard and self.in_threads:
+            raise InputError("dask-dashboard", "threads have no Dask dashboard: add --local processes")
         given = [name for name in ("tls_ca", "tls_cert", "tls_key") if getattr(self, name)]
         if given and self.scheduler is None:
             raise InputError(given[0].replace("_", "-"), "TLS files are for an existing cluster (--scheduler)")
@@ -82,8 +103,45 @@ class ClusterSpec:
                 raise InputError(name.replace("_", "-"), f"no such file: {getattr(self, name)}")
 
     @property
+    def in_threads(self) -> bool:
+        return self.scheduler is None and self.local == "threads"
+
+    @property
     def workers_or_default(self) -> int:
-        return self.workers or max(1, (os.cpu_count() or 1) - 1)
+        """Threads: one per core. Processes: one fewer than the cores, which leaves the paced
+        run of `serve` a core of its own."""
+        cores = os.cpu_count() or 1
+        return self.workers or (cores if self.in_threads else max(1, cores - 1))
+
+    def described(self) -> str:
+        if self.scheduler:
+            return f"the cluster at {self.scheduler}"
+        if self.in_threads:
+            return f"{self.workers_or_default} threads of this process"
+        return f"a private Dask cluster of {self.workers_or_default} worker processes"
+
+
+@dataclass
+class Workers:
+    """Where a study's runs go, as `concurrent.futures` has it: `executor.submit(f, task)` runs
+    on a worker and gives a Future; `count` run at once. `client` and `cluster`: Dask's, where
+    Dask runs them (None for threads)."""
+    executor: concurrent.futures.Executor
+    count: int
+    client: Any = None
+    cluster: Any = None
+
+    def close(self) -> None:
+        """Threads: the runs not started are dropped, the running ones end first. Dask: the
+        client closes, and the private cluster with it."""
+        if self.client is None:
+            self.executor.shutdown(wait=True, cancel_futures=True)
+            return
+        try:
+            self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
 
 
 def check_private_directory(path: str | Path) -> Path:
@@ -226,34 +284,39 @@ def existing_cluster_security(spec: ClusterSpec):
                     require_encryption=True)
 
 
-def connect(spec: ClusterSpec):
-    """A Client for `spec` and the cluster it started (None for an existing one)."""
+def open_workers(spec: ClusterSpec) -> Workers:
+    """The workers `spec` names: a pool of threads, or a Dask client (of a private cluster it
+    starts, or of an existing one). The studies extra either way: the threads' studies are
+    its too (optuna's, Parquet's), and a missing module is said before anything runs."""
     require("studies")
+    if spec.in_threads:
+        pool = concurrent.futures.ThreadPoolExecutor(spec.workers_or_default, thread_name_prefix="shev-study")
+        return Workers(pool, spec.workers_or_default)
     from distributed import Client
     if spec.scheduler:
-        return Client(spec.scheduler, security=existing_cluster_security(spec)), None
-    cluster, security = start_private_cluster(spec)
-    try:
-        return Client(cluster.cluster, security=security), cluster
-    except BaseException:
-        cluster.close()
-        raise
+        client, cluster = Client(spec.scheduler, security=existing_cluster_security(spec)), None
+    else:
+        cluster, security = start_private_cluster(spec)
+        try:
+            client = Client(cluster.cluster, security=security)
+        except BaseException:
+            cluster.close()
+            raise
+    return Workers(client.get_executor(pure=False), max(1, sum(client.nthreads().values())), client, cluster)
 
 
 @contextlib.contextmanager
-def cluster_client(spec: ClusterSpec):
-    """`connect` for the length of a `with` block: the private cluster ends with it."""
-    client, cluster = connect(spec)
+def study_workers(spec: ClusterSpec):
+    """`open_workers` for the length of a `with` block: they end with it."""
+    workers = open_workers(spec)
     try:
-        yield client
+        yield workers
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        workers.close()
 
 
-def dashboard_link(client, spec: ClusterSpec) -> str | None:
+def dashboard_link(workers: Workers | None, spec: ClusterSpec) -> str | None:
     """The Dask dashboard's address, where there is one to visit."""
-    if client is None or (spec.scheduler is None and not spec.dashboard):
+    if workers is None or workers.client is None or (spec.scheduler is None and not spec.dashboard):
         return None
-    return client.dashboard_link
+    return workers.client.dashboard_link

@@ -1,13 +1,14 @@
 """Sweeps and calibrations as jobs of the server: submitted at once, run one at a time on a
 Dask cluster, followed by status and progress, cancellable, and kept in the data directory.
 
-The cluster is Dask's own (`cluster.ClusterSpec`): by default a private cluster (scheduler
-and workers in processes of their own, started at the first study, so neither takes the
-interpreter lock from the real-time thread; one worker fewer than the cores, so the paced run
-keeps a core; TLS with a certificate pair of its own, so nobody else can use it), or an
-existing one given to `serve --scheduler`. This process only drives it, from the jobs thread:
-each result is a few kilobytes. A private cluster left idle for IDLE_CLOSE_S is closed (its
-processes woke a tenth of a core between studies) and started again by the next study.
+The workers are `cluster.ClusterSpec`'s: by default a private Dask cluster (scheduler and
+workers in processes of their own, started at the first study, so neither takes the
+interpreter lock from the dashboard and the rig; one worker fewer than the cores, so the paced
+run keeps a core; TLS with a certificate pair of its own, so nobody else can use it), or an
+existing one given to `serve --scheduler`, or threads of the server (`serve --local threads`).
+This process only drives them, from the jobs thread: each result is a few kilobytes. Workers
+left idle for IDLE_CLOSE_S are closed (a private cluster's processes woke a tenth of a core
+between studies) and started again by the next study.
 
 Each study is a folder entry under `studies/` named by its id: `<id>.json` (request,
 status, progress, result; rewritten atomically), `<id>.parquet` (a sweep's rows, the table
@@ -26,7 +27,7 @@ from pathlib import Path
 
 from sim_core.cache import write_atomically
 
-from .cluster import ClusterSpec, connect, dashboard_link
+from .cluster import ClusterSpec, dashboard_link, open_workers
 from .jobs import Cancelled, Job, JobQueue
 
 STUDY_PATTERN = r"^[sc][0-9]{5}$"
@@ -40,7 +41,7 @@ class StudyJobs:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.cluster = cluster or ClusterSpec()
-        self._client = self._cluster = None
+        self._workers = None
         self._cluster_lock = threading.Lock()
         self._idle_since = time.monotonic()
         self.queue = JobQueue(self._run, PREFIXES, max_queued=MAX_QUEUED, save=self._save, jobs=tuple(self._load()),
@@ -106,29 +107,28 @@ class StudyJobs:
 
     # ----- the cluster ---------------------------------------------------------------------------
 
-    def _ensure_client(self):
+    def _ensure_workers(self):
         with self._cluster_lock:
-            if self._client is None:
-                self._client, self._cluster = connect(self.cluster)
-            return self._client
+            if self._workers is None:
+                self._workers = open_workers(self.cluster)
+            return self._workers
 
     def dashboard_link(self) -> str | None:
         """The Dask dashboard, where one was asked for and the cluster is up."""
-        return dashboard_link(self._client, self.cluster)
+        return dashboard_link(self._workers, self.cluster)
 
     def _close_when_idle(self) -> None:
-        if self._cluster is not None and time.monotonic() - self._idle_since > IDLE_CLOSE_S:
+        if self._workers is not None and time.monotonic() - self._idle_since > IDLE_CLOSE_S:
             self._close_cluster()
 
     def _close_cluster(self) -> None:
         with self._cluster_lock:
-            for thing in (self._client, self._cluster):
-                if thing is not None:
-                    try:
-                        thing.close()
-                    except Exception:  # a cluster that is already gone has nothing left to close
-                        pass
-            self._client = self._cluster = None
+            if self._workers is not None:
+                try:
+                    self._workers.close()
+                except Exception:  # a cluster that is already gone has nothing left to close
+                    pass
+            self._workers = None
 
     # ----- a study on the jobs' thread --------------------------------------------------------------
 
@@ -140,15 +140,15 @@ class StudyJobs:
             return study.cancel_asked or self.queue.closing
 
         try:
-            client = self._ensure_client()
+            workers = self._ensure_workers()
             work = study.work
             if work[0] == "sweep":
                 _, params, spec, variations, strategies, opt = work
-                result = run_sweep(client, params, spec, variations, strategies, self.folder / f"{study.id}.parquet",
+                result = run_sweep(workers, params, spec, variations, strategies, self.folder / f"{study.id}.parquet",
                                    on_row=lambda row, done, total: study.report(done), should_stop=stop, **opt)
             else:
                 _, params, spec, objective, constraints, dims, opt = work
-                result = calibrate(client, params, spec, objective, constraints, study.total, self.optuna_storage(), dims,
+                result = calibrate(workers, params, spec, objective, constraints, study.total, self.optuna_storage(), dims,
                                    name=study.id, on_trial=lambda trial: study.report(trial["trials"]), should_stop=stop,
                                    **opt)
                 best = result.pop("best_params_full")

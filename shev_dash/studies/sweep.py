@@ -1,8 +1,9 @@
-"""Design sweeps on Dask distributed: one cycle run per point, one Parquet row per point.
+"""Design sweeps: one cycle run per point, one Parquet row per point.
 
-The points run as Dask tasks, on a private cluster of this machine's cores (`cluster`: TLS
-on the loopback) or on an existing cluster (`dask scheduler` / `dask worker`). Dask does the
-scheduling: a worker that dies has its points run again elsewhere. A point whose run fails
+The points run on `cluster.Workers`: threads of this process (the compiled kernel releases
+the interpreter lock), a private Dask cluster of this machine's cores (TLS on the loopback) or
+an existing cluster (`dask scheduler` / `dask worker`), where a worker that dies has its points
+run again elsewhere. A point whose run fails
 (a bad parameter pair, a battery that cannot deliver) gets its reason in the `error` column
 and the sweep goes on.
 
@@ -14,6 +15,7 @@ cycle and run settings).
 
 from __future__ import annotations
 
+import concurrent.futures
 import io
 import json
 import math
@@ -27,6 +29,7 @@ from sim_core.errors import InputError, ParameterError
 from sim_core.runspec import RunSpec
 from sim_core.simulator import LEDGER_ITEMS
 
+from .cluster import Workers
 from .design import Variation, design_points, point_id
 
 SAVE_EVERY_S = 5.0
@@ -70,7 +73,7 @@ class PointTask:
 
 
 def run_point(task: PointTask) -> dict:
-    """One point, on a Dask worker: the run's figures, or the reason it failed."""
+    """One point, on a worker: the run's figures, or the reason it failed."""
     from .batch import optimum_figures, run_batch
     row = {"point_id": task.point_id, **task.values, "error": None}
     started = time.perf_counter()
@@ -90,7 +93,7 @@ def run_point(task: PointTask) -> dict:
 
 def optimum_figures_of(task: PointTask, run: dict) -> dict:
     """`batch.optimum_figures` for a run of a task's car on its cycle (a run's `fuel_g`,
-    `soc_initial` and `soc_final`), on a Dask worker; any cycle length."""
+    `soc_initial` and `soc_final`), on a worker; any cycle length."""
     from .batch import optimum_figures
     return optimum_figures(task.spec.params(task.params()), task.spec.drive(), run, max_duration_s=math.inf)
 
@@ -173,13 +176,12 @@ def make_tasks(params, spec: RunSpec, points: list[dict], *, optimum: bool = Fal
     return [PointTask(point_id(values, setting), values, vehicle, params.base_dir, whole, optimum) for values in points]
 
 
-def run_sweep(client, params, spec: RunSpec, variations: list[Variation], strategies: list[str], out: str | Path, *,
-              design: str = "grid", count: int = 0, seed: int = 0, optimum: bool = False,
+def run_sweep(workers: Workers, params, spec: RunSpec, variations: list[Variation], strategies: list[str],
+              out: str | Path, *, design: str = "grid", count: int = 0, seed: int = 0, optimum: bool = False,
               on_row: Callable[[dict, int, int], None] | None = None, should_stop: Callable[[], bool] | None = None) -> dict:
-    """Run the points of `spec` on the car `params` not yet in `out` on `client`;
+    """Run the points of `spec` on the car `params` not yet in `out` on `workers`;
     `on_row(row, done, total)` after each. With `optimum`, every row also has the DP optimum
     and the point's gap to it. Returns {points, skipped, ran, failed, out}."""
-    from distributed import as_completed
     points = design_points(variations, strategies, design, count, seed)
     tasks = make_tasks(params, spec, points, optimum=optimum)
     table = StudyTable(out, columns=["point_id", *(v.key for v in variations), "controller.strategy", *FIGURES,
@@ -188,11 +190,10 @@ def run_sweep(client, params, spec: RunSpec, variations: list[Variation], strate
     todo = [t for t in tasks if t.point_id not in done]
     skipped = len(tasks) - len(todo)
     failed = 0
-    futures = client.map(run_point, todo, key=[f"shev-point-{t.point_id}" for t in todo], pure=False)
-    task_of = dict(zip(futures, todo))
+    task_of = {workers.executor.submit(run_point, task): task for task in todo}
     finished = skipped
     try:
-        for future in as_completed(futures):
+        for future in concurrent.futures.as_completed(task_of):
             try:
                 row = future.result()
             except Exception as exc:  # Dask gave up on the task (a worker died on it too often)
@@ -204,7 +205,8 @@ def run_sweep(client, params, spec: RunSpec, variations: list[Variation], strate
             if on_row is not None:
                 on_row(row, finished, len(tasks))
             if should_stop is not None and should_stop():
-                client.cancel(futures)
+                for future in task_of:
+                    future.cancel()
                 break
     finally:
         table.save()

@@ -36,10 +36,11 @@ checked against their lists. Every answer carries the secure headers.
 from __future__ import annotations
 
 import functools
-import html
 import http
+import sys
 import threading
 import time
+import traceback
 import weakref
 from urllib.parse import urlsplit
 
@@ -115,6 +116,8 @@ class Dashboard:
             self.server.get_event_loop().call_soon_threadsafe(use_fifo_scheduling, self.feed_priority)
         self._stop = threading.Event()
         self._tabs_at = 0.0
+        self.refresh_errors = 0
+        self._refresh_errors_told: dict[str, str] = {}
         self.thread = threading.Thread(target=self._refresh_loop, name="shev-dashboard", daemon=True)
         self.thread.start()
 
@@ -265,9 +268,24 @@ class Dashboard:
             try:
                 with self.server.atomic():  # one batch of messages per refresh
                     self.refresh()
-            except Exception as exc:  # a display problem must never touch the car
-                self.instruments.text = f"<p>display error: {html.escape(str(exc))}</p>"
+            except Exception as exc:  # a display problem must never touch the car, nor end the display
+                self._refresh_failed(exc)
             self._stop.wait(max(0.0, self.refresh_s - (time.perf_counter() - started)))
+
+    def _refresh_failed(self, exc: Exception) -> None:
+        """Counted, and told on stderr with its traceback once per kind: the loop goes on at its
+        30 Hz, which would flood the log with one fault."""
+        self.refresh_errors += 1
+        kind = f"{type(exc).__name__}: {exc}"
+        if kind not in self._refresh_errors_told:
+            self._refresh_errors_told[kind] = "".join(traceback.format_exception(exc))
+            print(f"shev-dash: a dashboard refresh failed and the next goes on ({kind})\n"
+                  f"{self._refresh_errors_told[kind]}", file=sys.stderr, flush=True)
+
+    @property
+    def refresh_faults(self) -> tuple[str, ...]:
+        """Each kind of refresh fault seen, with the traceback of its first."""
+        return tuple(self._refresh_errors_told.values())
 
     def refresh(self) -> None:
         live = self.rig.runner.snapshot()
