@@ -105,6 +105,18 @@ def _borrowed_compiled(bank):
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def drive(plant, control, tables, controller_tables, steps, samples, controller_outside, trace):
-    """`loop.drive` on the two groups' arrays, the two table banks and the speed trace (see there)."""
+    """`loop.drive` on the two groups' arrays, the two table banks and the speed trace (see
+    there). It lets go of Python's interpreter lock while it drives: threads drive cars side
+    by side (a study's points), and other threads run meanwhile."""
     return loop.drive(plant[0], control[0], borrowed(tables), borrowed(controller_tables), steps, samples,
                       controller_outside, trace)
+
+
+@njit(cache=True, error_model="numpy")
+def drive_holding_the_lock(plant, control, tables, controller_tables, steps, samples, controller_outside, trace):
+    """`drive` keeping the interpreter lock, for a paced loop: a thread that let the lock go
+    would have to get it back when the kernel returns, from whichever thread took it meanwhile
+    (the dashboard's, the API's), waiting up to the interpreter's switch interval (5 ms) once
+    more each frame. The paced loop keeps its timing as it was measured: its other threads run
+    while it sleeps. It calls `drive`'s machine code: nothing is compiled twice."""
+    return drive(plant, control, tables, controller_tables, steps, samples, controller_outside, trace)

@@ -23,6 +23,7 @@ interpreted or compiled by numba (`sim_core.compiled`).
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable
 
 import numpy as np
@@ -93,12 +94,14 @@ GROUP_OF_VALUE = {"time_s": ("control", "clock", "time_s"), "cycle_speed_mps": (
 class Simulator:
     def __init__(self, params: Params, cycle: Cycle | None = None, soc0: float = 0.7, dt_s: float = 0.001,
                  driver_mode: str = "pi", history: "History | None" = None, controller: Controller | None = None,
-                 kernel: str = DEFAULT_KERNEL):
+                 kernel: str = DEFAULT_KERNEL, paced: bool = False):
         """`controller`: any `signals.Controller` (default: the built-in `VehicleController`
         built from `params`); it is called every `controller.step_s`. `kernel`: "compiled"
         (numba) or "python" (the same functions interpreted, for debugging). The built-in
         controller with a built-in strategy runs inside the kernel; any other controller is
-        called from Python between the kernel's plant steps."""
+        called from Python between the kernel's plant steps. `paced`: a real-time loop's
+        simulator, whose compiled kernel keeps the interpreter lock while it drives (see
+        `compiled.drive_holding_the_lock`); any other lets it go, so threads drive side by side."""
         if kernel not in KERNELS:
             raise ParameterError("kernel", f"must be one of {', '.join(KERNELS)}, got {kernel!r}")
         if driver_mode not in DRIVER_MODES:
@@ -106,6 +109,7 @@ class Simulator:
         if cycle is None and driver_mode != "manual":
             raise ParameterError("cycle", f"driver mode {driver_mode!r} needs a cycle")
         self.kernel = kernel
+        self.paced = paced
         self.controller = controller if controller is not None else VehicleController(params, kernel == "compiled")
         self.steps_per_control = check_control_step(self.controller.step_s, dt_s)
         self.params = params
@@ -118,6 +122,7 @@ class Simulator:
         self._trace = np.empty((0, 3))  # the kernel's speed trace (`watch_speed_trace`): no rows, none kept
         self._trace_watcher: Callable | None = None
         self.binding = 0  # how often the kernel's records were bound: which ones `record_field` answers of
+        self.kernel_time_s = 0.0  # wall time spent inside the kernel (`advance`), for the run's summary
         self._build(soc0)
 
     def _build(self, soc0: float) -> None:
@@ -184,8 +189,9 @@ class Simulator:
             # compile (or load from the disk cache) now, in the caller's thread, not in the first
             # step; then call that machine code directly, without numba's dispatch typing the
             # arguments again at every call
-            compiled_kernel.drive(*self._kernel_args, 0, NO_SAMPLES, False, self._trace)
-            self._drive = compiled_kernel.entry_point(compiled_kernel.drive)
+            dispatcher = compiled_kernel.drive_holding_the_lock if self.paced else compiled_kernel.drive
+            dispatcher(*self._kernel_args, 0, NO_SAMPLES, False, self._trace)
+            self._drive = compiled_kernel.entry_point(dispatcher)
         else:
             self._kernel_args = (plant, control, *(bank.values for bank in banks))
             self._drive = drive
@@ -228,7 +234,9 @@ class Simulator:
         sample = STEP_SAMPLES if step_history is not None else CONTROL_SAMPLES if history is not None else NO_SAMPLES
         done = 0
         while done < steps:
+            entered = time.perf_counter()
             ran, why = self._drive(*self._kernel_args, steps - done, sample, outside, self._trace)
+            self.kernel_time_s += time.perf_counter() - entered
             done += ran
             if why == CONTROLLER_DUE:
                 COMMAND.copy_into(self.controller.update(self.time_s, self.pedals, self.meas), self.cmd)

@@ -27,6 +27,9 @@ def test_run_json_has_every_field(capsys, tmp_path):
     # the figures agree with one another
     assert s["sim_time_s"] == pytest.approx(s["steps"] * s["dt_s"])
     assert s["realtime_factor"] == pytest.approx(s["sim_time_s"] / s["wall_time_s"], rel=0.01)
+    # the kernel's own time is part of the run's (which also counts the recorder and the log)
+    assert 0.0 < s["kernel_time_s"] < s["wall_time_s"] and s["kernel_realtime_factor"] > s["realtime_factor"]
+    assert s["kernel_realtime_factor"] == pytest.approx(s["sim_time_s"] / s["kernel_time_s"], rel=1e-9)
     assert s["soc_min"] <= min(s["soc_initial"], s["soc_final"]) <= max(s["soc_initial"], s["soc_final"]) <= s["soc_max"]
     assert s["soc_initial"] == 0.35 and s["fuel_g"] > 0.0 and s["energy_kwh"]["fuel"] > 0.0  # the thermostat ran the engine
     losses = ("engine_loss", "generator_loss", "motor_loss", "battery_loss", "aero", "rolling", "friction_brake")

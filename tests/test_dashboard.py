@@ -395,20 +395,19 @@ def test_the_driver_chooses_a_cold_start_and_the_next_run_starts_cold(dash):
 def test_a_failing_refresh_is_told_once_and_the_next_refresh_goes_on(dash, capsys):
     """A fault in one refresh (CI once saw one kill the refresh thread: its handler wrote to a
     read-only property) is counted and told once with its traceback; the thread keeps refreshing."""
-    faults = {"left": 5}
+    faults = {"left": 5, "after": 0}
     refresh = dash.replay.refresh
 
     def failing() -> None:
         if faults["left"]:
             faults["left"] -= 1
             raise RuntimeError("a panel's fault")
+        faults["after"] += 1
         refresh()
     dash.replay.refresh = failing
-    assert wait_until(lambda: faults["left"] == 0, timeout=10)
+    assert wait_until(lambda: faults["after"] >= 3, timeout=10)  # refreshes go on after the faults
     assert dash.refresh_errors == 5 and dash.thread.is_alive()
-    drawn = dash.instruments.default.text
-    dash.rig.runner.start(cycle="arterial", time_scale="max")
-    assert dash.rig.runner.wait(timeout=60)
-    assert wait_until(lambda: dash.instruments.default.text != drawn and "finished" in dash.instruments.text, timeout=10)
+    dash.rig.runner.start(cycle=None, driver="manual", time_scale=1.0)
+    assert wait_until(lambda: "running" in dash.instruments.text, timeout=10)  # and they show what the car does
     told = capsys.readouterr().err
     assert told.count("a dashboard refresh failed") == 1 and "RuntimeError: a panel's fault" in told and "Traceback" in told

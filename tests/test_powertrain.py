@@ -193,3 +193,22 @@ def test_a_point_of_the_operating_line_delivers_its_power_and_burns_its_fuel():
         # damping term the power fell 0.5-0.9 % short)
         assert read["apu_power_w"](sim) == pytest.approx(power_w, rel=2.5e-3)
         assert read["fuel_rate_g_per_s"](sim) == pytest.approx(line.fuel_rate_g_per_s(power_w), rel=2.5e-3)
+
+
+def test_the_parametric_maps_are_built_once_per_parameter_set_and_follow_a_change():
+    """A sweep of the mass builds the engine's, the battery's and the motor's maps once (they
+    are kept per frozen parameter set); a changed engine, pack or motor gets maps of its own."""
+    from sim_core.blocks.battery import module_maps
+    from sim_core.blocks.engine import default_maps
+    from sim_core.blocks.motor import parametric_loss_map
+    from sim_core.params import load_params
+    base = load_params()
+    heavier = base.with_overrides({"vehicle.mass_kg": 1800.0})
+    for build, section in ((default_maps, "engine"), (module_maps, "battery"), (parametric_loss_map, "motor")):
+        assert build(getattr(heavier, section)) is build(getattr(base, section)), section
+    bigger = base.with_overrides({"engine.indicated_efficiency": 0.9 * base.engine.indicated_efficiency,
+                                  "battery.r_discharge_ohm_per_module": 2.0 * base.battery.r_discharge_ohm_per_module,
+                                  "motor.copper_loss_w_per_nm2": 2.0 * base.motor.copper_loss_w_per_nm2})
+    assert default_maps(bigger.engine)["fuel_g_per_s"][10][10] > default_maps(base.engine)["fuel_g_per_s"][10][10]
+    assert module_maps(bigger.battery)["r_discharge_ohm"][10][13] > module_maps(base.battery)["r_discharge_ohm"][10][13]
+    assert parametric_loss_map(bigger.motor).z[20][0] > parametric_loss_map(base.motor).z[20][0]

@@ -38,10 +38,13 @@ def test_html_report_has_the_reference_figures_summary_and_changes(logs, capsys)
     assert not re.search(r'(src|href)="https?:|url\(https?:', page)  # nothing loaded from outside
 
 
+CLOCKED = ("wall_time_s", "realtime_factor", "kernel_time_s", "kernel_realtime_factor")  # wall-clock figures
+
+
 def test_every_log_format_gives_the_same_report_data(logs):
     parquet, csv, mf4 = (from_log(logs / f"fuzzy.{fmt}") for fmt in ("parquet", "csv", "mf4"))
     for other in (csv, mf4):
-        clockless = lambda s: {k: v for k, v in s.items() if k not in ("wall_time_s", "realtime_factor")}  # noqa: E731
+        clockless = lambda s: {k: v for k, v in s.items() if k not in CLOCKED}  # noqa: E731
         assert clockless(other.summary) == clockless(parquet.summary)  # three runs of the same model
         for name in ("vehicle_speed_kmh", "soc", "apu_power_w", "mode"):
             assert len(other.columns[name]) == len(parquet.columns[name])

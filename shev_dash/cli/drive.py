@@ -40,6 +40,7 @@ def add_parsers(sub) -> dict:
 SUMMARY_ROWS = (
     ("cycle", "", "{}"), ("strategy", "", "{}"), ("dt_s", "s", "{:g}"), ("steps", "", "{}"),
     ("sim_time_s", "s", "{:.1f}"), ("wall_time_s", "s", "{:.2f}"), ("realtime_factor", "x", "{:.1f}"),
+    ("kernel_time_s", "s", "{:.3f}"), ("kernel_realtime_factor", "x", "{:.1f}"),
     ("distance_km", "km", "{:.3f}"), ("fuel_g", "g", "{:.1f}"), ("fuel_l_per_100km", "L/100km", "{:.2f}"),
     ("soc_initial", "", "{:.3f}"), ("soc_final", "", "{:.4f}"), ("soc_min", "", "{:.4f}"), ("soc_max", "", "{:.4f}"),
     ("start", "", "{}"), ("ambient_c", "degC", "{:.1f}"), ("battery_temperature_start_c", "degC", "{:.1f}"),

@@ -123,7 +123,7 @@ class RealtimeRunner:
             self.controller.reset()
             self._controller_events_seen = getattr(self.controller, "event_total", 0)
         self.sim = Simulator(params, cycle, soc0=spec.soc0, dt_s=spec.dt_s, driver_mode=spec.driver, history=history,
-                             controller=self.controller, kernel=spec.kernel)
+                             controller=self.controller, kernel=spec.kernel, paced=True)
         self.sim.step_history = self._step_recorder(spec.dt_s) if self._steps_wanted else None
         # a followed cycle is judged on the speed trace the kernel keeps (SAE J2951), as a batch
         # run is, a recorder's block of periods at a time, on the car's road load at the start: a

@@ -41,7 +41,8 @@ class Cancelled(Exception):
 
 def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Path | None = None, raster_s: float = 0.01,
               journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
-              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None, controller=None) -> dict:
+              should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None, controller=None,
+              chunk_s: float = CHUNK_S) -> dict:
     """Run `spec` with the PI driver on the car `params` (before the spec's changes; default
     the built-in vehicle) and return the summary. With `log_path`, also write the log (format
     from its suffix) and its sidecar; with `journal_path`, keep the journal there instead (the
@@ -49,7 +50,8 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
     true ends the run early with its log written (raises Cancelled). When the run ends early,
     its summary so far is put in `summary_out["summary"]`. `controller`: another controller
     than the built-in one (an external one over CAN): its link figures join the summary and
-    its events the log."""
+    its events the log. `chunk_s`: simulated seconds between progress reports, cancellation
+    checks and interruptions (inf: the drive in one call of the kernel, as a study's point runs)."""
     from ..io.export import Journal, check_log_path
     if spec.driver != "pi":
         raise InputError("driver", "a batch run is driven by the PI driver")
@@ -74,7 +76,7 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
     start = time.perf_counter()
     try:
         while not sim.finished:
-            sim.run(min(sim.time_s + CHUNK_S, drive.duration_s))
+            sim.run(min(sim.time_s + chunk_s, drive.duration_s))
             if progress is not None:
                 progress(sim.time_s / drive.duration_s)
             if should_stop is not None and should_stop():

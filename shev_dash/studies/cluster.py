@@ -43,9 +43,9 @@ process) the server's rights and its session token. So, after Dask's own securit
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import importlib.util
-import concurrent.futures
 import json
 import os
 import shutil

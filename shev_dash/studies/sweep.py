@@ -79,7 +79,9 @@ def run_point(task: PointTask) -> dict:
     started = time.perf_counter()
     try:
         params = task.params()
-        summary = run_batch(task.spec, params)
+        # in one call of the kernel: a thread that returns from it takes the interpreter lock
+        # again, waiting up to 5 ms on a thread busy in Python (another point's set-up)
+        summary = run_batch(task.spec, params, chunk_s=math.inf)
         row.update(figures_of(summary))
     except InputError as exc:
         row["error"] = str(exc)

@@ -28,6 +28,7 @@ convection h about 5 W/(m^2 K), the fan's air about 20 W/(m^2 K) (Incropera & De
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -91,8 +92,10 @@ def arrhenius_factor(p: BatteryParams, temperature_c: float) -> float:
     return math.exp(p.resistance_activation_k * (1.0 / (temperature_c + KELVIN_AT_0C) - 1.0 / (25.0 + KELVIN_AT_0C)))
 
 
+@functools.lru_cache(maxsize=16)
 def module_maps(p: BatteryParams) -> dict:
-    """Per-module Voc and resistance maps over (SOC, temperature) from the parametric model."""
+    """Per-module Voc and resistance maps over (SOC, temperature) from the parametric model
+    (kept for the parameters, which are frozen; read only)."""
     ocv = [[p.ocv_empty_v_per_module + s * (p.ocv_full_v_per_module - p.ocv_empty_v_per_module)
              + 4.0 * p.ocv_bow_v_per_module * s * (1.0 - s) for _ in MAP_TEMPERATURES_C] for s in MAP_SOC]
     r_dis = [[(p.r_discharge_ohm_per_module + p.r_discharge_low_soc_ohm_per_module * math.exp(-s / p.r_discharge_low_soc_width))

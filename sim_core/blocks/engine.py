@@ -37,6 +37,7 @@ engine file's `fc_tstat` of 96 C.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -140,8 +141,10 @@ def willans_fuel_rate_g_per_s(p: EngineParams, torque_nm: float, speed_radps: fl
     return indicated_nm * speed_radps / eta * enrich / p.fuel_lhv_j_per_g
 
 
+@functools.lru_cache(maxsize=16)
 def default_maps(p: EngineParams) -> dict:
-    """Full-load curve and fuel map on a (speed, torque) grid from the parametric models."""
+    """Full-load curve and fuel map on a (speed, torque) grid from the parametric models (kept
+    for the parameters, which are frozen: a sweep of the car's mass builds them once; read only)."""
     speeds = [p.idle_speed_radps + (p.speed_at_power_max_radps - p.idle_speed_radps) * i / 24 for i in range(25)]
     torques = [p.torque_peak_nm * i / 30 for i in range(31)]
     fuel = [[willans_fuel_rate_g_per_s(p, t, w) for t in torques] for w in speeds]

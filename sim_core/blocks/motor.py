@@ -12,6 +12,7 @@ windage, constant); measured efficiency maps load from a file instead (`map_file
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 from ..errors import ParameterError
@@ -63,14 +64,21 @@ def loss_from_efficiency_w(speed_radps: float, torque_nm: float, efficiency: flo
     return mech * (1.0 / efficiency - 1.0) if torque_nm >= 0.0 else mech * (1.0 - efficiency)
 
 
+@functools.lru_cache(maxsize=16)
+def parametric_loss_map(p: MotorParams) -> Table2D:
+    """The loss model's map over (speed, torque) (kept for the parameters, which are frozen:
+    a sweep of the car's mass builds it once; read only)."""
+    speeds = [p.speed_max_radps * i / 20 for i in range(21)]
+    torques = [p.torque_max_nm * (i - 20) / 20 for i in range(41)]
+    z = [[loss_model_w(p, w, t) for t in torques] for w in speeds]
+    return Table2D(speeds, torques, z, name="motor.loss_map")
+
+
 def build_loss_map(p: MotorParams, map_data: dict | None = None) -> Table2D:
     """Loss map over (speed, torque). From a measured efficiency map, the zero-speed row takes
     the losses of the first positive-speed row (an efficiency says nothing at w = 0)."""
     if map_data is None:
-        speeds = [p.speed_max_radps * i / 20 for i in range(21)]
-        torques = [p.torque_max_nm * (i - 20) / 20 for i in range(41)]
-        z = [[loss_model_w(p, w, t) for t in torques] for w in speeds]
-        return Table2D(speeds, torques, z, name="motor.loss_map")
+        return parametric_loss_map(p)
     speeds, torques, eff = map_data["speed_radps"], map_data["torque_nm"], map_data["efficiency"]
     for i, row in enumerate(eff):
         for j, e in enumerate(row):
