@@ -15,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import ParameterError
-from .kernel import TableBank, locate, lookup1, lookup2
+from .kernel import TableBank, lookup1, lookup2
 
 
 MAP_KEYS = {  # what a block's measured map file (`<section>.map_file`, JSON) holds
@@ -147,12 +147,6 @@ class Table2D:
     def add_to(self, bank: TableBank) -> int:
         """Copy the table into a model's bank; returns its offset there."""
         return bank.add2(self.xs, self.ys, self.z)
-
-    def column_at(self, x: float) -> list[float]:
-        """The row interpolated at x: z(x, y) for every y of the grid."""
-        i, fx = locate(self.bank, 4, len(self.xs), self.bank[2], x)
-        r0, r1 = self.z[i], self.z[i + 1]
-        return [a + fx * (b - a) for a, b in zip(r0, r1)]
 
     def to_dict(self) -> dict:
         return {"x": list(self.xs), "y": list(self.ys), "z": [list(r) for r in self.z]}

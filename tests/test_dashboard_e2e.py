@@ -321,11 +321,18 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
         if opened_at:
             page.set_viewport_size({"width": viewport[0], "height": viewport[1]})
             page.wait_for_timeout(1500)  # the panels take the new size (the instruments at the next camera message)
+        def outside() -> list:
+            """The plots not wholly in the window (none needs scrolling)."""
+            boxes = [plots.nth(k).bounding_box() for k in range(PLOTS)]
+            return [(k, b) for k, b in enumerate(boxes) if not (b["x"] >= 0 and b["y"] >= 0 and b["x"] + b["width"] <= viewport[0] + 1
+                                                               and b["y"] + b["height"] <= viewport[1] + 1)]
+        # a plot is drawn at its column's width when it is made and follows the column's final
+        # width when its ResizeObserver fires (CI once caught one 58 px over the edge at
+        # 1920x1080, right after the page came): whole within a few seconds of the page
+        assert wait_until(lambda: not outside(), timeout=5), outside()
         for k in range(PLOTS):
             plot = plots.nth(k)
             box, over = plot.bounding_box(), plot.locator(".u-over").bounding_box()
-            assert box["x"] >= 0 and box["y"] >= 0 and box["x"] + box["width"] <= viewport[0] + 1
-            assert box["y"] + box["height"] <= viewport[1] + 1, (k, box)  # whole, no scrolling needed
             middle_y = over["y"] + over["height"] / 2
             for x, y in ((over["x"] + over["width"] / 2, middle_y), ((box["x"] + over["x"]) / 2, middle_y),
                          (over["x"] + over["width"] / 2, over["y"] + over["height"] + 10)):

@@ -52,9 +52,11 @@ def test_engine_states_and_fuel_cut():
 
 def test_engine_throttle_inverts_torque_map():
     eng = Engine(EngineParams())
-    for w, t in ((200.0, 30.0), (450.0, 60.0)):
+    for w, t in ((200.0, 30.0), (450.0, 60.0), (331.7, -5.0), (612.0, 60.0)):
         u = eng.throttle_for_torque(t, w)
-        assert eng.torque_map(w, u) == pytest.approx(t, rel=1e-9)
+        assert 0.0 < u < 1.0 and eng.torque_map(w, u) == pytest.approx(t, rel=1e-9)
+    assert eng.throttle_for_torque(eng.max_torque_nm(450.0) + 1.0, 450.0) == 1.0  # saturates at the ends
+    assert eng.throttle_for_torque(eng.torque_map(450.0, 0.0) - 1.0, 450.0) == 0.0
 
 
 # Generator and shaft ----------------------------------------------------------------------

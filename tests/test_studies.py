@@ -256,3 +256,30 @@ def test_an_idle_private_cluster_is_closed_and_the_next_study_starts_it_again(tm
         sweep()  # again, on a cluster started anew
     finally:
         jobs.shutdown()
+
+
+def test_a_servers_study_on_threads_runs_beside_it_and_its_threads_end_when_idle(tmp_path, monkeypatch, arterial):
+    """`serve --local threads`: a sweep submitted as a job runs on threads of the server's
+    process (no process started), its rows are the points' own, and the idle pool is closed."""
+    import threading
+    import psutil
+    from helpers import wait_until
+    from shev_dash.studies import study_jobs
+    from shev_dash.studies.cluster import ClusterSpec
+    monkeypatch.setattr(study_jobs, "IDLE_CLOSE_S", 0.5)
+    jobs = study_jobs.StudyJobs(tmp_path / "studies", ClusterSpec(workers=2, local="threads"))
+    children = {p.pid for p in psutil.Process().children(recursive=True)}
+    threads_before = set(threading.enumerate())  # (the module's own pool among them)
+    try:
+        work = ("sweep", load_params(), RunSpec(cycle=arterial, dt_s=0.01), [parse_variation("vehicle.mass_kg=1300,1500")],
+                ["thermostat"], {"design": "grid", "count": 2, "seed": 0, "optimum": False})
+        study = jobs.submit("sweep", {"cycle": "arterial"}, 2, work)
+        assert wait_until(lambda: jobs.get(study["id"])["status"] == "done", timeout=120), jobs.get(study["id"])
+        rows = StudyTable(jobs.table_path(study["id"])).rows
+        assert sorted(r["vehicle.mass_kg"] for r in rows) == [1300.0, 1500.0] and all(r["error"] is None for r in rows)
+        assert {p.pid for p in psutil.Process().children(recursive=True)} == children
+        assert wait_until(lambda: jobs._workers is None, timeout=10)
+        assert wait_until(lambda: not any(t.name.startswith("shev-study") for t in set(threading.enumerate()) - threads_before),
+                          timeout=10)
+    finally:
+        jobs.shutdown()

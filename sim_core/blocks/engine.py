@@ -275,7 +275,8 @@ class Engine(Block):
         self._max_curve = Table1D(speeds, [row[-1] for row in self.torque_map.z], name="engine.full_load")
         k = self.k
         k.idle_speed_radps, k.fuel_lhv_j_per_g = p.idle_speed_radps, p.fuel_lhv_j_per_g
-        k.closed_throttle = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle").add_to(self.bank)
+        self._closed_curve = Table1D(speeds, [row[0] for row in self.torque_map.z], name="engine.closed_throttle")
+        k.closed_throttle = self._closed_curve.add_to(self.bank)
         k.full_load = self._max_curve.add_to(self.bank)
         k.fuel_map = self.fuel_map.add_to(self.bank)
         for name in ("thermostat_c", "thermostat_band_k", "heat_capacity_j_per_k", "coolant_heat_share",
@@ -313,17 +314,14 @@ class Engine(Block):
         return self.throttle_for_torque(self.torque_nm, self.speed_seen_radps) if is_firing(self.state) else 0.0
 
     def throttle_for_torque(self, torque_nm: float, speed_radps: float) -> float:
-        """Invert the torque map at this speed (it rises with the command): the throttle in
-        [0, 1] that gives `torque_nm`, saturating at the ends."""
-        column = self.torque_map.column_at(speed_radps)
-        if torque_nm <= column[0]:
+        """Invert the torque map at this speed: the throttle in [0, 1] that gives `torque_nm`,
+        saturating at the ends. The map is a line in the command at every speed,
+        T = T_closed(w) + u (T_full(w) - T_closed(w)) (its rows are built so, and interpolating
+        between two rows keeps it a line), so u = (T - T_closed) / (T_full - T_closed)."""
+        low, high = self._closed_curve(speed_radps), self._max_curve(speed_radps)
+        if torque_nm <= low or high <= low:
             return 0.0
-        cmds = self.COMMANDS
-        for k in range(1, len(column)):
-            if torque_nm <= column[k]:
-                t0, t1 = column[k - 1], column[k]
-                return cmds[k - 1] + (cmds[k] - cmds[k - 1]) * (torque_nm - t0) / (t1 - t0)
-        return 1.0
+        return 1.0 if torque_nm >= high else (torque_nm - low) / (high - low)
 
     def update(self, on_request: bool, torque_cmd_nm: float, speed_radps: float) -> float:
         return engine_update(self.s, self.k, self.tables, on_request, torque_cmd_nm, speed_radps)

@@ -274,7 +274,10 @@ class Dashboard:
 
     def _refresh_failed(self, exc: Exception) -> None:
         """Counted, and told on stderr with its traceback once per kind: the loop goes on at its
-        30 Hz, which would flood the log with one fault."""
+        30 Hz, which would flood the log with one fault. One kind seen in CI is viser's: its
+        message buffer sets an asyncio.Event from the calling thread (`push`), racing the event
+        loop's own use of it ("deque mutated during iteration"); the message was buffered
+        first and goes out at the end of the atomic block, so the next refresh carries on."""
         self.refresh_errors += 1
         kind = f"{type(exc).__name__}: {exc}"
         if kind not in self._refresh_errors_told:
