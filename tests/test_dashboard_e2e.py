@@ -326,9 +326,9 @@ def test_one_screen_fits_and_the_power_flow_turns_when_braking(service, viewport
             boxes = [plots.nth(k).bounding_box() for k in range(PLOTS)]
             return [(k, b) for k, b in enumerate(boxes) if not (b["x"] >= 0 and b["y"] >= 0 and b["x"] + b["width"] <= viewport[0] + 1
                                                                and b["y"] + b["height"] <= viewport[1] + 1)]
-        # a plot is drawn at its column's width when it is made and follows the column's final
-        # width when its ResizeObserver fires (CI once caught one 58 px over the edge at
-        # 1920x1080, right after the page came): whole within a few seconds of the page
+        # whole within a few seconds of the page: CI once caught the plots 58 px over the edge at
+        # 1920x1080 (both plot columns left at viser's default 160 px, cause unknown; waiting does
+        # not mend that, and then this fails)
         assert wait_until(lambda: not outside(), timeout=5), outside()
         for k in range(PLOTS):
             plot = plots.nth(k)

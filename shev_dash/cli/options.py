@@ -177,7 +177,8 @@ def can_link(a) -> dict:
 def cluster_options(p, local: str) -> None:
     """Where studies run: threads of this process, a private local Dask cluster (TLS with a
     pair of its own), or an existing one. `local`: the default for this machine's workers."""
-    p.add_argument("--local", choices=("threads", "processes"), default=local,
+    from ..studies.cluster import LOCAL_KINDS
+    p.add_argument("--local", choices=LOCAL_KINDS, default=local,
                    help=f"this machine's workers: threads of this process (the compiled model releases the interpreter "
                         f"lock; nothing to start) or a private Dask cluster of worker processes, TLS on 127.0.0.1 with a "
                         f"certificate pair made for it (default {local})")
