@@ -42,6 +42,19 @@ def report_figure(request):
     return lambda text: MEASURED.append(f"{request.node.name}: {text}")
 
 
+def pytest_sessionfinish(session):
+    """A worker of pytest-xdist (the tests run in one per core) hands its figures to the
+    process that prints the summary."""
+    to_controller = getattr(session.config, "workeroutput", None)
+    if to_controller is not None:
+        to_controller["measured"] = list(MEASURED)
+
+
+@pytest.hookimpl(optionalhook=True)  # pytest-xdist's hook: unknown without it (`-p no:xdist`)
+def pytest_testnodedown(node, error):
+    MEASURED.extend(getattr(node, "workeroutput", {}).get("measured", ()))
+
+
 def pytest_terminal_summary(terminalreporter):
     if MEASURED:
         terminalreporter.section("figures the tests measured")

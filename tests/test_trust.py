@@ -450,9 +450,30 @@ def _rig_processes(marker: str) -> list[str]:
     return found
 
 
+SHARED_MEMORY_PREFIXES = ("sem.mp-", "psm_")
+
+
 def _shared_memory() -> set[str]:
     import os
-    return {name for name in os.listdir("/dev/shm") if name.startswith(("sem.mp-", "psm_"))}
+    return {name for name in os.listdir("/dev/shm") if name.startswith(SHARED_MEMORY_PREFIXES)}
+
+
+def _mapped_shared_memory(pids=None) -> set[str]:
+    """The names in /dev/shm that processes `pids` (all, by default) map now."""
+    import os
+    names = set()
+    for pid in pids if pids is not None else filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/maps") as maps:
+                for line in maps:
+                    at = line.find("/dev/shm/")
+                    if at >= 0:
+                        name = line[at + len("/dev/shm/"):].split()[0]
+                        if name.startswith(SHARED_MEMORY_PREFIXES):
+                            names.add(name)
+        except OSError:
+            pass
+    return names
 
 
 @pytest.mark.slow
@@ -461,7 +482,9 @@ def test_every_child_of_serve_ends_with_it_and_leaves_nothing_in_dev_shm(tmp_pat
     """`serve` after a run, a log conversion (the reader process) and a study (the cluster):
     killed outright or stopped, within 3 s no process it started is left (the reader used to
     stay for good, with multiprocessing's resource tracker) and nothing of it stays in
-    /dev/shm (the board's page; the semaphores Dask's nannies made, which its close left)."""
+    /dev/shm (the board's page; the semaphores Dask's nannies made, which its close left).
+    What is its own in /dev/shm is what its processes map while it runs; what is left that
+    no process maps is also a leak (the tests of another worker make and drop their own)."""
     import os
     import urllib.request
     from helpers import free_port
@@ -494,11 +517,19 @@ def test_every_child_of_serve_ends_with_it_and_leaves_nothing_in_dev_shm(tmp_pat
         assert len(call(f"/api/runs/{run_id}/log?format=parquet")) > 1000  # converted in the reader process
         study = json.loads(call("/api/sweeps", {"dt_s": 0.01, "vary": {"vehicle.mass_kg": [1300]}, "optimum": False}))
         assert wait_until(lambda: json.loads(call(f"/api/studies/{study['id']}"))["status"] == "done", timeout=120)
-        assert len(_rig_processes(marker)) >= 6  # serve, the board, the reader, the tracker, the cluster's
+        tree = _rig_processes(marker)
+        assert len(tree) >= 6  # serve, the board, the reader, the tracker, the cluster's
+        its_own = _mapped_shared_memory(int(line.split()[0]) for line in tree)
+        assert any(name.startswith("psm_") for name in its_own), its_own  # the board's page at least
         server.send_signal(stop)
         server.wait(timeout=60)
         assert wait_until(lambda: not _rig_processes(marker), timeout=3.0), _rig_processes(marker)
-        assert _shared_memory() <= before, _shared_memory() - before
+
+        def left() -> set[str]:
+            now = _shared_memory()
+            return (now & its_own) | (now - before - _mapped_shared_memory())
+
+        assert wait_until(lambda: not left(), timeout=3.0), left()
     finally:
         server.kill()
         server.wait()
