@@ -154,7 +154,8 @@ def field_property(record: str, name: str, convert=float) -> property:
 
 # ----- the table bank ----------------------------------------------------------------------
 # A table at offset `at`: [n_x, inv_step_x, ...x axis..., y values] (1-D) or
-# [n_x, n_y, inv_step_x, inv_step_y, ...x axis..., ...y axis..., z row by row] (2-D).
+# [n_x, n_y, inv_step_x, inv_step_y, ...x axis..., ...y axis..., z row by row] (2-D), or
+# a plain run of values read by index (`add_values`).
 # inv_step is 1/spacing for an evenly spaced axis (located arithmetically), 0 otherwise
 # (located by bisection).
 
@@ -189,6 +190,10 @@ class TableBank:
 
     def add1(self, xs: Sequence[float], ys: Sequence[float]) -> int:
         return self._place([float(len(xs)), uniform_inverse_step(xs), *map(float, xs), *map(float, ys)])
+
+    def add_values(self, values: Sequence[float]) -> int:
+        """A plain run of values, no header (read by index: a schedule's steps)."""
+        return self._place([float(v) for v in values])
 
     def add2(self, xs: Sequence[float], ys: Sequence[float], z: Sequence[Sequence[float]]) -> int:
         table = [float(len(xs)), float(len(ys)), uniform_inverse_step(xs), uniform_inverse_step(ys),

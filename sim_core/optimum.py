@@ -142,7 +142,6 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray, cach
     the APU ends more than 1 % below the level) takes the cost of the highest level it can.
     Kept in the disk cache by car (unless `cache` is false): every solve for it (each final
     SOC) needs the same costs."""
-    from .blocks.controller import VehicleController
     from .strategies.schedule import ScheduleStrategy
     path = (_cache_path("optimum-starts", params, powers_w=[float(p) for p in powers_w], run_s=START_RUN_S)
             if cache else None)
@@ -155,7 +154,7 @@ def start_fuel_g(params: Params, line: OperatingLine, powers_w: np.ndarray, cach
     for power in map(float, powers_w):
         schedule = ScheduleStrategy(1.0, [0.0, 0.0] + [power] * START_RUN_S)
         rest = Cycle("start", (0.0, 2.0 + START_RUN_S), (0.0, 0.0), (0.0, 0.0))
-        sim = Simulator(params, rest, soc0=0.7, controller=VehicleController(params, strategy=schedule))
+        sim = Simulator(params, rest, soc0=0.7, strategy=schedule)
         sim.run()
         if _READ["apu_power_w"](sim) < 0.99 * power:
             costs.append(measurable)
@@ -491,8 +490,7 @@ def _trace(cycle: Cycle) -> list:
     return [list(cycle.time_s), list(cycle.speed_kmh), list(cycle.grade_pct)]
 
 
-def replay_controller(params: Params, result: dict):
-    """The built-in controller playing the optimum's APU schedule (for the forward model)."""
-    from .blocks.controller import VehicleController
+def replay_strategy(result: dict):
+    """The optimum's APU schedule as a strategy for the built-in controller (the forward model's replay)."""
     from .strategies.schedule import ScheduleStrategy
-    return VehicleController(params, strategy=ScheduleStrategy(result["step_s"], result["apu_power_w"]))
+    return ScheduleStrategy(result["step_s"], result["apu_power_w"])

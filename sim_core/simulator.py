@@ -94,9 +94,10 @@ GROUP_OF_VALUE = {"time_s": ("control", "clock", "time_s"), "cycle_speed_mps": (
 class Simulator:
     def __init__(self, params: Params, cycle: Cycle | None = None, soc0: float = 0.7, dt_s: float = 0.001,
                  driver_mode: str = "pi", history: "History | None" = None, controller: Controller | None = None,
-                 kernel: str = DEFAULT_KERNEL, paced: bool = False):
+                 kernel: str = DEFAULT_KERNEL, paced: bool = False, strategy=None):
         """`controller`: any `signals.Controller` (default: the built-in `VehicleController`
-        built from `params`); it is called every `controller.step_s`. `kernel`: "compiled"
+        built from `params`, with `strategy` instead of the one `params` name if given: a
+        replayed schedule); it is called every `controller.step_s`. `kernel`: "compiled"
         (numba) or "python" (the same functions interpreted, for debugging). The built-in
         controller with a built-in strategy runs inside the kernel; any other controller is
         called from Python between the kernel's plant steps. `paced`: a real-time loop's
@@ -110,7 +111,10 @@ class Simulator:
             raise ParameterError("cycle", f"driver mode {driver_mode!r} needs a cycle")
         self.kernel = kernel
         self.paced = paced
-        self.controller = controller if controller is not None else VehicleController(params, kernel == "compiled")
+        if controller is not None and strategy is not None:
+            raise ParameterError("strategy", "is the built-in controller's: not with a controller of its own")
+        self.controller = (controller if controller is not None
+                           else VehicleController(params, kernel == "compiled", strategy=strategy))
         self.steps_per_control = check_control_step(self.controller.step_s, dt_s)
         self.params = params
         self.cycle = cycle
@@ -156,7 +160,8 @@ class Simulator:
         self.pedals = DRIVER_OUTPUT.new(compiled)
         self.manual_pedals = DRIVER_OUTPUT.new(compiled)
         self.meas = MEASUREMENT.new(compiled)
-        inside = isinstance(self.controller, VehicleController) and self.controller.builtin_strategy
+        inside = (isinstance(self.controller, VehicleController) and self.controller.builtin_strategy
+                  and self.controller.compiled == compiled)  # its records made for this kernel
         # the command the plant reads: the built-in controller's own, or a copy of any other's
         self.cmd = self.controller.cmd if inside else COMMAND.new(compiled)
         self.diagnostics = self.controller.diagnostics

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from sim_core.cycles import load_cycle
+from sim_core.errors import ParameterError
 from sim_core.params import load_params
 from sim_core.simulator import Simulator
 from sim_core.strategies import names
@@ -88,6 +89,27 @@ def test_a_python_strategy_drives_the_compiled_plant():
     assert math.isclose(a["soc"], b["soc"], rel_tol=1e-9) and a["residual_share"] < 1e-9
 
 
+def test_a_replayed_schedule_runs_inside_the_compiled_controller_as_interpreted():
+    """A schedule (the optimum's replay) is a strategy object given to the built-in controller:
+    compiled in, on either kernel the same run; the same object handed to a controller built
+    for the other kernel is called from Python, and drives the same car."""
+    from sim_core.blocks.controller import VehicleController
+    from sim_core.strategies.schedule import ScheduleStrategy
+    params = load_params()
+    schedule = ScheduleStrategy(1.0, [0.0] * 5 + [9000.0] * 40 + [0.0] * 20 + [16000.0] * 60)
+    drive = load_cycle("arterial")
+    sims = {k: finish(params, drive, k, strategy=schedule, soc0=0.5, dt_s=0.01) for k in ("compiled", "python")}
+    outside = finish(params, drive, "compiled", soc0=0.5, dt_s=0.01, controller=VehicleController(params, strategy=schedule))
+    assert sims["compiled"]._controller_inside and not outside._controller_inside
+    assert sims["compiled"].controller.strategy.name == "schedule"
+    a, b, c = (figures(s) for s in (sims["compiled"], sims["python"], outside))
+    for key in ("fuel_g", "soc", "distance_m"):
+        assert a[key] == pytest.approx(b[key], rel=1e-9) and a[key] == pytest.approx(c[key], rel=1e-9), key
+    assert a["fuel_g"] > 10.0 and a["residual_share"] < 1e-9  # the schedule ran the engine
+    with pytest.raises(ParameterError, match="strategy"):
+        Simulator(params, drive, strategy=schedule, controller=VehicleController(params))
+
+
 @pytest.mark.slow
 def test_the_compiled_loop_runs_interpreted_for_a_debugger():
     """NUMBA_DISABLE_JIT=1: the compiled kernel's own loop, in Python (slow; a few seconds here)."""
@@ -147,8 +169,10 @@ def test_a_compiled_strategy_is_called_by_its_declaration():
     from sim_core.loop import CONTROL
     from sim_core.strategies import get
     from sim_core.strategies.kernels import COMPILED_STRATEGIES, _dispatch_source
-    assert COMPILED_STRATEGIES == tuple(get(name).kernel for name in STRATEGIES)  # in the order registered
-    for code, kernel in enumerate(COMPILED_STRATEGIES):
+    from sim_core.strategies.schedule import SCHEDULE_KERNEL
+    # the named ones in the order registered, then the schedule (given to a controller as an object)
+    assert COMPILED_STRATEGIES == tuple(get(name).kernel for name in STRATEGIES) + (SCHEDULE_KERNEL,)
+    for code, kernel in enumerate(COMPILED_STRATEGIES[:-1]):
         sim = Simulator(load_params().with_overrides({"controller.strategy": kernel.slot.replace("_", "-")}),
                         load_cycle("arterial"))
         assert sim.controller.k.strategy_code == code and sim._controller_inside

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim_core.runspec import RunSpec
-from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, held_car, optimum, replay_controller, solve
+from sim_core.optimum import SwitchRules, _next_soc_exact, Battery1D, held_car, optimum, replay_strategy, solve
 from sim_core.params import load_params
 
 REPLAY_TOLERANCE = 0.005  # the replay's figure against the DP's (measured: +0.36 % on ARTERIAL)
@@ -67,7 +67,7 @@ def test_the_optimum_keeps_every_limit_and_beats_the_builtin_strategies():
     # the schedule replayed in the forward model: the controller's own switching, the shaft's
     # run-up at each level change and the 1 ms plant make it dearer than the DP's own figure,
     # by less than REPLAY_TOLERANCE
-    replay = run_batch(RunSpec(), params, controller=replay_controller(params, result))
+    replay = run_batch(RunSpec(), params, strategy=replay_strategy(result))
     assert result["fuel_g"] <= replay["fuel_corrected_g"] <= result["fuel_g"] * (1 + REPLAY_TOLERANCE)
     # every built-in strategy: the optimum from the same start to the same final SOC burns no
     # more than it does (the thermostat's engine stays off: both burn nothing); and at the

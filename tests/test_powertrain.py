@@ -176,7 +176,6 @@ def test_driver_holds_brake_at_rest():
 def test_a_point_of_the_operating_line_delivers_its_power_and_burns_its_fuel():
     """Steady state of J dw/dt = T_e - T_L - c w: the line's engine torque for P_el must pay for
     the shaft's damping c w too, or the generator delivers less than P_el (0.5-0.9 % here)."""
-    from sim_core.blocks.controller import VehicleController
     from sim_core.catalogue import SIGNALS
     from sim_core.cycles import Cycle
     from sim_core.operating_line import OperatingLine
@@ -188,8 +187,7 @@ def test_a_point_of_the_operating_line_delivers_its_power_and_burns_its_fuel():
     line = OperatingLine.from_params(params)
     for power_w in (6000.0, 12000.0, 20000.0):
         schedule = ScheduleStrategy(1.0, [power_w] * 30)
-        sim = Simulator(params, Cycle("rest", (0.0, 30.0), (0.0, 0.0), (0.0, 0.0)), soc0=0.7,
-                        controller=VehicleController(params, strategy=schedule))
+        sim = Simulator(params, Cycle("rest", (0.0, 30.0), (0.0, 0.0), (0.0, 0.0)), soc0=0.7, strategy=schedule)
         sim.run()
         # within the line's interpolation between its 41 points (0.11 % at most; without the
         # damping term the power fell 0.5-0.9 % short)

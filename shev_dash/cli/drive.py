@@ -77,18 +77,19 @@ def cmd_run(a) -> int:
     spec = run_spec(a, BATCH, strategy=None if schedule else a.strategy)
     car = load_vehicle(a)
     params = spec.params(car)
+    controller = strategy = None
     if schedule:
         if a.controller != "builtin":
             raise InputError("strategy", "a schedule is played by the built-in controller: not with --controller " + a.controller)
-        from sim_core.blocks.controller import VehicleController
         from sim_core.strategies.schedule import ScheduleStrategy
-        controller = VehicleController(params, strategy=ScheduleStrategy.from_file(schedule))
+        strategy = ScheduleStrategy.from_file(schedule)
     else:
         controller = make_controller(a.controller, params, **can_link(a))
     compile_first(sys.stderr)  # standard output may be JSON
     try:
         with progress_bar(drive_seconds(spec), spec.cycle_name) if not a.json else contextlib.nullcontext() as progress:
-            summary = run_batch(spec, car, log_path=a.log, raster_s=a.raster, progress=progress, controller=controller)
+            summary = run_batch(spec, car, log_path=a.log, raster_s=a.raster, progress=progress, controller=controller,
+                                strategy=strategy)
     finally:
         if getattr(controller, "close", None) is not None:
             controller.close()
@@ -143,17 +144,21 @@ def cmd_compare(a) -> int:
     return 0
 
 
-def compile_first(stream) -> None:
+def compile_first(stream) -> float:
     """The model compiled now, if this machine has not yet (the first run after an install),
-    saying so and how long it has been on `stream`; else nothing."""
+    saying so and how long it has been on `stream`; else nothing. The seconds it took (0.0:
+    nothing to compile)."""
     from sim_core.compiled import COMPILE_EXPECTED, say_first_build
-    if say_first_build(stream):
-        from sim_core.cycles import load_cycle
-        from sim_core.params import load_params
-        from sim_core.simulator import Simulator
-        from ..progress import still_working
-        with still_working(stream, "compiling", COMPILE_EXPECTED):
-            Simulator(load_params(), load_cycle("arterial"))
+    if not say_first_build(stream):
+        return 0.0
+    from sim_core.cycles import load_cycle
+    from sim_core.params import load_params
+    from sim_core.simulator import Simulator
+    from ..progress import still_working
+    started = time.perf_counter()
+    with still_working(stream, "compiling", COMPILE_EXPECTED):
+        Simulator(load_params(), load_cycle("arterial"))
+    return time.perf_counter() - started
 
 
 def _say_optimum(count: int):

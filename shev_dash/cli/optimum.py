@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from sim_core.errors import InputError
 from sim_core.runspec import STUDY
 
 from ..progress import process_age_s
+from .drive import compile_first
 from .options import load_vehicle, positive_float, run_spec, soc_value, spec_options
 
 
@@ -31,7 +33,7 @@ def add_parsers(sub) -> dict:
 
 def cmd_optimum(a) -> int:
     from sim_core.cache import write_atomically
-    from sim_core.optimum import optimum, replay_controller
+    from sim_core.optimum import optimum, replay_strategy
     from ..studies.batch import run_batch
     try:
         window = tuple(float(x) for x in a.soc_window.split(","))
@@ -41,12 +43,12 @@ def cmd_optimum(a) -> int:
         raise InputError("soc-window", f"must be LOW,HIGH, got {a.soc_window!r}")
     spec = run_spec(a, STUDY)
     car = load_vehicle(a)
-    params = spec.params(car)
+    compiling_s = compile_first(sys.stderr)  # standard output may be JSON
     wall = {"start": time.perf_counter()}
-    before_s = process_age_s()  # the interpreter's start, the imports and the car's load
+    before_s = process_age_s()  # the interpreter's start, the imports, the car's load (and the compiling)
     result = optimum(car, spec, soc_final=a.soc_final, step_s=a.step, cache=a.cache, soc_window=window, soc_step=a.soc_step)
     wall["optimum"] = time.perf_counter()
-    replay = run_batch(spec, car, controller=replay_controller(params, result))
+    replay = run_batch(spec, car, strategy=replay_strategy(result))
     wall["replay"] = time.perf_counter()
     # like for like: the DP from the same start to where the replay ended
     at_replay_end = optimum(car, spec, soc_final=min(max(replay["soc_final"], window[0]), window[1]),
@@ -59,7 +61,8 @@ def cmd_optimum(a) -> int:
     figures["replay"] = {k: replay[k] for k in ("fuel_g", "fuel_corrected_g", "fuel_corrected_l_per_100km", "soc_final",
                                                  "engine_starts", "energy_balance_error_pct")}
     figures["replay"]["optimum_at_its_final_soc_g"] = at_replay_end["fuel_g"]
-    figures["wall_time_s"] = {"total": wall["end"] - wall["start"] + (before_s or 0.0), "before": before_s,
+    figures["wall_time_s"] = {"total": wall["end"] - wall["start"] + (before_s or 0.0), "compiling": compiling_s,
+                              "before": None if before_s is None else before_s - compiling_s,
                               "optimum": wall["optimum"] - wall["start"],
                               "replay": wall["replay"] - wall["optimum"], "optimum_at_replay_end": wall["end"] - wall["replay"]}
     if a.json:
@@ -78,7 +81,9 @@ def cmd_optimum(a) -> int:
     print("  (the replay is the forward car: the shaft runs up to each new level in a fraction of a second, the "
           "demand varies within each stage, the plant steps at 1 ms; the DP holds each stage's power at once)")
     took = figures["wall_time_s"]
-    before = f"the start (interpreter, imports, the car) {before_s:.1f} s, " if before_s is not None else ""
+    before = f"the start (interpreter, imports, the car) {took['before']:.1f} s, " if before_s is not None else ""
+    if compiling_s:
+        before += f"compiling the model (once on this machine) {compiling_s:.1f} s, "
     print(f"  wall time {took['total']:.1f} s since the command started: {before}the optimum {took['optimum']:.1f} s "
           f"(the demand run, the engine's start costs and the DP's {result['solve_s']:.1f} s of solve), the replay "
           f"{took['replay']:.1f} s, the DP to the replay's SOC {took['optimum_at_replay_end']:.1f} s")

@@ -42,7 +42,7 @@ class Cancelled(Exception):
 def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Path | None = None, raster_s: float = 0.01,
               journal_path: str | Path | None = None, progress: Callable[[float], None] | None = None,
               should_stop: Callable[[], bool] | None = None, summary_out: dict | None = None, controller=None,
-              chunk_s: float = CHUNK_S) -> dict:
+              strategy=None, chunk_s: float = CHUNK_S) -> dict:
     """Run `spec` with the PI driver on the car `params` (before the spec's changes; default
     the built-in vehicle) and return the summary. With `log_path`, also write the log (format
     from its suffix) and its sidecar; with `journal_path`, keep the journal there instead (the
@@ -50,8 +50,10 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
     true ends the run early with its log written (raises Cancelled). When the run ends early,
     its summary so far is put in `summary_out["summary"]`. `controller`: another controller
     than the built-in one (an external one over CAN): its link figures join the summary and
-    its events the log. `chunk_s`: simulated seconds between progress reports, cancellation
-    checks and interruptions (inf: the drive in one call of the kernel, as a study's point runs)."""
+    its events the log. `strategy`: a strategy object for the built-in controller instead of
+    the one `params` name (a replayed schedule), named in the summary and log. `chunk_s`:
+    simulated seconds between progress reports, cancellation checks and interruptions (inf:
+    the drive in one call of the kernel, as a study's point runs)."""
     from ..io.export import Journal, check_log_path
     if spec.driver != "pi":
         raise InputError("driver", "a batch run is driven by the PI driver")
@@ -65,12 +67,13 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
         history = History(params.controller.step_s, raster_s, block_rows=BATCH_BLOCK_ROWS, window_rows=1)
         journal = Journal(target, history.signals, history.raster_s,
                           run={"id": target.parent.name if journal_path else Path(log_path).stem, "kind": "batch",
-                               **spec.settings(), "strategy": params.controller.strategy,
+                               **spec.settings(), "strategy": strategy.name if strategy else params.controller.strategy,
                                "start": params.environment.start, "ambient_c": params.environment.ambient_c})
         history.sink = journal.append
     else:
         history = None
-    sim = Simulator(params, drive, soc0=spec.soc0, dt_s=spec.dt_s, history=history, kernel=spec.kernel, controller=controller)
+    sim = Simulator(params, drive, soc0=spec.soc0, dt_s=spec.dt_s, history=history, kernel=spec.kernel, controller=controller,
+                    strategy=strategy)
     quality = DriveQuality(RoadLoad.of_vehicle(params.vehicle))  # on the speed trace the kernel keeps, log or not
     sim.watch_speed_trace(quality.add_rows)
     start = time.perf_counter()
@@ -109,8 +112,8 @@ def run_batch(spec: RunSpec, params: Params | None = None, *, log_path: str | Pa
 
 
 def _summary(sim, params, controller, wall_time_s: float, quality) -> dict:
-    # a controller given its own strategy (a replayed schedule) is named by it
-    name = getattr(getattr(controller, "strategy", None), "name", None) or params.controller.strategy
+    # a built-in controller given its own strategy (a replayed schedule) is named by it
+    name = getattr(getattr(sim.controller, "strategy", None), "name", None) or params.controller.strategy
     summary = run_summary(sim, name, wall_time_s, quality)
     figures = getattr(controller, "figures", None)
     if figures is not None:

@@ -198,7 +198,8 @@ class VehicleController:
 
     def __init__(self, params, compiled: bool = False, strategy=None):
         """`strategy`: a strategy object to use instead of the one `params` names (a replayed
-        schedule, say); it runs in Python."""
+        schedule, say): compiled in when it has a built-in kernel and can `place` its tables
+        and records in this controller, else called in Python."""
         self.compiled = compiled
         self.bank = TableBank()  # the controller's own tables (never the plant's)
         self.motor_model = Motor(params.motor, params.map_data("motor"), compiled, self.bank)
@@ -214,7 +215,7 @@ class VehicleController:
         self._regen_table = None
         self._strategy_tables: list[int] = []
         self.configure(params)
-        self._use_strategy(*(self._build_strategy(params) if strategy is None else (strategy, [], None)))
+        self._use_strategy(*(self._build_strategy(params) if strategy is None else self._adopt(strategy)))
 
     def _build_strategy(self, params) -> tuple:
         """(the strategy `params` name, the offsets of the tables it added to the bank, its
@@ -223,6 +224,15 @@ class VehicleController:
         with self.bank.collecting() as tables:
             strategy = build_strategy(name, StrategyContext(params, self.line, self.battery_model, self.bank, self.compiled))
         return strategy, tables, get_strategy(name).kernel
+
+    def _adopt(self, strategy) -> tuple:
+        """`_build_strategy` for a strategy object given to this controller."""
+        kernel = getattr(strategy, "kernel", None)
+        if kernel is None or not hasattr(strategy, "place"):
+            return strategy, [], None
+        with self.bank.collecting() as tables:
+            strategy = strategy.place(self.bank, self.compiled)
+        return strategy, tables, kernel
 
     def _use_strategy(self, strategy, tables: list[int], kernel) -> None:
         """Drive with `strategy` from now on (compiled in when `kernel` is a built-in strategy's);

@@ -13,8 +13,11 @@ import inspect
 from ..kernel import kernel_function
 from .base import StrategyKernel
 from .registry import built_in_kernels
+from .schedule import SCHEDULE_KERNEL
 
-COMPILED_STRATEGIES = built_in_kernels()  # the package's __init__ has registered them
+# the package's __init__ has registered the named ones; a schedule is given to a controller
+# as an object (`VehicleController(strategy=...)`)
+COMPILED_STRATEGIES = built_in_kernels() + (SCHEDULE_KERNEL,)
 PYTHON_STRATEGY = -1.0  # the code of a strategy the compiled controller cannot call
 
 # what the kernel hands a strategy's function for each parameter name (see `StrategyKernel`);
