@@ -214,44 +214,44 @@ def solve(params: Params, demand_w: np.ndarray, step_s: float = 1.0, soc0: float
         nxt = battery.next_soc(slice(None), demand_w[t] - powers[:, None], step_s)  # (controls, N)
         # each control's cost from each grid point, with the cost-to-go where it leads, for each
         # (engine state, time since the last switch) after it
-        after = np.empty((len(powers), cap + 1, soc_points))
-        for e2 in (0, 1):  # all the controls of one engine state and every tau at once
-            chosen = engine == e2
-            after[chosen] = fuel[chosen, None, None] + _interp_rows(grid, J[e2], boundary, nxt[chosen])
+        after = _costs_to_go(grid, J, engine, fuel, boundary, nxt)
         J_new = np.full((2, cap + 1, soc_points), np.inf)
         _compiled(_best_moves_into)(after, *move_table, J_new)
         boundary = _boundary(grid, nxt, fuel, boundary)
         J = J_new
         to_go[t] = (J, boundary)
-    result = _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules)
+    result = _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules, move_table)
     result.update(solve_s=time.perf_counter() - started, stages=stages, step_s=step_s, soc_points=soc_points, soc_step=soc_step,
                   apu_levels=apu_levels, soc_window=[lo, hi], soc_final_min=soc_final, start_cost_g=start_g.tolist(),
                   memory_mb=sum(j.nbytes for j, _ in to_go) / 1e6)
     return result
 
 
-def _interp_rows(grid: np.ndarray, values: np.ndarray, boundary: tuple, x: np.ndarray) -> np.ndarray:
-    """The cost-to-go rows `values` (tau, N) at the next SOCs `x` (controls, N), as
-    (controls, tau, N): linear between finite grid values; in the cell where the low boundary
-    line lies (`boundary`: its SOC and cost-to-go, then the high line's SOC), linear between
-    the line and the first finite grid point above it; in the cell of the high line, the
-    finite value below it; inf beyond the lines or at NaN. The DP's inner loop, compiled
-    (`_interp_rows_into`): each point is a few comparisons, where numpy made a dozen arrays of
-    (controls, tau, N) a stage."""
+def _costs_to_go(grid: np.ndarray, J: np.ndarray, rows: np.ndarray, added: np.ndarray, boundary: tuple,
+                 x: np.ndarray) -> np.ndarray:
+    """added[c] + the cost-to-go J[rows[c]] (engine state; each tau, N) at the next SOCs x[c]
+    (controls, N), as (controls, tau, N): linear between finite grid values; in the cell where
+    the low boundary line lies (`boundary`: its SOC and cost-to-go, then the high line's SOC),
+    linear between the line and the first finite grid point above it; in the cell of the high
+    line, the finite value below it; inf beyond the lines or at NaN. The DP's inner loop,
+    compiled (`_costs_to_go_into`): each point is a few comparisons, where numpy made a dozen
+    arrays of (controls, tau, N) a stage."""
     soc_b, cost_b, soc_h, _ = boundary
-    out = np.empty((x.shape[0], values.shape[0], x.shape[1]))
-    _compiled(_interp_rows_into)(grid, np.ascontiguousarray(values), float(soc_b), float(cost_b), float(soc_h),
-                     np.ascontiguousarray(x), out)
+    out = np.empty((x.shape[0], J.shape[1], x.shape[1]))
+    _compiled(_costs_to_go_into)(grid, np.ascontiguousarray(J), np.ascontiguousarray(rows, dtype=np.int64),
+                                 np.ascontiguousarray(added, dtype=np.float64), float(soc_b), float(cost_b), float(soc_h),
+                                 np.ascontiguousarray(x, dtype=np.float64), out)
     return out
 
 
-def _interp_rows_into(grid, values, soc_b, cost_b, soc_h, x, out):
-    """`_interp_rows`, point by point into `out` (plain loops: numba compiles them)."""
+def _costs_to_go_into(grid, J, rows, added, soc_b, cost_b, soc_h, x, out):
+    """`_costs_to_go`, point by point into `out` (plain loops: numba compiles them)."""
     n = grid.shape[0]
     low_edge = max(grid[0], soc_b) - 1e-12
     high_edge = min(grid[n - 1], soc_h) + 1e-12
     boundary_known = math.isfinite(cost_b)
     for c in range(x.shape[0]):
+        values, base = J[rows[c]], added[c]
         for i in range(x.shape[1]):
             xi = x[c, i]
             if not (xi >= low_edge) or xi > high_edge:  # beyond the lines, or NaN
@@ -274,7 +274,7 @@ def _interp_rows_into(grid, values, soc_b, cost_b, soc_h, x, out):
                     v = lo
                 else:
                     v = math.inf
-                out[c, tau, i] = v
+                out[c, tau, i] = base + v
 
 
 def _best_moves_into(after, controls, taus, extras, start, J_new):
@@ -330,27 +330,30 @@ def _crossing(grid, reach, target, cost_next, fuel, low: bool) -> tuple[float, f
     return float(grid[j] + (target - reach[j]) / (reach[i] - reach[j]) * (grid[i] - grid[j])), cost
 
 
-def _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules: "SwitchRules"):
+def _forward(battery, grid, demand_w, powers, fuel, engine, to_go, soc0, step_s, rules: "SwitchRules", move_table):
     """The best path from `soc0`, engine off and free to start: at each stage every allowed
-    control is tried from the exact SOC against the next stage's cost-to-go."""
+    control is tried from the exact SOC against the next stage's cost-to-go (the first of
+    the cheapest, in the order of `rules.moves`)."""
+    controls, taus, extras, start = move_table
     soc, e, tau, total, starts = soc0, 0, rules.cap, 0.0, 0
     schedule, socs, engine_on = [], [soc0], []
     for t in range(len(demand_w)):
         J, boundary = to_go[t + 1]
-        best, choice = math.inf, None
-        for c, tau2, extra in rules.moves(e, tau):
-            nxt = _next_soc_exact(battery, soc, np.array([demand_w[t] - powers[c]]), step_s)
-            cost = fuel[c] + extra + float(_interp_rows(grid, J[engine[c], tau2:tau2 + 1], boundary, np.array([[nxt]]))[0, 0, 0])
-            if cost < best:
-                best, choice, choice_tau, choice_soc = cost, c, tau2, nxt
-        if choice is None:
+        moves = slice(start[e, tau], start[e, tau + 1])
+        cs, taus_after = controls[moves], taus[moves]
+        nxt = _next_soc_exact(battery, soc, demand_w[t] - powers[cs], step_s)
+        costs = _costs_to_go(grid, J, engine[cs], fuel[cs] + extras[moves], boundary, nxt[:, None])
+        costs = costs[np.arange(len(cs)), taus_after, 0]
+        best = int(np.argmin(costs)) if len(cs) else 0
+        if not len(cs) or not costs[best] < math.inf:
             raise ParameterError("soc_final", f"no APU schedule reaches the final SOC from soc0 (stuck at t = {t * step_s:.0f} s)")
+        choice = int(cs[best])
         if engine[choice] == 1 and e == 0:
             starts += 1
             total += rules.start_g[choice]
-        e, tau = int(engine[choice]), choice_tau
+        e, tau = int(engine[choice]), int(taus_after[best])
         total += fuel[choice]
-        soc = float(choice_soc)
+        soc = float(nxt[best])
         schedule.append(float(powers[choice]))
         engine_on.append(bool(e))
         socs.append(soc)
@@ -412,14 +415,15 @@ class SwitchRules:
                 yield c, 1, float(self.start_g[c]) if e2 else 0.0
 
 
-def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: float) -> float:
-    """One stage from an SOC between grid points: the battery's tables interpolated there."""
+def _next_soc_exact(battery: Battery1D, soc: float, power_w: np.ndarray, dt_s: float) -> np.ndarray:
+    """One stage from an SOC between grid points at each power of `power_w`: the battery's
+    tables interpolated there."""
     fields = {}
     for name in ("ocv_v", "r_discharge_ohm", "r_charge_ohm", "discharge_limit_w", "charge_limit_w"):
         fields[name] = np.array([np.interp(soc, battery.soc, getattr(battery, name))])
     one = Battery1D(np.array([soc]), **fields, capacity_c=battery.capacity_c,
                     coulombic_efficiency=battery.coulombic_efficiency)
-    return float(one.next_soc(slice(None), power_w, dt_s)[0])
+    return one.next_soc(slice(None), power_w, dt_s)  # its one point against every power
 
 
 def optimum(params: Params, spec: RunSpec, *, soc_final: float | None = None, step_s: float = 1.0, cache: bool = True,

@@ -31,7 +31,7 @@ def brute_force(params, demand, soc0, soc_final, levels, window):
             allowed = {move[0]: move[1] for move in rules.moves(e, tau)}
             if c not in allowed:
                 break
-            soc = _next_soc_exact(battery, soc, np.array([demand[t] - powers[c]]), 1.0)
+            soc = float(_next_soc_exact(battery, soc, np.array([demand[t] - powers[c]]), 1.0)[0])
             if not (window[0] <= soc <= window[1]):
                 break
             e, tau, total = int(engine[c]), allowed[c], total + fuel[c]
