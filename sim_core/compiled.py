@@ -40,7 +40,7 @@ if _CODE_DIR is not None:
     numba.config.CACHE_DIR = _CODE_DIR  # read when the functions below are declared
 
 
-COMPILE_EXPECTED = "10-40 s on 2 cores"
+COMPILE_EXPECTED = "7-15 s on 2 cores"
 
 
 def first_build_notice() -> str | None:

@@ -231,3 +231,22 @@ def test_the_air_and_the_start_are_options_checked_as_their_parameters(capsys):
         main(["run", "--cycle", "arterial", "--start", "tepid"])
     assert stopped.value.code == 2
     assert "environment.start: must be one of warm, cold" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_first_run_on_a_machine_says_it_compiles_and_compiles_the_rest_beside_the_kernel(tmp_path):
+    """An empty machine-code cache: `run` says it compiles, and when it is done the cache
+    holds the kernel (compiled here) and what the second process compiled meanwhile (the fuzzy
+    surface's builder, the DP's loops); the next run says nothing of it."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "code")}
+    command = [sys.executable, "-m", "shev_dash", "run", "--cycle", "cbd", "--dt", "0.01", "--json"]
+    first = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600, check=True)
+    assert "compiling the model for this machine" in first.stderr
+    assert re.search(r"compiling: done in \d+\.\d s", first.stderr)
+    kept = {path.name.split("-")[0] for path in (tmp_path / "code").rglob("*.nbi")}
+    assert {"compiled.drive", "fuzzy.rule_strengths", "fuzzy.clipped_centroids", "optimum._costs_to_go_into",
+            "optimum._best_moves_into"} <= kept, kept
+    assert json.loads(first.stdout)["fuel_g"] > 0.0
+    again = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600, check=True)
+    assert "compiling" not in again.stderr
+    assert json.loads(again.stdout)["fuel_g"] == json.loads(first.stdout)["fuel_g"]  # the same machine code, loaded

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import subprocess
 import sys
 import time
 
@@ -33,7 +34,7 @@ def add_parsers(sub) -> dict:
                          help="a strategy to compare (repeatable; default: every registered one)")
     compare.add_argument("--json", action="store_true", help="print a JSON list of summaries")
     compare.add_argument("--no-optimum", dest="optimum", action="store_false",
-                         help="skip the DP optimum and gap columns (a solve per strategy: about half a minute on ARTERIAL when not cached)")
+                         help="skip the DP optimum and gap columns (a solve per strategy: a few seconds on ARTERIAL when not cached)")
     return {"run": cmd_run, "compare": cmd_compare}
 
 
@@ -144,10 +145,19 @@ def cmd_compare(a) -> int:
     return 0
 
 
+# what a second process compiles while this one compiles the kernel (numba compiles one
+# function at a time, holding the interpreter lock): the fuzzy strategy's surface builder and
+# the DP's loops (a few stages of a small demand)
+COMPILED_BESIDE = ("from sim_core.blocks.controller import VehicleController; from sim_core.params import load_params; "
+                   "from sim_core.optimum import solve; import numpy; p = load_params(); VehicleController(p); "
+                   "solve(p, numpy.array([2000.0, 6000.0, -1500.0, 3000.0]), soc_final=0.69, start_cost_g=0.5, cache=False)")
+
+
 def compile_first(stream) -> float:
     """The model compiled now, if this machine has not yet (the first run after an install),
-    saying so and how long it has been on `stream`; else nothing. The seconds it took (0.0:
-    nothing to compile)."""
+    saying so and how long it has been on `stream`; else nothing. The kernel compiles here
+    while a second process compiles the rest (`COMPILED_BESIDE`; if it fails, what it did not
+    compile is compiled when first used). The seconds it took (0.0: nothing to compile)."""
     from sim_core.compiled import COMPILE_EXPECTED, say_first_build
     if not say_first_build(stream):
         return 0.0
@@ -157,7 +167,12 @@ def compile_first(stream) -> float:
     from ..progress import still_working
     started = time.perf_counter()
     with still_working(stream, "compiling", COMPILE_EXPECTED):
-        Simulator(load_params(), load_cycle("arterial"))
+        beside = subprocess.Popen([sys.executable, "-c", COMPILED_BESIDE], stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:  # the kernel is the same whatever the strategy: the thermostat's needs nothing else compiled
+            Simulator(load_params().with_overrides({"controller.strategy": "thermostat"}), load_cycle("arterial"))
+        finally:
+            beside.wait()
     return time.perf_counter() - started
 
 
