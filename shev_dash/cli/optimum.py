@@ -11,8 +11,8 @@ from sim_core.errors import InputError
 
 from sim_core.runspec import STUDY
 
+from ..machine_code import compile_first
 from ..progress import process_age_s
-from .drive import compile_first
 from .options import load_vehicle, positive_float, run_spec, soc_value, spec_options
 
 

@@ -92,13 +92,11 @@ def serve(host: str = "127.0.0.1", port: int = 8080, api_port: int = 8000, data_
     own_strategies, broken = registry.load_directory(store.root / "strategies")
     from ..hil.can_link import CanSchema, PedalReceiver, open_bus
     can = can or {}
-    from sim_core.compiled import COMPILE_EXPECTED, say_first_build
-    from ..progress import still_working
-    compiling = say_first_build(sys.stdout)
+    from ..machine_code import compile_first
+    compile_first(sys.stdout)  # here, on both cores, so the board loads it
     # the loop (and an external controller's link) in a process of its own: the board
-    with still_working(sys.stdout, "compiling", COMPILE_EXPECTED) if compiling else contextlib.nullcontext():
-        runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library,
-                             controller=controller, can=can)
+    runner = BoardRunner(vehicle=vehicle, store=store, rt_priority=rt_priority, cycles=library,
+                         controller=controller, can=can)
     pedal_box = None
     if pedals == "can":
         pedal_box = PedalReceiver(open_bus(can.get("interface", "virtual"), can.get("channel", "shev-dash")),
