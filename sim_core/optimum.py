@@ -245,36 +245,49 @@ def _costs_to_go(grid: np.ndarray, J: np.ndarray, rows: np.ndarray, added: np.nd
 
 
 def _costs_to_go_into(grid, J, rows, added, soc_b, cost_b, soc_h, x, out):
-    """`_costs_to_go`, point by point into `out` (plain loops: numba compiles them)."""
+    """`_costs_to_go`, point by point into `out` (plain loops: numba compiles them). Each
+    control's next SOCs are located on the grid first; then each tau's row is read and
+    written along the grid (contiguous)."""
     n = grid.shape[0]
     low_edge = max(grid[0], soc_b) - 1e-12
     high_edge = min(grid[n - 1], soc_h) + 1e-12
     boundary_known = math.isfinite(cost_b)
+    points = x.shape[1]
+    cell = np.empty(points, dtype=np.int64)  # -1: beyond the lines, or NaN
+    frac = np.empty(points)
+    span = np.empty(points)
     for c in range(x.shape[0]):
-        values, base = J[rows[c]], added[c]
-        for i in range(x.shape[1]):
+        for i in range(points):
             xi = x[c, i]
-            if not (xi >= low_edge) or xi > high_edge:  # beyond the lines, or NaN
-                for tau in range(values.shape[0]):
-                    out[c, tau, i] = math.inf
+            if not (xi >= low_edge) or xi > high_edge:
+                cell[i] = -1
                 continue
             pos = min(max(np.searchsorted(grid, xi, side="right") - 1, 0), n - 2)
-            t = (xi - grid[pos]) / (grid[pos + 1] - grid[pos])
-            span = max(grid[pos + 1] - soc_b, 1e-15)
-            for tau in range(values.shape[0]):
-                lo, hi = values[tau, pos], values[tau, pos + 1]
+            cell[i] = pos
+            frac[i] = (xi - grid[pos]) / (grid[pos + 1] - grid[pos])
+            span[i] = max(grid[pos + 1] - soc_b, 1e-15)
+        values, base = J[rows[c]], added[c]
+        for tau in range(values.shape[0]):
+            row, into = values[tau], out[c, tau]
+            for i in range(points):
+                pos = cell[i]
+                if pos < 0:
+                    into[i] = math.inf
+                    continue
+                xi = x[c, i]
+                lo, hi = row[pos], row[pos + 1]
                 lo_ok, hi_ok = math.isfinite(lo), math.isfinite(hi)
                 if lo_ok and hi_ok:
-                    v = lo + t * (hi - lo)
+                    v = lo + frac[i] * (hi - lo)
                 elif hi_ok and boundary_known and xi >= soc_b:
-                    v = cost_b + (xi - soc_b) / span * (hi - cost_b)
+                    v = cost_b + (xi - soc_b) / span[i] * (hi - cost_b)
                 elif lo_ok and xi <= soc_h:
                     # below the high line the cost-to-go falls with SOC (more charge, less fuel to
                     # come): the finite grid value below is an upper bound, never an optimistic one
                     v = lo
                 else:
                     v = math.inf
-                out[c, tau, i] = base + v
+                into[i] = base + v
 
 
 def _best_moves_into(after, controls, taus, extras, start, J_new):
