@@ -96,12 +96,19 @@ def test_window_reads_are_consistent_while_another_thread_records(default_params
     from sim_core.simulator import Simulator
     h = History(default_params.controller.step_s, 0.01, window_rows=150, sink=lambda block: None)
     sim = Simulator(default_params, load_cycle("arterial"), history=h)
-    recorder = threading.Thread(target=sim.run, args=(3.0,))  # 300 samples: the window wraps twice
+    reading = threading.Event()
+
+    def record() -> None:  # from when the reads begin (a busy machine ran all 300 before the first)
+        reading.wait(10.0)
+        sim.run(30.0)  # 3000 samples: the window wraps 20 times
+
+    recorder = threading.Thread(target=record)
     interval = sys.getswitchinterval()
     sys.setswitchinterval(2e-5)  # switch threads often, to meet the races
     reads = []
     try:
         recorder.start()
+        reading.set()
         while recorder.is_alive():
             reads.append(h.tail_array("time_s", 120))
         recorder.join()
