@@ -145,8 +145,6 @@ def cmd_compare(a) -> int:
     return 0
 
 
-
-
 def _say_optimum(count: int):
     started = time.perf_counter()
 
