@@ -947,3 +947,23 @@ def test_the_curl_commands_of_the_docs_work_as_they_stand(tmp_path):
         code, answer = curl(upload.replace("name=my-cycle", "name=form"))
         assert code == 422 and "--data-binary" in answer and json.loads(answer)["detail"][0]["loc"] == ["body"], (code, answer)
     runner.stop()
+
+
+def test_a_port_a_stopped_server_left_in_time_wait_is_free_and_a_listening_one_is_not():
+    """Restarting `serve` at once: the API port's connections the last server closed sit in
+    TIME_WAIT for a minute; uvicorn binds over them (SO_REUSEADDR), so the probe before it
+    must too; a port something listens on stays refused."""
+    import socket
+    from shev_dash.server.serve import _port_free
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as uvicorn's (and its connections) are
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    assert not _port_free("127.0.0.1", port)
+    client = socket.create_connection(("127.0.0.1", port))
+    accepted, _ = listener.accept()
+    accepted.close()  # the server's side closes first: its end of the connection waits in TIME_WAIT
+    client.close()
+    listener.close()
+    assert _port_free("127.0.0.1", port)

@@ -42,7 +42,10 @@ def api_in_thread(app, port: int, host: str = "127.0.0.1"):
 
 
 def _port_free(host: str, port: int) -> bool:
+    """Whether the API could listen on `port`: bound as uvicorn binds it (SO_REUSEADDR), so the
+    connections a server just stopped left in TIME_WAIT do not count, a listener does."""
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:
